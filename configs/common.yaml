@@ -1,0 +1,31 @@
+# Shared by every stage's primary config: the schema, the sections, the switchable groups.
+defaults:
+  - schema                  # structured schema (src/e2e_scale/config.py): unknown keys fail at start-up
+  - section/paths
+  - section/world
+  - section/camera
+  - section/generate
+  - section/validate
+  - profile: demo           # demo | test | paper: sizes of the study
+  - launcher: local         # local | slurm: where `-m` sweeps run
+  - _self_
+
+run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
+force: false                # true: rebuild this stage's artifact even when it is finished
+log_level: INFO             # DEBUG | INFO | WARNING
+
+hydra:
+  job:
+    name: ${stage}          # Hydra job name = the stage
+    chdir: false            # stages run in the directory they were started from
+  run:
+    dir: ${paths.root}/.hydra/${stage}/${now:%Y-%m-%d_%H-%M-%S}   # Hydra's own logs, not artifacts
+  sweep:
+    dir: ${paths.root}/.hydra/${stage}-multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job_logging:
+    formatters:
+      simple:
+        format: "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    root:
+      level: ${log_level}

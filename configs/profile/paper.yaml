@@ -1,0 +1,14 @@
+# @package _global_
+# The paper's study: what its 16-8192 h ladder needs at 10 Hz and 734x270. For a cluster, never run in CI.
+run_name: paper                # artifact folder prefix
+world:
+  hours: 8600.0                # 8192 h of training data at 96 %, plus val and test [h]
+  hub_share: 0.3               # share of urban time in hub districts [fraction]
+  session_min_minutes: 10.0    # shortest session [min]
+  session_max_minutes: 40.0    # longest session [min]
+camera:
+  width: 734                   # image width [px], the paper's
+  height: 270                  # image height [px], the paper's
+  stride: 1                    # every 10 Hz state is a frame [states]
+generate:
+  workers: 64                  # worker processes [processes]

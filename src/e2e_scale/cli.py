@@ -1,0 +1,54 @@
+"""`e2e-scale <stage> [hydra overrides]`: pick the stage's Hydra app by the first argument.
+
+Each stage keeps every Hydra feature (`-m`, `--cfg job`, `--help`, launchers) because its own
+`@hydra.main` function reads the remaining arguments.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from e2e_scale import __version__
+from e2e_scale.stages.registry import STAGES
+
+USAGE = "usage: e2e-scale <stage> [hydra overrides]   (e2e-scale <stage> --help for its config)"
+
+
+def stage_list() -> str:
+    width = max(len(name) for name in STAGES)
+    lines = []
+    for spec in STAGES.values():
+        note = "" if spec.module else f"   [not built yet, issue #{spec.issue}]"
+        lines.append(f"  {spec.name:<{width}}  {spec.help}{note}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] in ("-h", "--help", "help"):
+        sys.stdout.write(f"e2e-scale {__version__}: data scaling laws for end-to-end driving\n{USAGE}\n\n")
+        sys.stdout.write(f"stages:\n{stage_list()}\n")
+        return 0
+    if args[0] == "--version":
+        sys.stdout.write(f"e2e-scale {__version__}\n")
+        return 0
+    stage, rest = args[0], args[1:]
+    spec = STAGES.get(stage)
+    if spec is None:
+        sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")
+        return 2
+    if spec.module is None:
+        sys.stderr.write(f"e2e-scale {stage}: not built yet (see issue #{spec.issue}); nothing was run\n")
+        return 3
+    module = importlib.import_module(spec.module)
+    sys.argv = [f"e2e-scale {stage}", *rest]
+    try:
+        module.main()
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

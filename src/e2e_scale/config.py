@@ -1,0 +1,98 @@
+"""Structured config schema: every key the YAML files may set, so a typo fails at start-up."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+#: Where the YAML configs live; E2E_SCALE_CONFIG_DIR points elsewhere (e.g. an installed copy).
+CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parents[2] / "configs"))
+
+
+@dataclass
+class PathsConfig:
+    root: str = "outputs"
+
+
+@dataclass
+class WorldConfig:
+    seed: int = 0
+    hours: float = 18.0
+    regions: int = 24
+    hub_regions: int = 3
+    hub_share: float = 0.45
+    session_min_minutes: float = 3.0
+    session_max_minutes: float = 9.0
+    state_rate_hz: float = 10.0
+    year: int = 2024
+    road_type_mix: dict[str, float] = field(
+        default_factory=lambda: {"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04}
+    )
+    daylight_mix: dict[str, float] = field(
+        default_factory=lambda: {"day": 0.84, "night": 0.09, "twilight": 0.07}
+    )
+    surface_mix: dict[str, float] = field(default_factory=lambda: {"dry": 0.70, "wet": 0.25, "snow": 0.05})
+    turn_probability: float = 0.3
+    lane_changes_per_km: float = 0.6
+    lateral_noise_m: float = 0.15
+    speed_noise: float = 0.06
+
+
+@dataclass
+class CameraConfig:
+    names: list[str] = field(default_factory=lambda: ["front", "left", "right"])
+    width: int = 128
+    height: int = 48
+    hfov_deg: float = 100.0
+    side_yaw_deg: float = 70.0
+    mount_height_m: float = 1.5
+    mount_forward_m: float = 1.0
+    stride: int = 50
+    jpeg_quality: int = 90
+
+
+@dataclass
+class GenerateConfig:
+    workers: int = 2
+    contact_sheet_frames: int = 12
+    contact_sheet_width: int = 367
+
+
+@dataclass
+class ValidateConfig:
+    source: str | None = None
+    max_speed_mps: float = 90.0
+    max_jump_slack_m: float = 5.0
+    decode_frames: bool = True
+
+
+@dataclass
+class Config:
+    stage: str = "status"
+    run_name: str = "demo"
+    force: bool = False
+    log_level: str = "INFO"
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    generate: GenerateConfig = field(default_factory=GenerateConfig)
+    validate: ValidateConfig = field(default_factory=ValidateConfig)
+
+
+def register_schema() -> None:
+    """Register the schema under the name the YAML defaults lists use (`- schema`)."""
+    ConfigStore.instance().store(name="schema", node=Config)
+
+
+def to_container(node: DictConfig | object) -> object:
+    """A plain, resolved Python container of a config node (for hashing and JSON)."""
+    if isinstance(node, DictConfig) or OmegaConf.is_config(node):
+        return OmegaConf.to_container(node, resolve=True)  # type: ignore[arg-type]
+    return node
+
+
+register_schema()

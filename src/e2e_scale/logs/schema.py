@@ -1,0 +1,109 @@
+"""Column contracts of the log format; docs/data-format.md explains every field."""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+ROAD_TYPES = ("motorway", "urban", "residential", "rural")
+DAYLIGHT_CLASSES = ("day", "night", "twilight")
+ROAD_SURFACES = ("dry", "wet", "snow")
+CAMERAS = ("front", "left", "right")
+MANEUVER_KINDS = ("lane_change_left", "lane_change_right", "turn_left", "turn_right")
+
+SESSIONS = pa.schema(
+    [
+        ("session_id", pa.string()),
+        ("region", pa.string()),
+        ("country", pa.string()),
+        ("map_id", pa.string()),
+        ("start_time_utc", pa.timestamp("us", tz="UTC")),
+        ("duration_s", pa.float64()),
+        ("distance_m", pa.float64()),
+        ("road_surface", pa.string()),
+    ]
+)
+
+EGO_STATES = pa.schema(
+    [
+        ("session_id", pa.string()),
+        ("state_index", pa.int32()),
+        ("timestamp_s", pa.float64()),
+        ("lat", pa.float64()),
+        ("lon", pa.float64()),
+        ("x", pa.float64()),
+        ("y", pa.float64()),
+        ("heading", pa.float64()),
+        ("speed_mps", pa.float64()),
+        ("accel_mps2", pa.float64()),
+        ("jerk_mps3", pa.float64()),
+        ("road_type", pa.string()),
+        ("map_id", pa.string()),
+    ]
+)
+
+FRAMES = pa.schema(
+    [
+        ("session_id", pa.string()),
+        ("state_index", pa.int32()),
+        ("camera", pa.string()),
+        ("path", pa.string()),
+    ]
+)
+
+CAMERAS_TABLE = pa.schema(
+    [
+        ("camera", pa.string()),
+        ("width", pa.int32()),
+        ("height", pa.int32()),
+        ("fx", pa.float64()),
+        ("fy", pa.float64()),
+        ("cx", pa.float64()),
+        ("cy", pa.float64()),
+        ("x_m", pa.float64()),
+        ("y_m", pa.float64()),
+        ("z_m", pa.float64()),
+        ("yaw_rad", pa.float64()),
+        ("pitch_rad", pa.float64()),
+        ("roll_rad", pa.float64()),
+    ]
+)
+
+MAPS = pa.schema(
+    [
+        ("map_id", pa.string()),
+        ("region", pa.string()),
+        ("country", pa.string()),
+        ("origin_lat", pa.float64()),
+        ("origin_lon", pa.float64()),
+    ]
+)
+
+LANE_ATTRIBUTES = pa.schema(
+    [
+        ("map_id", pa.string()),
+        ("lane_id", pa.string()),
+        ("road_type", pa.string()),
+        ("speed_limit_mps", pa.float64()),
+    ]
+)
+
+MANEUVERS = pa.schema(
+    [
+        ("session_id", pa.string()),
+        ("kind", pa.string()),
+        ("start_state", pa.int32()),
+        ("end_state", pa.int32()),
+        ("from_lane", pa.string()),
+        ("to_lane", pa.string()),
+        ("angle_deg", pa.float64()),
+    ]
+)
+
+#: table file name -> required schema
+TABLES: dict[str, pa.Schema] = {
+    "sessions.parquet": SESSIONS,
+    "ego_states.parquet": EGO_STATES,
+    "frames.parquet": FRAMES,
+    "cameras.parquet": CAMERAS_TABLE,
+    "maps.parquet": MAPS,
+}

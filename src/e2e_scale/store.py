@@ -1,0 +1,213 @@
+"""The artifact store: one folder per stage output, keyed by what made it, published atomically.
+
+Layout: ``<root>/<stage>/<name>-<key>/`` holding ``config.yaml`` (the resolved config), ``manifest.json``
+(inputs, counts, summary, versions) and ``COMPLETE``, written last. A folder without ``COMPLETE`` is never
+read. Builds happen in ``<root>/<stage>/.tmp-...`` and are renamed into place when done.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from e2e_scale.errors import MissingArtifactError, UserError
+
+log = logging.getLogger(__name__)
+
+COMPLETE_MARKER = "COMPLETE"
+MANIFEST = "manifest.json"
+RESOLVED_CONFIG = "config.yaml"
+KEY_LENGTH = 10
+_VERSIONED_PACKAGES = ("numpy", "pandas", "pyarrow", "h3", "trajdata", "opencv-python-headless", "torch")
+
+
+def content_key(payload: Mapping[str, Any]) -> str:
+    """Short, stable hash of a JSON-able mapping (sorted keys, so dict order never matters)."""
+    blob = json.dumps(payload, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha1(blob.encode()).hexdigest()[:KEY_LENGTH]
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """Where one stage's output for one configuration lives, and whether it is finished."""
+
+    stage: str
+    name: str
+    key: str
+    root: Path
+    inputs: Mapping[str, Artifact] = field(default_factory=dict)
+    build_command: str = ""
+
+    @property
+    def path(self) -> Path:
+        return self.root / self.stage / f"{self.name}-{self.key}"
+
+    @property
+    def complete(self) -> bool:
+        return (self.path / COMPLETE_MARKER).is_file()
+
+    def manifest(self) -> dict[str, Any]:
+        return json.loads((self.path / MANIFEST).read_text())
+
+    def require(self) -> Path:
+        """The finished folder, or a one-line error naming the command that builds it."""
+        if not self.complete:
+            raise MissingArtifactError(
+                f"stage '{self.stage}' has no finished artifact for this config (expected {self.path}); "
+                f"build it with: {self.build_command}"
+            )
+        return self.path
+
+
+def artifact_key(stage: str, schema_version: int, config: Any, inputs: Mapping[str, Artifact]) -> str:
+    """Key of a stage output: the config subset that affects it, its inputs' keys and a schema version."""
+    return content_key(
+        {
+            "stage": stage,
+            "schema_version": schema_version,
+            "config": config,
+            "inputs": {name: art.key for name, art in sorted(inputs.items())},
+        }
+    )
+
+
+def package_versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for name in ("e2e-scale", *_VERSIONED_PACKAGES):
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            versions[name] = metadata.version(name)
+    return versions
+
+
+def git_revision() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).parent,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+@dataclass
+class BuildResult:
+    """What a stage's build function reports back for the manifest."""
+
+    counts: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+@contextlib.contextmanager
+def _build_lock(artifact: Artifact) -> Iterator[None]:
+    """One builder per artifact; a lock left by a dead process is taken over."""
+    lock = artifact.path.with_name(f".{artifact.path.name}.lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and _pid_alive(pid):
+                raise UserError(
+                    f"another process (pid {pid}) is building {artifact.path}; wait for it or remove {lock}"
+                ) from None
+            lock.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as fh:
+            fh.write(str(os.getpid()))
+        break
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def publish(
+    artifact: Artifact,
+    resolved_config_yaml: str,
+    build: Any,
+    force: bool = False,
+) -> Path:
+    """Build ``artifact`` with ``build(tmp_dir) -> BuildResult`` unless it is finished already.
+
+    The build writes into a temporary folder; manifest and config go in, the folder is renamed into place,
+    and the completion marker is written last, so a run killed at any point leaves no finished artifact.
+    """
+    if artifact.complete and not force:
+        log.info("%s is up to date: %s (force=true rebuilds it)", artifact.stage, artifact.path)
+        return artifact.path
+    for name, upstream in artifact.inputs.items():
+        if not upstream.complete:
+            raise MissingArtifactError(
+                f"stage '{artifact.stage}' needs '{name}' (expected {upstream.path}); "
+                f"build it with: {upstream.build_command}"
+            )
+    with _build_lock(artifact):
+        stage_dir = artifact.path.parent
+        tmp = stage_dir / f".tmp-{artifact.path.name}-{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        started = time.time()
+        try:
+            result: BuildResult = build(tmp)
+            manifest = {
+                "stage": artifact.stage,
+                "name": artifact.name,
+                "key": artifact.key,
+                "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                "build_seconds": round(time.time() - started, 2),
+                "inputs": {n: {"key": a.key, "path": str(a.path)} for n, a in artifact.inputs.items()},
+                "counts": result.counts,
+                "summary": result.summary,
+                "versions": package_versions(),
+                "git_revision": git_revision(),
+            }
+            (tmp / RESOLVED_CONFIG).write_text(resolved_config_yaml)
+            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str))
+            old = stage_dir / f".old-{artifact.path.name}-{os.getpid()}"
+            if artifact.path.exists():
+                os.rename(artifact.path, old)
+            os.rename(tmp, artifact.path)
+            shutil.rmtree(old, ignore_errors=True)
+            _atomic_write_text(artifact.path / COMPLETE_MARKER, manifest["created_utc"] + "\n")
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    log.info("%s written: %s", artifact.stage, artifact.path)
+    return artifact.path
