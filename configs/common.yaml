@@ -6,9 +6,9 @@ defaults:
   - section/camera
   - section/generate
   - section/validate
+  - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run
-  - _self_
 
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
 force: false                # true: rebuild this stage's artifact even when it is finished

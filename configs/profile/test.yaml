@@ -2,8 +2,10 @@
 # A tiny world for the test suite: seconds to generate.
 run_name: test                 # artifact folder prefix
 world:
-  hours: 0.6                   # total driving time [h]
-  regions: 6                   # regions [count]
+  hours: 0.5                   # total driving time [h]
+  regions: 3                   # regions [count]
+  hub_grid_nodes: 4            # a small central grid [count]
+  ring_scale: 0.4              # smaller ring roads: smaller maps [factor]
   hub_regions: 1               # heavily driven regions [count]
   session_min_minutes: 1.0     # shortest session [min]
   session_max_minutes: 3.0     # longest session [min]

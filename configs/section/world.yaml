@@ -27,3 +27,5 @@ world:
   lane_changes_per_km: 0.6     # lane-change rate where a same-direction neighbour lane exists [1/km]
   lateral_noise_m: 0.15        # std of the driver's smooth lateral offset from the lane centre [m]
   speed_noise: 0.06            # std of the driver's smooth relative speed variation [fraction]
+  hub_grid_nodes: 7            # nodes per side of a hub region's central street grid [count]
+  ring_scale: 1.0              # size of the motorway and rural ring roads (1: 9-16 km and 6-10 km round) [factor]

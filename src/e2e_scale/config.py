@@ -40,6 +40,8 @@ class WorldConfig:
     lane_changes_per_km: float = 0.6
     lateral_noise_m: float = 0.15
     speed_noise: float = 0.06
+    ring_scale: float = 1.0
+    hub_grid_nodes: int = 7
 
 
 @dataclass

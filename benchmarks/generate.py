@@ -1,0 +1,200 @@
+"""Speed figures of the synthetic-world generator: camera rendering (frames/s per core).
+
+Run with ``.venv/bin/python benchmarks/generate.py``. It builds a realistic road network from RoadLanes
+(motorway ring, curved urban radials, a winding rural road, a residential loop; a few hundred lanes),
+renders frames at poses along the lanes with every camera of the rig under a mix of ODDs, and compares the
+frame rate with the targets and with a baseline measured in the same run: ``cv2.fillPoly`` of 60 random
+convex polygons per frame at the same resolution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from trajdata.maps.vec_map import VectorMap
+from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
+
+from e2e_scale.world.render import Camera, Scene, camera_rig, render
+
+RESOLUTIONS = ((128, 48), (734, 270))
+TARGET_FPS = {(128, 48): 2000.0, (734, 270): 400.0}  # frames/s per core, render only
+ODDS = (("day", "dry"), ("day", "wet"), ("night", "dry"), ("twilight", "dry"), ("day", "snow"), ("night", "wet"))
+LANE_W = 3.5
+SEGMENT_M = 100.0
+
+
+def _lane(lid: str, c: np.ndarray) -> RoadLane:
+    """A RoadLane with edges half a lane width either side of centre line c (vertices <= 1 m apart)."""
+    d = np.gradient(c, axis=0)
+    h = np.arctan2(d[:, 1], d[:, 0])
+    n = np.stack([-np.sin(h), np.cos(h)], axis=1)
+    z = np.zeros((len(c), 1))
+    return RoadLane(
+        id=lid,
+        center=Polyline(np.concatenate([c, z, h[:, None]], axis=1)),
+        left_edge=Polyline(np.concatenate([c + n * LANE_W / 2, z], axis=1)),
+        right_edge=Polyline(np.concatenate([c - n * LANE_W / 2, z], axis=1)),
+    )
+
+
+def _road(name: str, path: np.ndarray, lanes_per_dir: int, road_type: str,
+          lanes: dict[str, RoadLane], types: dict[str, str]) -> None:
+    """Both directions of a road along a reference path (its centre line), cut into ~100 m lanes."""
+    seg = np.diff(path, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+    t = np.linspace(0.0, s[-1], math.ceil(s[-1] / 0.8) + 1)
+    p = np.stack([np.interp(t, s, path[:, 0]), np.interp(t, s, path[:, 1])], axis=1)
+    d = np.gradient(p, axis=0)
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.linalg.norm(d, axis=1, keepdims=True)
+    cuts = np.unique(np.r_[np.arange(0, len(p) - 1, int(SEGMENT_M / 0.8)), len(p) - 1])
+    nseg = len(cuts) - 1
+    for direction, sign in (("f", -1.0), ("b", 1.0)):
+        for k in range(lanes_per_dir):
+            centre = p + nrm * sign * (k + 0.5) * LANE_W
+            for j in range(nseg):
+                a, b = cuts[j], cuts[j + 1]
+                c = centre[a : b + 1] if direction == "f" else centre[a : b + 1][::-1]
+                jj = j if direction == "f" else nseg - 1 - j
+                lid = f"{name}_{direction}{k}_{jj}"
+                lane = _lane(lid, c)
+                if k > 0:
+                    lane.adj_lanes_left.add(f"{name}_{direction}{k - 1}_{jj}")
+                if k < lanes_per_dir - 1:
+                    lane.adj_lanes_right.add(f"{name}_{direction}{k + 1}_{jj}")
+                if jj > 0:
+                    lane.prev_lanes.add(f"{name}_{direction}{k}_{jj - 1}")
+                if jj < nseg - 1:
+                    lane.next_lanes.add(f"{name}_{direction}{k}_{jj + 1}")
+                lanes[lid] = lane
+                types[lid] = road_type
+
+
+def build_network() -> tuple[VectorMap, dict[str, str]]:
+    """A curved multi-lane road network with a few hundred lanes and all four road types."""
+    lanes: dict[str, RoadLane] = {}
+    types: dict[str, str] = {}
+    a = np.linspace(0.0, 2.0 * np.pi, 1500)
+    _road("ring", np.stack([700 * np.cos(a), 500 * np.sin(a)], axis=1), 3, "motorway", lanes, types)
+    for i, ang in enumerate(np.linspace(0.3, 2.0 * np.pi, 4, endpoint=False)):
+        r = np.linspace(60.0, 460.0, 400)
+        wob = 0.15 * np.sin(r / 60.0)
+        path = np.stack([r * np.cos(ang + wob), r * np.sin(ang + wob)], axis=1)
+        _road(f"radial{i}", path, 2, "urban", lanes, types)
+    x = np.linspace(900.0, 2100.0, 1200)
+    _road("rural", np.stack([x, 150.0 * np.sin(x / 140.0)], axis=1), 1, "rural", lanes, types)
+    b = np.linspace(0.0, 2.0 * np.pi, 900)
+    loop = np.stack([1500 + 260 * np.cos(b) + 40 * np.cos(3 * b), 700 + 160 * np.sin(b)], axis=1)
+    _road("resid", loop, 1, "residential", lanes, types)
+    el: dict = defaultdict(dict)
+    el[MapElementType.ROAD_LANE] = lanes
+    pts = np.concatenate([ln.center.xy for ln in lanes.values()])
+    extent = np.array([*(pts.min(axis=0) - 100.0), 0.0, *(pts.max(axis=0) + 100.0), 0.0])
+    return VectorMap("synthetic:bench", extent=extent, elements=el), types
+
+
+def poses_along_lanes(vec_map: VectorMap, n: int, seed: int = 0) -> np.ndarray:
+    """(n, 3) ego poses (x, y, heading) at random centre-line vertices of random lanes."""
+    rng = np.random.default_rng(seed)
+    lanes = list(vec_map.lanes)
+    out = np.empty((n, 3))
+    for i in range(n):
+        pts = lanes[int(rng.integers(len(lanes)))].center.points
+        out[i] = pts[int(rng.integers(len(pts))), [0, 1, 3]]
+    return out
+
+
+@dataclass
+class RenderResult:
+    width: int
+    height: int
+    frames: int
+    render_fps: float
+    jpeg_fps: float
+    baseline_fps: float
+
+
+def bench_render(scene: Scene, cameras: list[Camera], poses: np.ndarray, jpeg_quality: int = 90) -> tuple[float, float]:
+    """Frames/s of render alone and of render + JPEG encoding, over every pose x camera, ODDs cycling."""
+    cam0 = cameras[0]
+    out = np.empty((cam0.height, cam0.width, 3), dtype=np.uint8)
+    for cam in cameras:  # warm the per-camera caches, as a long generation run would be
+        for odd in ODDS:
+            render(scene, cam, poses[0], *odd, out=out)
+    frames = 0
+    t0 = time.perf_counter()
+    for i, pose in enumerate(poses):
+        odd = ODDS[i % len(ODDS)]
+        for cam in cameras:
+            render(scene, cam, pose, *odd, out=out)
+            frames += 1
+    t_render = time.perf_counter() - t0
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
+    t0 = time.perf_counter()
+    for i, pose in enumerate(poses):
+        odd = ODDS[i % len(ODDS)]
+        for cam in cameras:
+            cv2.imencode(".jpg", render(scene, cam, pose, *odd, out=out), params)
+    t_jpeg = time.perf_counter() - t0
+    return frames / t_render, frames / t_jpeg
+
+
+def bench_fillpoly_baseline(width: int, height: int, frames: int, seed: int = 0) -> float:
+    """Frames/s of cv2.fillPoly of 60 random convex polygons (hexagons) per frame: the reference cost."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((height, width, 3), dtype=np.uint8)
+    sets = []
+    for _ in range(16):
+        c = rng.random((60, 1, 2)) * (width, height)
+        r = (rng.random((60, 1, 1)) * 0.15 + 0.02) * width
+        ang = np.sort(rng.random((60, 6)), axis=1) * 2.0 * np.pi
+        sets.append(list((c + r * np.stack([np.cos(ang), np.sin(ang)], axis=-1)).astype(np.int32)))
+    t0 = time.perf_counter()
+    for i in range(frames):
+        cv2.fillPoly(img, sets[i % len(sets)], (int(i % 255), 128, 64))
+    return frames / (time.perf_counter() - t0)
+
+
+def print_render_table(results: list[RenderResult]) -> None:
+    print()
+    print("Rendering (single process, cv2.setNumThreads(1); frames/s per core)")
+    head = f"{'resolution':>10} {'frames':>7} {'render':>9} {'target':>7} {'ok':>3} {'+JPEG90':>9}"
+    print(head + f" {'fillPoly60':>10} {'render/fillPoly60':>18}")
+    for r in results:
+        target = TARGET_FPS.get((r.width, r.height), float("nan"))
+        ok = "yes" if r.render_fps >= target else "NO"
+        print(
+            f"{r.width:>4}x{r.height:<5} {r.frames:>7} {r.render_fps:>9.0f} {target:>7.0f} {ok:>3} "
+            f"{r.jpeg_fps:>9.0f} {r.baseline_fps:>10.0f} {r.render_fps / r.baseline_fps:>18.2f}"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--poses", type=int, default=600, help="poses per resolution (x3 cameras = frames)")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    t0 = time.perf_counter()
+    vec_map, types = build_network()
+    t1 = time.perf_counter()
+    scene = Scene.from_vector_map(vec_map, types, seed=0)
+    t2 = time.perf_counter()
+    print(f"network: {len(vec_map.lanes)} lanes, built in {t1 - t0:.2f} s")
+    print(f"scene: {scene.n_rings} rings ({scene.n_ground} ground), precomputed in {t2 - t1:.2f} s")
+    poses = poses_along_lanes(vec_map, args.poses)
+    results = []
+    for width, height in RESOLUTIONS:
+        cams = camera_rig(["front", "left", "right"], width, height, 100.0, 70.0, 1.5, 1.0)
+        render_fps, jpeg_fps = bench_render(scene, cams, poses)
+        base = bench_fillpoly_baseline(width, height, 3000)
+        results.append(RenderResult(width, height, len(poses) * len(cams), render_fps, jpeg_fps, base))
+    print_render_table(results)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The synthetic driving world: geography, road networks, the driver, ODD and the camera renderer."""

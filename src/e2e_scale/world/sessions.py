@@ -1,0 +1,103 @@
+"""Which sessions the synthetic world drives: where, on which road type, when, and on what surface.
+
+Planned up front from the seed alone (cheap), so the expensive driving and rendering can run per region in
+parallel and still give the same world for the same seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from e2e_scale.world.geography import REGIONS, Region
+from e2e_scale.world.odd import daylight_class, solar_elevation_deg
+
+START_TIME_CANDIDATES = 96  # random start times tried per session to hit its daylight class
+SNOW_MONTHS = (1, 2, 3, 11, 12)
+
+
+@dataclass(frozen=True)
+class SessionPlan:
+    index: int  # global session number (also seeds its driving)
+    session_id: str
+    region_index: int
+    road_type: str
+    hub: bool  # drives the region's heavily used central district
+    district_draw: float  # in [0, 1): picks one of the region's districts of this road type
+    duration_s: float
+    start_time_utc: np.datetime64
+    road_surface: str
+    daylight_target: str
+
+
+def _draw(rng: np.random.Generator, mix: dict[str, float]) -> str:
+    names = list(mix)
+    p = np.array([mix[n] for n in names], dtype=float)
+    return names[int(rng.choice(len(names), p=p / p.sum()))]
+
+
+def _start_time(rng: np.random.Generator, region: Region, year: int, daylight: str, snow: bool) -> np.datetime64:
+    """A random UTC start time in ``year`` at which the sun's elevation class at the region is ``daylight``."""
+    days = rng.integers(0, 365, START_TIME_CANDIDATES)
+    if snow:  # snow falls in winter: keep candidates in the snowy months
+        months = (np.datetime64(f"{year}-01-01") + days.astype("timedelta64[D]")).astype("datetime64[M]")
+        winter = np.isin(months.astype(int) % 12 + 1, SNOW_MONTHS)
+        days = np.where(winter, days, rng.integers(0, 59, START_TIME_CANDIDATES))
+    seconds = rng.integers(0, 86_400, START_TIME_CANDIDATES)
+    times = (
+        np.datetime64(f"{year}-01-01T00:00:00", "s")
+        + days.astype("timedelta64[D]").astype("timedelta64[s]")
+        + seconds.astype("timedelta64[s]")
+    )
+    classes = daylight_class(solar_elevation_deg(times, region.lat, region.lon))
+    hits = np.flatnonzero(classes == daylight)
+    return times[hits[0] if len(hits) else 0]
+
+
+def catalogue_indices(n_regions: int) -> np.ndarray:
+    """``n_regions`` regions spread evenly over the catalogue, so a small world still spans countries."""
+    return np.linspace(0, len(REGIONS), n_regions, endpoint=False).astype(int)
+
+
+def plan_sessions(
+    seed: int,
+    hours: float,
+    n_regions: int,
+    hub_regions: int,
+    hub_share: float,
+    session_minutes: tuple[float, float],
+    road_type_mix: dict[str, float],
+    daylight_mix: dict[str, float],
+    surface_mix: dict[str, float],
+    year: int,
+) -> tuple[list[SessionPlan], list[int]]:
+    """Sessions until ``hours`` of driving are planned, and the indices of the hub regions.
+
+    Road types follow their target share of driving time by always giving the next session to the type
+    furthest below its target; daylight and surface are drawn per session from their mixes.
+    """
+    rng = np.random.default_rng([seed, 0])
+    catalogue = catalogue_indices(n_regions)
+    hubs = sorted(int(i) for i in rng.choice(catalogue, size=min(hub_regions, n_regions), replace=False))
+    total_mix = sum(road_type_mix.values())
+    done = dict.fromkeys(road_type_mix, 0.0)
+    plans: list[SessionPlan] = []
+    planned_s = 0.0
+    while planned_s < hours * 3600.0:
+        duration = float(rng.uniform(*session_minutes)) * 60.0
+        road_type = max(road_type_mix, key=lambda t: road_type_mix[t] / total_mix * (planned_s + duration) - done[t])
+        hub = road_type == "urban" and bool(hubs) and rng.random() < hub_share
+        region_index = int(rng.choice(hubs)) if hub else int(rng.choice(catalogue))
+        surface = _draw(rng, surface_mix)
+        daylight = _draw(rng, daylight_mix)
+        region = REGIONS[region_index]
+        start = _start_time(rng, region, year, daylight, surface == "snow")
+        index = len(plans)
+        plans.append(
+            SessionPlan(index, f"{region.name}-{index:05d}", region_index, road_type, hub, float(rng.random()),
+                        duration, start, surface, daylight)
+        )
+        done[road_type] += duration
+        planned_s += duration
+    return plans, hubs

@@ -1,0 +1,58 @@
+"""Headline figures of a log folder: hours, counts, the realised ODD mix and action mix."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.world.odd import daylight_class, solar_elevation_deg
+
+ACTION_HORIZON_S = 3.0  # an action counts for a state when it starts within this much future [s]
+
+
+def state_daylight(sessions: pd.DataFrame, ego: pd.DataFrame) -> np.ndarray:
+    """Solar elevation class of every ego state, from its UTC time and position."""
+    start = ego["session_id"].map(sessions.set_index("session_id")["start_time_utc"])
+    times = (start.dt.tz_convert("UTC").dt.tz_localize(None).to_numpy().astype("datetime64[us]")
+             + (ego["timestamp_s"].to_numpy() * 1e6).astype("timedelta64[us]"))
+    return daylight_class(solar_elevation_deg(times, ego["lat"].to_numpy(), ego["lon"].to_numpy()))
+
+
+def time_shares(values: np.ndarray, categories: list[str]) -> dict[str, float]:
+    """Share of states (= of driving time at a fixed rate) per category."""
+    counts = pd.Series(values).value_counts()
+    total = max(1, int(counts.sum()))
+    return {c: round(float(counts.get(c, 0)) / total, 4) for c in categories}
+
+
+def action_shares(ego: pd.DataFrame, maneuvers: pd.DataFrame, rate_hz: float) -> dict[str, float]:
+    """Share of states whose next action (a fork turn or a lane change) starts within the horizon."""
+    n = len(ego)
+    kind = np.full(n, "lane_keep", dtype=object)
+    if len(maneuvers):
+        offsets = pd.Series(np.arange(n), index=ego.index).groupby(ego["session_id"]).min()
+        horizon = int(round(ACTION_HORIZON_S * rate_hz))
+        m = maneuvers[maneuvers.get("at_fork", True) | maneuvers["kind"].str.startswith("lane_change")]
+        base = m["session_id"].map(offsets).to_numpy()
+        for start, k in zip(base + m["start_state"].to_numpy(), m["kind"].to_numpy(), strict=True):
+            kind[max(0, start - horizon): start + 1] = "turn" if k.startswith("turn") else "lane_change"
+    return time_shares(kind, ["lane_keep", "turn", "lane_change"])
+
+
+def world_summary(
+    sessions: pd.DataFrame, ego: pd.DataFrame, frames: pd.DataFrame, maneuvers: pd.DataFrame, rate_hz: float
+) -> dict:
+    surface_by_state = ego["session_id"].map(sessions.set_index("session_id")["road_surface"]).to_numpy()
+    return {
+        "hours": round(float(sessions["duration_s"].sum()) / 3600.0, 3),
+        "distance_km": round(float(sessions["distance_m"].sum()) / 1000.0, 1),
+        "sessions": len(sessions),
+        "ego_states": len(ego),
+        "frames": len(frames),
+        "regions": int(sessions["region"].nunique()),
+        "countries": int(sessions["country"].nunique()),
+        "road_type_mix": time_shares(ego["road_type"].to_numpy(), ["motorway", "urban", "residential", "rural"]),
+        "daylight_mix": time_shares(state_daylight(sessions, ego), ["day", "night", "twilight"]),
+        "surface_mix": time_shares(surface_by_state, ["dry", "wet", "snow"]),
+        "action_mix": action_shares(ego, maneuvers, rate_hz),
+    }

@@ -1,0 +1,199 @@
+"""Drive and render one region of the synthetic world into a log folder (one worker's job)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from e2e_scale.logs import io
+from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
+from e2e_scale.world.geography import REGIONS, local_to_wgs84
+from e2e_scale.world.network import Network, to_vector_map
+from e2e_scale.world.odd import daylight_class, solar_elevation_deg
+from e2e_scale.world.region import build_region_network
+from e2e_scale.world.render import Camera, Scene, project_points, render
+from e2e_scale.world.sessions import SessionPlan
+
+log = logging.getLogger(__name__)
+
+FUTURE_HORIZON_S = 3.0  # the ground-truth trajectory drawn on contact-sheet frames [s]
+
+
+@dataclass
+class RegionTask:
+    region_index: int
+    is_hub: bool
+    sessions: list[SessionPlan]
+    seed: int
+    out_dir: Path
+    cameras: list[Camera]
+    stride: int
+    rate_hz: float
+    turn_probability: float
+    lane_changes_per_km: float
+    lateral_noise_m: float
+    speed_noise: float
+    jpeg_quality: int
+    ring_scale: float = 1.0
+    hub_grid_nodes: int = 7
+    sheet_camera: Camera | None = None
+    sheet_sessions: frozenset[str] = frozenset()
+
+
+@dataclass
+class RegionResult:
+    region_index: int
+    map_row: dict
+    sessions: pd.DataFrame
+    ego_states: pd.DataFrame
+    frames: pd.DataFrame
+    maneuvers: pd.DataFrame
+    lane_attributes: pd.DataFrame
+    sheet: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (caption, BGR image)
+    plot_lanes: list[np.ndarray] = field(default_factory=list)  # decimated centre lines
+    plot_sessions: list[np.ndarray] = field(default_factory=list)  # decimated session paths
+
+
+def map_id_for(region_name: str) -> str:
+    return f"synthetic:{region_name}"
+
+
+def pick_district(net: Network, plan: SessionPlan) -> str:
+    """The district a session drives: the hub grid for hub sessions, else one of its road type."""
+    if plan.hub and "center" in net.districts:
+        return "center"
+    names = [n for n, d in net.districts.items() if d.road_type == plan.road_type and n != "center"]
+    return names[int(plan.district_draw * len(names))]
+
+
+def _draw_future(image: np.ndarray, camera: Camera, pose: np.ndarray, future_xy: np.ndarray) -> None:
+    """Overlay the ground-truth future path (paper Figure 2) on a front-camera frame."""
+    uv, ok = project_points(camera, pose, future_xy)
+    pts = np.round(uv[ok]).astype(np.int32)
+    if len(pts) >= 2:
+        cv2.polylines(image, [pts.reshape(-1, 1, 2)], False, (0, 0, 255), 2, cv2.LINE_AA)
+        for p in pts[4::5]:
+            cv2.circle(image, (int(p[0]), int(p[1])), 3, (0, 255, 255), -1, cv2.LINE_AA)
+
+
+def generate_region(task: RegionTask) -> RegionResult:
+    """Build the region's map, drive its sessions, render and write their frames."""
+    cv2.setNumThreads(1)
+    region = REGIONS[task.region_index]
+    net = build_region_network(
+        region, task.is_hub, np.random.default_rng([task.seed, 1, task.region_index]), task.ring_scale, task.hub_grid_nodes
+    )
+    map_id = map_id_for(region.name)
+    vec_map = to_vector_map(net, map_id)
+    io.save_vector_map(vec_map, io.map_file(task.out_dir, map_id))
+    road_types = {lid: lane.road_type for lid, lane in net.lanes.items()}
+    scene = Scene.from_vector_map(vec_map, road_types, seed=task.seed + task.region_index)
+    lane_attributes = pd.DataFrame(
+        {
+            "map_id": map_id,
+            "lane_id": list(net.lanes),
+            "road_type": [lane.road_type for lane in net.lanes.values()],
+            "speed_limit_mps": [lane.speed_limit_mps for lane in net.lanes.values()],
+        }
+    )
+    session_rows, ego_parts, frame_parts, maneuver_rows = [], [], [], []
+    sheet: list[tuple[str, np.ndarray]] = []
+    plot_sessions = []
+    encode = [int(cv2.IMWRITE_JPEG_QUALITY), int(task.jpeg_quality)]
+    for plan in task.sessions:
+        rng = np.random.default_rng([task.seed, 2, plan.index])
+        district = net.districts[pick_district(net, plan)]
+        route = plan_route(
+            net, district, route_length_for(plan.duration_s, net, district), task.turn_probability,
+            task.lane_changes_per_km, rng,
+        )
+        drive = simulate_drive(net, route, plan.duration_s, task.rate_hz, task.lateral_noise_m, task.speed_noise, rng)
+        n = len(drive.timestamp_s)
+        lat, lon = local_to_wgs84(drive.x, drive.y, region.lat, region.lon)
+        road_type = np.array([road_types[lid] for lid in drive.lane_id], dtype=object)
+        ego_parts.append(
+            pd.DataFrame(
+                {
+                    "session_id": plan.session_id,
+                    "state_index": np.arange(n, dtype=np.int32),
+                    "timestamp_s": drive.timestamp_s,
+                    "lat": lat,
+                    "lon": lon,
+                    "x": drive.x,
+                    "y": drive.y,
+                    "heading": drive.heading,
+                    "speed_mps": drive.speed_mps,
+                    "accel_mps2": drive.accel_mps2,
+                    "jerk_mps3": drive.jerk_mps3,
+                    "road_type": road_type,
+                    "map_id": map_id,
+                    "lane_id": drive.lane_id,
+                }
+            )
+        )
+        session_rows.append(
+            {
+                "session_id": plan.session_id,
+                "region": region.name,
+                "country": region.country,
+                "map_id": map_id,
+                "start_time_utc": pd.Timestamp(plan.start_time_utc, tz="UTC"),
+                "duration_s": float(drive.timestamp_s[-1] - drive.timestamp_s[0]),
+                "distance_m": drive.distance_m,
+                "road_surface": plan.road_surface,
+                "district": district.name,
+            }
+        )
+        for m in drive.maneuvers:
+            maneuver_rows.append({"session_id": plan.session_id, **m})
+        frame_states = np.arange(0, n, task.stride)
+        frame_times = plan.start_time_utc + (drive.timestamp_s[frame_states] * 1e6).astype("timedelta64[us]")
+        daylight = daylight_class(solar_elevation_deg(frame_times, lat[frame_states], lon[frame_states]))
+        poses = np.stack([drive.x, drive.y, drive.heading], axis=1)
+        paths, cams, states = [], [], []
+        for camera in task.cameras:
+            folder = task.out_dir / io.FRAMES_DIR / plan.session_id / camera.name
+            folder.mkdir(parents=True, exist_ok=True)
+            for state, light in zip(frame_states, daylight, strict=True):
+                image = render(scene, camera, poses[state], str(light), plan.road_surface)
+                ok, buf = cv2.imencode(".jpg", image, encode)
+                rel = io.frame_path(plan.session_id, camera.name, int(state))
+                (task.out_dir / rel).write_bytes(buf.tobytes())
+                paths.append(rel)
+                cams.append(camera.name)
+                states.append(int(state))
+        frame_parts.append(
+            pd.DataFrame(
+                {"session_id": plan.session_id, "state_index": np.array(states, dtype=np.int32),
+                 "camera": cams, "path": paths}
+            )
+        )
+        if plan.session_id in task.sheet_sessions and task.sheet_camera is not None and n > 40:
+            state = int(rng.integers(0, n - 31))
+            horizon = int(FUTURE_HORIZON_S * task.rate_hz)
+            image = render(scene, task.sheet_camera, poses[state], str(daylight[min(state // task.stride,
+                                                                                    len(daylight) - 1)]),
+                           plan.road_surface)
+            _draw_future(image, task.sheet_camera, poses[state],
+                         np.stack([drive.x, drive.y], axis=1)[state + 1: state + 1 + horizon])
+            caption = f"{region.name} {road_type[state]} {plan.road_surface} {daylight[0]} {drive.speed_mps[state] * 3.6:.0f} km/h"
+            sheet.append((caption, image))
+        plot_sessions.append(np.stack([drive.x, drive.y], axis=1)[::20])
+    return RegionResult(
+        region_index=task.region_index,
+        map_row={"map_id": map_id, "region": region.name, "country": region.country,
+                 "origin_lat": region.lat, "origin_lon": region.lon},
+        sessions=pd.DataFrame(session_rows),
+        ego_states=pd.concat(ego_parts, ignore_index=True) if ego_parts else pd.DataFrame(),
+        frames=pd.concat(frame_parts, ignore_index=True) if frame_parts else pd.DataFrame(),
+        maneuvers=pd.DataFrame(maneuver_rows),
+        lane_attributes=lane_attributes,
+        sheet=sheet,
+        plot_lanes=[lane.center[::10] for lane in net.lanes.values() if lane.turn is None],
+        plot_sessions=plot_sessions,
+    )

@@ -1,0 +1,47 @@
+"""The dispatcher: help, unknown stages, unknown overrides, stages not built yet."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from e2e_scale.cli import main
+from e2e_scale.stages.registry import STAGES
+
+
+def test_help_lists_every_stage(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in STAGES:
+        assert f"  {name} " in out
+
+
+def test_unknown_stage_exits_2_with_the_list(capsys):
+    assert main(["trian"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown stage 'trian'" in err
+    assert "generate" in err and "fit-laws" in err
+
+
+def test_stage_not_built_yet_refuses_to_run(capsys):
+    unbuilt = next(s for s in STAGES.values() if s.module is None)
+    assert main([unbuilt.name]) == 3
+    assert "not built yet" in capsys.readouterr().err
+
+
+def test_unknown_override_fails_at_start_up(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "e2e_scale.cli", "generate", "world.hourz=3", f"paths.root={tmp_path}"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode != 0
+    assert "hourz" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "generate").exists()
+
+
+def test_status_lists_artifacts_for_the_composed_config(tmp_path, capsys):
+    assert main(["status", f"paths.root={tmp_path}", "profile=test"]) == 0
+    out = capsys.readouterr().out
+    assert "generate" in out and "missing: e2e-scale generate" in out
+    assert str(tmp_path / "generate" / "test-") in out
