@@ -20,11 +20,22 @@ import numpy as np
 from trajdata.maps.vec_map import VectorMap
 from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
 
+from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
+from e2e_scale.world.geography import REGIONS
+from e2e_scale.world.network import to_vector_map
+from e2e_scale.world.region import build_region_network
 from e2e_scale.world.render import Camera, Scene, camera_rig, render
 
 RESOLUTIONS = ((128, 48), (734, 270))
 TARGET_FPS = {(128, 48): 2000.0, (734, 270): 400.0}  # frames/s per core, render only
-ODDS = (("day", "dry"), ("day", "wet"), ("night", "dry"), ("twilight", "dry"), ("day", "snow"), ("night", "wet"))
+ODDS = (
+    ("day", "dry"),
+    ("day", "wet"),
+    ("night", "dry"),
+    ("twilight", "dry"),
+    ("day", "snow"),
+    ("night", "wet"),
+)
 LANE_W = 3.5
 SEGMENT_M = 100.0
 
@@ -43,8 +54,14 @@ def _lane(lid: str, c: np.ndarray) -> RoadLane:
     )
 
 
-def _road(name: str, path: np.ndarray, lanes_per_dir: int, road_type: str,
-          lanes: dict[str, RoadLane], types: dict[str, str]) -> None:
+def _road(
+    name: str,
+    path: np.ndarray,
+    lanes_per_dir: int,
+    road_type: str,
+    lanes: dict[str, RoadLane],
+    types: dict[str, str],
+) -> None:
     """Both directions of a road along a reference path (its centre line), cut into ~100 m lanes."""
     seg = np.diff(path, axis=0)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
@@ -114,34 +131,50 @@ class RenderResult:
     width: int
     height: int
     frames: int
-    render_fps: float
-    jpeg_fps: float
+    render_fps: float  # map index warm (poses revisit cached 16 m cells, as 10 Hz driving does)
+    cold_fps: float  # every pose in a cell not seen before (the index is rebuilt; frames every few seconds)
+    jpeg_fps: float  # render + cv2.imencode JPEG, index warm
     baseline_fps: float
 
 
-def bench_render(scene: Scene, cameras: list[Camera], poses: np.ndarray, jpeg_quality: int = 90) -> tuple[float, float]:
-    """Frames/s of render alone and of render + JPEG encoding, over every pose x camera, ODDs cycling."""
-    cam0 = cameras[0]
-    out = np.empty((cam0.height, cam0.width, 3), dtype=np.uint8)
-    for cam in cameras:  # warm the per-camera caches, as a long generation run would be
-        for odd in ODDS:
-            render(scene, cam, poses[0], *odd, out=out)
+def _render_pass(
+    scene: Scene,
+    cameras: list[Camera],
+    poses: np.ndarray,
+    out: np.ndarray,
+    jpeg_params: list[int] | None = None,
+    cold: bool = False,
+) -> float:
+    """Frames/s of one pass over every pose x camera, ODDs cycling."""
+    if cold:
+        scene.clear_cache()
     frames = 0
     t0 = time.perf_counter()
     for i, pose in enumerate(poses):
         odd = ODDS[i % len(ODDS)]
         for cam in cameras:
-            render(scene, cam, pose, *odd, out=out)
+            img = render(scene, cam, pose, *odd, out=out)
+            if jpeg_params is not None:
+                cv2.imencode(".jpg", img, jpeg_params)
             frames += 1
-    t_render = time.perf_counter() - t0
+    return frames / (time.perf_counter() - t0)
+
+
+def bench_render(
+    scene: Scene, cameras: list[Camera], poses: np.ndarray, jpeg_quality: int = 90, repeats: int = 3
+) -> tuple[float, float, float]:
+    """Frames/s of render with a cold and a warm map index, and of render + JPEG (best of repeats, to
+    reduce the noise of a shared machine)."""
+    cam0 = cameras[0]
+    out = np.empty((cam0.height, cam0.width, 3), dtype=np.uint8)
+    for cam in cameras:  # the per-camera images (background, gain maps) are built once per run
+        for odd in ODDS:
+            render(scene, cam, poses[0], *odd, out=out)
+    cold = max(_render_pass(scene, cameras, poses, out, cold=True) for _ in range(repeats))
+    warm = max(_render_pass(scene, cameras, poses, out) for _ in range(repeats))
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
-    t0 = time.perf_counter()
-    for i, pose in enumerate(poses):
-        odd = ODDS[i % len(ODDS)]
-        for cam in cameras:
-            cv2.imencode(".jpg", render(scene, cam, pose, *odd, out=out), params)
-    t_jpeg = time.perf_counter() - t0
-    return frames / t_render, frames / t_jpeg
+    jpeg = max(_render_pass(scene, cameras, poses, out, params) for _ in range(repeats))
+    return warm, cold, jpeg
 
 
 def bench_fillpoly_baseline(width: int, height: int, frames: int, seed: int = 0) -> float:
@@ -163,20 +196,70 @@ def bench_fillpoly_baseline(width: int, height: int, frames: int, seed: int = 0)
 def print_render_table(results: list[RenderResult]) -> None:
     print()
     print("Rendering (single process, cv2.setNumThreads(1); frames/s per core)")
-    head = f"{'resolution':>10} {'frames':>7} {'render':>9} {'target':>7} {'ok':>3} {'+JPEG90':>9}"
-    print(head + f" {'fillPoly60':>10} {'render/fillPoly60':>18}")
+    head = f"{'resolution':>10} {'frames':>7} {'render':>8} {'target':>7} {'ok':>3}"
+    print(head + f" {'cold idx':>8} {'+JPEG90':>8} {'fillPoly60':>10} {'render/fillPoly60':>18}")
     for r in results:
         target = TARGET_FPS.get((r.width, r.height), float("nan"))
         ok = "yes" if r.render_fps >= target else "NO"
         print(
-            f"{r.width:>4}x{r.height:<5} {r.frames:>7} {r.render_fps:>9.0f} {target:>7.0f} {ok:>3} "
-            f"{r.jpeg_fps:>9.0f} {r.baseline_fps:>10.0f} {r.render_fps / r.baseline_fps:>18.2f}"
+            f"{r.width:>4}x{r.height:<5} {r.frames:>7} {r.render_fps:>8.0f} {target:>7.0f} {ok:>3} "
+            f"{r.cold_fps:>8.0f} {r.jpeg_fps:>8.0f} {r.baseline_fps:>10.0f} "
+            f"{r.render_fps / r.baseline_fps:>18.2f}"
         )
+
+
+def bench_pose_simulation(
+    sessions: int = 40, minutes: float = 5.0, seed: int = 0
+) -> tuple[float, float, float]:
+    """Simulated driving hours per wall-clock minute of route planning + pose simulation (one core).
+
+    Runs the world generator's own driver on a hub region's network (all road types). Returns
+    (hours per minute, network build seconds, simulated hours).
+    """
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    net = build_region_network(REGIONS[0], True, rng)
+    t1 = time.perf_counter()
+    districts = list(net.districts.values())
+    simulated_s = 0.0
+    for i in range(sessions):
+        district = districts[i % len(districts)]
+        route = plan_route(net, district, route_length_for(minutes * 60, net, district), 0.45, 0.8, rng)
+        drive = simulate_drive(net, route, minutes * 60, 10.0, 0.15, 0.06, rng)
+        simulated_s += float(drive.timestamp_s[-1])
+    elapsed = time.perf_counter() - t1
+    return simulated_s / 3600.0 / (elapsed / 60.0), t1 - t0, simulated_s / 3600.0
+
+
+def bench_world_render(width: int, height: int, frames: int = 600, seed: int = 0) -> float:
+    """Frames/s per core on a real generated region (its VectorMap, poses of its own sessions)."""
+    rng = np.random.default_rng(seed)
+    net = build_region_network(REGIONS[0], True, rng)
+    scene = Scene.from_vector_map(
+        to_vector_map(net, "synthetic:bench"), {k: v.road_type for k, v in net.lanes.items()}
+    )
+    poses = []
+    for district in net.districts.values():
+        route = plan_route(net, district, route_length_for(120, net, district), 0.45, 0.8, rng)
+        drive = simulate_drive(net, route, 120, 10.0, 0.15, 0.06, rng)
+        poses.append(np.stack([drive.x, drive.y, drive.heading], axis=1)[::20])
+    pose_arr = np.concatenate(poses)
+    cams = camera_rig(["front", "left", "right"], width, height, 100.0, 70.0, 1.5, 1.0)
+    lights, surfaces = ("day", "night", "twilight"), ("dry", "wet", "snow")
+    t0 = time.perf_counter()
+    n = 0
+    while n < frames:
+        for k, pose in enumerate(pose_arr):
+            render(scene, cams[k % 3], pose, lights[k % 3], surfaces[(k // 3) % 3])
+            n += 1
+            if n >= frames:
+                break
+    return n / (time.perf_counter() - t0)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--poses", type=int, default=600, help="poses per resolution (x3 cameras = frames)")
+    parser.add_argument("--poses", type=int, default=400, help="poses per resolution (x3 cameras = frames)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
@@ -190,10 +273,29 @@ def main() -> None:
     results = []
     for width, height in RESOLUTIONS:
         cams = camera_rig(["front", "left", "right"], width, height, 100.0, 70.0, 1.5, 1.0)
-        render_fps, jpeg_fps = bench_render(scene, cams, poses)
-        base = bench_fillpoly_baseline(width, height, 3000)
-        results.append(RenderResult(width, height, len(poses) * len(cams), render_fps, jpeg_fps, base))
+        warm, cold, jpeg = bench_render(scene, cams, poses)
+        base = max(bench_fillpoly_baseline(width, height, 3000) for _ in range(3))
+        results.append(RenderResult(width, height, len(poses) * len(cams), warm, cold, jpeg, base))
     print_render_table(results)
+    print("render: frames/s per core, map index warm; cold idx: every pose in a new grid cell;")
+    print("+JPEG90: render + cv2.imencode; fillPoly60: cv2.fillPoly of 60 random convex hexagons per frame")
+    print()
+    print(
+        "Rendering a generated region (hub map of the synthetic world, poses of its own sessions, mixed ODD)"
+    )
+    for (width, height), target in zip(RESOLUTIONS, (2000, 400), strict=True):
+        fps = bench_world_render(width, height)
+        print(
+            f"  {width}x{height}: {fps:8.0f} frames/s/core   target >= {target}  "
+            f"{'ok' if fps >= target else 'MISSED'}"
+        )
+    print()
+    per_minute, build_s, hours = bench_pose_simulation()
+    print("Pose simulation (route planning + 10 Hz driver, one core)")
+    print(
+        f"  {hours:.2f} simulated h: {per_minute:8.0f} simulated h per minute   target >= 100  "
+        f"{'ok' if per_minute >= 100 else 'MISSED'}   (region network built in {build_s:.2f} s)"
+    )
 
 
 if __name__ == "__main__":

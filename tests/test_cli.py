@@ -32,7 +32,9 @@ def test_stage_not_built_yet_refuses_to_run(capsys):
 def test_unknown_override_fails_at_start_up(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "e2e_scale.cli", "generate", "world.hourz=3", f"paths.root={tmp_path}"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode != 0
     assert "hourz" in proc.stderr

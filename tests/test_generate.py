@@ -81,9 +81,18 @@ def test_a_rerun_is_a_no_op(world):
 def test_a_killed_run_leaves_no_completion_marker(tmp_path, capsys):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "e2e_scale.cli", "generate", "profile=test", f"paths.root={tmp_path}",
-         "world.hours=0.3"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        [
+            sys.executable,
+            "-m",
+            "e2e_scale.cli",
+            "generate",
+            "profile=test",
+            f"paths.root={tmp_path}",
+            "world.hours=0.3",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
     )
     deadline = time.time() + 120
     while time.time() < deadline and not list((tmp_path / "generate").glob(".tmp-*/frames")):

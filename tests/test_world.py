@@ -27,7 +27,9 @@ def drives(hub_network):
     out = []
     for district in hub_network.districts.values():
         for _ in range(2):
-            route = plan_route(hub_network, district, route_length_for(150, hub_network, district), 0.4, 2.0, rng)
+            route = plan_route(
+                hub_network, district, route_length_for(150, hub_network, district), 0.4, 2.0, rng
+            )
             out.append((route, simulate_drive(hub_network, route, 150, 10.0, 0.15, 0.06, rng)))
     return out
 
@@ -60,7 +62,7 @@ def test_the_driver_stays_in_its_lane_except_during_lane_changes(hub_network, dr
         in_change = np.zeros(len(drive.x), dtype=bool)
         for m in drive.maneuvers:
             if m["kind"].startswith("lane_change"):
-                in_change[m["start_state"]: m["end_state"] + 1] = True
+                in_change[m["start_state"] : m["end_state"] + 1] = True
         lines = {lid: shapely.LineString(hub_network.lanes[lid].center) for lid in set(drive.lane_id)}
         dist = shapely.distance(shapely.points(drive.x, drive.y), [lines[lid] for lid in drive.lane_id])
         margin = LANE_WIDTH_M / 2 - 0.9  # half a car's width stays inside the lane
@@ -88,7 +90,9 @@ def test_turns_leave_through_a_successor_lane(hub_network, drives):
         for m in drive.maneuvers:
             if not m["kind"].startswith("turn"):
                 continue
-            connectors = [c for c in hub_network.lanes[m["from_lane"]].next if m["to_lane"] in hub_network.lanes[c].next]
+            connectors = [
+                c for c in hub_network.lanes[m["from_lane"]].next if m["to_lane"] in hub_network.lanes[c].next
+            ]
             assert connectors, m
             assert hub_network.lanes[connectors[0]].turn == m["kind"].removeprefix("turn_")
             assert (m["angle_deg"] > 30) if m["kind"] == "turn_left" else (m["angle_deg"] < -30)
@@ -127,10 +131,17 @@ def test_solar_elevation_classes():
 
 
 def test_session_plan_is_deterministic_and_follows_the_road_type_mix():
-    kwargs = dict(hours=20.0, n_regions=24, hub_regions=3, hub_share=0.45, session_minutes=(3.0, 9.0),
-                  road_type_mix={"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04},
-                  daylight_mix={"day": 0.84, "night": 0.09, "twilight": 0.07},
-                  surface_mix={"dry": 0.7, "wet": 0.25, "snow": 0.05}, year=2024)
+    kwargs = dict(
+        hours=20.0,
+        n_regions=24,
+        hub_regions=3,
+        hub_share=0.45,
+        session_minutes=(3.0, 9.0),
+        road_type_mix={"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04},
+        daylight_mix={"day": 0.84, "night": 0.09, "twilight": 0.07},
+        surface_mix={"dry": 0.7, "wet": 0.25, "snow": 0.05},
+        year=2024,
+    )
     a, hubs = plan_sessions(seed=1, **kwargs)
     b, _ = plan_sessions(seed=1, **kwargs)
     assert [p.session_id for p in a] == [p.session_id for p in b] and len(hubs) == 3

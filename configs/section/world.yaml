@@ -23,8 +23,8 @@ world:
     dry: 0.70
     wet: 0.25
     snow: 0.05                 # snow or ice
-  turn_probability: 0.3        # chance of turning at an intersection that allows a turn [probability]
-  lane_changes_per_km: 0.6     # lane-change rate where a same-direction neighbour lane exists [1/km]
+  turn_probability: 0.45       # chance of turning at an intersection that allows a turn [probability]
+  lane_changes_per_km: 0.8     # lane-change rate where a same-direction neighbour lane exists [1/km]
   lateral_noise_m: 0.15        # std of the driver's smooth lateral offset from the lane centre [m]
   speed_noise: 0.06            # std of the driver's smooth relative speed variation [fraction]
   hub_grid_nodes: 7            # nodes per side of a hub region's central street grid [count]

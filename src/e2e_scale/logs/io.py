@@ -8,8 +8,6 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from e2e_scale.logs import schema
-
 MAPS_DIR = "maps"
 FRAMES_DIR = "frames"
 GROUND_TRUTH_DIR = "ground_truth"
@@ -30,7 +28,10 @@ def write_table(df: pd.DataFrame, path: Path, table_schema: pa.Schema) -> None:
     """Write ``df`` with the contract's column types first (extra columns follow as they are)."""
     extra = [c for c in df.columns if c not in table_schema.names]
     table = pa.Table.from_pandas(df[list(table_schema.names) + extra], preserve_index=False)
-    fields = [table_schema.field(n) if n in table_schema.names else table.schema.field(n) for n in table.column_names]
+    fields = [
+        table_schema.field(n) if n in table_schema.names else table.schema.field(n)
+        for n in table.column_names
+    ]
     table = table.cast(pa.schema(fields))
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
@@ -41,13 +42,13 @@ def read_table(log_dir: Path, name: str, columns: list[str] | None = None) -> pd
     return pd.read_parquet(Path(log_dir) / name, columns=columns)
 
 
-def save_vector_map(vec_map, path: Path) -> None:  # noqa: ANN001 (trajdata VectorMap)
+def save_vector_map(vec_map, path: Path) -> None:
     """Serialize a trajdata VectorMap the way trajdata caches maps (VectorizedMap protobuf)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(vec_map.to_proto().SerializeToString())
 
 
-def load_vector_map(path: Path):  # noqa: ANN201 (trajdata VectorMap)
+def load_vector_map(path: Path):
     """Read a map written by :func:`save_vector_map` back into a trajdata VectorMap with lanes."""
     import trajdata.proto.vectorized_map_pb2 as map_proto
     from trajdata.maps.vec_map import VectorMap

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
 from pathlib import Path
 
 import hydra
@@ -34,10 +34,15 @@ def _check_config(cfg: DictConfig) -> None:
     if not 1 <= w.regions <= len(REGIONS):
         raise UserError(f"world.regions={w.regions}: the catalogue has 1 to {len(REGIONS)} regions")
     if w.hours <= 0 or not 0 < w.session_min_minutes <= w.session_max_minutes:
-        raise UserError("world.hours must be > 0 and 0 < world.session_min_minutes <= world.session_max_minutes")
+        raise UserError(
+            "world.hours must be > 0 and 0 < world.session_min_minutes <= world.session_max_minutes"
+        )
     for name in ("road_type_mix", "daylight_mix", "surface_mix"):
-        allowed = {"road_type_mix": schema.ROAD_TYPES, "daylight_mix": schema.DAYLIGHT_CLASSES,
-                   "surface_mix": schema.ROAD_SURFACES}[name]
+        allowed = {
+            "road_type_mix": schema.ROAD_TYPES,
+            "daylight_mix": schema.DAYLIGHT_CLASSES,
+            "surface_mix": schema.ROAD_SURFACES,
+        }[name]
         mix = dict(w[name])
         unknown = set(mix) - set(allowed)
         if unknown or any(v < 0 for v in mix.values()) or sum(mix.values()) <= 0:
@@ -53,15 +58,35 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     _check_config(cfg)
     w, cam = cfg.world, cfg.camera
     plans, hubs = plan_sessions(
-        seed=w.seed, hours=w.hours, n_regions=w.regions, hub_regions=w.hub_regions, hub_share=w.hub_share,
-        session_minutes=(w.session_min_minutes, w.session_max_minutes), road_type_mix=dict(w.road_type_mix),
-        daylight_mix=dict(w.daylight_mix), surface_mix=dict(w.surface_mix), year=w.year,
+        seed=w.seed,
+        hours=w.hours,
+        n_regions=w.regions,
+        hub_regions=w.hub_regions,
+        hub_share=w.hub_share,
+        session_minutes=(w.session_min_minutes, w.session_max_minutes),
+        road_type_mix=dict(w.road_type_mix),
+        daylight_mix=dict(w.daylight_mix),
+        surface_mix=dict(w.surface_mix),
+        year=w.year,
     )
-    cameras = camera_rig(list(cam.names), cam.width, cam.height, cam.hfov_deg, cam.side_yaw_deg,
-                         cam.mount_height_m, cam.mount_forward_m)
-    sheet_camera = camera_rig(["front"], cfg.generate.contact_sheet_width,
-                              int(round(cfg.generate.contact_sheet_width * 270 / 734)), cam.hfov_deg,
-                              cam.side_yaw_deg, cam.mount_height_m, cam.mount_forward_m)[0]
+    cameras = camera_rig(
+        list(cam.names),
+        cam.width,
+        cam.height,
+        cam.hfov_deg,
+        cam.side_yaw_deg,
+        cam.mount_height_m,
+        cam.mount_forward_m,
+    )
+    sheet_camera = camera_rig(
+        ["front"],
+        cfg.generate.contact_sheet_width,
+        round(cfg.generate.contact_sheet_width * 270 / 734),
+        cam.hfov_deg,
+        cam.side_yaw_deg,
+        cam.mount_height_m,
+        cam.mount_forward_m,
+    )[0]
     rng = np.random.default_rng([w.seed, 3])
     n_sheet = min(cfg.generate.contact_sheet_frames, len(plans))
     sheet_ids = frozenset(plans[i].session_id for i in rng.choice(len(plans), n_sheet, replace=False))
@@ -69,16 +94,35 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     for r in sorted({p.region_index for p in plans}):
         sessions = [p for p in plans if p.region_index == r]
         if sessions:
-            tasks.append(RegionTask(
-                region_index=r, is_hub=r in hubs, sessions=sessions, seed=w.seed, out_dir=out, cameras=cameras,
-                stride=cam.stride, rate_hz=w.state_rate_hz, turn_probability=w.turn_probability,
-                lane_changes_per_km=w.lane_changes_per_km, lateral_noise_m=w.lateral_noise_m,
-                speed_noise=w.speed_noise, jpeg_quality=cam.jpeg_quality, ring_scale=w.ring_scale, hub_grid_nodes=w.hub_grid_nodes, sheet_camera=sheet_camera,
-                sheet_sessions=sheet_ids,
-            ))
+            tasks.append(
+                RegionTask(
+                    region_index=r,
+                    is_hub=r in hubs,
+                    sessions=sessions,
+                    seed=w.seed,
+                    out_dir=out,
+                    cameras=cameras,
+                    stride=cam.stride,
+                    rate_hz=w.state_rate_hz,
+                    turn_probability=w.turn_probability,
+                    lane_changes_per_km=w.lane_changes_per_km,
+                    lateral_noise_m=w.lateral_noise_m,
+                    speed_noise=w.speed_noise,
+                    jpeg_quality=cam.jpeg_quality,
+                    ring_scale=w.ring_scale,
+                    hub_grid_nodes=w.hub_grid_nodes,
+                    sheet_camera=sheet_camera,
+                    sheet_sessions=sheet_ids,
+                )
+            )
     tasks.sort(key=lambda t: -sum(p.duration_s for p in t.sessions))  # longest first balances the workers
-    log.info("generating %.2f h in %d sessions over %d regions with %d worker(s)",
-             sum(p.duration_s for p in plans) / 3600, len(plans), len(tasks), cfg.generate.workers)
+    log.info(
+        "generating %.2f h in %d sessions over %d regions with %d worker(s)",
+        sum(p.duration_s for p in plans) / 3600,
+        len(plans),
+        len(tasks),
+        cfg.generate.workers,
+    )
     results: list[RegionResult] = []
     progress = tqdm(total=len(tasks), desc="generate regions", unit="region")
     if cfg.generate.workers <= 1:
@@ -99,27 +143,43 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     io.write_table(sessions, out / "sessions.parquet", schema.SESSIONS)
     io.write_table(ego, out / "ego_states.parquet", schema.EGO_STATES)
     io.write_table(frames, out / "frames.parquet", schema.FRAMES)
-    io.write_table(pd.DataFrame([asdict(c) for c in cameras]).rename(columns={"name": "camera"}),
-                   out / "cameras.parquet", schema.CAMERAS_TABLE)
+    io.write_table(
+        pd.DataFrame([asdict(c) for c in cameras]).rename(columns={"name": "camera"}),
+        out / "cameras.parquet",
+        schema.CAMERAS_TABLE,
+    )
     io.write_table(pd.DataFrame([r.map_row for r in results]), out / "maps.parquet", schema.MAPS)
-    io.write_table(pd.concat([r.lane_attributes for r in results], ignore_index=True),
-                   out / io.LANE_ATTRIBUTES_FILE, schema.LANE_ATTRIBUTES)
+    io.write_table(
+        pd.concat([r.lane_attributes for r in results], ignore_index=True),
+        out / io.LANE_ATTRIBUTES_FILE,
+        schema.LANE_ATTRIBUTES,
+    )
     if len(maneuvers):
         io.write_table(maneuvers, out / io.GROUND_TRUTH_DIR / "maneuvers.parquet", schema.MANEUVERS)
     else:
         (out / io.GROUND_TRUTH_DIR).mkdir(exist_ok=True)
         pd.DataFrame({c: [] for c in schema.MANEUVERS.names}).to_parquet(
-            out / io.GROUND_TRUTH_DIR / "maneuvers.parquet")
+            out / io.GROUND_TRUTH_DIR / "maneuvers.parquet"
+        )
     contact_sheet([img for r in results for img in r.sheet], out / "contact_sheet.png")
-    region_maps([(REGIONS[r.region_index].name, r.plot_lanes, r.plot_sessions) for r in results],
-                out / "regions.png")
+    region_maps(
+        [(REGIONS[r.region_index].name, r.plot_lanes, r.plot_sessions) for r in results], out / "regions.png"
+    )
     summary = world_summary(sessions, ego, frames, maneuvers, w.state_rate_hz)
     summary["hub_regions"] = [REGIONS[h].name for h in hubs]
-    summary["targets"] = {"road_type_mix": dict(w.road_type_mix), "daylight_mix": dict(w.daylight_mix),
-                          "surface_mix": dict(w.surface_mix)}
+    summary["targets"] = {
+        "road_type_mix": dict(w.road_type_mix),
+        "daylight_mix": dict(w.daylight_mix),
+        "surface_mix": dict(w.surface_mix),
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    counts = {"sessions": len(sessions), "ego_states": len(ego), "frames": len(frames), "maps": len(results),
-              "maneuvers": len(maneuvers)}
+    counts = {
+        "sessions": len(sessions),
+        "ego_states": len(ego),
+        "frames": len(frames),
+        "maps": len(results),
+        "maneuvers": len(maneuvers),
+    }
     return BuildResult(counts=counts, summary=summary)
 
 
@@ -128,9 +188,21 @@ def main(cfg: DictConfig) -> None:
     def run() -> None:
         path = run_stage(cfg, "generate", build)
         summary = json.loads((path / "manifest.json").read_text())["summary"]
-        log.info("world: %.2f h, %d sessions, %d frames, %d regions in %d countries -> %s", summary["hours"],
-                 summary["sessions"], summary["frames"], summary["regions"], summary["countries"], path)
-        log.info("road types %s | daylight %s | surface %s | actions %s", summary["road_type_mix"],
-                 summary["daylight_mix"], summary["surface_mix"], summary["action_mix"])
+        log.info(
+            "world: %.2f h, %d sessions, %d frames, %d regions in %d countries -> %s",
+            summary["hours"],
+            summary["sessions"],
+            summary["frames"],
+            summary["regions"],
+            summary["countries"],
+            path,
+        )
+        log.info(
+            "road types %s | daylight %s | surface %s | actions %s",
+            summary["road_type_mix"],
+            summary["daylight_mix"],
+            summary["surface_mix"],
+            summary["action_mix"],
+        )
 
     user_errors_as_one_line("generate", run)

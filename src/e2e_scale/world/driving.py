@@ -128,8 +128,15 @@ def plan_route(
             nxt = turns[int(rng.integers(len(turns)))]
             conn = net.lanes[nxt]
             maneuvers.append(
-                Maneuver(f"turn_{conn.turn}", n_points - 1, n_points - 1 + len(conn.center) - 1, cur,
-                         conn.next[0], _heading_change_deg(conn.center), at_fork)
+                Maneuver(
+                    f"turn_{conn.turn}",
+                    n_points - 1,
+                    n_points - 1 + len(conn.center) - 1,
+                    cur,
+                    conn.next[0],
+                    _heading_change_deg(conn.center),
+                    at_fork,
+                )
             )
         else:
             nxt = straight[int(rng.integers(len(straight)))]
@@ -198,10 +205,17 @@ def simulate_drive(
         start, end = np.searchsorted(s_t, [s[m.start_vertex], s[min(m.end_vertex, len(s) - 1)]])
         if start >= len(t) - 1 or end <= start:
             continue
-        maneuvers.append({
-            "kind": m.kind, "start_state": int(start), "end_state": int(min(end, len(t) - 1)),
-            "from_lane": m.from_lane, "to_lane": m.to_lane, "angle_deg": m.angle_deg, "at_fork": m.at_fork,
-        })
+        maneuvers.append(
+            {
+                "kind": m.kind,
+                "start_state": int(start),
+                "end_state": int(min(end, len(t) - 1)),
+                "from_lane": m.from_lane,
+                "to_lane": m.to_lane,
+                "angle_deg": m.angle_deg,
+                "at_fork": m.at_fork,
+            }
+        )
     return Drive(t, x, y, heading, speed, accel, jerk, lane_id, maneuvers, float(s_t[-1] - s_t[0]))
 
 

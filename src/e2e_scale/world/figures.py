@@ -8,9 +8,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection
 
 
 def contact_sheet(images: list[tuple[str, np.ndarray]], path: Path, columns: int = 3) -> None:
@@ -19,7 +19,9 @@ def contact_sheet(images: list[tuple[str, np.ndarray]], path: Path, columns: int
         return
     rows = math.ceil(len(images) / columns)
     h, w = images[0][1].shape[:2]
-    fig, axes = plt.subplots(rows, columns, figsize=(columns * w / 100 + 0.5, rows * (h / 100 + 0.35)), squeeze=False)
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(columns * w / 100 + 0.5, rows * (h / 100 + 0.35)), squeeze=False
+    )
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (caption, image) in zip(axes.ravel(), images, strict=False):
@@ -40,11 +42,13 @@ def region_maps(
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (name, lanes, sessions) in zip(axes.ravel(), regions, strict=False):
-        ax.add_collection(LineCollection([lane / 1000.0 for lane in lanes if len(lane) > 1], colors="0.75",
-                                         linewidths=0.4))
+        ax.add_collection(
+            LineCollection([lane / 1000.0 for lane in lanes if len(lane) > 1], colors="0.75", linewidths=0.4)
+        )
         colors = plt.cm.tab20(np.linspace(0, 1, max(1, len(sessions))))
-        ax.add_collection(LineCollection([s / 1000.0 for s in sessions if len(s) > 1], colors=colors,
-                                         linewidths=0.9))
+        ax.add_collection(
+            LineCollection([s / 1000.0 for s in sessions if len(s) > 1], colors=colors, linewidths=0.9)
+        )
         ax.autoscale()
         ax.set_aspect("equal")
         ax.set_title(f"{name} ({len(sessions)} sessions)", fontsize=8)

@@ -54,7 +54,9 @@ def local_to_wgs84(x: np.ndarray, y: np.ndarray, lat0: float, lon0: float) -> tu
     return lat, lon
 
 
-def wgs84_to_local(lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float) -> tuple[np.ndarray, np.ndarray]:
+def wgs84_to_local(
+    lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`local_to_wgs84`."""
     y = np.radians(np.asarray(lat) - lat0) * EARTH_RADIUS_M
     x = np.radians(np.asarray(lon) - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))

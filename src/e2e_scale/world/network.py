@@ -59,7 +59,9 @@ class Network:
         self.lanes[b].prev.append(a)
 
 
-def resample_polyline(points: np.ndarray, spacing: float = REFERENCE_SPACING_M, closed: bool = False) -> np.ndarray:
+def resample_polyline(
+    points: np.ndarray, spacing: float = REFERENCE_SPACING_M, closed: bool = False
+) -> np.ndarray:
     """Resample a polyline at equal arc length, no more than ``spacing`` apart."""
     pts = np.vstack([points, points[:1]]) if closed else points
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
@@ -100,16 +102,26 @@ def add_road(
         # forward lane k: right of the reference line, in its direction
         center = ref - normals * (k + 0.5) * w
         lane = Lane(
-            f"{prefix}f{k}", center, ref - normals * k * w, ref - normals * (k + 1) * w,
-            road_type, speed_limit_mps, district,
+            f"{prefix}f{k}",
+            center,
+            ref - normals * k * w,
+            ref - normals * (k + 1) * w,
+            road_type,
+            speed_limit_mps,
+            district,
         )
         net.add(lane)
         fwd.append(lane.id)
         # backward lane k: left of the reference line, against its direction
         center_b = (ref + normals * (k + 0.5) * w)[::-1]
         lane_b = Lane(
-            f"{prefix}b{k}", center_b, (ref + normals * k * w)[::-1], (ref + normals * (k + 1) * w)[::-1],
-            road_type, speed_limit_mps, district,
+            f"{prefix}b{k}",
+            center_b,
+            (ref + normals * k * w)[::-1],
+            (ref + normals * (k + 1) * w)[::-1],
+            road_type,
+            speed_limit_mps,
+            district,
         )
         net.add(lane_b)
         bwd.append(lane_b.id)
@@ -147,8 +159,16 @@ def add_connector(net: Network, a: str, b: str, turn: str | None, lane_id: str) 
     normals = left_normals(center)
     half = LANE_WIDTH_M / 2
     net.add(
-        Lane(lane_id, center, center + normals * half, center - normals * half, la.road_type,
-             min(la.speed_limit_mps, lb.speed_limit_mps), la.district, turn=turn)
+        Lane(
+            lane_id,
+            center,
+            center + normals * half,
+            center - normals * half,
+            la.road_type,
+            min(la.speed_limit_mps, lb.speed_limit_mps),
+            la.district,
+            turn=turn,
+        )
     )
     net.connect(a, lane_id)
     net.connect(lane_id, b)
@@ -167,8 +187,12 @@ def add_grid_district(
     rotation_rad: float,
 ) -> District:
     """A street grid: two-way roads between nodes, intersections with straight, left and right turns."""
-    rot = np.array([[np.cos(rotation_rad), -np.sin(rotation_rad)], [np.sin(rotation_rad), np.cos(rotation_rad)]])
-    nodes = {(i, j): origin + rot @ np.array([i * spacing_m, j * spacing_m]) for i in range(nx) for j in range(ny)}
+    rot = np.array(
+        [[np.cos(rotation_rad), -np.sin(rotation_rad)], [np.sin(rotation_rad), np.cos(rotation_rad)]]
+    )
+    nodes = {
+        (i, j): origin + rot @ np.array([i * spacing_m, j * spacing_m]) for i in range(nx) for j in range(ny)
+    }
     trim = lanes_per_direction * LANE_WIDTH_M + 4.0  # half-size of an intersection box [m]
     incoming: dict[tuple[int, int], list[tuple[float, list[str]]]] = defaultdict(list)
     outgoing: dict[tuple[int, int], list[tuple[float, list[str]]]] = defaultdict(list)
@@ -180,7 +204,9 @@ def add_grid_district(
         d = (pb - pa) / np.linalg.norm(pb - pa)
         ref = resample_polyline(np.stack([pa + d * trim, pb - d * trim]))
         normals = np.repeat(np.array([[-d[1], d[0]]]), len(ref), axis=0)
-        fwd, bwd = add_road(net, ref, normals, lanes_per_direction, road_type, speed_limit_mps, name, f"{name}:r{r}")
+        fwd, bwd = add_road(
+            net, ref, normals, lanes_per_direction, road_type, speed_limit_mps, name, f"{name}:r{r}"
+        )
         lane_ids += fwd + bwd
         h = _heading(d)
         incoming[b].append((h, fwd))
@@ -220,7 +246,9 @@ def add_grid_district(
     return district
 
 
-def ring_reference(center: np.ndarray, radius_m: float, wobble: float, rng: np.random.Generator) -> np.ndarray:
+def ring_reference(
+    center: np.ndarray, radius_m: float, wobble: float, rng: np.random.Generator
+) -> np.ndarray:
     """A closed, smoothly curving loop (a ring road) sampled ≤ 1 m apart."""
     theta = np.linspace(0.0, 2 * np.pi, 4096, endpoint=False)
     r = np.ones_like(theta)
@@ -272,7 +300,7 @@ def _with_heading(center: np.ndarray) -> np.ndarray:
     return np.column_stack([center, np.zeros(len(center)), heading])
 
 
-def to_vector_map(net: Network, map_id: str):  # noqa: ANN201 (trajdata VectorMap)
+def to_vector_map(net: Network, map_id: str):
     """The network as a trajdata VectorMap (lanes with centre lines, edges, successors, neighbours)."""
     from trajdata.maps.vec_map import VectorMap
     from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane

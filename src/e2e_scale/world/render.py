@@ -23,6 +23,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 from trajdata.maps.vec_map import VectorMap
+from trajdata.maps.vec_map_elements import Polyline, RoadLane
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,7 @@ DEFAULT_HALF_WIDTH_M = 1.75  # half lane width where a lane has no edges [m]
 ROAD_TYPES = ("motorway", "urban", "residential", "rural")
 DAYLIGHTS = ("day", "night", "twilight")
 SURFACES = ("dry", "wet", "snow")
+_MAX_CELLS = 8192  # cached grid cells per scene before the cache is dropped
 _SENTINEL = (1, 2, 3)  # colour of the wet road before its sheen is composited in (used by nothing else)
 _HEADLIGHT_X_M = 3.6  # headlights ahead of the ego reference point [m]
 _NIGHT_AMBIENT = 0.12  # night brightness far from the headlights [fraction of day]
@@ -48,7 +50,8 @@ _NIGHT_AMBIENT = 0.12  # night brightness far from the headlights [fraction of d
 class Camera:
     """A rectified pinhole camera mounted on the ego (ego frame: x forward, y left, z up).
 
-    ``yaw_rad`` > 0 looks left, ``pitch_rad`` > 0 looks down, ``roll_rad`` > 0 turns the image clockwise.
+    ``yaw_rad`` > 0 looks left, ``pitch_rad`` > 0 looks down, ``roll_rad`` > 0 rolls the camera clockwise as
+    seen from behind (its left side up), so the scene turns counter-clockwise in the image.
     """
 
     name: str
@@ -124,7 +127,9 @@ def _world_to_cam(camera: Camera, pose: np.ndarray) -> tuple[np.ndarray, np.ndar
     ego_from_map = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     cam_from_ego = _ego_from_cam(camera).T
     rot = cam_from_ego @ ego_from_map
-    t = -cam_from_ego @ (ego_from_map @ np.array([x, y, 0.0]) + np.array([camera.x_m, camera.y_m, camera.z_m]))
+    t = -cam_from_ego @ (
+        ego_from_map @ np.array([x, y, 0.0]) + np.array([camera.x_m, camera.y_m, camera.z_m])
+    )
     return rot, t
 
 
@@ -232,7 +237,12 @@ def _odd_colour(col: np.ndarray, kind: str, daylight: str, surface: str, road: n
     """Day/dry colour -> the colour seen under the given ODD (before the night gain map)."""
     c = col.astype(np.float64)
     if surface == "wet":
-        c = c * {"road": 0.55, "marking": 0.85, "ground": 0.72, "vertical": 0.85, "roof": 0.8, "crown": 0.8}[kind]
+        c = (
+            c
+            * {"road": 0.55, "marking": 0.85, "ground": 0.72, "vertical": 0.85, "roof": 0.8, "crown": 0.8}[
+                kind
+            ]
+        )
     elif surface == "snow":
         if kind == "road":
             c = c + 0.45 * (_WHITE - c)
@@ -262,10 +272,27 @@ def _palette(daylight: str, surface: str) -> tuple[tuple[int, int, int], ...]:
     for name in CLASS_NAMES:
         col, kind = _CLASSES[name]
         c = _odd_colour(np.array(col), kind, daylight, surface, road)
-        cols.append(tuple(int(round(v)) for v in c))
+        cols.append(tuple(round(v) for v in c))
     if surface == "wet":
         cols[_CID["road"]] = _SENTINEL
     return tuple(cols)
+
+
+def class_colour(name: str, daylight: str, surface: str) -> tuple[int, int, int]:
+    """BGR colour of a class (see CLASS_NAMES, or "sky" at the horizon) under an ODD, before the night gain
+    map; for checks and figures."""
+    _check_odd(daylight, surface)
+    if name == "sky":
+        b, g, r = (round(v) for v in _sky_colour(np.zeros(1), daylight, surface)[0])
+        return (b, g, r)
+    if name not in _CID:
+        raise ValueError(f"unknown class {name!r}")
+    if name == "road" and surface == "wet":
+        road_day = np.array(_CLASSES["road"][0], dtype=np.float64)
+        c = _odd_colour(road_day, "road", daylight, "wet", road_day)
+        b, g, r = (round(v) for v in c)
+        return (b, g, r)
+    return _palette(daylight, surface)[_CID[name]]
 
 
 def _night_gain(camera: Camera) -> np.ndarray:
@@ -338,10 +365,10 @@ def _wet_road(camera: Camera, daylight: str) -> np.ndarray:
 # Map preprocessing
 
 
-def _polyline_xy(poly: object | None) -> np.ndarray | None:
+def _polyline_xy(poly: Polyline | None) -> np.ndarray | None:
     if poly is None:
         return None
-    pts = np.asarray(poly.points, dtype=np.float64)  # type: ignore[attr-defined]
+    pts = np.asarray(poly.points, dtype=np.float64)
     return pts[:, :2] if len(pts) else None
 
 
@@ -378,8 +405,8 @@ class _Lane:
     related: set[int]
 
 
-def _prepare_lane(idx: int, lane: object, road_type: str) -> _Lane | None:
-    c = _polyline_xy(lane.center)  # type: ignore[attr-defined]
+def _prepare_lane(idx: int, lane: RoadLane, road_type: str) -> _Lane | None:
+    c = _polyline_xy(lane.center)
     if c is None or len(c) < 2:
         return None
     left = _polyline_xy(getattr(lane, "left_edge", None))
@@ -405,7 +432,7 @@ def _prepare_lane(idx: int, lane: object, road_type: str) -> _Lane | None:
     cc = interp(c)
     return _Lane(
         idx=idx,
-        lane_id=str(lane.id),  # type: ignore[attr-defined]
+        lane_id=str(lane.id),
         road_type=road_type,
         c=cc,
         left=interp(left),
@@ -570,10 +597,13 @@ class Scene:
         self.group_starts = group_starts  # (G + 1,) first ring of each ground draw group, then n_ground
         self.group_cls = group_cls  # (G,)
         self.group_rank = group_rank  # (G,) rank in _GROUND_ORDER
-        self.bb = bb  # (N - n_ground, 3): billboard template, scale x, scale y of clutter parts
+        # (N - n_ground, RING, 3): camera-frame billboard offsets of clutter parts (x right, y down) [m]
+        self.bb_off = (
+            _BB[bb[:, 0].astype(np.intp)] * np.stack([bb[:, 1], bb[:, 2], np.zeros(len(bb))], 1)[:, None]
+        )
         self.lod = lod  # (N,)
-        self._group_rank = [int(v) for v in group_rank]
-        self._group_cls = [int(v) for v in group_cls]
+        self.group_rank_list = [int(v) for v in group_rank]
+        self.group_cls_list = [int(v) for v in group_cls]
         self._lane_tree = cKDTree(lane_points) if len(lane_points) else None
         self._lane_types = lane_types
         self._ring_tree = cKDTree(centres[:, :2]) if len(centres) else None
@@ -633,13 +663,17 @@ class Scene:
         key = rank * 1000 + layer
         order = np.argsort(key, kind="stable")
         g_xy, g_cls, key = g_xy[order], g_cls[order], key[order]
-        starts = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]])) if len(key) else np.zeros(0, int)
+        starts = (
+            np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]])) if len(key) else np.zeros(0, int)
+        )
         group_cls = g_cls[starts] if len(starts) else np.zeros(0, dtype=np.int32)
         group_rank = (key[starts] // 1000) if len(starts) else np.zeros(0, dtype=np.int64)
         n_ground = len(g_xy)
         g_rings = np.concatenate([g_xy, np.zeros((n_ground, RING, 1))], axis=2)
         g_centre2 = (g_xy.min(axis=1) + g_xy.max(axis=1)) / 2.0 if n_ground else np.zeros((0, 2))
-        g_radius = np.linalg.norm(g_xy - g_centre2[:, None, :], axis=2).max(axis=1) if n_ground else np.zeros(0)
+        g_radius = (
+            np.linalg.norm(g_xy - g_centre2[:, None, :], axis=2).max(axis=1) if n_ground else np.zeros(0)
+        )
         g_centres = np.concatenate([g_centre2, np.zeros((n_ground, 1))], axis=1)
 
         nc = len(b.c_rings)
@@ -650,7 +684,9 @@ class Scene:
         bb = np.array(b.c_bb, dtype=np.float64).reshape(nc, 3)
         lod = np.concatenate([np.zeros(n_ground, dtype=np.int32), np.array(b.c_lod, dtype=np.int32)])
         lane_pts = np.concatenate([ln.c for ln in lanes]) if lanes else np.zeros((0, 2))
-        lane_types = np.concatenate([np.full(len(ln.c), ln.road_type) for ln in lanes]) if lanes else np.zeros(0)
+        lane_types = (
+            np.concatenate([np.full(len(ln.c), ln.road_type) for ln in lanes]) if lanes else np.zeros(0)
+        )
         scene = cls(
             rings=np.ascontiguousarray(np.concatenate([g_rings, c_rings])),
             cls=np.concatenate([g_cls, c_cls]).astype(np.int32),
@@ -665,8 +701,13 @@ class Scene:
             lane_points=lane_pts,
             lane_types=lane_types,
         )
-        log.debug("scene: %d lanes, %d ground rings in %d groups, %d clutter parts", len(lanes), n_ground,
-                  len(starts), nc)
+        log.debug(
+            "scene: %d lanes, %d ground rings in %d groups, %d clutter parts",
+            len(lanes),
+            n_ground,
+            len(starts),
+            nc,
+        )
         return scene
 
     def cell(self, x: float, y: float, lod: int) -> tuple[np.ndarray, str]:
@@ -674,9 +715,15 @@ class Scene:
         key = (math.floor(x / CELL_M), math.floor(y / CELL_M), lod)
         hit = self._cells.get(key)
         if hit is None:
+            if len(self._cells) >= _MAX_CELLS:
+                self._cells.clear()
             hit = self._build_cell(key)
             self._cells[key] = hit
         return hit
+
+    def clear_cache(self) -> None:
+        """Forget the per-cell ring lists (they are rebuilt on demand)."""
+        self._cells.clear()
 
     def _build_cell(self, key: tuple[int, int, int]) -> tuple[np.ndarray, str]:
         centre = np.array([(key[0] + 0.5) * CELL_M, (key[1] + 0.5) * CELL_M])
@@ -688,7 +735,8 @@ class Scene:
         if self._ring_tree is None:
             return np.zeros(0, dtype=np.int64), ground
         idx = np.asarray(
-            self._ring_tree.query_ball_point(centre, GROUND_RANGE_M + slack + self._max_radius), dtype=np.int64
+            self._ring_tree.query_ball_point(centre, GROUND_RANGE_M + slack + self._max_radius),
+            dtype=np.int64,
         )
         if len(idx) == 0:
             return idx, ground
@@ -827,8 +875,15 @@ class _Occupancy:
                 self.cells[(cx, cy)].append(fp)
 
 
-def _rail(b: _Builder, edge: np.ndarray, offset: np.ndarray, z0: float, z1: float, cls: str,
-          outward: np.ndarray | None = None) -> None:
+def _rail(
+    b: _Builder,
+    edge: np.ndarray,
+    offset: np.ndarray,
+    z0: float,
+    z1: float,
+    cls: str,
+    outward: np.ndarray | None = None,
+) -> None:
     """A vertical ribbon (guard rail, noise barrier) along a polyline offset outwards, in chunks."""
     q = edge if outward is None else edge + outward * offset[:, None]
     for ring in _strip_rings(q, q):
@@ -852,8 +907,9 @@ def _roadside(ln: _Lane, side: str, b: _Builder, rng: np.random.Generator, occ: 
         off = _VERGES["motorway"][0][2] + 0.6
         _rail(b, edge, np.full(len(edge), off), 0.45, 0.8, "rail", out_n)
         if rng.random() < 0.4:
-            _rail(b, edge, np.full(len(edge), verge - 1.0), 0.0, float(rng.uniform(3.0, 4.5)), "barrier",
-                  out_n)
+            _rail(
+                b, edge, np.full(len(edge), verge - 1.0), 0.0, float(rng.uniform(3.0, 4.5)), "barrier", out_n
+            )
         else:
             _trees(ln, edge, out_n, b, rng, occ, verge + 1.0, spacing=(10.0, 30.0))
     elif rt == "urban":
@@ -871,8 +927,17 @@ def _edge_frame(ln: _Lane, edge: np.ndarray, out_n: np.ndarray, s: float) -> tup
     return p, nn / max(float(np.linalg.norm(nn)), 1e-9)
 
 
-def _trees(ln: _Lane, edge: np.ndarray, out_n: np.ndarray, b: _Builder, rng: np.random.Generator,
-           occ: _Occupancy, setback: float, spacing: tuple[float, float], small: bool = False) -> None:
+def _trees(
+    ln: _Lane,
+    edge: np.ndarray,
+    out_n: np.ndarray,
+    b: _Builder,
+    rng: np.random.Generator,
+    occ: _Occupancy,
+    setback: float,
+    spacing: tuple[float, float],
+    small: bool = False,
+) -> None:
     s = float(rng.uniform(0.0, spacing[1]))
     while s < ln.s[-1]:
         p, nn = _edge_frame(ln, edge, out_n, s)
@@ -889,13 +954,26 @@ def _trees(ln: _Lane, edge: np.ndarray, out_n: np.ndarray, b: _Builder, rng: np.
             top = np.array([pos[0], pos[1], trunk_h + 0.3 * crown])
             b.part(np.stack([base, base, top, top]), "trunk", anchor, rad, bb=(2, 0.35 + 0.05 * crown, 1.0))
             cc = np.array([pos[0], pos[1], trunk_h + crown])
-            b.part(np.repeat(cc[None], RING, axis=0), f"crown{int(rng.integers(3))}", anchor, rad,
-                   bb=(1, crown, crown * 1.1))
+            b.part(
+                np.repeat(cc[None], RING, axis=0),
+                f"crown{int(rng.integers(3))}",
+                anchor,
+                rad,
+                bb=(1, crown, crown * 1.1),
+            )
         s += float(rng.uniform(*spacing))
 
 
-def _buildings(ln: _Lane, edge: np.ndarray, out_n: np.ndarray, b: _Builder, rng: np.random.Generator,
-               occ: _Occupancy, setback: float, houses: bool) -> None:
+def _buildings(
+    ln: _Lane,
+    edge: np.ndarray,
+    out_n: np.ndarray,
+    b: _Builder,
+    rng: np.random.Generator,
+    occ: _Occupancy,
+    setback: float,
+    houses: bool,
+) -> None:
     """Urban facades (tall, contiguous, windows by floor) or residential houses (small, gable roofs)."""
     s = float(rng.uniform(0.0, 6.0))
     while s < ln.s[-1] - 4.0:
@@ -930,8 +1008,17 @@ def _buildings(ln: _Lane, edge: np.ndarray, out_n: np.ndarray, b: _Builder, rng:
         s = e + gap
 
 
-def _building_parts(b: _Builder, rng: np.random.Generator, f0: np.ndarray, f1: np.ndarray, b0: np.ndarray,
-                    b1: np.ndarray, nb: np.ndarray, height: float, houses: bool) -> None:
+def _building_parts(
+    b: _Builder,
+    rng: np.random.Generator,
+    f0: np.ndarray,
+    f1: np.ndarray,
+    b0: np.ndarray,
+    b1: np.ndarray,
+    nb: np.ndarray,
+    height: float,
+    houses: bool,
+) -> None:
     def v(p: np.ndarray, z: float) -> np.ndarray:
         return np.array([p[0], p[1], z])
 
@@ -956,13 +1043,19 @@ def _building_parts(b: _Builder, rng: np.random.Generator, f0: np.ndarray, f1: n
     a0, a1 = f0 + u * (0.8 / wlen), f1 - u * (0.8 / wlen)
     if houses:
         b.part(np.stack([v(a0, 1.0), v(a1, 1.0), v(a1, 2.2), v(a0, 2.2)]), "window", anchor, rad, lod=1)
-        b.part(np.stack([v(f0, height), v(f1, height), v(m1, top), v(m0, top)]), f"roof{rng.integers(3)}",
-               anchor, rad)
+        b.part(
+            np.stack([v(f0, height), v(f1, height), v(m1, top), v(m0, top)]),
+            f"roof{rng.integers(3)}",
+            anchor,
+            rad,
+        )
     else:
         b.part(np.stack([v(a0, 0.4), v(a1, 0.4), v(a1, 2.6), v(a0, 2.6)]), "window", anchor, rad, lod=1)
         z = 4.0
         while z + 1.6 < height - 0.5:
-            b.part(np.stack([v(a0, z), v(a1, z), v(a1, z + 1.4), v(a0, z + 1.4)]), "window", anchor, rad, lod=1)
+            b.part(
+                np.stack([v(a0, z), v(a1, z), v(a1, z + 1.4), v(a0, z + 1.4)]), "window", anchor, rad, lod=1
+            )
             z += 3.2
 
 
@@ -970,48 +1063,70 @@ def _building_parts(b: _Builder, rng: np.random.Generator, f0: np.ndarray, f1: n
 # Rendering
 
 
-def _isect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Point where segment a-b crosses the near plane (where it does; garbage-free elsewhere)."""
-    dz = b[..., 2] - a[..., 2]
-    dz = np.where(np.abs(dz) < 1e-12, 1e-12, dz)
-    t = np.clip((NEAR_M - a[..., 2]) / dz, 0.0, 1.0)[..., None]
-    return a + t * (b - a)
+_NEXT = (np.arange(RING) + 1) % RING
+_PREV = (np.arange(RING) - 1) % RING
+_AR2 = np.arange(2 * RING)
+_MOD_M1 = (np.arange(2 * RING + 1) - 1) % RING
+_ROW_OFFSETS = np.arange(1 << 14)[:, None] * RING
 
 
-def _clip_rings(p: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Clip (S, n, 3) camera-frame rings at the near plane exactly, as (S, 2n, 3) rings.
+def _clip_rings(q: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Clip (S, RING, 3) rings at the near plane (third coordinate = depth) exactly, as (S, 2 RING, 3).
 
-    Every vertex becomes two: a vertex in front stays; one behind becomes the crossing on the edge from its
-    predecessor (if that is in front) and the crossing where its run of hidden vertices ends. Each row must
-    have at least one vertex in front.
+    Every vertex becomes two. A vertex in front stays (twice). A hidden one becomes the crossing on the edge
+    from its predecessor if that is in front, else the crossing where its run of hidden vertices ends; its
+    second copy is that run-end crossing. This is Sutherland-Hodgman with a fixed vertex count, so that all
+    rings stay in one array. Every row must have at least one vertex in front.
     """
-    s, n, _ = p.shape
-    big = 4 * n
-    ar = np.arange(2 * n)
-    cand = np.where(np.concatenate([valid, valid], axis=1), ar, big)
-    nxt = np.minimum.accumulate(cand[:, ::-1], axis=1)[:, ::-1][:, :n]
-    rows = np.arange(s)[:, None]
-    exitp = _isect(p[rows, (nxt - 1) % n], p[rows, nxt % n])
-    prev = (np.arange(n) - 1) % n
-    entry = _isect(p[:, prev], p)
+    s, n, _ = q.shape
+    nq = q[:, _NEXT]
+    z = q[..., 2]
+    dz = nq[..., 2] - z
+    dz[dz == 0.0] = 1e-12
+    t = (NEAR_M - z) / dz
+    cross = q + t[..., None] * (nq - q)  # crossing of edge i -> i+1 (used only where it crosses)
+    cand = np.where(np.concatenate([valid, valid], axis=1), _AR2, 4 * n)
+    nxt = np.minimum.accumulate(cand[:, ::-1], axis=1)[:, : n - 1 : -1]  # first valid index >= i
+    run_end = cross.reshape(-1, 3)[_ROW_OFFSETS[:s] + _MOD_M1[nxt]]
     v3 = valid[..., None]
-    first = np.where(v3, p, np.where(valid[:, prev][..., None], entry, exitp))
-    second = np.where(v3, p, exitp)
-    return np.stack([first, second], axis=2).reshape(s, 2 * n, 3)
+    out = np.empty((s, n, 2, 3))
+    out[:, :, 0] = np.where(v3, q, np.where(v3[:, _PREV], cross[:, _PREV], run_end))
+    out[:, :, 1] = np.where(v3, q, run_end)
+    return out.reshape(s, 2 * n, 3)
 
 
 @lru_cache(maxsize=256)
-def _frustum(camera: Camera) -> tuple[float, float, np.ndarray, np.ndarray, int]:
-    """Horizontal culling slope and its secant, pixel scale/offset in fixed point, and the LOD level."""
-    tx = max(camera.cx, camera.width - camera.cx) / camera.fx
+def _camera_consts(camera: Camera) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray, int, float]:
+    """Per camera: K (fixed point) @ cam_from_ego, the camera position, the horizontal culling slope and its
+    secant, the fixed-point focal lengths (billboard scale), the LOD level and the fixed-point cx."""
     one = float(1 << SHIFT)
+    k = np.array(
+        [[camera.fx * one, 0.0, camera.cx * one], [0.0, camera.fy * one, camera.cy * one], [0, 0, 1.0]]
+    )
+    kc = k @ _ego_from_cam(camera).T
+    tx = max(camera.cx, camera.width - camera.cx) / camera.fx
     return (
+        kc,
+        np.array([camera.x_m, camera.y_m, camera.z_m]),
         tx,
         math.sqrt(1.0 + tx * tx),
-        np.array([camera.fx * one, camera.fy * one]),
-        np.array([camera.cx * one, camera.cy * one]),
+        np.array([camera.fx * one, camera.fy * one, 0.0]),
         1 if camera.fx >= LOD_MIN_FX else 0,
+        camera.cx * one,
     )
+
+
+def _pixel_matrix(kc: np.ndarray, cam_pos: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """3x4 matrix taking homogeneous map points to (u, v) * depth * 2^SHIFT and depth."""
+    x, y, h = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = math.cos(h), math.sin(h)
+    m = np.empty((3, 4))
+    k0, k1 = kc[:, 0], kc[:, 1]
+    m[:, 0] = c * k0 - s * k1
+    m[:, 1] = s * k0 + c * k1
+    m[:, 2] = kc[:, 2]
+    m[:, 3] = (-c * x - s * y - cam_pos[0]) * k0 + (s * x - c * y - cam_pos[1]) * k1 - cam_pos[2] * kc[:, 2]
+    return m
 
 
 def render(
@@ -1033,12 +1148,11 @@ def render(
     if pal is None:
         _check_odd(daylight, surface)
         pal = _PALETTES[key] = _palette(daylight, surface)
-    tx, sx, fscale, cscale, lod = _frustum(camera)
-    cand, ground = scene.cell(float(pose[0]), float(pose[1]), lod)
+    consts = _camera_consts(camera)
+    cand, ground = scene.cell(float(pose[0]), float(pose[1]), consts[5])
     np.copyto(out, _background(camera, daylight, surface, ground))
-    wet = surface == "wet"
     if len(cand):
-        _draw(scene, camera, pose, cand, pal, out, wet, daylight, tx, sx, fscale, cscale)
+        _draw(scene, camera, consts, pose, cand, pal, out, surface == "wet", daylight)
     if daylight == "night":
         cv2.multiply(out, _night_gain_u8(camera), dst=out, scale=1.0 / 128.0)
     return out
@@ -1047,63 +1161,92 @@ def render(
 _PALETTES: dict[tuple[str, str], tuple[tuple[int, int, int], ...]] = {}
 
 
-def _draw(scene: Scene, camera: Camera, pose: np.ndarray, cand: np.ndarray, pal: tuple, out: np.ndarray,
-          wet: bool, daylight: str, tx: float, sx: float, fscale: np.ndarray, cscale: np.ndarray) -> None:
-    rot, t = _world_to_cam(camera, pose)
-    cc = scene.centres[cand] @ rot.T + t
+def _draw(
+    scene: Scene,
+    camera: Camera,
+    consts: tuple,
+    pose: np.ndarray,
+    cand: np.ndarray,
+    pal: tuple,
+    out: np.ndarray,
+    wet: bool,
+    daylight: str,
+) -> None:
+    """Cull, transform, clip and project the candidate rings, then fill them: ground, then clutter."""
+    kc, cam_pos, tx, sx, bb_scale, _, cxk = consts
+    m = _pixel_matrix(kc, cam_pos, pose)
+    cc = cv2.transform(scene.centres[cand][:, None, :], m)[:, 0, :]  # (u, v) * depth, depth
     r = scene.radii[cand]
     cz = cc[:, 2]
-    keep = (cz > NEAR_M - r) & (np.abs(cc[:, 0]) < cz * tx + r * sx)
+    # |x / z| < tx + r sec / z in camera terms, with u' = fx' x + cx' z
+    keep = (cz > NEAR_M - r) & (np.abs(cc[:, 0] - cxk * cz) < bb_scale[0] * (cz * tx + r * sx))
     sel = cand[keep]
     if len(sel) == 0:
         return
     depth = cz[keep]
     ng = int(np.searchsorted(sel, scene.n_ground))
-    p = scene.rings[sel] @ rot.T + t
+    q = cv2.transform(scene.rings[sel].reshape(-1, 1, 3), m).reshape(len(sel), RING, 3)
     if ng < len(sel):
-        bb = scene.bb[sel[ng:] - scene.n_ground]
-        tmpl = _BB[bb[:, 0].astype(np.intp)]
-        tmpl *= np.stack([bb[:, 1], bb[:, 2], np.zeros(len(bb))], axis=1)[:, None, :]
-        p[ng:] += tmpl
-    valid = p[..., 2] > NEAR_M
+        off = scene.bb_off[sel[ng:] - scene.n_ground]
+        off *= bb_scale
+        q[ng:] += off
+    valid = q[..., 2] > NEAR_M
     nvalid = valid.sum(axis=1)
-    if nvalid.min() < RING:
-        some = nvalid > 0
-        if not some.all():
-            p, valid, nvalid, sel, depth = p[some], valid[some], nvalid[some], sel[some], depth[some]
-            ng = int(np.searchsorted(sel, scene.n_ground))
-        part = nvalid < RING
-        p2 = np.repeat(p, 2, axis=1)
-        p2[part] = _clip_rings(p[part], valid[part])
-        p = p2
-    uv = p[..., :2] / p[..., 2:3]
-    uv *= fscale
-    uv += cscale
-    pts = uv.astype(np.int32)
-    # ground: one fillPoly per (class, layer) group, in draw order
-    if ng:
-        bounds = np.searchsorted(sel[:ng], scene.group_starts).tolist()
-        ranks = scene._group_rank
-        gcls = scene._group_cls
+    full = nvalid == RING
+    if full.all():
+        sel_f, q_f, d_f = sel, q, depth
+        sel_p, q_p, d_p = sel[:0], q[:0], depth[:0]
+    else:
+        part = ~full & (nvalid > 0)
+        sel_f, q_f, d_f = sel[full], q[full], depth[full]
+        sel_p, d_p = sel[part], depth[part]
+        q_p = _clip_rings(q[part], valid[part])
+    pts_f = cv2.convertPointsFromHomogeneous(q_f.reshape(-1, 3)).astype(np.int32).reshape(len(sel_f), RING, 2)
+    if len(sel_p):
+        pts_p = cv2.convertPointsFromHomogeneous(q_p.reshape(-1, 3)).astype(np.int32)
+        pts_p = pts_p.reshape(len(sel_p), 2 * RING, 2)
+    else:
+        pts_p = np.zeros((0, 2 * RING, 2), dtype=np.int32)
+    n_ground = scene.n_ground
+    ng_f = int(np.searchsorted(sel_f, n_ground))
+    ng_p = int(np.searchsorted(sel_p, n_ground))
+    if ng_f or ng_p:  # ground: fillPoly per (class, layer) group, in draw order
+        starts = scene.group_starts
+        bf = np.searchsorted(sel_f[:ng_f], starts).tolist()
+        bp = np.searchsorted(sel_p[:ng_p], starts).tolist() if ng_p else None
+        ranks = scene.group_rank_list
+        gcls = scene.group_cls_list
         sheen_done = not wet
-        for g in range(len(bounds) - 1):
-            a, bnd = bounds[g], bounds[g + 1]
-            if bnd <= a:
+        fill = cv2.fillPoly
+        for g in range(len(bf) - 1):
+            a, b = bf[g], bf[g + 1]
+            has_p = bp is not None and bp[g + 1] > bp[g]
+            if b <= a and not has_p:
                 continue
             if not sheen_done and ranks[g] >= _MARKING_RANK:
                 _apply_sheen(out, camera, daylight)
                 sheen_done = True
-            cv2.fillPoly(out, pts[a:bnd], pal[gcls[g]], cv2.LINE_8, SHIFT)
+            col = pal[gcls[g]]
+            if b > a:
+                fill(out, pts_f[a:b], col, cv2.LINE_8, SHIFT)
+            if has_p:
+                fill(out, pts_p[bp[g] : bp[g + 1]], col, cv2.LINE_8, SHIFT)
         if not sheen_done:
             _apply_sheen(out, camera, daylight)
-    # clutter: one polygon at a time, far to near (parts of an object share its anchor depth, in order)
-    if ng < len(sel):
-        cpts = pts[ng:]
-        order = np.argsort(-depth[ng:], kind="stable")
-        colours = [pal[c] for c in scene.cls[sel[ng:][order]].tolist()]
-        fill = cv2.fillPoly
-        for i, col in zip(order.tolist(), colours, strict=True):
-            fill(out, cpts[i : i + 1], col, cv2.LINE_8, SHIFT)
+    nc_f, nc_p = len(sel_f) - ng_f, len(sel_p) - ng_p
+    if nc_f or nc_p:  # clutter: one convex polygon at a time, far to near (an object's parts share a depth)
+        if nc_p:
+            polys = [*pts_f[ng_f:], *pts_p[ng_p:]]
+            dep = np.concatenate([d_f[ng_f:], d_p[ng_p:]])
+            cls = np.concatenate([scene.cls[sel_f[ng_f:]], scene.cls[sel_p[ng_p:]]])
+        else:
+            polys = pts_f[ng_f:]
+            dep = d_f[ng_f:]
+            cls = scene.cls[sel_f[ng_f:]]
+        order = np.argsort(-dep, kind="stable")
+        fill_convex = cv2.fillConvexPoly
+        for i, c in zip(order.tolist(), cls[order].tolist(), strict=True):
+            fill_convex(out, polys[i], pal[c], cv2.LINE_8, SHIFT)
 
 
 def _apply_sheen(out: np.ndarray, camera: Camera, daylight: str) -> None:

@@ -31,14 +31,23 @@ class SessionPlan:
     daylight_target: str
 
 
-def _draw(rng: np.random.Generator, mix: dict[str, float]) -> str:
+def _behind(rng: np.random.Generator, mix: dict[str, float], done: dict[str, float], planned_s: float) -> str:
+    """A category below its target share of driving time, drawn in proportion to how far below it is.
+
+    Random, so dimensions do not fall into lock-step with each other, yet every category tracks its target.
+    """
     names = list(mix)
-    p = np.array([mix[n] for n in names], dtype=float)
-    return names[int(rng.choice(len(names), p=p / p.sum()))]
+    total = sum(mix.values())
+    deficit = np.array([max(0.0, mix[n] / total * planned_s - done[n]) for n in names])
+    if deficit.sum() <= 0:
+        return max(names, key=lambda n: mix[n])
+    return names[int(rng.choice(len(names), p=deficit / deficit.sum()))]
 
 
-def _start_time(rng: np.random.Generator, region: Region, year: int, daylight: str, snow: bool) -> np.datetime64:
-    """A random UTC start time in ``year`` at which the sun's elevation class at the region is ``daylight``."""
+def _start_time(
+    rng: np.random.Generator, region: Region, year: int, daylight: str, snow: bool
+) -> np.datetime64:
+    """A random UTC start time in ``year`` when the sun's elevation class at the region is ``daylight``."""
     days = rng.integers(0, 365, START_TIME_CANDIDATES)
     if snow:  # snow falls in winter: keep candidates in the snowy months
         months = (np.datetime64(f"{year}-01-01") + days.astype("timedelta64[D]")).astype("datetime64[M]")
@@ -74,30 +83,45 @@ def plan_sessions(
 ) -> tuple[list[SessionPlan], list[int]]:
     """Sessions until ``hours`` of driving are planned, and the indices of the hub regions.
 
-    Road types follow their target share of driving time by always giving the next session to the type
-    furthest below its target; daylight and surface are drawn per session from their mixes.
+    Road type, daylight and surface follow their target shares of driving time: each session draws, per
+    dimension, among the categories below their target, so even a small world lands close to the mix;
+    durations, regions, districts and start times stay random.
     """
     rng = np.random.default_rng([seed, 0])
     catalogue = catalogue_indices(n_regions)
     hubs = sorted(int(i) for i in rng.choice(catalogue, size=min(hub_regions, n_regions), replace=False))
-    total_mix = sum(road_type_mix.values())
-    done = dict.fromkeys(road_type_mix, 0.0)
+    done = {
+        name: dict.fromkeys(mix, 0.0)
+        for name, mix in (("road", road_type_mix), ("daylight", daylight_mix), ("surface", surface_mix))
+    }
     plans: list[SessionPlan] = []
     planned_s = 0.0
     while planned_s < hours * 3600.0:
         duration = float(rng.uniform(*session_minutes)) * 60.0
-        road_type = max(road_type_mix, key=lambda t: road_type_mix[t] / total_mix * (planned_s + duration) - done[t])
+        road_type = _behind(rng, road_type_mix, done["road"], planned_s + duration)
         hub = road_type == "urban" and bool(hubs) and rng.random() < hub_share
         region_index = int(rng.choice(hubs)) if hub else int(rng.choice(catalogue))
-        surface = _draw(rng, surface_mix)
-        daylight = _draw(rng, daylight_mix)
+        surface = _behind(rng, surface_mix, done["surface"], planned_s + duration)
+        daylight = _behind(rng, daylight_mix, done["daylight"], planned_s + duration)
         region = REGIONS[region_index]
         start = _start_time(rng, region, year, daylight, surface == "snow")
         index = len(plans)
         plans.append(
-            SessionPlan(index, f"{region.name}-{index:05d}", region_index, road_type, hub, float(rng.random()),
-                        duration, start, surface, daylight)
+            SessionPlan(
+                index,
+                f"{region.name}-{index:05d}",
+                region_index,
+                road_type,
+                hub,
+                float(rng.random()),
+                duration,
+                start,
+                surface,
+                daylight,
+            )
         )
-        done[road_type] += duration
+        done["road"][road_type] += duration
+        done["surface"][surface] += duration
+        done["daylight"][daylight] += duration
         planned_s += duration
     return plans, hubs

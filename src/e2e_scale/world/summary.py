@@ -13,8 +13,9 @@ ACTION_HORIZON_S = 3.0  # an action counts for a state when it starts within thi
 def state_daylight(sessions: pd.DataFrame, ego: pd.DataFrame) -> np.ndarray:
     """Solar elevation class of every ego state, from its UTC time and position."""
     start = ego["session_id"].map(sessions.set_index("session_id")["start_time_utc"])
-    times = (start.dt.tz_convert("UTC").dt.tz_localize(None).to_numpy().astype("datetime64[us]")
-             + (ego["timestamp_s"].to_numpy() * 1e6).astype("timedelta64[us]"))
+    times = start.dt.tz_convert("UTC").dt.tz_localize(None).to_numpy().astype("datetime64[us]") + (
+        ego["timestamp_s"].to_numpy() * 1e6
+    ).astype("timedelta64[us]")
     return daylight_class(solar_elevation_deg(times, ego["lat"].to_numpy(), ego["lon"].to_numpy()))
 
 
@@ -31,11 +32,11 @@ def action_shares(ego: pd.DataFrame, maneuvers: pd.DataFrame, rate_hz: float) ->
     kind = np.full(n, "lane_keep", dtype=object)
     if len(maneuvers):
         offsets = pd.Series(np.arange(n), index=ego.index).groupby(ego["session_id"]).min()
-        horizon = int(round(ACTION_HORIZON_S * rate_hz))
+        horizon = round(ACTION_HORIZON_S * rate_hz)
         m = maneuvers[maneuvers.get("at_fork", True) | maneuvers["kind"].str.startswith("lane_change")]
         base = m["session_id"].map(offsets).to_numpy()
         for start, k in zip(base + m["start_state"].to_numpy(), m["kind"].to_numpy(), strict=True):
-            kind[max(0, start - horizon): start + 1] = "turn" if k.startswith("turn") else "lane_change"
+            kind[max(0, start - horizon) : start + 1] = "turn" if k.startswith("turn") else "lane_change"
     return time_shares(kind, ["lane_keep", "turn", "lane_change"])
 
 
@@ -51,7 +52,9 @@ def world_summary(
         "frames": len(frames),
         "regions": int(sessions["region"].nunique()),
         "countries": int(sessions["country"].nunique()),
-        "road_type_mix": time_shares(ego["road_type"].to_numpy(), ["motorway", "urban", "residential", "rural"]),
+        "road_type_mix": time_shares(
+            ego["road_type"].to_numpy(), ["motorway", "urban", "residential", "rural"]
+        ),
         "daylight_mix": time_shares(state_daylight(sessions, ego), ["day", "night", "twilight"]),
         "surface_mix": time_shares(surface_by_state, ["dry", "wet", "snow"]),
         "action_mix": action_shares(ego, maneuvers, rate_hz),

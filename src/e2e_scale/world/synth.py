@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.logs import io
-from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
+from e2e_scale.world.driving import Drive, plan_route, route_length_for, simulate_drive
 from e2e_scale.world.geography import REGIONS, local_to_wgs84
 from e2e_scale.world.network import Network, to_vector_map
 from e2e_scale.world.odd import daylight_class, solar_elevation_deg
@@ -81,12 +81,40 @@ def _draw_future(image: np.ndarray, camera: Camera, pose: np.ndarray, future_xy:
             cv2.circle(image, (int(p[0]), int(p[1])), 3, (0, 255, 255), -1, cv2.LINE_AA)
 
 
+def _sheet_frame(
+    task: RegionTask,
+    scene: Scene,
+    drive: Drive,
+    plan: SessionPlan,
+    region_name: str,
+    road_type: np.ndarray,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[str, np.ndarray]:
+    """A larger front frame at a random state with its 3 s ground-truth future drawn on it."""
+    horizon = round(FUTURE_HORIZON_S * task.rate_hz)
+    state = int(rng.integers(0, len(drive.x) - horizon - 1))
+    when = plan.start_time_utc + np.timedelta64(round(drive.timestamp_s[state] * 1e6), "us")
+    light = str(daylight_class(solar_elevation_deg(np.array([when]), lat[state], lon[state]))[0])
+    pose = np.array([drive.x[state], drive.y[state], drive.heading[state]])
+    image = render(scene, task.sheet_camera, pose, light, plan.road_surface)
+    future = np.stack([drive.x, drive.y], axis=1)[state + 1 : state + 1 + horizon]
+    _draw_future(image, task.sheet_camera, pose, future)
+    speed_kph = drive.speed_mps[state] * 3.6
+    return f"{region_name} {road_type[state]} {plan.road_surface} {light} {speed_kph:.0f} km/h", image
+
+
 def generate_region(task: RegionTask) -> RegionResult:
     """Build the region's map, drive its sessions, render and write their frames."""
     cv2.setNumThreads(1)
     region = REGIONS[task.region_index]
     net = build_region_network(
-        region, task.is_hub, np.random.default_rng([task.seed, 1, task.region_index]), task.ring_scale, task.hub_grid_nodes
+        region,
+        task.is_hub,
+        np.random.default_rng([task.seed, 1, task.region_index]),
+        task.ring_scale,
+        task.hub_grid_nodes,
     )
     map_id = map_id_for(region.name)
     vec_map = to_vector_map(net, map_id)
@@ -109,10 +137,16 @@ def generate_region(task: RegionTask) -> RegionResult:
         rng = np.random.default_rng([task.seed, 2, plan.index])
         district = net.districts[pick_district(net, plan)]
         route = plan_route(
-            net, district, route_length_for(plan.duration_s, net, district), task.turn_probability,
-            task.lane_changes_per_km, rng,
+            net,
+            district,
+            route_length_for(plan.duration_s, net, district),
+            task.turn_probability,
+            task.lane_changes_per_km,
+            rng,
         )
-        drive = simulate_drive(net, route, plan.duration_s, task.rate_hz, task.lateral_noise_m, task.speed_noise, rng)
+        drive = simulate_drive(
+            net, route, plan.duration_s, task.rate_hz, task.lateral_noise_m, task.speed_noise, rng
+        )
         n = len(drive.timestamp_s)
         lat, lon = local_to_wgs84(drive.x, drive.y, region.lat, region.lon)
         road_type = np.array([road_types[lid] for lid in drive.lane_id], dtype=object)
@@ -162,6 +196,8 @@ def generate_region(task: RegionTask) -> RegionResult:
             for state, light in zip(frame_states, daylight, strict=True):
                 image = render(scene, camera, poses[state], str(light), plan.road_surface)
                 ok, buf = cv2.imencode(".jpg", image, encode)
+                if not ok:
+                    raise RuntimeError(f"JPEG encoding failed for {plan.session_id} {camera.name} {state}")
                 rel = io.frame_path(plan.session_id, camera.name, int(state))
                 (task.out_dir / rel).write_bytes(buf.tobytes())
                 paths.append(rel)
@@ -169,25 +205,26 @@ def generate_region(task: RegionTask) -> RegionResult:
                 states.append(int(state))
         frame_parts.append(
             pd.DataFrame(
-                {"session_id": plan.session_id, "state_index": np.array(states, dtype=np.int32),
-                 "camera": cams, "path": paths}
+                {
+                    "session_id": plan.session_id,
+                    "state_index": np.array(states, dtype=np.int32),
+                    "camera": cams,
+                    "path": paths,
+                }
             )
         )
         if plan.session_id in task.sheet_sessions and task.sheet_camera is not None and n > 40:
-            state = int(rng.integers(0, n - 31))
-            horizon = int(FUTURE_HORIZON_S * task.rate_hz)
-            image = render(scene, task.sheet_camera, poses[state], str(daylight[min(state // task.stride,
-                                                                                    len(daylight) - 1)]),
-                           plan.road_surface)
-            _draw_future(image, task.sheet_camera, poses[state],
-                         np.stack([drive.x, drive.y], axis=1)[state + 1: state + 1 + horizon])
-            caption = f"{region.name} {road_type[state]} {plan.road_surface} {daylight[0]} {drive.speed_mps[state] * 3.6:.0f} km/h"
-            sheet.append((caption, image))
+            sheet.append(_sheet_frame(task, scene, drive, plan, region.name, road_type, lat, lon, rng))
         plot_sessions.append(np.stack([drive.x, drive.y], axis=1)[::20])
     return RegionResult(
         region_index=task.region_index,
-        map_row={"map_id": map_id, "region": region.name, "country": region.country,
-                 "origin_lat": region.lat, "origin_lon": region.lon},
+        map_row={
+            "map_id": map_id,
+            "region": region.name,
+            "country": region.country,
+            "origin_lat": region.lat,
+            "origin_lon": region.lon,
+        },
         sessions=pd.DataFrame(session_rows),
         ego_states=pd.concat(ego_parts, ignore_index=True) if ego_parts else pd.DataFrame(),
         frames=pd.concat(frame_parts, ignore_index=True) if frame_parts else pd.DataFrame(),
