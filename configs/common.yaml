@@ -6,11 +6,15 @@ defaults:
   - section/camera
   - section/generate
   - section/validate
+  - section/split
+  - section/ladder
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run
+  - dataset: null           # training rung of the ladder, e.g. dataset=512h (names: configs/dataset/)
 
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
+source: null                # log folder to validate (yours); null: this config's generate artifact
 force: false                # true: rebuild this stage's artifact even when it is finished
 log_level: INFO             # DEBUG | INFO | WARNING
 

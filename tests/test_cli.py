@@ -47,3 +47,10 @@ def test_status_lists_artifacts_for_the_composed_config(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "generate" in out and "missing: e2e-scale generate" in out
     assert str(tmp_path / "generate" / "test-") in out
+
+
+def test_unknown_group_option_is_one_line_listing_the_choices(capsys):
+    assert main(["status", "dataset=7h"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "unknown dataset=7h" in err and "0.125h" in err and err.index("16h") < err.index("512h")

@@ -105,3 +105,29 @@ def test_a_killed_run_leaves_no_completion_marker(tmp_path, capsys):
     assert main(["status", "profile=test", f"paths.root={tmp_path}", "world.hours=0.3"]) == 0
     generate_row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("generate"))
     assert "missing: e2e-scale generate" in generate_row
+
+
+def test_the_same_seed_gives_the_same_world(tmp_path):
+    small = [
+        "profile=test",
+        "world.hours=0.05",
+        "world.regions=1",
+        "world.hub_regions=0",
+        "generate.contact_sheet_frames=1",
+    ]
+    paths = []
+    for name in ("a", "b"):
+        assert main(["generate", *small, f"paths.root={tmp_path / name}"]) == 0
+        (path,) = (tmp_path / name / "generate").glob("test-*")
+        paths.append(path)
+    for table in ("sessions.parquet", "ego_states.parquet", "frames.parquet", "lane_attributes.parquet"):
+        pd.testing.assert_frame_equal(pd.read_parquet(paths[0] / table), pd.read_parquet(paths[1] / table))
+    frames = pd.read_parquet(paths[0] / "frames.parquet")
+    for rel in frames["path"].iloc[::7]:
+        assert (paths[0] / rel).read_bytes() == (paths[1] / rel).read_bytes()
+    other = tmp_path / "c"
+    assert main(["generate", *small, "world.seed=1", f"paths.root={other}"]) == 0
+    (path_c,) = (other / "generate").glob("test-*")
+    assert not pd.read_parquet(path_c / "ego_states.parquet").equals(
+        pd.read_parquet(paths[0] / "ego_states.parquet")
+    )

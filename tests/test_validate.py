@@ -172,7 +172,7 @@ def run_cli(monkeypatch: pytest.MonkeyPatch, source: Path | str | None, root: Pa
     monkeypatch.setattr(sys, "argv", list(sys.argv))
     args = ["validate", f"paths.root={root}", *extra]
     if source is not None:
-        args.append(f"validate.source={source}")
+        args.append(f"source={source}")
     return cli.main(args)
 
 

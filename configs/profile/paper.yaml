@@ -12,3 +12,6 @@ camera:
   stride: 1                    # every 10 Hz state is a frame [states]
 generate:
   workers: 64                  # worker processes [processes]
+ladder:
+  min_hours: 16.0              # smallest training split [h], the paper's
+  max_hours: 8192.0            # largest training split [h], the paper's

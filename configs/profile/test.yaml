@@ -17,3 +17,14 @@ generate:
   workers: 1                   # worker processes [processes]
   contact_sheet_frames: 4      # contact-sheet frames [frames]
   contact_sheet_width: 160     # contact-sheet frame width [px]
+split:
+  restarts: 5                  # allocation passes [count]
+  workers: 1                   # conversion processes [processes]
+  ratios:                      # share of hours per split [fraction]: 2 % of 0.5 h is smaller than any cluster
+    train: 0.8
+    val: 0.1
+    test: 0.1
+ladder:
+  min_hours: 0.0625            # smallest training split [h]: 3.75 min
+  max_hours: 0.25              # largest training split [h]: 3 rungs within the ~0.4 h train share
+  segment_minutes: 0.5         # segment length [min]: sessions are 1-3 min here

@@ -1,6 +1,5 @@
 # @package _global_
 validate:
-  source: null                 # log folder to check; null: the generate artifact of this config
   max_speed_mps: 90.0          # fastest plausible vehicle speed; faster consecutive fixes are jumps [m/s]
   max_jump_slack_m: 5.0        # position noise allowed on top of max speed between two fixes [m]
   decode_frames: true          # decode every JPEG (false: only check that each file exists)

@@ -24,6 +24,28 @@ def stage_list() -> str:
     return "\n".join(lines)
 
 
+def _natural_key(name: str) -> tuple[float, str]:
+    """Sort '0.5h' before '16h' before '512h'; other names alphabetically."""
+    try:
+        return float(name.rstrip("h")), name
+    except ValueError:
+        return float("inf"), name
+
+
+def unknown_group_option(args: list[str]) -> str | None:
+    """One line for ``group=option`` naming a config file that does not exist (Hydra's says it in many)."""
+    from e2e_scale.config import CONFIG_DIR
+
+    for arg in args:
+        group, sep, option = arg.partition("=")
+        folder = CONFIG_DIR / group
+        known = (folder / f"{option}.yaml").is_file()
+        if sep and option and "." not in group and option != "null" and folder.is_dir() and not known:
+            names = sorted((p.stem for p in folder.glob("*.yaml")), key=_natural_key)
+            return f"unknown {group}={option}; choose one of: {', '.join(names)}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help", "help"):
@@ -41,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     if spec.module is None:
         sys.stderr.write(f"e2e-scale {stage}: not built yet (see issue #{spec.issue}); nothing was run\n")
         return 3
+    unknown = unknown_group_option(rest)
+    if unknown:
+        sys.stderr.write(f"e2e-scale {stage}: {unknown}\n")
+        return 2
     module = importlib.import_module(spec.module)
     sys.argv = [f"e2e-scale {stage}", *rest]
     try:

@@ -36,8 +36,8 @@ class WorldConfig:
         default_factory=lambda: {"day": 0.84, "night": 0.09, "twilight": 0.07}
     )
     surface_mix: dict[str, float] = field(default_factory=lambda: {"dry": 0.70, "wet": 0.25, "snow": 0.05})
-    turn_probability: float = 0.3
-    lane_changes_per_km: float = 0.6
+    turn_probability: float = 0.45
+    lane_changes_per_km: float = 0.8
     lateral_noise_m: float = 0.15
     speed_noise: float = 0.06
     ring_scale: float = 1.0
@@ -66,16 +66,58 @@ class GenerateConfig:
 
 @dataclass
 class ValidateConfig:
-    source: str | None = None
     max_speed_mps: float = 90.0
     max_jump_slack_m: float = 5.0
     decode_frames: bool = True
+
+
+def _paper_odd_targets() -> dict[str, dict[str, float]]:
+    """The paper's ODD target mix (§3.2), shares of driving time."""
+    return {
+        "road_type": {"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04},
+        "daylight": {"day": 0.84, "night": 0.09, "twilight": 0.07},
+        "surface": {"dry": 0.70, "wet": 0.25, "snow": 0.05},
+    }
+
+
+@dataclass
+class SplitConfig:
+    resolution: int = 11
+    max_gap_m: float = 5.0
+    buffer_rings: int = 0
+    ratios: dict[str, float] = field(default_factory=lambda: {"train": 0.96, "val": 0.02, "test": 0.02})
+    odd_targets: dict[str, dict[str, float]] = field(default_factory=_paper_odd_targets)
+    odd_weight: float = 1.0
+    pool_share: float = 0.5
+    oversize: float = 0.5
+    restarts: int = 20
+    seed: int = 0
+    workers: int = 2
+    map_stride: int = 20
+
+
+@dataclass
+class LadderConfig:
+    min_hours: float = 16.0
+    max_hours: float = 8192.0
+    granularity: str = "segment"
+    segment_minutes: float = 5.0
+    candidates: int = 64
+    seed: int = 0
+    tolerance: float = 0.01
+
+
+@dataclass
+class DatasetConfig:
+    name: str | None = None
+    hours: float | None = None
 
 
 @dataclass
 class Config:
     stage: str = "status"
     run_name: str = "demo"
+    source: str | None = None
     force: bool = False
     log_level: str = "INFO"
     paths: PathsConfig = field(default_factory=PathsConfig)
@@ -83,6 +125,9 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     generate: GenerateConfig = field(default_factory=GenerateConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    ladder: LadderConfig = field(default_factory=LadderConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
 
 
 def register_schema() -> None:

@@ -39,7 +39,7 @@ def _generate_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
 def source_fingerprint(source: Path) -> str:
     """Names, sizes and modification times of a log folder's files: a changed file changes the key."""
     if not source.is_dir():
-        raise UserError(f"validate.source={source} is not a directory; point it at a log folder")
+        raise UserError(f"source={source} is not a directory; point it at a log folder")
     entries = []
     for dirpath, _dirs, files in os.walk(source):
         for fname in files:
@@ -49,11 +49,21 @@ def source_fingerprint(source: Path) -> str:
 
 
 def _validate_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
-    checks = {k: v for k, v in to_container(cfg.validate).items() if k != "source"}
-    if cfg.validate.source:
-        source = Path(cfg.validate.source).resolve()
+    checks = to_container(cfg.validate)
+    if cfg.source:
+        source = Path(cfg.source).resolve()
         return source.name, {"source": str(source), "fingerprint": source_fingerprint(source), **checks}, []
     return f"generate-{cfg.run_name}", checks, ["generate"]
+
+
+def _split_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    # workers and the map figure's sampling do not change the tables
+    subset = {k: v for k, v in to_container(cfg.split).items() if k not in ("workers", "map_stride")}
+    return cfg.run_name, subset, ["validate"]
+
+
+def _make_splits_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    return cfg.run_name, {"ladder": to_container(cfg.ladder)}, ["split"]
 
 
 STAGES: dict[str, StageSpec] = {
@@ -73,9 +83,21 @@ STAGES: dict[str, StageSpec] = {
             issue=2,
             identity=_validate_identity,
         ),
-        StageSpec("split", "geofenced, ODD-balanced train/val/test split on H3 cells", issue=3),
+        StageSpec(
+            "split",
+            "geofenced, ODD-balanced train/val/test split on H3 cells",
+            module="e2e_scale.stages.split",
+            issue=3,
+            identity=_split_identity,
+        ),
         StageSpec("label", "action labels (lane keep/change, turn) from vector maps", issue=4),
-        StageSpec("make-splits", "cumulative, nested training splits in powers of two", issue=3),
+        StageSpec(
+            "make-splits",
+            "cumulative, nested training splits in powers of two",
+            module="e2e_scale.stages.make_splits",
+            issue=3,
+            identity=_make_splits_identity,
+        ),
         StageSpec("train", "train the trajectory model on one rung of the ladder", issue=5),
         StageSpec("evaluate", "ADE, FDE and MR@2m per action type on the test split", issue=5),
         StageSpec("plan", "print the compute cost of a training grid", issue=5),
@@ -94,7 +116,7 @@ STAGES: dict[str, StageSpec] = {
 
 def build_command(stage: str, overrides: Sequence[str]) -> str:
     """The command that builds ``stage`` for the same config the user composed."""
-    kept = [o for o in overrides if not o.startswith(("force=", "hydra.", "validate.source="))]
+    kept = [o for o in overrides if not o.startswith(("force=", "hydra.", "source="))]
     return " ".join(["e2e-scale", stage, *kept])
 
 

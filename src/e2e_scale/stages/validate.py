@@ -35,17 +35,17 @@ REPORT_DEFECTS_PER_CHECK = 200
 
 
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
-    """The folder to check: ``validate.source``, else this config's finished generate artifact."""
-    if cfg.validate.source:
-        source = Path(cfg.validate.source).resolve()  # as the registry keys it
+    """The folder to check: ``source``, else this config's finished generate artifact."""
+    if cfg.source:
+        source = Path(cfg.source).resolve()  # as the registry keys it
         if not source.is_dir():
-            raise UserError(f"validate.source={source} is not a directory; point it at a log folder")
+            raise UserError(f"source={source} is not a directory; point it at a log folder")
     else:
         source = artifact_for("generate", cfg, overrides).require()
     sessions = source / checks.SESSIONS_FILE
     if not sessions.exists():
         raise UserError(
-            f"{sessions} not found: {source} is not a log folder; point validate.source at a folder in the "
+            f"{sessions} not found: {source} is not a log folder; point source= at a folder in the "
             "format of docs/data-format.md (or run e2e-scale generate)"
         )
     return source

@@ -1,0 +1,31 @@
+# @package _global_
+# `e2e-scale split`: geofenced, ODD-balanced train/val/test split on H3 cells (paper §3.1-3.2, appendix).
+split:
+  resolution: 11               # H3 resolution of the geofence cells [level]; 11: 24.91 m edge, the paper's
+  max_gap_m: 5.0               # consecutive fixes further apart get points interpolated this densely [m]
+  buffer_rings: 0              # also keep splits this many cell rings apart (0: no shared cell only) [rings]
+  ratios:                      # share of driving hours per split [fraction]; must sum to 1
+    train: 0.96
+    val: 0.02
+    test: 0.02
+  odd_targets:                 # target ODD mix of every split [fraction of driving time], the paper's
+    road_type:
+      motorway: 0.36
+      urban: 0.52
+      residential: 0.08
+      rural: 0.04
+    daylight:                  # solar elevation class
+      day: 0.84
+      night: 0.09
+      twilight: 0.07
+    surface:                   # road surface; snow means snow or ice
+      dry: 0.70
+      wet: 0.25
+      snow: 0.05
+  odd_weight: 1.0              # weight of the mean ODD TV distance against the relative hour error [factor]
+  pool_share: 0.5              # each step draws a cluster from this smallest share of the remaining [fraction]
+  oversize: 0.5                # a cluster above (1 + this) x a split's target hours never goes there [fraction]
+  restarts: 20                 # randomised allocation passes; the best objective wins [count]
+  seed: 0                      # random seed of the allocation passes
+  workers: 2                   # processes converting lat/lon to cells (does not change the output) [processes]
+  map_stride: 20               # plot every n-th fix on the map figure [states]

@@ -1,0 +1,136 @@
+"""Clusters -> train/val/test by driving hours, keeping each split's ODD mix close to the target.
+
+The paper's procedure (appendix "Data Curation Procedure"): grow the splits together by repeatedly drawing a
+cluster at random from the smallest half of the remaining ones and giving it to the split whose fit
+improves most; repeat with several seeds and keep the best assignment. Drawing from the small half first
+leaves the big clusters for last, where only train (whose target is large) can still absorb them.
+
+The fit of one split s with hours h_s, total hours H, hour ratio r_s and ODD shares p_s,d is
+
+    f_s = |h_s - r_s H| / (r_s H)  +  w * mean_d TV(p_s,d, target_d)
+
+(relative hour error, so the 2 % splits count as much as train; TV = total-variation distance, 1 for an
+empty split). The objective of an assignment is the sum of f_s over the splits; the restart with the
+smallest objective wins. A cluster whose hours exceed ``(1 + oversize) * r_s H`` can only go to a split
+that can hold it, so clusters too large for val or test always go to train.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from e2e_scale.geo.odd import LAYOUT
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Allocation:
+    split: np.ndarray  # split index per cluster
+    objective: float
+    seed: int
+    objectives: list[float]  # one per restart, in seed order
+
+
+def _fit(
+    hours: np.ndarray,
+    odd: np.ndarray,
+    goal: np.ndarray,
+    target: np.ndarray,
+    weight: float,
+    starts: np.ndarray,
+    sizes: np.ndarray,
+) -> np.ndarray:
+    """f_s for every row (split) of ``hours`` (n,) and ``odd`` (n, columns)."""
+    totals = np.add.reduceat(odd, starts, axis=1)
+    safe = np.where(totals > 0, totals, 1.0)
+    shares = odd / np.repeat(safe, sizes, axis=1)
+    tv = 0.5 * np.add.reduceat(np.abs(shares - target), starts, axis=1)
+    tv = np.where(totals > 0, tv, 1.0)
+    return np.abs(hours - goal) / goal + weight * tv.mean(axis=1)
+
+
+def objective(
+    split: np.ndarray,
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    ratios: np.ndarray,
+    target: np.ndarray,
+    weight: float = 1.0,
+) -> float:
+    """Sum of f_s over the splits for an assignment of clusters to splits."""
+    k = len(ratios)
+    hours = np.bincount(split, weights=cluster_hours, minlength=k)
+    odd = np.stack([cluster_odd[split == s].sum(axis=0) for s in range(k)])
+    goal = ratios * cluster_hours.sum()
+    sizes = np.array([len(c) for c in LAYOUT.categories])
+    return float(_fit(hours, odd, goal, target, weight, LAYOUT.starts, sizes).sum())
+
+
+def grow(
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    ratios: np.ndarray,
+    target: np.ndarray,
+    rng: np.random.Generator,
+    weight: float = 1.0,
+    pool_share: float = 0.5,
+    oversize: float = 0.5,
+) -> np.ndarray:
+    """One randomised greedy pass: the split index of every cluster."""
+    n, k = len(cluster_hours), len(ratios)
+    goal = ratios * cluster_hours.sum()
+    starts = LAYOUT.starts
+    sizes = np.array([len(c) for c in LAYOUT.categories])
+    hours = np.zeros(k)
+    odd = np.zeros((k, cluster_odd.shape[1]))
+    current = _fit(hours, odd, goal, target, weight, starts, sizes)
+    allowed = cluster_hours[:, None] <= (1.0 + oversize) * goal[None, :]
+    allowed[:, int(np.argmax(ratios))] = True  # the largest split takes anything
+    remaining = list(np.argsort(cluster_hours, kind="stable"))  # ascending hours
+    out = np.full(n, -1, dtype=np.int64)
+    draws = rng.random(n)
+    for step in range(n):
+        m = len(remaining)
+        pick = remaining.pop(int(draws[step] * max(1, int(np.ceil(pool_share * m)))))
+        after = _fit(
+            hours + cluster_hours[pick], odd + cluster_odd[pick], goal, target, weight, starts, sizes
+        )
+        gain = np.where(allowed[pick], current - after, -np.inf)
+        s = int(np.argmax(gain))
+        out[pick] = s
+        hours[s] += cluster_hours[pick]
+        odd[s] += cluster_odd[pick]
+        current[s] = after[s]
+    return out
+
+
+def allocate(
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    ratios: np.ndarray,
+    target: np.ndarray,
+    seed: int = 0,
+    restarts: int = 20,
+    weight: float = 1.0,
+    pool_share: float = 0.5,
+    oversize: float = 0.5,
+    progress: bool = True,
+) -> Allocation:
+    """Best of ``restarts`` greedy passes (seeds ``[seed, r]``), by :func:`objective`."""
+    best: tuple[float, int, np.ndarray] | None = None
+    objectives = []
+    for r in tqdm(range(restarts), desc="allocate restarts", unit="restart", disable=not progress):
+        rng = np.random.default_rng([seed, r])
+        split = grow(cluster_hours, cluster_odd, ratios, target, rng, weight, pool_share, oversize)
+        obj = objective(split, cluster_hours, cluster_odd, ratios, target, weight)
+        objectives.append(obj)
+        if best is None or obj < best[0]:
+            best = (obj, r, split)
+    assert best is not None
+    log.info("allocation: best objective %.4f (restart %d of %d)", best[0], best[1], restarts)
+    return Allocation(split=best[2], objective=best[0], seed=best[1], objectives=objectives)

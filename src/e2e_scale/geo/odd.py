@@ -1,0 +1,132 @@
+"""ODD bookkeeping shared by the split and the ladder: categories per state, hours per group, TV distance.
+
+Every ODD dimension is measured in driving time, so a share is "fraction of hours", whatever the unit of
+selection (session, cluster or segment) is. Road type and solar class vary per state; the road surface is a
+session attribute and is broadcast to the session's states.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.logs import schema
+from e2e_scale.world.summary import state_daylight
+
+#: ODD dimension -> its categories, in report order (names as in split.odd_targets)
+DIMENSIONS: dict[str, tuple[str, ...]] = {
+    "road_type": schema.ROAD_TYPES,
+    "daylight": schema.DAYLIGHT_CLASSES,
+    "surface": schema.ROAD_SURFACES,
+}
+
+
+@dataclass(frozen=True)
+class OddLayout:
+    """Flat column layout of an ODD-hours matrix: one column per (dimension, category)."""
+
+    dims: tuple[str, ...]
+    categories: tuple[tuple[str, ...], ...]
+
+    @property
+    def columns(self) -> list[str]:
+        return [f"{d}:{c}" for d, cats in zip(self.dims, self.categories, strict=True) for c in cats]
+
+    @property
+    def starts(self) -> np.ndarray:
+        """Index of each dimension's first column (for np.add.reduceat)."""
+        return np.cumsum([0, *[len(c) for c in self.categories[:-1]]])
+
+    def target_vector(self, targets: Mapping[str, Mapping[str, float]]) -> np.ndarray:
+        """Targets as one flat vector, each dimension normalised to sum to 1."""
+        parts = []
+        for d, cats in zip(self.dims, self.categories, strict=True):
+            t = np.array([float(targets[d].get(c, 0.0)) for c in cats])
+            parts.append(t / t.sum())
+        return np.concatenate(parts)
+
+
+LAYOUT = OddLayout(tuple(DIMENSIONS), tuple(DIMENSIONS.values()))
+
+
+def check_targets(targets: Mapping[str, Mapping[str, float]], where: str) -> None:
+    """Every dimension present, only known categories, shares >= 0 summing to 1 (within 1e-6)."""
+    from e2e_scale.errors import UserError
+
+    for d, cats in DIMENSIONS.items():
+        if d not in targets:
+            raise UserError(f"{where}.{d} is missing: give the target shares over {list(cats)}")
+        mix = dict(targets[d])
+        unknown = set(mix) - set(cats)
+        if unknown or any(v < 0 for v in mix.values()) or abs(sum(mix.values()) - 1.0) > 1e-6:
+            raise UserError(f"{where}.{d}: shares must be >= 0 over {list(cats)} and sum to 1 (got {mix})")
+    extra = set(targets) - set(DIMENSIONS)
+    if extra:
+        raise UserError(f"{where}: unknown ODD dimension(s) {sorted(extra)}; known: {list(DIMENSIONS)}")
+
+
+def state_weights(session_codes: np.ndarray, timestamp_s: np.ndarray) -> np.ndarray:
+    """Driving time each state stands for [s]: the time to the next state of its session (last: 0).
+
+    So the weights of a session sum to its duration (last minus first timestamp), and any contiguous
+    range of states has a well-defined duration. States must be sorted by session, then time.
+    """
+    w = np.zeros(len(timestamp_s))
+    if len(w) > 1:
+        dt = np.diff(timestamp_s)
+        same = session_codes[1:] == session_codes[:-1]
+        w[:-1] = np.where(same & np.isfinite(dt), np.maximum(dt, 0.0), 0.0)
+    return w
+
+
+def state_category_codes(sessions: pd.DataFrame, ego: pd.DataFrame) -> np.ndarray:
+    """(n_states, n_dims) int8 category codes per state into ``LAYOUT`` (-1: unknown category)."""
+    out = np.full((len(ego), len(LAYOUT.dims)), -1, dtype=np.int8)
+    surface = ego["session_id"].map(sessions.set_index("session_id")["road_surface"])
+    values = {"road_type": ego["road_type"].to_numpy(), "surface": surface.to_numpy()}
+    ok = np.isfinite(ego["lat"].to_numpy()) & np.isfinite(ego["lon"].to_numpy())
+    daylight = np.full(len(ego), None, dtype=object)
+    if ok.any():
+        daylight[ok] = state_daylight(sessions, ego[ok])
+    values["daylight"] = daylight
+    for j, (d, cats) in enumerate(zip(LAYOUT.dims, LAYOUT.categories, strict=True)):
+        out[:, j] = pd.Categorical(values[d], categories=list(cats)).codes
+    return out
+
+
+def odd_hours(group: np.ndarray, n_groups: int, codes: np.ndarray, weights_s: np.ndarray) -> np.ndarray:
+    """(n_groups, n_columns) hours per (dimension, category) for states labelled with ``group``."""
+    ncol = len(LAYOUT.columns)
+    out = np.zeros((n_groups, ncol))
+    starts = LAYOUT.starts
+    for j in range(codes.shape[1]):
+        c = codes[:, j].astype(np.int64)
+        known = c >= 0
+        flat = group[known].astype(np.int64) * ncol + starts[j] + c[known]
+        out += np.bincount(flat, weights=weights_s[known], minlength=n_groups * ncol).reshape(n_groups, ncol)
+    return out / 3600.0
+
+
+def tv_distance(hours: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Total-variation distance per row and dimension: 0.5 * sum |share - target| (1 for an empty row)."""
+    hours = np.atleast_2d(hours)
+    starts = LAYOUT.starts
+    totals = np.add.reduceat(hours, starts, axis=1)
+    idx = np.repeat(np.arange(len(starts)), [len(c) for c in LAYOUT.categories])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shares = hours / totals[:, idx]
+    tv = 0.5 * np.add.reduceat(np.abs(shares - target), starts, axis=1)
+    return np.where(totals > 0, tv, 1.0)
+
+
+def shares_frame(hours: np.ndarray, index: list[str]) -> pd.DataFrame:
+    """Hours matrix -> shares per dimension as a DataFrame with ``LAYOUT.columns``."""
+    starts = LAYOUT.starts
+    totals = np.add.reduceat(np.atleast_2d(hours), starts, axis=1)
+    idx = np.repeat(np.arange(len(starts)), [len(c) for c in LAYOUT.categories])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shares = np.where(totals[:, idx] > 0, hours / totals[:, idx], 0.0)
+    return pd.DataFrame(shares, index=index, columns=LAYOUT.columns)

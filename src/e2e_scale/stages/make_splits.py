@@ -1,0 +1,188 @@
+"""`e2e-scale make-splits`: the cumulative training ladder from the split's train pool (paper §3.1).
+
+Every rung is written as ``rungs/<name>.parquet`` (one row per segment: session, first and one-past-last
+``state_index``, hours) with ``rungs/<name>.json`` (hours, ODD mix, TV per dimension); ``ladder.parquet``
+holds one row per rung and ``ladder_odd.png`` plots the mix against size. Val and test are the split's,
+shared by every rung: ``val.parquet`` and ``test.parquet`` list their sessions. Later stages pick a rung
+with ``dataset=<name>`` and read it with :func:`e2e_scale.geo.ladder.load_rung`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from e2e_scale.config import CONFIG_DIR, to_container
+from e2e_scale.errors import UserError
+from e2e_scale.geo import figures, ladder, odd
+from e2e_scale.logs import io
+from e2e_scale.stages import split as split_stage
+from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.stages.registry import artifact_for
+from e2e_scale.store import MANIFEST, Artifact, BuildResult
+
+log = logging.getLogger(__name__)
+
+
+def check_config(cfg: DictConfig) -> list[float]:
+    """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h]."""
+    split_stage.check_config(cfg)
+    lad = cfg.ladder
+    if lad.granularity not in ("segment", "session"):
+        raise UserError(f"ladder.granularity={lad.granularity}: choose segment or session")
+    if lad.granularity == "segment" and lad.segment_minutes <= 0:
+        raise UserError("ladder.segment_minutes must be > 0 with ladder.granularity=segment")
+    if lad.candidates < 1 or not 0 < lad.tolerance < 1:
+        raise UserError("ladder: need candidates >= 1 and 0 < tolerance < 1")
+    sizes = ladder.ladder_sizes(float(lad.min_hours), float(lad.max_hours))
+    ladder.check_dataset(cfg.dataset.name, sizes)
+    return sizes
+
+
+def build(
+    cfg: DictConfig, artifact: Artifact, out: Path, split_dir: Path, sizes: Sequence[float]
+) -> BuildResult:
+    lad = cfg.ladder
+    summary = json.loads((split_dir / MANIFEST).read_text())["summary"]
+    source = Path(summary["source"])
+    table = pd.read_parquet(split_dir / split_stage.SESSIONS)
+    train = table[table["split"] == "train"].reset_index(drop=True)
+    pool_hours = float(train["hours"].sum())
+    if sizes[-1] > pool_hours:
+        raise UserError(
+            f"ladder.max_hours={sizes[-1]:g} exceeds the train pool: {pool_hours:.3f} h available "
+            f"({len(train)} train sessions); lower ladder.max_hours"
+        )
+    sessions = io.read_table(source, "sessions.parquet")
+    sessions = sessions[sessions["session_id"].isin(train["session_id"])]
+    code = pd.Index(train["session_id"])
+    ego = io.read_table(source, "ego_states.parquet", columns=split_stage.EGO_COLUMNS)
+    ego = ego[ego["session_id"].isin(code)].copy()
+    ego["code"] = code.get_indexer(ego["session_id"])
+    ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
+    sess = ego["code"].to_numpy(np.int64)
+    weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
+    codes = odd.state_category_codes(sessions, ego)
+    segment_s = float(lad.segment_minutes) * 60.0 if lad.granularity == "segment" else None
+    units = ladder.make_units(sess, weights, codes, segment_s)
+    targets = to_container(cfg.split.odd_targets)
+    target = odd.LAYOUT.target_vector(targets)
+    order = ladder.order_units(
+        units, target, sizes[-1], int(lad.candidates), np.random.default_rng([int(lad.seed), 11])
+    )
+    rungs = ladder.cut_rungs(units, order, sizes, sess, weights, codes)
+
+    rung_dir = out / ladder.RUNGS_DIR
+    rung_dir.mkdir()
+    state_index = ego["state_index"].to_numpy(np.int64)
+    cluster = train.set_index("session_id")["cluster"]
+    rows = []
+    for r in rungs:
+        if abs(r.hours / r.nominal_hours - 1.0) > float(lad.tolerance):
+            raise UserError(f"rung {r.name} holds {r.hours:.4f} h, more than ladder.tolerance from its size")
+        t = r.table
+        sid = code[t["session"].to_numpy()]
+        seg = pd.DataFrame(
+            {
+                "session_id": sid,
+                "cluster": cluster.reindex(sid).to_numpy(),
+                "start_state": state_index[t["start"].to_numpy()].astype(np.int32),
+                "end_state": (state_index[t["end"].to_numpy() - 1] + 1).astype(np.int32),
+                "hours": t["hours"].to_numpy(),
+            }
+        )
+        seg.to_parquet(rung_dir / f"{r.name}.parquet", index=False)
+        tv = odd.tv_distance(r.odd, target)[0]
+        shares = odd.shares_frame(r.odd[None, :], [r.name]).iloc[0]
+        info = {
+            "name": r.name,
+            "nominal_hours": r.nominal_hours,
+            "hours": round(r.hours, 6),
+            "segments": len(seg),
+            "sessions": int(seg["session_id"].nunique()),
+            "odd_mix": {c: round(float(v), 4) for c, v in shares.items()},
+            "tv": {d: round(float(tv[j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
+        }
+        (rung_dir / f"{r.name}.json").write_text(json.dumps(info, indent=2))
+        rows.append(
+            {
+                "name": r.name,
+                "nominal_hours": r.nominal_hours,
+                "hours": r.hours,
+                "segments": len(seg),
+                "sessions": info["sessions"],
+                **{f"tv_{d}": float(tv[j]) for j, d in enumerate(odd.LAYOUT.dims)},
+                **shares.to_dict(),
+            }
+        )
+    lad_table = pd.DataFrame(rows)
+    lad_table.to_parquet(out / ladder.LADDER_TABLE, index=False)
+    for name in ("val", "test"):
+        table.loc[table["split"] == name, ["session_id", "cluster", "hours"]].to_parquet(
+            out / f"{name}.parquet", index=False
+        )
+    figures.ladder_odd(lad_table, targets, out / "ladder_odd.png")
+    nested = all(_contains(rungs[i + 1], rungs[i]) for i in range(len(rungs) - 1))
+    if not nested:
+        raise UserError("internal error: a rung is not contained in the next; nothing was written")
+    summary_out = {
+        "source": str(source),
+        "granularity": lad.granularity,
+        "segment_minutes": float(lad.segment_minutes) if segment_s else None,
+        "train_pool_hours": round(pool_hours, 4),
+        "rungs": [r.name for r in rungs],
+        "hours": {r.name: round(r.hours, 5) for r in rungs},
+        "tv": {row["name"]: {d: round(row[f"tv_{d}"], 4) for d in odd.LAYOUT.dims} for row in rows},
+        "nested": nested,
+        "val_hours": round(float(table.loc[table["split"] == "val", "hours"].sum()), 4),
+        "test_hours": round(float(table.loc[table["split"] == "test", "hours"].sum()), 4),
+    }
+    return BuildResult(
+        counts={"rungs": len(rungs), "units": len(units.hours), "train_sessions": len(train)},
+        summary=summary_out,
+    )
+
+
+def _contains(big: ladder.Rung, small: ladder.Rung) -> bool:
+    """Every state range of ``small`` lies inside a range of ``big`` (global state indices)."""
+    b = big.table.set_index("unit")
+    s = small.table
+    if not set(s["unit"]) <= set(b.index):
+        return False
+    bb = b.loc[s["unit"]]
+    return bool(
+        (
+            (bb["start"].to_numpy() <= s["start"].to_numpy()) & (s["end"].to_numpy() <= bb["end"].to_numpy())
+        ).all()
+    )
+
+
+def run(cfg: DictConfig) -> Path:
+    sizes = check_config(cfg)
+    overrides = task_overrides()
+    split_dir = artifact_for("split", cfg, overrides).require()
+    out = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split_dir, sizes))
+    summary = json.loads((out / MANIFEST).read_text())["summary"]
+    for name in summary["rungs"]:
+        log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])
+    log.info(
+        "make-splits: %d nested rungs from a %.3f h train pool; val %.3f h, test %.3f h -> %s",
+        len(summary["rungs"]),
+        summary["train_pool_hours"],
+        summary["val_hours"],
+        summary["test_hours"],
+        out,
+    )
+    return out
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="make-splits", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    user_errors_as_one_line("make-splits", lambda: run(cfg))

@@ -1,0 +1,419 @@
+"""`e2e-scale split`: geofenced, ODD-balanced train/val/test split (paper §3.1-3.2, appendix).
+
+Reads the log folder named by the validate artifact (its manifest summary's ``source``), leaves out the
+sessions validate quarantined and those without usable fixes (each listed with its reason), turns every
+session into the H3 cells it visits, clusters sessions that share cells, allocates clusters to
+train/val/test, and audits the result independently before anything is published.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from e2e_scale.config import CONFIG_DIR, to_container
+from e2e_scale.errors import UserError
+from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
+from e2e_scale.logs import io
+from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.stages.registry import artifact_for
+from e2e_scale.store import MANIFEST, Artifact, BuildResult
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "val", "test")
+SESSIONS = "sessions.parquet"
+CLUSTERS = "clusters.parquet"
+EXCLUDED = "excluded.parquet"
+CELLS = "cells.parquet"
+ODD_REPORT = "odd_report.parquet"
+REPORT = "report.md"
+EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type"]
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Start-up checks of the split section: fail before any data is read."""
+    s = cfg.split
+    ratios = dict(s.ratios)
+    if set(ratios) != set(SPLITS) or any(v <= 0 for v in ratios.values()):
+        raise UserError(f"split.ratios must give train, val and test each a share > 0 (got {ratios})")
+    if abs(sum(ratios.values()) - 1.0) > 1e-6:
+        raise UserError(f"split.ratios must sum to 1 (got {ratios}, sum {sum(ratios.values()):.6g})")
+    odd.check_targets(to_container(s.odd_targets), "split.odd_targets")
+    if not 0 <= s.resolution <= 15:
+        raise UserError(f"split.resolution={s.resolution}: H3 resolutions are 0..15")
+    if s.max_gap_m <= 0 or s.buffer_rings < 0 or s.restarts < 1 or not 0 < s.pool_share <= 1:
+        raise UserError("split: need max_gap_m > 0, buffer_rings >= 0, restarts >= 1 and 0 < pool_share <= 1")
+
+
+def split_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> tuple[Path, Path]:
+    """(validate artifact folder, the log folder it checked)."""
+    validated = artifact_for("validate", cfg, overrides).require()
+    summary = json.loads((validated / MANIFEST).read_text())["summary"]
+    if not summary.get("usable", False):
+        raise UserError(f"validate found {summary['source']} unusable; see {validated / 'report.md'}")
+    return validated, Path(summary["source"])
+
+
+def screen_sessions(sessions: pd.DataFrame, ego: pd.DataFrame, verdicts: pd.DataFrame) -> pd.DataFrame:
+    """session_id and reason for every session that cannot enter the split (empty reason: kept)."""
+    reasons: dict[str, list[str]] = {sid: [] for sid in sessions["session_id"]}
+    quarantined = verdicts[verdicts["status"] != "ok"]
+    for sid, why in zip(quarantined["session_id"], quarantined["reason"], strict=True):
+        if sid in reasons:
+            reasons[sid].append(f"quarantined by validate: {why}")
+    lat, lon = ego["lat"].to_numpy(float), ego["lon"].to_numpy(float)
+    finite = np.isfinite(lat) & np.isfinite(lon)
+    outside = finite & ((np.abs(lat) > 90) | (np.abs(lon) > 180))
+    per = pd.DataFrame({"sid": ego["session_id"].to_numpy(), "finite": finite, "outside": outside})
+    stats = per.groupby("sid", sort=False).agg(
+        n=("finite", "size"), finite=("finite", "sum"), outside=("outside", "sum")
+    )
+    for sid in reasons:
+        if sid not in stats.index:
+            reasons[sid].append("no ego state (no fix)")
+            continue
+        row = stats.loc[sid]
+        if row["finite"] == 0:
+            reasons[sid].append("all coordinates NaN or infinite (no valid fix)")
+        elif row["outside"] > 0:
+            reasons[sid].append(f"{int(row['outside'])} fix(es) outside WGS84 (|lat| > 90 or |lon| > 180)")
+    orphans = sorted(set(stats.index) - set(reasons))
+    table = pd.DataFrame({"session_id": list(reasons), "reason": ["; ".join(r) for r in reasons.values()]})
+    if orphans:
+        table = pd.concat(
+            [
+                table,
+                pd.DataFrame(
+                    {"session_id": orphans, "reason": "ego states of a session missing from sessions.parquet"}
+                ),
+            ],
+            ignore_index=True,
+        )
+    return table
+
+
+def _markdown(df: pd.DataFrame, floatfmt: str = "{:.4f}") -> list[str]:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for row in df.itertuples(index=False):
+        cells_ = [floatfmt.format(v) if isinstance(v, float) else str(v).replace("|", "\\|") for v in row]
+        lines.append("| " + " | ".join(cells_) + " |")
+    return lines
+
+
+def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, source: Path) -> BuildResult:
+    s = cfg.split
+    sessions_all = io.read_table(source, "sessions.parquet")
+    ego = io.read_table(source, "ego_states.parquet", columns=EGO_COLUMNS)
+    screen = screen_sessions(sessions_all, ego, pd.read_parquet(validated / "sessions.parquet"))
+    excluded = screen[screen["reason"] != ""].reset_index(drop=True)
+    kept_ids = screen.loc[screen["reason"] == "", "session_id"]
+    sessions = sessions_all[sessions_all["session_id"].isin(kept_ids)].reset_index(drop=True)
+    if sessions.empty:
+        raise UserError(
+            f"no session of {source} can be split: all {len(screen)} excluded; see {out / REPORT}"
+        )
+    code = pd.Index(sessions["session_id"])
+    ego = ego[ego["session_id"].isin(code)].copy()
+    ego["code"] = code.get_indexer(ego["session_id"])
+    ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
+    sess = ego["code"].to_numpy(np.int64)
+    lat, lon = ego["lat"].to_numpy(float), ego["lon"].to_numpy(float)
+    finite = np.isfinite(lat) & np.isfinite(lon)
+    nan_fixes = pd.Series(~finite).groupby(sess).sum()
+    nan_fixes = nan_fixes[nan_fixes > 0]
+
+    # ODD hours per session (driving time per category)
+    weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
+    codes = odd.state_category_codes(sessions, ego)
+    session_hours = np.bincount(sess, weights=weights, minlength=len(sessions)) / 3600.0
+    session_odd = odd.odd_hours(sess, len(sessions), codes, weights)
+
+    # geofence cells and clusters
+    inc = cells.session_cells(
+        sess[finite], lat[finite], lon[finite], int(s.resolution), float(s.max_gap_m), int(s.workers)
+    )
+    cell_code, uniques = clusters.relabel(inc.cell)
+    links = clusters.ring_links(uniques, int(s.buffer_rings))
+    label = clusters.session_clusters(inc.session, cell_code, len(sessions), len(uniques), links)
+    n_clusters = int(label.max()) + 1
+    cluster_hours = np.bincount(label, weights=session_hours, minlength=n_clusters)
+    cluster_odd = np.zeros((n_clusters, session_odd.shape[1]))
+    np.add.at(cluster_odd, label, session_odd)
+
+    # allocation
+    ratios = np.array([float(s.ratios[k]) for k in SPLITS])
+    targets = to_container(s.odd_targets)
+    target = odd.LAYOUT.target_vector(targets)
+    result = allocation.allocate(
+        cluster_hours,
+        cluster_odd,
+        ratios,
+        target,
+        seed=int(s.seed),
+        restarts=int(s.restarts),
+        weight=float(s.odd_weight),
+        pool_share=float(s.pool_share),
+        oversize=float(s.oversize),
+    )
+    split_idx = result.split[label]
+    split_name = np.asarray(SPLITS, dtype=object)[split_idx]
+
+    # independent leakage audit, before anything is written
+    verdict = audit.audit_leakage(inc.session, inc.cell, split_name, int(s.buffer_rings))
+    if not verdict.passed:
+        raise UserError(
+            f"leakage audit failed: {verdict.shared_cells} cell(s) shared by two splits, "
+            f"{verdict.adjacent_pairs} "
+            f"neighbouring pair(s) within {verdict.buffer_rings} ring(s), e.g. {verdict.examples[:3]}; "
+            "no split was written"
+        )
+
+    # tables
+    total_hours = float(session_hours.sum())
+    shares = odd.shares_frame(session_odd, list(sessions["session_id"]))
+    n_cells = np.bincount(inc.session, minlength=len(sessions))
+    session_table = pd.DataFrame(
+        {
+            "session_id": sessions["session_id"],
+            "region": sessions["region"],
+            "cluster": label,
+            "split": split_name,
+            "hours": session_hours,
+            "cells": n_cells,
+            "nan_fixes": pd.Series(nan_fixes).reindex(range(len(sessions)), fill_value=0).to_numpy(np.int64),
+        }
+    )
+    session_table = pd.concat([session_table, shares.reset_index(drop=True)], axis=1)
+    cells_per_cluster = pd.Series(cell_code).groupby(label[inc.session]).nunique()
+    regions = sessions.groupby(label)["region"].agg(lambda r: ",".join(sorted(set(r))))
+    cluster_table = pd.DataFrame(
+        {
+            "cluster": np.arange(n_clusters),
+            "split": np.asarray(SPLITS, dtype=object)[result.split],
+            "sessions": np.bincount(label, minlength=n_clusters),
+            "hours": cluster_hours,
+            "share_of_hours": cluster_hours / total_hours,
+            "cells": cells_per_cluster.reindex(range(n_clusters), fill_value=0).to_numpy(np.int64),
+            "regions": regions.reindex(range(n_clusters)).to_numpy(),
+        }
+    )
+    cluster_table = pd.concat(
+        [cluster_table, odd.shares_frame(cluster_odd, list(range(n_clusters))).reset_index(drop=True)], axis=1
+    )
+
+    split_hours = np.bincount(result.split, weights=cluster_hours, minlength=len(SPLITS))
+    split_odd = np.stack([cluster_odd[result.split == k].sum(axis=0) for k in range(len(SPLITS))])
+    tv = odd.tv_distance(split_odd, target)
+    split_shares = odd.shares_frame(split_odd, list(SPLITS))
+    rows = []
+    for k, name in enumerate(SPLITS):
+        for col in odd.LAYOUT.columns:
+            dim, cat = col.split(":")
+            rows.append(
+                {
+                    "group": name,
+                    "dimension": dim,
+                    "category": cat,
+                    "share": float(split_shares.loc[name, col]),
+                    "target": float(targets[dim][cat]),
+                    "tv": float(tv[k, odd.LAYOUT.dims.index(dim)]),
+                }
+            )
+    odd_report = pd.DataFrame(rows)
+
+    session_table.to_parquet(out / SESSIONS, index=False)
+    cluster_table.to_parquet(out / CLUSTERS, index=False)
+    excluded.to_parquet(out / EXCLUDED, index=False)
+    odd_report.to_parquet(out / ODD_REPORT, index=False)
+    pd.DataFrame(
+        {"session_id": pd.Categorical.from_codes(inc.session, categories=code), "cell": inc.cell}
+    ).to_parquet(out / CELLS, index=False)
+
+    # figures
+    figures.odd_bars(odd_report, out / "odd_report.png", "ODD mix per split (black: target)")
+    stride = max(1, int(s.map_stride))
+    fix = ego.loc[finite].iloc[::stride]
+    figures.split_map(
+        pd.DataFrame(
+            {
+                "region": sessions["region"].to_numpy()[fix["code"]],
+                "lat": fix["lat"],
+                "lon": fix["lon"],
+                "split": split_name[fix["code"]],
+                "session_id": fix["session_id"],
+            }
+        ),
+        out / "map.png",
+    )
+    figures.cluster_histogram(cluster_hours, out / "cluster_sizes.png")
+
+    largest = int(np.argmax(cluster_hours))
+    per_split = {
+        name: {
+            "hours": round(float(split_hours[k]), 4),
+            "share": round(float(split_hours[k] / total_hours), 4),
+            "target_share": float(ratios[k]),
+            "hour_error": round(float(split_hours[k] / (ratios[k] * total_hours) - 1.0), 4),
+            "sessions": int((split_idx == k).sum()),
+            "clusters": int((result.split == k).sum()),
+            "tv": {d: round(float(tv[k, j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
+        }
+        for k, name in enumerate(SPLITS)
+    }
+    empty = [name for k, name in enumerate(SPLITS) if split_hours[k] == 0]
+    if empty:
+        log.warning("split(s) %s got no cluster: every remaining cluster was too large for them", empty)
+    oversized = cluster_table[cluster_table["hours"] > ratios[0] * total_hours]
+    summary = {
+        "source": str(source),
+        "sessions": len(sessions),
+        "excluded_sessions": len(excluded),
+        "clusters": n_clusters,
+        "cells": len(uniques),
+        "hours": round(total_hours, 4),
+        "largest_cluster_share": round(float(cluster_hours[largest] / total_hours), 4),
+        "clusters_larger_than_train_share": len(oversized),
+        "empty_splits": empty,
+        "splits": per_split,
+        "objective": round(result.objective, 5),
+        "best_restart": result.seed,
+        "audit": verdict.as_dict(),
+        "cell_conversions": inc.points,
+        "grid_path_fills": inc.path_fills,
+    }
+    (out / REPORT).write_text(render_report(summary, cluster_table, excluded, nan_fixes, sessions, cfg))
+    counts = {
+        "sessions": len(sessions),
+        "excluded_sessions": len(excluded),
+        "clusters": n_clusters,
+        "cells": len(uniques),
+        "incidences": len(inc.session),
+    }
+    return BuildResult(counts=counts, summary=summary)
+
+
+def render_report(
+    summary: dict,
+    clusters_: pd.DataFrame,
+    excluded: pd.DataFrame,
+    nan_fixes: pd.Series,
+    sessions: pd.DataFrame,
+    cfg: DictConfig,
+) -> str:
+    s = cfg.split
+    audit_ = summary["audit"]
+    lines = [
+        f"# Geofenced split of `{summary['source']}`",
+        "",
+        f"H3 resolution {s.resolution}, gaps over {s.max_gap_m} m densified, "
+        f"buffer {s.buffer_rings} ring(s); "
+        f"{summary['sessions']} sessions ({summary['hours']:.3f} h) in {summary['clusters']} clusters over "
+        f"{summary['cells']} cells; largest cluster {summary['largest_cluster_share']:.1%} of the hours.",
+        "",
+        f"Allocation: best of {s.restarts} restarts (restart {summary['best_restart']}), objective "
+        f"{summary['objective']} = sum over splits of |hours/target - 1| + {s.odd_weight} x mean TV.",
+        "",
+        f"**Leakage audit: {'passed' if audit_['passed'] else 'FAILED'}** — {audit_['cells_checked']} cells "
+        f"checked, {audit_['shared_cells']} shared by two splits, "
+        f"{audit_['adjacent_pairs']} neighbouring pairs "
+        f"across splits within {audit_['buffer_rings']} ring(s).",
+        "",
+        "## Splits: hours against share, TV distance of the ODD mix against the target",
+        "",
+    ]
+    table = pd.DataFrame(
+        [
+            {
+                "split": k,
+                "hours": v["hours"],
+                "share": v["share"],
+                "target": v["target_share"],
+                "hour error": v["hour_error"],
+                "sessions": v["sessions"],
+                "clusters": v["clusters"],
+                **{f"TV {d}": v["tv"][d] for d in odd.LAYOUT.dims},
+            }
+            for k, v in summary["splits"].items()
+        ]
+    )
+    lines += [
+        *_markdown(table),
+        "",
+        "Bar chart: `odd_report.png`; map: `map.png`; cluster sizes: `cluster_sizes.png`.",
+        "",
+        "## Largest clusters",
+        "",
+    ]
+    big = clusters_.sort_values("hours", ascending=False).head(10)
+    lines += _markdown(big[["cluster", "split", "sessions", "hours", "share_of_hours", "cells", "regions"]])
+    lines.append("")
+    if summary["clusters_larger_than_train_share"]:
+        lines += [
+            f"**{summary['clusters_larger_than_train_share']} cluster(s) hold more hours than the whole "
+            "train share**: the hour shares cannot be met; they were given to train.",
+            "",
+        ]
+    if summary["empty_splits"]:
+        lines += [
+            f"**Empty split(s): {', '.join(summary['empty_splits'])}** — every cluster was too large "
+            "for their hour target (see `split.oversize`).",
+            "",
+        ]
+    lines += ["## Excluded sessions", ""]
+    lines += _markdown(excluded) if len(excluded) else ["None."]
+    lines += ["", "## Sessions with NaN fixes (kept; those fixes skipped for cells and solar class)", ""]
+    if len(nan_fixes):
+        lines += _markdown(
+            pd.DataFrame(
+                {
+                    "session_id": sessions["session_id"].to_numpy()[nan_fixes.index],
+                    "NaN fixes": nan_fixes.to_numpy(),
+                }
+            )
+        )
+    else:
+        lines.append("None.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def run(cfg: DictConfig) -> Path:
+    check_config(cfg)
+    overrides = task_overrides()
+    validated, source = split_source(cfg, overrides)
+    out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
+    summary = json.loads((out / MANIFEST).read_text())["summary"]
+    for name, v in summary["splits"].items():
+        log.info(
+            "split %-5s %8.3f h (%.2f%%, target %.0f%%), %d clusters, TV %s",
+            name,
+            v["hours"],
+            100 * v["share"],
+            100 * v["target_share"],
+            v["clusters"],
+            v["tv"],
+        )
+    log.info(
+        "split: %d sessions, %d clusters (largest %.1f%% of hours), %d excluded, audit %s -> %s",
+        summary["sessions"],
+        summary["clusters"],
+        100 * summary["largest_cluster_share"],
+        summary["excluded_sessions"],
+        "passed" if summary["audit"]["passed"] else "FAILED",
+        out,
+    )
+    return out
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="split", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    user_errors_as_one_line("split", lambda: run(cfg))
