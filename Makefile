@@ -19,9 +19,11 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 setup: $(STAMP)  ## create .venv and install the project
 
-demo: setup  ## the main job on the embedded default: generate the synthetic world, then validate it
+demo: setup  ## the main job on the embedded default: the synthetic world, validated, geofenced, laddered
 	$(BIN)/e2e-scale generate profile=demo
 	$(BIN)/e2e-scale validate profile=demo
+	$(BIN)/e2e-scale split profile=demo
+	$(BIN)/e2e-scale make-splits profile=demo
 	$(BIN)/e2e-scale status profile=demo
 
 test: setup  ## lint, then the test suite (slow end-to-end tests excluded)

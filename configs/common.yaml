@@ -8,6 +8,7 @@ defaults:
   - section/validate
   - section/split
   - section/ladder
+  - section/fit_laws
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run

@@ -25,7 +25,7 @@ split:
   odd_weight: 1.0              # weight of the mean ODD TV distance against the relative hour error [factor]
   pool_share: 0.5              # each step draws a cluster from this smallest share of the remaining [fraction]
   oversize: 0.5                # a cluster above (1 + this) x a split's target hours never goes there [fraction]
-  restarts: 20                 # randomised allocation passes; the best objective wins [count]
+  restarts: 100                # randomised allocation passes; the best objective wins [count] (~450/s)
   seed: 0                      # random seed of the allocation passes
   workers: 2                   # processes converting lat/lon to cells (does not change the output) [processes]
   map_stride: 20               # plot every n-th fix on the map figure [states]

@@ -90,7 +90,7 @@ class SplitConfig:
     odd_weight: float = 1.0
     pool_share: float = 0.5
     oversize: float = 0.5
-    restarts: int = 20
+    restarts: int = 100
     seed: int = 0
     workers: int = 2
     map_stride: int = 20
@@ -114,6 +114,39 @@ class DatasetConfig:
 
 
 @dataclass
+class FitLawsBootstrapConfig:
+    replicates: int = 1000
+    method: str = "pairs"
+    level: float = 0.95
+    seed: int = 0
+
+
+@dataclass
+class FitLawsConfig:
+    input: str | None = None
+    metric: str = "fde"
+    estimators: list[str] = field(default_factory=lambda: ["M1", "M2", "M3", "M4"])
+    selection_fit_rungs: int = 6
+    selection_val_rungs: int = 2
+    tie_tolerance: float = 0.1
+    fallback_estimator: str = "M2"
+    holdout_fit_rungs: int = 8
+    improvements_pct: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0])
+    extrapolation_base: str = "fitted"
+    points_rungs: list[int] = field(default_factory=lambda: [5, 6, 7, 8])
+    points_estimator: str = "M2"
+    metrics: list[str] = field(default_factory=lambda: ["fde", "ade", "mr"])
+    metrics_scenario: str = "all"
+    metrics_estimator: str = "M2"
+    baseline_backbone: str = "rn18"
+    larger_backbone: str = "rn50"
+    cameras_compare: list[int] = field(default_factory=lambda: [1, 3])
+    cameras_rung_hours: float = 512.0
+    figures: bool = True
+    bootstrap: FitLawsBootstrapConfig = field(default_factory=FitLawsBootstrapConfig)
+
+
+@dataclass
 class Config:
     stage: str = "status"
     run_name: str = "demo"
@@ -128,6 +161,7 @@ class Config:
     split: SplitConfig = field(default_factory=SplitConfig)
     ladder: LadderConfig = field(default_factory=LadderConfig)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    fit_laws: FitLawsConfig = field(default_factory=FitLawsConfig)
 
 
 def register_schema() -> None:

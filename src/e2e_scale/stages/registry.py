@@ -5,6 +5,7 @@ Kept free of heavy imports so `e2e-scale --help` and `e2e-scale status` start in
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -66,6 +67,30 @@ def _make_splits_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     return cfg.run_name, {"ladder": to_container(cfg.ladder)}, ["split"]
 
 
+def file_fingerprint(path: Path) -> str:
+    """SHA-1 of a file's bytes: the same numbers give the same key wherever the file lives."""
+    if not path.is_file():
+        raise UserError(f"fit_laws.input={path}: no such file; give a CSV with columns hours,value[,metric,"
+                        "scenario,backbone,cameras,seed]")
+    digest = hashlib.sha1()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def _fit_laws_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    subset = {k: v for k, v in to_container(cfg.fit_laws).items() if k != "input"}
+    if cfg.fit_laws.input:
+        path = Path(cfg.fit_laws.input).resolve()
+        return path.stem, {"input_sha1": file_fingerprint(path), **subset}, []
+    why = ("the evaluate stage (issue #5) is not built yet, so there are no evaluate artifacts to fit"
+           if STAGES["evaluate"].module is None else "fit-laws does not read evaluate artifacts yet")
+    raise UserError(f"no input: {why}; pass your metrics as a CSV with fit_laws.input=path.csv (or "
+                    "input=path.csv), columns hours,value[,metric,scenario,backbone,cameras,seed], e.g. "
+                    "examples/fit_laws_ladder.csv")
+
+
 STAGES: dict[str, StageSpec] = {
     spec.name: spec
     for spec in [
@@ -101,7 +126,13 @@ STAGES: dict[str, StageSpec] = {
         StageSpec("train", "train the trajectory model on one rung of the ladder", issue=5),
         StageSpec("evaluate", "ADE, FDE and MR@2m per action type on the test split", issue=5),
         StageSpec("plan", "print the compute cost of a training grid", issue=5),
-        StageSpec("fit-laws", "fit the M1-M4 scaling laws and write the paper's tables and figures", issue=6),
+        StageSpec(
+            "fit-laws",
+            "fit the M1-M4 scaling laws and write the paper's tables and figures",
+            module="e2e_scale.stages.fit_laws",
+            issue=6,
+            identity=_fit_laws_identity,
+        ),
         StageSpec("closed-loop", "drive the model in a simulator loop and report MDBF", issue=7),
         StageSpec("pipeline", "the whole study, stage by stage, through the artifact store", issue=8),
         StageSpec(

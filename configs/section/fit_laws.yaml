@@ -1,0 +1,28 @@
+# @package _global_
+# `e2e-scale fit-laws`: scaling laws M1-M4 and the paper's analyses (§4.2, §5.2, appendices C-E).
+fit_laws:
+  input: null                  # CSV of metrics (hours,value[,metric,scenario,backbone,cameras,seed]); null: evaluate artifacts
+  metric: fde                  # primary metric of selection, Table 1, 2, 5 and the extrapolation [fde|ade|mr]
+  estimators: [M1, M2, M3, M4] # estimators compared in the selection and the comparison figure [names]
+  selection_fit_rungs: 6       # rungs the selection fits on, smallest first (paper: 16-512 h) [rungs]
+  selection_val_rungs: 2       # rungs after those that score the selection (paper: 1024, 2048 h) [rungs]
+  tie_tolerance: 0.1           # validation MSEs within this relative margin of the best tie; fewer parameters win [fraction]
+  fallback_estimator: M2       # estimator used where the selection cannot run (too few rungs, every fit failed) [name]
+  holdout_fit_rungs: 8         # Table 1: rungs the chosen law is refitted on before predicting the rest [rungs]
+  improvements_pct: [1.0, 3.0, 5.0]  # FDE improvements over the largest rung to price in hours [%]
+  extrapolation_base: fitted   # improvement relative to the law's FDE at the largest rung (fitted) or the observed one [fitted|observed]
+  points_rungs: [5, 6, 7, 8]   # appendix Table 5: numbers of first rungs M2 is fitted on [rungs]
+  points_estimator: M2         # estimator of the number-of-points study [name]
+  metrics: [fde, ade, mr]      # Table 3: metrics compared, each divided by its maximum [names]
+  metrics_scenario: all        # Table 3: action type whose metrics are compared [scenario]
+  metrics_estimator: M2        # Table 3: estimator fitted to every metric [name]
+  baseline_backbone: rn18      # model size: the smaller backbone whose largest-rung FDE is the target [name]
+  larger_backbone: rn50        # model size: the larger backbone whose law is inverted [name]
+  cameras_compare: [1, 3]      # camera counts compared at one rung [cameras]
+  cameras_rung_hours: 512.0    # rung of the camera comparison (the paper's 512 h split) [h]
+  figures: true                # write the PNG figures (false: tables and report only)
+  bootstrap:
+    replicates: 1000           # bootstrap replicates per fit; 0 switches intervals off [count]
+    method: pairs              # pairs: resample fitting points; residual: resample log residuals [pairs|residual]
+    level: 0.95                # confidence level of the percentile intervals [fraction]
+    seed: 0                    # random seed of the resampling [int]

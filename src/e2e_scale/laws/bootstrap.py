@@ -1,0 +1,111 @@
+"""Bootstrap intervals for fitted laws: resample seeds and fitting points, refit all replicates at once.
+
+The paper reports point estimates only and notes its estimators "tend to be optimistic"; with six to ten
+points per curve the honest answer carries a wide interval. Each replicate (1) resamples the seeds, when a
+curve has several, and averages them per rung, then (2) resamples the fitting points with replacement
+(``pairs``, at least 3 distinct rungs) or the fit's log residuals (``residual``). All replicates are refitted
+together with :func:`e2e_scale.laws.fitting.refit_batch`, warm-started from the point estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from e2e_scale.laws.fitting import MIN_POINTS, FitResult, refit_batch
+
+METHODS = ("pairs", "residual")
+
+
+@dataclass(frozen=True)
+class BootstrapSpec:
+    replicates: int = 1000
+    method: str = "pairs"
+    level: float = 0.95
+    seed: int = 0
+
+
+@dataclass
+class BootstrapFit:
+    """Replicate parameters (B, p) of one fit and which replicates converged."""
+
+    point: FitResult
+    theta: np.ndarray
+    ok: np.ndarray
+
+    @property
+    def n_ok(self) -> int:
+        return int(self.ok.sum())
+
+    @property
+    def good(self) -> np.ndarray:
+        return self.theta[self.ok]
+
+    def params(self) -> dict[str, np.ndarray]:
+        return self.point.estimator.params_batch(self.good) if self.n_ok else {}
+
+
+def _pairs_weights(rng: np.random.Generator, B: int, n: int) -> np.ndarray:
+    """Multinomial counts per replicate, redrawn where fewer than 3 distinct rungs were picked."""
+    w = np.zeros((B, n))
+    todo = np.arange(B)
+    for _ in range(50):
+        idx = rng.integers(0, n, size=(todo.size, n))
+        counts = np.zeros((todo.size, n))
+        np.add.at(counts, (np.repeat(np.arange(todo.size), n), idx.ravel()), 1.0)
+        fine = (counts > 0).sum(axis=1) >= min(MIN_POINTS, n)
+        w[todo[fine]] = counts[fine]
+        todo = todo[~fine]
+        if todo.size == 0:
+            break
+    w[todo] = 1.0
+    return w
+
+
+def resample(
+    per_seed: np.ndarray, point: FitResult, spec: BootstrapSpec, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replicate data: ``log_y`` (B, n) and ``weights`` (B, n) for the rungs of ``per_seed`` (S, n)."""
+    B = spec.replicates
+    S, n = per_seed.shape
+    mean = np.nanmean(per_seed, axis=0)
+    if S > 1:
+        pick = rng.integers(0, S, size=(B, S))
+        Y = np.nanmean(per_seed[pick], axis=1)  # (B, n); a rung without any picked seed stays NaN
+        Y = np.where(np.isfinite(Y), Y, mean)
+    else:
+        Y = np.tile(mean, (B, 1))
+    logY = np.log(Y)
+    if spec.method == "residual":
+        fitted = np.log(point.estimator.predict(point.theta, point.x))
+        resid = logY - fitted
+        resid -= resid.mean(axis=1, keepdims=True)
+        idx = rng.integers(0, n, size=(B, n))
+        return fitted + np.take_along_axis(resid, idx, axis=1), np.ones((B, n))
+    return logY, _pairs_weights(rng, B, n)
+
+
+def bootstrap_fit(
+    point: FitResult, per_seed: np.ndarray, spec: BootstrapSpec, rng: np.random.Generator
+) -> BootstrapFit:
+    """Refit ``point``'s law to ``spec.replicates`` resamples of the rungs in ``per_seed`` (S, n)."""
+    if spec.replicates <= 0:
+        return BootstrapFit(point, np.empty((0, point.estimator.n_params)), np.zeros(0, bool))
+    log_y, w = resample(per_seed, point, spec, rng)
+    y_max = float(max(np.max(point.y), np.exp(log_y.max())))
+    theta, ok = refit_batch(
+        point.estimator, point.theta, np.log(point.x), log_y, w, y_max, max_iter=200, tol=1e-7
+    )
+    return BootstrapFit(point, theta, ok)
+
+
+def interval(samples: np.ndarray, level: float) -> tuple[float, float]:
+    """Percentile interval; infinite samples (unreachable targets) sort last, giving an unbounded end."""
+    s = np.asarray(samples, float)
+    s = s[~np.isnan(s)]
+    if s.size == 0:
+        return float("nan"), float("nan")
+    a = (1.0 - level) / 2.0
+    lo, hi = np.quantile(s, [a, 1.0 - a], method="inverted_cdf")
+    return float(lo), float(hi)

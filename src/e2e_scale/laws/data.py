@@ -1,0 +1,200 @@
+"""Scaling curves from a long table of metrics: validation, duplicates, seeds.
+
+The input is one row per (metric, scenario, backbone, cameras, seed, hours) with its ``value``: what the
+evaluate stage will publish, and what users write by hand (``hours`` and ``value`` are enough; the other
+columns default to one FDE curve of scenario ``all``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.laws.errors import LawInputError
+from e2e_scale.laws.fitting import MIN_POINTS
+
+log = logging.getLogger(__name__)
+
+REQUIRED = ("hours", "value")
+OPTIONAL_DEFAULTS: dict[str, object] = {
+    "metric": "fde",
+    "scenario": "all",
+    "backbone": "model",
+    "cameras": 1,
+    "seed": 0,
+}
+CURVE_KEY = ("metric", "scenario", "backbone", "cameras")
+SCENARIO_ORDER = ("all", "lane_keeping", "lane_change", "turning")
+SCENARIO_ALIASES = {
+    "overall": "all",
+    "none": "lane_keeping",
+    "lane keeping": "lane_keeping",
+    "keep": "lane_keeping",
+    "lane_keep": "lane_keeping",
+    "lane change": "lane_change",
+    "lane_changing": "lane_change",
+    "turn": "turning",
+    "turns": "turning",
+}
+METRIC_ALIASES = {"mr@2m": "mr", "mr_2m": "mr", "mr2m": "mr", "miss_rate": "mr"}
+SCENARIO_LABELS = {
+    "all": "All",
+    "lane_keeping": "None (Lane keeping)",
+    "lane_change": "Lane change",
+    "turning": "Turning",
+}
+METRIC_LABELS = {"fde": "FDE", "ade": "ADE", "mr": "MR@2m"}
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One metric against hours for one (scenario, backbone, cameras), averaged over seeds."""
+
+    metric: str
+    scenario: str
+    backbone: str
+    cameras: int
+    hours: np.ndarray  # (n,) ascending
+    values: np.ndarray  # (n,) mean over seeds
+    per_seed: np.ndarray  # (S, n), NaN where a seed lacks a rung
+    seeds: tuple[int, ...]
+
+    @property
+    def n(self) -> int:
+        return int(self.hours.size)
+
+    @property
+    def label(self) -> str:
+        return f"{self.metric}/{self.scenario}/{self.backbone}/{self.cameras}cam"
+
+
+def scenario_sort_key(name: str) -> tuple[int, str]:
+    return (SCENARIO_ORDER.index(name), name) if name in SCENARIO_ORDER else (len(SCENARIO_ORDER), name)
+
+
+def _canon(series: pd.Series, aliases: dict[str, str]) -> pd.Series:
+    s = series.astype(str).str.strip().str.lower()
+    return s.map(lambda v: aliases.get(v, v.replace(" ", "_")))
+
+
+def read_points(path: Path) -> pd.DataFrame:
+    """The CSV at ``path`` as a validated long table (see :func:`validate_points`)."""
+    if not path.is_file():
+        raise LawInputError(
+            f"fit_laws.input={path}: no such file; give a CSV with columns hours,value[,metric,"
+            "scenario,backbone,cameras,seed]"
+        )
+    try:
+        df = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
+        raise LawInputError(
+            f"{path}: not a readable CSV ({type(err).__name__}: {str(err).splitlines()[0]})"
+        ) from None
+    return validate_points(df, source=str(path))
+
+
+def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
+    """Columns present, values finite and positive, labels canonical; one error line naming the rows."""
+    df = df.rename(columns={c: str(c).strip().lower() for c in df.columns})
+    missing = [c for c in REQUIRED if c not in df.columns]
+    if missing:
+        raise LawInputError(
+            f"{source}: missing column(s) {missing}; need hours,value and any of {list(OPTIONAL_DEFAULTS)}"
+        )
+    if df.empty:
+        raise LawInputError(f"{source}: no rows")
+    out = pd.DataFrame(
+        {
+            "hours": pd.to_numeric(df["hours"], errors="coerce"),
+            "value": pd.to_numeric(df["value"], errors="coerce"),
+        }
+    )
+
+    def rows(mask: np.ndarray) -> str:
+        """CSV line numbers (header is line 1) of the first flagged rows."""
+        return ", ".join(str(i + 2) for i in np.flatnonzero(mask)[:5]) + (" ..." if mask.sum() > 5 else "")
+
+    bad = out["hours"].isna() | out["value"].isna() | ~np.isfinite(out["hours"]) | ~np.isfinite(out["value"])
+    if bad.any():
+        raise LawInputError(
+            f"{source}: {int(bad.sum())} row(s) with NaN or non-numeric hours/value (CSV line "
+            f"{rows(bad.to_numpy())}); fix or remove them"
+        )
+    nonpos = (out["hours"] <= 0) | (out["value"] <= 0)
+    if nonpos.any():
+        raise LawInputError(
+            f"{source}: {int(nonpos.sum())} row(s) with hours or value <= 0 (CSV line "
+            f"{rows(nonpos.to_numpy())}); scaling laws are fitted on logs of positive numbers"
+        )
+    for col, default in OPTIONAL_DEFAULTS.items():
+        out[col] = df[col] if col in df.columns else default
+        if out[col].isna().any():
+            raise LawInputError(f"{source}: empty '{col}' in CSV line {rows(out[col].isna().to_numpy())}")
+    out["metric"] = _canon(out["metric"], METRIC_ALIASES)
+    out["scenario"] = _canon(out["scenario"], SCENARIO_ALIASES)
+    out["backbone"] = out["backbone"].astype(str).str.strip().str.lower()
+    for col in ("cameras", "seed"):
+        num = pd.to_numeric(out[col], errors="coerce")
+        if num.isna().any() or (num != num.round()).any():
+            raise LawInputError(
+                f"{source}: '{col}' must be whole numbers (CSV line "
+                f"{rows((num.isna() | (num != num.round())).to_numpy())})"
+            )
+        out[col] = num.astype(int)
+    extra = sorted(set(df.columns) - set(REQUIRED) - set(OPTIONAL_DEFAULTS))
+    if extra:
+        log.warning("%s: ignoring column(s) %s", source, extra)
+    return out
+
+
+def build_curves(points: pd.DataFrame) -> tuple[dict[tuple, Curve], list[str]]:
+    """Curves keyed by (metric, scenario, backbone, cameras), plus warning lines for the report.
+
+    Several rows for the same seed and hours are averaged (the warning names them); curves with fewer than
+    3 distinct hours are dropped with a warning, since no law can be fitted to them.
+    """
+    warnings: list[str] = []
+    keys = [*CURVE_KEY, "seed", "hours"]
+    counts = points.groupby(keys, sort=True)["value"].agg(["mean", "size"]).reset_index()
+    dups = counts[counts["size"] > 1]
+    if len(dups):
+        named = "; ".join(
+            f"{r.metric}/{r.scenario}/{r.backbone}/{r.cameras}cam seed {r.seed} at {r.hours:g} h "
+            f"({r.size} rows)"
+            for r in dups.head(5).itertuples()
+        )
+        more = f" and {len(dups) - 5} more" if len(dups) > 5 else ""
+        warnings.append(f"duplicate hours averaged: {named}{more}")
+    curves: dict[tuple, Curve] = {}
+    for key, grp in counts.groupby(list(CURVE_KEY), sort=True):
+        wide = grp.pivot(index="seed", columns="hours", values="mean").sort_index(axis=1)
+        hours = wide.columns.to_numpy(float)
+        per_seed = wide.to_numpy(float)
+        metric, scenario, backbone, cameras = key
+        label = f"{metric}/{scenario}/{backbone}/{cameras}cam"
+        if hours.size < MIN_POINTS:
+            warnings.append(
+                f"{label}: {hours.size} distinct hours; a law needs at least {MIN_POINTS}, skipped"
+            )
+            continue
+        if np.isnan(per_seed).any():
+            warnings.append(f"{label}: not every seed has every rung; rung means use the seeds present")
+        curves[(metric, scenario, backbone, int(cameras))] = Curve(
+            metric=metric,
+            scenario=scenario,
+            backbone=backbone,
+            cameras=int(cameras),
+            hours=hours,
+            values=np.nanmean(per_seed, axis=0),
+            per_seed=per_seed,
+            seeds=tuple(int(s) for s in wide.index),
+        )
+    if not curves:
+        raise LawInputError(f"no curve with at least {MIN_POINTS} distinct hours; nothing to fit")
+    for w in warnings:
+        log.warning("%s", w)
+    return curves, warnings

@@ -1,0 +1,135 @@
+"""The paper's figures for fitted laws (matplotlib, Agg): scenarios, metrics, number of points, estimators.
+
+Each figure plots the observed points and the fitted curves on a log-hours axis, extended a factor of four
+beyond the largest rung so the extrapolation that the tables quote is visible.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS
+
+COLOURS = {"M1": "tab:gray", "M2": "tab:blue", "M3": "tab:green", "M4": "tab:red"}
+
+
+def _grid(x: np.ndarray, factor: float = 4.0) -> np.ndarray:
+    return np.geomspace(float(np.min(x)), float(np.max(x)) * factor, 200)
+
+
+def _finish(ax: Any, ylabel: str) -> None:
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("training data [h]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def normalised(entries: list[tuple], label_of: Any, title: str, path: Path) -> Path | None:
+    """Curves divided by their maximum, with their fitted laws: the paper's Figures 5 and 6."""
+    if not entries:
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for i, (curve, res, norm) in enumerate(entries):
+        colour = f"C{i}"
+        ax.plot(curve.hours, curve.values / norm, "o", color=colour, ms=4)
+        xs = _grid(curve.hours)
+        ax.plot(xs, res.predict(xs), "-", color=colour, label=f"{label_of(curve)} [{res.name}]")
+    ax.set_title(title, fontsize=9)
+    _finish(ax, "normalised value (÷ max)")
+    return _save(fig, path)
+
+
+def scenarios(entries: list[tuple], group: str, path: Path) -> Path | None:
+    return normalised(
+        entries,
+        lambda c: SCENARIO_LABELS.get(c.scenario, c.scenario),
+        f"{group}: FDE per action type, normalised",
+        path,
+    )
+
+
+def metrics(entries: list[tuple], group: str, path: Path) -> Path | None:
+    return normalised(
+        entries,
+        lambda c: METRIC_LABELS.get(c.metric, c.metric),
+        f"{group}: metrics normalised, M2 fits",
+        path,
+    )
+
+
+def _panels(n: int) -> tuple[Any, np.ndarray]:
+    cols = min(n, 2)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    return fig, axes.ravel()
+
+
+def estimators(comparison: dict[str, tuple], group: str, path: Path) -> Path | None:
+    """All four estimators fitted on the full ladder, one panel per action type (appendix figure)."""
+    if not comparison:
+        return None
+    fig, axes = _panels(len(comparison))
+    for ax, (sc, (curve, fits)) in zip(axes, comparison.items(), strict=False):
+        ax.plot(curve.hours, curve.values, "ko", ms=4, label="observed")
+        xs = _grid(curve.hours)
+        for name, res in fits.items():
+            ax.plot(
+                xs,
+                res.predict(xs),
+                "-",
+                color=COLOURS.get(name),
+                label=f"{name} (RMSLE {res.diagnostics.rmsle:.3f})",
+            )
+        ax.set_title(f"{group}: {SCENARIO_LABELS.get(sc, sc)}", fontsize=9)
+        _finish(ax, "FDE [m]")
+    return _save(fig, path)
+
+
+def points(by_scenario: dict[str, tuple], group: str, path: Path) -> Path | None:
+    """M2 fitted on the first k rungs, for each k (appendix Figure 8)."""
+    entries = {sc: v for sc, v in by_scenario.items() if v[1]}
+    if not entries:
+        return None
+    fig, axes = _panels(len(entries))
+    for ax, (sc, (curve, fits)) in zip(axes, entries.items(), strict=False):
+        ax.plot(curve.hours, curve.values, "ko", ms=4, label="observed")
+        xs = _grid(curve.hours)
+        for i, (k, res) in enumerate(fits):
+            ax.plot(xs, res.predict(xs), "-", color=f"C{i}", label=f"{res.name} on {k} points")
+            ax.axvline(curve.hours[k - 1], color=f"C{i}", lw=0.6, ls=":")
+        ax.set_title(f"{group}: {SCENARIO_LABELS.get(sc, sc)}", fontsize=9)
+        _finish(ax, "FDE [m]")
+    return _save(fig, path)
+
+
+def model_size(pairs: list[tuple], path: Path) -> Path | None:
+    """Baseline and larger backbone FDE with fitted laws per action type (the paper's Figure 1)."""
+    if not pairs:
+        return None
+    fig, axes = _panels(len(pairs))
+    for ax, (sc, entries) in zip(axes, pairs, strict=False):
+        for i, (label, curve, res, norm) in enumerate(entries):
+            ax.plot(curve.hours, curve.values, "o", color=f"C{i}", ms=4)
+            xs = _grid(curve.hours)
+            ax.plot(xs, np.asarray(res.predict(xs)) * norm, "-", color=f"C{i}", label=f"{label} [{res.name}]")
+        ax.set_title(SCENARIO_LABELS.get(sc, sc), fontsize=9)
+        _finish(ax, "FDE [m]")
+    return _save(fig, path)

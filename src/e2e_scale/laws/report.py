@@ -1,0 +1,106 @@
+"""Write an :class:`~e2e_scale.laws.analyses.Analysis` to disk: tables, figures and ``report.md``."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+from e2e_scale.laws import figures, tables
+from e2e_scale.laws.analyses import Analysis, ProtocolSettings, group_label
+
+log = logging.getLogger(__name__)
+
+SECTIONS = (
+    (
+        "selection",
+        "1. Estimator selection (fit on the first rungs, score on the next; paper §4.2, appendix D)",
+    ),
+    ("table1", "2. Table 1: hours predicted to reach the FDE of later rungs (↓ optimistic, ↑ pessimistic)"),
+    ("table2", "3. Table 2: chosen estimators on all rungs, FDE per action type divided by its maximum"),
+    ("table3", "4. Table 3: ADE, FDE and MR@2m divided by their maximum, fitted with M2"),
+    ("extrapolation", "5. Extrapolation beyond the data: extra hours for an FDE improvement"),
+    ("points", "6. Number of points (appendix Table 5): M2 on the first k rungs, loss on the rest"),
+    (
+        "model_size",
+        "7a. Model size: hours the larger backbone needs for the baseline's FDE at its largest rung",
+    ),
+    ("cameras", "7b. Cameras: FDE with one vs three cameras at one rung"),
+    ("comparison", "8. Estimator comparison: all four on the full ladder (appendix figure)"),
+)
+
+
+def _figures(analysis: Analysis, settings: ProtocolSettings, folder: Path) -> dict[str, list[Path]]:
+    made: dict[str, list[Path]] = {k: [] for k in ("table2", "table3", "points", "comparison", "model_size")}
+    for g, plots in analysis.plots.items():
+        for key, fn, data in (
+            ("table2", figures.scenarios, plots["scenarios"]),
+            ("table3", figures.metrics, plots["metrics"]),
+            ("points", figures.points, plots["points"]),
+            ("comparison", figures.estimators, plots["comparison"]),
+        ):
+            path = fn(data, g, folder / f"{key}_{g}.png")
+            if path is not None:
+                made[key].append(path)
+    base, large = settings.baseline_backbone.lower(), settings.larger_backbone.lower()
+    for cams in sorted({int(g.rsplit("-", 1)[1].removesuffix("cam")) for g in analysis.plots}):
+        gb, gl = group_label(base, cams), group_label(large, cams)
+        if gb in analysis.plots and gl in analysis.plots:
+            by_sc: dict[str, list] = {}
+            for g in (gb, gl):
+                for curve, res, norm in analysis.plots[g]["scenarios"]:
+                    by_sc.setdefault(curve.scenario, []).append((g, curve, res, norm))
+            pairs = [(sc, e) for sc, e in by_sc.items() if len(e) == 2]
+            path = figures.model_size(pairs, folder / f"model_size_{cams}cam.png")
+            if path is not None:
+                made["model_size"].append(path)
+    return made
+
+
+def write_report(analysis: Analysis, settings: ProtocolSettings, out: Path, meta: dict[str, Any]) -> str:
+    """Tables under ``out/tables``, figures under ``out/figures``, and ``out/report.md``; returns it."""
+    md_tables = {
+        name: tables.write(name, analysis.tables.get(name), out / "tables")
+        for name, _ in SECTIONS
+        if name in analysis.tables
+    }
+    figs = _figures(analysis, settings, out / "figures")
+    b = settings.bootstrap
+    lines = [
+        "# Scaling laws: fit-laws report",
+        "",
+        f"Input: `{meta.get('input', '?')}` ({meta.get('rows', '?')} rows, {meta.get('curves', '?')} "
+        f"curves). Primary metric: {settings.metric.upper()}.",
+        "",
+        "Fits minimise the sum of squared log residuals (RMSLE) from a grid of starts; positive "
+        "parameters are fitted through their logs, within bounds. Intervals: "
+        + (
+            f"{b.level:.0%} percentile bootstrap, {b.replicates} replicates, {b.method} resampling of the "
+            "fitting points (seeds resampled too where a curve has several), refitted from the point "
+            "estimate."
+            if b.replicates > 0
+            else "none (bootstrap replicates = 0)."
+        ),
+        f" Extrapolation improvements are relative to the {settings.extrapolation_base} FDE at the "
+        "largest rung.",
+        "",
+    ]
+    if analysis.warnings:
+        lines += ["## Warnings", "", *(f"- {w}" for w in analysis.warnings), ""]
+    lines += ["## Skipped steps", ""]
+    lines += [f"- **{s['step']}** ({s['where']}): {s['reason']}" for s in analysis.skipped] or [
+        "- none: every step had the rungs it needs"
+    ]
+    lines.append("")
+    if analysis.notes:
+        lines += ["## Interval notes", "", *(f"- {n}" for n in analysis.notes), ""]
+    for name, title in SECTIONS:
+        if name not in md_tables:
+            continue
+        lines += [f"## {title}", "", md_tables[name]]
+        for p in figs.get(name, []):
+            lines += [f"![{p.stem}](figures/{p.name})", ""]
+    text = "\n".join(lines)
+    (out / "report.md").write_text(text)
+    log.info("report: %s", out / "report.md")
+    return text

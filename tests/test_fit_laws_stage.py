@@ -1,0 +1,133 @@
+"""`e2e-scale fit-laws` end to end on the shipped example CSV, and its one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from e2e_scale.cli import main
+from e2e_scale.store import COMPLETE_MARKER
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "fit_laws_ladder.csv"
+
+
+@pytest.fixture(scope="module")
+def artifact(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("out")
+    assert (
+        main(
+            [
+                "fit-laws",
+                f"fit_laws.input={EXAMPLE}",
+                f"paths.root={root}",
+                "fit_laws.bootstrap.replicates=40",
+            ]
+        )
+        == 0
+    )
+    (path,) = (root / "fit-laws").glob("fit_laws_ladder-*")
+    return path
+
+
+def test_publishes_report_tables_figures_and_headlines(artifact):
+    assert (artifact / COMPLETE_MARKER).is_file()
+    report = (artifact / "report.md").read_text()
+    for title in (
+        "Table 1",
+        "Table 2",
+        "Table 3",
+        "Extrapolation",
+        "Number of points",
+        "Model size",
+        "Cameras",
+        "Estimator comparison",
+        "Skipped steps",
+    ):
+        assert title in report, title
+    assert "rn18-3cam/all): needs 8 rungs" in report  # the 3-camera ladder stops at 1024 h
+    for name in (
+        "selection",
+        "table1",
+        "table2",
+        "table3",
+        "extrapolation",
+        "points",
+        "model_size",
+        "cameras",
+        "comparison",
+    ):
+        assert (artifact / "tables" / f"{name}.csv").is_file() and (
+            artifact / "tables" / f"{name}.md"
+        ).is_file()
+    pngs = {p.name for p in (artifact / "figures").glob("*.png")}
+    assert {
+        "table2_rn18-1cam.png",
+        "table3_rn18-1cam.png",
+        "points_rn18-1cam.png",
+        "comparison_rn18-1cam.png",
+        "model_size_1cam.png",
+    } <= pngs
+    summary = json.loads((artifact / "manifest.json").read_text())["summary"]
+    chosen = summary["groups"]["rn18-1cam"]["chosen_estimator"]
+    assert set(chosen) == {"all", "lane_keeping", "lane_change", "turning"}
+    assert set(chosen.values()) <= {"M1", "M2", "M3", "M4"}
+    one = summary["groups"]["rn18-1cam"]["extrapolation_extra_hours"]["all"]["1%"]
+    assert isinstance(one["hours"], float) and len(one["ci"]) == 2
+    t1 = pd.read_csv(artifact / "tables" / "table1.csv")
+    assert set(t1["actual_hours"]) == {4096.0, 8192.0}
+
+
+def test_rerun_is_a_no_op_and_short_input_override_gives_the_same_key(artifact):
+    root = artifact.parents[1]
+    assert (
+        main(["fit-laws", f"input={EXAMPLE}", f"paths.root={root}", "fit_laws.bootstrap.replicates=40"]) == 0
+    )
+    assert len(list((root / "fit-laws").glob("fit_laws_ladder-*"))) == 1
+
+
+def _run(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "e2e_scale.cli", "fit-laws", *args, f"paths.root={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_without_input_it_says_evaluate_is_missing_and_how_to_pass_a_csv(tmp_path):
+    proc = _run([], tmp_path)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    (line,) = [ln for ln in proc.stderr.splitlines() if "error" in ln]
+    assert "evaluate" in line and "fit_laws.input=" in line
+
+
+def test_bad_csv_fails_with_one_line(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("hours,value\n16,1.0\n32,nan\n64,0.9\n")
+    proc = _run([f"fit_laws.input={bad}"], tmp_path)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "bad.csv" in proc.stderr and "CSV line 3" in proc.stderr
+    tiny = tmp_path / "tiny.csv"
+    tiny.write_text("hours,value\n16,1.0\n32,0.9\n")
+    proc = _run([f"input={tiny}"], tmp_path)
+    assert proc.returncode == 1 and "at least 3" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_minimal_csv_runs_with_skips(tmp_path):
+    csv = tmp_path / "mine.csv"
+    pd.DataFrame({"hours": [16, 32, 64, 128, 256], "value": [1.6, 1.4, 1.25, 1.15, 1.08]}).to_csv(
+        csv, index=False
+    )
+    proc = _run([f"input={csv}", "fit_laws.bootstrap.replicates=20", "fit_laws.figures=false"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    (path,) = (tmp_path / "fit-laws").glob("mine-*")
+    report = (path / "report.md").read_text()
+    assert "**selection** (model-1cam/all): needs 8 rungs" in report
+    assert not list(path.rglob("*.png"))
+    assert (path / "tables" / "table2.csv").is_file()
