@@ -25,7 +25,8 @@ def status_rows(cfg: DictConfig, overrides: list[str]) -> list[tuple[str, str, s
         try:
             art = artifact_for(spec.name, cfg, overrides)
         except UserError as err:
-            rows.append((spec.name, "-", f"unavailable: {err}", "-"))
+            reason = str(err).split(";")[0]  # the first clause: the full message is one run of the stage away
+            rows.append((spec.name, "-", f"unavailable: {reason[:80]}", "-"))
             continue
         state = "built" if art.complete else f"missing: {art.build_command}"
         rows.append((spec.name, art.key, state, str(art.path)))
