@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Sequence
 from pathlib import Path
 
 import hydra
@@ -23,7 +22,7 @@ from e2e_scale.errors import UserError
 from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
 from e2e_scale.logs import io
 from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import artifact_for
+from e2e_scale.stages._sources import validated_source
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 
 log = logging.getLogger(__name__)
@@ -53,13 +52,8 @@ def check_config(cfg: DictConfig) -> None:
         raise UserError("split: need max_gap_m > 0, buffer_rings >= 0, restarts >= 1 and 0 < pool_share <= 1")
 
 
-def split_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> tuple[Path, Path]:
-    """(validate artifact folder, the log folder it checked)."""
-    validated = artifact_for("validate", cfg, overrides).require()
-    summary = json.loads((validated / MANIFEST).read_text())["summary"]
-    if not summary.get("usable", False):
-        raise UserError(f"validate found {summary['source']} unusable; see {validated / 'report.md'}")
-    return validated, Path(summary["source"])
+#: (validate artifact folder, the log folder it checked); shared with the label stage
+split_source = validated_source
 
 
 def screen_sessions(sessions: pd.DataFrame, ego: pd.DataFrame, verdicts: pd.DataFrame) -> pd.DataFrame:

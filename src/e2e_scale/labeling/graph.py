@@ -1,0 +1,216 @@
+"""The lane graph a labeler walks: lanes of a trajdata VectorMap as a networkx DiGraph plus geometry.
+
+Edges are ``next`` (successor), ``left`` and ``right`` (same-direction neighbours, the only lateral moves a
+lane change can make). A neighbour whose heading opposes the lane's (oncoming traffic) and a reference to
+a lane id the map does not hold are dropped and recorded, so a broken map is reported, never guessed at.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+
+MAX_VERTEX_SPACING_M = 1.0  # trajdata's look-ups use centre-line vertices only
+DEFAULT_HALF_WIDTH_M = 1.75  # lane half-width where a lane has no edges
+OPPOSING_HEADING_RAD = np.pi / 2  # a "neighbour" turned further than this runs against the lane
+
+
+def densify(points: np.ndarray, spacing: float = MAX_VERTEX_SPACING_M) -> np.ndarray:
+    """A polyline with vertices no more than ``spacing`` apart (original vertices kept)."""
+    pts = np.asarray(points, dtype=float)[:, :2]
+    if len(pts) < 2:
+        return pts
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    pts, seg = pts[keep], seg[keep[1:]]
+    if len(pts) < 2 or seg.max() <= spacing:
+        return pts
+    out = [pts[:1]]
+    for a, b, length in zip(pts[:-1], pts[1:], seg, strict=True):
+        n = int(np.ceil(length / spacing))
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(a + (b - a) * t)
+    return np.concatenate(out)
+
+
+def headings(points: np.ndarray) -> np.ndarray:
+    """Heading of a polyline at each vertex [rad]."""
+    if len(points) < 2:
+        return np.zeros(len(points))
+    d = np.gradient(points, axis=0)
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class LaneGraph:
+    """A map's lanes, indexed 0..n-1, with the graph, geometry and a vertex KD-tree."""
+
+    ids: list[str]
+    centers: list[np.ndarray]  # (N, 2) densified centre lines [m]
+    arcs: list[np.ndarray]  # cumulative arc length at each vertex [m]
+    polygons: list[shapely.Polygon]
+    graph: nx.DiGraph  # nodes: lane index; edge attribute "kind": next | left | right
+    successors: list[list[int]]
+    left: list[int | None]
+    right: list[int | None]
+    problems: list[dict] = field(default_factory=list)  # lane_id, problem (dangling reference, ...)
+    bad: set[int] = field(default_factory=set)  # lanes with a dangling reference
+    dropped_oncoming: int = 0  # neighbour links dropped because they point at oncoming traffic
+    lines: list[shapely.LineString] = field(init=False)
+    lengths: np.ndarray = field(init=False)
+    tree: cKDTree | None = field(init=False)
+    vertex_lane: np.ndarray = field(init=False)
+    vertex_index: np.ndarray = field(init=False)
+    vertex_heading: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.index = {lid: i for i, lid in enumerate(self.ids)}
+        self.lines = [shapely.LineString(c) if len(c) > 1 else shapely.LineString() for c in self.centers]
+        self.lengths = np.array([a[-1] if len(a) else 0.0 for a in self.arcs])
+        if self.centers:
+            self.vertex_lane = np.concatenate([np.full(len(c), i) for i, c in enumerate(self.centers)])
+            self.vertex_index = np.concatenate([np.arange(len(c)) for c in self.centers])
+            self.vertex_heading = np.concatenate([headings(c) for c in self.centers])
+            self.tree = cKDTree(np.concatenate(self.centers))
+        else:
+            self.vertex_lane = self.vertex_index = np.zeros(0, int)
+            self.vertex_heading = np.zeros(0)
+            self.tree = None
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def near(self, xy: np.ndarray, heading: float, radius: float, max_heading_rad: float) -> list[tuple]:
+        """(lane, arc, distance) of every lane with a vertex within ``radius`` heading roughly like the ego.
+
+        Every such lane, not only the closest: at forks the closest lane flickers between branches.
+        """
+        if self.tree is None:
+            return []
+        hits = self.tree.query_ball_point(xy, radius)
+        if not hits:
+            return []
+        hits = np.asarray(hits)
+        ok = np.abs(wrap(self.vertex_heading[hits] - heading)) <= max_heading_rad
+        hits = hits[ok]
+        if not len(hits):
+            return []
+        dist = np.linalg.norm(self.tree.data[hits] - xy, axis=1)
+        best: dict[int, tuple[float, int]] = {}
+        for v, d in zip(hits.tolist(), dist.tolist(), strict=True):
+            lane = int(self.vertex_lane[v])
+            if lane not in best or d < best[lane][0]:
+                best[lane] = (d, int(self.vertex_index[v]))
+        return sorted(
+            ((lane, float(self.arcs[lane][k]), d) for lane, (d, k) in best.items()), key=lambda t: t[2]
+        )
+
+    def nearest_distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance from each point to the closest centre-line vertex of any lane [m] (inf: no lanes)."""
+        if self.tree is None:
+            return np.full(len(xy), np.inf)
+        return self.tree.query(xy)[0]
+
+
+def _lane_polygon(center: np.ndarray, left: np.ndarray | None, right: np.ndarray | None) -> shapely.Polygon:
+    """The lane's surface: left edge forward, right edge back (a centre-line buffer without edges)."""
+    if left is not None and right is not None and len(left) > 1 and len(right) > 1:
+        poly = shapely.Polygon(np.concatenate([left[:, :2], right[::-1, :2]]))
+        if not poly.is_valid:
+            poly = shapely.make_valid(poly)
+            if not isinstance(poly, shapely.Polygon | shapely.MultiPolygon):
+                poly = shapely.LineString(center).buffer(DEFAULT_HALF_WIDTH_M, cap_style="flat")
+        return poly
+    if len(center) < 2:
+        return shapely.Polygon()
+    return shapely.LineString(center).buffer(DEFAULT_HALF_WIDTH_M, cap_style="flat")
+
+
+def build_lane_graph(lanes: list[dict]) -> LaneGraph:
+    """The graph of plain lane records: id, center (N,2+), left, right, next, left_adj, right_adj (sets).
+
+    Kept free of trajdata so tests can build broken graphs (dangling references) directly.
+    """
+    ids = [str(lane["id"]) for lane in lanes]
+    index = {lid: i for i, lid in enumerate(ids)}
+    centers = [densify(np.asarray(lane["center"], float)) for lane in lanes]
+    arcs = [
+        np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))]) if len(c) else c
+        for c in centers
+    ]
+    polygons = [
+        _lane_polygon(c, lane.get("left"), lane.get("right")) for c, lane in zip(centers, lanes, strict=True)
+    ]
+    g = nx.DiGraph()
+    g.add_nodes_from(range(len(ids)))
+    problems: list[dict] = []
+    bad: set[int] = set()
+    successors: list[list[int]] = [[] for _ in ids]
+    left: list[int | None] = [None] * len(ids)
+    right: list[int | None] = [None] * len(ids)
+    oncoming = 0
+    for i, lane in enumerate(lanes):
+        for ref in sorted(lane.get("next", ())):
+            j = index.get(str(ref))
+            if j is None:
+                problems.append({"lane_id": ids[i], "problem": f"successor {ref} is not in the map"})
+                bad.add(i)
+                continue
+            g.add_edge(i, j, kind="next")
+            successors[i].append(j)
+        for side, refs in (("left", lane.get("left_adj", ())), ("right", lane.get("right_adj", ()))):
+            for ref in sorted(refs):
+                j = index.get(str(ref))
+                if j is None:
+                    problems.append(
+                        {"lane_id": ids[i], "problem": f"{side} neighbour {ref} is not in the map"}
+                    )
+                    bad.add(i)
+                    continue
+                if not _same_direction(centers[i], centers[j]):
+                    oncoming += 1
+                    continue
+                g.add_edge(i, j, kind=side)
+                (left if side == "left" else right)[i] = j
+    for i, c in enumerate(centers):
+        if len(c) < 2:
+            problems.append({"lane_id": ids[i], "problem": "centre line has fewer than 2 distinct points"})
+            bad.add(i)
+    return LaneGraph(ids, centers, arcs, polygons, g, successors, left, right, problems, bad, oncoming)
+
+
+def _same_direction(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether lane ``b`` runs the way ``a`` does where they are closest."""
+    if len(a) < 2 or len(b) < 2:
+        return False
+    mid = a[len(a) // 2]
+    k = int(np.argmin(np.linalg.norm(b - mid, axis=1)))
+    ha, hb = headings(a)[len(a) // 2], headings(b)[k]
+    return bool(abs(wrap(ha - hb)) < OPPOSING_HEADING_RAD)
+
+
+def lane_graph_from_vector_map(vec_map) -> LaneGraph:
+    """The lane graph of a trajdata VectorMap (its ``lanes``: RoadLane elements)."""
+    records = []
+    for lane in vec_map.lanes:
+        records.append(
+            {
+                "id": lane.id,
+                "center": lane.center.points[:, :2],
+                "left": None if lane.left_edge is None else lane.left_edge.points[:, :2],
+                "right": None if lane.right_edge is None else lane.right_edge.points[:, :2],
+                "next": set(lane.next_lanes),
+                "left_adj": set(lane.adj_lanes_left),
+                "right_adj": set(lane.adj_lanes_right),
+            }
+        )
+    return build_lane_graph(records)

@@ -1,0 +1,56 @@
+"""The label artifact's frame table (``labels.parquet``): the contract between the labeler and training."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from e2e_scale.errors import UserError
+from e2e_scale.labeling.actions import ACTIONS
+
+LABELS_FILE = "labels.parquet"
+STATUSES = ("labelled", "unlabelled")
+
+LABELS_SCHEMA = pa.schema(
+    [
+        ("session_id", pa.string()),
+        ("state_index", pa.int32()),
+        ("status", pa.string()),
+        ("reason", pa.string()),
+        ("action", pa.string()),
+        ("action_distance_m", pa.float64()),
+        ("action_angle_deg", pa.float64()),
+        ("lane_sequence_id", pa.string()),
+        ("match_score", pa.float64()),
+    ]
+)
+LABEL_COLUMNS = list(LABELS_SCHEMA.names)
+
+
+def write_labels(df: pd.DataFrame, path: Path) -> None:
+    """Write the contract's columns with their types (extra columns are not part of the contract)."""
+    table = pa.Table.from_pandas(df[LABEL_COLUMNS], preserve_index=False).cast(LABELS_SCHEMA)
+    pq.write_table(table, path)
+
+
+def load_labels(path: Path | str) -> pd.DataFrame:
+    """``labels.parquet`` (or the label artifact folder holding it), checked against the contract."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / LABELS_FILE
+    if not path.is_file():
+        raise UserError(f"{path}: no label table; build it with `e2e-scale label`")
+    df = pd.read_parquet(path)
+    missing = [c for c in LABEL_COLUMNS if c not in df.columns]
+    if missing:
+        raise UserError(f"{path}: missing column(s) {missing}; rebuild it with `e2e-scale label force=true`")
+    bad_status = set(df["status"].unique()) - set(STATUSES)
+    bad_action = set(df["action"].unique()) - set(ACTIONS)
+    if bad_status or bad_action:
+        raise UserError(f"{path}: unknown status {sorted(bad_status)} or action {sorted(bad_action)}")
+    df["state_index"] = df["state_index"].astype(np.int32)
+    return df

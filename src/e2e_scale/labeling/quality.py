@@ -1,0 +1,107 @@
+"""Label quality and statistics: turn-angle alignment (local against global) and the appendix's histograms."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from e2e_scale.labeling.actions import ACTIONS, TURN, global_turn_angle
+from e2e_scale.labeling.graph import LaneGraph
+
+
+def turn_alignment(graph: LaneGraph, turns: pd.DataFrame, tolerance_deg: float) -> pd.DataFrame:
+    """Each voted turn's local angle (tangents at the turn lanelet's ends) against its global angle
+    (chords of the whole lanelets before and after it); they match within ``tolerance_deg``."""
+    rows = []
+    for t in turns.itertuples(index=False):
+        after = int(t.after) if int(t.after) >= 0 else int(t.lane)
+        glob = global_turn_angle(graph, int(t.from_lane), after)
+        rows.append(
+            {
+                "position_m": float(t.position_m),
+                "local_deg": float(t.angle_deg),
+                "global_deg": glob,
+                "difference_deg": abs(float(t.angle_deg) - glob),
+                "match": abs(float(t.angle_deg) - glob) <= tolerance_deg,
+                "from_lane": graph.ids[int(t.from_lane)],
+                "turn_lane": graph.ids[int(t.lane)],
+                "after_lane": graph.ids[after],
+            }
+        )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "position_m",
+            "local_deg",
+            "global_deg",
+            "difference_deg",
+            "match",
+            "from_lane",
+            "turn_lane",
+            "after_lane",
+        ],
+    )
+
+
+def alignment_by_bin(quality: pd.DataFrame, bin_deg: float) -> pd.DataFrame:
+    """Share of turns whose local and global angles match, by |local angle| bin (the appendix figure)."""
+    if quality.empty:
+        return pd.DataFrame(columns=["bin_lo_deg", "bin_hi_deg", "turns", "matched", "match_rate"])
+    lo = np.floor(quality["local_deg"].abs() / bin_deg) * bin_deg
+    g = quality.assign(bin_lo_deg=lo).groupby("bin_lo_deg")["match"].agg(["size", "sum"]).reset_index()
+    return pd.DataFrame(
+        {
+            "bin_lo_deg": g["bin_lo_deg"],
+            "bin_hi_deg": g["bin_lo_deg"] + bin_deg,
+            "turns": g["size"].astype(int),
+            "matched": g["sum"].astype(int),
+            "match_rate": g["sum"] / g["size"],
+        }
+    )
+
+
+def histogram(values: np.ndarray, width: float, unit: str) -> pd.DataFrame:
+    """Counts and shares in bins of ``width`` starting at 0."""
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return pd.DataFrame(columns=[f"bin_lo_{unit}", f"bin_hi_{unit}", "count", "share"])
+    edges = np.arange(0.0, np.floor(values.max() / width) * width + 2 * width, width)
+    counts, _ = np.histogram(values, edges)
+    return pd.DataFrame(
+        {
+            f"bin_lo_{unit}": edges[:-1],
+            f"bin_hi_{unit}": edges[1:],
+            "count": counts,
+            "share": counts / len(values),
+        }
+    )
+
+
+def action_mix(labels: pd.DataFrame) -> dict[str, float]:
+    """Share of labelled frames per action."""
+    done = labels[labels["status"] == "labelled"]
+    n = max(len(done), 1)
+    return {a: round(float((done["action"] == a).sum() / n), 4) for a in ACTIONS}
+
+
+def bar_figure(table: pd.DataFrame, x: str, y: str, xlabel: str, title: str, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 3))
+    if len(table):
+        width = float(table.iloc[0][x.replace("lo", "hi")] - table.iloc[0][x]) if len(table) else 1.0
+        ax.bar(table[x], table[y], width=width * 0.9, align="edge", color="tab:blue")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(y.replace("_", " "))
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+__all__ = ["TURN", "action_mix", "alignment_by_bin", "bar_figure", "histogram", "turn_alignment"]

@@ -1,0 +1,285 @@
+"""Issue #4: action labeling — lane graph, anchor paths, actions, bad input, accuracy, Lanelet2, the stage."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from e2e_scale.cli import main
+from e2e_scale.labeling import accuracy, dmap, lanelet2
+from e2e_scale.labeling.actions import LANE_KEEP, LEFT, RIGHT, TURN, LabelParams, label_session
+from e2e_scale.labeling.graph import build_lane_graph, lane_graph_from_vector_map
+from e2e_scale.labeling.io import LABEL_COLUMNS, load_labels
+from e2e_scale.logs import io
+
+P = LabelParams()
+OSM = "data/lanelet2/mapping_example.osm"
+
+
+def _straight(lane_id: str, y: float, x0: float = 0.0, x1: float = 200.0, **links) -> dict:
+    xs = np.linspace(x0, x1, int(x1 - x0) + 1)
+    center = np.column_stack([xs, np.full_like(xs, y)])
+    return {
+        "id": lane_id,
+        "center": center,
+        "left": center + np.array([0, 1.75]),
+        "right": center - np.array([0, 1.75]),
+        "next": set(links.get("next", ())),
+        "left_adj": set(links.get("left_adj", ())),
+        "right_adj": set(links.get("right_adj", ())),
+    }
+
+
+def _drive(path: np.ndarray, speed: float = 10.0, rate: float = 10.0) -> tuple[np.ndarray, ...]:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    t = np.arange(0.0, s[-1] / speed, 1.0 / rate)
+    x, y = np.interp(t * speed, s, path[:, 0]), np.interp(t * speed, s, path[:, 1])
+    heading = np.arctan2(np.gradient(y), np.gradient(x))
+    return t, x, y, heading
+
+
+# --------------------------------------------------------------------------------------- graph and paths
+
+
+def test_lane_graph_drops_oncoming_neighbours_and_records_dangling_references():
+    a = _straight("a", 0.0, left_adj={"b"}, right_adj={"ghost"}, next={"missing"})
+    b = _straight("b", 3.5)
+    b["center"] = b["center"][::-1]  # oncoming traffic on the left
+    g = build_lane_graph([a, b])
+    assert g.left[0] is None and g.dropped_oncoming == 1
+    assert {p["problem"] for p in g.problems} == {
+        "successor missing is not in the map",
+        "right neighbour ghost is not in the map",
+    }
+    assert g.bad == {0}
+    assert max(np.diff(g.arcs[0])) <= 1.0 + 1e-9
+
+
+def test_enumeration_covers_successors_and_lateral_moves():
+    lanes = [
+        _straight("a", 0.0, 0, 50, next={"c"}, left_adj={"b"}),
+        _straight("b", 3.5, 0, 50, next={"d"}, right_adj={"a"}),
+        _straight("c", 0.0, 50, 120),
+        _straight("d", 3.5, 50, 120),
+    ]
+    g = build_lane_graph(lanes)
+    paths = dmap.enumerate_paths(g, [(0, 0.0)], 100.0, 1, 64)
+    seqs = {tuple(g.ids[i] for i in p.lanes) for p in paths}
+    assert ("a", "c") in seqs and ("a", "b", "d") in seqs
+    assert all(sum(k in ("left", "right") for k in p.kinds) <= 1 for p in paths)
+
+
+def _two_lane_road():
+    return build_lane_graph(
+        [
+            _straight("r", 0.0, 0, 300, left_adj={"l"}),
+            _straight("l", 3.5, 0, 300, right_adj={"r"}),
+        ]
+    )
+
+
+def test_lane_change_left_found_at_its_place_and_lane_keep_elsewhere():
+    g = _two_lane_road()
+    xs = np.linspace(0, 300, 601)
+    w = np.clip((xs - 120) / 40, 0, 1)
+    y = 3.5 * w * w * (3 - 2 * w)  # lane change centred at x = 140
+    t, x, yy, h = _drive(np.column_stack([xs, y]))
+    frames = np.arange(0, len(t), 5)
+    table, voted, _ = label_session(g, t, x, yy, h, frames, P)
+    assert voted["action"].tolist() == [LEFT]
+    assert abs(voted["position_m"].iloc[0] - 140.0) < 1.0
+    done = table[table["status"] == "labelled"]
+    expect = np.where(
+        (done["driven_m"] <= 140) & (done["driven_m"] + done["horizon_m"] >= 140), LEFT, LANE_KEEP
+    )
+    assert (done["action"].to_numpy() == expect).all()
+    sel = done["action"] == LEFT
+    assert np.allclose(done.loc[sel, "action_distance_m"], 140 - done.loc[sel, "driven_m"], atol=1.0)
+    # driven the other way round the same road (on the left lane drifting right): a right change
+    t2, x2, y2, h2 = _drive(np.column_stack([xs, 3.5 - y]))
+    _, voted2, _ = label_session(g, t2, x2, y2, h2, frames, P)
+    assert voted2["action"].tolist() == [RIGHT]
+
+
+def test_bad_input_is_unlabelled_with_reasons():
+    g = _two_lane_road()
+    t, x, y, h = _drive(np.column_stack([np.linspace(0, 300, 301), np.zeros(301)]))
+    # off every lane: the ego 20 m beside the road for a stretch
+    y_off = np.where((x > 100) & (x < 160), 20.0, y)
+    table, _, _ = label_session(g, t, x, y_off, h, np.arange(0, len(t), 10), P)
+    reasons = set(table["reason"])
+    assert any(r.startswith("ego off every lane") for r in reasons)
+    assert any("horizon" in r for r in reasons)
+    assert (table.loc[table["status"] == "unlabelled", "action"] == LANE_KEEP).all()
+    # a session shorter than the horizon
+    short, _, _ = label_session(g, t[:20], x[:20], y[:20], h[:20], np.array([0, 10]), P)
+    assert (short["status"] == "unlabelled").all() and short["reason"].str.contains("shorter than").all()
+    # a map without lanes
+    empty, _, _ = label_session(build_lane_graph([]), t, x, y, h, np.array([0, 50]), P)
+    assert (empty["reason"] == "map has no lanes").all()
+    # a path over a lane with a dangling reference
+    broken = build_lane_graph([_straight("r", 0.0, 0, 300, next={"nowhere"})])
+    bad, _, _ = label_session(broken, t, x, y, h, np.array([0, 50]), P)
+    assert (bad["status"] == "unlabelled").all() and bad["reason"].str.contains("dangling").all()
+
+
+# --------------------------------------------------------------------------- accuracy on the synthetic world
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("label")
+    for stage in ("generate", "validate", "label"):
+        assert main([stage, "profile=test", f"paths.root={root}"]) in (0, None)
+    return root
+
+
+def _accuracy(world: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    gen = next((world / "generate").glob("test-*"))
+    ego_all = io.read_table(gen, "ego_states.parquet")
+    man = pd.read_parquet(gen / "ground_truth" / "maneuvers.parquet")
+    rows = []
+    for mid, ego in ego_all.groupby("map_id"):
+        g = lane_graph_from_vector_map(io.load_vector_map(io.map_file(gen, mid)))
+        for sid, e in ego.groupby("session_id"):
+            e = e.sort_values("state_index").reset_index(drop=True)
+            frames = np.arange(len(e))  # every 10 Hz state, as the paper's data
+            table, _, _ = label_session(
+                g,
+                e["timestamp_s"].to_numpy(),
+                e["x"].to_numpy(),
+                e["y"].to_numpy(),
+                e["heading"].to_numpy(),
+                frames,
+                P,
+            )
+            truth = accuracy.true_actions(g, e, man[man["session_id"] == sid])
+            rows.append(pd.concat([table, accuracy.expected_labels(table, truth)], axis=1))
+    res = pd.concat(rows, ignore_index=True)
+    done = res[res["status"] == "labelled"]
+    return done, accuracy.confusion(done["true_action"], done["action"])
+
+
+def test_accuracy_against_the_generators_ground_truth(world):
+    done, matrix = _accuracy(world)
+    print("\nconfusion matrix (rows true, columns labelled), every 10 Hz state:\n", matrix)
+    near, far = done[done["near"]], done[~done["near"]]
+    acc_near = (near["action"] == near["true_action"]).mean()
+    acc_far = (far["action"] == far["true_action"]).mean()
+    print(
+        f"action-type accuracy: {acc_near:.4%} near a maneuver ({len(near)}), "
+        f"{acc_far:.4%} elsewhere ({len(far)})"
+    )
+    assert acc_near >= 0.99 and acc_far >= 0.999
+    hit = done[(done["action"] == done["true_action"]) & (done["action"] != LANE_KEEP)]
+    err = (hit["action_distance_m"] - hit["true_distance_m"]).abs()
+    turns = hit["action"] == TURN
+    assert turns.sum() > 50 and err[turns].max() <= 2.0
+    assert (hit.loc[turns, "action_angle_deg"] - hit.loc[turns, "true_angle_deg"]).abs().max() <= 5.0
+    # lane changes: the driver's lateral noise (0.15 m) blurs the middle of a 60-120 m move by metres
+    lc = ~turns
+    print(
+        f"lane-change distance error: median {err[lc].median():.2f} m, within 2 m {np.mean(err[lc] <= 2):.1%}"
+    )
+    assert lc.sum() > 20 and err[lc].median() <= 4.0
+
+
+def test_stage_writes_the_label_contract(world):
+    out = next((world / "label").glob("test-*"))
+    labels = load_labels(out)
+    assert list(labels.columns[: len(LABEL_COLUMNS)]) == LABEL_COLUMNS
+    gen = next((world / "generate").glob("test-*"))
+    frames = io.read_table(gen, "frames.parquet")[["session_id", "state_index"]].drop_duplicates()
+    assert len(labels) == len(frames)
+    assert set(map(tuple, labels[["session_id", "state_index"]].to_numpy())) == set(
+        map(tuple, frames.to_numpy())
+    )
+    done = labels[labels["status"] == "labelled"]
+    assert (done["reason"] == "").all() and done["action"].isin([LANE_KEEP, LEFT, RIGHT, TURN]).all()
+    assert done.loc[done["action"] == LANE_KEEP, "action_distance_m"].isna().all()
+    assert (done.loc[done["action"].isin([LEFT, RIGHT]), "action_angle_deg"] == 0).all()
+    summary = json.loads((out / "manifest.json").read_text())["summary"]
+    assert summary["frames"] == len(labels) and summary["frames_labelled"] == len(done)
+    for name in ("actions.parquet", "turn_alignment.parquet", "speed_distribution.png", "report.md"):
+        assert (out / name).exists()
+
+
+# ------------------------------------------------------------------------------------------- Lanelet2
+
+
+@pytest.fixture(scope="module")
+def karlsruhe(shared_dir):
+    path = shared_dir / OSM
+    if not path.is_file():
+        pytest.skip(f"{path} is absent: the Lanelet2 tests need ../shared/{OSM}")
+    vec_map, _origin = lanelet2.vector_map(path)
+    return lane_graph_from_vector_map(vec_map)
+
+
+def test_lanelet2_map_is_a_consistent_vector_map(karlsruhe):
+    g = karlsruhe
+    assert len(g) > 371  # 371 lanelets, minus non-vehicle ones, plus the reverse of two-way lanelets
+    assert not g.problems
+    assert sum(len(s) > 1 for s in g.successors) >= 10  # forks
+    assert sum(n is not None for n in g.left) >= 20  # same-direction neighbours
+
+
+def _route(g, lanes: list[int], lateral: dict[int, int] | None = None) -> np.ndarray:
+    pts = [g.centers[lanes[0]]] + [g.centers[i][1:] for i in lanes[1:]]
+    return np.concatenate(pts)
+
+
+def test_lanelet2_turns_left_and_right_with_angles_and_distances(karlsruhe):
+    g = karlsruhe
+    from e2e_scale.labeling.actions import local_turn_angle
+
+    found = {1: None, -1: None}
+    for f in range(len(g)):
+        if len(g.successors[f]) < 2:
+            continue
+        for s in g.successors[f]:
+            angle = local_turn_angle(g, s, P.tangent_m)
+            side = 1 if angle > 0 else -1
+            if abs(angle) > 45 and found[side] is None and g.lengths[f] > 15 and g.successors[s]:
+                found[side] = (f, s, g.successors[s][0], angle)
+    assert found[1] and found[-1], "the map has a left and a right turn at a fork"
+    for f, s, after, angle in found.values():
+        path = _route(g, [f, s, after])
+        t, x, y, h = _drive(path, speed=8.0)
+        table, voted, _ = label_session(g, t, x, y, h, np.array([0]), P)
+        turns = voted[voted["action"] == TURN]
+        assert len(turns) == 1
+        assert np.sign(turns["angle_deg"].iloc[0]) == np.sign(angle)
+        assert abs(turns["angle_deg"].iloc[0] - angle) < 5
+        assert abs(turns["position_m"].iloc[0] - g.lengths[f]) < 2.0
+        row = table.iloc[0]
+        if row["horizon_m"] >= g.lengths[f]:
+            assert row["action"] == TURN and abs(row["action_distance_m"] - g.lengths[f]) < 2.0
+
+
+def test_lanelet2_lane_changes_both_ways(karlsruhe):
+    g = karlsruhe
+    seen = set()
+    for a in range(len(g)):
+        for side, nb in ((LEFT, g.left[a]), (RIGHT, g.right[a])):
+            if nb is None or side in seen or g.lengths[a] < 40 or g.lengths[nb] < 40:
+                continue
+            ca, cb = g.centers[a], g.centers[nb]
+            n = 200
+            sa = np.linspace(0, g.lengths[a], n)
+            pa = np.column_stack([np.interp(sa, g.arcs[a], ca[:, 0]), np.interp(sa, g.arcs[a], ca[:, 1])])
+            sb = np.linspace(0, g.lengths[nb], n)
+            pb = np.column_stack([np.interp(sb, g.arcs[nb], cb[:, 0]), np.interp(sb, g.arcs[nb], cb[:, 1])])
+            u = np.clip((np.arange(n) - 0.3 * n) / (0.4 * n), 0, 1)[:, None]
+            path = (1 - u * u * (3 - 2 * u)) * pa + u * u * (3 - 2 * u) * pb
+            t, x, y, h = _drive(path, speed=8.0)
+            _, voted, _ = label_session(g, t, x, y, h, np.array([0]), P)
+            mid = np.linalg.norm(np.diff(path[: n // 2 + 1], axis=0), axis=1).sum()
+            assert voted["action"].tolist() == [side], (g.ids[a], g.ids[nb])
+            assert abs(voted["position_m"].iloc[0] - mid) < 2.0
+            seen.add(side)
+    assert seen == {LEFT, RIGHT}
