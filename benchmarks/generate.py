@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -231,8 +232,8 @@ def bench_pose_simulation(
     return simulated_s / 3600.0 / (elapsed / 60.0), t1 - t0, simulated_s / 3600.0
 
 
-def bench_world_render(width: int, height: int, frames: int = 600, seed: int = 0) -> float:
-    """Frames/s per core on a real generated region (its VectorMap, poses of its own sessions)."""
+def _world_scene(seed: int) -> tuple[Scene, list[tuple[str, np.ndarray]]]:
+    """A hub region's Scene and, per district, the (x, y, heading) poses of a 2-minute session every 2 s."""
     rng = np.random.default_rng(seed)
     net = build_region_network(REGIONS[0], True, rng)
     scene = Scene.from_vector_map(
@@ -242,19 +243,51 @@ def bench_world_render(width: int, height: int, frames: int = 600, seed: int = 0
     for district in net.districts.values():
         route = plan_route(net, district, route_length_for(120, net, district), 0.45, 0.8, rng)
         drive = simulate_drive(net, route, 120, 10.0, 0.15, 0.06, rng)
-        poses.append(np.stack([drive.x, drive.y, drive.heading], axis=1)[::20])
-    pose_arr = np.concatenate(poses)
+        poses.append((district.name, np.stack([drive.x, drive.y, drive.heading], axis=1)[::20]))
+    return scene, poses
+
+
+_LIGHTS, _SURFACES = ("day", "night", "twilight"), ("dry", "wet", "snow")
+
+
+def bench_world_render(width: int, height: int, frames: int = 600, seed: int = 0) -> float:
+    """Frames/s per core on a real generated region (its VectorMap, poses of its own sessions)."""
+    scene, poses = _world_scene(seed)
+    pose_arr = np.concatenate([p for _, p in poses])
     cams = camera_rig(["front", "left", "right"], width, height, 100.0, 70.0, 1.5, 1.0)
-    lights, surfaces = ("day", "night", "twilight"), ("dry", "wet", "snow")
     t0 = time.perf_counter()
     n = 0
     while n < frames:
         for k, pose in enumerate(pose_arr):
-            render(scene, cams[k % 3], pose, lights[k % 3], surfaces[(k // 3) % 3])
+            render(scene, cams[k % 3], pose, _LIGHTS[k % 3], _SURFACES[(k // 3) % 3])
             n += 1
             if n >= frames:
                 break
     return n / (time.perf_counter() - t0)
+
+
+def bench_world_render_by_district(
+    width: int, height: int, seed: int = 0, repeats: int = 3
+) -> dict[str, float]:
+    """Frames/s per core by kind of district (name without its number), every camera of the rig at every
+    pose, ODDs cycling, map index warm (best of repeats)."""
+    scene, poses = _world_scene(seed)
+    cams = camera_rig(["front", "left", "right"], width, height, 100.0, 70.0, 1.5, 1.0)
+    by_kind: dict[str, list[np.ndarray]] = defaultdict(list)
+    for name, p in poses:
+        by_kind[name.rstrip("0123456789")].append(p)
+    out = {}
+    for kind, ps in by_kind.items():
+        pose_arr = np.concatenate(ps)
+        best = 0.0
+        for _ in range(repeats + 1):  # the first pass warms the map index
+            t0 = time.perf_counter()
+            for k, pose in enumerate(pose_arr):
+                for cam in cams:
+                    render(scene, cam, pose, _LIGHTS[k % 3], _SURFACES[(k // 3) % 3])
+            best = max(best, len(pose_arr) * len(cams) / (time.perf_counter() - t0))
+        out[kind] = best
+    return out
 
 
 def main() -> None:
@@ -285,10 +318,14 @@ def main() -> None:
     )
     for (width, height), target in zip(RESOLUTIONS, (2000, 400), strict=True):
         fps = bench_world_render(width, height)
+        base = max(bench_fillpoly_baseline(width, height, 3000) for _ in range(3))
         print(
             f"  {width}x{height}: {fps:8.0f} frames/s/core   target >= {target}  "
-            f"{'ok' if fps >= target else 'MISSED'}"
+            f"{'ok' if fps >= target else 'MISSED'}   (fillPoly60 {base:.0f}, ratio {fps / base:.3f})"
         )
+        kinds = bench_world_render_by_district(width, height)
+        print("    by district, map index warm: " + ", ".join(f"{k} {v:.0f}" for k, v in kinds.items()))
+    print(f"  (1-min load average {os.getloadavg()[0]:.2f})")
     print()
     per_minute, build_s, hours = bench_pose_simulation()
     print("Pose simulation (route planning + 10 Hz driver, one core)")

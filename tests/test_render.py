@@ -10,7 +10,16 @@ import pytest
 from trajdata.maps.vec_map import VectorMap
 from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
 
-from e2e_scale.world.render import Camera, Scene, camera_rig, class_colour, project_points, render
+import e2e_scale.world.render as rmod
+from e2e_scale.world.render import (
+    CLASS_NAMES,
+    Camera,
+    Scene,
+    camera_rig,
+    class_colour,
+    project_points,
+    render,
+)
 
 H_M = 1.5  # camera height
 FWD_M = 1.0  # camera ahead of the ego reference point
@@ -383,3 +392,50 @@ def test_night_headlights_fall_off(urban: Scene) -> None:
     # the side cameras look away from the beam: darker than the front camera
     left = render(urban, cams["left"], POSE, "night", "dry").astype(float)
     assert left[cy + 1 :].mean() < front[cy + 1 :].mean()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# level of detail: cheaper geometry where it cannot be seen
+
+
+def _full_detail(monkeypatch: pytest.MonkeyPatch, scene: Scene) -> None:
+    """No coarse ground quads and no back-face culling of side walls from here on."""
+    monkeypatch.setattr(rmod, "GROUND_LOD_PX", 1e-12)
+    monkeypatch.setattr(rmod, "_CULL_SLACK_M", -1.0)
+    rmod._camera_consts.cache_clear()
+    scene.clear_cache()
+
+
+@pytest.mark.parametrize("road_type", ["urban", "residential"])
+def test_lod_looks_like_full_detail(road_type: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    scene = _scene(road_type)
+    curve = {ln.id: ln for ln in _straight_and_curve()}["cf0"].center.points
+    poses = [POSE, np.array([60.0, 1.75, math.pi]), curve[30, [0, 1, 3]], curve[50, [0, 1, 3]]]
+    frames = [(cam, p) for size in ((128, 48), (734, 270)) for cam in _rig(*size).values() for p in poses]
+    lod = [render(scene, cam, p, "day", "dry") for cam, p in frames]
+    _full_detail(monkeypatch, scene)
+    try:
+        full = [render(scene, cam, p, "day", "dry") for cam, p in frames]
+    finally:
+        rmod._camera_consts.cache_clear()
+    for a, b in zip(lod, full, strict=True):
+        assert (a != b).any(axis=2).mean() < 0.01  # at most a pixel here and there along strip edges
+
+
+def test_lod_keeps_nearby_buildings_and_markings(urban: Scene) -> None:
+    cams = _rig(128, 48)
+    cy = int(cams["left"].cy)
+    top = render(urban, cams["left"], POSE, "day", "dry").astype(int)[: cy - 2]
+    assert (top[..., 0] > top[..., 2] + 40).mean() < 0.3  # the facades beside the road fill the view
+    front = render(urban, cams["front"], POSE, "day", "dry")
+    assert (front[cy + 2 :] > 200).all(axis=2).sum() > 20  # white markings on the road ahead
+
+
+def test_only_hidden_side_walls_are_culled(urban: Scene) -> None:
+    consts = rmod._camera_consts(_rig()["front"])
+    x, y = float(POSE[0]), float(POSE[1])
+    culled = urban._cell_data(x, y, consts[3], consts[4], True)[0]
+    every = urban._cell_data(x, y, consts[3], consts[4], False)[0]
+    gone = np.setdiff1d(every, culled)
+    assert len(gone) and np.isin(culled, every).all()
+    assert all(CLASS_NAMES[c].endswith("_side") for c in urban.cls[gone])

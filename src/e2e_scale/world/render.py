@@ -41,6 +41,7 @@ ROAD_TYPES = ("motorway", "urban", "residential", "rural")
 DAYLIGHTS = ("day", "night", "twilight")
 SURFACES = ("dry", "wet", "snow")
 _MAX_CELLS = 8192  # cached grid cells per scene before the cache is dropped
+_CULL_SLACK_M = 4.0  # back-face culling per grid cell holds for cameras this close to the ego's position [m]
 _SENTINEL = (1, 2, 3)  # colour of the wet road before its sheen is composited in (used by nothing else)
 _HEADLIGHT_X_M = 3.6  # headlights ahead of the ego reference point [m]
 _NIGHT_AMBIENT = 0.12  # night brightness far from the headlights [fraction of day]
@@ -453,6 +454,27 @@ def _strip_rings(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.concatenate([a[idx], b[idx][:, ::-1]], axis=1)
 
 
+# the vertices of a ground ring's coarse version: the corners of a strip chunk (ends of both sides)
+_QUAD = np.array([0, SECTIONS - 1, SECTIONS, RING - 1])
+# a quad (4 vertices) as a ring with its corners at _QUAD, each repeated: the same polygon
+_DASH_IDX = np.repeat(np.arange(4), [1, SECTIONS - 1, 1, SECTIONS - 1])
+
+
+def _quad_error(rings_xy: np.ndarray) -> np.ndarray:
+    """(N,) how far [m] the vertices of each (N, RING, 2) ground ring lie from its coarse quad (_QUAD)."""
+    if len(rings_xy) == 0:
+        return np.zeros(0)
+    err = np.zeros(len(rings_xy))
+    for lo, hi in ((0, SECTIONS - 1), (SECTIONS, RING - 1)):  # each side against its chord
+        a, b = rings_xy[:, lo : lo + 1], rings_xy[:, hi : hi + 1]
+        p = rings_xy[:, lo : hi + 1]
+        ab = b - a
+        t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-18), 0.0, 1.0)
+        d = np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+        err = np.maximum(err, d.max(axis=1))
+    return err
+
+
 def _pad_ring(pts: np.ndarray) -> np.ndarray:
     """A polygon (k <= RING vertices) padded to RING vertices by repeating its last vertex."""
     k = len(pts)
@@ -492,6 +514,7 @@ class _Builder:
         self.c_radius: list[float] = []
         self.c_bb: list[tuple[int, float, float]] = []  # (template, scale x, scale y)
         self.c_lod: list[int] = []
+        self.c_cull: list[np.ndarray] = []  # (2, 3) back-face planes, see Scene.cull
 
     def ground(self, rings: np.ndarray, cls: str) -> None:
         if len(rings):
@@ -506,13 +529,25 @@ class _Builder:
         radius: float,
         lod: int = 0,
         bb: tuple[int, float, float] = (0, 0.0, 0.0),
+        cull: np.ndarray | None = None,
     ) -> None:
         self.c_rings.append(_pad_ring(np.asarray(pts, dtype=np.float64)))
+        self.c_cull.append(_NO_CULL if cull is None else np.asarray(cull, dtype=np.float64))
         self.c_cls.append(_CID[cls])
         self.c_anchor.append(np.asarray(anchor, dtype=np.float64))
         self.c_radius.append(float(radius))
         self.c_bb.append(bb)
         self.c_lod.append(lod)
+
+
+_NO_CULL = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]])  # never culled (see Scene.cull)
+
+
+def _wall_planes(at: np.ndarray, out: np.ndarray, front_at: np.ndarray, front_out: np.ndarray) -> np.ndarray:
+    """Back-face planes of a side wall at ``at`` facing ``out`` of a building whose facade at ``front_at``
+    faces ``front_out``: the wall is culled while the camera is behind it and in front of the facade."""
+    fo = front_out
+    return np.array([[out[0], out[1], float(out @ at)], [fo[0], fo[1], float(fo @ front_at)]])
 
 
 def _bb_templates() -> np.ndarray:
@@ -588,6 +623,8 @@ class Scene:
         lod: np.ndarray,
         lane_points: np.ndarray,
         lane_types: np.ndarray,
+        quad_err: np.ndarray | None = None,
+        cull: np.ndarray | None = None,
     ) -> None:
         self.rings = rings  # (N, RING, 3): ground rings (z = 0) first, then clutter parts
         self.cls = cls  # (N,) colour class
@@ -602,13 +639,42 @@ class Scene:
             _BB[bb[:, 0].astype(np.intp)] * np.stack([bb[:, 1], bb[:, 2], np.zeros(len(bb))], 1)[:, None]
         )
         self.lod = lod  # (N,)
+        # (n_ground,) how far [m] a ground ring is from its coarse quad (drawn instead where sub-pixel)
+        self.quad_err = np.full(n_ground, np.inf) if quad_err is None else quad_err
+        # (N - n_ground, 2, 3) back-face planes (a, b, d) of clutter parts, s = a x + b y - d at the camera:
+        # a part is not drawn while s < 0 for its first plane and s > 0 for its second one
+        nc = len(rings) - n_ground
+        self.cull = np.broadcast_to(_NO_CULL, (nc, 2, 3)) if cull is None else cull
+        self.is_billboard = np.concatenate([np.zeros(n_ground, bool), bb[:, 0] > 0])  # (N,)
+        # (n_ground, 4, 3) the coarse quads of the ground rings
+        self.quads = np.ascontiguousarray(rings[:n_ground][:, _QUAD])
+        # (N, 1, 4) (r, x, y, z) of every bounding sphere, as _draw's culling transform takes them
+        self._spheres = np.ascontiguousarray(np.concatenate([radii[:, None], centres], axis=1)[:, None, :])
         self.group_rank_list = [int(v) for v in group_rank]
         self.group_cls_list = [int(v) for v in group_cls]
         self._lane_tree = cKDTree(lane_points) if len(lane_points) else None
         self._lane_types = lane_types
-        self._ring_tree = cKDTree(centres[:, :2]) if len(centres) else None
         self._max_radius = float(radii.max()) if len(radii) else 0.0
-        self._cells: dict[tuple[int, int, int], tuple[np.ndarray, str]] = {}
+        self._xy = centres[:, 0] + 1j * centres[:, 1]
+        # per LOD level: how far from a cell's centre a ring may lie to be listed for it (-1: never)
+        far = radii + np.where(np.arange(len(radii)) < n_ground, GROUND_RANGE_M, CLUTTER_RANGE_M)
+        far += CELL_M * math.sqrt(0.5)
+        self._reach = np.stack([np.where(lod <= lv, far, -1.0) for lv in (0, 1)])
+        # the back-face planes as (a, b, d, +-(|a| + |b|)): times (x, y, -1, h), the largest s of the first
+        # and the smallest of the second plane over the square of half-side h around (x, y)
+        spread = np.abs(self.cull[..., 0]) + np.abs(self.cull[..., 1])
+        self._cull_box = np.concatenate([self.cull, (spread * [1.0, -1.0])[..., None]], axis=2)
+        # the rings binned by grid cell of their centre, sorted by (row, column): a cell's neighbourhood
+        # is one slice of this order per row of cells
+        if len(centres):
+            b = np.floor(centres[:, :2] / CELL_M).astype(np.int64)
+            self._bin0 = b.min(axis=0)
+            b -= self._bin0
+            self._bin_shape = (int(b[:, 0].max()) + 1, int(b[:, 1].max()) + 1)
+            keys = b[:, 1] * self._bin_shape[0] + b[:, 0]
+            self._bin_order = np.argsort(keys, kind="stable")
+            self._bin_keys = keys[self._bin_order]
+        self._cells: dict[tuple, tuple] = {}
 
     @property
     def n_rings(self) -> int:
@@ -678,6 +744,7 @@ class Scene:
 
         nc = len(b.c_rings)
         c_rings = np.stack(b.c_rings) if nc else np.zeros((0, RING, 3))
+        c_cull = np.stack(b.c_cull) if nc else np.zeros((0, 2, 3))
         c_cls = np.array(b.c_cls, dtype=np.int32)
         c_centres = np.stack(b.c_anchor) if nc else np.zeros((0, 3))
         c_radius = np.array(b.c_radius, dtype=np.float64)
@@ -700,6 +767,8 @@ class Scene:
             lod=lod,
             lane_points=lane_pts,
             lane_types=lane_types,
+            quad_err=_quad_error(g_xy),
+            cull=c_cull,
         )
         log.debug(
             "scene: %d lanes, %d ground rings in %d groups, %d clutter parts",
@@ -713,37 +782,75 @@ class Scene:
     def cell(self, x: float, y: float, lod: int) -> tuple[np.ndarray, str]:
         """Rings possibly in view from anywhere in the grid cell of (x, y), and the bare-ground kind there."""
         key = (math.floor(x / CELL_M), math.floor(y / CELL_M), lod)
+        return self._build_cell(key)
+
+    def _cell_data(self, x: float, y: float, lod: int, fx_lod: float, cull: bool) -> tuple:
+        """What _draw needs of the rings possibly in view from a camera within _CULL_SLACK_M of the grid
+        cell of (x, y) (``cull``; else from the cell): (their indices, the bare-ground kind, their
+        _spheres, how many are ground rings, the depth beyond which those are drawn as their coarse quads
+        on a camera with fx / GROUND_LOD_PX = ``fx_lod``, whether any is a billboard). Side walls that face
+        away from every such camera position in front of their building (see Scene.cull) are left out."""
+        key = (math.floor(x / CELL_M), math.floor(y / CELL_M), lod, fx_lod, cull)
         hit = self._cells.get(key)
         if hit is None:
             if len(self._cells) >= _MAX_CELLS:
                 self._cells.clear()
-            hit = self._build_cell(key)
-            self._cells[key] = hit
+            hit = self._cells[key] = self._draw_cell(key)
         return hit
+
+    def _draw_cell(self, key: tuple) -> tuple:
+        idx, ground = self._build_cell(key[:3])
+        ng = int(np.searchsorted(idx, self.n_ground))
+        if key[4] and ng < len(idx):
+            half = CELL_M / 2.0 + _CULL_SLACK_M
+            box = np.array([(key[0] + 0.5) * CELL_M, (key[1] + 0.5) * CELL_M, -1.0, half])
+            s = self._cull_box[idx[ng:] - self.n_ground] @ box
+            hidden = (s[:, 0] < 0.0) & (s[:, 1] > 0.0)
+            idx = np.concatenate([idx[:ng], idx[ng:][~hidden]])
+        g = idx[:ng]
+        err = self.quad_err[g]
+        # coarse where the ring lies beyond the near plane and its quad error is below GROUND_LOD_PX
+        thr = self.radii[g] + NEAR_M + np.where(err > 0.0, err * key[3], 0.0)
+        return idx, ground, self._spheres[idx], ng, thr, bool(self.is_billboard[idx].any())
 
     def clear_cache(self) -> None:
         """Forget the per-cell ring lists (they are rebuilt on demand)."""
         self._cells.clear()
 
     def _build_cell(self, key: tuple[int, int, int]) -> tuple[np.ndarray, str]:
-        centre = np.array([(key[0] + 0.5) * CELL_M, (key[1] + 0.5) * CELL_M])
-        slack = CELL_M * math.sqrt(0.5)
-        ground = "grass"
-        if self._lane_tree is not None:
-            _, i = self._lane_tree.query(centre)
-            ground = "pavement" if self._lane_types[i] == "urban" else "grass"
-        if self._ring_tree is None:
+        cx, cy = (key[0] + 0.5) * CELL_M, (key[1] + 0.5) * CELL_M
+        ground = self._ground_kind(key[0], key[1])
+        if len(self.centres) == 0:
             return np.zeros(0, dtype=np.int64), ground
-        idx = np.asarray(
-            self._ring_tree.query_ball_point(centre, GROUND_RANGE_M + slack + self._max_radius),
-            dtype=np.int64,
+        reach = GROUND_RANGE_M + CELL_M * math.sqrt(0.5) + self._max_radius
+        nx, ny = self._bin_shape
+        bx, by = int(self._bin0[0]), int(self._bin0[1])
+        x0, x1 = (
+            max(math.floor((cx - reach) / CELL_M) - bx, 0),
+            min(math.floor((cx + reach) / CELL_M) - bx, nx - 1),
         )
-        if len(idx) == 0:
-            return idx, ground
-        d = np.linalg.norm(self.centres[idx, :2] - centre, axis=1) - self.radii[idx]
-        rng_lim = np.where(idx < self.n_ground, GROUND_RANGE_M, CLUTTER_RANGE_M) + slack
-        keep = (d <= rng_lim) & (self.lod[idx] <= key[2])
+        y0, y1 = (
+            max(math.floor((cy - reach) / CELL_M) - by, 0),
+            min(math.floor((cy + reach) / CELL_M) - by, ny - 1),
+        )
+        if x0 > x1 or y0 > y1:
+            return np.zeros(0, dtype=np.int64), ground
+        rows = np.arange(y0, y1 + 1) * nx
+        lo = np.searchsorted(self._bin_keys, rows + x0)
+        n = np.searchsorted(self._bin_keys, rows + x1, side="right") - lo
+        total = int(n.sum())
+        if total == 0:
+            return np.zeros(0, dtype=np.int64), ground
+        idx = self._bin_order[np.arange(total) + np.repeat(lo - (np.cumsum(n) - n), n)]
+        keep = np.abs(self._xy[idx] - complex(cx, cy)) <= self._reach[min(key[2], 1)][idx]
         return np.sort(idx[keep]), ground
+
+    def _ground_kind(self, ix: int, iy: int) -> str:
+        """The bare ground of a grid cell: pavement where the lane nearest its centre is urban, else grass."""
+        if self._lane_tree is None:
+            return "grass"
+        _, i = self._lane_tree.query(((ix + 0.5) * CELL_M, (iy + 0.5) * CELL_M))
+        return "pavement" if self._lane_types[i] == "urban" else "grass"
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -841,8 +948,7 @@ def _markings(ln: _Lane, b: _Builder, shared_left: int, shared_right: int) -> No
             a = e + nn * (w / 2.0)
             bq = e - nn * (w / 2.0)
             quads = np.concatenate([a, bq[:, ::-1]], axis=1)  # (D, 4, 2)
-            pad = np.repeat(quads[:, -1:], RING - 4, axis=1)
-            b.ground(np.concatenate([quads, pad], axis=1), "marking")
+            b.ground(quads[:, _DASH_IDX], "marking")
     else:
         inset = 0.3 if shared_right < 0 else 0.08
         b.ground(_strip_rings(ln.right + n * (inset + w), ln.right + n * inset), "marking")
@@ -1031,12 +1137,15 @@ def _building_parts(
     wall = f"house{k}" if houses else f"facade{k}"
     depth = float(np.linalg.norm(b0 - f0))
     m0, m1 = f0 + nb * depth / 2.0, f1 + nb * depth / 2.0
-    for fa, ba, ma in ((f0, b0, m0), (f1, b1, m1)):  # side walls first: the facade hides the far one
+    along = (f1 - f0) / max(float(np.linalg.norm(f1 - f0)), 1e-9)
+    # side walls first: the facade hides the far one. Seen from the street, a side wall facing away is
+    # hidden by the facade, the roof and the other side wall (same colour), so it is culled then.
+    for fa, ba, ma, out in ((f0, b0, m0, -along), (f1, b1, m1, along)):
         pts = [v(fa, 0.0), v(ba, 0.0), v(ba, height)]
         if houses:
             pts.append(v(ma, top))
         pts.append(v(fa, height))
-        b.part(np.stack(pts), f"{wall}_side", anchor, rad)
+        b.part(np.stack(pts), f"{wall}_side", anchor, rad, cull=_wall_planes(fa, out, f0, -nb))
     b.part(np.stack([v(f0, 0.0), v(f1, 0.0), v(f1, height), v(f0, height)]), wall, anchor, rad)
     u = f1 - f0
     wlen = float(np.linalg.norm(u))
@@ -1063,70 +1172,127 @@ def _building_parts(
 # Rendering
 
 
-_NEXT = (np.arange(RING) + 1) % RING
-_PREV = (np.arange(RING) - 1) % RING
-_AR2 = np.arange(2 * RING)
-_MOD_M1 = (np.arange(2 * RING + 1) - 1) % RING
-_ROW_OFFSETS = np.arange(1 << 14)[:, None] * RING
+GROUND_LOD_PX = 0.25  # a ground ring is drawn as its coarse quad where that is off by less [px]
+
+
+def _clip_indices(valid: np.ndarray) -> np.ndarray:
+    """(M, 2 n) for (M, n) masks of the vertices in front: where each output vertex of _clip_rings comes
+    from, as an index into the ring's vertices (0..n-1) followed by its edges' crossings (n..2n-1)."""
+    m, n = valid.shape
+    ar = np.arange(n)
+    cand = np.where(np.concatenate([valid, valid], axis=1), np.arange(2 * n), 4 * n)
+    nxt = np.minimum.accumulate(cand[:, ::-1], axis=1)[:, : n - 1 : -1]  # first valid index >= i
+    run_end = n + (nxt - 1) % n  # the crossing where the run of hidden vertices from i ends
+    prev = n + (ar - 1) % n  # the crossing on the edge from the predecessor
+    first = np.where(valid, ar, np.where(valid[:, (ar - 1) % n], prev, run_end))
+    second = np.where(valid, ar, run_end)
+    return np.stack([first, second], axis=2).reshape(m, 2 * n)
+
+
+@lru_cache(maxsize=4)
+def _clip_table(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For n-rings: the successor of every vertex, the bit weights of a mask of vertices, a (2^n, 2 n)
+    table of the _clip_indices of every mask (filled in as masks turn up; -1: not yet) and the row
+    offsets of a flat (S * 2 n) gather."""
+    table = np.full((1 << n, 2 * n), -1, dtype=np.int32)
+    rows = (np.arange(1 << 12) * (2 * n)).astype(np.int32)[:, None]
+    return (np.arange(n) + 1) % n, (1 << np.arange(n)).astype(np.int64), table, rows
 
 
 def _clip_rings(q: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Clip (S, RING, 3) rings at the near plane (third coordinate = depth) exactly, as (S, 2 RING, 3).
+    """Clip (S, n, 3) rings at the near plane (third coordinate = depth) exactly, as (S, 2 n, 3).
 
     Every vertex becomes two. A vertex in front stays (twice). A hidden one becomes the crossing on the edge
     from its predecessor if that is in front, else the crossing where its run of hidden vertices ends; its
     second copy is that run-end crossing. This is Sutherland-Hodgman with a fixed vertex count, so that all
-    rings stay in one array. Every row must have at least one vertex in front.
+    rings stay in one array; which vertex goes where depends only on the mask and is looked up. Every row
+    must have at least one vertex in front.
     """
     s, n, _ = q.shape
-    nq = q[:, _NEXT]
+    nxt, bits, table, rows = _clip_table(n)
+    nq = q[:, nxt]
     z = q[..., 2]
     dz = nq[..., 2] - z
     dz[dz == 0.0] = 1e-12
     t = (NEAR_M - z) / dz
-    cross = q + t[..., None] * (nq - q)  # crossing of edge i -> i+1 (used only where it crosses)
-    cand = np.where(np.concatenate([valid, valid], axis=1), _AR2, 4 * n)
-    nxt = np.minimum.accumulate(cand[:, ::-1], axis=1)[:, : n - 1 : -1]  # first valid index >= i
-    run_end = cross.reshape(-1, 3)[_ROW_OFFSETS[:s] + _MOD_M1[nxt]]
-    v3 = valid[..., None]
-    out = np.empty((s, n, 2, 3))
-    out[:, :, 0] = np.where(v3, q, np.where(v3[:, _PREV], cross[:, _PREV], run_end))
-    out[:, :, 1] = np.where(v3, q, run_end)
-    return out.reshape(s, 2 * n, 3)
+    aug = np.concatenate([q, q + t[..., None] * (nq - q)], axis=1)  # vertices, then edge crossings
+    code = valid @ bits
+    idx = table[code]
+    if idx[:, 0].min() < 0:
+        new = np.unique(code[idx[:, 0] < 0])
+        table[new] = _clip_indices(((new[:, None] >> np.arange(n)) & 1).astype(bool))
+        idx = table[code]
+    idx += rows[:s] if s <= len(rows) else (np.arange(s) * (2 * n))[:, None]
+    return aug.reshape(-1, 3)[idx]
+
+
+_R_COL = np.array([[-1.0], [-1.0], [-1.0], [0.0]])  # the culling outputs minus r
+_CULL_LIM = np.array([0.0, 0.0, 0.0, np.inf])
+_ALL4 = np.frombuffer(b"\x01\x01\x01\x01", dtype=np.uint32)[0]  # four True bytes
 
 
 @lru_cache(maxsize=256)
-def _camera_consts(camera: Camera) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray, int, float]:
-    """Per camera: K (fixed point) @ cam_from_ego, the camera position, the horizontal culling slope and its
-    secant, the fixed-point focal lengths (billboard scale), the LOD level and the fixed-point cx."""
+def _camera_consts(camera: Camera) -> tuple:
+    """Per camera: K (fixed point) @ cam_from_ego as 3x4, the camera position, the fixed-point focal
+    lengths (billboard scale), the LOD level, the ground LOD factor fx / GROUND_LOD_PX, whether the camera
+    is close enough to the ego for per-cell back-face culling, the camera depth below which the ground is
+    off screen and the culling transform of _draw as 4x5 on (ego-frame x, y, z, 1, r)."""
     one = float(1 << SHIFT)
     k = np.array(
         [[camera.fx * one, 0.0, camera.cx * one], [0.0, camera.fy * one, camera.cy * one], [0, 0, 1.0]]
     )
-    kc = k @ _ego_from_cam(camera).T
+    kc = np.zeros((4, 4))
+    kc[:3, :3] = k @ _ego_from_cam(camera).T
+    kc[3, 3] = 1.0
+    # a bounding sphere (r, centre) can be in view only where z > NEAR_M - r and |x / z| < tx + r sec / z
+    # in camera terms (u' = fx' x + cx' z): three outputs below r, the fourth is z
     tx = max(camera.cx, camera.width - camera.cx) / camera.fx
+    sx = math.sqrt(1.0 + tx * tx)
+    ca, cb, cxk = 1.0 / (camera.fx * one * sx), tx / sx, camera.cx * one
+    cull = np.array(
+        [
+            [ca, 0.0, -cxk * ca - cb, 0.0],
+            [-ca, 0.0, cxk * ca - cb, 0.0],
+            [0.0, 0.0, -1.0, NEAR_M],
+            [0.0, 0.0, 1.0, 0.0],
+        ]
+    )
+    # ground points this close (camera depth) are off screen (2 px margin): the depth of a ray through
+    # (u, v) per unit of camera depth falls linearly in u and v, so its steepest descent is at a corner
+    corners = np.array([[u, v] for u in (-2.0, camera.width + 2.0) for v in (-2.0, camera.height + 2.0)])
+    rays = np.c_[(corners[:, 0] - camera.cx) / camera.fx, (corners[:, 1] - camera.cy) / camera.fy, np.ones(4)]
+    steep = float(-(rays @ _ego_from_cam(camera).T)[:, 2].min())
+    near_ground = (camera.z_m / steep if steep > 0.0 else np.inf) if camera.z_m > 0.0 else 0.0
     return (
-        kc,
-        np.array([camera.x_m, camera.y_m, camera.z_m]),
-        tx,
-        math.sqrt(1.0 + tx * tx),
+        np.ascontiguousarray(kc[:3]),
+        (camera.x_m, camera.y_m, camera.z_m),
         np.array([camera.fx * one, camera.fy * one, 0.0]),
         1 if camera.fx >= LOD_MIN_FX else 0,
-        camera.cx * one,
+        camera.fx / GROUND_LOD_PX,
+        math.hypot(camera.x_m, camera.y_m) <= _CULL_SLACK_M,
+        near_ground,
+        np.concatenate([cull @ kc, _R_COL], axis=1),
     )
 
 
-def _pixel_matrix(kc: np.ndarray, cam_pos: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """3x4 matrix taking homogeneous map points to (u, v) * depth * 2^SHIFT and depth."""
+def _matrices(consts: tuple, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel matrix (3x4: homogeneous map points to (u, v) * depth * 2^SHIFT and depth) and the
+    culling transform (4x5, of (r, x, y, z, 1)) for the ego at pose."""
     x, y, h = float(pose[0]), float(pose[1]), float(pose[2])
     c, s = math.cos(h), math.sin(h)
-    m = np.empty((3, 4))
-    k0, k1 = kc[:, 0], kc[:, 1]
-    m[:, 0] = c * k0 - s * k1
-    m[:, 1] = s * k0 + c * k1
-    m[:, 2] = kc[:, 2]
-    m[:, 3] = (-c * x - s * y - cam_pos[0]) * k0 + (s * x - c * y - cam_pos[1]) * k1 - cam_pos[2] * kc[:, 2]
-    return m
+    mx, my, mz = consts[1]
+    # (r, x, y, z, 1) -> (camera position relative x, y, z in the ego frame, 1, r)
+    tx, ty = -c * x - s * y - mx, s * x - c * y - my
+    ego = np.array(
+        [
+            (0.0, c, s, 0.0, tx),
+            (0.0, -s, c, 0.0, ty),
+            (0.0, 0.0, 0.0, 1.0, -mz),
+            (0.0, 0.0, 0.0, 0.0, 1.0),
+            (1.0, 0.0, 0.0, 0.0, 0.0),
+        ]
+    )
+    return consts[0] @ ego[:4, 1:], consts[7] @ ego
 
 
 def render(
@@ -1148,17 +1314,29 @@ def render(
     if pal is None:
         _check_odd(daylight, surface)
         pal = _PALETTES[key] = _palette(daylight, surface)
-    consts = _camera_consts(camera)
-    cand, ground = scene.cell(float(pose[0]), float(pose[1]), consts[5])
-    np.copyto(out, _background(camera, daylight, surface, ground))
-    if len(cand):
-        _draw(scene, camera, consts, pose, cand, pal, out, surface == "wet", daylight)
+    hit = _CAMERAS.get(id(camera))
+    if hit is None or hit[0] is not camera:
+        if len(_CAMERAS) > 256:
+            _CAMERAS.clear()
+        hit = _CAMERAS[id(camera)] = (camera, _camera_consts(camera))
+    consts = hit[1]
+    data = scene._cell_data(float(pose[0]), float(pose[1]), consts[3], consts[4], consts[5])
+    np.copyto(out, _background(camera, daylight, surface, data[1]))
+    if len(data[0]):
+        _draw(scene, camera, consts, pose, data, pal, out, surface == "wet", daylight)
     if daylight == "night":
         cv2.multiply(out, _night_gain_u8(camera), dst=out, scale=1.0 / 128.0)
     return out
 
 
 _PALETTES: dict[tuple[str, str], tuple[tuple[int, int, int], ...]] = {}
+_CAMERAS: dict[int, tuple[Camera, tuple]] = {}  # _camera_consts by id (hashing a Camera costs)
+
+
+def _to_pixels(q: np.ndarray) -> np.ndarray:
+    """(S, n, 3) homogeneous fixed-point pixel coordinates -> (S, n, 2) int32 for cv2.fillPoly."""
+    s, n, _ = q.shape
+    return cv2.convertPointsFromHomogeneous(q.reshape(-1, 3)).astype(np.int32).reshape(s, n, 2)
 
 
 def _draw(
@@ -1166,71 +1344,79 @@ def _draw(
     camera: Camera,
     consts: tuple,
     pose: np.ndarray,
-    cand: np.ndarray,
+    data: tuple,
     pal: tuple,
     out: np.ndarray,
     wet: bool,
     daylight: str,
 ) -> None:
-    """Cull, transform, clip and project the candidate rings, then fill them: ground, then clutter."""
-    kc, cam_pos, tx, sx, bb_scale, _, cxk = consts
-    m = _pixel_matrix(kc, cam_pos, pose)
-    cc = cv2.transform(scene.centres[cand][:, None, :], m)[:, 0, :]  # (u, v) * depth, depth
-    r = scene.radii[cand]
-    cz = cc[:, 2]
-    # |x / z| < tx + r sec / z in camera terms, with u' = fx' x + cx' z
-    keep = (cz > NEAR_M - r) & (np.abs(cc[:, 0] - cxk * cz) < bb_scale[0] * (cz * tx + r * sx))
+    """Cull, transform, clip and project the candidate rings, then fill them: ground, then clutter.
+
+    Level of detail: a ground ring whose coarse quad (its four corners) is within GROUND_LOD_PX of it on
+    screen is drawn as that quad (see Scene._cell_data, which also leaves out hidden side walls).
+    """
+    cand, _, spheres, ngc, thr, has_bb = data
+    m, mc = _matrices(consts, pose)
+    o = cv2.transform(spheres, mc).reshape(-1, 4)  # culling: the first three must be < 0, the last is z
+    keep = (o < _CULL_LIM).view(np.uint32).ravel() == _ALL4
     sel = cand[keep]
     if len(sel) == 0:
         return
-    depth = cz[keep]
-    ng = int(np.searchsorted(sel, scene.n_ground))
-    q = cv2.transform(scene.rings[sel].reshape(-1, 1, 3), m).reshape(len(sel), RING, 3)
-    if ng < len(sel):
-        off = scene.bb_off[sel[ng:] - scene.n_ground]
-        off *= bb_scale
-        q[ng:] += off
-    valid = q[..., 2] > NEAR_M
-    nvalid = valid.sum(axis=1)
-    full = nvalid == RING
-    if full.all():
-        sel_f, q_f, d_f = sel, q, depth
-        sel_p, q_p, d_p = sel[:0], q[:0], depth[:0]
-    else:
-        part = ~full & (nvalid > 0)
-        sel_f, q_f, d_f = sel[full], q[full], depth[full]
-        sel_p, d_p = sel[part], depth[part]
-        q_p = _clip_rings(q[part], valid[part])
-    pts_f = cv2.convertPointsFromHomogeneous(q_f.reshape(-1, 3)).astype(np.int32).reshape(len(sel_f), RING, 2)
-    if len(sel_p):
-        pts_p = cv2.convertPointsFromHomogeneous(q_p.reshape(-1, 3)).astype(np.int32)
-        pts_p = pts_p.reshape(len(sel_p), 2 * RING, 2)
-    else:
-        pts_p = np.zeros((0, 2 * RING, 2), dtype=np.int32)
+    depth = o[keep, 3]
+    kg = keep[:ngc]
+    ng = int(np.count_nonzero(kg))
     n_ground = scene.n_ground
+    coarse = np.zeros(len(sel), dtype=bool)
+    coarse[:ng] = depth[:ng] > thr[kg]
+    sel_c = sel[coarse]
+    if len(sel_c) < len(sel):
+        rest = ~coarse
+        sel, depth = sel[rest], depth[rest]
+        ng -= len(sel_c)
+    else:
+        sel, depth = sel[:0], depth[:0]
+    pts_c = _to_pixels(cv2.transform(scene.quads[sel_c].reshape(-1, 1, 3), m).reshape(-1, 4, 3))
+    n = len(sel)
+    q = cv2.transform(scene.rings[sel].reshape(-1, 1, 3), m).reshape(n, RING, 3)
+    if has_bb and ng < n:
+        off = scene.bb_off[sel[ng:] - n_ground]
+        off *= consts[2]
+        q[ng:] += off
+    z = q[..., 2]
+    zmin, zmax = z.min(axis=1), z.max(axis=1)
+    full = zmin > NEAR_M
+    part = ~full & (zmax > NEAR_M)
+    if ng:  # ground rings all nearer than the ground seen at the image's edge are off screen
+        off_screen = zmax[:ng] < consts[6]
+        full[:ng] &= ~off_screen
+        part[:ng] &= ~off_screen
+    sel_f, d_f, pts_f = sel[full], depth[full], _to_pixels(q[full])
+    sel_p, d_p = sel[part], depth[part]
+    pts_p = _to_pixels(_clip_rings(q[part], z[part] > NEAR_M)) if len(sel_p) else pts_f[:0]
     ng_f = int(np.searchsorted(sel_f, n_ground))
     ng_p = int(np.searchsorted(sel_p, n_ground))
-    if ng_f or ng_p:  # ground: fillPoly per (class, layer) group, in draw order
+    if ng_f or ng_p or len(sel_c):  # ground: fillPoly per (class, layer) group and ring size, in draw order
         starts = scene.group_starts
-        bf = np.searchsorted(sel_f[:ng_f], starts).tolist()
-        bp = np.searchsorted(sel_p[:ng_p], starts).tolist() if ng_p else None
+        sets = [
+            (pts, np.searchsorted(s_[:k], starts).tolist())
+            for pts, s_, k in ((pts_c, sel_c, len(sel_c)), (pts_f, sel_f, ng_f), (pts_p, sel_p, ng_p))
+            if k
+        ]
         ranks = scene.group_rank_list
         gcls = scene.group_cls_list
         sheen_done = not wet
         fill = cv2.fillPoly
-        for g in range(len(bf) - 1):
-            a, b = bf[g], bf[g + 1]
-            has_p = bp is not None and bp[g + 1] > bp[g]
-            if b <= a and not has_p:
-                continue
-            if not sheen_done and ranks[g] >= _MARKING_RANK:
-                _apply_sheen(out, camera, daylight)
-                sheen_done = True
-            col = pal[gcls[g]]
-            if b > a:
-                fill(out, pts_f[a:b], col, cv2.LINE_8, SHIFT)
-            if has_p:
-                fill(out, pts_p[bp[g] : bp[g + 1]], col, cv2.LINE_8, SHIFT)
+        for g in range(len(starts) - 1):
+            col = None
+            for pts, bd in sets:
+                a, b = bd[g], bd[g + 1]
+                if b > a:
+                    if col is None:
+                        if not sheen_done and ranks[g] >= _MARKING_RANK:
+                            _apply_sheen(out, camera, daylight)
+                            sheen_done = True
+                        col = pal[gcls[g]]
+                    fill(out, pts[a:b], col, cv2.LINE_8, SHIFT)
         if not sheen_done:
             _apply_sheen(out, camera, daylight)
     nc_f, nc_p = len(sel_f) - ng_f, len(sel_p) - ng_p
@@ -1243,7 +1429,10 @@ def _draw(
             polys = pts_f[ng_f:]
             dep = d_f[ng_f:]
             cls = scene.cls[sel_f[ng_f:]]
-        order = np.argsort(-dep, kind="stable")
+        # far to near; the parts of one object (same anchor, so the same depth up to rounding noise of
+        # cv2.transform) in the order they were made
+        idx = np.concatenate([sel_f[ng_f:], sel_p[ng_p:]]) if nc_p else sel_f[ng_f:]
+        order = np.lexsort((idx, np.round(-dep, 6)))
         fill_convex = cv2.fillConvexPoly
         for i, c in zip(order.tolist(), cls[order].tolist(), strict=True):
             fill_convex(out, polys[i], pal[c], cv2.LINE_8, SHIFT)
