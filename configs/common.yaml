@@ -8,11 +8,18 @@ defaults:
   - section/validate
   - section/split
   - section/ladder
+  - section/label
   - section/fit_laws
+  - section/model
+  - section/train
+  - section/evaluate
+  - section/plan
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run
   - dataset: null           # training rung of the ladder, e.g. dataset=512h (names: configs/dataset/)
+  - backbone: rn18          # rn18 | rn50: the perception backbone (configs/backbone/)
+  - cameras: front          # front | three: cameras fed to the model (configs/cameras/)
 
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
 source: null                # log folder to validate (yours); null: this config's generate artifact

@@ -114,6 +114,31 @@ class DatasetConfig:
 
 
 @dataclass
+class LabelConfig:
+    horizon_s: float = 3.0
+    alpha: float = 0.5
+    window_m: float = 80.0
+    snapshot_spacing_m: float = 20.0
+    start_margin_m: float = 5.0
+    end_margin_m: float = 15.0
+    start_radius_m: float = 2.5
+    max_heading_deg: float = 60.0
+    off_lane_m: float = 3.5
+    max_lane_changes: int = 2
+    max_paths: int = 64
+    top_k: int = 4
+    min_score: float = 0.6
+    min_turn_deg: float = 30.0
+    tangent_m: float = 1.0
+    vote_radius_m: float = 10.0
+    vote_share: float = 0.5
+    point_spacing_m: float = 1.0
+    turn_angle_tolerance_deg: float = 10.0
+    turn_angle_bin_deg: float = 15.0
+    workers: int = 2
+
+
+@dataclass
 class FitLawsBootstrapConfig:
     replicates: int = 1000
     method: str = "pairs"
@@ -147,6 +172,85 @@ class FitLawsConfig:
 
 
 @dataclass
+class BackboneConfig:
+    name: str = "rn18"
+
+
+@dataclass
+class CamerasConfig:
+    name: str = "front"
+    views: list[str] = field(default_factory=lambda: ["front"])
+
+
+@dataclass
+class ModelConfig:
+    token_dim: int = 512
+    heads: int = 8
+    planner_width: int = 1024
+    planner_layers: int = 2
+    distance_bins_m: list[float] = field(
+        default_factory=lambda: [0.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0, 150.0]
+    )
+    output_scale_m: float = 10.0
+
+
+@dataclass
+class AugmentConfig:
+    enabled: bool = False
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.2
+    blur_probability: float = 0.2
+    blur_sigma: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    seed: int = 0
+    base_epochs: float = 2.0
+    batch_size: int = 64
+    micro_batch: int | None = None
+    base_lr: float = 0.001
+    base_batch: int = 1024
+    precision: str = "fp32"
+    image_width: int | None = None
+    image_height: int | None = None
+    frame_cache: str = "auto"
+    frame_cache_max_gb: float = 8.0
+    cache_workers: int = 2
+    checkpoint_every: int = 200
+    log_every: int = 1
+    workers: int = 0
+    prefetch: int = 2
+    threads: int | None = None
+    device: str = "auto"
+    max_steps: int | None = None
+    fault_at_step: int | None = None
+    progress: bool = True
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+
+@dataclass
+class EvaluateConfig:
+    splits: list[str] = field(default_factory=lambda: ["val", "test"])
+    batch_size: int = 128
+    miss_threshold_m: float = 2.0
+    figure_samples: int = 8
+
+
+@dataclass
+class PlanConfig:
+    min_hours: float | None = 16.0
+    max_hours: float | None = 8192.0
+    samples_per_s: float = 850.0
+    gpus: int = 8
+    frames_per_hour: float = 36000.0
+    base_epochs: float = 2.0
+    constant_epochs: float | None = None
+    constant_compute_samples: float | None = None
+
+
+@dataclass
 class Config:
     stage: str = "status"
     run_name: str = "demo"
@@ -161,7 +265,14 @@ class Config:
     split: SplitConfig = field(default_factory=SplitConfig)
     ladder: LadderConfig = field(default_factory=LadderConfig)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    label: LabelConfig = field(default_factory=LabelConfig)
     fit_laws: FitLawsConfig = field(default_factory=FitLawsConfig)
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    cameras: CamerasConfig = field(default_factory=CamerasConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
 
 
 def register_schema() -> None:

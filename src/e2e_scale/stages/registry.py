@@ -63,6 +63,11 @@ def _split_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     return cfg.run_name, subset, ["validate"]
 
 
+def _label_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    # workers do not change the labels
+    return cfg.run_name, {k: v for k, v in to_container(cfg.label).items() if k != "workers"}, ["validate"]
+
+
 def _make_splits_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     return cfg.run_name, {"ladder": to_container(cfg.ladder)}, ["split"]
 
@@ -91,6 +96,58 @@ def _fit_laws_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
                     "examples/fit_laws_ladder.csv")
 
 
+#: train settings that change how fast a run goes, not what it computes (kept out of its key)
+TRAIN_RUNTIME_KEYS = (
+    "checkpoint_every", "log_every", "workers", "prefetch", "threads", "device", "fault_at_step",
+    "progress", "frame_cache", "frame_cache_max_gb", "cache_workers",
+)
+
+
+def train_image_size(cfg: DictConfig) -> list[int] | None:
+    """[width, height] the model sees, or None for the frames' own size."""
+    w, h = cfg.train.image_width, cfg.train.image_height
+    if (w is None) != (h is None):
+        raise UserError("train.image_width and train.image_height: give both or neither")
+    return None if w is None else [int(w), int(h)]
+
+
+def _frame_cache_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    subset = {"size": train_image_size(cfg), "cameras": list(cfg.cameras.views)}
+    return f"{cfg.run_name}-{cfg.cameras.name}", subset, ["validate"]
+
+
+def train_run_name(cfg: DictConfig) -> str:
+    return f"{cfg.run_name}-{cfg.dataset.name}-{cfg.backbone.name}-{cfg.cameras.name}-s{cfg.train.seed}"
+
+
+def _train_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    if not cfg.dataset.name:
+        raise UserError("train and evaluate need a rung of the ladder: add dataset=<name>, e.g. dataset=16h "
+                        "(names: configs/dataset/, sizes from ladder.min_hours to ladder.max_hours)")
+    train = {k: v for k, v in to_container(cfg.train).items() if k not in TRAIN_RUNTIME_KEYS}
+    subset = {
+        "dataset": str(cfg.dataset.name),
+        "backbone": str(cfg.backbone.name),
+        "cameras": list(cfg.cameras.views),
+        "model": to_container(cfg.model),
+        "train": train,
+        "size": train_image_size(cfg),
+    }
+    return train_run_name(cfg), subset, ["make-splits", "label"]
+
+
+def _evaluate_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    name, _subset, _up = _train_identity(cfg)
+    return name, to_container(cfg.evaluate), ["train"]
+
+
+def _plan_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    p = to_container(cfg.plan)
+    p["min_hours"] = float(cfg.ladder.min_hours if p["min_hours"] is None else p["min_hours"])
+    p["max_hours"] = float(cfg.ladder.max_hours if p["max_hours"] is None else p["max_hours"])
+    return f"{p['min_hours']:g}h-{p['max_hours']:g}h", p, []
+
+
 STAGES: dict[str, StageSpec] = {
     spec.name: spec
     for spec in [
@@ -115,7 +172,13 @@ STAGES: dict[str, StageSpec] = {
             issue=3,
             identity=_split_identity,
         ),
-        StageSpec("label", "action labels (lane keep/change, turn) from vector maps", issue=4),
+        StageSpec(
+            "label",
+            "action labels (lane keep/change, turn) from vector maps",
+            module="e2e_scale.stages.label",
+            issue=4,
+            identity=_label_identity,
+        ),
         StageSpec(
             "make-splits",
             "cumulative, nested training splits in powers of two",
@@ -123,9 +186,34 @@ STAGES: dict[str, StageSpec] = {
             issue=3,
             identity=_make_splits_identity,
         ),
-        StageSpec("train", "train the trajectory model on one rung of the ladder", issue=5),
-        StageSpec("evaluate", "ADE, FDE and MR@2m per action type on the test split", issue=5),
-        StageSpec("plan", "print the compute cost of a training grid", issue=5),
+        StageSpec(
+            "frame-cache",
+            "decode the camera frames once into a resized uint8 cache (train builds it when it pays)",
+            module="e2e_scale.stages.frame_cache",
+            issue=5,
+            identity=_frame_cache_identity,
+        ),
+        StageSpec(
+            "train",
+            "train the trajectory model on one rung of the ladder",
+            module="e2e_scale.stages.train",
+            issue=5,
+            identity=_train_identity,
+        ),
+        StageSpec(
+            "evaluate",
+            "ADE, FDE and MR@2m per action type and ODD class on val and test",
+            module="e2e_scale.stages.evaluate",
+            issue=5,
+            identity=_evaluate_identity,
+        ),
+        StageSpec(
+            "plan",
+            "sample-steps and GPU-hours of a ladder under three epoch schedules",
+            module="e2e_scale.stages.plan",
+            issue=5,
+            identity=_plan_identity,
+        ),
         StageSpec(
             "fit-laws",
             "fit the M1-M4 scaling laws and write the paper's tables and figures",

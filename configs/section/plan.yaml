@@ -1,0 +1,11 @@
+# @package _global_
+# `e2e-scale plan`: sample-steps and GPU-hours of a ladder under three schedules (paper Figure 3).
+plan:
+  min_hours: 16.0              # smallest rung [h] (the paper's); null: ladder.min_hours
+  max_hours: 8192.0            # largest rung [h] (the paper's); null: ladder.max_hours
+  samples_per_s: 850.0         # measured training throughput per GPU [samples/s]; ~850 is the paper's A100
+  gpus: 8                      # GPUs per run, for wall-clock hours [count]
+  frames_per_hour: 36000.0     # training samples per hour of driving [samples/h]; 10 Hz = 36,000
+  base_epochs: 2.0             # m of the linearly decreasing schedule
+  constant_epochs: null        # epochs of the constant-epochs schedule; null: the smallest rung's linear epochs
+  constant_compute_samples: null   # sample-steps of the constant-compute schedule; null: the largest rung's

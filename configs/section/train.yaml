@@ -1,0 +1,31 @@
+# @package _global_
+# `e2e-scale train`: Adam, cosine to 0, linearly decreasing epochs (paper §4.1, appendix "Hyperparameters").
+train:
+  seed: 0                      # seed of the weights' init, the batch order and augmentation
+  base_epochs: 2.0             # m of the schedule: a 2^k h rung trains m*(1+l-k) epochs, l = log2(ladder.max_hours)
+  batch_size: 64               # effective batch over all processes [samples]
+  micro_batch: null            # forward/backward chunk per process (gradient accumulation) [samples]; null: whole share
+  base_lr: 0.001               # learning rate at base_batch; lr = base_lr * batch_size / base_batch
+  base_batch: 1024             # batch size base_lr refers to [samples]
+  precision: fp32              # fp32 (the paper's) | bf16 (autocast: opt-in for CPU demos)
+  image_width: null            # training image width [px]; null: the frames' own
+  image_height: null           # training image height [px]; null: the frames' own
+  frame_cache: auto            # auto | true | false: decode frames once into a resized uint8 cache artifact
+  frame_cache_max_gb: 8.0      # auto builds the cache only up to this size [GB]
+  cache_workers: 2             # threads decoding JPEGs into the cache [threads]
+  checkpoint_every: 200        # checkpoint interval (and at the end) [steps]
+  log_every: 1                 # step-log interval [steps]
+  workers: 0                   # DataLoader worker processes [processes]; 0 with the cache on 2 cores
+  prefetch: 2                  # batches each worker loads ahead [batches]
+  threads: null                # torch threads per process [threads]; null: cores / processes - workers
+  device: auto                 # auto (cuda if present) | cpu | cuda
+  max_steps: null              # cap on the schedule's total steps [steps]; null: the full schedule
+  fault_at_step: null          # testing only: SIGKILL the process when this step begins [step]
+  progress: true               # tqdm progress bar
+  augment:
+    enabled: false             # colour jitter and blur on training images
+    brightness: 0.2            # brightness factor range 1 +- this [fraction]
+    contrast: 0.2              # contrast factor range 1 +- this [fraction]
+    saturation: 0.2            # saturation factor range 1 +- this [fraction]
+    blur_probability: 0.2      # share of images blurred [fraction]
+    blur_sigma: 1.0            # Gaussian blur sigma [px]

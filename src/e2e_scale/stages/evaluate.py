@@ -1,0 +1,144 @@
+"""`e2e-scale evaluate dataset=<rung>`: open-loop ADE, FDE and MR of a trained run (paper §5).
+
+Evaluates the ``train`` artifact of the same config on make-splits' val and test sessions (every labelled
+frame with 3 s of future), overall, per action type (lane keeping, lane change left/right/both, turning)
+and per ODD class (road type, daylight, surface). ``metrics.json`` carries the rung's hours as the ladder
+names them plus backbone, cameras and seed, and ``metrics.csv`` is the same in fit-laws' long format
+(hours, value, metric, scenario, backbone, cameras, seed, split); ``trajectories.png`` draws predicted
+against true paths on sample frames.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from e2e_scale.config import CONFIG_DIR
+from e2e_scale.errors import UserError
+from e2e_scale.stages import frame_cache
+from e2e_scale.stages import train as train_stage
+from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.stages.registry import artifact_for
+from e2e_scale.store import MANIFEST, Artifact, BuildResult
+from e2e_scale.training import loop, metrics, samples
+from e2e_scale.training.data import TrajectoryDataset
+
+log = logging.getLogger(__name__)
+
+
+def trajectory_figure(
+    images: list[np.ndarray], preds: np.ndarray, trues: np.ndarray, titles: list[str], path: Path
+) -> None:
+    """Front frame above a bird's-eye plot of predicted vs true waypoints, per sample."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(images)
+    if n == 0:
+        return
+    fig, axes = plt.subplots(2, n, figsize=(2.4 * n, 5), squeeze=False)
+    for i in range(n):
+        axes[0, i].imshow(images[i])
+        axes[0, i].set_axis_off()
+        axes[0, i].set_title(titles[i], fontsize=7)
+        ax = axes[1, i]
+        ax.plot(-trues[i][:, 1], trues[i][:, 0], "o-", ms=2, label="true")
+        ax.plot(-preds[i][:, 1], preds[i][:, 0], "x-", ms=2, label="predicted")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("right [m]", fontsize=7)
+        ax.tick_params(labelsize=6)
+    axes[1, 0].set_ylabel("forward [m]", fontsize=7)
+    axes[1, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
+    e = cfg.evaluate
+    unknown = [s for s in e.splits if s not in ("val", "test")]
+    if unknown or not e.splits:
+        raise UserError(f"evaluate.splits={list(e.splits)}: choose from val, test")
+    overrides = task_overrides()
+    rt = train_stage.setup_runtime(cfg)
+    model, meta = train_stage.load_trained(trained, rt.device)
+    train_manifest = json.loads((trained / MANIFEST).read_text())
+    ms_dir = Path(train_manifest["inputs"]["make-splits"]["path"])
+    labels = train_stage.load_labels(Path(train_manifest["inputs"]["label"]["path"]))
+    ms_summary = json.loads((ms_dir / MANIFEST).read_text())["summary"]
+    source = frame_cache.log_source(cfg, overrides)
+    sessions, ego, frames = train_stage.log_tables(source)
+    results, excluded, rows_pred = {}, {}, []
+    fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
+    rng = np.random.default_rng(0)
+    for split in e.splits:
+        ids = pd.read_parquet(ms_dir / f"{split}.parquet")["session_id"].tolist()
+        s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), session_ids=ids)
+        excluded[split] = {"samples": len(s), **s.excluded}
+        if not len(s):
+            raise UserError(f"evaluate: no {split} sample after filtering ({s.excluded}); check the labels")
+        ds = TrajectoryDataset(
+            s, frame_cache.open_frames(cfg, s.table, overrides), list(cfg.model.distance_bins_m)
+        )
+        pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
+        results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, float(e.miss_threshold_m))
+        err = metrics.displacement(pred, s.waypoints)
+        rows_pred.append(
+            s.table[["session_id", "state_index", "action"]].assign(
+                split=split, ade=err.mean(axis=1), fde=err[:, -1]
+            )
+        )
+        if split == e.splits[-1]:
+            pick = rng.choice(len(s), size=min(int(e.figure_samples), len(s)), replace=False)
+            for i in sorted(pick):
+                fig_images.append(ds.frames[i][0])
+                fig_pred.append(pred[i])
+                fig_true.append(s.waypoints[i])
+                fig_titles.append(f"{s.table['action'].iloc[i]} FDE {err[i, -1]:.1f} m")
+        a = results[split]["all"]
+        log.info("%s: %d samples  ADE %.3f  FDE %.3f  MR %.3f", split, a["n"], a["ade"], a["fde"], a["mr"])
+    hours = float(meta["hours"])
+    doc = {
+        **meta,
+        "rung_hours": ms_summary.get("hours", {}).get(meta["dataset"]),
+        "miss_threshold_m": float(e.miss_threshold_m),
+        "train_artifact": str(trained),
+        "splits": results,
+        "excluded": excluded,
+    }
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+    long = metrics.long_rows(
+        results,
+        {"hours": hours, "backbone": meta["backbone"], "cameras": meta["cameras"], "seed": meta["seed"]},
+    )
+    pd.DataFrame(long).to_csv(out / "metrics.csv", index=False)
+    pd.concat(rows_pred, ignore_index=True).to_parquet(out / "errors.parquet", index=False)
+    trajectory_figure(
+        fig_images, np.array(fig_pred), np.array(fig_true), fig_titles, out / "trajectories.png"
+    )
+    summary = {
+        **meta,
+        **{f"{sp}_{k}": round(v["all"][k], 5) for sp, v in results.items() for k in ("ade", "fde", "mr")},
+    }
+    return BuildResult(counts={f"{sp}_samples": v["samples"] for sp, v in excluded.items()}, summary=summary)
+
+
+def run(cfg: DictConfig) -> Path:
+    train_stage.check_config(cfg)
+    trained = artifact_for("train", cfg, task_overrides()).require()
+    path = run_stage(cfg, "evaluate", lambda c, art, tmp: build(c, art, tmp, trained))
+    log.info("evaluate: %s", path / "metrics.json")
+    return path
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    user_errors_as_one_line("evaluate", lambda: run(cfg))

@@ -1,0 +1,99 @@
+"""`e2e-scale plan`: what a ladder costs to train under three epoch schedules (paper §4.1, Figure 3).
+
+For a ladder (``plan.min_hours`` .. ``plan.max_hours``, the paper's 16-8192 h by default) and a measured
+throughput (``plan.samples_per_s`` per GPU), the sample-steps, GPU-hours and wall-clock hours of every
+rung and of the whole sweep under constant epochs, constant compute and the linearly decreasing schedule:
+``plan.csv``, ``plan.md`` and ``schedules.png`` (Figure 3), with the sweep totals in the manifest.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import hydra
+import pandas as pd
+from omegaconf import DictConfig
+
+from e2e_scale.config import CONFIG_DIR
+from e2e_scale.geo import ladder
+from e2e_scale.stages._runner import run_stage, user_errors_as_one_line
+from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.training import schedule
+
+log = logging.getLogger(__name__)
+
+LABELS = {
+    "constant_epochs": "(a) constant epochs",
+    "constant_compute": "(b) constant compute",
+    "linear_decreasing": "(c) linearly decreasing",
+}
+
+
+def plan_table(cfg: DictConfig) -> pd.DataFrame:
+    p = cfg.plan
+    lo = float(cfg.ladder.min_hours if p.min_hours is None else p.min_hours)
+    hi = float(cfg.ladder.max_hours if p.max_hours is None else p.max_hours)
+    return schedule.compute_plan(
+        ladder.ladder_sizes(lo, hi),
+        float(p.frames_per_hour),
+        float(p.base_epochs),
+        float(p.samples_per_s),
+        int(p.gpus),
+        p.constant_epochs,
+        p.constant_compute_samples,
+    )
+
+
+def figure(table: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for sched, g in table.groupby("schedule", sort=False):
+        ax.plot(g["hours"], g["sample_steps"], "o-", label=LABELS[sched])
+    ax.set(xscale="log", yscale="log", xlabel="dataset size [h]", ylabel="total compute [sample-steps]")
+    ax.set_xticks(sorted(table["hours"].unique()), [f"{h:g}" for h in sorted(table["hours"].unique())])
+    ax.tick_params(axis="x", labelsize=7, rotation=45)
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
+    table = plan_table(cfg)
+    table.to_csv(out / "plan.csv", index=False)
+    wide = table.pivot_table(index="hours", columns="schedule", values=["epochs", "gpu_hours"])
+    wide.columns = [f"{a} {b}" for a, b in wide.columns]
+    lines = ["| hours | " + " | ".join(wide.columns) + " |", "|---" * (len(wide.columns) + 1) + "|"]
+    lines += [f"| {h:g} | " + " | ".join(f"{v:,.1f}" for v in row) + " |" for h, row in wide.iterrows()]
+    totals = table.groupby("schedule", sort=False)[["sample_steps", "gpu_hours", "wall_hours"]].sum()
+    lines += ["", "| schedule | sample-steps | GPU-hours | wall hours |", "|---|---|---|---|"]
+    lines += [
+        f"| {s} | {r.sample_steps:.3e} | {r.gpu_hours:,.1f} | {r.wall_hours:,.1f} |"
+        for s, r in totals.iterrows()
+    ]
+    (out / "plan.md").write_text("\n".join(lines) + "\n")
+    figure(table, out / "schedules.png")
+    summary = {
+        "samples_per_s": float(cfg.plan.samples_per_s),
+        "gpus": int(cfg.plan.gpus),
+        "sweep_gpu_hours": {s: round(float(r.gpu_hours), 2) for s, r in totals.iterrows()},
+        "sweep_sample_steps": {s: float(r.sample_steps) for s, r in totals.iterrows()},
+    }
+    return BuildResult(counts={"rungs": int(table["hours"].nunique())}, summary=summary)
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="plan", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    def run() -> None:
+        path = run_stage(cfg, "plan", build)
+        sys.stdout.write((path / "plan.md").read_text())
+        log.info("plan: %s", path)
+
+    user_errors_as_one_line("plan", run)

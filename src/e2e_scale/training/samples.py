@@ -1,0 +1,163 @@
+"""Training and evaluation samples: one per camera frame, with its action, kinematics and future path.
+
+A sample is a frame state of the selection (a rung's segments, or whole val/test sessions) that has every
+camera, a *labelled* row in the label table and 3 s of future ego states. Its target is 15 waypoints at
+5 Hz (0.2 ... 3.0 s ahead), interpolated in time from the 10 Hz ego states and rotated into the ego frame
+of the frame state (x forward, y left). Every frame left out is counted by reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.world.summary import state_daylight
+
+HORIZON_S = 3.0
+WAYPOINT_HZ = 5.0
+LABEL_COLUMNS = (
+    "session_id",
+    "state_index",
+    "status",
+    "reason",
+    "action",
+    "action_distance_m",
+    "action_angle_deg",
+    "lane_sequence_id",
+    "match_score",
+)
+EGO_COLUMNS = [
+    "session_id",
+    "state_index",
+    "timestamp_s",
+    "lat",
+    "lon",
+    "x",
+    "y",
+    "heading",
+    "speed_mps",
+    "accel_mps2",
+    "jerk_mps3",
+    "road_type",
+]
+
+
+def waypoint_times(horizon_s: float = HORIZON_S, rate_hz: float = WAYPOINT_HZ) -> np.ndarray:
+    """Future times of the waypoints [s]: 0.2, 0.4, ..., 3.0 by default."""
+    n = round(horizon_s * rate_hz)
+    return np.arange(1, n + 1) / rate_hz
+
+
+def future_waypoints(
+    t: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray, at: np.ndarray, times: np.ndarray
+) -> np.ndarray:
+    """(len(at), T, 2) future positions in the ego frame of states ``at`` of one session (time-sorted).
+
+    Positions are linearly interpolated at ``t[at] + times``; callers drop states without enough future.
+    """
+    tq = t[at][:, None] + times[None, :]
+    fx = np.interp(tq, t, x) - x[at][:, None]
+    fy = np.interp(tq, t, y) - y[at][:, None]
+    c, s = np.cos(heading[at])[:, None], np.sin(heading[at])[:, None]
+    return np.stack([c * fx + s * fy, -s * fx + c * fy], axis=-1)
+
+
+@dataclass
+class SampleSet:
+    """Samples as a table (one row each) plus their target waypoints, and what was left out."""
+
+    table: pd.DataFrame  # session_id, state_index, action, distance, angle, v, a, j, ODD classes
+    waypoints: np.ndarray  # (N, T, 2) float32 [m], ego frame
+    excluded: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+
+def frame_states(frames: pd.DataFrame, cameras: Sequence[str]) -> pd.DataFrame:
+    """(session_id, state_index) that have a frame of every camera."""
+    f = frames[frames["camera"].isin(list(cameras))]
+    n_cam = f.groupby(["session_id", "state_index"], sort=False)["camera"].nunique()
+    return n_cam[n_cam == len(cameras)].index.to_frame(index=False)
+
+
+def select_states(states: pd.DataFrame, segments: pd.DataFrame | None, sessions: Sequence[str] | None):
+    """Frame states inside rung segments ([start_state, end_state)) or inside the listed sessions."""
+    if segments is not None:
+        m = states.merge(segments[["session_id", "start_state", "end_state"]], on="session_id")
+        inside = (m["state_index"] >= m["start_state"]) & (m["state_index"] < m["end_state"])
+        return m.loc[inside, ["session_id", "state_index"]].drop_duplicates().reset_index(drop=True)
+    keep = states["session_id"].isin(list(sessions or []))
+    return states[keep].reset_index(drop=True)
+
+
+def build_samples(
+    ego: pd.DataFrame,
+    sessions: pd.DataFrame,
+    frames: pd.DataFrame,
+    labels: pd.DataFrame,
+    cameras: Sequence[str],
+    segments: pd.DataFrame | None = None,
+    session_ids: Sequence[str] | None = None,
+    horizon_s: float = HORIZON_S,
+    rate_hz: float = WAYPOINT_HZ,
+) -> SampleSet:
+    """The samples of a selection; ``excluded`` counts frames without cameras, label or future."""
+    states = frame_states(frames, cameras)
+    chosen = select_states(states, segments, session_ids)
+    any_camera = frames.drop_duplicates(["session_id", "state_index"])[["session_id", "state_index"]]
+    excluded = {
+        "missing_camera": len(select_states(any_camera, segments, session_ids)) - len(chosen),
+        "no_label_row": 0,
+        "unlabelled": 0,
+        "no_future": 0,
+    }
+    lab = labels[list(LABEL_COLUMNS)]
+    m = chosen.merge(lab, on=["session_id", "state_index"], how="left")
+    no_row = m["status"].isna()
+    unl = ~no_row & (m["status"] != "labelled")
+    excluded["no_label_row"] = int(no_row.sum())
+    excluded["unlabelled"] = int(unl.sum())
+    m = m[~no_row & ~unl].reset_index(drop=True)
+
+    times = waypoint_times(horizon_s, rate_hz)
+    ego = ego[ego["session_id"].isin(m["session_id"].unique())]
+    ego = ego.sort_values(["session_id", "state_index"], kind="stable")
+    parts, wps = [], []
+    for sid, g in m.groupby("session_id", sort=True):
+        e = ego[ego["session_id"] == sid]
+        t = e["timestamp_s"].to_numpy(float)
+        pos = np.searchsorted(e["state_index"].to_numpy(), g["state_index"].to_numpy())
+        pos = np.clip(pos, 0, len(e) - 1)
+        found = e["state_index"].to_numpy()[pos] == g["state_index"].to_numpy()
+        ok = found & (t[pos] + horizon_s <= t[-1] + 1e-6)
+        excluded["no_future"] += int((~ok).sum())
+        g, pos = g[ok], pos[ok]
+        if not len(g):
+            continue
+        wps.append(
+            future_waypoints(
+                t, e["x"].to_numpy(float), e["y"].to_numpy(float), e["heading"].to_numpy(float), pos, times
+            )
+        )
+        rows = e.iloc[pos]
+        g = g.assign(
+            speed_mps=rows["speed_mps"].to_numpy(float),
+            accel_mps2=rows["accel_mps2"].to_numpy(float),
+            jerk_mps3=rows["jerk_mps3"].to_numpy(float),
+            road_type=rows["road_type"].to_numpy(),
+            daylight=state_daylight(sessions, rows) if len(rows) else [],
+        )
+        parts.append(g)
+    if parts:
+        table = pd.concat(parts, ignore_index=True)
+        surface = sessions.set_index("session_id")["road_surface"]
+        table["surface"] = table["session_id"].map(surface).to_numpy()
+        waypoints = np.concatenate(wps).astype(np.float32)
+    else:
+        table = pd.DataFrame(columns=[*LABEL_COLUMNS, "speed_mps", "accel_mps2", "jerk_mps3"])
+        waypoints = np.zeros((0, len(times), 2), np.float32)
+    return SampleSet(table.reset_index(drop=True), waypoints, excluded)

@@ -1,0 +1,163 @@
+"""Open-loop metrics on hand-made predictions, and train -> evaluate end to end on a generated world."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_dir
+
+from e2e_scale.cli import main
+from e2e_scale.config import CONFIG_DIR
+from e2e_scale.stages import registry
+from e2e_scale.stages import train as train_stage
+from e2e_scale.store import BuildResult, publish
+from e2e_scale.training import metrics
+
+
+def test_ade_fde_mr_on_hand_made_predictions():
+    true = np.zeros((3, 15, 2))
+    pred = np.zeros((3, 15, 2))
+    pred[0, :, 0] = 1.0  # 1 m off everywhere
+    pred[1, :, 1] = np.linspace(0.2, 3.0, 15)  # growing to 3 m: a miss
+    pred[2, -1] = [1.2, 1.6]  # only the endpoint, 2.0 m: not a miss (> 2 m counts)
+    m = metrics.summarize(metrics.displacement(pred, true))
+    assert m["n"] == 3
+    assert m["ade"] == pytest.approx((15 * 1.0 + np.linspace(0.2, 3.0, 15).sum() + 2.0) / 45)
+    assert m["fde"] == pytest.approx((1.0 + 3.0 + 2.0) / 3)
+    assert m["mr"] == pytest.approx(1 / 3)
+    table = pd.DataFrame(
+        {"action": ["lane_keep", "lane_change_left", "turn"], "road_type": ["urban"] * 2 + ["rural"]}
+    )
+    g = metrics.grouped_metrics(pred, true, table)
+    assert g["by_action"]["lane_keeping"]["fde"] == pytest.approx(1.0)
+    assert g["by_action"]["lane_change"]["mr"] == 1.0 and g["by_action"]["lane_change_right"]["n"] == 0
+    assert g["by_odd"]["road_type"]["rural"]["fde"] == pytest.approx(2.0)
+    rows = metrics.long_rows({"test": g}, {"hours": 16.0, "backbone": "rn18", "cameras": 1, "seed": 0})
+    fde_all = [r for r in rows if r["scenario"] == "all" and r["metric"] == "fde"]
+    assert fde_all[0]["value"] == pytest.approx(2.0) and fde_all[0]["hours"] == 16.0
+
+
+def _fixture_labels(source: Path) -> pd.DataFrame:
+    """Labels of the contract's columns from the generator's true maneuvers (every 7th frame unlabelled)."""
+    frames = pd.read_parquet(source / "frames.parquet").drop_duplicates(["session_id", "state_index"])
+    man = pd.read_parquet(source / "ground_truth" / "maneuvers.parquet")
+    rows = []
+    for i, (sid, st) in enumerate(zip(frames.session_id, frames.state_index, strict=True)):
+        m = man[(man.session_id == sid) & (man.start_state >= st) & (man.start_state <= st + 50)]
+        act, dist, ang = "lane_keep", np.nan, np.nan
+        if len(m):
+            k = m.iloc[0]
+            act = "turn" if k.kind.startswith("turn") else k.kind
+            dist, ang = (k.start_state - st) * 1.0, (k.angle_deg if act == "turn" else 0.0)
+        unl = i % 7 == 3
+        rows.append(
+            (
+                sid,
+                st,
+                "unlabelled" if unl else "labelled",
+                "no match" if unl else "",
+                "lane_keep" if unl else act,
+                np.nan if unl else dist,
+                np.nan if unl else ang,
+                "q",
+                1.0,
+            )
+        )
+    return pd.DataFrame(rows, columns=list(train_stage.samples.LABEL_COLUMNS)).astype(
+        {"state_index": "int32"}
+    )
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("world")
+    common = ["profile=test", f"paths.root={root}"]
+    for stage in ("generate", "validate", "split", "make-splits"):
+        assert main([stage, *common]) == 0, stage
+    mp = pytest.MonkeyPatch()
+    spec = registry.StageSpec(
+        "label", "test labels", identity=lambda cfg: (cfg.run_name, {"fixture": 1}, ["validate"])
+    )
+    mp.setitem(registry.STAGES, "label", spec)
+    mp.setattr(train_stage, "load_labels", lambda d: pd.read_parquet(d / "labels.parquet"))
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=common)
+    source = Path(
+        json.loads((registry.artifact_for("validate", cfg).path / "manifest.json").read_text())["summary"][
+            "source"
+        ]
+    )
+    labels = _fixture_labels(source)
+
+    def write(tmp: Path) -> BuildResult:
+        labels.to_parquet(tmp / "labels.parquet", index=False)
+        return BuildResult()
+
+    publish(registry.artifact_for("label", cfg), "", write)
+    yield root, common
+    mp.undo()
+
+
+TINY = [
+    "dataset=0.0625h",
+    "model.planner_width=64",
+    "train.batch_size=8",
+    "train.checkpoint_every=2",
+    "train.progress=false",
+    "evaluate.figure_samples=3",
+]
+
+
+def test_train_then_evaluate_writes_metrics_with_hours(world, capsys):
+    root, common = world
+    args = [*common, *TINY, "train.max_steps=5"]
+    assert main(["evaluate", *args]) == 1
+    assert "e2e-scale train" in capsys.readouterr().err  # names the command that builds the missing run
+    assert main(["train", *args]) == 0
+    (run,) = (root / "train").glob("test-0.0625h-rn18-front-s0-*")
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["summary"]["total_steps"] == 5 and manifest["counts"]["excluded_unlabelled"] > 0
+    assert manifest["summary"]["epochs"] == 6  # m (1 + l - k): 2 (1 + log2 0.25 - log2 0.0625)
+    steps = pd.read_csv(run / "steps.csv")
+    assert list(steps.step) == list(range(5)) and steps.lr.iloc[0] == pytest.approx(0.001 * 8 / 1024)
+    assert not list((root / "train").glob(".work-*"))  # checkpoints folded into the published run
+    assert list((root / "frame-cache").glob("test-front-*/frames.npy"))
+    assert main(["evaluate", *args]) == 0
+    (ev,) = (root / "evaluate").glob("test-0.0625h-rn18-front-s0-*")
+    doc = json.loads((ev / "metrics.json").read_text())
+    assert doc["hours"] == 0.0625 and doc["backbone"] == "rn18" and doc["cameras"] == 1
+    for split in ("val", "test"):
+        a = doc["splits"][split]["all"]
+        assert a["n"] > 0 and 0 < a["ade"] < a["fde"] + 1e-9 and 0 <= a["mr"] <= 1
+        assert set(doc["splits"][split]["by_odd"]) == {"road_type", "daylight", "surface"}
+        assert doc["excluded"][split]["unlabelled"] > 0
+    csv = pd.read_csv(ev / "metrics.csv")
+    assert {"hours", "value", "metric", "scenario", "backbone", "cameras", "seed"} <= set(csv.columns)
+    assert (ev / "trajectories.png").stat().st_size > 0
+
+
+def test_three_cameras_train(world):
+    root, common = world
+    assert main(["train", *common, *TINY, "cameras=three", "train.max_steps=2"]) == 0
+    (run,) = (root / "train").glob("test-0.0625h-rn18-three-s0-*")
+    assert json.loads((run / "manifest.json").read_text())["summary"]["parameters"]["camera_fusion"] > 0
+
+
+@pytest.mark.parametrize(
+    ("extra", "code", "message"),
+    [
+        (["backbone=rn34", "dataset=0.0625h"], 2, "unknown backbone=rn34; choose one of: rn18, rn50"),
+        (["cameras=four", "dataset=0.0625h"], 2, "unknown cameras=four"),
+        ([], 1, "add dataset=<name>"),
+        (["dataset=16h"], 1, "dataset=16h is not a rung of this ladder"),
+    ],
+)
+def test_bad_input_is_one_line(world, capsys, extra, code, message):
+    _root, common = world
+    assert main(["train", *common, *extra]) == code
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1

@@ -1,0 +1,229 @@
+"""Schedule, LR, cosine, waypoint targets, sample filtering, overfitting, exact resume and DDP."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from _train_helpers import REPO, TINY, run_fit, tiny_dataset
+from e2e_scale.errors import UserError
+from e2e_scale.model.network import TrajectoryModel
+from e2e_scale.training import loop, samples, schedule
+from e2e_scale.training.data import ResumableBatchSampler, epoch_order
+
+HELPER = Path(__file__).with_name("_train_helpers.py")
+
+
+def test_linear_epochs_on_the_paper_and_demo_ladders():
+    assert schedule.linear_epochs(16, 8192, 2) == 20
+    assert schedule.linear_epochs(8192, 8192, 2) == 2
+    assert schedule.linear_epochs(512, 8192, 2) == 10
+    assert schedule.linear_epochs(0.125, 16, 2) == 16  # k = -3: l - k = 7 doublings
+    assert schedule.linear_epochs(16, 16, 2) == 2
+    with pytest.raises(UserError, match="power of two"):
+        schedule.linear_epochs(24, 8192, 2)
+
+
+def test_lr_scales_with_the_effective_batch():
+    assert schedule.scaled_lr(1024) == pytest.approx(0.001)
+    assert schedule.scaled_lr(512) == pytest.approx(0.0005)
+    assert schedule.scaled_lr(2048) == pytest.approx(0.002)
+
+
+def test_cosine_schedule_ends_at_zero():
+    model = torch.nn.Linear(2, 2)
+    opt, sched = loop.make_optimizer(model, 0.01, 10)
+    lrs = []
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(0.01)
+    assert all(a > b for a, b in itertools.pairwise(lrs))
+    assert opt.param_groups[0]["lr"] == 0.0
+    assert opt.param_groups[0]["weight_decay"] == 0.0
+
+
+def test_compute_plan_matches_the_papers_24_hours_on_8_a100():
+    plan = schedule.compute_plan([16.0 * 2**i for i in range(10)], 36000, 2, 850, 8)
+    top = plan[(plan.hours == 8192) & (plan.schedule == "linear_decreasing")].iloc[0]
+    assert top.epochs == 2 and top.wall_hours == pytest.approx(24.1, abs=0.2)
+    const = plan[plan.schedule == "constant_compute"]["sample_steps"]
+    assert const.nunique() == 1
+    assert plan[(plan.hours == 16) & (plan.schedule == "constant_epochs")].iloc[0].epochs == 20
+
+
+def test_waypoints_are_in_the_ego_frame():
+    t = np.arange(0, 6, 0.1)
+    for heading in (0.0, 1.0, -2.5):
+        x, y = 3 + 10 * t * np.cos(heading), -7 + 10 * t * np.sin(heading)
+        w = samples.future_waypoints(
+            t, x, y, np.full_like(t, heading), np.array([5]), samples.waypoint_times()
+        )
+        np.testing.assert_allclose(w[0, :, 0], 10 * samples.waypoint_times(), atol=1e-9)
+        np.testing.assert_allclose(w[0, :, 1], 0.0, atol=1e-9)
+    # a left-curving path has positive y in the ego frame
+    x, y = 20 * np.sin(t / 2), 20 * (1 - np.cos(t / 2))
+    w = samples.future_waypoints(t, x, y, t / 2, np.array([0]), samples.waypoint_times())
+    assert (w[0, 1:, 1] > 0).all() and w.shape == (1, 15, 2)
+
+
+def _tiny_log():
+    """Two sessions of 10 Hz states (8 s and 2 s), frames every 1 s of front and left."""
+    ego, frames = [], []
+    for sid, n in (("a", 80), ("b", 20)):
+        t = np.arange(n) / 10.0
+        ego.append(
+            pd.DataFrame(
+                {
+                    "session_id": sid,
+                    "state_index": np.arange(n, dtype=np.int32),
+                    "timestamp_s": t,
+                    "lat": 52.5,
+                    "lon": 13.4,
+                    "x": 10 * t,
+                    "y": 0.0,
+                    "heading": 0.0,
+                    "speed_mps": 10.0,
+                    "accel_mps2": 0.0,
+                    "jerk_mps3": 0.0,
+                    "road_type": "urban",
+                }
+            )
+        )
+        for s in range(0, n, 10):
+            for cam in ("front", "left"):
+                if sid == "a" and s == 30 and cam == "left":
+                    continue  # one frame state lacks the left camera
+                frames.append(
+                    {"session_id": sid, "state_index": s, "camera": cam, "path": f"{sid}/{cam}/{s}"}
+                )
+    sessions = pd.DataFrame(
+        {
+            "session_id": ["a", "b"],
+            "road_surface": ["dry", "wet"],
+            "start_time_utc": pd.to_datetime(["2024-06-01 12:00", "2024-06-01 23:30"], utc=True),
+        }
+    )
+    return pd.concat(ego, ignore_index=True), sessions, pd.DataFrame(frames)
+
+
+def _labels(frames: pd.DataFrame, unlabelled: set) -> pd.DataFrame:
+    keys = frames.drop_duplicates(["session_id", "state_index"])
+    status = [
+        "unlabelled" if (s, i) in unlabelled else "labelled"
+        for s, i in zip(keys.session_id, keys.state_index, strict=True)
+    ]
+    return pd.DataFrame(
+        {
+            "session_id": keys.session_id.to_numpy(),
+            "state_index": keys.state_index.to_numpy().astype(np.int32),
+            "status": status,
+            "reason": ["no lane match" if s != "labelled" else "" for s in status],
+            "action": "lane_keep",
+            "action_distance_m": np.nan,
+            "action_angle_deg": np.nan,
+            "lane_sequence_id": "q",
+            "match_score": 1.0,
+        }
+    )
+
+
+def test_samples_exclude_and_count_unlabelled_missing_camera_and_no_future():
+    ego, sessions, frames = _tiny_log()
+    labels = _labels(frames, {("a", 10), ("a", 20)})
+    segs = pd.DataFrame({"session_id": ["a", "b"], "start_state": [0, 0], "end_state": [80, 20]})
+    s = samples.build_samples(ego, sessions, frames, labels, ["front"], segs)
+    # session a: states 0..70 (8), 50+ lack 3 s of future (50, 60, 70); b: 0, 10 both lack future
+    assert s.excluded == {"missing_camera": 0, "no_label_row": 0, "unlabelled": 2, "no_future": 5}
+    assert sorted(s.table.state_index) == [0, 30, 40]
+    np.testing.assert_allclose(s.waypoints[:, -1], [[30.0, 0.0]] * 3, atol=1e-9)
+    assert set(s.table.daylight) == {"day"} and set(s.table.surface) == {"dry"}
+    two = samples.build_samples(ego, sessions, frames, labels, ["front", "left"], None, ["a"])
+    assert two.excluded["missing_camera"] == 1 and 30 not in set(two.table.state_index)
+    part = samples.build_samples(ego, sessions, frames, labels, ["front"], segs.assign(end_state=[35, 20]))
+    assert sorted(part.table.state_index) == [0, 30]
+
+
+def test_batch_order_is_resumable_and_shards_across_ranks():
+    full = list(ResumableBatchSampler(10, 4, seed=3, start=0, stop=9))
+    assert len(full) == 9 and all(len(b) == 4 for b in full)  # 3 steps/epoch, last batch filled up
+    assert sorted(np.concatenate(full[:3])[:10].tolist()) == list(range(10))
+    np.testing.assert_array_equal(np.concatenate(full[3:6])[:10], epoch_order(10, 4, 3, 1)[:10])
+    assert list(ResumableBatchSampler(10, 4, seed=3, start=4, stop=9)) == full[4:]
+    r0 = list(ResumableBatchSampler(10, 4, seed=3, start=0, stop=9, rank=0, world=2))
+    r1 = list(ResumableBatchSampler(10, 4, seed=3, start=0, stop=9, rank=1, world=2))
+    assert [a + b for a, b in zip(r0, r1, strict=True)] == full
+
+
+def test_tiny_model_overfits_a_handful_of_samples(tmp_path):
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    model = TrajectoryModel(TINY)
+    settings = loop.FitSettings(batch_size=8, total_steps=50, lr=2e-3, checkpoint_every=1000, progress=False)
+    loop.fit(model, tiny_dataset(8), settings, tmp_path)
+    steps = pd.read_json(tmp_path / loop.STEP_LOG, lines=True)
+    first, last = steps.loss.iloc[:3].mean(), steps.loss.iloc[-3:].mean()
+    assert last < first / 10, (first, last)
+
+
+def test_killed_run_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path):
+    steps = 8
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    killed = subprocess.run(
+        [sys.executable, str(HELPER), "fit", str(tmp_path / "a"), str(steps), "5"], env=env
+    )
+    assert killed.returncode == -9  # SIGKILL at the start of step 5: steps 3 and 4 are lost
+    ckpt = torch.load(tmp_path / "a" / loop.CHECKPOINT, weights_only=False)
+    assert ckpt["step"] == 3
+    resumed = run_fit(tmp_path / "a", steps)
+    straight = run_fit(tmp_path / "b", steps)
+    for (name, p), q in zip(resumed.state_dict().items(), straight.state_dict().values(), strict=True):
+        assert torch.equal(p, q), name
+    logged = [json.loads(ln)["step"] for ln in (tmp_path / "a" / loop.STEP_LOG).read_text().splitlines()]
+    assert logged == list(range(steps))
+    with pytest.raises(UserError, match="another schedule"):
+        run_fit(tmp_path / "a", steps + 2)
+
+
+def test_nan_loss_stops_with_step_and_sample_ids(tmp_path):
+    ds = tiny_dataset(8)
+    ds.target[3] = np.nan
+    torch.manual_seed(0)
+    settings = loop.FitSettings(batch_size=8, total_steps=3, lr=1e-3, checkpoint_every=1, progress=False)
+    with pytest.raises(UserError, match=r"loss is nan at step 0; batch samples \["):
+        loop.fit(
+            TrajectoryModel(TINY), ds, settings, tmp_path, sample_ids=lambda rows: [f"id{r}" for r in rows]
+        )
+    assert not (tmp_path / loop.CHECKPOINT).exists()
+
+
+@pytest.mark.slow  # ~15 s: torchrun start-up of two gloo processes
+def test_two_process_ddp_matches_one_process(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
+    ddp = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node=2",
+        str(HELPER),
+        "ddp",
+        str(tmp_path / "ddp"),
+        "4",
+    ]
+    subprocess.run(ddp, env=env, check=True, capture_output=True, timeout=120)
+    # one process, same global batch of 4, in two chunks of 2: the same batch-norm statistics per chunk
+    single = run_fit(tmp_path / "one", 4, micro=2)
+    two = torch.load(tmp_path / "ddp" / "final-2.pt")
+    for name, p in single.named_parameters():
+        torch.testing.assert_close(two[name], p.detach(), rtol=1e-4, atol=1e-5, msg=name)
