@@ -104,7 +104,7 @@ def test_without_input_it_says_evaluate_is_missing_and_how_to_pass_a_csv(tmp_pat
     proc = _run([], tmp_path)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     (line,) = [ln for ln in proc.stderr.splitlines() if "error" in ln]
-    assert "evaluate" in line and "fit_laws.input=" in line
+    assert "evaluate" in line and "input=" in line
 
 
 def test_bad_csv_fails_with_one_line(tmp_path):
@@ -131,3 +131,48 @@ def test_minimal_csv_runs_with_skips(tmp_path):
     assert "**selection** (model-1cam/all): needs 8 rungs" in report
     assert not list(path.rglob("*.png"))
     assert (path / "tables" / "table2.csv").is_file()
+
+
+def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp_path):
+    """The study path: fit-laws finds every rung's evaluate artifact from its own config, not from a path."""
+    from hydra import compose, initialize_config_dir
+
+    from e2e_scale.config import CONFIG_DIR
+    from e2e_scale.stages.registry import evaluation_grid
+    from e2e_scale.store import Artifact, BuildResult, publish
+
+    overrides = [f"paths.root={tmp_path}", "ladder.min_hours=1", "ladder.max_hours=512", "dataset=16h"]
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(config_name="fit-laws", overrides=overrides)
+    grid = evaluation_grid(cfg)
+    assert [a.name.split("-")[1] for a in grid] == [f"{2**k}h" for k in range(10)]
+    for art in grid[:-1]:  # the largest rung is left unevaluated: it must be reported, not invented
+        hours = float(art.name.split("-")[1].rstrip("h"))
+
+        def write(tmp, hours=hours):
+            rows = [
+                {
+                    "hours": hours,
+                    "backbone": "rn18",
+                    "cameras": 1,
+                    "seed": 0,
+                    "split": split,
+                    "scenario": scenario,
+                    "metric": metric,
+                    "value": scale * (0.8 + 2.0 * hours**-0.35),
+                }
+                for split in ("val", "test")
+                for scenario in ("all", "lane_keeping", "lane_change", "turning")
+                for metric, scale in (("fde", 1.0), ("ade", 0.5), ("mr", 0.2))
+            ]
+            pd.DataFrame(rows).to_csv(tmp / "metrics.csv", index=False)
+            return BuildResult()
+
+        publish(Artifact("evaluate", art.name, art.key, art.root), "", write)
+    assert main(["fit-laws", *overrides, "fit_laws.bootstrap.replicates=20"]) == 0
+    (path,) = (tmp_path / "fit-laws").glob("demo-study-*")
+    points = pd.read_csv(path / "points.csv")
+    assert sorted(points["hours"].unique()) == [2.0**k for k in range(9)]
+    assert set(points["split"]) == {"test"}
+    summary = json.loads((path / "manifest.json").read_text())["summary"]
+    assert summary["groups"]

@@ -2,6 +2,10 @@
 # `e2e-scale fit-laws`: scaling laws M1-M4 and the paper's analyses (§4.2, §5.2, appendices C-E).
 fit_laws:
   input: null                  # CSV of metrics (hours,value[,metric,scenario,backbone,cameras,seed]); null: evaluate artifacts
+  backbones: null              # evaluate runs to fit without input: backbones [names]; null: this config's
+  camera_sets: null            # ... camera sets [names, e.g. front, three]; null: this config's
+  seeds: null                  # ... training seeds [ints]; null: this config's train.seed
+  split: test                  # evaluation split whose metrics are fitted (the geographically disjoint one) [val|test]
   metric: fde                  # primary metric of selection, Table 1, 2, 5 and the extrapolation [fde|ade|mr]
   estimators: [M1, M2, M3, M4] # estimators compared in the selection and the comparison figure [names]
   selection_fit_rungs: 6       # rungs the selection fits on, smallest first (paper: 16-512 h) [rungs]

@@ -149,6 +149,10 @@ class FitLawsBootstrapConfig:
 @dataclass
 class FitLawsConfig:
     input: str | None = None
+    backbones: list[str] | None = None
+    camera_sets: list[str] | None = None
+    seeds: list[int] | None = None
+    split: str = "test"
     metric: str = "fde"
     estimators: list[str] = field(default_factory=lambda: ["M1", "M2", "M3", "M4"])
     selection_fit_rungs: int = 6

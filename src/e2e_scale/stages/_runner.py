@@ -7,11 +7,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.errors import UserError
-from e2e_scale.stages.registry import artifact_for
+from e2e_scale.stages.registry import artifact_for, current_overrides
 from e2e_scale.store import Artifact, BuildResult, publish
 
 log = logging.getLogger("e2e_scale")
@@ -22,10 +21,7 @@ Build = Callable[[DictConfig, Artifact, Path], BuildResult]
 
 def task_overrides() -> list[str]:
     """The user's command-line overrides, so error messages can repeat them."""
-    try:
-        return list(HydraConfig.get().overrides.task)
-    except ValueError:  # not running under Hydra (tests calling a stage directly)
-        return []
+    return current_overrides()
 
 
 def run_stage(cfg: DictConfig, stage: str, build: Build) -> Path:

@@ -14,15 +14,17 @@ import sys
 from pathlib import Path
 
 import hydra
+import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
 from e2e_scale.laws.bootstrap import BootstrapSpec
-from e2e_scale.laws.data import build_curves, read_points
+from e2e_scale.laws.data import SCENARIO_ORDER, build_curves, read_points
 from e2e_scale.laws.report import write_report
-from e2e_scale.stages._runner import run_stage, user_errors_as_one_line
+from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.stages.registry import evaluation_grid
 from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
@@ -66,11 +68,31 @@ def settings_from(cfg: DictConfig) -> ProtocolSettings:
     return settings
 
 
+def collect_evaluations(cfg: DictConfig, path: Path) -> Path:
+    """Concatenate the metrics.csv of every finished evaluate run of the grid into ``path``; list the rest."""
+    grid = evaluation_grid(cfg, task_overrides())
+    done = [a for a in grid if a.complete]
+    for missing in (a for a in grid if not a.complete):
+        log.warning(
+            "not fitted, evaluate run missing: %s (build it with: %s)", missing.name, missing.build_command
+        )
+    if not done:
+        raise UserError(
+            "no finished evaluate artifact for this config's ladder; train and evaluate the rungs first"
+        )
+    metrics = pd.concat([pd.read_csv(a.path / "metrics.csv") for a in done], ignore_index=True)
+    metrics = metrics[(metrics["split"] == cfg.fit_laws.split) & metrics["scenario"].isin(SCENARIO_ORDER)]
+    metrics.to_csv(path, index=False)
+    log.info("fitting the metrics of %d of %d evaluate runs", len(done), len(grid))
+    return path
+
+
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     settings = settings_from(cfg)
-    if not cfg.fit_laws.input:  # the identity has already refused; kept for direct callers
-        raise UserError("no input: pass fit_laws.input=path.csv")
-    path = Path(cfg.fit_laws.input).resolve()
+    if cfg.fit_laws.input:
+        path = Path(cfg.fit_laws.input).resolve()
+    else:  # the finished evaluate artifacts of this config's grid, in fit-laws' long format
+        path = collect_evaluations(cfg, out / "points.csv")
     points = read_points(path)
     curves, warnings = build_curves(points)
     log.info("fitting %d curves from %s (%d rows)", len(curves), path, len(points))

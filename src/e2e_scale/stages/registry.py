@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
@@ -75,8 +75,10 @@ def _make_splits_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
 def file_fingerprint(path: Path) -> str:
     """SHA-1 of a file's bytes: the same numbers give the same key wherever the file lives."""
     if not path.is_file():
-        raise UserError(f"fit_laws.input={path}: no such file; give a CSV with columns hours,value[,metric,"
-                        "scenario,backbone,cameras,seed]")
+        raise UserError(
+            f"fit_laws.input={path}: no such file; give a CSV with columns hours,value[,metric,"
+            "scenario,backbone,cameras,seed]"
+        )
     digest = hashlib.sha1()
     with path.open("rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -84,22 +86,97 @@ def file_fingerprint(path: Path) -> str:
     return digest.hexdigest()[:16]
 
 
+def current_overrides() -> list[str]:
+    """The user's command-line overrides when running under Hydra (to repeat them in build commands)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        return list(HydraConfig.get().overrides.task)
+    except ValueError:  # not under Hydra: a direct call from Python
+        return []
+
+
+def run_config(
+    cfg: DictConfig, rung: str, hours: float, backbone: str, cameras: str, seed: int
+) -> DictConfig:
+    """The composed config with another rung, backbone, camera set and seed, as `dataset=` etc. would give."""
+    from e2e_scale.config import CONFIG_DIR
+
+    run = cfg.copy()
+    for group, option in (("backbone", backbone), ("cameras", cameras)):
+        path = CONFIG_DIR / group / f"{option}.yaml"
+        if not path.is_file():
+            raise UserError(
+                f"fit_laws: unknown {group} '{option}' (configs/{group}/ has "
+                f"{sorted(p.stem for p in path.parent.glob('*.yaml'))})"
+            )
+        run[group] = OmegaConf.merge(run[group], OmegaConf.load(path))
+    run.dataset.name, run.dataset.hours = rung, float(hours)
+    run.train.seed = int(seed)
+    return run
+
+
+def evaluation_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[Artifact]:
+    """The evaluate artifacts of every rung x backbone x camera set x seed the fit-laws config asks for."""
+    from e2e_scale.geo.ladder import ladder_sizes, rung_name
+
+    f = cfg.fit_laws
+    backbones = list(f.backbones) if f.backbones else [str(cfg.backbone.name)]
+    camera_sets = list(f.camera_sets) if f.camera_sets else [str(cfg.cameras.name)]
+    seeds = list(f.seeds) if f.seeds else [int(cfg.train.seed)]
+    grid = []
+    for hours in ladder_sizes(cfg.ladder.min_hours, cfg.ladder.max_hours):
+        name = rung_name(hours)
+        for backbone in backbones:
+            for cameras in camera_sets:
+                for seed in seeds:
+                    run = run_config(cfg, name, hours, backbone, cameras, seed)
+                    extra = [
+                        f"dataset={name}",
+                        f"backbone={backbone}",
+                        f"cameras={cameras}",
+                        f"train.seed={seed}",
+                    ]
+                    kept = [
+                        o
+                        for o in overrides
+                        if not o.startswith(("dataset=", "backbone=", "cameras=", "train.seed=", "fit_laws."))
+                    ]
+                    grid.append(artifact_for("evaluate", run, [*kept, *extra]))
+    return grid
+
+
 def _fit_laws_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     subset = {k: v for k, v in to_container(cfg.fit_laws).items() if k != "input"}
     if cfg.fit_laws.input:
         path = Path(cfg.fit_laws.input).resolve()
         return path.stem, {"input_sha1": file_fingerprint(path), **subset}, []
-    why = ("the evaluate stage (issue #5) is not built yet, so there are no evaluate artifacts to fit"
-           if STAGES["evaluate"].module is None else "fit-laws does not read evaluate artifacts yet")
-    raise UserError(f"no input: {why}; pass your metrics as a CSV with fit_laws.input=path.csv (or "
-                    "input=path.csv), columns hours,value[,metric,scenario,backbone,cameras,seed], e.g. "
-                    "examples/fit_laws_ladder.csv")
+    grid = evaluation_grid(cfg, current_overrides())
+    done = [a for a in grid if a.complete]
+    if not done:
+        raise UserError(
+            f"no finished evaluate artifact for this config's ladder ({len(grid)} runs expected; first: "
+            f"{grid[0].build_command if grid else 'none'}); train and evaluate the rungs, or pass your "
+            "metrics as a CSV with input=path.csv (columns hours,value[,metric,scenario,backbone,cameras,"
+            "seed], e.g. examples/fit_laws_ladder.csv)"
+        )
+    # the key follows exactly which evaluations exist: a new rung evaluated gives a new fit
+    return f"{cfg.run_name}-study", {"evaluations": sorted((a.name, a.key) for a in done), **subset}, []
 
 
 #: train settings that change how fast a run goes, not what it computes (kept out of its key)
 TRAIN_RUNTIME_KEYS = (
-    "checkpoint_every", "log_every", "workers", "prefetch", "threads", "device", "fault_at_step",
-    "progress", "frame_cache", "frame_cache_max_gb", "cache_workers",
+    "checkpoint_every",
+    "log_every",
+    "workers",
+    "prefetch",
+    "threads",
+    "device",
+    "fault_at_step",
+    "progress",
+    "frame_cache",
+    "frame_cache_max_gb",
+    "cache_workers",
 )
 
 
@@ -122,8 +199,10 @@ def train_run_name(cfg: DictConfig) -> str:
 
 def _train_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     if not cfg.dataset.name:
-        raise UserError("train and evaluate need a rung of the ladder: add dataset=<name>, e.g. dataset=16h "
-                        "(names: configs/dataset/, sizes from ladder.min_hours to ladder.max_hours)")
+        raise UserError(
+            "train and evaluate need a rung of the ladder: add dataset=<name>, e.g. dataset=16h "
+            "(names: configs/dataset/, sizes from ladder.min_hours to ladder.max_hours)"
+        )
     train = {k: v for k, v in to_container(cfg.train).items() if k not in TRAIN_RUNTIME_KEYS}
     subset = {
         "dataset": str(cfg.dataset.name),
