@@ -19,11 +19,12 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 setup: $(STAMP)  ## create .venv and install the project
 
-demo: setup  ## the main job on the embedded default: the synthetic world, validated, geofenced, laddered
+demo: setup  ## the main job on the embedded default: the synthetic world, validated, geofenced, laddered, labelled
 	$(BIN)/e2e-scale generate profile=demo
 	$(BIN)/e2e-scale validate profile=demo
 	$(BIN)/e2e-scale split profile=demo
 	$(BIN)/e2e-scale make-splits profile=demo
+	$(BIN)/e2e-scale label profile=demo
 	$(BIN)/e2e-scale status profile=demo
 
 test: setup  ## lint, then the test suite (slow end-to-end tests excluded)
@@ -37,8 +38,8 @@ lint: setup
 	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/ruff format --check src tests benchmarks scripts
 
-bench: setup  ## speed figures of the generator
-	$(BIN)/python benchmarks/generate.py
+bench: setup  ## speed figures of every stage's benchmark script
+	for script in benchmarks/*.py; do echo "== $$script"; $(BIN)/python $$script || exit 1; done
 
 clean:
 	rm -rf outputs

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS
+from e2e_scale.markdown import markdown_table
 
 
 def fmt_hours(v: float) -> str:
@@ -46,16 +47,7 @@ def with_ci(v: float, lo: float, hi: float, fmt=fmt_num, unbounded: str = "unbou
 
 def markdown(df: pd.DataFrame) -> str:
     """A GitHub-flavoured Markdown table of ``df``'s cells as strings."""
-    if df.empty:
-        return "_(no rows)_\n"
-    cols = [str(c) for c in df.columns]
-    cells = [
-        [str(v).replace("|", "\\|").replace("\n", " ") for v in row] for row in df.itertuples(index=False)
-    ]
-    widths = [max(len(c), *(len(r[i]) for r in cells)) for i, c in enumerate(cols)]
-    line = lambda vals: "| " + " | ".join(v.ljust(w) for v, w in zip(vals, widths, strict=True)) + " |"  # noqa: E731
-    out = [line(cols), "| " + " | ".join("-" * w for w in widths) + " |", *(line(r) for r in cells)]
-    return "\n".join(out) + "\n"
+    return markdown_table(df)
 
 
 def csv_ready(df: pd.DataFrame) -> pd.DataFrame:

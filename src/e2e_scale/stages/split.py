@@ -21,6 +21,7 @@ from e2e_scale.config import CONFIG_DIR, to_container
 from e2e_scale.errors import UserError
 from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
 from e2e_scale.logs import io
+from e2e_scale.markdown import markdown_table
 from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
 from e2e_scale.stages._sources import validated_source
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
@@ -94,13 +95,8 @@ def screen_sessions(sessions: pd.DataFrame, ego: pd.DataFrame, verdicts: pd.Data
     return table
 
 
-def _markdown(df: pd.DataFrame, floatfmt: str = "{:.4f}") -> list[str]:
-    cols = list(df.columns)
-    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
-    for row in df.itertuples(index=False):
-        cells_ = [floatfmt.format(v) if isinstance(v, float) else str(v).replace("|", "\\|") for v in row]
-        lines.append("| " + " | ".join(cells_) + " |")
-    return lines
+def _markdown(df: pd.DataFrame) -> list[str]:
+    return markdown_table(df, float_format="{:.4f}").splitlines()
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, source: Path) -> BuildResult:
