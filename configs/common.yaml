@@ -14,6 +14,7 @@ defaults:
   - section/train
   - section/evaluate
   - section/plan
+  - section/closed_loop
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run

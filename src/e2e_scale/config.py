@@ -255,6 +255,52 @@ class PlanConfig:
 
 
 @dataclass
+class ClosedLoopVehicleConfig:
+    wheelbase_m: float = 2.8
+    length_m: float = 4.7
+    width_m: float = 1.9
+    rear_overhang_m: float = 0.95
+    max_steer_rad: float = 0.55
+    max_steer_rate_radps: float = 0.8
+    max_accel_mps2: float = 3.0
+    max_decel_mps2: float = 6.0
+    max_speed_mps: float = 45.0
+
+
+@dataclass
+class ClosedLoopControllerConfig:
+    lookahead_s: float = 1.0
+    min_lookahead_m: float = 4.0
+    speed_horizon_s: float = 1.0
+    kp: float = 1.0
+    ki: float = 0.1
+    kd: float = 0.0
+    integral_limit: float = 5.0
+
+
+@dataclass
+class ClosedLoopConfig:
+    sim: str = "world"
+    scenarios: list[str] = field(default_factory=lambda: ["motorway", "rural"])
+    region: int = 0
+    map_seed: int = 0
+    ring_scale: float = 0.4
+    length_km: float = 4.0
+    instances: int = 2
+    speed_mps: float | None = None
+    daylight: str = "day"
+    surface: str = "dry"
+    rate_hz: float = 10.0
+    reset_ahead_m: float = 20.0
+    max_time_factor: float = 3.0
+    confidence: float = 0.95
+    batch: int = 16
+    rollout_steps: int = 40
+    vehicle: ClosedLoopVehicleConfig = field(default_factory=ClosedLoopVehicleConfig)
+    controller: ClosedLoopControllerConfig = field(default_factory=ClosedLoopControllerConfig)
+
+
+@dataclass
 class Config:
     stage: str = "status"
     run_name: str = "demo"
@@ -277,6 +323,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
 
 
 def register_schema() -> None:

@@ -220,6 +220,13 @@ def _evaluate_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     return name, to_container(cfg.evaluate), ["train"]
 
 
+def _closed_loop_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    name, _subset, _up = _train_identity(cfg)
+    # the batch only changes how fast the loop runs; the camera rig changes what the model sees
+    loop = {k: v for k, v in to_container(cfg.closed_loop).items() if k != "batch"}
+    return name, {"closed_loop": loop, "camera": to_container(cfg.camera)}, ["train"]
+
+
 def _plan_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     p = to_container(cfg.plan)
     p["min_hours"] = float(cfg.ladder.min_hours if p["min_hours"] is None else p["min_hours"])
@@ -300,7 +307,13 @@ STAGES: dict[str, StageSpec] = {
             issue=6,
             identity=_fit_laws_identity,
         ),
-        StageSpec("closed-loop", "drive the model in a simulator loop and report MDBF", issue=7),
+        StageSpec(
+            "closed-loop",
+            "drive the model in a simulator loop and report MDBF",
+            module="e2e_scale.stages.closed_loop",
+            issue=7,
+            identity=_closed_loop_identity,
+        ),
         StageSpec("pipeline", "the whole study, stage by stage, through the artifact store", issue=8),
         StageSpec(
             "status",

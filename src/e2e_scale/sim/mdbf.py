@@ -1,0 +1,45 @@
+"""Mean distance between failures with a Poisson confidence interval (paper §5.3's closed-loop metric).
+
+Failures along the driven distance are modelled as a Poisson process: with k failures in D km the exact
+(Garwood) interval of the rate gives the interval of MDBF = D / k. With no failure the estimate is not
+infinite but a one-sided lower bound: "no failure in D km" means MDBF ≥ D / (-ln(1 - confidence)).
+"""
+
+from __future__ import annotations
+
+import math
+
+from scipy.stats import chi2
+
+
+def mdbf(distance_km: float, failures: int, confidence: float = 0.95) -> dict:
+    """MDBF [km] with its interval; ``estimate`` is None (and ``lower`` a bound) when there was no failure."""
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence={confidence} must lie in (0, 1)")
+    if distance_km < 0 or failures < 0:
+        raise ValueError("distance and failures must be non-negative")
+    k, d = int(failures), float(distance_km)
+    if k == 0:
+        bound = d / -math.log(1.0 - confidence) if d > 0 else 0.0
+        return {
+            "distance_km": d,
+            "failures": 0,
+            "estimate": None,
+            "lower": bound,
+            "upper": None,
+            "confidence": confidence,
+            "text": f"no failure in {d:.2f} km (MDBF >= {bound:.2f} km at {confidence:.0%})",
+        }
+    alpha = 1.0 - confidence
+    rate_lo = chi2.ppf(alpha / 2, 2 * k) / 2  # failures, not per km
+    rate_hi = chi2.ppf(1 - alpha / 2, 2 * k + 2) / 2
+    est = d / k
+    return {
+        "distance_km": d,
+        "failures": k,
+        "estimate": est,
+        "lower": d / rate_hi,
+        "upper": d / rate_lo,
+        "confidence": confidence,
+        "text": f"MDBF {est:.2f} km [{d / rate_hi:.2f}, {d / rate_lo:.2f}] ({k} failures in {d:.2f} km)",
+    }
