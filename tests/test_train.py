@@ -227,3 +227,11 @@ def test_two_process_ddp_matches_one_process(tmp_path):
     two = torch.load(tmp_path / "ddp" / "final-2.pt")
     for name, p in single.named_parameters():
         torch.testing.assert_close(two[name], p.detach(), rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_tensorboard_gets_the_step_log_when_installed(tmp_path):
+    pytest.importorskip("tensorboard", reason="tensorboard is optional and not installed here")
+    torch.manual_seed(0)
+    settings = loop.FitSettings(batch_size=4, total_steps=3, lr=1e-3, checkpoint_every=1000, progress=False)
+    loop.fit(TrajectoryModel(TINY), tiny_dataset(4), settings, tmp_path)
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))

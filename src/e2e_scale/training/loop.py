@@ -147,6 +147,15 @@ def _truncate_log(path: Path, before_step: int) -> None:
     path.write_text("".join(f"{ln}\n" for ln in keep))
 
 
+def tensorboard_writer(folder: Path):
+    """A TensorBoard writer when the tensorboard package is installed; the JSONL/CSV logs are always kept."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional
+        return None
+    return SummaryWriter(log_dir=str(folder))
+
+
 def fit(
     model: nn.Module,
     dataset: TrajectoryDataset,
@@ -206,6 +215,7 @@ def fit(
     )
     started, last_loss, done = time.time(), float("nan"), 0
     log_fh = (work_dir / STEP_LOG).open("a") if rank == 0 else None
+    board = tensorboard_writer(work_dir / "tensorboard") if rank == 0 else None
     try:
         for step, batch in zip(range(start, s.total_steps), loader, strict=False):
             if s.fault_at_step is not None and step == s.fault_at_step:
@@ -258,6 +268,10 @@ def fit(
                 }
                 log_fh.write(json.dumps(row) + "\n")
                 log_fh.flush()
+                if board is not None:
+                    board.add_scalar("train/loss", value, step)
+                    board.add_scalar("train/lr", lr, step)
+                    board.add_scalar("train/samples_per_s", rate, step)
             nxt = step + 1
             if rank == 0 and (nxt % s.checkpoint_every == 0 or nxt == s.total_steps):
                 save_checkpoint(
@@ -279,6 +293,8 @@ def fit(
         bar.close()
         if log_fh is not None:
             log_fh.close()
+        if board is not None:
+            board.close()
     seconds = time.time() - started
     return FitResult(
         steps=s.total_steps,
