@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from trajdata.maps.vec_map import VectorMap
-from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
+from trajdata.maps.vec_map_elements import MapElementType, RoadLane
 
 from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
 from e2e_scale.world.geography import REGIONS
-from e2e_scale.world.network import to_vector_map
+from e2e_scale.world.network import road_lane, to_vector_map
 from e2e_scale.world.region import build_region_network
 from e2e_scale.world.render import Camera, Scene, camera_rig, render
 
@@ -43,16 +43,7 @@ SEGMENT_M = 100.0
 
 def _lane(lid: str, c: np.ndarray) -> RoadLane:
     """A RoadLane with edges half a lane width either side of centre line c (vertices <= 1 m apart)."""
-    d = np.gradient(c, axis=0)
-    h = np.arctan2(d[:, 1], d[:, 0])
-    n = np.stack([-np.sin(h), np.cos(h)], axis=1)
-    z = np.zeros((len(c), 1))
-    return RoadLane(
-        id=lid,
-        center=Polyline(np.concatenate([c, z, h[:, None]], axis=1)),
-        left_edge=Polyline(np.concatenate([c + n * LANE_W / 2, z], axis=1)),
-        right_edge=Polyline(np.concatenate([c - n * LANE_W / 2, z], axis=1)),
-    )
+    return road_lane(lid, c)
 
 
 def _road(

@@ -8,9 +8,10 @@ from collections import defaultdict
 import numpy as np
 import pytest
 from trajdata.maps.vec_map import VectorMap
-from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
+from trajdata.maps.vec_map_elements import MapElementType, RoadLane
 
 import e2e_scale.world.render as rmod
+from e2e_scale.world.network import road_lane
 from e2e_scale.world.render import (
     CLASS_NAMES,
     Camera,
@@ -27,20 +28,7 @@ LANE_W = 3.5
 
 
 def _lane(lid: str, c: np.ndarray, left=(), right=(), nxt=(), prv=()) -> RoadLane:
-    d = np.gradient(c, axis=0)
-    h = np.arctan2(d[:, 1], d[:, 0])
-    n = np.stack([-np.sin(h), np.cos(h)], axis=1)
-    z = np.zeros((len(c), 1))
-    return RoadLane(
-        id=lid,
-        center=Polyline(np.concatenate([c, z, h[:, None]], axis=1)),
-        left_edge=Polyline(np.concatenate([c + n * LANE_W / 2, z], axis=1)),
-        right_edge=Polyline(np.concatenate([c - n * LANE_W / 2, z], axis=1)),
-        adj_lanes_left=set(left),
-        adj_lanes_right=set(right),
-        next_lanes=set(nxt),
-        prev_lanes=set(prv),
-    )
+    return road_lane(lid, c, left_neighbors=left, right_neighbors=right, next_lanes=nxt, prev_lanes=prv)
 
 
 def _road(prefix: str, path: np.ndarray, nxt: str | None = None, prv: str | None = None) -> list[RoadLane]:

@@ -7,6 +7,7 @@ cross-section), so a lane change can blend two neighbour centre lines index by i
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -300,24 +301,52 @@ def _with_heading(center: np.ndarray) -> np.ndarray:
     return np.column_stack([center, np.zeros(len(center)), heading])
 
 
+def road_lane(
+    lane_id: str,
+    center: np.ndarray,
+    left: np.ndarray | None = None,
+    right: np.ndarray | None = None,
+    left_neighbors: Iterable[str] = (),
+    right_neighbors: Iterable[str] = (),
+    next_lanes: Iterable[str] = (),
+    prev_lanes: Iterable[str] = (),
+):
+    """A trajdata RoadLane from a centre line; edges default to half a lane width either side."""
+    from trajdata.maps.vec_map_elements import Polyline, RoadLane
+
+    if left is None or right is None:
+        normals = left_normals(center) * (LANE_WIDTH_M / 2)
+        left, right = center + normals, center - normals
+    return RoadLane(
+        lane_id,
+        Polyline(_with_heading(center)),
+        Polyline(np.asarray(left, dtype=float).copy()),
+        Polyline(np.asarray(right, dtype=float).copy()),
+        adj_lanes_left=set(left_neighbors),
+        adj_lanes_right=set(right_neighbors),
+        next_lanes=set(next_lanes),
+        prev_lanes=set(prev_lanes),
+    )
+
+
 def to_vector_map(net: Network, map_id: str):
     """The network as a trajdata VectorMap (lanes with centre lines, edges, successors, neighbours)."""
     from trajdata.maps.vec_map import VectorMap
-    from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
+    from trajdata.maps.vec_map_elements import MapElementType
 
     elements: dict = defaultdict(dict)
     lo = np.full(2, np.inf)
     hi = np.full(2, -np.inf)
     for lane in net.lanes.values():
-        elements[MapElementType.ROAD_LANE][lane.id] = RoadLane(
+        elements[MapElementType.ROAD_LANE][lane.id] = road_lane(
             lane.id,
-            Polyline(_with_heading(lane.center)),
-            Polyline(lane.left.copy()),
-            Polyline(lane.right.copy()),
-            adj_lanes_left={lane.left_neighbor} if lane.left_neighbor else set(),
-            adj_lanes_right={lane.right_neighbor} if lane.right_neighbor else set(),
-            next_lanes=set(lane.next),
-            prev_lanes=set(lane.prev),
+            lane.center,
+            lane.left,
+            lane.right,
+            left_neighbors=[lane.left_neighbor] if lane.left_neighbor else [],
+            right_neighbors=[lane.right_neighbor] if lane.right_neighbor else [],
+            next_lanes=lane.next,
+            prev_lanes=lane.prev,
         )
         lo = np.minimum(lo, lane.center.min(axis=0) - LANE_WIDTH_M)
         hi = np.maximum(hi, lane.center.max(axis=0) + LANE_WIDTH_M)
