@@ -23,9 +23,11 @@ def test_unknown_stage_exits_2_with_the_list(capsys):
     assert "generate" in err and "fit-laws" in err
 
 
-def test_stage_not_built_yet_refuses_to_run(capsys):
-    unbuilt = next(s for s in STAGES.values() if s.module is None)
-    assert main([unbuilt.name]) == 3
+def test_stage_not_built_yet_refuses_to_run(capsys, monkeypatch):
+    from e2e_scale.stages.registry import StageSpec
+
+    monkeypatch.setitem(STAGES, "future-stage", StageSpec("future-stage", "a stage to come", issue=99))
+    assert main(["future-stage"]) == 3
     assert "not built yet" in capsys.readouterr().err
 
 

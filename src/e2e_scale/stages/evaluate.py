@@ -5,7 +5,8 @@ frame with 3 s of future), overall, per action type (lane keeping, lane change l
 and per ODD class (road type, daylight, surface). ``metrics.json`` carries the rung's hours as the ladder
 names them plus backbone, cameras and seed, and ``metrics.csv`` is the same in fit-laws' long format
 (hours, value, metric, scenario, backbone, cameras, seed, split); ``trajectories.png`` draws predicted
-against true paths on sample frames.
+against true paths on sample frames. ``baseline`` in metrics.json holds the same metrics of the
+constant-velocity baseline (straight ahead at the current speed) on the same samples.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     ms_summary = json.loads((ms_dir / MANIFEST).read_text())["summary"]
     source = frame_cache.log_source(cfg, overrides)
     sessions, ego, frames = train_stage.log_tables(source)
-    results, excluded, rows_pred = {}, {}, []
+    results, baseline, excluded, rows_pred = {}, {}, {}, []
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
     for split in e.splits:
@@ -90,6 +91,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         )
         pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
         results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, float(e.miss_threshold_m))
+        cv = metrics.constant_velocity(s.table["speed_mps"].to_numpy(), samples.waypoint_times())
+        baseline[split] = metrics.grouped_metrics(cv, s.waypoints, s.table, float(e.miss_threshold_m))
         err = metrics.displacement(pred, s.waypoints)
         rows_pred.append(
             s.table[["session_id", "state_index", "action"]].assign(
@@ -104,7 +107,18 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
                 fig_true.append(s.waypoints[i])
                 fig_titles.append(f"{s.table['action'].iloc[i]} FDE {err[i, -1]:.1f} m")
         a = results[split]["all"]
-        log.info("%s: %d samples  ADE %.3f  FDE %.3f  MR %.3f", split, a["n"], a["ade"], a["fde"], a["mr"])
+        b = baseline[split]["all"]
+        log.info(
+            "%s: %d samples  ADE %.3f  FDE %.3f  MR %.3f  (constant velocity: ADE %.3f  FDE %.3f  MR %.3f)",
+            split,
+            a["n"],
+            a["ade"],
+            a["fde"],
+            a["mr"],
+            b["ade"],
+            b["fde"],
+            b["mr"],
+        )
     hours = float(meta["hours"])
     doc = {
         **meta,
@@ -112,6 +126,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         "miss_threshold_m": float(e.miss_threshold_m),
         "train_artifact": str(trained),
         "splits": results,
+        "baseline": baseline,  # constant velocity: straight ahead at the current speed, same samples
         "excluded": excluded,
     }
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
@@ -127,6 +142,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     summary = {
         **meta,
         **{f"{sp}_{k}": round(v["all"][k], 5) for sp, v in results.items() for k in ("ade", "fde", "mr")},
+        **{f"{sp}_cv_{k}": round(v["all"][k], 5) for sp, v in baseline.items() for k in ("ade", "fde", "mr")},
     }
     return BuildResult(counts={f"{sp}_samples": v["samples"] for sp, v in excluded.items()}, summary=summary)
 

@@ -74,3 +74,10 @@ def long_rows(split_metrics: Mapping[str, dict], meta: Mapping[str, object]) -> 
                         }
                     )
     return rows
+
+
+def constant_velocity(speed_mps: np.ndarray, times_s: np.ndarray) -> np.ndarray:
+    """(N, T, 2) straight ahead at the current speed in the ego frame: the baseline every rung must beat."""
+    v = np.asarray(speed_mps, float)[:, None]
+    forward = v * np.asarray(times_s, float)[None, :]
+    return np.stack([forward, np.zeros_like(forward)], axis=-1)

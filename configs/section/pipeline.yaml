@@ -1,0 +1,6 @@
+# @package _global_
+# `e2e-scale pipeline`: which optional steps the whole study runs (the grid is fit_laws.backbones x camera_sets x seeds).
+pipeline:
+  plan: true                   # write the schedule plan (paper Figure 3) [bool]
+  closed_loop: true            # drive every trained run in the closed loop for MDBF [bool]
+  report: true                 # write <root>/report/report.md and report.html at the end [bool]
