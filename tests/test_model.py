@@ -86,3 +86,19 @@ def test_bad_spec_is_a_user_error():
         TrajectoryModel(ModelSpec(backbone="rn34"))
     with pytest.raises(UserError, match="cameras"):
         TrajectoryModel(ModelSpec(cameras=("front", "left")))
+
+
+def test_constant_velocity_prior_starts_as_the_baseline_and_learns_offsets():
+    from e2e_scale.training.metrics import constant_velocity
+    from e2e_scale.training.samples import waypoint_times
+
+    spec = ModelSpec(planner_width=32, prior="constant_velocity")
+    model = TrajectoryModel(spec).eval()
+    images = torch.rand(2, 1, 3, 24, 64)
+    kin = torch.tensor([[12.0, 0.3, 0.0], [25.0, -1.0, 0.1]])
+    action = torch.zeros(2, spec.action_dim)
+    with torch.no_grad():
+        out = model(images, action, kin).numpy()
+    np.testing.assert_allclose(out, constant_velocity(kin[:, 0].numpy(), waypoint_times()), atol=1e-5)
+    with pytest.raises(UserError):
+        TrajectoryModel(ModelSpec(prior="ballistic"))

@@ -20,6 +20,7 @@ from e2e_scale.errors import UserError
 BACKBONES = {"rn18": ("resnet18", 512), "rn50": ("resnet50", 2048)}
 CAMERA_SETS = {"front": ("front",), "three": ("front", "left", "right")}
 N_ACTION_TYPES = 3  # lane change left, lane change right, turn (all zero: lane keeping)
+PRIORS = ("none", "constant_velocity")
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,8 @@ class ModelSpec:
     waypoints: int = 15
     output_scale_m: float = 10.0  # the head's outputs are multiplied by this [m]
     kin_scale: tuple[float, float, float] = (10.0, 1.0, 1.0)  # v, a, j are divided by these [SI units]
+    prior: str = "none"  # none: waypoints regressed directly (the paper) | constant_velocity: offsets from it
+    waypoint_dt_s: float = 0.2  # time between waypoints [s]
 
     @property
     def action_dim(self) -> int:
@@ -51,6 +54,8 @@ class ModelSpec:
             raise UserError(f"model.token_dim={self.token_dim} must be divisible by model.heads={self.heads}")
         if self.planner_width < 1 or self.planner_layers < 1:
             raise UserError("model.planner_width and model.planner_layers must be >= 1")
+        if self.prior not in PRIORS:
+            raise UserError(f"model.prior={self.prior}: choose one of {', '.join(PRIORS)}")
 
 
 def mlp(sizes: Sequence[int]) -> nn.Sequential:
@@ -128,12 +133,23 @@ class Prediction(nn.Module):
         self.waypoints = spec.waypoints
         self.output_scale = spec.output_scale_m
         self.register_buffer("kin_scale", torch.tensor(spec.kin_scale, dtype=torch.float32), persistent=False)
+        self.prior = spec.prior
+        if self.prior == "constant_velocity":
+            # the head learns what the data adds to kinematics: it starts as the baseline itself
+            last = self.mlp_traj[-1]
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+            times = torch.arange(1, spec.waypoints + 1, dtype=torch.float32) * spec.waypoint_dt_s
+            self.register_buffer("prior_times", times, persistent=False)
 
     def forward(self, f_img: torch.Tensor, action: torch.Tensor, kin: torch.Tensor) -> torch.Tensor:
         tokens = torch.stack([self.mlp_action(action), self.mlp_kin(kin / self.kin_scale)], dim=1)
         fused = self.norm(f_img + self.fusion(f_img, tokens))
-        out = self.mlp_traj(fused) * self.output_scale
-        return out.view(-1, self.waypoints, 2)
+        out = (self.mlp_traj(fused) * self.output_scale).view(-1, self.waypoints, 2)
+        if self.prior == "constant_velocity":  # straight ahead at the current speed, plus the learned offset
+            forward = kin[:, :1].to(out.dtype) * self.prior_times.to(out.dtype)
+            out = out + torch.stack([forward, torch.zeros_like(forward)], dim=-1)
+        return out
 
 
 class TrajectoryModel(nn.Module):
