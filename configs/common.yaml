@@ -15,6 +15,7 @@ defaults:
   - section/evaluate
   - section/plan
   - section/closed_loop
+  - section/report
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run

@@ -301,6 +301,13 @@ class ClosedLoopConfig:
 
 
 @dataclass
+class ReportConfig:
+    html: bool = True
+    sample_runs: int = 3
+    dpi: int = 110
+
+
+@dataclass
 class Config:
     stage: str = "status"
     run_name: str = "demo"
@@ -324,6 +331,7 @@ class Config:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
 
 
 def register_schema() -> None:

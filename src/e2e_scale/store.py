@@ -15,6 +15,7 @@ import os
 import platform
 import shutil
 import subprocess
+import sys
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -90,6 +91,28 @@ def package_versions() -> dict[str, str]:
         with contextlib.suppress(metadata.PackageNotFoundError):
             versions[name] = metadata.version(name)
     return versions
+
+
+def host_record() -> dict[str, Any]:
+    """The machine a build ran on (CPU model, cores, GPU): a stage's wall time means little without it."""
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = os.cpu_count()
+    gpu = None
+    torch = sys.modules.get("torch")  # only where the stage used torch: never imported for this
+    if torch is not None:
+        with contextlib.suppress(Exception):
+            if torch.cuda.is_available():
+                gpu = f"{torch.cuda.device_count()} x {torch.cuda.get_device_name(0)}"
+    cores = os.cpu_count()
+    return {"hostname": platform.node(), "cpu": cpu, "cores": cores, "usable_cores": usable, "gpu": gpu}
 
 
 def git_revision() -> str | None:
@@ -197,6 +220,7 @@ def publish(
                 "summary": result.summary,
                 "versions": package_versions(),
                 "git_revision": git_revision(),
+                "host": host_record(),
             }
             (tmp / RESOLVED_CONFIG).write_text(resolved_config_yaml)
             (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str))

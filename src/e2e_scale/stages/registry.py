@@ -234,6 +234,15 @@ def _plan_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     return f"{p['min_hours']:g}h-{p['max_hours']:g}h", p, []
 
 
+def _report_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
+    from e2e_scale import study
+
+    found = study.find(cfg, current_overrides())
+    found.require("report")  # one line naming the command of the first missing data stage or fit-laws
+    # keyed by exactly which artifacts exist: a new evaluate or closed-loop run gives a new report
+    return f"{cfg.run_name}-study", {"report": to_container(cfg.report), "artifacts": found.keys()}, []
+
+
 STAGES: dict[str, StageSpec] = {
     spec.name: spec
     for spec in [
@@ -313,6 +322,13 @@ STAGES: dict[str, StageSpec] = {
             module="e2e_scale.stages.closed_loop",
             issue=7,
             identity=_closed_loop_identity,
+        ),
+        StageSpec(
+            "report",
+            "the study's report: every table and figure in the paper's order, report.md and report.html",
+            module="e2e_scale.stages.report",
+            issue=8,
+            identity=_report_identity,
         ),
         StageSpec("pipeline", "the whole study, stage by stage, through the artifact store", issue=8),
         StageSpec(

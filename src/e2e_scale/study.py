@@ -1,0 +1,374 @@
+"""A finished study, loaded through the artifact store: compose a config, find every artifact, read tables.
+
+Pure and importable (the report stage, the notebook and tests use it): nothing here builds anything. Every
+artifact is found from the composed config with :func:`e2e_scale.stages.registry.artifact_for` and the
+study's grid (:func:`e2e_scale.stages.registry.study_grid`), never from a typed path or "the newest
+folder", so a notebook sees exactly what the stages of the same overrides wrote::
+
+    from e2e_scale import study
+    s = study.load(["profile=demo"])
+    s.metrics()          # long table: hours, value, metric, scenario, backbone, cameras, seed, split, ...
+    s.mdbf()             # closed-loop MDBF per run and scenario with its Poisson interval
+    s.fit_tables()       # fit-laws' tables (table2, extrapolation, ...) as DataFrames
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig, OmegaConf
+
+from e2e_scale.config import CONFIG_DIR
+from e2e_scale.errors import UserError
+from e2e_scale.store import MANIFEST, Artifact
+
+#: data stages of a study, in pipeline order; generate only when no ``source=`` names real logs
+DATA_STAGES = ("generate", "validate", "split", "label", "make-splits")
+#: optional single-artifact stages (their absence is reported, not an error)
+OPTIONAL_STAGES = ("plan",)
+#: columns of the open-loop long table (fit-laws' input format) and of the MDBF table
+METRIC_COLUMNS = ("hours", "value", "metric", "scenario", "backbone", "cameras", "seed", "split")
+MDBF_COLUMNS = (
+    "hours",
+    "rung",
+    "backbone",
+    "cameras",
+    "seed",
+    "scenario",
+    "distance_km",
+    "failures",
+    "estimate",
+    "lower",
+    "upper",
+    "confidence",
+    "run",
+)
+
+
+def compose(overrides: Sequence[str] = (), config_name: str = "report") -> DictConfig:
+    """The config a stage sees for these command-line overrides (Hydra's compose API over configs/)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        if GlobalHydra.instance().is_initialized():  # inside a stage: Hydra already searches configs/
+            return hydra_compose(config_name, overrides=list(overrides))
+        with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+            return hydra_compose(config_name, overrides=list(overrides))
+    except (HydraException, OmegaConfBaseException) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise UserError(f"config {config_name} with {list(overrides)}: {first}") from None
+
+
+def profile_name(cfg: DictConfig, overrides: Sequence[str] = ()) -> str:
+    """The ``profile=`` option the config was composed with (Hydra's choice, the overrides, the default)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        return str(HydraConfig.get().runtime.choices["profile"])
+    except (ValueError, KeyError):
+        pass
+    for o in reversed(list(overrides)):
+        if o.startswith("profile="):
+            return o.split("=", 1)[1]
+    for entry in OmegaConf.load(CONFIG_DIR / "common.yaml").get("defaults", []):
+        if isinstance(entry, Mapping) and "profile" in entry:
+            return str(entry["profile"])
+    return str(cfg.run_name)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One rung x backbone x camera set x seed of the grid and the artifacts its stages write."""
+
+    rung: str
+    hours: float
+    backbone: str
+    cameras: str
+    seed: int
+    overrides: tuple[str, ...]
+    train: Artifact
+    evaluate: Artifact
+    closed_loop: Artifact | None  # None where closed-loop cannot be keyed for this config
+
+    @property
+    def label(self) -> str:
+        return f"{self.rung} {self.backbone} {self.cameras} s{self.seed}"
+
+
+@dataclass
+class Study:
+    """Every artifact of one composed study config, found through the store (finished or not)."""
+
+    cfg: DictConfig
+    overrides: list[str]
+    data: dict[str, Artifact]
+    optional: dict[str, Artifact]
+    runs: list[Run]
+    frame_caches: list[Artifact]
+    fit_laws: Artifact | None
+    fit_laws_error: str | None = None
+    notes: list[str] = field(default_factory=list)
+
+    # ---- what exists ---------------------------------------------------------------------------------------
+    @property
+    def source(self) -> str | None:
+        """``source=`` (the user's log folder) or None for the synthetic world."""
+        return str(Path(self.cfg.source).resolve()) if self.cfg.source else None
+
+    def evaluated(self) -> list[Run]:
+        return [r for r in self.runs if r.evaluate.complete]
+
+    def driven(self) -> list[Run]:
+        return [r for r in self.runs if r.closed_loop is not None and r.closed_loop.complete]
+
+    def missing_required(self) -> list[tuple[str, str]]:
+        """(stage, build command) of every required input that is not finished: data stages, fit-laws."""
+        out = [(stage, a.build_command) for stage, a in self.data.items() if not a.complete]
+        if self.fit_laws is None:
+            out.append(("fit-laws", self._fit_laws_command()))
+        elif not self.fit_laws.complete:
+            out.append(("fit-laws", self.fit_laws.build_command))
+        return out
+
+    def _fit_laws_command(self) -> str:
+        from e2e_scale.stages.registry import build_command
+
+        return build_command("fit-laws", self.overrides)
+
+    def require(self, stage: str = "report") -> None:
+        """A one-line UserError naming the command that builds the first missing required input."""
+        missing = self.missing_required()
+        if not missing:
+            return
+        name, command = missing[0]
+        from e2e_scale.stages.registry import build_command
+
+        why = f" ({self.fit_laws_error.split(';')[0]})" if name == "fit-laws" and self.fit_laws_error else ""
+        raise UserError(
+            f"{stage} needs a finished '{name}' artifact for this config{why}; build it with: {command} "
+            f"(or the whole study: {build_command('pipeline', self.overrides)})"
+        )
+
+    def artifacts(self, complete_only: bool = True) -> list[Artifact]:
+        """Every artifact of the study, data stages first, then the grid's runs, then fit-laws."""
+        arts: list[Artifact] = [*self.data.values(), *self.optional.values(), *self.frame_caches]
+        for r in self.runs:
+            arts += [r.train, r.evaluate]
+        arts += [r.closed_loop for r in self.runs if r.closed_loop is not None]
+        if self.fit_laws is not None:
+            arts.append(self.fit_laws)
+        return [a for a in arts if a.complete] if complete_only else arts
+
+    def keys(self) -> list[tuple[str, str, str]]:
+        """(stage, name, key) of every finished artifact: what a report of this study is keyed by."""
+        return sorted({(a.stage, a.name, a.key) for a in self.artifacts()})
+
+    # ---- tables --------------------------------------------------------------------------------------------
+    def metrics(self) -> pd.DataFrame:
+        """Open-loop metrics of every evaluated run, fit-laws' long format plus ``n``, ``rung``, ``run``."""
+        frames = []
+        for r in self.evaluated():
+            df = pd.read_csv(r.evaluate.path / "metrics.csv")
+            frames.append(df.assign(rung=r.rung, run=r.evaluate.name))
+        if not frames:
+            return pd.DataFrame(columns=[*METRIC_COLUMNS, "n", "rung", "run"])
+        return _sort(pd.concat(frames, ignore_index=True))
+
+    def baseline(self) -> pd.DataFrame:
+        """The constant-velocity baseline evaluate writes beside each run (``baseline`` in metrics.json),
+        in the same long format; empty where no evaluate run has it."""
+        from e2e_scale.training.metrics import long_rows
+
+        rows = []
+        for r in self.evaluated():
+            doc = json.loads((r.evaluate.path / "metrics.json").read_text())
+            if not doc.get("baseline"):
+                continue
+            meta = {"hours": float(doc["hours"]), "backbone": doc["backbone"], "cameras": doc["cameras"]}
+            for row in long_rows(doc["baseline"], {**meta, "seed": doc["seed"]}):
+                rows.append({**row, "rung": r.rung, "run": r.evaluate.name})
+        if not rows:
+            return pd.DataFrame(columns=[*METRIC_COLUMNS, "n", "rung", "run"])
+        return _sort(pd.DataFrame(rows))
+
+    def mdbf(self) -> pd.DataFrame:
+        """Closed-loop MDBF per driven run and scenario: estimate (NaN: no failure), Poisson interval."""
+        rows = []
+        for r in self.driven():
+            doc = json.loads((r.closed_loop.path / "metrics.json").read_text())
+            for scenario, m in doc["scenarios"].items():
+                rows.append(
+                    {
+                        "hours": float(doc["hours"]),
+                        "rung": r.rung,
+                        "backbone": doc["backbone"],
+                        "cameras": int(doc["cameras"]),
+                        "seed": int(doc["seed"]),
+                        "scenario": scenario,
+                        "distance_km": float(m["distance_km"]),
+                        "failures": int(m["failures"]),
+                        "estimate": np.nan if m["estimate"] is None else float(m["estimate"]),
+                        "lower": float(m["lower"]),
+                        "upper": np.nan if m["upper"] is None else float(m["upper"]),
+                        "confidence": float(m["confidence"]),
+                        "run": r.closed_loop.name,
+                        "oracle_failures": int(doc.get("oracle", {}).get(scenario, {}).get("failures", 0)),
+                    }
+                )
+        if not rows:
+            return pd.DataFrame(columns=[*MDBF_COLUMNS, "oracle_failures"])
+        return pd.DataFrame(rows).sort_values(["backbone", "cameras", "seed", "hours", "scenario"])
+
+    def fit_tables(self) -> dict[str, pd.DataFrame]:
+        """fit-laws' tables (``tables/<name>.csv``) by name; empty when fit-laws is not finished."""
+        if self.fit_laws is None or not self.fit_laws.complete:
+            return {}
+        out = {}
+        for path in sorted((self.fit_laws.path / "tables").glob("*.csv")):
+            try:
+                out[path.stem] = pd.read_csv(path)
+            except pd.errors.EmptyDataError:  # a table with no rows is written as an empty file
+                out[path.stem] = pd.DataFrame()
+        return out
+
+    def fit_points(self) -> pd.DataFrame:
+        """The long table fit-laws fitted (its ``points.csv``, or the CSV given with ``fit_laws.input``)."""
+        if self.fit_laws is None or not self.fit_laws.complete:
+            return pd.DataFrame(columns=list(METRIC_COLUMNS))
+        path = self.fit_laws.path / "points.csv"
+        if not path.is_file():
+            path = Path(self.fit_summary().get("input", ""))
+        return pd.read_csv(path) if path.is_file() else pd.DataFrame(columns=list(METRIC_COLUMNS))
+
+    def fit_summary(self) -> dict[str, Any]:
+        if self.fit_laws is None or not self.fit_laws.complete:
+            return {}
+        return json.loads((self.fit_laws.path / MANIFEST).read_text())["summary"]
+
+    def manifests(self) -> pd.DataFrame:
+        """One row per finished artifact: stage, name, key, path, build seconds, when and where built."""
+        rows = []
+        for a in self.artifacts():
+            m = a.manifest()
+            host = m.get("host") or {}
+            rows.append(
+                {
+                    "stage": a.stage,
+                    "name": a.name,
+                    "key": a.key,
+                    "path": str(a.path),
+                    "build_seconds": float(m.get("build_seconds", np.nan)),
+                    "created_utc": m.get("created_utc"),
+                    "hostname": host.get("hostname"),
+                    "cpu": host.get("cpu"),
+                    "cores": host.get("cores"),
+                    "gpu": host.get("gpu"),
+                }
+            )
+        return pd.DataFrame(
+            rows,
+            columns=[
+                "stage",
+                "name",
+                "key",
+                "path",
+                "build_seconds",
+                "created_utc",
+                "hostname",
+                "cpu",
+                "cores",
+                "gpu",
+            ],
+        )
+
+
+def _sort(df: pd.DataFrame) -> pd.DataFrame:
+    keys = [c for c in ("split", "metric", "scenario", "backbone", "cameras", "seed", "hours") if c in df]
+    return df.sort_values(keys, kind="stable").reset_index(drop=True)
+
+
+def _grid(cfg: DictConfig, overrides: Sequence[str]) -> list[tuple[DictConfig, list[str]]]:
+    from e2e_scale.stages import registry
+
+    return registry.study_grid(cfg, overrides)
+
+
+def find(cfg: DictConfig, overrides: Sequence[str] = ()) -> Study:
+    """Every artifact of the study the config describes, finished or not (nothing is read or built)."""
+    from e2e_scale.stages.registry import artifact_for
+
+    overrides = list(overrides)
+    stages = [s for s in DATA_STAGES if not (s == "generate" and cfg.source)]
+    data = {s: artifact_for(s, cfg, overrides) for s in stages}
+    optional = {s: artifact_for(s, cfg, overrides) for s in OPTIONAL_STAGES}
+    runs, caches, notes = [], {}, []
+    for run_cfg, run_overrides in _grid(cfg, overrides):
+        try:
+            closed = artifact_for("closed-loop", run_cfg, run_overrides)
+        except UserError as err:  # e.g. an unknown simulator: the open-loop study stands without it
+            closed = None
+            notes.append(f"closed-loop cannot be keyed: {err}")
+        runs.append(
+            Run(
+                rung=str(run_cfg.dataset.name),
+                hours=float(run_cfg.dataset.hours),
+                backbone=str(run_cfg.backbone.name),
+                cameras=str(run_cfg.cameras.name),
+                seed=int(run_cfg.train.seed),
+                overrides=tuple(run_overrides),
+                train=artifact_for("train", run_cfg, run_overrides),
+                evaluate=artifact_for("evaluate", run_cfg, run_overrides),
+                closed_loop=closed,
+            )
+        )
+        cache = artifact_for("frame-cache", run_cfg, run_overrides)
+        if cache.complete:
+            caches[cache.path] = cache
+    fit, fit_error = None, None
+    try:
+        fit = artifact_for("fit-laws", cfg, overrides)
+    except UserError as err:  # no evaluate run finished yet: fit-laws cannot even be keyed
+        fit_error = str(err)
+    return Study(cfg, overrides, data, optional, runs, list(caches.values()), fit, fit_error, notes)
+
+
+def load(overrides: Sequence[str] = (), config_name: str = "report") -> Study:
+    """compose + find: the study of these command-line overrides (e.g. ``["profile=demo"]``)."""
+    return find(compose(overrides, config_name), overrides)
+
+
+# ---- fitted laws -------------------------------------------------------------------------------------------
+def fitted_law(row: Mapping[str, Any], hours: Any) -> np.ndarray:
+    """The law of one fit-laws table row (estimator and parameters; ``normaliser`` if the curve was divided
+    by its maximum) evaluated at ``hours``, in the metric's own unit."""
+    from e2e_scale.laws import estimators
+
+    est = estimators.get(str(row["estimator"]))
+    params = {k: float(row[k]) for k in est.param_names}
+    scale = float(row.get("normaliser", 1.0) or 1.0)
+    if any(math.isnan(v) for v in params.values()):
+        return np.full(np.shape(np.atleast_1d(hours)), np.nan)
+    return est.predict(est.theta(params), np.atleast_1d(np.asarray(hours, float))) * scale
+
+
+_GROUP = re.compile(r"^(?P<backbone>.+)-(?P<cameras>\d+)cam$")
+
+
+def split_group(group: str) -> tuple[str, int]:
+    """'rn18-1cam' -> ('rn18', 1): fit-laws' group label back into backbone and camera count."""
+    m = _GROUP.match(str(group))
+    if not m:
+        return str(group), 1
+    return m["backbone"], int(m["cameras"])

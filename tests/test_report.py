@@ -1,0 +1,189 @@
+"""The study API, the report stage and the notebook, on a tiny study built by every stage (_study_helpers)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shlex
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from _study_helpers import RUNGS, tiny_study_once
+from e2e_scale import study, study_figures
+from e2e_scale.cli import main
+from e2e_scale.markdown import markdown_table
+from e2e_scale.stages.report import Doc, parse_markdown_table
+
+REPO_NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "scaling_report.ipynb"
+
+#: headings of the report, in the paper's order
+SECTIONS = (
+    "## 1. Dataset and ODD",
+    "### 1.2 ODD per split",
+    "### 1.3 Action labels",
+    "## 2. Training schedules (Figure 3)",
+    "### FDE per rung vs constant-velocity baseline",
+    "## 4. Scaling curves per action type and backbone (Figure 1)",
+    "### 5.1 Estimator selection",
+    "### 5.3 Table 1",
+    "### 5.4 Table 2",
+    "### 5.5 Table 3",
+    "### 5.6 Extrapolation",
+    "### 5.7 Number of points",
+    "### 5.8 Model size",
+    "### 5.9 Cameras",
+    "## 6. Closed loop: MDBF against training hours",
+    "## 7. Hardware and wall time",
+)
+
+
+# ---- pure pieces -------------------------------------------------------------------------------------------
+def test_markdown_tables_round_trip_and_html_inlines_images(tmp_path):
+    df = pd.DataFrame({"a b": ["x|y", "`z`"], "n": ["1", "2"]})
+    back = parse_markdown_table(markdown_table(df))
+    assert back.equals(df)
+    assert parse_markdown_table("_(no rows)_\n").empty
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "f.png").write_bytes(b"\x89PNG fake")
+    doc = Doc()
+    doc.h(2, "Title with `code`")
+    doc.table(df)
+    doc.image("figures/f.png", "a **caption**")
+    page = doc.html(tmp_path, "t")
+    assert 'src="data:image/png;base64,' in page and "figures/f.png" not in page
+    assert "<code>code</code>" in page and "<strong>caption</strong>" in page and "x|y" in page
+    assert "![a **caption**](figures/f.png)" in doc.markdown()
+
+
+def test_fitted_law_evaluates_the_table_row():
+    row = {"estimator": "M2", "beta": 2.0, "c": -0.5, "eps_inf": 1.0, "normaliser": 10.0}
+    hours = np.array([1.0, 4.0, 16.0])
+    assert study.fitted_law(row, hours) == pytest.approx(10.0 * (1.0 + 2.0 * hours**-0.5))
+    assert study.split_group("rn50-3cam") == ("rn50", 3)
+
+
+def test_closed_vs_open_loop_figure_draws_intervals_and_lower_bounds(tmp_path):
+    fde = pd.DataFrame(
+        {"hours": [1.0, 2.0, 4.0] * 2, "value": [5, 4, 3, 5.2, 4.1, 3.1], "backbone": "rn18", "cameras": 1}
+    ).assign(seed=[0, 0, 0, 1, 1, 1])
+    mdbf = pd.DataFrame(
+        {
+            "hours": [1.0, 2.0, 4.0],
+            "backbone": "rn18",
+            "cameras": 1,
+            "seed": 0,
+            "estimate": [0.5, 1.2, np.nan],  # the largest rung never failed: a lower bound only
+            "lower": [0.3, 0.8, 2.0],
+            "upper": [0.9, 2.0, np.nan],
+            "confidence": 0.95,
+        }
+    )
+    path = study_figures.closed_vs_open_loop(fde, mdbf, tmp_path / "f.png", fde.assign(value=6.0))
+    assert path.stat().st_size > 10_000
+    assert study_figures.closed_vs_open_loop(fde, mdbf.iloc[:0], tmp_path / "g.png") is None
+
+
+# ---- on the tiny study -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory):
+    """(root, overrides, seconds per step): built once per session, shared with other modules' tests."""
+    return tiny_study_once(tmp_path_factory)
+
+
+def test_study_api_finds_and_loads_every_artifact(tiny_study):
+    _root, args, _seconds = tiny_study
+    s = study.load(args)
+    assert s.missing_required() == [] and [r.rung for r in s.runs] == list(RUNGS)
+    m = s.metrics()
+    assert set(study.METRIC_COLUMNS) <= set(m.columns)
+    assert sorted(m["hours"].unique()) == [0.0625, 0.125, 0.25] and set(m["split"]) == {"val", "test"}
+    base = s.baseline()
+    assert len(base) and (base.loc[base.metric == "fde", "value"] > 0).all()
+    mdbf = s.mdbf()
+    assert set(mdbf["scenario"]) == {"motorway", "all"} and (mdbf["hours"] == 0.0625).all()
+    assert (mdbf["distance_km"] > 0).all()
+    tables = s.fit_tables()
+    row = tables["table2"].iloc[0]
+    assert np.isfinite(study.fitted_law(row, np.array([0.1, 1.0]))).all()
+    man = s.manifests()
+    assert {"generate", "train", "evaluate", "fit-laws", "closed-loop"} <= set(man["stage"])
+    assert (man["build_seconds"] >= 0).all() and man["hostname"].notna().all()  # publish records the host
+
+
+def test_report_has_every_section_in_order_and_every_figure(tiny_study):
+    root, args, _ = tiny_study
+    assert main(["report", *args]) == 0
+    md = (root / "report" / "report.md").read_text()
+    positions = [md.find(title) for title in SECTIONS]
+    assert -1 not in positions, [t for t, p in zip(SECTIONS, positions, strict=True) if p < 0]
+    assert positions == sorted(positions)
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert all((root / "report" / rel).is_file() for rel in images)
+    names = " ".join(images)
+    for fig in (
+        "generate-contact_sheet.png",
+        "split-odd_report.png",
+        "label-speed_distribution.png",
+        "label-action_distance_distribution.png",
+        "plan-schedules.png",
+        "fit-laws-table2_rn18-1cam.png",
+        "study-scaling_by_action.png",
+        "study-closed_vs_open_loop.png",
+    ):
+        assert fig in names, fig
+    page = (root / "report" / "report.html").read_text()
+    assert page.count("<img ") == len(images) and not re.search(r'<img src="(?!data:)', page)
+    assert "needs 8 rungs" in md  # a step fit-laws skipped, with its reason
+    assert "| CV FDE [m]" in md and "beats CV" in md
+    assert "MDBF [km]" in md and "run(s) not driven yet; the first: `e2e-scale closed-loop" in md
+    assert "Profile **test**" in md and "synthetic world" in md and "cores" in md
+    (art,) = (root / "report").glob("test-study-*")
+    manifest = json.loads((art / "manifest.json").read_text())
+    assert manifest["host"]["cores"] and manifest["counts"]["figures"] == len(images)
+    stamp = (art / "COMPLETE").stat().st_mtime_ns
+    assert main(["report", *args]) == 0 and (art / "COMPLETE").stat().st_mtime_ns == stamp  # a no-op
+
+
+def test_report_without_closed_loop_names_the_command(tiny_study):
+    root, args, _ = tiny_study
+    other = [*args, "closed_loop.max_time_factor=2.5"]  # no closed-loop run has this config
+    assert main(["report", *other]) == 0
+    md = (root / "report" / "report.md").read_text()
+    assert "Closed-loop not run (0 of 3 runs driven): build one with `e2e-scale closed-loop" in md
+    assert "closed_loop.max_time_factor=2.5" in md
+
+
+@pytest.mark.parametrize(
+    ("extra", "stage"),
+    [(["fit_laws.tie_tolerance=0.2"], "fit-laws"), (["split.seed=1"], "split")],
+)
+def test_missing_required_input_is_one_line_with_the_command(tiny_study, capsys, extra, stage):
+    _root, args, _ = tiny_study
+    assert main(["report", *args, *extra]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert f"needs a finished '{stage}' artifact" in err and f"build it with: e2e-scale {stage} " in err
+    assert extra[0] in err and "e2e-scale pipeline" in err
+
+
+def test_notebook_runs_on_the_study(tiny_study, monkeypatch, tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    root, args, _ = tiny_study
+    monkeypatch.setenv("E2E_SCALE_ROOT", str(root))
+    monkeypatch.setenv("E2E_SCALE_PROFILE", "test")
+    extra = [a for a in args if not a.startswith(("profile=", "paths.root="))]
+    monkeypatch.setenv("E2E_SCALE_OVERRIDES", " ".join(shlex.quote(a) for a in extra))
+    nb = nbformat.read(REPO_NOTEBOOK, as_version=4)
+    nbclient.NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    pngs = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(pngs) >= 3  # FDE with its law, per action type, MDBF against hours
+    text = " ".join(o.get("text", "") for o in outputs)
+    assert "3 of 3 runs evaluated, 1 driven closed-loop" in text
