@@ -19,13 +19,8 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 setup: $(STAMP)  ## create .venv and install the project
 
-demo: setup  ## the main job on the embedded default: the synthetic world, validated, geofenced, laddered, labelled
-	$(BIN)/e2e-scale generate profile=demo
-	$(BIN)/e2e-scale validate profile=demo
-	$(BIN)/e2e-scale split profile=demo
-	$(BIN)/e2e-scale make-splits profile=demo
-	$(BIN)/e2e-scale label profile=demo
-	$(BIN)/e2e-scale status profile=demo
+demo: setup  ## the main job on the embedded default: the whole study on the synthetic world, ending in a report
+	$(BIN)/e2e-scale pipeline profile=demo
 
 test: setup  ## lint, then the test suite (slow end-to-end tests excluded)
 	$(BIN)/ruff check src tests benchmarks scripts

@@ -16,6 +16,7 @@ defaults:
   - section/plan
   - section/closed_loop
   - section/report
+  - section/pipeline
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
   - launcher: local         # local | slurm: where `-m` sweeps run
@@ -25,6 +26,7 @@ defaults:
 
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
 source: null                # log folder to validate (yours); null: this config's generate artifact
+seeds: null                 # training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed
 force: false                # true: rebuild this stage's artifact even when it is finished
 log_level: INFO             # DEBUG | INFO | WARNING
 

@@ -123,3 +123,14 @@ def test_the_tiny_study_survives_sigkills_and_a_second_run_does_nothing(tmp_path
     assert want and sorted(want) == sorted(got)
     for name, table in want.items():
         pd.testing.assert_frame_equal(table, got[name], check_exact=False, rtol=1e-6, obj=name)
+
+
+def test_the_paper_profile_trains_three_cameras_up_to_1024h_only(tmp_path):
+    cfg = composed(["profile=paper", f"paths.root={tmp_path}"])
+    runs = [
+        (float(s.cfg.dataset.hours), str(s.cfg.backbone.name), str(s.cfg.cameras.name))
+        for s in pipeline.study_steps(cfg, [])
+        if s.stage == "train"
+    ]
+    assert len(runs) == 10 * 2 + 7 * 2  # 16-8192 h x rn18/rn50 with the front camera, 16-1024 h with three
+    assert max(h for h, _, cams in runs if cams == "three") == 1024.0

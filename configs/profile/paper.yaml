@@ -15,3 +15,8 @@ generate:
 ladder:
   min_hours: 16.0              # smallest training split [h], the paper's
   max_hours: 8192.0            # largest training split [h], the paper's
+fit_laws:
+  backbones: [rn18, rn50]      # both backbones of the paper [names]
+  camera_sets: [front, three]  # 1 and 3 cameras [names]
+  max_hours_by_cameras:        # the paper trained 3 cameras up to 1024 h only [h]
+    three: 1024.0

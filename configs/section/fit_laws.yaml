@@ -4,7 +4,8 @@ fit_laws:
   input: null                  # CSV of metrics (hours,value[,metric,scenario,backbone,cameras,seed]); null: evaluate artifacts
   backbones: null              # evaluate runs to fit without input: backbones [names]; null: this config's
   camera_sets: null            # ... camera sets [names, e.g. front, three]; null: this config's
-  seeds: null                  # ... training seeds [ints]; null: this config's train.seed
+  seeds: ${oc.select:seeds,null} # ... training seeds [ints]; the top-level seeds= by default; null: this config's train.seed
+  max_hours_by_cameras: {}     # largest rung per camera set, e.g. {three: 1024} (the paper stops 3 cameras there) [h]; absent: the ladder's
   split: test                  # evaluation split whose metrics are fitted (the geographically disjoint one) [val|test]
   metric: fde                  # primary metric of selection, Table 1, 2, 5 and the extrapolation [fde|ade|mr]
   estimators: [M1, M2, M3, M4] # estimators compared in the selection and the comparison figure [names]

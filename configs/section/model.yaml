@@ -7,3 +7,4 @@ model:
   planner_layers: 2            # hidden layers of MLP_action and MLP_kin (MLP_traj has one more) [count]
   distance_bins_m: [0.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0, 150.0]   # lower edges of the action-distance one-hot bins [m]
   output_scale_m: 10.0         # the trajectory head's outputs are multiplied by this [m]
+  prior: none                  # none: waypoints regressed directly (the paper) | constant_velocity: the head predicts offsets from straight-ahead-at-current-speed [-]

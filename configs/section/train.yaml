@@ -20,6 +20,7 @@ train:
   threads: null                # torch threads per process [threads]; null: cores / processes - workers
   device: auto                 # auto (cuda if present) | cpu | cuda
   max_steps: null              # cap on the schedule's total steps [steps]; null: the full schedule
+  min_steps: 0                 # floor on a rung's optimiser steps (more epochs for small rungs) [steps]; 0: the paper's schedule
   fault_at_step: null          # testing only: SIGKILL the process when this step begins [step]
   progress: true               # tqdm progress bar
   augment:

@@ -62,6 +62,13 @@ class GenerateConfig:
     workers: int = 2
     contact_sheet_frames: int = 12
     contact_sheet_width: int = 367
+    recovery: bool = False
+    recovery_share: float = 0.1
+    recovery_clip_s: float = 8.0
+    recovery_offset_m: float = 1.0
+    recovery_heading_deg: float = 4.0
+    recovery_settle_s: float = 3.0
+    recovery_stride: int = 5
 
 
 @dataclass
@@ -69,6 +76,7 @@ class ValidateConfig:
     max_speed_mps: float = 90.0
     max_jump_slack_m: float = 5.0
     decode_frames: bool = True
+    workers: int = 2
 
 
 def _paper_odd_targets() -> dict[str, dict[str, float]]:
@@ -152,6 +160,7 @@ class FitLawsConfig:
     backbones: list[str] | None = None
     camera_sets: list[str] | None = None
     seeds: list[int] | None = None
+    max_hours_by_cameras: dict[str, float] = field(default_factory=dict)
     split: str = "test"
     metric: str = "fde"
     estimators: list[str] = field(default_factory=lambda: ["M1", "M2", "M3", "M4"])
@@ -196,6 +205,7 @@ class ModelConfig:
         default_factory=lambda: [0.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0, 150.0]
     )
     output_scale_m: float = 10.0
+    prior: str = "none"
 
 
 @dataclass
@@ -229,7 +239,9 @@ class TrainConfig:
     threads: int | None = None
     device: str = "auto"
     max_steps: int | None = None
+    min_steps: int = 0
     fault_at_step: int | None = None
+    step_delay_s: float = 0.0
     progress: bool = True
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
@@ -279,6 +291,20 @@ class ClosedLoopControllerConfig:
 
 
 @dataclass
+class ClosedLoopHighwayEnvConfig:
+    scenarios: list[str] = field(default_factory=lambda: ["circuit", "winding"])
+    lanes: int = 3
+    lane_width_m: float = 3.75
+    speed_mps: float = 25.0
+    curve_radius_m: float = 350.0
+    straight_m: float = 800.0
+    vehicles: int = 6
+    traffic_speed_min: float = 1.0
+    traffic_speed_max: float = 1.2
+    substeps: int = 1
+
+
+@dataclass
 class ClosedLoopConfig:
     sim: str = "world"
     scenarios: list[str] = field(default_factory=lambda: ["motorway", "rural"])
@@ -298,6 +324,14 @@ class ClosedLoopConfig:
     rollout_steps: int = 40
     vehicle: ClosedLoopVehicleConfig = field(default_factory=ClosedLoopVehicleConfig)
     controller: ClosedLoopControllerConfig = field(default_factory=ClosedLoopControllerConfig)
+    highway_env: ClosedLoopHighwayEnvConfig = field(default_factory=ClosedLoopHighwayEnvConfig)
+
+
+@dataclass
+class PipelineConfig:
+    plan: bool = True
+    closed_loop: bool = True
+    report: bool = True
 
 
 @dataclass
@@ -312,6 +346,9 @@ class Config:
     stage: str = "status"
     run_name: str = "demo"
     source: str | None = None
+    seeds: list[int] | None = None
+    shards: int | None = None
+    shard: int | None = None
     force: bool = False
     log_level: str = "INFO"
     paths: PathsConfig = field(default_factory=PathsConfig)
@@ -332,6 +369,7 @@ class Config:
     plan: PlanConfig = field(default_factory=PlanConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
 
 def register_schema() -> None:

@@ -181,6 +181,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _remove_leftovers(stage_dir: Path, name: str) -> None:
+    """Temp folders of builds whose process died (SIGKILL, OOM): never read, so only disk to give back."""
+    for folder in [*stage_dir.glob(f".tmp-{name}-*"), *stage_dir.glob(f".old-{name}-*")]:
+        pid = folder.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
 def publish(
     artifact: Artifact,
     resolved_config_yaml: str,
@@ -203,6 +211,7 @@ def publish(
             )
     with _build_lock(artifact):
         stage_dir = artifact.path.parent
+        _remove_leftovers(stage_dir, artifact.path.name)
         tmp = stage_dir / f".tmp-{artifact.path.name}-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)

@@ -6,6 +6,7 @@ Kept free of heavy imports so `e2e-scale --help` and `e2e-scale status` start in
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,7 +35,11 @@ class StageSpec:
 
 
 def _generate_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
-    return cfg.run_name, {"world": to_container(cfg.world), "camera": to_container(cfg.camera)}, []
+    subset = {"world": to_container(cfg.world), "camera": to_container(cfg.camera)}
+    gen = to_container(cfg.generate)
+    if gen.get("recovery"):  # recovery clips change the world; without them the key stays what it was
+        subset["recovery"] = {k: v for k, v in gen.items() if k.startswith("recovery")}
+    return cfg.run_name, subset, []
 
 
 def source_fingerprint(source: Path) -> str:
@@ -50,7 +55,8 @@ def source_fingerprint(source: Path) -> str:
 
 
 def _validate_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
-    checks = to_container(cfg.validate)
+    # workers do not change the verdicts
+    checks = {k: v for k, v in to_container(cfg.validate).items() if k != "workers"}
     if cfg.source:
         source = Path(cfg.source).resolve()
         return source.name, {"source": str(source), "fingerprint": source_fingerprint(source), **checks}, []
@@ -116,19 +122,28 @@ def run_config(
     return run
 
 
-def evaluation_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[Artifact]:
-    """The evaluate artifacts of every rung x backbone x camera set x seed the fit-laws config asks for."""
+#: overrides a run of the grid sets itself (the user's own values of these do not apply to it)
+RUN_OVERRIDE_PREFIXES = ("dataset=", "backbone=", "cameras=", "train.seed=", "seeds=", "fit_laws.")
+
+
+def study_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[tuple[DictConfig, list[str]]]:
+    """Every rung x backbone x camera set x seed of the study (fit_laws.backbones/camera_sets/seeds):
+    each run's composed config and the overrides that build it from the command line."""
     from e2e_scale.geo.ladder import ladder_sizes, rung_name
 
     f = cfg.fit_laws
     backbones = list(f.backbones) if f.backbones else [str(cfg.backbone.name)]
     camera_sets = list(f.camera_sets) if f.camera_sets else [str(cfg.cameras.name)]
     seeds = list(f.seeds) if f.seeds else [int(cfg.train.seed)]
+    kept = [o for o in overrides if not o.startswith(RUN_OVERRIDE_PREFIXES)]
     grid = []
+    caps = dict(f.max_hours_by_cameras or {})
     for hours in ladder_sizes(cfg.ladder.min_hours, cfg.ladder.max_hours):
         name = rung_name(hours)
         for backbone in backbones:
             for cameras in camera_sets:
+                if hours > float(caps.get(cameras, math.inf)):
+                    continue
                 for seed in seeds:
                     run = run_config(cfg, name, hours, backbone, cameras, seed)
                     extra = [
@@ -137,13 +152,13 @@ def evaluation_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[Arti
                         f"cameras={cameras}",
                         f"train.seed={seed}",
                     ]
-                    kept = [
-                        o
-                        for o in overrides
-                        if not o.startswith(("dataset=", "backbone=", "cameras=", "train.seed=", "fit_laws."))
-                    ]
-                    grid.append(artifact_for("evaluate", run, [*kept, *extra]))
+                    grid.append((run, [*kept, *extra]))
     return grid
+
+
+def evaluation_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[Artifact]:
+    """The evaluate artifacts of every rung x backbone x camera set x seed the fit-laws config asks for."""
+    return [artifact_for("evaluate", run, run_overrides) for run, run_overrides in study_grid(cfg, overrides)]
 
 
 def _fit_laws_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
@@ -173,6 +188,7 @@ TRAIN_RUNTIME_KEYS = (
     "threads",
     "device",
     "fault_at_step",
+    "step_delay_s",
     "progress",
     "frame_cache",
     "frame_cache_max_gb",
@@ -330,7 +346,13 @@ STAGES: dict[str, StageSpec] = {
             issue=8,
             identity=_report_identity,
         ),
-        StageSpec("pipeline", "the whole study, stage by stage, through the artifact store", issue=8),
+        StageSpec(
+            "pipeline",
+            "the whole study, generate to report, stage by stage through the artifact store",
+            module="e2e_scale.stages.pipeline",
+            issue=8,
+            produces_artifact=False,
+        ),
         StageSpec(
             "status",
             "show every stage's artifact for the composed config: key, path, built or not",

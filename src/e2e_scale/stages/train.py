@@ -58,6 +58,8 @@ def model_spec(cfg: DictConfig) -> ModelSpec:
         planner_layers=int(m.planner_layers),
         distance_bins_m=tuple(float(b) for b in m.distance_bins_m),
         output_scale_m=float(m.output_scale_m),
+        prior=str(m.prior),
+        waypoint_dt_s=1.0 / samples.WAYPOINT_HZ,
     )
     spec.check()
     if list(spec.distance_bins_m) != sorted(spec.distance_bins_m):
@@ -172,6 +174,7 @@ def fit_settings(cfg: DictConfig, n_samples: int, sizes: Sequence[float], world:
         raise UserError(f"train.batch_size={t.batch_size} must be divisible by the {world} processes")
     n_epochs = epochs(cfg, sizes)
     total = math.ceil(n_epochs * schedule.steps_per_epoch(n_samples, int(t.batch_size)))
+    total = max(total, int(t.min_steps))
     if t.max_steps is not None:
         total = min(total, int(t.max_steps))
     return loop.FitSettings(
