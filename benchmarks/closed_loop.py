@@ -3,9 +3,11 @@
 A control step is one instance advanced by 1/rate_hz: render its cameras, one model forward pass (batched
 over instances), pure pursuit + PID, the bicycle model, the footprint check. Also prints the share of time
 spent rendering, in the model and in the controller, and the oracle (no rendering, no model) as the
-simulator's own ceiling. Target: >= 100 steps/s with 8 batched scenarios.
+simulator's own ceiling. Target: >= 100 steps/s with 8 batched scenarios. ``--sim highway_env`` runs the
+same on highway-env's circuit and winding road (its dynamics and IDM/MOBIL traffic, our renderer).
 
     .venv/bin/python benchmarks/closed_loop.py                       # 1 thread, front camera, 128x48
+    .venv/bin/python benchmarks/closed_loop.py --sim both            # world, then highway-env
     .venv/bin/python benchmarks/closed_loop.py --threads 2 --cameras three --device cuda
 """
 
@@ -37,6 +39,8 @@ def main() -> None:
     ap.add_argument("--length-m", type=float, default=300.0, help="distance per instance [m]")
     ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--sim", default="world", choices=["world", "highway_env", "both"])
+    ap.add_argument("--vehicles", type=int, default=6, help="highway-env traffic per instance [count]")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     import cv2
@@ -46,9 +50,6 @@ def main() -> None:
     views = CAMERA_SETS[args.cameras]
     model = TrajectoryModel(ModelSpec(backbone=args.backbone, cameras=views)).eval()
     renderer = Renderer(camera_rig(list(views), args.width, args.height, 100.0, 70.0, 1.5, 1.0))
-    scs = [scn.world_scenario(n, 0, 0, 0.4, args.length_m / 1000, None) for n in ("motorway", "rural")]
-    for sc in scs:
-        _ = sc.scene  # built once per map, outside the timing
     veh, gains = VehicleParams(), ControllerGains()
     with open("/proc/loadavg") as f:
         load = f.read().split()[:3]
@@ -56,24 +57,51 @@ def main() -> None:
         f"closed loop: {args.backbone} {args.cameras} {args.width}x{args.height}, {args.threads} thread(s), "
         f"{args.device}, load {load}, {os.cpu_count()} CPUs"
     )
-    for b in [int(x) for x in args.batches.split(",")]:
-        insts = (scn.instances(scs[0], 0, (b + 1) // 2) + scn.instances(scs[1], 1, b // 2))[:b]
-        settings = LoopSettings(batch=b)
-        short = [replace(sc, length_m=30.0) for sc in scs]  # warm-up: allocator, caches, first conv
-        run_loop(short, insts, ModelPolicy(model, args.device), veh, gains, settings, renderer)
-        t0 = time.perf_counter()
-        res = run_loop(scs, insts, ModelPolicy(model, args.device), veh, gains, settings, renderer)
-        wall = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        oracle = run_loop(scs, insts, OraclePolicy(), veh, gains, settings)
-        wall_o = time.perf_counter() - t0
-        tot = sum(res.seconds.values())
-        share = "  ".join(f"{k} {v / tot:5.1%}" for k, v in res.seconds.items())
-        print(
-            f"batch {b:2d}: {res.steps / wall:7.1f} control steps/s ({res.steps} steps, {wall:.1f} s)"
-            f"  {share}"
-            f"  | oracle (no render, no model) {oracle.steps / wall_o:8.1f} steps/s"
+    for sim in ("world", "highway_env") if args.sim == "both" else (args.sim,):
+        scs, make_insts, dynamics = _sim(sim, args.length_m / 1000, args.vehicles, veh)
+        for sc in scs:
+            _ = sc.scene  # built once per map, outside the timing
+        for b in [int(x) for x in args.batches.split(",")]:
+            insts = make_insts(b)
+            settings = LoopSettings(batch=b)
+            short = [replace(sc, length_m=30.0) for sc in scs]  # warm-up: allocator, caches, first conv
+            policy = ModelPolicy(model, args.device)
+            run_loop(short, insts, policy, veh, gains, settings, renderer, dynamics=dynamics(short, insts))
+            t0 = time.perf_counter()
+            res = run_loop(scs, insts, policy, veh, gains, settings, renderer, dynamics=dynamics(scs, insts))
+            wall = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            oracle = run_loop(scs, insts, OraclePolicy(), veh, gains, settings, dynamics=dynamics(scs, insts))
+            wall_o = time.perf_counter() - t0
+            tot = sum(res.seconds.values())
+            share = "  ".join(f"{k} {v / tot:5.1%}" for k, v in res.seconds.items())
+            print(
+                f"{sim:11s} batch {b:2d}: {res.steps / wall:7.1f} control steps/s ({res.steps} steps, "
+                f"{wall:.1f} s)  {share}  | oracle (no render, no model) {oracle.steps / wall_o:8.1f} steps/s"
+            )
+
+
+def _sim(sim: str, length_km: float, vehicles: int, veh: VehicleParams):
+    """Scenarios, a function making b instances, and a function making the dynamics (None: our bicycle)."""
+    if sim == "world":
+        scs = [scn.world_scenario(n, 0, 0, 0.4, length_km, None) for n in ("motorway", "rural")]
+
+        def make(b: int) -> list:
+            return (scn.instances(scs[0], 0, (b + 1) // 2) + scn.instances(scs[1], 1, b // 2))[:b]
+
+        return scs, make, lambda _scs, _insts: None
+    from e2e_scale.sim import highway as hw
+
+    s = hw.HighwayEnvSettings(vehicles=vehicles)
+    scs = [hw.highway_env_scenario(n, s, length_km, 0, 8) for n in ("circuit", "winding")]
+
+    def make_he(b: int) -> list:
+        both = hw.highway_env_instances(scs[0], 0, (b + 1) // 2, s) + hw.highway_env_instances(
+            scs[1], 1, b // 2, s
         )
+        return both[:b]
+
+    return scs, make_he, lambda these, insts: hw.highway_env_dynamics(these, insts, veh, s)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
+import shapely
 import torch
 from hydra import compose, initialize_config_dir
 
@@ -130,6 +131,25 @@ def test_urban_routes_give_turn_commands_and_slow_down_for_turns():
     assert route.speed_at(np.array(mid), sc.speed_mps) < 0.6 * sc.speed_mps  # slow in the turn
 
 
+def test_oracle_drives_the_urban_grid_without_failure():
+    """Random routes through a street grid, tight right turns included: no failure, no timeout."""
+    sc = scn.world_scenario("urban", 0, 0, 0.4, 1.2, None)
+    insts = scn.instances(sc, 0, 6)
+    tight = [a for inst in insts for s0, _e, a in inst.route.turns if a < -60 and s0 < 1200]
+    assert len(tight) >= 3  # the drives take the grid's 6.7 m right turns
+    res = run_loop([sc], insts, OraclePolicy(), VEH, GAINS, LoopSettings())
+    assert not res.failures and res.timeouts == 0 and (res.distance_m >= 1200).all()
+    # the gaps between junction lanes count as road, the blocks between the streets do not
+    g = sc.drivable.geometry
+    holes = [shapely.Polygon(h).area for p in getattr(g, "geoms", [g]) for h in p.interiors]
+    assert holes and min(holes) > 1000.0  # only the blocks are left as holes
+    block = shapely.Polygon(
+        max((h for p in getattr(g, "geoms", [g]) for h in p.interiors), key=lambda h: shapely.Polygon(h).area)
+    )
+    inside = np.array(block.representative_point().coords)
+    assert not sc.drivable.contains(inside).any()
+
+
 def test_mdbf_and_its_poisson_interval():
     m = mdbf(10.0, 4, 0.95)
     assert m["estimate"] == pytest.approx(2.5)
@@ -230,7 +250,10 @@ def test_stage_build_writes_mdbf_figures_and_rollout(tmp_path):
     assert {"hours", "value", "metric", "scenario", "backbone", "cameras", "seed"} <= set(csv.columns)
     lower = csv[(csv.metric == "mdbf_lower_km") & (csv.scenario == "all")].value.iloc[0]
     assert lower == pytest.approx(doc["scenarios"]["all"]["lower"]) and (csv.hours == 0.0625).all()
-    for f in ("failures.csv", "failures.png", "rollout.gif", "rollout.png"):
+    assert doc["failures"] == doc["scenarios"]["all"]["failures"] and doc["recovery"] is False
+    assert doc["mdbf_lower_km"] == doc["scenarios"]["all"]["lower"]
+    assert {"hours", "seed", "cameras", "backbone"} <= set(doc)
+    for f in ("failures.csv", "failures.png", "rollout.gif", "rollout.mp4", "rollout.png"):
         assert (out / f).stat().st_size > 0, f
 
 
@@ -243,8 +266,8 @@ def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):
         UserError, match=r"closed-loop test-0.0625h-rn18-front-s0: the checkpoint has .*cameras"
     ):
         closed_loop.build(_cfg(tmp_path), None, tmp_path, trained)
-    with pytest.raises(UserError, match=r"closed_loop\.sim=highway_env"):
-        closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=highway_env"))
+    with pytest.raises(UserError, match=r"closed_loop\.sim=carla: choose world or highway_env"):
+        closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=carla"))
     with pytest.raises(UserError, match=r"closed_loop\.scenarios"):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
 

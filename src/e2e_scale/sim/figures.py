@@ -70,11 +70,12 @@ def _box(x: float, y: float, h: float):
 
 
 def rollout_frames(result: LoopResult, scale: int = 3) -> list[np.ndarray]:
-    """Each recorded step as one RGB image: the front camera above the predicted path seen from above."""
+    """Each recorded step as one RGB image: the front camera above the predicted path seen from above
+    (with the traffic around, grey boxes, when the backend has traffic)."""
     import cv2
 
     out = []
-    for image, pred, _pose in result.frames:
+    for k, (image, pred, pose) in enumerate(result.frames):
         h, w = image.shape[:2]
         big = cv2.resize(image, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
         bev = np.full((w * scale, w * scale, 3), 255, np.uint8)
@@ -87,6 +88,8 @@ def rollout_frames(result: LoopResult, scale: int = 3) -> list[np.ndarray]:
                 int(bev.shape[0] - 1 - p[0] / span * (bev.shape[0] - 1)),
             )
 
+        if k < len(result.frame_traffic):
+            _draw_traffic(bev, result.frame_traffic[k], pose, px)
         pts = np.array([px(p) for p in np.vstack([[0.0, 0.0], pred])], np.int32)
         cv2.polylines(bev, [pts], False, (220, 40, 40), 2)
         cv2.circle(bev, px((0.0, 0.0)), 4, (30, 30, 200), -1)
@@ -94,14 +97,64 @@ def rollout_frames(result: LoopResult, scale: int = 3) -> list[np.ndarray]:
     return out
 
 
-def write_rollout(result: LoopResult, path_gif: Path, path_png: Path, fps: float = 10.0) -> list[Path]:
-    """An animated GIF (Pillow) and a strip of every 5th frame as PNG; returns the files written."""
+def _draw_traffic(bev: np.ndarray, traffic: np.ndarray, pose: np.ndarray, px, size=(5.0, 2.0)) -> None:
+    """Traffic boxes (centre x, y, heading in the map frame) into the ego-frame top-down panel."""
+    import cv2
+
+    from e2e_scale.sim.policies import to_ego
+
+    if not len(traffic):
+        return
+    half_l, half_w = size[0] / 2, size[1] / 2
+    local = np.array([[-half_l, -half_w], [half_l, -half_w], [half_l, half_w], [-half_l, half_w]])
+    for x, y, h in traffic:
+        c, s = np.cos(h), np.sin(h)
+        corners = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], -1)
+        ego = to_ego(corners[None], np.asarray(pose, dtype=float)[None])[0]
+        cv2.fillPoly(bev, [np.array([px(p) for p in ego], np.int32)], (150, 150, 150))
+
+
+def mp4_writer() -> tuple[object | None, str]:
+    """imageio-ffmpeg's frame writer and "", or None and why not (the manifest carries that note)."""
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError) as err:
+        return None, f"rollout.mp4 not written: no ffmpeg ({err}); pip install imageio-ffmpeg"
+    return imageio_ffmpeg.write_frames, ""
+
+
+def write_mp4(frames: list[np.ndarray], path: Path, fps: float) -> str:
+    """H.264 MP4 of RGB frames (padded to even sizes); returns "" or the note why it was not written."""
+    writer, note = mp4_writer()
+    if writer is None:
+        return note
+    h, w = frames[0].shape[:2]
+    H, W = h + h % 2, w + w % 2
+    gen = writer(str(path), (W, H), fps=float(fps), codec="libx264", macro_block_size=1, quality=7)
+    gen.send(None)
+    for f in frames:
+        pad = np.full((H, W, 3), 255, np.uint8)
+        pad[:h, :w] = f
+        gen.send(np.ascontiguousarray(pad))
+    gen.close()
+    return ""
+
+
+def write_rollout(
+    result: LoopResult, path_gif: Path, path_png: Path, fps: float = 10.0, path_mp4: Path | None = None
+) -> tuple[list[Path], str]:
+    """An animated GIF (Pillow), an MP4 (imageio-ffmpeg) and a strip of every 5th frame as PNG.
+
+    Returns the files written and a note ("" or why the MP4 is missing).
+    """
     import cv2
 
     frames = rollout_frames(result)
     if not frames:
-        return []
-    written = []
+        return [], "no rollout frames recorded"
+    written, note = [], ""
     try:
         from PIL import Image
 
@@ -110,7 +163,11 @@ def write_rollout(result: LoopResult, path_gif: Path, path_png: Path, fps: float
         written.append(path_gif)
     except ImportError:
         pass
+    if path_mp4 is not None:
+        note = write_mp4(frames, path_mp4, fps)
+        if not note:
+            written.append(path_mp4)
     strip = np.hstack(frames[::5][:8])
     cv2.imwrite(str(path_png), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
     written.append(path_png)
-    return written
+    return written, note

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -52,6 +52,65 @@ class Policy(Protocol):
         ...
 
 
+class Dynamics(Protocol):
+    """What moves the egos (and any traffic): our bicycle, or highway-env (``sim.highway``).
+
+    Poses are the rear-axle pose the renderer and the footprint check use; commands are the controller's
+    steering angle (for ``VehicleParams.wheelbase_m``) and acceleration, before the vehicle's limits.
+    """
+
+    @property
+    def poses(self) -> np.ndarray: ...  # (N, 3) x, y, heading [m, m, rad]
+
+    @property
+    def speed(self) -> np.ndarray: ...  # (N,) [m/s]
+
+    def step(self, idx: np.ndarray, steer: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+        """Advance the instances ``idx`` by ``dt``; returns the distance each travelled [m]."""
+        ...
+
+    def reset(self, i: int, pose: np.ndarray) -> None:
+        """Put ego ``i`` at ``pose`` with its wheels straight (after a failure)."""
+        ...
+
+    def finite(self) -> np.ndarray: ...  # (N,) no NaN or inf in the state
+
+
+class BicycleDynamics:
+    """The default: the batched kinematic bicycle of ``sim.vehicle``, no traffic."""
+
+    def __init__(self, poses: np.ndarray, speeds: np.ndarray, vehicle: VehicleParams) -> None:
+        self.state = VehicleState.at(poses, speeds)
+        self.vehicle = vehicle
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.state.poses
+
+    @property
+    def speed(self) -> np.ndarray:
+        return self.state.speed
+
+    def step(self, idx: np.ndarray, steer: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+        fields = ("x", "y", "heading", "speed", "steer")
+        sub = VehicleState(*(getattr(self.state, f)[idx] for f in fields))
+        ds = step(sub, steer, accel, dt, self.vehicle)
+        for f in fields:
+            getattr(self.state, f)[idx] = getattr(sub, f)
+        return ds
+
+    def reset(self, i: int, pose: np.ndarray) -> None:
+        self.state.x[i], self.state.y[i], self.state.heading[i] = pose
+        self.state.steer[i] = 0.0
+
+    def finite(self) -> np.ndarray:
+        return self.state.finite()
+
+
+#: builds the dynamics from the start poses and speeds of every instance
+DynamicsFactory = Callable[[np.ndarray, np.ndarray], Dynamics]
+
+
 @dataclass(frozen=True)
 class LoopSettings:
     rate_hz: float = 10.0  # control rate [Hz]
@@ -82,6 +141,8 @@ class LoopResult:
     seconds: dict[str, float]  # time spent rendering, in the policy and in the controller [s]
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # image, pred, pose
     timeouts: int = 0  # instances stopped by the time limit before their length
+    collisions: list = field(default_factory=list)  # contacts with traffic (highway-env), not failures
+    frame_traffic: list[np.ndarray] = field(default_factory=list)  # per frame (M, 3) traffic poses
 
     def failures_of(self, instance: int) -> int:
         return sum(f.instance == instance for f in self.failures)
@@ -145,18 +206,21 @@ def run_loop(
     renderer: Renderer | None = None,
     distance_bins_m: Sequence[float] = (0.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0, 150.0),
     progress: bool = False,
+    dynamics: DynamicsFactory | None = None,
 ) -> LoopResult:
-    """Drive every instance its scenario's length (or to the time limit), counting and resetting failures."""
+    """Drive every instance its scenario's length (or to the time limit), counting and resetting failures.
+
+    ``dynamics`` builds what moves the egos from their start poses and speeds (default: our bicycle).
+    """
     n = len(insts)
     dt = 1.0 / settings.rate_hz
     times = waypoint_times()
     sc_of = [scenarios[i.scenario] for i in insts]
     routes = [i.route for i in insts]
     s_start = np.array([i.start_s for i in insts], dtype=float)
-    state = VehicleState.at(
-        np.stack([r.pose_at(s) for r, s in zip(routes, s_start, strict=True)]),
-        np.array([sc.speed_mps for sc in sc_of]),
-    )
+    start = np.stack([r.pose_at(s) for r, s in zip(routes, s_start, strict=True)])
+    speed0 = np.array([sc.speed_mps for sc in sc_of], dtype=float)
+    dyn = (dynamics or (lambda p, v: BicycleDynamics(p, v, vehicle)))(start, speed0)
     target_speed = np.array([sc.speed_mps for sc in sc_of])
     length = np.array([sc.length_m for sc in sc_of])
     end_s = np.array([r.length for r in routes]) - _AHEAD_M
@@ -168,10 +232,12 @@ def run_loop(
     driven = np.zeros(n)
     steps_done = np.zeros(n, dtype=int)
     done = np.zeros(n, dtype=bool)
-    paths: list[list[np.ndarray]] = [[p] for p in state.poses]
+    paths: list[list[np.ndarray]] = [[p] for p in dyn.poses]
     failures: list[Failure] = []
     seconds = {"render": 0.0, "model": 0.0, "controller": 0.0}
     frames: list = []
+    frame_traffic: list = []
+    traffic_of = getattr(dyn, "traffic", None)
     if policy.needs_images and renderer is None:
         raise ValueError("the policy needs images: pass a renderer")
     bar = None
@@ -182,17 +248,18 @@ def run_loop(
     total_steps = 0
     while not done.all():
         active = np.flatnonzero(~done)
-        poses = state.poses
+        poses = dyn.poses
+        speed = dyn.speed
         pred = np.empty((len(active), len(times), 2))
         for b0 in range(0, len(active), settings.batch):
             idx = active[b0 : b0 + settings.batch]
             t0 = time.perf_counter()
             images = renderer([sc_of[i] for i in idx], poses[idx]) if policy.needs_images else None
             t1 = time.perf_counter()
-            kin = np.stack([state.speed[idx], accel[idx], jerk[idx]], axis=1)
+            kin = np.stack([speed[idx], accel[idx], jerk[idx]], axis=1)
             obs = Observation(
                 images,
-                route_commands([routes[i] for i in idx], progress_s[idx], state.speed[idx], distance_bins_m),
+                route_commands([routes[i] for i in idx], progress_s[idx], speed[idx], distance_bins_m),
                 kin.astype(np.float32),
                 poses[idx],
                 progress_s[idx],
@@ -206,6 +273,8 @@ def run_loop(
             if recording and settings.record_instance in idx:
                 k = int(np.flatnonzero(idx == settings.record_instance)[0])
                 frames.append((images[k, 0].copy(), pred[b0 + k].copy(), poses[idx[k]].copy()))
+                if traffic_of is not None:
+                    frame_traffic.append(traffic_of(int(idx[k])))
         t2 = time.perf_counter()
         bad = ~np.isfinite(pred).all(axis=(1, 2))
         if bad.any():
@@ -214,28 +283,25 @@ def run_loop(
                 f"closed-loop scenario {sc_of[i].name} instance {i}: the policy returned NaN at step "
                 f"{steps_done[i]}; check the checkpoint"
             )
-        sub = VehicleState(*(getattr(state, f)[active] for f in ("x", "y", "heading", "speed", "steer")))
-        steer = pure_pursuit(pred, sub.speed, vehicle.wheelbase_m, gains)
+        v_before = speed[active].copy()
+        steer = pure_pursuit(pred, v_before, vehicle.wheelbase_m, gains)
         v_cmd = implied_speed(pred, times, gains.speed_horizon_s)
-        a_cmd = pid(v_cmd, sub.speed, dt, active)
-        v_before = sub.speed.copy()
-        ds = step(sub, steer, a_cmd, dt, vehicle)
-        for f in ("x", "y", "heading", "speed", "steer"):
-            getattr(state, f)[active] = getattr(sub, f)
-        ok = state.finite()[active]
+        a_cmd = pid(v_cmd, v_before, dt, active)
+        ds = dyn.step(active, steer, a_cmd, dt)
+        ok = dyn.finite()[active]
         if not ok.all():
             i = int(active[np.flatnonzero(~ok)[0]])
             raise UserError(
                 f"closed-loop scenario {sc_of[i].name} instance {i}: the controller diverged (NaN state) at "
                 f"step {steps_done[i]}; check closed_loop.controller and closed_loop.vehicle"
             )
-        a_new = (sub.speed - v_before) / dt
+        a_new = (dyn.speed[active] - v_before) / dt
         jerk[active] = (a_new - accel[active]) / dt
         accel[active] = a_new
         driven[active] += ds
         steps_done[active] += 1
         total_steps += len(active)
-        poses = state.poses
+        poses = dyn.poses
         corners = footprint_corners(poses[active], vehicle)
         outside = np.zeros(len(active), dtype=bool)
         for sc_idx in {insts[i].scenario for i in active}:
@@ -250,20 +316,29 @@ def run_loop(
                     )
                 )
                 progress_s[i] = min(progress_s[i] + settings.reset_ahead_m, routes[i].length)
-                reset = routes[i].pose_at(progress_s[i])
-                state.x[i], state.y[i], state.heading[i] = reset
-                state.steer[i] = 0.0
+                dyn.reset(int(i), routes[i].pose_at(progress_s[i]))
+                poses[i] = dyn.poses[i]
                 accel[i] = 0.0
                 jerk[i] = 0.0
                 pid.reset(np.array([i]))
-            paths[i].append(state.poses[i])
+            paths[i].append(poses[i].copy())
         finished = (driven >= length) | (progress_s >= end_s) | (steps_done >= max_steps)
         newly = finished & ~done
         if bar is not None and newly.any():
-            bar.update(float(driven[newly].sum() / 1000.0))
+            bar.update(float(np.minimum(driven, length)[newly].sum() / 1000.0))
         done |= finished
         seconds["controller"] += time.perf_counter() - t2
     if bar is not None:
         bar.close()
     timeouts = int(((steps_done >= max_steps) & (driven < length) & (progress_s < end_s)).sum())
-    return LoopResult(driven, failures, [np.array(p) for p in paths], total_steps, seconds, frames, timeouts)
+    return LoopResult(
+        driven,
+        failures,
+        [np.array(p) for p in paths],
+        total_steps,
+        seconds,
+        frames,
+        timeouts,
+        list(getattr(dyn, "collisions", [])),
+        frame_traffic,
+    )

@@ -16,6 +16,24 @@ from scipy.spatial import cKDTree
 from e2e_scale.errors import UserError
 
 _SEAM_M = 0.05  # lane polygons are grown by this before the union so shared edges leave no slivers [m]
+MAX_GAP_M2 = 50.0  # holes in the union smaller than this are gaps between junction lanes, not off-road [m²]
+
+
+def fill_gaps(geometry, max_area_m2: float):
+    """The geometry with its holes smaller than ``max_area_m2`` filled.
+
+    Inside a junction the lane polygons (incoming lanes, turn and straight connectors) leave small
+    uncovered islands between them: the middle of the junction, not off the road. A car following a turn
+    connector sweeps over them, so without this even a perfect driver "fails" at tight turns.
+    """
+    parts = getattr(geometry, "geoms", [geometry])
+    out = []
+    for poly in parts:
+        if not isinstance(poly, shapely.Polygon):
+            continue
+        keep = [ring for ring in poly.interiors if shapely.Polygon(ring).area >= max_area_m2]
+        out.append(shapely.Polygon(poly.exterior, keep))
+    return shapely.union_all(out) if len(out) > 1 else (out[0] if out else geometry)
 
 
 class DrivableArea:
@@ -27,7 +45,8 @@ class DrivableArea:
         polys = [p for p in polys if not p.is_empty and p.area > 0]
         if not polys:
             raise UserError(f"closed-loop scenario {name}: the map has no drivable area (no lane polygon)")
-        self.geometry = shapely.union_all(shapely.buffer(np.array(polys, dtype=object), _SEAM_M))
+        union = shapely.union_all(shapely.buffer(np.array(polys, dtype=object), _SEAM_M))
+        self.geometry = fill_gaps(union, MAX_GAP_M2)
         shapely.prepare(self.geometry)
         self.name = name
 

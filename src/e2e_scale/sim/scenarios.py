@@ -3,8 +3,9 @@
 The paper's two highway lane-keeping scenarios are the region's motorway ring (several lanes, wide curves)
 and its rural ring (one lane each way, tighter curves), driven for a configurable length with no traffic.
 ``urban`` is the region's first street grid on random routes whose turns reach the model as navigation
-commands; its tightest right turns leave the footprint's inner rear corner ~0.8 m of margin, so even the
-oracle clips a curb now and then there, and it is not in the default scenario list.
+commands (optional, not in the default list: the paper's closed-loop scenarios are lane keeping). The
+oracle drives it without failure since the drivable area fills the gaps between junction lanes
+(``road.fill_gaps``); its tightest right turns (6.7 m radius) leave the footprint ~0.25 m of margin.
 Each scenario owns the district's VectorMap, the renderer's Scene (built on first use, it costs ~0.5 s),
 the drivable area and one route per instance (instances start at different places and lanes).
 """
@@ -41,6 +42,7 @@ class Scenario:
     daylight: str = "day"
     surface: str = "dry"
     seed: int = 0
+    sim: object = field(default=None, repr=False)  # the backend's own road (highway-env: its RoadNetwork)
     _scene: object = field(default=None, repr=False)
 
     @property

@@ -1,13 +1,18 @@
 """`e2e-scale closed-loop dataset=<rung>`: drive a trained run in a simulator loop and report MDBF (§5.3).
 
-Loads the ``train`` artifact of the same config (as ``evaluate`` does), drives it through the synthetic
-world's highway lane-keeping scenarios (``sim=world``) at ``closed_loop.rate_hz`` with a pure-pursuit /
-PID controller on a kinematic bicycle, counts every time the footprint leaves the road (and resets onto
-the lane centre further on), and writes ``metrics.json`` (MDBF per scenario with its Poisson interval, or
-"no failure in D km" as a lower bound), ``metrics.csv`` (the same in fit-laws' long format),
-``failures.csv``, ``failures.png`` (top-down view of each failure) and a short rollout (``rollout.gif``
-and ``rollout.png``: front camera and predicted path). The oracle planner drives the same scenarios first,
-as a sanity check of the scenarios and the controller.
+Loads the ``train`` artifact of the same config (as ``evaluate`` does) and drives it at
+``closed_loop.rate_hz`` with a pure-pursuit / PID controller through
+- ``sim=world``: the synthetic world's highway lane-keeping rings (and urban grids) on our kinematic
+  bicycle, or
+- ``sim=highway_env``: highway-env's road networks (a curved circuit, a winding road), its IDM/MOBIL
+  traffic and its ego dynamics (``pip install -e '.[sim]'``),
+counts every time the footprint leaves the road (and resets onto the lane centre further on), and writes
+``metrics.json`` (MDBF per scenario with its Poisson interval, or "no failure in D km" as a lower bound,
+and the run's hours, backbone, cameras, seed and whether its world had recovery data), ``metrics.csv``
+(the same in fit-laws' long format), ``failures.csv``, ``failures.png`` (top-down view of each failure),
+a short rollout (``rollout.gif``, ``rollout.mp4``, ``rollout.png``: front camera and predicted path) and,
+once the same run was driven with and without ``generate.recovery``, ``recovery_comparison.md``. The
+oracle planner drives the same scenarios first, as a sanity check of the scenarios and the controller.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.sim import figures
 from e2e_scale.sim.controller import ControllerGains
-from e2e_scale.sim.loop import LoopResult, LoopSettings, Renderer, run_loop
+from e2e_scale.sim.loop import DynamicsFactory, LoopResult, LoopSettings, Renderer, run_loop
 from e2e_scale.sim.mdbf import mdbf
 from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
 from e2e_scale.sim.scenarios import SCENARIOS, Instance, Scenario, instances, world_scenario
@@ -37,18 +42,40 @@ from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
 
+SIMS = ("world", "highway_env")
+
 
 def check_config(cfg: DictConfig) -> None:
     """Start-up checks of the closed_loop section (the train checks run too)."""
     train_stage.check_config(cfg)
     c = cfg.closed_loop
-    if c.sim != "world":
-        raise UserError(
-            f"closed_loop.sim={c.sim}: only sim=world is available (highway_env is not built yet)"
-        )
-    unknown = [s for s in c.scenarios if s not in SCENARIOS]
-    if unknown or not c.scenarios:
-        raise UserError(f"closed_loop.scenarios={list(c.scenarios)}: choose from {', '.join(SCENARIOS)}")
+    if c.sim not in SIMS:
+        raise UserError(f"closed_loop.sim={c.sim}: choose {' or '.join(SIMS)}")
+    if c.sim == "highway_env":
+        from e2e_scale.sim import highway
+
+        highway.require_highway_env()
+        h = c.highway_env
+        unknown = [s for s in h.scenarios if s not in highway.HIGHWAY_ENV_SCENARIOS]
+        if unknown or not h.scenarios:
+            raise UserError(
+                f"closed_loop.highway_env.scenarios={list(h.scenarios)}: choose from "
+                f"{', '.join(highway.HIGHWAY_ENV_SCENARIOS)}"
+            )
+        if h.lanes < 1 or h.vehicles < 0 or h.substeps < 1 or h.speed_mps <= 0 or h.curve_radius_m <= 0:
+            raise UserError(
+                "closed_loop.highway_env: need lanes >= 1, vehicles >= 0, substeps >= 1, speed_mps > 0, "
+                "curve_radius_m > 0"
+            )
+        if h.curve_radius_m <= h.lanes * h.lane_width_m:
+            raise UserError(
+                f"closed_loop.highway_env.curve_radius_m={h.curve_radius_m}: must exceed the road's width "
+                f"({h.lanes} x {h.lane_width_m} m)"
+            )
+    else:
+        unknown = [s for s in c.scenarios if s not in SCENARIOS]
+        if unknown or not c.scenarios:
+            raise UserError(f"closed_loop.scenarios={list(c.scenarios)}: choose from {', '.join(SCENARIOS)}")
     if c.rate_hz <= 0 or c.length_km <= 0 or c.instances < 1 or c.batch < 1 or c.ring_scale <= 0:
         raise UserError(
             "closed_loop: need rate_hz > 0, length_km > 0, ring_scale > 0, instances >= 1, batch >= 1"
@@ -68,8 +95,39 @@ def check_checkpoint(model, cfg: DictConfig, run: str) -> None:
         )
 
 
-def scenarios_from_config(cfg: DictConfig) -> tuple[list[Scenario], list[Instance]]:
+def highway_env_settings(cfg: DictConfig):
+    from e2e_scale.sim.highway import HighwayEnvSettings
+
+    h = dict(cfg.closed_loop.highway_env)
+    return HighwayEnvSettings(**{**h, "scenarios": tuple(h["scenarios"])})
+
+
+def scenarios_from_config(
+    cfg: DictConfig, vehicle: VehicleParams | None = None
+) -> tuple[list[Scenario], list[Instance], DynamicsFactory | None]:
+    """The scenarios, their instances and the dynamics that drive them (None: our bicycle)."""
     c = cfg.closed_loop
+    if c.sim == "highway_env":
+        from e2e_scale.sim import highway
+
+        s = highway_env_settings(cfg)
+        scs = [
+            highway.highway_env_scenario(
+                name,
+                s,
+                float(c.length_km),
+                int(c.map_seed),
+                int(c.instances),
+                str(c.daylight),
+                str(c.surface),
+            )
+            for name in s.scenarios
+        ]
+        insts = [
+            i for k, sc in enumerate(scs) for i in highway.highway_env_instances(sc, k, int(c.instances), s)
+        ]
+        dyn = highway.highway_env_dynamics(scs, insts, vehicle or VehicleParams(), s, int(c.map_seed))
+        return scs, insts, dyn
     scs = [
         world_scenario(
             name,
@@ -84,7 +142,7 @@ def scenarios_from_config(cfg: DictConfig) -> tuple[list[Scenario], list[Instanc
         for name in c.scenarios
     ]
     insts = [inst for k, sc in enumerate(scs) for inst in instances(sc, k, int(c.instances))]
-    return scs, insts
+    return scs, insts, None
 
 
 def settings_from_config(
@@ -111,7 +169,11 @@ def scenario_metrics(
     for name, idx in groups.items():
         dist_km = float(result.distance_m[idx].sum() / 1000.0)
         fails = sum(result.failures_of(i) for i in idx)
-        out[name] = mdbf(dist_km, fails, confidence)
+        members = set(idx)
+        out[name] = {
+            **mdbf(dist_km, fails, confidence),
+            "collisions": sum(c.instance in members for c in result.collisions),
+        }
     return out
 
 
@@ -134,11 +196,11 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     )
     size = train_image_size(cfg)
     renderer = Renderer(rig, tuple(size) if size else None)
-    scs, insts = scenarios_from_config(cfg)
     vehicle, gains, settings = settings_from_config(cfg, record=True)
+    scs, insts, dynamics = scenarios_from_config(cfg, vehicle)
     confidence = float(cfg.closed_loop.confidence)
     try:
-        oracle = run_loop(scs, insts, OraclePolicy(), vehicle, gains, settings)
+        oracle = run_loop(scs, insts, OraclePolicy(), vehicle, gains, settings, dynamics=dynamics)
         result = run_loop(
             scs,
             insts,
@@ -149,17 +211,28 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
             renderer,
             distance_bins_m=model.spec.distance_bins_m,
             progress=True,
+            dynamics=dynamics,
         )
     except UserError as err:
         raise UserError(f"closed-loop {run}: {err}") from None
     metrics = scenario_metrics(scs, insts, result, confidence)
     oracle_metrics = scenario_metrics(scs, insts, oracle, confidence)
     steps_per_s = result.steps / max(sum(result.seconds.values()), 1e-9)
+    total = metrics["all"]
     doc = {
         **meta,
         "run": run,
         "train_artifact": str(trained),
         "sim": str(cfg.closed_loop.sim),
+        "recovery": recovery_enabled(cfg),
+        # the headline over every scenario, for the MDBF-vs-hours comparison across runs
+        "distance_km": total["distance_km"],
+        "failures": total["failures"],
+        "mdbf_km": total["estimate"],
+        "mdbf_lower_km": total["lower"],
+        "mdbf_upper_km": total["upper"],
+        "confidence": confidence,
+        "collisions": total["collisions"],
         "scenarios": metrics,
         "oracle": oracle_metrics,
         "instances": [
@@ -169,6 +242,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
                 "start_lane": inst.route.lane_ids[0],
                 "distance_km": float(result.distance_m[i] / 1000),
                 "failures": result.failures_of(i),
+                "collisions": sum(c.instance == i for c in result.collisions),
             }
             for i, inst in enumerate(insts)
         ],
@@ -177,14 +251,19 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         "steps_per_s": steps_per_s,
         "seconds": result.seconds,
     }
+    doc["recovery_comparison"] = write_recovery_comparison(cfg, doc, out)
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     pd.DataFrame([asdict(f) for f in result.failures], columns=list(_FAILURE_COLUMNS)).to_csv(
         out / "failures.csv", index=False
     )
     long_rows(metrics, meta).to_csv(out / "metrics.csv", index=False)
     figures.failure_plot(scs, insts, result, out / "failures.png")
-    figures.write_rollout(
-        result, out / "rollout.gif", out / "rollout.png", fps=float(cfg.closed_loop.rate_hz)
+    _written, rollout_note = figures.write_rollout(
+        result,
+        out / "rollout.gif",
+        out / "rollout.png",
+        fps=float(cfg.closed_loop.rate_hz),
+        path_mp4=out / "rollout.mp4",
     )
     for name, m in metrics.items():
         log.info("closed-loop %s %s: %s", run, name, m["text"])
@@ -194,9 +273,52 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         **{f"{name}_mdbf_lower_km": round(m["lower"], 4) for name, m in metrics.items()},
         **{f"{name}_failures": m["failures"] for name, m in metrics.items()},
         "oracle_failures": oracle_metrics["all"]["failures"],
+        "collisions": metrics["all"]["collisions"],
+        **({"rollout_note": rollout_note} if rollout_note else {}),
     }
     counts = {"instances": len(insts), "failures": len(result.failures), "steps": result.steps}
     return BuildResult(counts=counts, summary=summary)
+
+
+def recovery_counterpart(cfg: DictConfig, overrides: list[str]) -> Artifact:
+    """The closed-loop artifact of the same run, world and loop with ``generate.recovery`` flipped."""
+    flipped = cfg.copy()
+    flipped.generate.recovery = not recovery_enabled(cfg)
+    kept = [o for o in overrides if not o.startswith(("generate.recovery=", "force="))]
+    return artifact_for(
+        "closed-loop", flipped, [*kept, f"generate.recovery={str(flipped.generate.recovery).lower()}"]
+    )
+
+
+def write_recovery_comparison(cfg: DictConfig, doc: dict, out: Path) -> dict:
+    """``recovery_comparison.md`` once the counterpart run (with/without recovery data) was driven;
+    else a note naming the command that drives it."""
+    from e2e_scale.sim.compare import recovery_comparison, recovery_markdown
+
+    other = recovery_counterpart(cfg, task_overrides())
+    if not other.complete:
+        return {"status": "missing", "counterpart": other.build_command}
+    theirs = json.loads((other.path / "metrics.json").read_text())
+    without, with_rec = (theirs, doc) if doc["recovery"] else (doc, theirs)
+    (out / "recovery_comparison.md").write_text(recovery_markdown(without, with_rec))
+    for row in recovery_comparison(without, with_rec).itertuples(index=False):
+        log.info(
+            "recovery data, %s: MDBF %s km without, %s km with",
+            row.scenario,
+            row.mdbf_km_without,
+            row.mdbf_km_with,
+        )
+    return {
+        "status": "compared",
+        "counterpart": str(other.path),
+        "rows": recovery_comparison(without, with_rec).to_dict(orient="records"),
+    }
+
+
+def recovery_enabled(cfg: DictConfig) -> bool:
+    """Whether the run's world was generated with recovery data (``generate.recovery``)."""
+    gen = cfg.get("generate")
+    return bool(gen is not None and gen.get("recovery", False))
 
 
 def long_rows(metrics: dict[str, dict], meta: dict) -> pd.DataFrame:

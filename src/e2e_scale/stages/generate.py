@@ -19,6 +19,7 @@ from e2e_scale.errors import UserError
 from e2e_scale.logs import io, schema
 from e2e_scale.stages._runner import run_stage, user_errors_as_one_line
 from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.world.driving import plan_recovery_clips
 from e2e_scale.world.figures import contact_sheet, region_maps
 from e2e_scale.world.geography import REGIONS
 from e2e_scale.world.render import camera_rig
@@ -52,6 +53,44 @@ def _check_config(cfg: DictConfig) -> None:
         raise UserError(f"camera.names: choose from {list(schema.CAMERAS)} (got {list(cfg.camera.names)})")
     if cfg.camera.stride < 1:
         raise UserError("camera.stride must be >= 1 (keep every n-th ego state as a frame)")
+
+
+def recovery_clips(cfg: DictConfig, plans: list) -> list | None:
+    """The recovery clips' plans and perturbations (``generate.recovery``), or None when off."""
+    g, w = cfg.generate, cfg.world
+    if not g.recovery:
+        return None
+    if not 0 < g.recovery_share < 1 or g.recovery_clip_s <= g.recovery_settle_s or g.recovery_stride < 1:
+        raise UserError(
+            "generate.recovery: need 0 < recovery_share < 1, recovery_clip_s > recovery_settle_s and "
+            "recovery_stride >= 1"
+        )
+    states_per_clip = int(g.recovery_clip_s * w.state_rate_hz)
+    normal = sum(int(np.ceil(p.duration_s * w.state_rate_hz / cfg.camera.stride)) for p in plans)
+    return plan_recovery_clips(
+        plans,
+        int(np.ceil(states_per_clip / g.recovery_stride)),
+        normal,
+        float(g.recovery_share),
+        float(g.recovery_clip_s),
+        float(g.recovery_offset_m),
+        float(g.recovery_heading_deg),
+        float(g.recovery_settle_s),
+        int(w.seed),
+    )
+
+
+def recovery_summary(sessions: pd.DataFrame, frames: pd.DataFrame) -> dict:
+    """How much of the world is recovery clips: sessions, hours and frame states."""
+    rec = sessions.loc[sessions["recovery"].astype(bool), "session_id"]
+    states = frames.drop_duplicates(["session_id", "state_index"])
+    n_rec = int(states["session_id"].isin(rec).sum())
+    return {
+        "clips": len(rec),
+        "hours": float(sessions.loc[sessions["recovery"].astype(bool), "duration_s"].sum() / 3600),
+        "frame_states": n_rec,
+        "share_of_frame_states": n_rec / max(len(states), 1),
+    }
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
@@ -90,6 +129,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     rng = np.random.default_rng([w.seed, 3])
     n_sheet = min(cfg.generate.contact_sheet_frames, len(plans))
     sheet_ids = frozenset(plans[i].session_id for i in rng.choice(len(plans), n_sheet, replace=False))
+    recovery = recovery_clips(cfg, plans)
+    plans = plans + [plan for plan, _p in recovery] if recovery is not None else plans
     tasks = []
     for r in sorted({p.region_index for p in plans}):
         sessions = [p for p in plans if p.region_index == r]
@@ -113,6 +154,12 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
                     hub_grid_nodes=w.hub_grid_nodes,
                     sheet_camera=sheet_camera,
                     sheet_sessions=sheet_ids,
+                    recovery=(
+                        None
+                        if recovery is None
+                        else {plan.session_id: p for plan, p in recovery if plan.region_index == r}
+                    ),
+                    recovery_stride=cfg.generate.recovery_stride,
                 )
             )
     tasks.sort(key=lambda t: -sum(p.duration_s for p in t.sessions))  # longest first balances the workers
@@ -167,6 +214,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     )
     summary = world_summary(sessions, ego, frames, maneuvers, w.state_rate_hz)
     summary["hub_regions"] = [REGIONS[h].name for h in hubs]
+    if recovery is not None:
+        summary["recovery"] = recovery_summary(sessions, frames)
     summary["targets"] = {
         "road_type_mix": dict(w.road_type_mix),
         "daylight_mix": dict(w.daylight_mix),

@@ -3,6 +3,10 @@
 Everything after route planning is vectorised over the route's 1 m vertices: the speed profile obeys
 speed limits, a lateral-acceleration limit in curves and acceleration limits through running minima
 (``v_i² ≤ min_j (v_lim,j² + 2a|s_i − s_j|)``), so no per-step Python loop runs.
+
+Recovery clips (``generate.recovery``, DAgger-style data the paper could not test): short drives that
+start perturbed, off the lane centre and heading away from the lane's direction, and steer back to the
+centre within a few seconds, so that the model sees how to get back from states its own errors lead to.
 """
 
 from __future__ import annotations
@@ -54,6 +58,67 @@ class Drive:
     lane_id: np.ndarray
     maneuvers: list[dict]
     distance_m: float
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Where a recovery clip starts relative to the lane centre, and how soon it is back on it."""
+
+    offset_m: float  # lateral offset at the start, left positive [m]
+    heading_rad: float  # heading error at the start, left positive [rad]
+    settle_s: float  # time to get back onto the lane centre (at the starting speed) [s]
+
+
+def draw_perturbation(
+    rng: np.random.Generator, max_offset_m: float, max_heading_deg: float, settle_s: float
+) -> Perturbation:
+    """A random start: offset of 30-100 % of the maximum either side, heading error up to the maximum."""
+    offset = float(rng.uniform(0.3, 1.0) * max_offset_m * rng.choice([-1.0, 1.0]))
+    heading = float(np.radians(rng.uniform(-max_heading_deg, max_heading_deg)))
+    return Perturbation(offset, heading, float(settle_s))
+
+
+def recovery_offset(s: np.ndarray, p: Perturbation, settle_m: float) -> np.ndarray:
+    """Lateral offset [m] along arc length ``s`` (from 0): a cubic from (offset, slope tan heading) to
+    (0, slope 0) at ``settle_m``, zero beyond; its curvature stays small at speed (6 offset / settle²)."""
+    t = np.clip(np.asarray(s, dtype=float) / max(settle_m, 1e-6), 0.0, 1.0)
+    h00 = 2 * t**3 - 3 * t**2 + 1
+    h10 = t**3 - 2 * t**2 + t
+    return p.offset_m * h00 + settle_m * np.tan(p.heading_rad) * h10
+
+
+def plan_recovery_clips(
+    plans: list,
+    frames_per_clip: int,
+    normal_frames: int,
+    share: float,
+    clip_s: float,
+    max_offset_m: float,
+    max_heading_deg: float,
+    settle_s: float,
+    seed: int,
+) -> list[tuple[object, Perturbation]]:
+    """Recovery clip plans, ``share`` of the world's frames: each a copy of a random session's plan
+    (region, district, road type, surface) starting at a random time of it, ``clip_s`` long, perturbed."""
+    from dataclasses import replace
+
+    if not plans or share <= 0:
+        return []
+    rng = np.random.default_rng([seed, 11])
+    n = int(np.ceil(share / (1.0 - share) * normal_frames / max(frames_per_clip, 1)))
+    out, first = [], max(p.index for p in plans) + 1
+    for k in range(n):
+        parent = plans[int(rng.integers(len(plans)))]
+        at = np.timedelta64(int(rng.uniform(0.0, parent.duration_s)), "s")
+        plan = replace(
+            parent,
+            index=first + k,
+            session_id=f"{parent.session_id}-r{k:05d}",
+            duration_s=float(clip_s),
+            start_time_utc=parent.start_time_utc + at,
+        )
+        out.append((plan, draw_perturbation(rng, max_offset_m, max_heading_deg, settle_s)))
+    return out
 
 
 def _smoothstep(t: np.ndarray) -> np.ndarray:
@@ -172,8 +237,12 @@ def simulate_drive(
     lateral_noise_m: float,
     speed_noise: float,
     rng: np.random.Generator,
+    perturbation: Perturbation | None = None,
 ) -> Drive:
-    """Drive ``route`` for ``duration_s`` (or to its end): states at ``rate_hz`` with noise on the path."""
+    """Drive ``route`` for ``duration_s`` (or to its end): states at ``rate_hz`` with noise on the path.
+
+    With a ``perturbation`` the drive starts off the lane centre and steers back to it (a recovery clip).
+    """
     pts = route.points
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
@@ -181,11 +250,13 @@ def simulate_drive(
     curvature = gaussian_filter1d(np.gradient(tangent_heading) / np.maximum(np.gradient(s), 1e-6), 3.0)
     # a smooth lateral offset: the irreducible part of the driver the model cannot see
     lateral = smooth_noise(rng, len(pts), 40.0) * lateral_noise_m
-    noisy = pts + left_normals(pts) * lateral[:, None]
     limits = np.array([net.lanes[lid].speed_limit_mps for lid in route.lane_ids])[route.lane_index]
     variation = smooth_noise(rng, len(pts), 300.0) * speed_noise
     limits = limits * rng.uniform(0.9, 1.03) * (1.0 + variation)
     v = gaussian_filter1d(speed_profile(s, limits, curvature), 8.0)
+    if perturbation is not None:
+        lateral = lateral + recovery_offset(s, perturbation, perturbation.settle_s * max(float(v[0]), 3.0))
+    noisy = pts + left_normals(pts) * lateral[:, None]
     t_of_s = np.concatenate([[0.0], np.cumsum(seg / (0.5 * (v[1:] + v[:-1])))])
     dt = 1.0 / rate_hz
     t = np.arange(0.0, min(duration_s, t_of_s[-1]), dt)

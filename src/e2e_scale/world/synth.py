@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.logs import io
-from e2e_scale.world.driving import Drive, plan_route, route_length_for, simulate_drive
+from e2e_scale.world.driving import Drive, Perturbation, plan_route, route_length_for, simulate_drive
 from e2e_scale.world.geography import REGIONS, local_to_wgs84
 from e2e_scale.world.network import Network, to_vector_map
 from e2e_scale.world.odd import daylight_class, solar_elevation_deg
@@ -43,6 +43,8 @@ class RegionTask:
     hub_grid_nodes: int = 7
     sheet_camera: Camera | None = None
     sheet_sessions: frozenset[str] = frozenset()
+    recovery: dict[str, Perturbation] | None = None  # recovery clips by session id; None: recovery off
+    recovery_stride: int = 5  # a frame every n-th state in recovery clips [states]
 
 
 @dataclass
@@ -105,6 +107,15 @@ def _sheet_frame(
     return f"{region_name} {road_type[state]} {plan.road_surface} {light} {speed_kph:.0f} km/h", image
 
 
+def _recovery_columns(p: Perturbation | None) -> dict:
+    """The sessions table's recovery label: whether a session is a recovery clip, and its start."""
+    return {
+        "recovery": p is not None,
+        "recovery_offset_m": p.offset_m if p else 0.0,
+        "recovery_heading_deg": float(np.degrees(p.heading_rad)) if p else 0.0,
+    }
+
+
 def generate_region(task: RegionTask) -> RegionResult:
     """Build the region's map, drive its sessions, render and write their frames."""
     cv2.setNumThreads(1)
@@ -144,8 +155,16 @@ def generate_region(task: RegionTask) -> RegionResult:
             task.lane_changes_per_km,
             rng,
         )
+        perturbation = (task.recovery or {}).get(plan.session_id)
         drive = simulate_drive(
-            net, route, plan.duration_s, task.rate_hz, task.lateral_noise_m, task.speed_noise, rng
+            net,
+            route,
+            plan.duration_s,
+            task.rate_hz,
+            task.lateral_noise_m,
+            task.speed_noise,
+            rng,
+            perturbation,
         )
         n = len(drive.timestamp_s)
         lat, lon = local_to_wgs84(drive.x, drive.y, region.lat, region.lon)
@@ -181,11 +200,12 @@ def generate_region(task: RegionTask) -> RegionResult:
                 "distance_m": drive.distance_m,
                 "road_surface": plan.road_surface,
                 "district": district.name,
+                **(_recovery_columns(perturbation) if task.recovery is not None else {}),
             }
         )
         for m in drive.maneuvers:
             maneuver_rows.append({"session_id": plan.session_id, **m})
-        frame_states = np.arange(0, n, task.stride)
+        frame_states = np.arange(0, n, task.recovery_stride if perturbation else task.stride)
         frame_times = plan.start_time_utc + (drive.timestamp_s[frame_states] * 1e6).astype("timedelta64[us]")
         daylight = daylight_class(solar_elevation_deg(frame_times, lat[frame_states], lon[frame_states]))
         poses = np.stack([drive.x, drive.y, drive.heading], axis=1)
