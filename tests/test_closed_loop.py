@@ -272,6 +272,17 @@ def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
 
 
+def test_highway_env_settings_key_only_highway_env_runs(tmp_path):
+    from e2e_scale.stages.registry import artifact_for
+
+    def key(*extra):
+        return artifact_for("closed-loop", _cfg(tmp_path, *extra)).key
+
+    assert key() == key("closed_loop.highway_env.vehicles=3")  # sim=world: not its settings
+    he = ("closed_loop.sim=highway_env",)
+    assert key(*he) != key(*he, "closed_loop.highway_env.vehicles=3") and key(*he) != key()
+
+
 @pytest.mark.slow
 def test_cli_trains_then_drives_a_tiny_checkpoint(tmp_path_factory):
     """generate -> ... -> train (a few steps) -> closed-loop through the CLI and the artifact store."""

@@ -240,6 +240,8 @@ def _closed_loop_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
     name, _subset, _up = _train_identity(cfg)
     # the batch only changes how fast the loop runs; the camera rig changes what the model sees
     loop = {k: v for k, v in to_container(cfg.closed_loop).items() if k != "batch"}
+    if loop.get("sim") != "highway_env":  # highway-env's settings do not change a sim=world run
+        loop.pop("highway_env", None)
     return name, {"closed_loop": loop, "camera": to_container(cfg.camera)}, ["train"]
 
 
