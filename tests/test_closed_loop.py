@@ -270,6 +270,8 @@ def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=carla"))
     with pytest.raises(UserError, match=r"closed_loop\.scenarios"):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
+    with pytest.raises(UserError, match=r"highway-env.s roads: sim=highway_env"):
+        closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[circuit]"))
 
 
 def test_highway_env_settings_key_only_highway_env_runs(tmp_path):

@@ -75,7 +75,12 @@ def check_config(cfg: DictConfig) -> None:
     else:
         unknown = [s for s in c.scenarios if s not in SCENARIOS]
         if unknown or not c.scenarios:
-            raise UserError(f"closed_loop.scenarios={list(c.scenarios)}: choose from {', '.join(SCENARIOS)}")
+            hint = ""
+            if set(unknown) & {"circuit", "winding", "straight"}:
+                hint = " (highway-env's roads: sim=highway_env and closed_loop.highway_env.scenarios)"
+            raise UserError(
+                f"closed_loop.scenarios={list(c.scenarios)}: choose from {', '.join(SCENARIOS)}{hint}"
+            )
     if c.rate_hz <= 0 or c.length_km <= 0 or c.instances < 1 or c.batch < 1 or c.ring_scale <= 0:
         raise UserError(
             "closed_loop: need rate_hz > 0, length_km > 0, ring_scale > 0, instances >= 1, batch >= 1"
