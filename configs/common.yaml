@@ -27,6 +27,8 @@ defaults:
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
 source: null                # log folder to validate (yours); null: this config's generate artifact
 seeds: null                 # training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed
+shards: null                # generate/validate/label as N parts, one per job (-m shard='range(N)'); then once without shard= to merge [parts]
+shard: null                 # the part this job builds, 0..shards-1; null with shards set: merge the finished parts [index]
 force: false                # true: rebuild this stage's artifact even when it is finished
 log_level: INFO             # DEBUG | INFO | WARNING
 

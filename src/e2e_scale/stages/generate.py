@@ -4,20 +4,20 @@ from __future__ import annotations
 
 import json
 import logging
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict
+from collections.abc import Sequence
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.logs import io, schema
-from e2e_scale.stages._runner import run_stage, user_errors_as_one_line
+from e2e_scale.stages._runner import user_errors_as_one_line
+from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.store import Artifact, BuildResult
 from e2e_scale.world.driving import plan_recovery_clips
 from e2e_scale.world.figures import contact_sheet, region_maps
@@ -93,7 +93,11 @@ def recovery_summary(sessions: pd.DataFrame, frames: pd.DataFrame) -> dict:
     }
 
 
-def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
+def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
+    """The world's sessions as units, region by region in plan order: the same in every job.
+
+    A task drives a run of one region's sessions on one map and scene; a session's weight is its length.
+    """
     _check_config(cfg)
     w, cam = cfg.world, cfg.camera
     plans, hubs = plan_sessions(
@@ -131,58 +135,99 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     sheet_ids = frozenset(plans[i].session_id for i in rng.choice(len(plans), n_sheet, replace=False))
     recovery = recovery_clips(cfg, plans)
     plans = plans + [plan for plan, _p in recovery] if recovery is not None else plans
-    tasks = []
-    for r in sorted({p.region_index for p in plans}):
-        sessions = [p for p in plans if p.region_index == r]
-        if sessions:
-            tasks.append(
-                RegionTask(
-                    region_index=r,
-                    is_hub=r in hubs,
-                    sessions=sessions,
-                    seed=w.seed,
-                    out_dir=out,
-                    cameras=cameras,
-                    stride=cam.stride,
-                    rate_hz=w.state_rate_hz,
-                    turn_probability=w.turn_probability,
-                    lane_changes_per_km=w.lane_changes_per_km,
-                    lateral_noise_m=w.lateral_noise_m,
-                    speed_noise=w.speed_noise,
-                    jpeg_quality=cam.jpeg_quality,
-                    ring_scale=w.ring_scale,
-                    hub_grid_nodes=w.hub_grid_nodes,
-                    sheet_camera=sheet_camera,
-                    sheet_sessions=sheet_ids,
-                    recovery=(
-                        None
-                        if recovery is None
-                        else {plan.session_id: p for plan, p in recovery if plan.region_index == r}
-                    ),
-                    recovery_stride=cfg.generate.recovery_stride,
-                )
-            )
-    tasks.sort(key=lambda t: -sum(p.duration_s for p in t.sessions))  # longest first balances the workers
+    ordered = [p for r in sorted({p.region_index for p in plans}) for p in plans if p.region_index == r]
+
+    def region_task(r: int, sessions: list, out: Path) -> RegionTask:
+        return RegionTask(
+            region_index=r,
+            is_hub=r in hubs,
+            sessions=sessions,
+            seed=w.seed,
+            out_dir=out,
+            cameras=cameras,
+            stride=cam.stride,
+            rate_hz=w.state_rate_hz,
+            turn_probability=w.turn_probability,
+            lane_changes_per_km=w.lane_changes_per_km,
+            lateral_noise_m=w.lateral_noise_m,
+            speed_noise=w.speed_noise,
+            jpeg_quality=cam.jpeg_quality,
+            ring_scale=w.ring_scale,
+            hub_grid_nodes=w.hub_grid_nodes,
+            sheet_camera=sheet_camera,
+            sheet_sessions=sheet_ids,
+            recovery=(
+                None
+                if recovery is None
+                else {plan.session_id: p for plan, p in recovery if plan.region_index == r}
+            ),
+            recovery_stride=cfg.generate.recovery_stride,
+        )
+
     log.info(
-        "generating %.2f h in %d sessions over %d regions with %d worker(s)",
+        "world of %.2f h in %d sessions over %d regions",
         sum(p.duration_s for p in plans) / 3600,
         len(plans),
-        len(tasks),
-        cfg.generate.workers,
+        len({p.region_index for p in plans}),
     )
-    results: list[RegionResult] = []
-    progress = tqdm(total=len(tasks), desc="generate regions", unit="region")
-    if cfg.generate.workers <= 1:
-        for task in tasks:
-            results.append(generate_region(task))
-            progress.update()
-    else:
-        with ProcessPoolExecutor(max_workers=cfg.generate.workers) as pool:
-            for future in as_completed([pool.submit(generate_region, t) for t in tasks]):
-                results.append(future.result())
-                progress.update()
-    progress.close()
-    results.sort(key=lambda r: r.region_index)
+    return Plan(
+        units=Units(
+            weights=[p.duration_s for p in ordered],
+            keys=[p.region_index for p in ordered],
+            sizes=[1] * len(ordered),
+        ),
+        tasks=lambda spans, out: [
+            region_task(ordered[s.start].region_index, [ordered[i] for i in s], out) for s in spans
+        ],
+        work=generate_region,
+        finish=lambda results, out: write_world(cfg, out, by_region(results), cameras, hubs, recovery),
+        workers=int(cfg.generate.workers),
+        desc="generate sessions",
+    )
+
+
+def _concat(parts: list[pd.DataFrame]) -> pd.DataFrame:
+    kept = [d for d in parts if len(d)]
+    return pd.concat(kept, ignore_index=True) if kept else parts[0]
+
+
+def by_region(results: list[RegionResult]) -> list[RegionResult]:
+    """One result per region from the results of runs of its sessions, in order (one map row each)."""
+    groups: list[list[RegionResult]] = []
+    for r in results:
+        if groups and groups[-1][0].region_index == r.region_index:
+            groups[-1].append(r)
+        else:
+            groups.append([r])
+    merged = []
+    for g in groups:
+        if len(g) == 1:
+            merged.append(g[0])
+            continue
+        merged.append(
+            replace(
+                g[0],
+                sessions=_concat([r.sessions for r in g]),
+                ego_states=_concat([r.ego_states for r in g]),
+                frames=_concat([r.frames for r in g]),
+                maneuvers=_concat([r.maneuvers for r in g]),
+                sheet=[img for r in g for img in r.sheet],
+                plot_sessions=[path for r in g for path in r.plot_sessions],
+            )
+        )
+    return merged
+
+
+def write_world(
+    cfg: DictConfig,
+    out: Path,
+    results: list[RegionResult],
+    cameras: list,
+    hubs: Sequence[int],
+    recovery: list | None,
+) -> BuildResult:
+    """The log folder's tables, figures and summary from one result per region, in region order."""
+    w = cfg.world
     sessions = pd.concat([r.sessions for r in results], ignore_index=True)
     ego = pd.concat([r.ego_states for r in results], ignore_index=True)
     frames = pd.concat([r.frames for r in results], ignore_index=True)
@@ -232,26 +277,36 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     return BuildResult(counts=counts, summary=summary)
 
 
+def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
+    """The whole world in this process (``generate.workers`` processes): what ``run`` does unsharded."""
+    return build_whole(plan(cfg, artifact), out)
+
+
+def run(cfg: DictConfig) -> Path:
+    """Generate the world (or one part of it with ``shard=``, or merge its parts with ``shards=``)."""
+    path = run_sharded(cfg, "generate", plan)
+    if cfg.shard is not None:
+        return path  # one part of a sharded world: the merge writes the tables and the summary
+    summary = json.loads((path / "manifest.json").read_text())["summary"]
+    log.info(
+        "world: %.2f h, %d sessions, %d frames, %d regions in %d countries -> %s",
+        summary["hours"],
+        summary["sessions"],
+        summary["frames"],
+        summary["regions"],
+        summary["countries"],
+        path,
+    )
+    log.info(
+        "road types %s | daylight %s | surface %s | actions %s",
+        summary["road_type_mix"],
+        summary["daylight_mix"],
+        summary["surface_mix"],
+        summary["action_mix"],
+    )
+    return path
+
+
 @hydra.main(config_path=str(CONFIG_DIR), config_name="generate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    def run() -> None:
-        path = run_stage(cfg, "generate", build)
-        summary = json.loads((path / "manifest.json").read_text())["summary"]
-        log.info(
-            "world: %.2f h, %d sessions, %d frames, %d regions in %d countries -> %s",
-            summary["hours"],
-            summary["sessions"],
-            summary["frames"],
-            summary["regions"],
-            summary["countries"],
-            path,
-        )
-        log.info(
-            "road types %s | daylight %s | surface %s | actions %s",
-            summary["road_type_mix"],
-            summary["daylight_mix"],
-            summary["surface_mix"],
-            summary["action_mix"],
-        )
-
-    user_errors_as_one_line("generate", run)
+    user_errors_as_one_line("generate", lambda: run(cfg))

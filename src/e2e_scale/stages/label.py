@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
 from pathlib import Path
 
@@ -19,7 +18,6 @@ import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
@@ -28,7 +26,8 @@ from e2e_scale.labeling.actions import ACTIONS, LANE_KEEP, TURN, LabelParams, la
 from e2e_scale.labeling.graph import LaneGraph, lane_graph_from_vector_map
 from e2e_scale.labeling.io import LABELS_FILE, write_labels
 from e2e_scale.logs import io
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.stages._shards import Plan, Units, run_sharded
 from e2e_scale.stages._sources import validated_source
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 
@@ -149,11 +148,16 @@ def _unlabelled(sid: str, states: np.ndarray, reason: str) -> pd.DataFrame:
 
 
 def _label_map_task(args: tuple) -> tuple:
-    return label_map(*args)
+    return args[1], label_map(*args)  # (map id, its result): finish keeps one copy of each map's problems
 
 
-def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, source: Path) -> BuildResult:
+def plan(cfg: DictConfig, artifact: Artifact, validated: Path, source: Path) -> Plan:
+    """Every (map, session) of the usable sessions as a unit, maps in order, sessions as driven on them.
+
+    A task labels a run of one map's sessions with one lane graph; its weight is the session's ego states.
+    """
     p = params_of(cfg)
+    tolerance = float(cfg.label.turn_angle_tolerance_deg)
     verdicts = pd.read_parquet(validated / "sessions.parquet")
     frames_tab = io.read_table(source, "frames.parquet", columns=["session_id", "state_index"])
     frames_tab = frames_tab.drop_duplicates().sort_values(["session_id", "state_index"], kind="stable")
@@ -162,39 +166,67 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
     frames = {
         sid: g["state_index"].to_numpy(np.int64) for sid, g in frames_tab.groupby("session_id", sort=False)
     }
-    tables = [
-        _unlabelled(sid, st, f"session quarantined by validate: {why.get(sid) or 'not in its verdicts'}")
-        for sid, st in frames.items()
-        if sid not in ok
-    ]
-    ego = io.read_table(source, "ego_states.parquet", columns=EGO_COLUMNS)
-    ego = ego[ego["session_id"].isin(ok)]
-    missing = sorted(set(frames) & ok - set(ego["session_id"].unique()))
-    tables += [_unlabelled(sid, frames[sid], "session has no ego states") for sid in missing]
-    tasks = [
-        (
-            source,
-            str(mid),
-            g,
-            {sid: frames[sid] for sid in g["session_id"].unique() if sid in frames},
-            p,
-            float(cfg.label.turn_angle_tolerance_deg),
+    ids = io.read_table(source, "ego_states.parquet", columns=["session_id", "map_id"])
+    ids = ids[ids["session_id"].isin(ok)]
+    missing = sorted(set(frames) & ok - set(ids["session_id"].unique()))
+    pairs = ids.groupby(["map_id", "session_id"], sort=False, observed=True).size().reset_index(name="n")
+    pairs = pairs.sort_values("map_id", kind="stable").reset_index(drop=True)
+    maps, sessions = pairs["map_id"].astype(str).tolist(), pairs["session_id"].astype(str).tolist()
+
+    def tasks(spans: list[range], _out: Path) -> list[tuple]:
+        wanted = sorted({sessions[i] for span in spans for i in span})
+        if not wanted:
+            return []
+        ego = pd.read_parquet(
+            source / "ego_states.parquet", columns=EGO_COLUMNS, filters=[("session_id", "in", wanted)]
         )
-        for mid, g in ego.groupby("map_id", sort=True)
-    ]
+        out = []
+        for span in spans:
+            sids = [sessions[i] for i in span]
+            g = ego[(ego["map_id"] == maps[span.start]) & ego["session_id"].isin(sids)]
+            out.append(
+                (source, maps[span.start], g, {s: frames[s] for s in sids if s in frames}, p, tolerance)
+            )
+        return out
+
+    def finish(results: list[tuple], out: Path) -> BuildResult:
+        tables = [
+            _unlabelled(sid, st, f"session quarantined by validate: {why.get(sid) or 'not in its verdicts'}")
+            for sid, st in frames.items()
+            if sid not in ok
+        ]
+        tables += [_unlabelled(sid, frames[sid], "session has no ego states") for sid in missing]
+        return write_artifact(cfg, out, source, tables, results, len(frames))
+
+    return Plan(
+        units=Units(weights=pairs["n"].tolist(), keys=maps, sizes=[1] * len(pairs)),
+        tasks=tasks,
+        work=_label_map_task,
+        finish=finish,
+        workers=int(cfg.label.workers),
+        desc="label sessions",
+    )
+
+
+def write_artifact(
+    cfg: DictConfig,
+    out: Path,
+    source: Path,
+    tables: list[pd.DataFrame],
+    results: list[tuple],
+    n_sessions: int,
+) -> BuildResult:
+    """The label artifact from every task's result, in unit order (however the units were cut)."""
     voted_all, turn_q, problems = [], [], []
     counts = {"snapshots": 0, "unmatched_snapshots": 0}
-    workers = min(int(cfg.label.workers), max(len(tasks), 1))
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            results = list(tqdm(pool.map(_label_map_task, tasks), total=len(tasks), desc="label maps"))
-    else:
-        results = [label_map(*t) for t in tqdm(tasks, desc="label maps")]
-    for t, v, q, pr, c in results:
+    seen_maps: set[str] = set()
+    for map_id, (t, v, q, pr, c) in results:
         tables += t
         voted_all += v
         turn_q += q
-        problems += pr
+        if map_id not in seen_maps:  # every task of a map reports the map's problems
+            problems += pr
+            seen_maps.add(map_id)
         for k in counts:
             counts[k] += c[k]
     labels = pd.concat(tables, ignore_index=True) if tables else _unlabelled("", np.zeros(0, int), "")
@@ -276,7 +308,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
             "frames": len(labels),
             "frames_labelled": len(done),
             "actions": len(voted),
-            "sessions": len(frames),
+            "sessions": n_sessions,
         },
         summary=summary,
     )
@@ -342,7 +374,9 @@ def render_report(summary: dict, tq: pd.DataFrame, problems: list[dict]) -> str:
 def run(cfg: DictConfig) -> Path:
     check_config(cfg)
     validated, source = validated_source(cfg, task_overrides())
-    out = run_stage(cfg, "label", lambda c, art, tmp: build(c, art, tmp, validated, source))
+    out = run_sharded(cfg, "label", lambda c, art: plan(c, art, validated, source))
+    if cfg.shard is not None:
+        return out  # one part: the merge writes the artifact and its summary
     s = json.loads((out / MANIFEST).read_text())["summary"]
     log.info(
         "label: %d of %d frames labelled, mix %s, turn-angle agreement %s, unlabelled %s -> %s",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
@@ -20,8 +21,9 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.logs import checks
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.logs import checks, io
+from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.stages._shards import Plan, Units, run_sharded
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 
@@ -132,17 +134,75 @@ def render_report(
     return "\n".join(lines)
 
 
-def build(cfg: DictConfig, artifact: Artifact, out_dir: Path, source: Path) -> BuildResult:
-    """Check ``source`` and write report, defects and session verdicts into ``out_dir``."""
-    params = {k: cfg.validate[k] for k in ("max_speed_mps", "max_jump_slack_m", "decode_frames")}
+ORPHANS = ("orphans",)  # the unit holding rows of sessions sessions.parquet does not list
+
+
+def _timed_part(task: checks.PartTask) -> tuple[checks.PartReport, float]:
     started = time.perf_counter()
-    report = checks.check_folder(
-        source,
-        max_speed_mps=float(cfg.validate.max_speed_mps),
-        max_jump_slack_m=float(cfg.validate.max_jump_slack_m),
-        decode_frames=bool(cfg.validate.decode_frames),
+    return checks.check_part(task), time.perf_counter() - started
+
+
+def plan(cfg: DictConfig, artifact: Artifact, source: Path) -> Plan:
+    """The checks of ``source`` as units: each map file, the unlisted sessions' rows, each session.
+
+    Weights are rough seconds (a map's protobuf parses at ~1 MB/s; a session costs its frames' decoding),
+    so cuts over shards and workers balance; they never change the verdicts.
+    """
+    v = cfg.validate
+    if v.workers < 1:
+        raise UserError(f"validate.workers={v.workers}: need >= 1 process")
+    params = {k: v[k] for k in ("max_speed_mps", "max_jump_slack_m", "decode_frames")}
+    started = time.perf_counter()
+    scan = checks.scan_folder(source)
+    scan_seconds = time.perf_counter() - started
+    maps = sorted(scan.map_ids or ())
+    sessions = list(dict.fromkeys(scan.session_ids))
+    units: list[tuple[str, ...]] = [("map", m) for m in maps] + [ORPHANS] + [("session", s) for s in sessions]
+    map_file = [io.map_file(source, m) for m in maps]
+    weights = [p.stat().st_size / 1e6 if p.is_file() else 0.01 for p in map_file] + [0.001]
+    weights += [0.005 + 1e-4 * max(scan.durations.get(s, 360.0), 0.0) for s in sessions]
+    keys = list(units[: len(maps)]) + ["sessions"] * (1 + len(sessions))
+    workers = int(v.workers)
+    threads = None if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
+
+    def tasks(spans: list[range], _out: Path) -> list[checks.PartTask]:
+        out = []
+        for span in spans:
+            picked = [units[i] for i in span]
+            out.append(
+                checks.part_task(
+                    scan,
+                    [u[1] for u in picked if u[0] == "map"],
+                    [u[1] for u in picked if u[0] == "session"],
+                    ORPHANS in picked,
+                    float(v.max_speed_mps),
+                    float(v.max_jump_slack_m),
+                    bool(v.decode_frames),
+                    threads,
+                )
+            )
+        return out
+
+    def finish(results: list[tuple[checks.PartReport, float]], out_dir: Path) -> BuildResult:
+        report = checks.merge_parts(scan, [r for r, _s in results])
+        seconds = scan_seconds + sum(s for _r, s in results)  # checking work, however it was spread
+        return write_artifact(report, source, params, seconds, out_dir)
+
+    return Plan(
+        units=Units(weights=weights, keys=keys, sizes=[1] * len(maps) + [0] + [1] * len(sessions)),
+        tasks=tasks,
+        work=_timed_part,
+        finish=finish,
+        workers=workers,
+        desc="validate maps+sessions",
+        unit="item",
     )
-    seconds = time.perf_counter() - started
+
+
+def write_artifact(
+    report: checks.FolderReport, source: Path, params: dict, seconds: float, out_dir: Path
+) -> BuildResult:
+    """Report, defects and session verdicts into ``out_dir``."""
     checks.defects_frame(report.defects).to_parquet(out_dir / DEFECTS, index=False)
     report.sessions.to_parquet(out_dir / SESSIONS, index=False)
     (out_dir / REPORT).write_text(render_report(report, source, params, seconds))
@@ -170,7 +230,9 @@ def build(cfg: DictConfig, artifact: Artifact, out_dir: Path, source: Path) -> B
 def run(cfg: DictConfig) -> Path:
     """Validate (or find the finished validation of) the configured folder; UserError if it is unusable."""
     source = log_source(cfg, task_overrides())
-    out = run_stage(cfg, "validate", lambda c, art, tmp: build(c, art, tmp, source))
+    out = run_sharded(cfg, "validate", lambda c, art: plan(c, art, source))
+    if cfg.shard is not None:
+        return out  # one part of a sharded check: the merge reports
     summary = json.loads((out / MANIFEST).read_text())["summary"]
     by_check = ", ".join(f"{c}={n}" for c, n in summary["defects_by_check"].items()) or "none"
     log.info(
