@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from e2e_scale.cli import main
-from e2e_scale.labeling import accuracy, dmap, lanelet2
+from e2e_scale.labeling import accuracy, dmap, lanelet2, segments
 from e2e_scale.labeling.actions import LANE_KEEP, LEFT, RIGHT, TURN, LabelParams, label_session
 from e2e_scale.labeling.graph import build_lane_graph, lane_graph_from_vector_map
 from e2e_scale.labeling.io import LABEL_COLUMNS, load_labels
@@ -91,7 +91,7 @@ def test_lane_change_left_found_at_its_place_and_lane_keep_elsewhere():
     frames = np.arange(0, len(t), 5)
     table, voted, _ = label_session(g, t, x, yy, h, frames, P)
     assert voted["action"].tolist() == [LEFT]
-    assert abs(voted["position_m"].iloc[0] - 140.0) < 1.0
+    assert abs(voted["position_m"].iloc[0] - 140.0) < 0.2  # where the ego crosses the lane boundary
     done = table[table["status"] == "labelled"]
     expect = np.where(
         (done["driven_m"] <= 140) & (done["driven_m"] + done["horizon_m"] >= 140), LEFT, LANE_KEEP
@@ -138,34 +138,31 @@ def world(tmp_path_factory) -> Path:
     return root
 
 
-def _accuracy(world: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+@pytest.fixture(scope="module")
+def labelled(world) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Every 10 Hz state of the test world labelled, with its truth; and per true maneuver, the error of
+    the voted action nearest it."""
     gen = next((world / "generate").glob("test-*"))
     ego_all = io.read_table(gen, "ego_states.parquet")
     man = pd.read_parquet(gen / "ground_truth" / "maneuvers.parquet")
-    rows = []
+    rows, errors = [], []
     for mid, ego in ego_all.groupby("map_id"):
         g = lane_graph_from_vector_map(io.load_vector_map(io.map_file(gen, mid)))
         for sid, e in ego.groupby("session_id"):
             e = e.sort_values("state_index").reset_index(drop=True)
             frames = np.arange(len(e))  # every 10 Hz state, as the paper's data
-            table, _, _ = label_session(
-                g,
-                e["timestamp_s"].to_numpy(),
-                e["x"].to_numpy(),
-                e["y"].to_numpy(),
-                e["heading"].to_numpy(),
-                frames,
-                P,
-            )
+            cols = [e[c].to_numpy() for c in ("timestamp_s", "x", "y", "heading")]
+            table, voted, _ = label_session(g, *cols, frames, P)
             truth = accuracy.true_actions(g, e, man[man["session_id"] == sid])
             rows.append(pd.concat([table, accuracy.expected_labels(table, truth)], axis=1))
+            errors.append(accuracy.action_errors(truth, voted))
     res = pd.concat(rows, ignore_index=True)
-    done = res[res["status"] == "labelled"]
-    return done, accuracy.confusion(done["true_action"], done["action"])
+    return res[res["status"] == "labelled"], pd.concat(errors, ignore_index=True)
 
 
-def test_accuracy_against_the_generators_ground_truth(world):
-    done, matrix = _accuracy(world)
+def test_accuracy_against_the_generators_ground_truth(labelled):
+    done, per_maneuver = labelled
+    matrix = accuracy.confusion(done["true_action"], done["action"])
     print("\nconfusion matrix (rows true, columns labelled), every 10 Hz state:\n", matrix)
     near, far = done[done["near"]], done[~done["near"]]
     acc_near = (near["action"] == near["true_action"]).mean()
@@ -180,12 +177,133 @@ def test_accuracy_against_the_generators_ground_truth(world):
     turns = hit["action"] == TURN
     assert turns.sum() > 50 and err[turns].max() <= 2.0
     assert (hit.loc[turns, "action_angle_deg"] - hit.loc[turns, "true_angle_deg"]).abs().max() <= 5.0
-    # lane changes: the driver's lateral noise (0.15 m) blurs the middle of a 60-120 m move by metres
+    # lane changes: where the driven path crosses into the new lane, within 2 m for the large majority
     lc = ~turns
     print(
-        f"lane-change distance error: median {err[lc].median():.2f} m, within 2 m {np.mean(err[lc] <= 2):.1%}"
+        f"lane-change distance error over {lc.sum()} frames: median {err[lc].median():.2f} m, "
+        f"p90 {err[lc].quantile(0.9):.2f} m, within 2 m {np.mean(err[lc] <= 2):.1%}"
     )
-    assert lc.sum() > 20 and err[lc].median() <= 4.0
+    assert lc.sum() > 200 and err[lc].median() <= 0.5 and err[lc].quantile(0.9) <= 2.0
+    assert np.mean(err[lc] <= 2.0) >= 0.95
+    # every true lane change voted, near the generator's noise-free middle too (its driver's lateral
+    # noise moves the real crossing by metres: the gap is reported, loosely bounded)
+    changes = per_maneuver[per_maneuver["action"] != TURN]
+    assert len(changes) >= 8 and changes["error_m"].notna().all()
+    assert changes["error_m"].abs().max() <= 2.0
+    gap = changes["intended_error_m"].abs()
+    print(f"lane changes against the noise-free middle: median {gap.median():.2f} m, max {gap.max():.2f} m")
+    assert gap.median() <= 4.0
+
+
+def test_reusing_the_lane_sequence_labels_as_matching_each_snapshot(world):
+    """The fast path (one lane sequence per stretch) against every snapshot matched on its own."""
+    gen = next((world / "generate").glob("test-*"))
+    ego_all = io.read_table(gen, "ego_states.parquet")
+    mid = sorted(ego_all["map_id"].unique())[0]
+    g = lane_graph_from_vector_map(io.load_vector_map(io.map_file(gen, mid)))
+    same, n, own = 0, 0, 0
+    for _sid, e in ego_all[ego_all["map_id"] == mid].groupby("session_id"):
+        e = e.sort_values("state_index")
+        cols = [e[c].to_numpy() for c in ("timestamp_s", "x", "y", "heading")]
+        frames = np.arange(0, len(e), 5)
+        fast, v_fast, counts = label_session(g, *cols, frames, P)
+        ref, v_ref, _ = label_session(g, *cols, frames, P, reuse=False)
+        same += int(((fast["action"] == ref["action"]) & (fast["status"] == ref["status"])).sum())
+        n += len(frames)
+        own += counts["own_match_snapshots"]
+        assert v_fast["action"].tolist() == v_ref["action"].tolist()
+        assert np.allclose(v_fast["position_m"], v_ref["position_m"], atol=0.5)
+    assert n > 500 and same / n >= 0.995
+    assert own == 0  # the synthetic lanes chain everywhere
+
+
+def test_strip_iou_matches_the_shapely_polygons():
+    """The per-metre IoU of the 1 m buffers equals shapely's polygon IoU on a lane change and a curve."""
+    g = _two_lane_road()
+    xs = np.linspace(20, 100, 81)
+    w = np.clip((xs - 40) / 40, 0, 1)
+    ego = np.column_stack([xs, 3.5 * w * w * (3 - 2 * w) + 0.3 * np.sin(xs / 9)])
+    best = dmap.match(g, ego, dmap.enumerate_paths(g, [(0, 20.0)], 80.0, 1, 64), 0.5, 4)
+    assert [g.ids[i] for i in best.path.lanes] == ["r", "l"]
+    delta = best.dist[best.assign, np.arange(len(ego))]
+    inter, union = segments.strip_iou_terms(delta)
+    weight = np.gradient(np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(ego, axis=0), axis=1))]))
+    assert abs((weight * inter).sum() / (weight * union).sum() - best.iou) < 0.03
+
+
+# ------------------------------------------------------------------------ one lane sequence per stretch
+
+
+def _path(g, ego: np.ndarray) -> segments.LanePath:
+    e = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ego, axis=0), axis=1))])
+    return segments.match_lane_path(g, ego, e, P.off_lane_m, np.radians(P.max_heading_deg), P.end_margin_m)
+
+
+def _curve(lane_id: str, x0: float, radius: float, side: float, length: float, **links) -> dict:
+    """A lane leaving (x0, 0) eastwards and bending left (side 1) or right (-1) on a circle."""
+    s = np.linspace(0, length, int(length) + 1)
+    a = s / radius
+    center = np.column_stack([x0 + radius * np.sin(a), side * radius * (1 - np.cos(a))])
+    normal = np.column_stack([-side * np.sin(a), np.cos(a)])  # to the lane's left
+    return {
+        "id": lane_id,
+        "center": center,
+        "left": center + 1.75 * normal,
+        "right": center - 1.75 * normal,
+        "next": set(links.get("next", ())),
+        "left_adj": set(),
+        "right_adj": set(),
+    }
+
+
+def test_overlapping_branches_after_a_fork_fold_into_the_one_driven():
+    g = build_lane_graph(
+        [
+            _straight("a", 0.0, 0, 50, next={"b", "c"}),
+            _straight("b", 0.0, 50, 120),
+            _curve("c", 50.0, 60.0, 1.0, 60.0),
+        ]
+    )
+    c = g.centers[g.index["c"]]
+    wiggle = 0.12 * np.sin(np.arange(len(c)) * 1.7)  # noise larger than the branches' gap at first
+    ego = np.vstack([g.centers[g.index["a"]][:-1], c + np.column_stack([np.zeros(len(c)), wiggle])])
+    lp = _path(g, ego)
+    assert [g.ids[i] for i in lp.lanes] == ["a", "c"] and lp.kinds == ["start", "next"]
+    assert not lp.broken.any()
+
+
+def test_a_branch_merging_before_a_join_folds_into_the_lane_driven():
+    # m1 comes straight in, m2 joins at a shallow angle; both end where z starts
+    m2 = np.column_stack([np.linspace(0, 50, 51), 4.0 * np.linspace(1.0, 0.0, 51) ** 2])
+    up = np.array([0.0, 1.75])
+    rec2 = {"id": "m2", "center": m2, "left": m2 + up, "right": m2 - up, "next": {"z"}}
+    g = build_lane_graph([_straight("m1", 0.0, 0, 50, next={"z"}), rec2, _straight("z", 0.0, 50, 120)])
+    ego = np.vstack([g.centers[g.index["m1"]][:-1] + np.array([0.0, 0.1]), g.centers[g.index["z"]]])
+    lp = _path(g, ego)
+    assert [g.ids[i] for i in lp.lanes] == ["m1", "z"] and not lp.broken.any()
+
+
+def test_drifting_along_a_lane_boundary_is_one_lane_change():
+    g = _two_lane_road()
+    xs = np.linspace(0, 200, 201)
+    y = np.where(xs < 100, 0.0, 3.5)
+    y[95:106] = 1.75 + 0.05 * (-1.0) ** np.arange(11)  # back and forth across the boundary for 10 m
+    lp = _path(g, np.column_stack([xs, y]))
+    assert [g.ids[i] for i in lp.lanes] == ["r", "l"] and lp.kinds == ["start", "left"]
+    t, x, yy, h = _drive(np.column_stack([xs, y]))
+    _, voted, _ = label_session(g, t, x, yy, h, np.arange(0, len(t), 10), P)
+    assert voted["action"].tolist() == [LEFT]
+
+
+def test_a_gap_in_the_lane_graph_falls_back_to_each_snapshot_matching_on_its_own():
+    # lanes a and b line up but the map links neither to the other
+    g = build_lane_graph([_straight("a", 0.0, 0, 100), _straight("b", 0.0, 100, 250)])
+    t, x, y, h = _drive(np.column_stack([np.linspace(0, 250, 251), np.zeros(251)]))
+    lp = _path(g, np.column_stack([x, y]))
+    assert lp.broken.any() and lp.kinds.count("start") == 2
+    table, voted, counts = label_session(g, t, x, y, h, np.arange(0, len(t), 10), P)
+    assert 0 < counts["own_match_snapshots"] < counts["snapshots"]
+    assert voted.empty and (table["action"] == LANE_KEEP).all()
 
 
 def test_stage_writes_the_label_contract(world):

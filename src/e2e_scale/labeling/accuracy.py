@@ -4,8 +4,13 @@ The truth a frame should get, under the paper's definitions: the next true maneu
 within the distance the ego really drives over the horizon. A turn counts only when the generator took it
 at a fork (``at_fork``: the lane before had several successors); a corner turn without a fork is lane
 keeping, as the labeler (and the paper) defines it. A turn's position is where the ego passes the start of
-the turn connector; a lane change's is where the generator's noise-free path switches lanes (the first
-state whose ``lane_id`` is the target lane).
+the turn connector; a lane change's is where the ego's path crosses from the generator's ``from_lane`` into
+its ``to_lane`` within the maneuver's span (equidistant from both centre lines, the lane boundary).
+
+The generator's own lane switch (``lane_id`` turns to the target lane halfway through its smooth blend) is
+on its noise-free path; the driver's lateral noise (0.15 m, smooth over tens of metres) moves where the
+driven path really crosses by metres on a 60-120 m lane change, and only the driven path is observable.
+``intended_m`` keeps the noise-free middle (the middle of the span) to measure that gap.
 """
 
 from __future__ import annotations
@@ -41,21 +46,53 @@ def true_actions(graph: LaneGraph, ego: pd.DataFrame, maneuvers: pd.DataFrame) -
                 along = float(shapely.line_locate_point(sub, shapely.Point(graph.centers[conn][0])))
                 seg = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.asarray(sub.coords), axis=0).T))])
                 pos = float(np.interp(along, seg, d[max(s0 - 30, 0) : s1 + 1]))
+            intended = pos
         else:
-            on = np.nonzero(lane_id[s0 : s1 + 1] == m.to_lane)[0] if lane_id is not None else []
-            k = s0 + int(on[0]) if len(on) else (s0 + s1) // 2
-            pos = 0.5 * (d[max(k - 1, 0)] + d[k])
+            # the span's ends are the first states at or after the blend's ends: each half a step late
+            intended = 0.25 * (d[max(s0 - 1, 0)] + d[s0] + d[max(s1 - 1, 0)] + d[s1])
+            pos = _crossing(graph, x, y, d, s0, s1, m.from_lane, m.to_lane, intended)
+            if pos is None:
+                on = np.nonzero(lane_id[s0 : s1 + 1] == m.to_lane)[0] if lane_id is not None else []
+                k = s0 + int(on[0]) if len(on) else (s0 + s1) // 2
+                pos = 0.5 * (d[max(k - 1, 0)] + d[k])
         rows.append(
             {
                 "action": action,
                 "position_m": pos,
                 "angle_deg": float(m.angle_deg),
+                "intended_m": intended,
                 "span_lo": d[s0],
                 "span_hi": d[s1],
                 "at_fork": bool(getattr(m, "at_fork", True)),
             }
         )
-    return pd.DataFrame(rows, columns=["action", "position_m", "angle_deg", "span_lo", "span_hi", "at_fork"])
+    cols = ["action", "position_m", "angle_deg", "intended_m", "span_lo", "span_hi", "at_fork"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def _crossing(
+    graph: LaneGraph,
+    x: np.ndarray,
+    y: np.ndarray,
+    d: np.ndarray,
+    s0: int,
+    s1: int,
+    from_lane: str,
+    to_lane: str,
+    near: float,
+) -> float | None:
+    """Where the driven path (states s0..s1) gets closer to ``to_lane``'s centre than ``from_lane``'s."""
+    a, b = graph.index.get(from_lane), graph.index.get(to_lane)
+    if a is None or b is None or s1 <= s0:
+        return None
+    pts = shapely.points(np.column_stack([x[s0 : s1 + 1], y[s0 : s1 + 1]]))
+    f = shapely.distance(graph.lines[a], pts) - shapely.distance(graph.lines[b], pts)
+    k = np.flatnonzero((f[:-1] <= 0) & (f[1:] > 0))
+    if not len(k):
+        return None
+    s = d[s0 : s1 + 1]
+    cross = s[k] + -f[k] / (f[k + 1] - f[k]) * (s[k + 1] - s[k])
+    return float(cross[np.argmin(np.abs(cross - near))])
 
 
 def _connector(graph: LaneGraph, from_lane: str, to_lane: str) -> int | None:
@@ -103,3 +140,24 @@ def confusion(true: pd.Series, pred: pd.Series) -> pd.DataFrame:
     return pd.crosstab(
         pd.Categorical(true, categories=ACTIONS), pd.Categorical(pred, categories=ACTIONS), dropna=False
     ).rename_axis(index="true", columns="labelled")
+
+
+def action_errors(truth: pd.DataFrame, voted: pd.DataFrame, radius_m: float = 20.0) -> pd.DataFrame:
+    """Per true lane change and fork turn, the voted action of its type nearest to it (within ``radius_m``):
+    ``error_m`` (voted against true position), ``intended_error_m`` (against the generator's noise-free
+    middle of the move); NaN where none was voted near it."""
+    rows = []
+    counted = truth[(truth["action"] != TURN) | truth["at_fork"]]
+    for t in counted.itertuples(index=False):
+        cand = voted.loc[voted["action"] == t.action, "position_m"].to_numpy(float)
+        near = cand[np.abs(cand - t.position_m) <= radius_m]
+        best = near[np.argmin(np.abs(near - t.position_m))] if len(near) else np.nan
+        rows.append(
+            {
+                "action": t.action,
+                "position_m": t.position_m,
+                "error_m": best - t.position_m,
+                "intended_error_m": best - t.intended_m,
+            }
+        )
+    return pd.DataFrame(rows, columns=["action", "position_m", "error_m", "intended_error_m"])

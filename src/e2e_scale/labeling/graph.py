@@ -67,24 +67,46 @@ class LaneGraph:
     dropped_oncoming: int = 0  # neighbour links dropped because they point at oncoming traffic
     lines: list[shapely.LineString] = field(init=False)
     lengths: np.ndarray = field(init=False)
+    polygon_array: np.ndarray = field(init=False)  # the polygons, prepared, for vectorised containment
     tree: cKDTree | None = field(init=False)
     vertex_lane: np.ndarray = field(init=False)
     vertex_index: np.ndarray = field(init=False)
     vertex_heading: np.ndarray = field(init=False)
+    vertex_direction: np.ndarray = field(init=False)  # unit tangent at each vertex
+    vertex_arc: np.ndarray = field(init=False)  # arc length of each vertex along its lane [m]
+    vertex_offset: np.ndarray = field(init=False)  # (lanes + 1,) where each lane's vertices start
+    edge_kind: dict[tuple[int, int], str] = field(init=False)  # (from, to) -> next | left | right
+    cache: dict = field(init=False)  # per-lane figures computed once (turn angles)
 
     def __post_init__(self) -> None:
         self.index = {lid: i for i, lid in enumerate(self.ids)}
         self.lines = [shapely.LineString(c) if len(c) > 1 else shapely.LineString() for c in self.centers]
+        self.polygon_array = np.array(self.polygons, dtype=object)
+        shapely.prepare(self.polygon_array)
         self.lengths = np.array([a[-1] if len(a) else 0.0 for a in self.arcs])
-        if self.centers:
+        self.vertex_offset = np.concatenate([[0], np.cumsum([len(c) for c in self.centers])]).astype(int)
+        if self.centers and self.vertex_offset[-1]:
             self.vertex_lane = np.concatenate([np.full(len(c), i) for i, c in enumerate(self.centers)])
             self.vertex_index = np.concatenate([np.arange(len(c)) for c in self.centers])
             self.vertex_heading = np.concatenate([headings(c) for c in self.centers])
+            h = self.vertex_heading
+            self.vertex_direction = np.column_stack([np.cos(h), np.sin(h)])
+            self.vertex_arc = np.concatenate(self.arcs)
             self.tree = cKDTree(np.concatenate(self.centers))
         else:
             self.vertex_lane = self.vertex_index = np.zeros(0, int)
-            self.vertex_heading = np.zeros(0)
+            self.vertex_heading = self.vertex_arc = np.zeros(0)
+            self.vertex_direction = np.zeros((0, 2))
             self.tree = None
+        # a lateral edge never doubles a successor edge in the maps seen; if it did, "next" wins
+        self.cache = {}
+        self.edge_kind = {}
+        for i in range(len(self.ids)):
+            for side, j in (("left", self.left[i]), ("right", self.right[i])):
+                if j is not None:
+                    self.edge_kind[(i, j)] = side
+            for j in self.successors[i]:
+                self.edge_kind[(i, j)] = "next"
 
     def __len__(self) -> int:
         return len(self.ids)
