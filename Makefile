@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all lint bench clean
+.PHONY: setup demo test test-all test-slurm sweep lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,36 @@ test: setup  ## lint, then the test suite (slow end-to-end tests excluded)
 
 test-all: setup  ## every test, slow ones included
 	$(BIN)/pytest -q -m ''
+
+# A private single-node SLURM cluster (scripts/slurm/start-cluster.sh) for the sweep tests; left running
+# if it was already up, else stopped after the tests (only the daemons the script started).
+SLURM_DIR ?= /tmp/e2e-scale-slurm
+test-slurm: setup  ## the sweep tests: local launcher and a real SLURM cluster started (and stopped) here
+	export E2E_SLURM_DIR=$(SLURM_DIR) SLURM_CONF=$(SLURM_DIR)/etc/slurm.conf; \
+	was_up=0; sinfo -h >/dev/null 2>&1 && was_up=1; \
+	scripts/slurm/start-cluster.sh || { [ $$was_up = 1 ] || scripts/slurm/stop-cluster.sh; exit 1; }; \
+	E2E_SLURM_REQUIRED=1 $(BIN)/pytest -q --durations=10 -m 'slurm or sweep' tests/test_sweep.py tests/test_slurm.py; \
+	status=$$?; [ $$was_up = 1 ] || scripts/slurm/stop-cluster.sh; exit $$status
+
+# `make sweep`: the study's train+evaluate grid as one Hydra multirun, then fit-laws over it (README).
+# SWEEP_PROFILE: profile whose ladder gives the rungs; LAUNCHER: basic | local | slurm;
+# BACKBONES, CAMERAS, SEEDS: comma lists (e.g. rn18,rn50 / front,three / 0,1,2), empty: the profile's;
+# SWEEP_ARGS: overrides for every stage (e.g. paths.root=/scratch/e2e train.max_steps=100);
+# LAUNCHER_ARGS: launcher overrides for the sweep only (e.g. hydra.launcher.partition=gpu).
+SWEEP_PROFILE ?= demo
+LAUNCHER ?= basic
+BACKBONES ?=
+CAMERAS ?=
+SEEDS ?=
+SWEEP_ARGS ?=
+LAUNCHER_ARGS ?=
+STUDY = profile=$(SWEEP_PROFILE) $(if $(BACKBONES),'fit_laws.backbones=[$(BACKBONES)]') \
+	$(if $(CAMERAS),'fit_laws.camera_sets=[$(CAMERAS)]') $(if $(SEEDS),'seeds=[$(SEEDS)]') $(SWEEP_ARGS)
+sweep: setup  ## data stages, the train+evaluate grid of SWEEP_PROFILE through LAUNCHER, then fit-laws
+	for stage in generate validate split make-splits label; do $(BIN)/e2e-scale $$stage $(STUDY) || exit 1; done
+	grid=$$($(BIN)/python scripts/sweep_grid.py $(STUDY)) && \
+	$(BIN)/e2e-scale train-evaluate -m launcher=$(LAUNCHER) $(STUDY) $$grid $(LAUNCHER_ARGS)
+	$(BIN)/e2e-scale fit-laws $(STUDY)
 
 lint: setup
 	$(BIN)/ruff check src tests benchmarks scripts

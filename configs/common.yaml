@@ -19,7 +19,7 @@ defaults:
   - section/pipeline
   - _self_                  # the keys below, before the profile so the profile can change them
   - profile: demo           # demo | test | paper: sizes of the study
-  - launcher: local         # local | slurm: where `-m` sweeps run
+  - launcher: basic         # basic (in turn, here) | local (submitit processes) | slurm: where `-m` sweeps run
   - dataset: null           # training rung of the ladder, e.g. dataset=512h (names: configs/dataset/)
   - backbone: rn18          # rn18 | rn50: the perception backbone (configs/backbone/)
   - cameras: front          # front | three: cameras fed to the model (configs/cameras/)
@@ -27,6 +27,7 @@ defaults:
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
 source: null                # log folder to validate (yours); null: this config's generate artifact
 seeds: null                 # training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed
+study_run: null             # train-evaluate: run i of the study's grid (registry.study_grid; make sweep); null: this config's run [index]
 shards: null                # generate/validate/label as N parts, one per job (-m shard='range(N)'); then once without shard= to merge [parts]
 shard: null                 # the part this job builds, 0..shards-1; null with shards set: merge the finished parts [index]
 force: false                # true: rebuild this stage's artifact even when it is finished

@@ -22,6 +22,7 @@ train:
   max_steps: null              # cap on the schedule's total steps [steps]; null: the full schedule
   min_steps: 0                 # floor on a rung's optimiser steps (more epochs for small rungs) [steps]; 0: the paper's schedule
   fault_at_step: null          # testing only: SIGKILL the process when this step begins [step]
+  step_delay_s: 0.0            # testing only: sleep before each step, to catch a run mid-way (sweep tests) [s]
   progress: true               # tqdm progress bar
   augment:
     enabled: false             # colour jitter and blur on training images

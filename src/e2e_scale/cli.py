@@ -37,12 +37,14 @@ def unknown_group_option(args: list[str]) -> str | None:
     from e2e_scale.config import CONFIG_DIR
 
     for arg in args:
-        group, sep, option = arg.partition("=")
+        group, sep, value = arg.partition("=")
         folder = CONFIG_DIR / group
-        known = (folder / f"{option}.yaml").is_file()
-        if sep and option and "." not in group and option != "null" and folder.is_dir() and not known:
-            names = sorted((p.stem for p in folder.glob("*.yaml")), key=_natural_key)
-            return f"unknown {group}={option}; choose one of: {', '.join(names)}"
+        if not sep or "." in group or "(" in value or not folder.is_dir():
+            continue  # not a group, or a sweep function (choice, range, glob) Hydra checks itself
+        for option in value.split(","):  # a multirun sweep: dataset=16h,32h
+            if option and option != "null" and not (folder / f"{option}.yaml").is_file():
+                names = sorted((p.stem for p in folder.glob("*.yaml")), key=_natural_key)
+                return f"unknown {group}={option}; choose one of: {', '.join(names)}"
     return None
 
 

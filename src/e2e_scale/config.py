@@ -347,6 +347,7 @@ class Config:
     run_name: str = "demo"
     source: str | None = None
     seeds: list[int] | None = None
+    study_run: int | None = None
     shards: int | None = None
     shard: int | None = None
     force: bool = False

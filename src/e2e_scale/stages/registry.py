@@ -321,6 +321,13 @@ STAGES: dict[str, StageSpec] = {
             identity=_evaluate_identity,
         ),
         StageSpec(
+            "train-evaluate",
+            "train then evaluate one run (resuming its checkpoint): the job of a `-m` sweep",
+            module="e2e_scale.stages.train_evaluate",
+            issue=8,
+            produces_artifact=False,
+        ),
+        StageSpec(
             "plan",
             "sample-steps and GPU-hours of a ladder under three epoch schedules",
             module="e2e_scale.stages.plan",

@@ -106,8 +106,22 @@ class Runtime:
     threads: int
 
 
+def export_submitit_distributed_env() -> None:
+    """In a submitit job of several tasks (``hydra.launcher.tasks_per_node``, one per GPU) and not under
+    torchrun: the torch.distributed variables (RANK, WORLD_SIZE, MASTER_ADDR, ...) from SLURM's."""
+    if "RANK" in os.environ or not os.environ.get("SUBMITIT_EXECUTOR"):
+        return
+    import submitit
+
+    if submitit.JobEnvironment().num_tasks > 1:
+        # keep CUDA_VISIBLE_DEVICES: each task picks cuda:LOCAL_RANK of the job's GPUs
+        submitit.helpers.TorchDistributedEnvironment().export(set_cuda_visible_devices=False)
+
+
 def setup_runtime(cfg: DictConfig) -> Runtime:
-    """Device, torch threads and, under torchrun, the process group (gloo on CPU, NCCL on GPU)."""
+    """Device, torch threads and, under torchrun or a submitit job of several tasks, the process group
+    (gloo on CPU, NCCL on GPU)."""
+    export_submitit_distributed_env()
     want = str(cfg.train.device)
     cuda = torch.cuda.is_available() and want != "cpu"
     if want == "cuda" and not torch.cuda.is_available():
@@ -190,6 +204,7 @@ def fit_settings(cfg: DictConfig, n_samples: int, sizes: Sequence[float], world:
         precision=str(t.precision),
         augment=loop.Augment(**to_container(t.augment)),
         fault_at_step=None if t.fault_at_step is None else int(t.fault_at_step),
+        step_delay_s=float(t.step_delay_s),
         progress=bool(t.progress),
     )
 

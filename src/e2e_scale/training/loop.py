@@ -65,6 +65,7 @@ class FitSettings:
     precision: str = "fp32"  # fp32 | bf16
     augment: Augment = field(default_factory=Augment)
     fault_at_step: int | None = None  # testing: SIGKILL this process when this step begins
+    step_delay_s: float = 0.0  # testing: sleep before each step, so a run can be caught mid-way [s]
     progress: bool = True
 
 
@@ -220,6 +221,8 @@ def fit(
         for step, batch in zip(range(start, s.total_steps), loader, strict=False):
             if s.fault_at_step is not None and step == s.fault_at_step:
                 os.kill(os.getpid(), signal.SIGKILL)
+            if s.step_delay_s > 0:
+                time.sleep(s.step_delay_s)
             t0 = time.time()
             images = batch["images"].to(device, non_blocking=True).float().div_(255.0)
             if s.augment.enabled:
