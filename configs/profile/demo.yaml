@@ -1,7 +1,33 @@
 # @package _global_
-# The laptop study: the whole pipeline on 2 CPU cores (world of ~18 h, a frame every 5 s, 128x48 images).
+# The laptop study: the whole pipeline on 2 CPU cores in about a quarter of an hour (`make demo`).
+# A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 8 rungs from 1/16 h to 8 h.
 run_name: demo                 # artifact folder prefix
+world:
+  hours: 10.0                  # total driving time [h]: the 8 h top rung plus 10 % held out
+split:
+  ratios:                      # share of hours per split [fraction]: a larger test split than the paper's 2 %, so 0.5 h (~360 frames) measure each rung
+    train: 0.90
+    val: 0.05
+    test: 0.05
 ladder:
-  min_hours: 0.125             # smallest training split [h]: 7.5 min
-  max_hours: 16.0              # largest training split [h]: 8 doublings, within the ~17 h train share
+  min_hours: 0.0625            # smallest training split [h]: 3.75 min, ~45 frames
+  max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~9 h train share
   segment_minutes: 1.0         # segment length [min]: sessions are 3-9 min here
+model:
+  prior: constant_velocity     # the head predicts offsets from straight-ahead-at-current-speed, so 45 frames do not have to teach kinematics [-]
+train:
+  image_width: 64              # training image width [px]: a quarter of the rendered pixels, ~2x the samples/s
+  image_height: 24             # training image height [px]
+  precision: bf16              # bf16 autocast: ~1.7x faster on this kind of CPU (AMX)
+  batch_size: 16               # effective batch [samples]: small, so a small rung still gets many optimiser steps
+  base_lr: 0.001               # learning rate at base_batch, scaled linearly with the batch (the paper's rule)
+  base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16
+  base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice (once left it under-trained: FDE 1.97 m at 4 h vs 1.46 m)
+  min_steps: 200               # every rung gets at least this many steps [steps]: below it the curve measures optimisation, not data
+  checkpoint_every: 100        # checkpoint interval [steps]
+fit_laws:
+  bootstrap:
+    replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, 3x faster than 1000
+closed_loop:
+  length_km: 1.0               # distance each instance drives [km]
+  instances: 2                 # drives per scenario [count]

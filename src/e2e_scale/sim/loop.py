@@ -244,7 +244,12 @@ def run_loop(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=float(length.sum() / 1000.0), unit="km", desc="closed loop")
+        bar = tqdm(
+            total=round(float(length.sum() / 1000.0), 2),
+            unit="km",
+            desc="closed loop",
+            bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} km [{elapsed}<{remaining}]",
+        )
     total_steps = 0
     while not done.all():
         active = np.flatnonzero(~done)
