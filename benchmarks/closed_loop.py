@@ -9,6 +9,7 @@ same on highway-env's circuit and winding road (its dynamics and IDM/MOBIL traff
     .venv/bin/python benchmarks/closed_loop.py                       # 1 thread, front camera, 128x48
     .venv/bin/python benchmarks/closed_loop.py --sim both            # world, then highway-env
     .venv/bin/python benchmarks/closed_loop.py --threads 2 --cameras three --device cuda
+    .venv/bin/python benchmarks/closed_loop.py --model-size 64x24 --precision bf16 --threads 2  # demo's
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ def main() -> None:
     ap.add_argument("--length-m", type=float, default=300.0, help="distance per instance [m]")
     ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="model forward pass")
+    ap.add_argument(
+        "--model-size", default=None, help="WxH the renders are resized to for the model (demo: 64x24)"
+    )
     ap.add_argument("--sim", default="world", choices=["world", "highway_env", "both"])
     ap.add_argument("--vehicles", type=int, default=6, help="highway-env traffic per instance [count]")
     args = ap.parse_args()
@@ -49,12 +54,14 @@ def main() -> None:
     torch.manual_seed(0)  # the same random model every run: the same paths, comparable step counts
     views = CAMERA_SETS[args.cameras]
     model = TrajectoryModel(ModelSpec(backbone=args.backbone, cameras=views)).eval()
-    renderer = Renderer(camera_rig(list(views), args.width, args.height, 100.0, 70.0, 1.5, 1.0))
+    size = tuple(int(v) for v in args.model_size.split("x")) if args.model_size else None
+    renderer = Renderer(camera_rig(list(views), args.width, args.height, 100.0, 70.0, 1.5, 1.0), size)
     veh, gains = VehicleParams(), ControllerGains()
     with open("/proc/loadavg") as f:
         load = f.read().split()[:3]
     print(
-        f"closed loop: {args.backbone} {args.cameras} {args.width}x{args.height}, {args.threads} thread(s), "
+        f"closed loop: {args.backbone} {args.cameras} {args.width}x{args.height} rendered, model input "
+        f"{args.model_size or 'the same'}, {args.precision}, {args.threads} thread(s), "
         f"{args.device}, load {load}, {os.cpu_count()} CPUs"
     )
     for sim in ("world", "highway_env") if args.sim == "both" else (args.sim,):
@@ -65,7 +72,7 @@ def main() -> None:
             insts = make_insts(b)
             settings = LoopSettings(batch=b)
             short = [replace(sc, length_m=30.0) for sc in scs]  # warm-up: allocator, caches, first conv
-            policy = ModelPolicy(model, args.device)
+            policy = ModelPolicy(model, args.device, args.precision)
             run_loop(short, insts, policy, veh, gains, settings, renderer, dynamics=dynamics(short, insts))
             t0 = time.perf_counter()
             res = run_loop(scs, insts, policy, veh, gains, settings, renderer, dynamics=dynamics(scs, insts))

@@ -76,20 +76,25 @@ class VeerPolicy:
 
 
 class ModelPolicy:
-    """A trained TrajectoryModel: images (N, C, H, W, 3) uint8 RGB -> float [0, 1], as in training."""
+    """A trained TrajectoryModel: images (N, C, H, W, 3) uint8 RGB -> float [0, 1], as in training.
+
+    ``precision="bf16"`` runs the forward pass under bf16 autocast, as the run was trained (the model is
+    most of a control step's time)."""
 
     needs_images = True
 
-    def __init__(self, model, device="cpu") -> None:
+    def __init__(self, model, device="cpu", precision: str = "fp32") -> None:
         import torch
 
         self.torch = torch
         self.model = model.eval().to(device)
         self.device = torch.device(device)
+        self.bf16 = precision == "bf16"
 
     def __call__(self, obs: Observation) -> np.ndarray:
         torch = self.torch
-        with torch.inference_mode():
+        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
+        with torch.inference_mode(), autocast:
             img = torch.from_numpy(obs.images).to(self.device).permute(0, 1, 4, 2, 3).float().div_(255.0)
             action = torch.from_numpy(obs.action).to(self.device)
             kin = torch.from_numpy(obs.kin).to(self.device)

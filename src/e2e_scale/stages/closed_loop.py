@@ -209,7 +209,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         result = run_loop(
             scs,
             insts,
-            ModelPolicy(model, rt.device),
+            ModelPolicy(model, rt.device),  # fp32: bf16 measured slower here (benchmarks/closed_loop.py)
             vehicle,
             gains,
             settings,
