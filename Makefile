@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-all test-slurm sweep lint bench clean
+.PHONY: setup demo test test-e2e test-all test-slurm sweep lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,9 @@ demo: setup  ## the main job on the embedded default: the whole study on the syn
 test: setup  ## lint, then the test suite (slow end-to-end tests excluded)
 	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/pytest -q
+
+test-e2e: setup  ## the slow end-to-end tests (tiny study with SIGKILLs, sharded builds, DDP, closed loop), not the sweeps
+	$(BIN)/pytest -q --durations=10 -m 'slow and not sweep and not slurm'
 
 test-all: setup  ## every test, slow ones included
 	$(BIN)/pytest -q -m ''

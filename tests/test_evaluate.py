@@ -98,8 +98,10 @@ def world(tmp_path_factory):
         return BuildResult()
 
     publish(registry.artifact_for("label", cfg), "", write)
-    yield root, common
-    mp.undo()
+    try:
+        yield root, common
+    finally:  # also when a caller closes the generator early (test_closed_loop drives it by hand)
+        mp.undo()
 
 
 TINY = [

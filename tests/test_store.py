@@ -64,3 +64,42 @@ def test_missing_input_names_the_command_that_builds_it(tmp_path):
         publish(art, "", _writer([]))
     with pytest.raises(MissingArtifactError, match="build it with: e2e-scale generate profile=test"):
         up.require()
+
+
+def test_a_live_builder_is_waited_for_and_its_artifact_reused(tmp_path, monkeypatch):
+    """Parallel sweep jobs share artifacts: the second builder waits for the first instead of failing."""
+    import subprocess
+    import sys
+    import time
+
+    from e2e_scale.errors import UserError
+
+    slow_builder = f"""
+import time
+from pathlib import Path
+from e2e_scale.store import Artifact, BuildResult, publish
+def build(tmp):
+    time.sleep(3.0)
+    (tmp / "table.txt").write_text("theirs")
+    return BuildResult()
+publish(Artifact("frame-cache", "demo", "k1", Path({str(tmp_path)!r})), "", build)
+"""
+    art = Artifact("frame-cache", "demo", "k1", tmp_path)
+    lock = art.path.with_name(f".{art.path.name}.lock")
+    other = subprocess.Popen([sys.executable, "-c", slow_builder])
+    try:
+        deadline = time.monotonic() + 60
+        while not (lock.is_file() and lock.read_text().strip()):
+            assert other.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        monkeypatch.setenv("E2E_SCALE_LOCK_WAIT_S", "0.2")
+        with pytest.raises(UserError, match=f"another process \\(pid {other.pid}\\) is building"):
+            publish(art, "", _writer([]))
+        monkeypatch.setenv("E2E_SCALE_LOCK_WAIT_S", "60")
+        calls: list = []
+        path = publish(art, "", _writer(calls))
+        assert calls == [] and (path / "table.txt").read_text() == "theirs"  # built once, by the other
+        assert other.wait(timeout=30) == 0 and not lock.exists()
+    finally:
+        other.kill()
+        other.wait()

@@ -143,12 +143,20 @@ class BuildResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
+#: how long a build waits for another live process building the same artifact (parallel sweep jobs share
+#: the data stages and frame caches) before giving up [s]; E2E_SCALE_LOCK_WAIT_S overrides it
+LOCK_WAIT_S = 6 * 3600.0
+
+
 @contextlib.contextmanager
-def _build_lock(artifact: Artifact) -> Iterator[None]:
-    """One builder per artifact; a lock left by a dead process is taken over."""
+def _build_lock(artifact: Artifact, wait_s: float | None = None) -> Iterator[None]:
+    """One builder per artifact: a live builder is waited for, a lock left by a dead process taken over."""
     lock = artifact.path.with_name(f".{artifact.path.name}.lock")
     lock.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
+    if wait_s is None:
+        wait_s = float(os.environ.get("E2E_SCALE_LOCK_WAIT_S", LOCK_WAIT_S))
+    deadline, waiting, empty_since = time.monotonic() + wait_s, False, None
+    while True:
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         except FileExistsError:
@@ -157,10 +165,23 @@ def _build_lock(artifact: Artifact) -> Iterator[None]:
             except (OSError, ValueError):
                 pid = 0
             if pid and _pid_alive(pid):
-                raise UserError(
-                    f"another process (pid {pid}) is building {artifact.path}; wait for it or remove {lock}"
-                ) from None
-            lock.unlink(missing_ok=True)
+                if time.monotonic() >= deadline:
+                    raise UserError(
+                        f"another process (pid {pid}) is building {artifact.path}; "
+                        f"wait for it or remove {lock}"
+                    ) from None
+                if not waiting:
+                    log.info("waiting for pid %d, which is building %s", pid, artifact.path)
+                    waiting = True
+                time.sleep(0.5)
+                continue
+            if not pid:  # created a moment ago, its pid not written yet: give it a second
+                empty_since = empty_since or time.monotonic()
+                if time.monotonic() - empty_since < 1.0:
+                    time.sleep(0.05)
+                    continue
+            lock.unlink(missing_ok=True)  # its builder is gone (or never wrote its pid)
+            empty_since = None
             continue
         with os.fdopen(fd, "w") as fh:
             fh.write(str(os.getpid()))
@@ -210,6 +231,9 @@ def publish(
                 f"build it with: {upstream.build_command}"
             )
     with _build_lock(artifact):
+        if artifact.complete and not force:  # the process this one waited for built it
+            log.info("%s was built meanwhile by another process: %s", artifact.stage, artifact.path)
+            return artifact.path
         stage_dir = artifact.path.parent
         _remove_leftovers(stage_dir, artifact.path.name)
         tmp = stage_dir / f".tmp-{artifact.path.name}-{os.getpid()}"
