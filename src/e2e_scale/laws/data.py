@@ -20,6 +20,8 @@ from e2e_scale.laws.fitting import MIN_POINTS
 log = logging.getLogger(__name__)
 
 REQUIRED = ("hours", "value")
+#: columns evaluate's metrics.csv carries that fitting does not use (samples per point, the split): no warning
+INFORMATIONAL = ("n", "split")
 OPTIONAL_DEFAULTS: dict[str, object] = {
     "metric": "fde",
     "scenario": "all",
@@ -145,7 +147,7 @@ def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
                 f"{rows((num.isna() | (num != num.round())).to_numpy())})"
             )
         out[col] = num.astype(int)
-    extra = sorted(set(df.columns) - set(REQUIRED) - set(OPTIONAL_DEFAULTS))
+    extra = sorted(set(df.columns) - set(REQUIRED) - set(OPTIONAL_DEFAULTS) - set(INFORMATIONAL))
     if extra:
         log.warning("%s: ignoring column(s) %s", source, extra)
     return out
