@@ -27,10 +27,10 @@ from functools import cache
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.sim.road import DrivableArea, Route, lane_chain, route_from_lanes
+from e2e_scale.sim.road import Route, lane_chain, route_from_lanes
 from e2e_scale.sim.scenarios import LATERAL_MPS2, ROUTE_MARGIN_M, Instance, Scenario
 from e2e_scale.sim.vehicle import VehicleParams
-from e2e_scale.world.network import MAX_VERTEX_SPACING_M, District, Lane, Network, to_vector_map
+from e2e_scale.world.network import MAX_VERTEX_SPACING_M, District, Lane, Network
 
 HIGHWAY_ENV_SCENARIOS = ("circuit", "winding", "straight")
 INSTALL_HINT = "pip install -e '.[sim]' (the highway-env, gymnasium and pygame packages)"
@@ -210,14 +210,10 @@ def highway_env_scenario(
     length_m = float(length_km) * 1000.0
     spread = 60.0 * np.ceil(instances / max(s.lanes, 1))  # instances on an open road start apart
     road_net = road_network(name, s, length_m + ROUTE_MARGIN_M + spread + 100.0, map_seed)
-    net = to_network(road_net)
-    vec_map = to_vector_map(net, f"closed_loop:highway_env_{name}")
-    return Scenario(
-        name=name,
-        network=net,
-        vec_map=vec_map,
-        road_types={lid: lane.road_type for lid, lane in net.lanes.items()},
-        drivable=DrivableArea.from_vector_map(vec_map, name),
+    return Scenario.on_network(
+        name,
+        to_network(road_net),
+        f"closed_loop:highway_env_{name}",
         speed_mps=float(s.speed_mps),
         length_m=length_m,
         daylight=daylight,

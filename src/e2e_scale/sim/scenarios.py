@@ -45,6 +45,19 @@ class Scenario:
     sim: object = field(default=None, repr=False)  # the backend's own road (highway-env: its RoadNetwork)
     _scene: object = field(default=None, repr=False)
 
+    @classmethod
+    def on_network(cls, name: str, network: Network, map_name: str, **rest) -> Scenario:
+        """A scenario on ``network``: its VectorMap, road types and drivable area derived from it."""
+        vec_map = to_vector_map(network, map_name)
+        return cls(
+            name=name,
+            network=network,
+            vec_map=vec_map,
+            road_types={lid: lane.road_type for lid, lane in network.lanes.items()},
+            drivable=DrivableArea.from_vector_map(vec_map, name),
+            **rest,
+        )
+
     @property
     def scene(self):
         """The renderer's precomputed geometry of this map (built once, on first use)."""
@@ -90,14 +103,11 @@ def world_scenario(
         REGIONS[region], False, np.random.default_rng([map_seed, 1, region]), ring_scale
     )
     sub = district_network(net, {**HIGHWAY_SCENARIOS, **URBAN_SCENARIOS}[name])
-    vec_map = to_vector_map(sub, f"closed_loop:{REGIONS[region].name}_{name}")
     limit = next(iter(sub.lanes.values())).speed_limit_mps
-    return Scenario(
-        name=name,
-        network=sub,
-        vec_map=vec_map,
-        road_types={lid: lane.road_type for lid, lane in sub.lanes.items()},
-        drivable=DrivableArea.from_vector_map(vec_map, name),
+    return Scenario.on_network(
+        name,
+        sub,
+        f"closed_loop:{REGIONS[region].name}_{name}",
         speed_mps=float(speed_mps if speed_mps else limit),
         length_m=float(length_km) * 1000.0,
         daylight=daylight,
