@@ -57,7 +57,8 @@ LAUNCHER_ARGS ?=
 STUDY = profile=$(SWEEP_PROFILE) $(if $(BACKBONES),'fit_laws.backbones=[$(BACKBONES)]') \
 	$(if $(CAMERAS),'fit_laws.camera_sets=[$(CAMERAS)]') $(if $(SEEDS),'seeds=[$(SEEDS)]') $(SWEEP_ARGS)
 sweep: setup  ## data stages, the train+evaluate grid of SWEEP_PROFILE through LAUNCHER, then fit-laws
-	for stage in generate validate split make-splits label; do $(BIN)/e2e-scale $$stage $(STUDY) || exit 1; done
+	stages=$$($(BIN)/python scripts/sweep_grid.py --data-stages $(STUDY)) || exit 1; \
+	for stage in $$stages; do $(BIN)/e2e-scale $$stage $(STUDY) || exit 1; done
 	grid=$$($(BIN)/python scripts/sweep_grid.py $(STUDY)) && \
 	$(BIN)/e2e-scale train-evaluate -m launcher=$(LAUNCHER) $(STUDY) $$grid $(LAUNCHER_ARGS)
 	$(BIN)/e2e-scale fit-laws $(STUDY)

@@ -28,9 +28,8 @@ from hydra import compose, initialize_config_dir
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.markdown import markdown_table
-from e2e_scale.stages import generate, label, validate
+from e2e_scale.stages import generate, label, registry, validate
 from e2e_scale.stages._shards import Plan, run_span
-from e2e_scale.stages._sources import validated_source
 from e2e_scale.stages.registry import artifact_for
 
 
@@ -45,8 +44,8 @@ def make_plan(stage: str, cfg) -> Plan:
         return generate.plan(cfg, artifact)
     if stage == "validate":
         return validate.plan(cfg, artifact, artifact_for("generate", cfg).require())
-    validated, source = validated_source(cfg)
-    return label.plan(cfg, artifact, validated, source)
+    validated = registry.read("validate", cfg)
+    return label.plan(cfg, artifact, validated.path, validated.usable_source())
 
 
 def sessions_in(stage: str, plan: Plan, span: range) -> int:
@@ -99,9 +98,9 @@ def main() -> None:
     try:
         stages = args.stages.split(",")
         if "validate" in stages or "label" in stages:  # the inputs, untimed: a no-op when finished
-            generate.run(composed("generate", overrides))
+            generate.STAGE.run(composed("generate", overrides))
         if "label" in stages:
-            validate.run(composed("validate", overrides))
+            validate.STAGE.run(composed("validate", overrides))
         for stage in stages:
             one = time_stage(stage, overrides, 1, shares[stage], scratch)
             two = time_stage(stage, overrides, 2, shares[stage], scratch)

@@ -5,11 +5,16 @@
     .venv/bin/python scripts/sweep_grid.py profile=paper
     study_run=0,1,2,...,33
 
-The grid is the one fit-laws looks for (registry.study_grid): every rung of the composed ladder x
+    .venv/bin/python scripts/sweep_grid.py --data-stages profile=demo
+    generate validate split label make-splits plan
+
+The grid is the one fit-laws looks for (stages.grid.study_grid): every rung of the composed ladder x
 fit_laws.backbones x fit_laws.camera_sets x seeds, less the rungs fit_laws.max_hours_by_cameras leaves out,
 so the sweep trains exactly the runs fit-laws then finds through the artifact store. A grid that is a
 product prints as one sweep per dimension; any other (the paper's 3 cameras stop at 1024 h) as run indices
-that train-evaluate looks up itself. Arguments are the same overrides the stages get.
+that train-evaluate looks up itself. ``--data-stages`` prints instead the study-scope stages a sweep builds
+before its grid, in the order the stages' inputs give (stages.dag). Arguments are the same overrides the
+stages get.
 """
 
 from __future__ import annotations
@@ -23,21 +28,25 @@ from omegaconf.errors import OmegaConfBaseException
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.stages import registry
+from e2e_scale.stages.dag import data_stages
+from e2e_scale.stages.grid import study_grid
 
 #: the sweep's dimensions, in the order they are printed
 KEYS = ("dataset", "backbone", "cameras", "train.seed")
 
 
+def _compose(overrides: list[str]):
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        return compose("train-evaluate", overrides=overrides)
+
+
 def sweep_overrides(overrides: list[str]) -> list[str]:
     """``key=v1,v2,...`` for each dimension of the grid the composed config describes, or
     ``study_run=0,...,n-1`` when the grid is not their product."""
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose("train-evaluate", overrides=overrides)
-    grid = registry.study_grid(cfg, overrides)
+    grid = study_grid(_compose(overrides), overrides)
     values: dict[str, list[str]] = {k: [] for k in KEYS}
-    for _run, run_overrides in grid:
-        for o in run_overrides:
+    for run in grid:
+        for o in run.overrides:
             key, _, value = o.partition("=")
             if key in values and value not in values[key]:
                 values[key].append(value)
@@ -48,7 +57,11 @@ def sweep_overrides(overrides: list[str]) -> list[str]:
 
 def main(argv: list[str]) -> int:
     try:
-        sys.stdout.write(" ".join(sweep_overrides(argv)) + "\n")
+        if argv[:1] == ["--data-stages"]:
+            words = [s.name for s in data_stages(_compose(argv[1:]))]
+        else:
+            words = sweep_overrides(argv)
+        sys.stdout.write(" ".join(words) + "\n")
     except (UserError, HydraException, OmegaConfBaseException) as err:
         line = " ".join(part.strip() for part in str(err).splitlines())
         sys.stderr.write(f"sweep_grid: error: {line}\n")

@@ -41,7 +41,6 @@ TINY_STUDY = [
     "closed_loop.ring_scale=0.3",
     "closed_loop.rollout_steps=4",
 ]
-DATA_STAGES = ("generate", "validate", "split", "label", "make-splits", "plan")
 
 _BUILT: dict[tuple[str, bool], tuple[Path, list[str], dict[str, float]]] = {}
 
@@ -60,14 +59,16 @@ def build_tiny_study(root: Path, closed_loop: bool = True) -> tuple[list[str], d
         assert main(argv) == 0, f"{name} failed: e2e-scale {' '.join(argv)}"
         seconds[name] = round(time.perf_counter() - t0, 2)
 
-    for stage in DATA_STAGES:
-        step(stage, [stage, *args])
-    for rung in RUNGS:
-        step(f"train {rung}", ["train", *args, f"dataset={rung}"])
-        step(f"evaluate {rung}", ["evaluate", *args, f"dataset={rung}"])
-    step("fit-laws", ["fit-laws", *args])
-    if closed_loop:
-        step(f"closed-loop {RUNGS[0]}", ["closed-loop", *args, f"dataset={RUNGS[0]}"])
+    from e2e_scale.stages.dag import study_steps
+    from e2e_scale.study import compose
+
+    # the study's own order (stages.dag), each step through the CLI as a user types it; the report is the
+    # tests' to build, and closed-loop drives only the smallest rung (the slow part of a study)
+    for s in study_steps(compose(args, "pipeline"), args):
+        if s.stage == "report" or (s.stage == "closed-loop" and (not closed_loop or s.run.rung != RUNGS[0])):
+            continue
+        name = s.stage if s.run is None else f"{s.stage} {s.run.rung}"
+        step(name, [s.stage, *s.overrides])
     return args, seconds
 
 

@@ -14,10 +14,10 @@ from hydra import compose, initialize_config_dir
 
 from e2e_scale.cli import main
 from e2e_scale.config import CONFIG_DIR
-from e2e_scale.stages import registry
+from e2e_scale.stages import dag, registry
+from e2e_scale.stages.grid import study_grid
 
 REPO = Path(__file__).resolve().parents[1]
-DATA_STAGES = ("generate", "validate", "split", "make-splits", "label")
 #: a tiny, quick run: every sweep job trains 4 steps of 8 samples with one thread
 TINY = [
     "model.planner_width=64",
@@ -31,10 +31,10 @@ TINY = [
 
 
 def build_world(root: Path) -> list[str]:
-    """generate -> validate -> split -> make-splits -> label on profile=test (3 rungs); the overrides."""
+    """The study's data stages (in the order dag derives) on profile=test (3 rungs); the overrides."""
     common = ["profile=test", f"paths.root={root}"]
-    for stage in DATA_STAGES:
-        assert main([stage, *common]) == 0, stage
+    for stage in dag.data_stages(composed(*common)):
+        assert main([stage.name, *common]) == 0, stage.name
     return common
 
 
@@ -70,4 +70,5 @@ def composed(*overrides: str, stage: str = "fit-laws"):
 
 def evaluation_grid(*overrides: str) -> dict[str, bool]:
     """Run name -> finished, for every evaluate run fit-laws looks for under these overrides."""
-    return {a.name: a.complete for a in registry.evaluation_grid(composed(*overrides), list(overrides))}
+    runs = study_grid(composed(*overrides), list(overrides))
+    return {a.name: a.complete for a in (registry.artifact_for("evaluate", r.cfg, r.overrides) for r in runs)}

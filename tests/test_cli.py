@@ -1,4 +1,4 @@
-"""The dispatcher: help, unknown stages, unknown overrides, stages not built yet."""
+"""The dispatcher: help, unknown stages, unknown overrides, status."""
 
 from __future__ import annotations
 
@@ -6,13 +6,13 @@ import subprocess
 import sys
 
 from e2e_scale.cli import main
-from e2e_scale.stages.registry import STAGES
+from e2e_scale.stages import registry
 
 
 def test_help_lists_every_stage(capsys):
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
-    for name in STAGES:
+    for name in registry.stages():
         assert f"  {name} " in out
 
 
@@ -21,14 +21,6 @@ def test_unknown_stage_exits_2_with_the_list(capsys):
     err = capsys.readouterr().err
     assert "unknown stage 'trian'" in err
     assert "generate" in err and "fit-laws" in err
-
-
-def test_stage_not_built_yet_refuses_to_run(capsys, monkeypatch):
-    from e2e_scale.stages.registry import StageSpec
-
-    monkeypatch.setitem(STAGES, "future-stage", StageSpec("future-stage", "a stage to come", issue=99))
-    assert main(["future-stage"]) == 3
-    assert "not built yet" in capsys.readouterr().err
 
 
 def test_unknown_override_fails_at_start_up(tmp_path):

@@ -97,7 +97,7 @@ def test_generate_config_plans_clips_and_keys_the_recovery_world_apart():
     on = registry.artifact_for("generate", cfg)
     off = registry.artifact_for("generate", _compose("generate", *small))
     assert off.key != on.key
-    assert set(registry._generate_identity(_compose("generate", *small))[1]) == {"world", "camera"}
+    assert set(registry.get("generate").identity(_compose("generate", *small))[1]) == {"world", "camera"}
     with pytest.raises(UserError, match=r"generate\.recovery: need 0 < recovery_share < 1"):
         generate.recovery_clips(
             _compose("generate", *small, "generate.recovery=true", "generate.recovery_share=1"), plans
@@ -124,7 +124,7 @@ def test_generate_recovery_true_adds_labelled_clips(tmp_path):
     on = registry.artifact_for("generate", _compose("generate", *small, *rec_on))
     off = registry.artifact_for("generate", _compose("generate", *small))
     assert on.key == path.name.rsplit("-", 1)[1] and off.key != on.key
-    subset = registry._generate_identity(_compose("generate", *small))[1]
+    subset = registry.get("generate").identity(_compose("generate", *small))[1]
     assert set(subset) == {"world", "camera"}
     assert main(["validate", *small, *rec_on]) == 0  # the clips pass the data contract
 

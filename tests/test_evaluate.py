@@ -79,10 +79,8 @@ def world(tmp_path_factory):
     for stage in ("generate", "validate", "split", "make-splits"):
         assert main([stage, *common]) == 0, stage
     mp = pytest.MonkeyPatch()
-    spec = registry.StageSpec(
-        "label", "test labels", identity=lambda cfg: (cfg.run_name, {"fixture": 1}, ["validate"])
-    )
-    mp.setitem(registry.STAGES, "label", spec)
+    mp.setattr(registry.get("label"), "identity", lambda cfg: (cfg.run_name, {"fixture": 1}))
+    registry.forget()
     mp.setattr(train_stage, "load_labels", lambda d: pd.read_parquet(d / "labels.parquet"))
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         cfg = compose("train", overrides=common)
@@ -102,6 +100,7 @@ def world(tmp_path_factory):
         yield root, common
     finally:  # also when a caller closes the generator early (test_closed_loop drives it by hand)
         mp.undo()
+        registry.forget()
 
 
 TINY = [

@@ -18,6 +18,7 @@ from _study_helpers import TINY_STUDY
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.stages import pipeline
+from e2e_scale.stages.dag import study_steps
 
 REPO = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "e2e_scale.cli"]
@@ -32,7 +33,7 @@ def test_steps_cover_the_grid_in_order(tmp_path):
     cfg = composed(
         ["profile=test", f"paths.root={tmp_path}", "seeds=[0,1]", "fit_laws.backbones=[rn18,rn50]"]
     )
-    steps = pipeline.study_steps(cfg, [])
+    steps = study_steps(cfg, [])
     stages = [s.stage for s in steps]
     assert stages[:6] == ["generate", "validate", "split", "label", "make-splits", "plan"]
     runs = 3 * 2 * 2  # rungs x backbones x seeds
@@ -62,7 +63,7 @@ def test_real_logs_skip_generate_and_options_drop_steps(tmp_path):
             "pipeline.plan=false",
         ]
     )
-    stages = [s.stage for s in pipeline.study_steps(cfg, [])]
+    stages = [s.stage for s in study_steps(cfg, [])]
     assert "generate" not in stages and "plan" not in stages and "closed-loop" not in stages
     assert stages[0] == "validate"
 
@@ -129,7 +130,7 @@ def test_the_paper_profile_trains_three_cameras_up_to_1024h_only(tmp_path):
     cfg = composed(["profile=paper", f"paths.root={tmp_path}"])
     runs = [
         (float(s.cfg.dataset.hours), str(s.cfg.backbone.name), str(s.cfg.cameras.name))
-        for s in pipeline.study_steps(cfg, [])
+        for s in study_steps(cfg, [])
         if s.stage == "train"
     ]
     assert len(runs) == 10 * 2 + 7 * 2  # 16-8192 h x rn18/rn50 with the front camera, 16-1024 h with three

@@ -6,22 +6,18 @@ Each stage keeps every Hydra feature (`-m`, `--cfg job`, `--help`, launchers) be
 
 from __future__ import annotations
 
-import importlib
 import sys
 
 from e2e_scale import __version__
-from e2e_scale.stages.registry import STAGES
+from e2e_scale.stages import registry
 
 USAGE = "usage: e2e-scale <stage> [hydra overrides]   (e2e-scale <stage> --help for its config)"
 
 
 def stage_list() -> str:
-    width = max(len(name) for name in STAGES)
-    lines = []
-    for spec in STAGES.values():
-        note = "" if spec.module else f"   [not built yet, issue #{spec.issue}]"
-        lines.append(f"  {spec.name:<{width}}  {spec.help}{note}")
-    return "\n".join(lines)
+    stages = registry.stages()
+    width = max(len(name) for name in stages)
+    return "\n".join(f"  {name:<{width}}  {stage.help}" for name, stage in stages.items())
 
 
 def _natural_key(name: str) -> tuple[float, str]:
@@ -58,21 +54,19 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(f"e2e-scale {__version__}\n")
         return 0
     stage, rest = args[0], args[1:]
-    spec = STAGES.get(stage)
+    spec = registry.stages().get(stage)
     if spec is None:
         sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")
         return 2
-    if spec.module is None:
-        sys.stderr.write(f"e2e-scale {stage}: not built yet (see issue #{spec.issue}); nothing was run\n")
-        return 3
     unknown = unknown_group_option(rest)
     if unknown:
         sys.stderr.write(f"e2e-scale {stage}: {unknown}\n")
         return 2
-    module = importlib.import_module(spec.module)
-    sys.argv = [f"e2e-scale {stage}", *rest]
+    from e2e_scale.stages._runner import hydra_app
+
+    sys.argv = [f"e2e-scale {stage}", *spec.prepare_argv(rest)]
     try:
-        module.main()
+        hydra_app(spec)()
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     return 0

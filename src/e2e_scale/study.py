@@ -1,9 +1,10 @@
 """A finished study, loaded through the artifact store: compose a config, find every artifact, read tables.
 
 Pure and importable (the report stage, the notebook and tests use it): nothing here builds anything. Every
-artifact is found from the composed config with :func:`e2e_scale.stages.registry.artifact_for` and the
-study's grid (:func:`e2e_scale.stages.registry.study_grid`), never from a typed path or "the newest
-folder", so a notebook sees exactly what the stages of the same overrides wrote::
+artifact is found from the composed config with :func:`e2e_scale.stages.registry.artifact_for`, in the
+order the stages' inputs give (:mod:`e2e_scale.stages.dag`) over the study's grid
+(:func:`e2e_scale.stages.grid.study_grid`), and read through its stage's reader, never from a typed path
+or "the newest folder", so a notebook sees exactly what the stages of the same overrides wrote::
 
     from e2e_scale import study
     s = study.load(["profile=demo"])
@@ -14,7 +15,6 @@ folder", so a notebook sees exactly what the stages of the same overrides wrote:
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -28,12 +28,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.store import MANIFEST, Artifact
+from e2e_scale.stages import registry
+from e2e_scale.stages.contract import RUN, STUDY
+from e2e_scale.store import Artifact
 
-#: data stages of a study, in pipeline order; generate only when no ``source=`` names real logs
-DATA_STAGES = ("generate", "validate", "split", "label", "make-splits")
-#: optional single-artifact stages (their absence is reported, not an error)
-OPTIONAL_STAGES = ("plan",)
 #: columns of the open-loop long table (fit-laws' input format) and of the MDBF table
 METRIC_COLUMNS = ("hours", "value", "metric", "scenario", "backbone", "cameras", "seed", "split")
 MDBF_COLUMNS = (
@@ -98,13 +96,25 @@ class Run:
     cameras: str
     seed: int
     overrides: tuple[str, ...]
-    train: Artifact
-    evaluate: Artifact
-    closed_loop: Artifact | None  # None where closed-loop cannot be keyed for this config
+    #: every run-scope stage's artifact of this run, by stage (None where it cannot be keyed, e.g. an
+    #: unknown simulator: the open-loop study stands without it)
+    artifacts: Mapping[str, Artifact | None]
 
     @property
     def label(self) -> str:
         return f"{self.rung} {self.backbone} {self.cameras} s{self.seed}"
+
+    @property
+    def train(self) -> Artifact:
+        return self.artifacts["train"]  # type: ignore[return-value]
+
+    @property
+    def evaluate(self) -> Artifact:
+        return self.artifacts["evaluate"]  # type: ignore[return-value]
+
+    @property
+    def closed_loop(self) -> Artifact | None:
+        return self.artifacts.get("closed-loop")
 
 
 @dataclass
@@ -143,9 +153,7 @@ class Study:
         return out
 
     def _fit_laws_command(self) -> str:
-        from e2e_scale.stages.registry import build_command
-
-        return build_command("fit-laws", self.overrides)
+        return registry.build_command("fit-laws", self.overrides)
 
     def require(self, stage: str = "report") -> None:
         """A one-line UserError naming the command that builds the first missing required input."""
@@ -153,8 +161,7 @@ class Study:
         if not missing:
             return
         name, command = missing[0]
-        from e2e_scale.stages.registry import build_command
-
+        build_command = registry.build_command
         why = f" ({self.fit_laws_error.split(';')[0]})" if name == "fit-laws" and self.fit_laws_error else ""
         raise UserError(
             f"{stage} needs a finished '{name}' artifact for this config{why}; build it with: {command} "
@@ -164,9 +171,9 @@ class Study:
     def artifacts(self, complete_only: bool = True) -> list[Artifact]:
         """Every artifact of the study, data stages first, then the grid's runs, then fit-laws."""
         arts: list[Artifact] = [*self.data.values(), *self.optional.values(), *self.frame_caches]
-        for r in self.runs:
-            arts += [r.train, r.evaluate]
-        arts += [r.closed_loop for r in self.runs if r.closed_loop is not None]
+        run_stages = list(dict.fromkeys(stage for r in self.runs for stage in r.artifacts))
+        for stage in run_stages:  # stage by stage, as the report lists them
+            arts += [r.artifacts[stage] for r in self.runs if r.artifacts.get(stage) is not None]
         if self.fit_laws is not None:
             arts.append(self.fit_laws)
         return [a for a in arts if a.complete] if complete_only else arts
@@ -180,7 +187,7 @@ class Study:
         """Open-loop metrics of every evaluated run, fit-laws' long format plus ``n``, ``rung``, ``run``."""
         frames = []
         for r in self.evaluated():
-            df = pd.read_csv(r.evaluate.path / "metrics.csv")
+            df = registry.reader_of(r.evaluate).metrics()
             frames.append(df.assign(rung=r.rung, run=r.evaluate.name))
         if not frames:
             return pd.DataFrame(columns=[*METRIC_COLUMNS, "n", "rung", "run"])
@@ -193,7 +200,7 @@ class Study:
 
         rows = []
         for r in self.evaluated():
-            doc = json.loads((r.evaluate.path / "metrics.json").read_text())
+            doc = registry.reader_of(r.evaluate).document()
             if not doc.get("baseline"):
                 continue
             meta = {"hours": float(doc["hours"]), "backbone": doc["backbone"], "cameras": doc["cameras"]}
@@ -207,7 +214,7 @@ class Study:
         """Closed-loop MDBF per driven run and scenario: estimate (NaN: no failure), Poisson interval."""
         rows = []
         for r in self.driven():
-            doc = json.loads((r.closed_loop.path / "metrics.json").read_text())
+            doc = registry.reader_of(r.closed_loop).document()
             for scenario, m in doc["scenarios"].items():
                 rows.append(
                     {
@@ -231,31 +238,31 @@ class Study:
             return pd.DataFrame(columns=[*MDBF_COLUMNS, "oracle_failures"])
         return pd.DataFrame(rows).sort_values(["backbone", "cameras", "seed", "hours", "scenario"])
 
-    def fit_tables(self) -> dict[str, pd.DataFrame]:
-        """fit-laws' tables (``tables/<name>.csv``) by name; empty when fit-laws is not finished."""
+    def _fit_reader(self) -> Any:
         if self.fit_laws is None or not self.fit_laws.complete:
-            return {}
-        out = {}
-        for path in sorted((self.fit_laws.path / "tables").glob("*.csv")):
-            try:
-                out[path.stem] = pd.read_csv(path)
-            except pd.errors.EmptyDataError:  # a table with no rows is written as an empty file
-                out[path.stem] = pd.DataFrame()
-        return out
+            return None
+        return registry.reader_of(self.fit_laws)
+
+    def fit_tables(self) -> dict[str, pd.DataFrame]:
+        """fit-laws' tables by name (DataFrames); empty when fit-laws is not finished."""
+        reader = self._fit_reader()
+        return {} if reader is None else reader.tables()
 
     def fit_points(self) -> pd.DataFrame:
         """The long table fit-laws fitted (its ``points.csv``, or the CSV given with ``fit_laws.input``)."""
-        if self.fit_laws is None or not self.fit_laws.complete:
-            return pd.DataFrame(columns=list(METRIC_COLUMNS))
-        path = self.fit_laws.path / "points.csv"
-        if not path.is_file():
-            path = Path(self.fit_summary().get("input", ""))
-        return pd.read_csv(path) if path.is_file() else pd.DataFrame(columns=list(METRIC_COLUMNS))
+        reader = self._fit_reader()
+        points = pd.DataFrame() if reader is None else reader.points()
+        return points if not points.empty else pd.DataFrame(columns=list(METRIC_COLUMNS))
 
     def fit_summary(self) -> dict[str, Any]:
-        if self.fit_laws is None or not self.fit_laws.complete:
-            return {}
-        return json.loads((self.fit_laws.path / MANIFEST).read_text())["summary"]
+        reader = self._fit_reader()
+        return {} if reader is None else reader.summary
+
+    def readers(self) -> dict[str, Any]:
+        """The reader of every finished study-scope artifact (data stages and optional ones), by stage."""
+        return {
+            stage: registry.reader_of(a) for stage, a in {**self.data, **self.optional}.items() if a.complete
+        }
 
     def manifests(self) -> pd.DataFrame:
         """One row per finished artifact: stage, name, key, path, build seconds, when and where built."""
@@ -299,46 +306,43 @@ def _sort(df: pd.DataFrame) -> pd.DataFrame:
     return df.sort_values(keys, kind="stable").reset_index(drop=True)
 
 
-def _grid(cfg: DictConfig, overrides: Sequence[str]) -> list[tuple[DictConfig, list[str]]]:
-    from e2e_scale.stages import registry
-
-    return registry.study_grid(cfg, overrides)
-
-
 def find(cfg: DictConfig, overrides: Sequence[str] = ()) -> Study:
-    """Every artifact of the study the config describes, finished or not (nothing is read or built)."""
-    from e2e_scale.stages.registry import artifact_for
+    """Every artifact of the study the config describes, finished or not (nothing is read or built).
+
+    The stages and their order come from the declared inputs: study-scope stages before the grid are the
+    data stages (optional ones, e.g. plan, are reported when missing, not required), run-scope stages are
+    resolved for every run of the grid, and the volatile stages (fit-laws, the report) come last.
+    """
+    from e2e_scale.stages.dag import study_order
+    from e2e_scale.stages.grid import study_grid
 
     overrides = list(overrides)
-    stages = [s for s in DATA_STAGES if not (s == "generate" and cfg.source)]
-    data = {s: artifact_for(s, cfg, overrides) for s in stages}
-    optional = {s: artifact_for(s, cfg, overrides) for s in OPTIONAL_STAGES}
-    runs, caches, notes = [], {}, []
-    for run_cfg, run_overrides in _grid(cfg, overrides):
-        try:
-            closed = artifact_for("closed-loop", run_cfg, run_overrides)
-        except UserError as err:  # e.g. an unknown simulator: the open-loop study stands without it
-            closed = None
-            notes.append(f"closed-loop cannot be keyed: {err}")
-        runs.append(
-            Run(
-                rung=str(run_cfg.dataset.name),
-                hours=float(run_cfg.dataset.hours),
-                backbone=str(run_cfg.backbone.name),
-                cameras=str(run_cfg.cameras.name),
-                seed=int(run_cfg.train.seed),
-                overrides=tuple(run_overrides),
-                train=artifact_for("train", run_cfg, run_overrides),
-                evaluate=artifact_for("evaluate", run_cfg, run_overrides),
-                closed_loop=closed,
+    order = [s for s in study_order() if s.enabled(cfg)]
+    data, optional = {}, {}
+    for stage in order:
+        if stage.scope == STUDY and not stage.volatile:
+            (optional if stage.optional else data)[stage.name] = registry.artifact_for(
+                stage.name, cfg, overrides
             )
-        )
-        cache = artifact_for("frame-cache", run_cfg, run_overrides)
+    run_stages = [s for s in order if s.scope == RUN]
+    runs, caches, notes = [], {}, []
+    for spec in study_grid(cfg, overrides):
+        arts: dict[str, Artifact | None] = {}
+        for stage in run_stages:
+            try:
+                arts[stage.name] = registry.artifact_for(stage.name, spec.cfg, spec.overrides)
+            except UserError as err:
+                if not stage.optional:
+                    raise
+                arts[stage.name] = None
+                notes.append(f"{stage.name} cannot be keyed: {err}")
+        runs.append(Run(spec.rung, spec.hours, spec.backbone, spec.cameras, spec.seed, spec.overrides, arts))
+        cache = registry.artifact_for("frame-cache", spec.cfg, spec.overrides)
         if cache.complete:
             caches[cache.path] = cache
     fit, fit_error = None, None
     try:
-        fit = artifact_for("fit-laws", cfg, overrides)
+        fit = registry.artifact_for("fit-laws", cfg, overrides)
     except UserError as err:  # no evaluate run finished yet: fit-laws cannot even be keyed
         fit_error = str(err)
     return Study(cfg, overrides, data, optional, runs, list(caches.values()), fit, fit_error, notes)

@@ -1,4 +1,4 @@
-"""What every stage does around its build: logging, the artifact store, and one-line user errors."""
+"""What every stage does around its build: the Hydra app, the artifact store, and one-line user errors."""
 
 from __future__ import annotations
 
@@ -9,14 +9,13 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
+from e2e_scale.stages.contract import Build, Stage
 from e2e_scale.stages.registry import artifact_for, current_overrides
-from e2e_scale.store import Artifact, BuildResult, publish
+from e2e_scale.store import publish
 
 log = logging.getLogger("e2e_scale")
-
-#: build(cfg, artifact, out_dir) -> BuildResult
-Build = Callable[[DictConfig, Artifact, Path], BuildResult]
 
 
 def task_overrides() -> list[str]:
@@ -43,3 +42,22 @@ def user_errors_as_one_line(stage: str, fn: Callable[[], object]) -> object:
     except KeyboardInterrupt:
         sys.stderr.write(f"e2e-scale {stage}: interrupted; no artifact was published\n")
         raise SystemExit(130) from None
+
+
+def hydra_app(stage: Stage) -> Callable[[], None]:
+    """The stage's Hydra app on ``configs/<stage.config_name>.yaml``: every Hydra flag works per stage.
+
+    A stage that ships its config elsewhere (``Stage.config_dir``) gets this package's configs on the search
+    path too, so its primary config composes ``common`` like every other stage's.
+    """
+    import hydra
+
+    folder = str(CONFIG_DIR if stage.config_dir is None else Path(stage.config_dir).resolve())
+    if stage.config_dir is not None and not any(a.startswith("hydra.searchpath") for a in sys.argv[1:]):
+        sys.argv.append(f"hydra.searchpath=[file://{CONFIG_DIR}]")
+
+    @hydra.main(config_path=folder, config_name=stage.config_name, version_base="1.3")
+    def main(cfg: DictConfig) -> None:
+        user_errors_as_one_line(stage.name, lambda: stage.run(cfg))
+
+    return main

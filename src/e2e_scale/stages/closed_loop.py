@@ -21,12 +21,12 @@ import json
 import logging
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
-import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
+from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.sim import figures
 from e2e_scale.sim.controller import ControllerGains
@@ -35,10 +35,13 @@ from e2e_scale.sim.mdbf import mdbf
 from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
 from e2e_scale.sim.scenarios import SCENARIOS, Instance, Scenario, instances, world_scenario
 from e2e_scale.sim.vehicle import VehicleParams
+from e2e_scale.stages import registry
 from e2e_scale.stages import train as train_stage
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import artifact_for, train_image_size, train_run_name
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
+from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.training.inputs import train_image_size
 
 log = logging.getLogger(__name__)
 
@@ -183,7 +186,7 @@ def scenario_metrics(
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
-    run = train_run_name(cfg)
+    run = artifact_for("train", cfg).name
     rt = train_stage.setup_runtime(cfg)
     model, meta = train_stage.load_trained(trained, rt.device)
     check_checkpoint(model, cfg, run)
@@ -362,6 +365,40 @@ def run(cfg: DictConfig) -> Path:
     return path
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="closed-loop", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("closed-loop", lambda: run(cfg))
+class ClosedLoopReader(Reader):
+    """MDBF of one run per scenario (metrics.json) and the failures it counted."""
+
+    def document(self) -> dict:
+        """metrics.json: the run's hours, backbone, cameras, seed, per-scenario MDBF and the oracle's."""
+        return json.loads((self.path / "metrics.json").read_text())
+
+    def failures(self) -> pd.DataFrame:
+        return pd.read_csv(self.path / "failures.csv")
+
+
+class ClosedLoop(Stage):
+    name = "closed-loop"
+    help = "drive the model in a simulator loop and report MDBF"
+    scope = RUN
+    inputs = (Input("train"),)
+    reader = ClosedLoopReader
+    optional = True
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        # the batch only changes how fast the loop runs; the camera rig changes what the model sees
+        loop = section(cfg.closed_loop, exclude=("batch",))
+        if loop.get("sim") != "highway_env":  # highway-env's settings do not change a sim=world run
+            loop.pop("highway_env", None)
+        return registry.artifact_for("train", cfg).name, {
+            "closed_loop": loop,
+            "camera": to_container(cfg.camera),
+        }
+
+    def enabled(self, cfg: DictConfig) -> bool:
+        return bool(cfg.pipeline.closed_loop)
+
+    def run(self, cfg: DictConfig) -> Path:
+        return run(cfg)
+
+
+STAGE = ClosedLoop()

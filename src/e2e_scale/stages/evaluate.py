@@ -14,17 +14,17 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.stages import frame_cache
+from e2e_scale.stages import frame_cache, registry
 from e2e_scale.stages import train as train_stage
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 from e2e_scale.training import loop, metrics, samples
@@ -155,6 +155,30 @@ def run(cfg: DictConfig) -> Path:
     return path
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="evaluate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("evaluate", lambda: run(cfg))
+class EvaluateReader(Reader):
+    """Open-loop metrics of one run: fit-laws' long table and the full document (baseline included)."""
+
+    def metrics(self) -> pd.DataFrame:
+        """hours, value, metric, scenario, backbone, cameras, seed, split, n: one row per figure."""
+        return pd.read_csv(self.path / "metrics.csv")
+
+    def document(self) -> dict:
+        """metrics.json: the run's hours, backbone, cameras, seed, per-split results and the baseline."""
+        return json.loads((self.path / "metrics.json").read_text())
+
+
+class Evaluate(Stage):
+    name = "evaluate"
+    help = "ADE, FDE and MR@2m per action type and ODD class on val and test"
+    scope = RUN
+    inputs = (Input("train"),)
+    reader = EvaluateReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        return registry.artifact_for("train", cfg).name, section(cfg.evaluate)
+
+    def run(self, cfg: DictConfig) -> Path:
+        return run(cfg)
+
+
+STAGE = Evaluate()

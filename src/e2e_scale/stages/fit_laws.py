@@ -8,23 +8,25 @@ the headline numbers (chosen estimator per scenario, hours for each FDE improvem
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
-import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
 from e2e_scale.laws.bootstrap import BootstrapSpec
 from e2e_scale.laws.data import SCENARIO_ORDER, build_curves, read_points
 from e2e_scale.laws.report import write_report
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import evaluation_grid
+from e2e_scale.stages import registry
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import Input, Reader, Stage, section
+from e2e_scale.stages.grid import study_grid
 from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
@@ -80,7 +82,7 @@ def collect_evaluations(cfg: DictConfig, path: Path) -> Path:
         raise UserError(
             "no finished evaluate artifact for this config's ladder; train and evaluate the rungs first"
         )
-    metrics = pd.concat([pd.read_csv(a.path / "metrics.csv") for a in done], ignore_index=True)
+    metrics = pd.concat([registry.reader_of(a).metrics() for a in done], ignore_index=True)
     metrics = metrics[(metrics["split"] == cfg.fit_laws.split) & metrics["scenario"].isin(SCENARIO_ORDER)]
     metrics.to_csv(path, index=False)
     log.info("fitting the metrics of %d of %d evaluate runs", len(done), len(grid))
@@ -128,18 +130,82 @@ def _log_headlines(summary: dict) -> None:
             )
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="fit-laws", version_base="1.3")
-def _main(cfg: DictConfig) -> None:
-    def run() -> None:
+def evaluation_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[Artifact]:
+    """The evaluate artifacts of every rung x backbone x camera set x seed the fit-laws config asks for."""
+    return [registry.artifact_for("evaluate", r.cfg, r.overrides) for r in study_grid(cfg, overrides)]
+
+
+def file_fingerprint(path: Path) -> str:
+    """SHA-1 of a file's bytes: the same numbers give the same key wherever the file lives."""
+    if not path.is_file():
+        raise UserError(
+            f"fit_laws.input={path}: no such file; give a CSV with columns hours,value[,metric,"
+            "scenario,backbone,cameras,seed]"
+        )
+    digest = hashlib.sha1()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+class FitLawsReader(Reader):
+    """The fitted laws: every table as a DataFrame, the points fitted, the headline summary."""
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        """``tables/<name>.csv`` by name (an empty table is an empty DataFrame)."""
+        out = {}
+        for path in sorted((self.path / "tables").glob("*.csv")):
+            try:
+                out[path.stem] = pd.read_csv(path)
+            except pd.errors.EmptyDataError:  # a table with no rows is written as an empty file
+                out[path.stem] = pd.DataFrame()
+        return out
+
+    def points(self) -> pd.DataFrame:
+        """The long table fitted: the study's ``points.csv``, or the CSV given with ``fit_laws.input``."""
+        path = self.path / "points.csv"
+        if not path.is_file():
+            path = Path(self.summary.get("input", ""))
+        return pd.read_csv(path) if path.is_file() else pd.DataFrame()
+
+    def figures(self) -> list[Path]:
+        return sorted((self.path / "figures").glob("*.png"))
+
+
+class FitLaws(Stage):
+    name = "fit-laws"
+    help = "fit the M1-M4 scaling laws and write the paper's tables and figures"
+    inputs = (Input("evaluate", fan_in=True),)
+    volatile = True  # keyed by which evaluate runs are finished
+    reader = FitLawsReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        subset = section(cfg.fit_laws, exclude=("input",))
+        if cfg.fit_laws.input:
+            path = Path(cfg.fit_laws.input).resolve()
+            return path.stem, {"input_sha1": file_fingerprint(path), **subset}
+        grid = evaluation_grid(cfg, registry.current_overrides())
+        done = [a for a in grid if a.complete]
+        if not done:
+            raise UserError(
+                f"no finished evaluate artifact for this config's ladder ({len(grid)} runs expected; first: "
+                f"{grid[0].build_command if grid else 'none'}); train and evaluate the rungs, or pass your "
+                "metrics as a CSV with input=path.csv (columns hours,value[,metric,scenario,backbone,cameras,"
+                "seed], e.g. examples/fit_laws_ladder.csv)"
+            )
+        # the key follows exactly which evaluations exist: a new rung evaluated gives a new fit
+        return f"{cfg.run_name}-study", {"evaluations": sorted((a.name, a.key) for a in done), **subset}
+
+    def prepare_argv(self, argv: list[str]) -> list[str]:
+        """``input=<csv>`` is the short form of ``fit_laws.input=<csv>``."""
+        return [f"fit_laws.{a}" if a.startswith("input=") else a for a in argv]
+
+    def run(self, cfg: DictConfig) -> Path:
         path = run_stage(cfg, "fit-laws", build)
-        summary = json.loads((path / "manifest.json").read_text())["summary"]
-        _log_headlines(summary)
+        _log_headlines(FitLawsReader(registry.artifact_for("fit-laws", cfg, task_overrides())).summary)
         log.info("fit-laws report: %s", path / "report.md")
+        return path
 
-    user_errors_as_one_line("fit-laws", run)
 
-
-def main() -> None:
-    """Entry point: ``input=<csv>`` is the short form of ``fit_laws.input=<csv>``."""
-    sys.argv = [f"fit_laws.{a}" if a.startswith("input=") else a for a in sys.argv]
-    _main()
+STAGE = FitLaws()

@@ -7,33 +7,30 @@ Keyed by the log folder (through validate), the training resolution and the came
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-import hydra
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.logs import io
-from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import artifact_for, train_image_size
-from e2e_scale.store import MANIFEST, Artifact, BuildResult, publish
+from e2e_scale.stages import registry
+from e2e_scale.stages._runner import task_overrides
+from e2e_scale.stages.contract import Input, Reader, Stage
+from e2e_scale.stages.registry import artifact_for
+from e2e_scale.store import Artifact, BuildResult, publish
 from e2e_scale.training import frames as frame_io
+from e2e_scale.training.inputs import train_image_size
 
 log = logging.getLogger(__name__)
 
 
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
-    """The log folder validate checked (its manifest's ``source``), refusing an unusable one."""
-    validated = artifact_for("validate", cfg, overrides).require()
-    summary = json.loads((validated / MANIFEST).read_text())["summary"]
-    if not summary.get("usable", False):
-        raise UserError(f"validate found {summary['source']} unusable; see {validated / 'report.md'}")
-    return Path(summary["source"])
+    """The log folder validate checked, refusing an unusable one."""
+    return registry.read("validate", cfg, overrides).usable_source()
 
 
 def frame_size(cfg: DictConfig, source: Path) -> tuple[int, int]:
@@ -94,9 +91,22 @@ def open_frames(cfg: DictConfig, keys: pd.DataFrame, overrides: Sequence[str] = 
     return frame_io.JpegFrames(source, frame_io.frame_paths(frames, keys, list(cfg.cameras.views)), size)
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="frame-cache", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    def run() -> None:
+class FrameCacheReader(Reader):
+    """Frames decoded once at the model's size (uint8), read by train and evaluate."""
+
+
+class FrameCache(Stage):
+    name = "frame-cache"
+    help = "decode the camera frames once into a resized uint8 cache (train builds it when it pays)"
+    inputs = (Input("validate"),)
+    study_step = False  # train and evaluate build it when it pays (train.frame_cache)
+    reader = FrameCacheReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        subset = {"size": train_image_size(cfg), "cameras": list(cfg.cameras.views)}
+        return f"{cfg.run_name}-{cfg.cameras.name}", subset
+
+    def run(self, cfg: DictConfig) -> Path:
         overrides = task_overrides()
         artifact = artifact_for("frame-cache", cfg, overrides)
         source = log_source(cfg, overrides)
@@ -105,5 +115,11 @@ def main(cfg: DictConfig) -> None:
             artifact, resolved, lambda tmp: build(cfg, artifact, tmp, source), force=bool(cfg.force)
         )
         log.info("frame cache: %s", path)
+        return path
 
-    user_errors_as_one_line("frame-cache", run)
+    def open_frames(self, cfg: DictConfig, keys: pd.DataFrame, overrides: Sequence[str] = ()):
+        """Frames for the samples ``keys`` (train and evaluate): the cache when it pays, else the JPEGs."""
+        return open_frames(cfg, keys, overrides)
+
+
+STAGE = FrameCache()

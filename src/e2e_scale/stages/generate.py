@@ -7,17 +7,18 @@ import logging
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
+from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.logs import io, schema
-from e2e_scale.stages._runner import user_errors_as_one_line
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
+from e2e_scale.stages.contract import Reader, Stage, section
+from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 from e2e_scale.world.driving import plan_recovery_clips
 from e2e_scale.world.figures import contact_sheet, region_maps
@@ -282,31 +283,52 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     return build_whole(plan(cfg, artifact), out)
 
 
-def run(cfg: DictConfig) -> Path:
-    """Generate the world (or one part of it with ``shard=``, or merge its parts with ``shards=``)."""
-    path = run_sharded(cfg, "generate", plan)
-    if cfg.shard is not None:
-        return path  # one part of a sharded world: the merge writes the tables and the summary
-    summary = json.loads((path / "manifest.json").read_text())["summary"]
-    log.info(
-        "world: %.2f h, %d sessions, %d frames, %d regions in %d countries -> %s",
-        summary["hours"],
-        summary["sessions"],
-        summary["frames"],
-        summary["regions"],
-        summary["countries"],
-        path,
-    )
-    log.info(
-        "road types %s | daylight %s | surface %s | actions %s",
-        summary["road_type_mix"],
-        summary["daylight_mix"],
-        summary["surface_mix"],
-        summary["action_mix"],
-    )
-    return path
+class GenerateReader(Reader):
+    """The synthetic world: a log folder in the log format (docs/data-format.md) plus its ground truth."""
+
+    @property
+    def log_folder(self) -> Path:
+        return self.path
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="generate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("generate", lambda: run(cfg))
+class Generate(Stage):
+    name = "generate"
+    help = "synthesise the default data source: maps, 10 Hz sessions, ODD tags, camera frames"
+    reader = GenerateReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        subset = {"world": to_container(cfg.world), "camera": to_container(cfg.camera)}
+        gen = section(cfg.generate)
+        if gen.get("recovery"):  # recovery clips change the world; without them the key stays what it was
+            subset["recovery"] = {k: v for k, v in gen.items() if k.startswith("recovery")}
+        return cfg.run_name, subset
+
+    def enabled(self, cfg: DictConfig) -> bool:
+        return not cfg.source  # real logs replace the synthetic world
+
+    def run(self, cfg: DictConfig) -> Path:
+        """Generate the world (or one part of it with ``shard=``, or merge its parts with ``shards=``)."""
+        path = run_sharded(cfg, "generate", plan)
+        if cfg.shard is not None:
+            return path  # one part of a sharded world: the merge writes the tables and the summary
+        summary = GenerateReader(artifact_for("generate", cfg)).summary
+        log.info(
+            "world: %.2f h, %d sessions, %d frames, %d regions in %d countries -> %s",
+            summary["hours"],
+            summary["sessions"],
+            summary["frames"],
+            summary["regions"],
+            summary["countries"],
+            path,
+        )
+        log.info(
+            "road types %s | daylight %s | surface %s | actions %s",
+            summary["road_type_mix"],
+            summary["daylight_mix"],
+            summary["surface_mix"],
+            summary["action_mix"],
+        )
+        return path
+
+
+STAGE = Generate()

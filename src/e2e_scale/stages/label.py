@@ -9,27 +9,26 @@ references: each is ``unlabelled`` with its reason, never given a made-up label.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import fields
 from pathlib import Path
+from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.labeling import quality
 from e2e_scale.labeling.actions import ACTIONS, LANE_KEEP, TURN, LabelParams, label_session
 from e2e_scale.labeling.graph import LaneGraph, lane_graph_from_vector_map
-from e2e_scale.labeling.io import LABELS_FILE, write_labels
+from e2e_scale.labeling.io import LABELS_FILE, load_labels, write_labels
 from e2e_scale.logs import io
-from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.stages import registry
+from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
-from e2e_scale.stages._sources import validated_source
-from e2e_scale.store import MANIFEST, Artifact, BuildResult
+from e2e_scale.stages.contract import Input, Reader, Stage, section
+from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
 
@@ -371,25 +370,41 @@ def render_report(summary: dict, tq: pd.DataFrame, problems: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run(cfg: DictConfig) -> Path:
-    check_config(cfg)
-    validated, source = validated_source(cfg, task_overrides())
-    out = run_sharded(cfg, "label", lambda c, art: plan(c, art, validated, source))
-    if cfg.shard is not None:
-        return out  # one part: the merge writes the artifact and its summary
-    s = json.loads((out / MANIFEST).read_text())["summary"]
-    log.info(
-        "label: %d of %d frames labelled, mix %s, turn-angle agreement %s, unlabelled %s -> %s",
-        s["frames_labelled"],
-        s["frames"],
-        s["action_mix"],
-        s["turn_angle_agreement"],
-        s["unlabelled_reasons"],
-        out,
-    )
-    return out
+class LabelReader(Reader):
+    """The finished labels: one row per frame (action type, distance ahead, angle, status and reason)."""
+
+    def labels(self) -> pd.DataFrame:
+        return load_labels(self.path / LABELS_FILE)
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="label", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("label", lambda: run(cfg))
+class Label(Stage):
+    name = "label"
+    help = "action labels (lane keep/change, turn) from vector maps"
+    inputs = (Input("validate"),)
+    reader = LabelReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        return cfg.run_name, section(cfg.label, exclude=("workers",))  # workers do not change the labels
+
+    def run(self, cfg: DictConfig) -> Path:
+        check_config(cfg)
+        overrides = task_overrides()
+        validated = registry.read("validate", cfg, overrides)
+        source = validated.usable_source()
+        out = run_sharded(cfg, "label", lambda c, art: plan(c, art, validated.path, source))
+        if cfg.shard is not None:
+            return out  # one part: the merge writes the artifact and its summary
+        s = LabelReader(registry.artifact_for("label", cfg, overrides)).summary
+        log.info(
+            "label: %d of %d frames labelled, mix %s, turn-angle agreement %s, unlabelled %s -> %s",
+            s["frames_labelled"],
+            s["frames"],
+            s["action_mix"],
+            s["turn_angle_agreement"],
+            s["unlabelled_reasons"],
+            out,
+        )
+        return out
+
+
+STAGE = Label()

@@ -13,19 +13,20 @@ import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR, to_container
+from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.geo import figures, ladder, odd
 from e2e_scale.logs import io
+from e2e_scale.stages import registry
 from e2e_scale.stages import split as split_stage
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import artifact_for
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import Input, Reader, Stage
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 
 log = logging.getLogger(__name__)
@@ -164,25 +165,60 @@ def _contains(big: ladder.Rung, small: ladder.Rung) -> bool:
     )
 
 
-def run(cfg: DictConfig) -> Path:
-    sizes = check_config(cfg)
-    overrides = task_overrides()
-    split_dir = artifact_for("split", cfg, overrides).require()
-    out = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split_dir, sizes))
-    summary = json.loads((out / MANIFEST).read_text())["summary"]
-    for name in summary["rungs"]:
-        log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])
-    log.info(
-        "make-splits: %d nested rungs from a %.3f h train pool; val %.3f h, test %.3f h -> %s",
-        len(summary["rungs"]),
-        summary["train_pool_hours"],
-        summary["val_hours"],
-        summary["test_hours"],
-        out,
-    )
-    return out
+class LadderReader(Reader):
+    """The finished ladder: each rung's training segments, the val/test sessions, the ladder table."""
+
+    @property
+    def source(self) -> Path:
+        return Path(self.summary["source"])
+
+    @property
+    def rungs(self) -> list[str]:
+        return list(self.summary["rungs"])
+
+    def rung(self, name: str) -> pd.DataFrame:
+        """The training segments of rung ``name`` (session_id, start, end, hours)."""
+        return ladder.load_rung(self.path, name)
+
+    def held_out(self, split: str) -> pd.DataFrame:
+        """The sessions of ``val`` or ``test`` (session_id, cluster, hours)."""
+        if split not in ("val", "test"):
+            raise UserError(f"make-splits holds val and test sessions, not '{split}'")
+        return pd.read_parquet(self.path / f"{split}.parquet")
+
+    def table(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / ladder.LADDER_TABLE)
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="make-splits", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("make-splits", lambda: run(cfg))
+class MakeSplits(Stage):
+    name = "make-splits"
+    help = "cumulative, nested training splits in powers of two"
+    inputs = (Input("split"),)
+    reader = LadderReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        return cfg.run_name, {"ladder": to_container(cfg.ladder)}
+
+    def check(self, cfg: DictConfig) -> None:
+        check_config(cfg)
+
+    def run(self, cfg: DictConfig) -> Path:
+        sizes = check_config(cfg)
+        overrides = task_overrides()
+        split_dir = registry.read("split", cfg, overrides).path
+        out = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split_dir, sizes))
+        summary = LadderReader(registry.artifact_for("make-splits", cfg, overrides)).summary
+        for name in summary["rungs"]:
+            log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])
+        log.info(
+            "make-splits: %d nested rungs from a %.3f h train pool; val %.3f h, test %.3f h -> %s",
+            len(summary["rungs"]),
+            summary["train_pool_hours"],
+            summary["val_hours"],
+            summary["test_hours"],
+            out,
+        )
+        return out
+
+
+STAGE = MakeSplits()

@@ -11,14 +11,15 @@ from __future__ import annotations
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
-import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.geo import ladder
-from e2e_scale.stages._runner import run_stage, user_errors_as_one_line
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import Reader, Stage, section
+from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 from e2e_scale.training import schedule
 
@@ -89,11 +90,36 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     return BuildResult(counts={"rungs": int(table["hours"].nunique())}, summary=summary)
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="plan", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    def run() -> None:
-        path = run_stage(cfg, "plan", build)
-        sys.stdout.write((path / "plan.md").read_text())
-        log.info("plan: %s", path)
+class PlanReader(Reader):
+    """The compute plan: sample-steps, GPU-hours and wall hours per rung and schedule."""
 
-    user_errors_as_one_line("plan", run)
+    def table(self) -> pd.DataFrame:
+        return pd.read_csv(self.path / "plan.csv")
+
+    def markdown(self) -> str:
+        return (self.path / "plan.md").read_text()
+
+
+class ComputePlan(Stage):
+    name = "plan"
+    help = "sample-steps and GPU-hours of a ladder under three epoch schedules"
+    reader = PlanReader
+    optional = True
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        p = section(cfg.plan)
+        p["min_hours"] = float(cfg.ladder.min_hours if p["min_hours"] is None else p["min_hours"])
+        p["max_hours"] = float(cfg.ladder.max_hours if p["max_hours"] is None else p["max_hours"])
+        return f"{p['min_hours']:g}h-{p['max_hours']:g}h", p
+
+    def enabled(self, cfg: DictConfig) -> bool:
+        return bool(cfg.pipeline.plan)
+
+    def run(self, cfg: DictConfig) -> Path:
+        path = run_stage(cfg, "plan", build)
+        sys.stdout.write(PlanReader(artifact_for("plan", cfg, task_overrides())).markdown())
+        log.info("plan: %s", path)
+        return path
+
+
+STAGE = ComputePlan()

@@ -27,18 +27,18 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale import __version__, study_figures
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
 from e2e_scale.laws.report import SECTIONS as FIT_SECTIONS
 from e2e_scale.markdown import markdown_table
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import build_command
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import Input, Reader, Stage, section
+from e2e_scale.stages import registry
+from e2e_scale.stages.registry import build_command, current_overrides
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, git_revision, host_record
 from e2e_scale.study import Run, Study, find, fitted_law, profile_name
 
@@ -817,6 +817,40 @@ def run(cfg: DictConfig) -> Path:
     return path
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="report", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("report", lambda: run(cfg))
+class ReportReader(Reader):
+    """The study's report: ``report.md`` and the self-contained ``report.html``."""
+
+    @property
+    def markdown_path(self) -> Path:
+        return self.path / REPORT_MD
+
+
+class Report(Stage):
+    name = "report"
+    help = "the study's report: every table and figure in the paper's order, report.md and report.html"
+    volatile = True  # keyed by which artifacts of the study exist
+    reader = ReportReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        found = find(cfg, current_overrides())
+        found.require("report")  # one line naming the command of the first missing data stage or fit-laws
+        # keyed by exactly which artifacts exist: a new evaluate or closed-loop run gives a new report
+        return f"{cfg.run_name}-study", {"report": section(cfg.report), "artifacts": found.keys()}
+
+    @property
+    def inputs(self) -> tuple[Input, ...]:  # type: ignore[override]
+        """The report reads every other step of the study (a stage added beside them gets a section)."""
+        return tuple(
+            Input(name, fan_in=True)
+            for name, s in registry.stages().items()
+            if name != self.name and s.produces_artifact and s.study_step
+        )
+
+    def enabled(self, cfg: DictConfig) -> bool:
+        return bool(cfg.pipeline.report)
+
+    def run(self, cfg: DictConfig) -> Path:
+        return run(cfg)
+
+
+STAGE = Report()

@@ -8,23 +8,23 @@ train/val/test, and audits the result independently before anything is published
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
+from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR, to_container
+from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
 from e2e_scale.logs import io
 from e2e_scale.markdown import markdown_table
-from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
-from e2e_scale.stages._sources import validated_source
-from e2e_scale.store import MANIFEST, Artifact, BuildResult
+from e2e_scale.stages import registry
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import Input, Reader, Stage, section
+from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
 
@@ -51,10 +51,6 @@ def check_config(cfg: DictConfig) -> None:
         raise UserError(f"split.resolution={s.resolution}: H3 resolutions are 0..15")
     if s.max_gap_m <= 0 or s.buffer_rings < 0 or s.restarts < 1 or not 0 < s.pool_share <= 1:
         raise UserError("split: need max_gap_m > 0, buffer_rings >= 0, restarts >= 1 and 0 < pool_share <= 1")
-
-
-#: (validate artifact folder, the log folder it checked); shared with the label stage
-split_source = validated_source
 
 
 def screen_sessions(sessions: pd.DataFrame, ego: pd.DataFrame, verdicts: pd.DataFrame) -> pd.DataFrame:
@@ -376,34 +372,70 @@ def render_report(
     return "\n".join(lines)
 
 
-def run(cfg: DictConfig) -> Path:
-    check_config(cfg)
-    overrides = task_overrides()
-    validated, source = split_source(cfg, overrides)
-    out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
-    summary = json.loads((out / MANIFEST).read_text())["summary"]
-    for name, v in summary["splits"].items():
+class SplitReader(Reader):
+    """A finished split: sessions with their split and cluster, clusters, cells, the ODD report."""
+
+    @property
+    def source(self) -> Path:
+        """The log folder the split was made from (the one validate checked)."""
+        return Path(self.summary["source"])
+
+    def sessions(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / SESSIONS)
+
+    def clusters(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / CLUSTERS)
+
+    def excluded(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / EXCLUDED)
+
+    def cells(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / CELLS)
+
+    def odd_report(self) -> pd.DataFrame:
+        return pd.read_parquet(self.path / ODD_REPORT)
+
+
+class Split(Stage):
+    name = "split"
+    help = "geofenced, ODD-balanced train/val/test split on H3 cells"
+    inputs = (Input("validate"),)
+    reader = SplitReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        # workers and the map figure's sampling do not change the tables
+        return cfg.run_name, section(cfg.split, exclude=("workers", "map_stride"))
+
+    def check(self, cfg: DictConfig) -> None:
+        check_config(cfg)
+
+    def run(self, cfg: DictConfig) -> Path:
+        check_config(cfg)
+        overrides = task_overrides()
+        validated = registry.read("validate", cfg, overrides)
+        source = validated.usable_source()
+        out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated.path, source))
+        summary = SplitReader(registry.artifact_for("split", cfg, overrides)).summary
+        for name, v in summary["splits"].items():
+            log.info(
+                "split %-5s %8.3f h (%.2f%%, target %.0f%%), %d clusters, TV %s",
+                name,
+                v["hours"],
+                100 * v["share"],
+                100 * v["target_share"],
+                v["clusters"],
+                v["tv"],
+            )
         log.info(
-            "split %-5s %8.3f h (%.2f%%, target %.0f%%), %d clusters, TV %s",
-            name,
-            v["hours"],
-            100 * v["share"],
-            100 * v["target_share"],
-            v["clusters"],
-            v["tv"],
+            "split: %d sessions, %d clusters (largest %.1f%% of hours), %d excluded, audit %s -> %s",
+            summary["sessions"],
+            summary["clusters"],
+            100 * summary["largest_cluster_share"],
+            summary["excluded_sessions"],
+            "passed" if summary["audit"]["passed"] else "FAILED",
+            out,
         )
-    log.info(
-        "split: %d sessions, %d clusters (largest %.1f%% of hours), %d excluded, audit %s -> %s",
-        summary["sessions"],
-        summary["clusters"],
-        100 * summary["largest_cluster_share"],
-        summary["excluded_sessions"],
-        "passed" if summary["audit"]["passed"] else "FAILED",
-        out,
-    )
-    return out
+        return out
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="split", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("split", lambda: run(cfg))
+STAGE = Split()

@@ -1,45 +1,51 @@
-"""`e2e-scale status`: every stage's artifact for the composed config, built or not."""
+"""`e2e-scale status`: the study's stages in their derived order, each artifact for the composed config.
+
+Study-scope stages show one row; run-scope stages (train, evaluate, closed-loop) show one row per run of
+the grid, labelled with the run. Nothing is built or read beyond the completion markers.
+"""
 
 from __future__ import annotations
 
 import sys
 
-import hydra
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
-from e2e_scale.stages.registry import STAGES, artifact_for
+from e2e_scale.stages._runner import task_overrides
+from e2e_scale.stages.contract import Stage
+from e2e_scale.stages.dag import study_steps
 
 
 def status_rows(cfg: DictConfig, overrides: list[str]) -> list[tuple[str, str, str, str]]:
-    """(stage, key, state, path) for every stage that writes an artifact."""
+    """(step, key, state, path) for every step of the study, in the order the pipeline runs them."""
     rows = []
-    for spec in STAGES.values():
-        if not spec.produces_artifact:
-            continue
-        if spec.identity is None:
-            rows.append((spec.name, "-", f"not built yet (issue #{spec.issue})", "-"))
-            continue
+    for step in study_steps(cfg, overrides):
         try:
-            art = artifact_for(spec.name, cfg, overrides)
+            art = step.artifact()
         except UserError as err:
             reason = str(err).split(";")[0]  # the first clause: the full message is one run of the stage away
-            rows.append((spec.name, "-", f"unavailable: {reason[:80]}", "-"))
+            rows.append((step.label, "-", f"unavailable: {reason[:80]}", "-"))
             continue
         state = "built" if art.complete else f"missing: {art.build_command}"
-        rows.append((spec.name, art.key, state, str(art.path)))
+        rows.append((step.label, art.key, state, str(art.path)))
     return rows
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="status", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    def show() -> None:
-        rows = status_rows(cfg, task_overrides())
-        widths = [max(len(r[i]) for r in [("stage", "key", "state", "path"), *rows]) for i in range(3)]
-        out = [f"{'stage':<{widths[0]}}  {'key':<{widths[1]}}  {'state':<{widths[2]}}  path"]
-        out += [f"{s:<{widths[0]}}  {k:<{widths[1]}}  {st:<{widths[2]}}  {p}" for s, k, st, p in rows]
-        sys.stdout.write("\n".join(out) + "\n")
+def render(rows: list[tuple[str, str, str, str]]) -> str:
+    header = ("step", "key", "state", "path")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(3)]
+    return "\n".join(
+        f"{s:<{widths[0]}}  {k:<{widths[1]}}  {st:<{widths[2]}}  {p}" for s, k, st, p in [header, *rows]
+    )
 
-    user_errors_as_one_line("status", show)
+
+class Status(Stage):
+    name = "status"
+    help = "show every step of the study for the composed config, in order: key, path, built or not"
+    produces_artifact = False
+
+    def run(self, cfg: DictConfig) -> None:
+        sys.stdout.write(render(status_rows(cfg, task_overrides())) + "\n")
+
+
+STAGE = Status()

@@ -19,24 +19,26 @@ import shutil
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
-import hydra
 import pandas as pd
 import torch
 import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 
-from e2e_scale.config import CONFIG_DIR, to_container
+from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.geo import ladder
 from e2e_scale.logs import io
 from e2e_scale.model.network import BACKBONES, ModelSpec, TrajectoryModel, parameter_counts
 from e2e_scale.stages import frame_cache
-from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.stages._runner import task_overrides
+from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, publish
 from e2e_scale.training import loop, samples, schedule
 from e2e_scale.training.data import TrajectoryDataset
+from e2e_scale.training.inputs import train_image_size
 
 log = logging.getLogger(__name__)
 
@@ -352,10 +354,63 @@ def load_trained(path: Path, device: torch.device | str = "cpu") -> tuple[Trajec
     return model.eval(), state["meta"]
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    try:
-        user_errors_as_one_line("train", lambda: run(cfg))
-    finally:
-        if dist.is_available() and dist.is_initialized():
-            dist.destroy_process_group()
+#: train settings that change how fast a run goes, not what it computes (kept out of its key)
+TRAIN_RUNTIME_KEYS = (
+    "checkpoint_every",
+    "log_every",
+    "workers",
+    "prefetch",
+    "threads",
+    "device",
+    "fault_at_step",
+    "step_delay_s",
+    "progress",
+    "frame_cache",
+    "frame_cache_max_gb",
+    "cache_workers",
+)
+
+
+class TrainReader(Reader):
+    """A trained run: its model (eval mode) with metadata, and the inputs it was trained on."""
+
+    def model(self, device: torch.device | str = "cpu") -> tuple[TrajectoryModel, dict]:
+        return load_trained(self.path, device)
+
+
+class Train(Stage):
+    name = "train"
+    help = "train the trajectory model on one rung of the ladder"
+    scope = RUN
+    inputs = (Input("make-splits"), Input("label"))
+    reader = TrainReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        if not cfg.dataset.name:
+            raise UserError(
+                "train and evaluate need a rung of the ladder: add dataset=<name>, e.g. dataset=16h "
+                "(names: configs/dataset/, sizes from ladder.min_hours to ladder.max_hours)"
+            )
+        subset = {
+            "dataset": str(cfg.dataset.name),
+            "backbone": str(cfg.backbone.name),
+            "cameras": list(cfg.cameras.views),
+            "model": to_container(cfg.model),
+            "train": section(cfg.train, exclude=TRAIN_RUNTIME_KEYS),
+            "size": train_image_size(cfg),
+        }
+        name = f"{cfg.run_name}-{cfg.dataset.name}-{cfg.backbone.name}-{cfg.cameras.name}-s{cfg.train.seed}"
+        return name, subset
+
+    def check(self, cfg: DictConfig) -> None:
+        check_config(cfg)
+
+    def run(self, cfg: DictConfig) -> Path:
+        try:
+            return run(cfg)
+        finally:
+            if dist.is_available() and dist.is_initialized() and cfg.stage == "train":
+                dist.destroy_process_group()
+
+
+STAGE = Train()

@@ -8,7 +8,7 @@ Hydra multirun it is the study's sweep::
     e2e-scale train-evaluate -m dataset=16h,32h backbone=rn18,rn50 launcher=slurm
 
 A study whose grid is not a product (``fit_laws.max_hours_by_cameras``: the paper's 3 cameras stop at
-1024 h) is swept by index instead: ``study_run=i`` trains the i-th run of ``registry.study_grid``, the grid
+1024 h) is swept by index instead: ``study_run=i`` trains the i-th run of ``stages.grid.study_grid``, the grid
 fit-laws looks for (``scripts/sweep_grid.py`` prints which form a config needs; ``make sweep`` uses it).
 
 Under a submitit job with several tasks (``hydra.launcher.tasks_per_node``) every task trains (DDP) and
@@ -20,16 +20,14 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import hydra
 import torch.distributed as dist
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.stages import evaluate as evaluate_stage
 from e2e_scale.stages import registry
-from e2e_scale.stages import train as train_stage
-from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.stages._runner import task_overrides
+from e2e_scale.stages.contract import Stage
+from e2e_scale.stages.grid import study_grid
 
 log = logging.getLogger(__name__)
 
@@ -38,24 +36,24 @@ def selected_run(cfg: DictConfig) -> DictConfig:
     """This config's run, or with ``study_run=i`` the i-th run of the study's grid."""
     if cfg.study_run is None:
         return cfg
-    grid = registry.study_grid(cfg, task_overrides())
+    grid = study_grid(cfg, task_overrides())
     i = int(cfg.study_run)
     if not 0 <= i < len(grid):
         raise UserError(f"study_run={i}: this study has {len(grid)} runs, 0 to {len(grid) - 1}")
-    run, overrides = grid[i]
-    log.info("study run %d of %d: %s", i, len(grid), " ".join(overrides[-4:]))
-    return run
+    log.info("study run %d of %d: %s", i, len(grid), grid[i].label)
+    return grid[i].cfg
 
 
 def run(cfg: DictConfig) -> Path | None:
     """Train (or resume, or find finished) and evaluate; the evaluate artifact on rank 0, else None."""
     cfg = selected_run(cfg)
-    train_stage.check_config(cfg)
-    train_stage.run(cfg)
+    train = registry.get("train")
+    train.check(cfg)
+    train.run(cfg)
     rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
     if rank != 0:
         return None
-    path = evaluate_stage.run(cfg)
+    path = registry.get("evaluate").run(cfg)
     log.info(
         "train-evaluate %s %s %s seed %s: done",
         cfg.dataset.name,
@@ -66,10 +64,17 @@ def run(cfg: DictConfig) -> Path | None:
     return path
 
 
-@hydra.main(config_path=str(CONFIG_DIR), config_name="train-evaluate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    try:
-        user_errors_as_one_line("train-evaluate", lambda: run(cfg))
-    finally:
-        if dist.is_available() and dist.is_initialized():
-            dist.destroy_process_group()
+class TrainEvaluate(Stage):
+    name = "train-evaluate"
+    help = "train then evaluate one run (resuming its checkpoint): the job of a `-m` sweep"
+    produces_artifact = False
+
+    def run(self, cfg: DictConfig) -> Path | None:
+        try:
+            return run(cfg)
+        finally:
+            if dist.is_available() and dist.is_initialized():
+                dist.destroy_process_group()
+
+
+STAGE = TrainEvaluate()

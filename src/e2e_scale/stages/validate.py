@@ -7,25 +7,24 @@ sessions that passed and nothing is dropped without a record. Exit status 1 when
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
-import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.logs import checks, io
-from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.stages import registry
+from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
-from e2e_scale.stages.registry import artifact_for
-from e2e_scale.store import MANIFEST, Artifact, BuildResult
+from e2e_scale.stages.contract import Input, Reader, Stage, section
+from e2e_scale.store import Artifact, BuildResult, content_key
 
 log = logging.getLogger(__name__)
 
@@ -39,11 +38,11 @@ REPORT_DEFECTS_PER_CHECK = 200
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
     """The folder to check: ``source``, else this config's finished generate artifact."""
     if cfg.source:
-        source = Path(cfg.source).resolve()  # as the registry keys it
+        source = Path(cfg.source).resolve()  # as the identity keys it
         if not source.is_dir():
             raise UserError(f"source={source} is not a directory; point it at a log folder")
     else:
-        source = artifact_for("generate", cfg, overrides).require()
+        source = registry.read("generate", cfg, overrides).log_folder
     sessions = source / checks.SESSIONS_FILE
     if not sessions.exists():
         raise UserError(
@@ -51,6 +50,40 @@ def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
             "format of docs/data-format.md (or run e2e-scale generate)"
         )
     return source
+
+
+#: fingerprints of log folders already walked in this process, by folder and its top-level entries' mtimes
+_FINGERPRINTS: dict[tuple, str] = {}
+
+
+def source_fingerprint(source: Path) -> str:
+    """Names, sizes and modification times of a log folder's files: a changed file changes the key.
+
+    Walked once per process (a study resolves validate for every run of its grid), with ``os.scandir``
+    so a folder of 100,000 frame files costs one directory listing and one stat per file. A table or
+    folder replaced at the top level is seen at once; a frame rewritten in place by the same process is not.
+    """
+    if not source.is_dir():
+        raise UserError(f"source={source} is not a directory; point it at a log folder")
+    with os.scandir(source) as it:
+        top = tuple(sorted((e.name, e.stat(follow_symlinks=False).st_mtime_ns) for e in it))
+    memo = (str(source), top)
+    if memo in _FINGERPRINTS:
+        return _FINGERPRINTS[memo]
+    entries: list[tuple[str, int, int]] = []
+    stack = [(source, "")]
+    while stack:
+        folder, rel = stack.pop()
+        with os.scandir(folder) as it:
+            for entry in it:
+                name = f"{rel}{entry.name}"
+                if entry.is_dir(follow_symlinks=False):
+                    stack.append((Path(entry.path), f"{name}/"))
+                else:
+                    st = entry.stat()
+                    entries.append((name, st.st_size, st.st_mtime_ns))
+    _FINGERPRINTS[memo] = content_key({"files": sorted(entries)})
+    return _FINGERPRINTS[memo]
 
 
 def _cell(value: object) -> str:
@@ -227,38 +260,80 @@ def write_artifact(
     )
 
 
-def run(cfg: DictConfig) -> Path:
-    """Validate (or find the finished validation of) the configured folder; UserError if it is unusable."""
-    source = log_source(cfg, task_overrides())
-    out = run_sharded(cfg, "validate", lambda c, art: plan(c, art, source))
-    if cfg.shard is not None:
-        return out  # one part of a sharded check: the merge reports
-    summary = json.loads((out / MANIFEST).read_text())["summary"]
-    by_check = ", ".join(f"{c}={n}" for c, n in summary["defects_by_check"].items()) or "none"
-    log.info(
-        "validate: %d of %d sessions usable, %d quarantined; defects: %s; report: %s",
-        summary["usable_sessions"],
-        summary["sessions"],
-        summary["quarantined_sessions"],
-        by_check,
-        out / REPORT,
-    )
-    if not summary["usable"]:
-        structural = sum(n for c, n in summary["defects_by_check"].items() if c in checks.STRUCTURAL_CHECKS)
-        why = (
-            f"{structural} structural defect(s)"
-            if structural
-            else f"no usable session ({summary['quarantined_sessions']} of {summary['sessions']} quarantined)"
+class ValidateReader(Reader):
+    """A finished validation: the log folder it checked, its verdict and the session verdicts."""
+
+    @property
+    def source(self) -> Path:
+        return Path(self.summary["source"])
+
+    @property
+    def usable(self) -> bool:
+        return bool(self.summary.get("usable", False))
+
+    def usable_source(self) -> Path:
+        """The checked log folder; one line naming the report when validate found it unusable."""
+        if not self.usable:
+            raise UserError(f"validate found {self.source} unusable; see {self.path / REPORT}")
+        return self.source
+
+    def sessions(self) -> pd.DataFrame:
+        """One row per session: ``session_id``, ``status`` (usable | quarantined) and the reason."""
+        return pd.read_parquet(self.path / SESSIONS)
+
+
+class Validate(Stage):
+    name = "validate"
+    help = "check a log folder against the data contract and quarantine defective sessions"
+    inputs = (Input("generate", when=lambda cfg: not cfg.source),)
+    reader = ValidateReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        checks_cfg = section(cfg.validate, exclude=("workers",))  # workers do not change the verdicts
+        if cfg.source:
+            source = Path(cfg.source).resolve()
+            return source.name, {
+                "source": str(source),
+                "fingerprint": source_fingerprint(source),
+                **checks_cfg,
+            }
+        return f"generate-{cfg.run_name}", checks_cfg
+
+    def run(self, cfg: DictConfig) -> Path:
+        """Validate (or find the finished validation of) the configured folder; UserError if unusable."""
+        source = log_source(cfg, task_overrides())
+        out = run_sharded(cfg, "validate", lambda c, art: plan(c, art, source))
+        if cfg.shard is not None:
+            return out  # one part of a sharded check: the merge reports
+        summary = ValidateReader(registry.artifact_for("validate", cfg, task_overrides())).summary
+        by_check = ", ".join(f"{c}={n}" for c, n in summary["defects_by_check"].items()) or "none"
+        if not summary["usable"]:
+            structural = sum(
+                n for c, n in summary["defects_by_check"].items() if c in checks.STRUCTURAL_CHECKS
+            )
+            why = (
+                f"{structural} structural defect(s)"
+                if structural
+                else f"no usable session ({summary['quarantined_sessions']} of {summary['sessions']} "
+                "quarantined)"
+            )
+            log.info(
+                "validate: %s is NOT usable (%s); defects: %s; report: %s",
+                source,
+                why,
+                by_check,
+                out / REPORT,
+            )
+            raise UserError(f"{source} is not usable: {why}; see {out / REPORT}")
+        log.info(
+            "validate: %d of %d sessions usable, %d quarantined; defects: %s; report: %s",
+            summary["usable_sessions"],
+            summary["sessions"],
+            summary["quarantined_sessions"],
+            by_check,
+            out / REPORT,
         )
-        raise UserError(f"{source} is not usable: {why}; see {out / REPORT}")
-    return out
+        return out
 
 
-def sessions_table(out: Path) -> pd.DataFrame:
-    """The session verdicts of a finished validate artifact (for later stages)."""
-    return pd.read_parquet(out / SESSIONS)
-
-
-@hydra.main(config_path=str(CONFIG_DIR), config_name="validate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    user_errors_as_one_line("validate", lambda: run(cfg))
+STAGE = Validate()
