@@ -313,10 +313,14 @@ def find(cfg: DictConfig, overrides: Sequence[str] = ()) -> Study:
     data stages (optional ones, e.g. plan, are reported when missing, not required), run-scope stages are
     resolved for every run of the grid, and the volatile stages (fit-laws, the report) come last.
     """
+    with registry.batch():
+        return _find(cfg, list(overrides))
+
+
+def _find(cfg: DictConfig, overrides: list[str]) -> Study:
     from e2e_scale.stages.dag import study_order
     from e2e_scale.stages.grid import study_grid
 
-    overrides = list(overrides)
     order = [s for s in study_order() if s.enabled(cfg)]
     data, optional = {}, {}
     for stage in order:

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.stages.contract import Build, Stage
-from e2e_scale.stages.registry import artifact_for, current_overrides
+from e2e_scale.stages.registry import artifact_for, batch, current_overrides
 from e2e_scale.store import publish
 
 log = logging.getLogger("e2e_scale")
@@ -58,6 +58,7 @@ def hydra_app(stage: Stage) -> Callable[[], None]:
 
     @hydra.main(config_path=folder, config_name=stage.config_name, version_base="1.3")
     def main(cfg: DictConfig) -> None:
-        user_errors_as_one_line(stage.name, lambda: stage.run(cfg))
+        with batch():  # one command: each artifact resolved once
+            user_errors_as_one_line(stage.name, lambda: stage.run(cfg))
 
     return main

@@ -9,11 +9,13 @@ key, study order, status, report, build commands) follows from the declaration.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
+from collections.abc import Callable, Iterator, Sequence
 from importlib import metadata
-from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -116,12 +118,37 @@ def build_command(stage: str, overrides: Sequence[str]) -> str:
     return " ".join(["e2e-scale", stage, *kept])
 
 
-#: artifacts resolved in this process, by (stage, digest of the config, overrides): one resolution each
-_ARTIFACTS: dict[tuple[str, str, tuple[str, ...]], Artifact] = {}
+#: what one command resolved (artifacts by stage, config digest and overrides; log folder fingerprints)
+_ARTIFACTS: dict[tuple, Any] = {}
+_BATCH_DEPTH = 0
+
+
+@contextlib.contextmanager
+def batch() -> Iterator[None]:
+    """One command's worth of lookups (a stage's run, ``status``, ``study.find``): inside it each artifact
+    is resolved once and each log folder fingerprinted once; outside, every lookup sees the disk afresh
+    (a notebook or a test that edits a log folder between two commands gets the new key)."""
+    global _BATCH_DEPTH
+    _BATCH_DEPTH += 1
+    try:
+        yield
+    finally:
+        _BATCH_DEPTH -= 1
+        if _BATCH_DEPTH == 0:
+            _ARTIFACTS.clear()
+
+
+def memoised(key: tuple, compute: Callable[[], Any]) -> Any:
+    """``compute()`` once per :func:`batch` for ``key``; every time outside a batch."""
+    if _BATCH_DEPTH == 0:
+        return compute()
+    if key not in _ARTIFACTS:
+        _ARTIFACTS[key] = compute()
+    return _ARTIFACTS[key]
 
 
 def forget() -> None:
-    """Drop the artifacts resolved so far (a test that swaps a stage's identity calls it)."""
+    """Drop what the current batch resolved (a test that swaps a stage's identity calls it)."""
     _ARTIFACTS.clear()
 
 
@@ -132,18 +159,24 @@ def config_digest(cfg: DictConfig) -> str:
 def artifact_for(stage: str, cfg: DictConfig, overrides: Sequence[str] = ()) -> Artifact:
     """The artifact ``stage`` writes for the composed config, with its upstream artifacts resolved.
 
-    Memoised per process: a study resolves each artifact once, however many consumers ask. Stages whose
-    identity depends on which artifacts exist (``volatile``) are resolved afresh every time.
+    Memoised within a :func:`batch`: a study resolves each artifact once, however many consumers ask.
+    Stages whose identity depends on which artifacts exist (``volatile``) are resolved afresh every time.
     """
     spec = get(stage)
     if not spec.produces_artifact:
         raise UserError(f"stage '{stage}' writes no artifact of its own")
-    memo = None if spec.volatile else (stage, config_digest(cfg), tuple(overrides))
-    if memo is not None and memo in _ARTIFACTS:
-        return _ARTIFACTS[memo]
+    if spec.volatile or _BATCH_DEPTH == 0:
+        return _resolve(spec, cfg, overrides)
+    return memoised(
+        ("artifact", stage, config_digest(cfg), tuple(overrides)), lambda: _resolve(spec, cfg, overrides)
+    )
+
+
+def _resolve(spec: Stage, cfg: DictConfig, overrides: Sequence[str]) -> Artifact:
+    stage = spec.name
     name, subset = spec.identity(cfg)
     inputs = {up: artifact_for(up, cfg, overrides) for up in spec.upstream(cfg)}
-    art = Artifact(
+    return Artifact(
         stage=stage,
         name=str(name),
         key=artifact_key(stage, spec.schema_version, subset, inputs),
@@ -151,9 +184,6 @@ def artifact_for(stage: str, cfg: DictConfig, overrides: Sequence[str] = ()) -> 
         inputs=inputs,
         build_command=build_command(stage, overrides),
     )
-    if memo is not None:
-        _ARTIFACTS[memo] = art
-    return art
 
 
 def read(stage: str, cfg: DictConfig, overrides: Sequence[str] = ()) -> Reader:

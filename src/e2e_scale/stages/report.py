@@ -35,9 +35,9 @@ from e2e_scale import __version__, study_figures
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
 from e2e_scale.laws.report import SECTIONS as FIT_SECTIONS
 from e2e_scale.markdown import markdown_table
+from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
-from e2e_scale.stages import registry
 from e2e_scale.stages.registry import build_command, current_overrides
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, git_revision, host_record
 from e2e_scale.study import Run, Study, find, fitted_law, profile_name

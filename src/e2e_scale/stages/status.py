@@ -11,6 +11,7 @@ import sys
 from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
+from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages.contract import Stage
 from e2e_scale.stages.dag import study_steps
@@ -19,15 +20,16 @@ from e2e_scale.stages.dag import study_steps
 def status_rows(cfg: DictConfig, overrides: list[str]) -> list[tuple[str, str, str, str]]:
     """(step, key, state, path) for every step of the study, in the order the pipeline runs them."""
     rows = []
-    for step in study_steps(cfg, overrides):
-        try:
-            art = step.artifact()
-        except UserError as err:
-            reason = str(err).split(";")[0]  # the first clause: the full message is one run of the stage away
-            rows.append((step.label, "-", f"unavailable: {reason[:80]}", "-"))
-            continue
-        state = "built" if art.complete else f"missing: {art.build_command}"
-        rows.append((step.label, art.key, state, str(art.path)))
+    with registry.batch():  # one lookup per artifact, one walk per log folder
+        for step in study_steps(cfg, overrides):
+            try:
+                art = step.artifact()
+            except UserError as err:
+                reason = str(err).split(";")[0]  # the first clause: the whole message is one stage run away
+                rows.append((step.label, "-", f"unavailable: {reason[:80]}", "-"))
+                continue
+            state = "built" if art.complete else f"missing: {art.build_command}"
+            rows.append((step.label, art.key, state, str(art.path)))
     return rows
 
 

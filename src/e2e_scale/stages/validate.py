@@ -52,24 +52,18 @@ def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
     return source
 
 
-#: fingerprints of log folders already walked in this process, by folder and its top-level entries' mtimes
-_FINGERPRINTS: dict[tuple, str] = {}
-
-
 def source_fingerprint(source: Path) -> str:
     """Names, sizes and modification times of a log folder's files: a changed file changes the key.
 
-    Walked once per process (a study resolves validate for every run of its grid), with ``os.scandir``
-    so a folder of 100,000 frame files costs one directory listing and one stat per file. A table or
-    folder replaced at the top level is seen at once; a frame rewritten in place by the same process is not.
+    Walked once per command (``registry.batch``: a study resolves validate for every run of its grid),
+    with ``os.scandir``, so a folder of 100,000 frame files costs one listing and one stat per file.
     """
     if not source.is_dir():
         raise UserError(f"source={source} is not a directory; point it at a log folder")
-    with os.scandir(source) as it:
-        top = tuple(sorted((e.name, e.stat(follow_symlinks=False).st_mtime_ns) for e in it))
-    memo = (str(source), top)
-    if memo in _FINGERPRINTS:
-        return _FINGERPRINTS[memo]
+    return registry.memoised(("fingerprint", str(source)), lambda: _walk_fingerprint(source))
+
+
+def _walk_fingerprint(source: Path) -> str:
     entries: list[tuple[str, int, int]] = []
     stack = [(source, "")]
     while stack:
@@ -82,8 +76,7 @@ def source_fingerprint(source: Path) -> str:
                 else:
                     st = entry.stat()
                     entries.append((name, st.st_size, st.st_mtime_ns))
-    _FINGERPRINTS[memo] = content_key({"files": sorted(entries)})
-    return _FINGERPRINTS[memo]
+    return content_key({"files": sorted(entries)})
 
 
 def _cell(value: object) -> str:

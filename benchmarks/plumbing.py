@@ -1,0 +1,119 @@
+"""The store's own cost: `e2e-scale status` and a no-op `e2e-scale pipeline` on a finished study, and the
+source fingerprint of a log folder with many frame files, for this checkout and (optionally) another one.
+
+    .venv/bin/python benchmarks/plumbing.py --root /tmp/demo-root               # a finished `make demo` root
+    .venv/bin/python benchmarks/plumbing.py --root /tmp/demo-root --baseline-src ../old/src --frames 100000
+
+Each command runs as a subprocess, as a user types it, ``--repeat`` times (the best is reported). With
+``--baseline-src`` (another checkout's ``src``) the same commands run on that code too and the table gives
+the ratio baseline / this. ``--frames N`` builds a log folder with N frame files (the demo world's tables
+and N tiny files under ``frames/``) and times ``status source=<it>``: every lookup of validate's key
+fingerprints that folder, so this is what a real fleet folder costs the plumbing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def timed(cmd: list[str], src: Path, repeat: int) -> tuple[float, str]:
+    """Best wall time of ``cmd`` over ``repeat`` runs with ``src`` first on the path; its last output."""
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    best, out = float("inf"), ""
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=REPO)
+        best = min(best, time.perf_counter() - t0)
+        out = proc.stdout + proc.stderr
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed with {src}:\n{out[-2000:]}")
+    return best, out
+
+
+def fleet_folder(world: Path, frames: int, scratch: Path) -> Path:
+    """A log folder: the world's tables and maps, plus ``frames`` tiny files in 1,000-file folders."""
+    logs = scratch / "fleet-logs"
+    shutil.copytree(world, logs, ignore=shutil.ignore_patterns("frames", "manifest.json", "COMPLETE"))
+    for i in range(frames):
+        folder = logs / "frames" / f"{i // 1000:05d}"
+        if i % 1000 == 0:
+            folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"{i:08d}.jpg").write_bytes(b"\xff\xd8\xff")
+    return logs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", type=Path, required=True, help="a finished study root (make demo's outputs)")
+    ap.add_argument("--profile", default="demo")
+    ap.add_argument("--baseline-src", type=Path, help="another checkout's src/ to compare with")
+    ap.add_argument("--frames", type=int, default=0, help="also time a log folder of this many frame files")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    cli = [sys.executable, "-m", "e2e_scale.cli"]
+    study = [f"profile={args.profile}", f"paths.root={args.root}"]
+    cases = {
+        "status": [*cli, "status", *study],
+        "pipeline (no-op)": [*cli, "pipeline", *study],
+        "--help": [*cli, "--help"],
+    }
+    scratch = Path(tempfile.mkdtemp(prefix="plumbing-"))
+    try:
+        if args.frames:
+            worlds = sorted(args.root.glob(f"generate/{args.profile}-*"))
+            if not worlds:
+                raise SystemExit(f"no generate artifact under {args.root}/generate to copy tables from")
+            t0 = time.perf_counter()
+            logs = fleet_folder(worlds[0], args.frames, scratch)
+            print(f"built a log folder with {args.frames:,} frame files in {time.perf_counter() - t0:.1f} s")
+            cases[f"status source=<{args.frames:,} frames>"] = [
+                *cli,
+                "status",
+                f"profile={args.profile}",
+                f"paths.root={scratch / 'root'}",
+                f"source={logs}",
+            ]
+        sources = {"this": REPO / "src"}
+        if args.baseline_src:
+            sources["baseline"] = args.baseline_src.resolve()
+        print(f"machine: {_cpu()}; best of {args.repeat}")
+        header = "| command | this [s] |" + (" baseline [s] | baseline / this |" if args.baseline_src else "")
+        print(header)
+        print("|---" * (header.count("|") - 1) + "|")
+        for name, cmd in cases.items():
+            this, out = timed(cmd, sources["this"], args.repeat)
+            if name == "pipeline (no-op)" and "nothing to do" not in out:
+                print(f"  note: the no-op pipeline built something with this code:\n{out[-1500:]}")
+            row = f"| {name} | {this:.2f} |"
+            if args.baseline_src:
+                base, _ = timed(cmd, sources["baseline"], args.repeat)
+                row += f" {base:.2f} | {base / this:.2f}x |"
+            print(row)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                amx = "amx_tile" in Path("/proc/cpuinfo").read_text()
+                return (
+                    f"{line.split(':', 1)[1].strip()}, {os.cpu_count()} cores, AMX {'yes' if amx else 'no'}"
+                )
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+if __name__ == "__main__":
+    main()
