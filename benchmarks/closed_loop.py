@@ -27,7 +27,7 @@ from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.loop import LoopSettings, Renderer, run_loop
 from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
 from e2e_scale.sim.vehicle import VehicleParams
-from e2e_scale.world.render import camera_rig
+from e2e_scale.world.camera import camera_rig
 
 
 def main() -> None:

@@ -21,11 +21,13 @@ import numpy as np
 from trajdata.maps.vec_map import VectorMap
 from trajdata.maps.vec_map_elements import MapElementType, RoadLane
 
+from e2e_scale.world.camera import Camera, camera_rig
 from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
 from e2e_scale.world.geography import REGIONS
 from e2e_scale.world.network import road_lane, to_vector_map
+from e2e_scale.world.raster import render
 from e2e_scale.world.region import build_region_network
-from e2e_scale.world.render import Camera, Scene, camera_rig, render
+from e2e_scale.world.scene import Scene
 
 RESOLUTIONS = ((128, 48), (734, 270))
 TARGET_FPS = {(128, 48): 2000.0, (734, 270): 400.0}  # frames/s per core, render only

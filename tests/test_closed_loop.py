@@ -183,7 +183,7 @@ def test_bad_inputs_are_one_line_errors(highway):
 
 def test_model_policy_runs_through_the_rendering_loop(highway):
     """A random tiny model sees rendered frames: the loop runs, counts and records without error."""
-    from e2e_scale.world.render import camera_rig
+    from e2e_scale.world.camera import camera_rig
 
     scs, insts = highway
     torch.manual_seed(0)

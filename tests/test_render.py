@@ -10,17 +10,12 @@ import pytest
 from trajdata.maps.vec_map import VectorMap
 from trajdata.maps.vec_map_elements import MapElementType, RoadLane
 
-import e2e_scale.world.render as rmod
+import e2e_scale.world.raster as rmod
+from e2e_scale.world.camera import Camera, camera_rig, project_points
 from e2e_scale.world.network import road_lane
-from e2e_scale.world.render import (
-    CLASS_NAMES,
-    Camera,
-    Scene,
-    camera_rig,
-    class_colour,
-    project_points,
-    render,
-)
+from e2e_scale.world.palette import CLASS_NAMES, class_colour
+from e2e_scale.world.raster import render
+from e2e_scale.world.scene import Scene
 
 H_M = 1.5  # camera height
 FWD_M = 1.0  # camera ahead of the ego reference point

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import shapely
 
+from e2e_scale.geo.frames import local_to_wgs84, wgs84_to_local
+from e2e_scale.geo.odd_classes import daylight_class, solar_elevation_deg
 from e2e_scale.logs.io import load_vector_map, save_vector_map
 from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
-from e2e_scale.world.geography import REGIONS, local_to_wgs84, wgs84_to_local
+from e2e_scale.world.geography import REGIONS
 from e2e_scale.world.network import LANE_WIDTH_M, to_vector_map
-from e2e_scale.world.odd import daylight_class, solar_elevation_deg
 from e2e_scale.world.region import build_region_network
 from e2e_scale.world.sessions import plan_sessions
 

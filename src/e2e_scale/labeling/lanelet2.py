@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
+from e2e_scale.geo.frames import EARTH_RADIUS_M
 from e2e_scale.labeling.graph import densify
 
-R_EARTH_M = 6_371_008.8
 VEHICLE_SUBTYPES = {"road", "highway", "play_street", "bus_lane", "emergency_lane"}
 
 
@@ -59,8 +59,8 @@ def parse_osm(path: Path) -> tuple[list[Lanelet], tuple[float, float], dict]:
     lon0 = float(np.mean([v[1] for v in latlon.values()]))
     xy = {
         k: (
-            R_EARTH_M * np.radians(lon - lon0) * np.cos(np.radians(lat0)),
-            R_EARTH_M * np.radians(lat - lat0),
+            EARTH_RADIUS_M * np.radians(lon - lon0) * np.cos(np.radians(lat0)),
+            EARTH_RADIUS_M * np.radians(lat - lat0),
         )
         for k, (lat, lon) in latlon.items()
     }

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-ROAD_TYPES = ("motorway", "urban", "residential", "rural")
-DAYLIGHT_CLASSES = ("day", "night", "twilight")
-ROAD_SURFACES = ("dry", "wet", "snow")
+# the ODD values the tables may hold, defined once for synthetic and real data
+from e2e_scale.geo.odd_classes import DAYLIGHT_CLASSES as DAYLIGHT_CLASSES
+from e2e_scale.geo.odd_classes import ROAD_SURFACES as ROAD_SURFACES
+from e2e_scale.geo.odd_classes import ROAD_TYPES as ROAD_TYPES
+
 CAMERAS = ("front", "left", "right")
 MANEUVER_KINDS = ("lane_change_left", "lane_change_right", "turn_left", "turn_right")
 

@@ -152,9 +152,9 @@ class Renderer:
     """The cameras of the training rig, drawn from the simulated pose at the training image size."""
 
     def __init__(self, cameras: Sequence, size: tuple[int, int] | None = None) -> None:
-        from e2e_scale.world import render
+        from e2e_scale.world.raster import render
 
-        self._render = render.render
+        self._render = render
         self.cameras = list(cameras)
         self.size = tuple(size) if size else None
         w, h = self.size or (self.cameras[0].width, self.cameras[0].height)

@@ -62,7 +62,7 @@ class Scenario:
     def scene(self):
         """The renderer's precomputed geometry of this map (built once, on first use)."""
         if self._scene is None:
-            from e2e_scale.world.render import Scene
+            from e2e_scale.world.scene import Scene
 
             self._scene = Scene.from_vector_map(self.vec_map, self.road_types, seed=self.seed)
         return self._scene

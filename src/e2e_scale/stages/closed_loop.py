@@ -187,7 +187,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     rt = train_stage.setup_runtime(cfg)
     model, meta = train_stage.load_trained(trained, rt.device)
     check_checkpoint(model, cfg, run)
-    from e2e_scale.world.render import camera_rig
+    from e2e_scale.world.camera import camera_rig
 
     cam = cfg.camera
     rig = camera_rig(

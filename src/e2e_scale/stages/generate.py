@@ -19,10 +19,10 @@ from e2e_scale.logs import io, schema
 from e2e_scale.stages._runner import user_errors_as_one_line
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.world.camera import camera_rig
 from e2e_scale.world.driving import plan_recovery_clips
 from e2e_scale.world.figures import contact_sheet, region_maps
 from e2e_scale.world.geography import REGIONS
-from e2e_scale.world.render import camera_rig
 from e2e_scale.world.sessions import plan_sessions
 from e2e_scale.world.summary import world_summary
 from e2e_scale.world.synth import RegionResult, RegionTask, generate_region

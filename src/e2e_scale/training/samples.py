@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from e2e_scale.world.summary import state_daylight
+from e2e_scale.geo.odd_classes import state_daylight
 
 HORIZON_S = 3.0
 WAYPOINT_HZ = 5.0

@@ -4,10 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-EARTH_RADIUS_M = 6_371_008.8
-
 
 @dataclass(frozen=True)
 class Region:
@@ -45,19 +41,3 @@ REGIONS: tuple[Region, ...] = (
     Region("montreal", "CA", 45.5019, -73.5674, 100.0),
     Region("mexico-city", "MX", 19.4326, -99.1332, 100.0),
 )
-
-
-def local_to_wgs84(x: np.ndarray, y: np.ndarray, lat0: float, lon0: float) -> tuple[np.ndarray, np.ndarray]:
-    """Map frame (x east, y north, metres) to lat/lon on a local tangent plane at (lat0, lon0)."""
-    lat = lat0 + np.degrees(np.asarray(y) / EARTH_RADIUS_M)
-    lon = lon0 + np.degrees(np.asarray(x) / (EARTH_RADIUS_M * np.cos(np.radians(lat0))))
-    return lat, lon
-
-
-def wgs84_to_local(
-    lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`local_to_wgs84`."""
-    y = np.radians(np.asarray(lat) - lat0) * EARTH_RADIUS_M
-    x = np.radians(np.asarray(lon) - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))
-    return x, y

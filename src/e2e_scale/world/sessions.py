@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from e2e_scale.geo.odd_classes import daylight_class, solar_elevation_deg
 from e2e_scale.world.geography import REGIONS, Region
-from e2e_scale.world.odd import daylight_class, solar_elevation_deg
 
 START_TIME_CANDIDATES = 96  # random start times tried per session to hit its daylight class
 SNOW_MONTHS = (1, 2, 3, 11, 12)

@@ -5,18 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from e2e_scale.world.odd import daylight_class, solar_elevation_deg
+from e2e_scale.geo.odd_classes import DAYLIGHT_CLASSES, ROAD_SURFACES, ROAD_TYPES, state_daylight
 
 ACTION_HORIZON_S = 3.0  # an action counts for a state when it starts within this much future [s]
-
-
-def state_daylight(sessions: pd.DataFrame, ego: pd.DataFrame) -> np.ndarray:
-    """Solar elevation class of every ego state, from its UTC time and position."""
-    start = ego["session_id"].map(sessions.set_index("session_id")["start_time_utc"])
-    times = start.dt.tz_convert("UTC").dt.tz_localize(None).to_numpy().astype("datetime64[us]") + (
-        ego["timestamp_s"].to_numpy() * 1e6
-    ).astype("timedelta64[us]")
-    return daylight_class(solar_elevation_deg(times, ego["lat"].to_numpy(), ego["lon"].to_numpy()))
 
 
 def time_shares(values: np.ndarray, categories: list[str]) -> dict[str, float]:
@@ -52,10 +43,8 @@ def world_summary(
         "frames": len(frames),
         "regions": int(sessions["region"].nunique()),
         "countries": int(sessions["country"].nunique()),
-        "road_type_mix": time_shares(
-            ego["road_type"].to_numpy(), ["motorway", "urban", "residential", "rural"]
-        ),
-        "daylight_mix": time_shares(state_daylight(sessions, ego), ["day", "night", "twilight"]),
-        "surface_mix": time_shares(surface_by_state, ["dry", "wet", "snow"]),
+        "road_type_mix": time_shares(ego["road_type"].to_numpy(), list(ROAD_TYPES)),
+        "daylight_mix": time_shares(state_daylight(sessions, ego), list(DAYLIGHT_CLASSES)),
+        "surface_mix": time_shares(surface_by_state, list(ROAD_SURFACES)),
         "action_mix": action_shares(ego, maneuvers, rate_hz),
     }

@@ -10,13 +10,16 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from e2e_scale.geo.frames import local_to_wgs84
+from e2e_scale.geo.odd_classes import daylight_class, solar_elevation_deg
 from e2e_scale.logs import io
+from e2e_scale.world.camera import Camera, project_points
 from e2e_scale.world.driving import Drive, Perturbation, plan_route, route_length_for, simulate_drive
-from e2e_scale.world.geography import REGIONS, local_to_wgs84
+from e2e_scale.world.geography import REGIONS
 from e2e_scale.world.network import Network, to_vector_map
-from e2e_scale.world.odd import daylight_class, solar_elevation_deg
+from e2e_scale.world.raster import render
 from e2e_scale.world.region import build_region_network
-from e2e_scale.world.render import Camera, Scene, project_points, render
+from e2e_scale.world.scene import Scene
 from e2e_scale.world.sessions import SessionPlan
 
 log = logging.getLogger(__name__)
