@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import pyarrow as pa
 
 # the ODD values the tables may hold, defined once for synthetic and real data
@@ -109,3 +111,10 @@ TABLES: dict[str, pa.Schema] = {
     "cameras.parquet": CAMERAS_TABLE,
     "maps.parquet": MAPS,
 }
+
+
+def column_names(table: pa.Schema, without: Iterable[str] = ()) -> list[str]:
+    """The contract's columns of ``table`` in their order, leaving out ``without``: what a reader asks for
+    when it needs all but a few, so that the column names are written only here."""
+    skip = set(without)
+    return [name for name in table.names if name not in skip]

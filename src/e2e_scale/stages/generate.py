@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
+from e2e_scale.fields import pick
 from e2e_scale.logs import io, schema
 from e2e_scale.stages._runner import user_errors_as_one_line
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
@@ -142,18 +143,12 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
             region_index=r,
             is_hub=r in hubs,
             sessions=sessions,
-            seed=w.seed,
             out_dir=out,
             cameras=cameras,
-            stride=cam.stride,
             rate_hz=w.state_rate_hz,
-            turn_probability=w.turn_probability,
-            lane_changes_per_km=w.lane_changes_per_km,
-            lateral_noise_m=w.lateral_noise_m,
-            speed_noise=w.speed_noise,
-            jpeg_quality=cam.jpeg_quality,
-            ring_scale=w.ring_scale,
-            hub_grid_nodes=w.hub_grid_nodes,
+            **pick(w, "seed", "turn_probability", "lane_changes_per_km", "lateral_noise_m", "speed_noise"),
+            **pick(w, "ring_scale", "hub_grid_nodes"),
+            **pick(cam, "stride", "jpeg_quality"),
             sheet_camera=sheet_camera,
             sheet_sessions=sheet_ids,
             recovery=(

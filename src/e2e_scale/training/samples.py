@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.geo.odd_classes import state_daylight
+from e2e_scale.logs import schema
 
 HORIZON_S = 3.0
 WAYPOINT_HZ = 5.0
@@ -29,20 +30,7 @@ LABEL_COLUMNS = (
     "lane_sequence_id",
     "match_score",
 )
-EGO_COLUMNS = [
-    "session_id",
-    "state_index",
-    "timestamp_s",
-    "lat",
-    "lon",
-    "x",
-    "y",
-    "heading",
-    "speed_mps",
-    "accel_mps2",
-    "jerk_mps3",
-    "road_type",
-]
+EGO_COLUMNS = schema.column_names(schema.EGO_STATES, without=("map_id",))
 
 
 def waypoint_times(horizon_s: float = HORIZON_S, rate_hz: float = WAYPOINT_HZ) -> np.ndarray:

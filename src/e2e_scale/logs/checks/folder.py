@@ -1,0 +1,347 @@
+"""The whole folder: a cheap folder-wide scan, per-part checks of maps, ego states and frames, and the merge.
+
+What a defect costs follows from its record:
+
+* a **structural** defect (:data:`STRUCTURAL_CHECKS`) makes the whole folder unusable;
+* a defect with a ``session_id`` quarantines that session;
+* a defect with only a ``map_id`` quarantines every session driven on that map;
+* anything else (rows that refer to sessions the folder does not have) is reported and quarantines nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+
+from e2e_scale.fields import pick
+from e2e_scale.logs import schema
+from e2e_scale.logs.checks.cameras import check_cameras
+from e2e_scale.logs.checks.defects import (
+    CAMERAS_FILE,
+    EGO_STATES_FILE,
+    FRAMES_FILE,
+    MAPS_FILE,
+    SESSIONS_FILE,
+    STRUCTURAL_CHECKS,
+    Defect,
+    defect,
+)
+from e2e_scale.logs.checks.ego import check_ego_states
+from e2e_scale.logs.checks.frames import check_frame_files, check_frame_index
+from e2e_scale.logs.checks.maps import check_map_file, check_map_table
+from e2e_scale.logs.checks.quarantine import quarantine
+from e2e_scale.logs.checks.sessions import check_sessions
+from e2e_scale.logs.checks.tables import (
+    check_columns,
+    open_table,
+    read_session_rows,
+    read_with_provenance,
+    usable_columns,
+)
+
+log = logging.getLogger(__name__)
+
+#: columns the ego-state checks need (all of the contract's but the motion derivatives); a missing one is
+#: reported once by the structure check
+_EGO_COLUMNS = tuple(schema.column_names(schema.EGO_STATES, without=("heading", "accel_mps2", "jerk_mps3")))
+
+
+@dataclass
+class FolderReport:
+    """Everything validate found in one folder."""
+
+    defects: list[Defect]
+    sessions: pd.DataFrame  # session_id, status, reason
+
+    @property
+    def structural(self) -> list[Defect]:
+        return [d for d in self.defects if d.check in STRUCTURAL_CHECKS]
+
+    @property
+    def usable_sessions(self) -> int:
+        return int((self.sessions["status"] == "ok").sum())
+
+    @property
+    def usable(self) -> bool:
+        """Usable: nothing structural is wrong and at least one session survived quarantine."""
+        return not self.structural and self.usable_sessions > 0
+
+    def counts_by_check(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for d in self.defects:
+            counts[d.check] = counts.get(d.check, 0) + 1
+        return dict(sorted(counts.items()))
+
+
+@dataclass
+class FolderScan:
+    """The folder-wide pass of a check: schemas and the small tables (sessions, maps, cameras).
+
+    Cheap, and the same in every job, so each job of a sharded validate can plan its part from it; the
+    per-map and per-session checks (:func:`check_part`) do the expensive reading.
+    """
+
+    log_dir: Path
+    head: list[Defect]  # table structure, sessions and map table defects (reported first)
+    camera_defects: list[Defect]  # reported after the map files, as check_folder always did
+    session_ids: list[str]  # listed sessions in table order (duplicates included)
+    map_ids: set[str] | None  # None: maps.parquet unusable
+    durations: dict[str, float]  # session -> duration_s where the table has it (cost estimates)
+    session_maps: dict[str, set[str]]  # session -> map ids sessions.parquet gives it
+    ego_columns: tuple[str, ...] | None  # usable ego columns; None: no ego checks
+    frame_columns: tuple[str, ...] | None
+    camera_names: tuple[str, ...] | None
+    camera_sizes: dict[str, tuple[int, int]] | None  # camera -> (width, height)
+
+
+@dataclass(frozen=True)
+class PartTask:
+    """One part of a folder check: some maps, some sessions and (in one part) the unlisted sessions."""
+
+    log_dir: Path
+    maps: tuple[str, ...]
+    sessions: tuple[str, ...]
+    orphans: bool  # also rows of sessions that sessions.parquet does not list
+    listed: frozenset[str]
+    map_ids: frozenset[str] | None
+    ego_columns: tuple[str, ...] | None
+    frame_columns: tuple[str, ...] | None
+    camera_names: tuple[str, ...] | None
+    camera_sizes: dict[str, tuple[int, int]] | None
+    max_speed_mps: float
+    max_jump_slack_m: float
+    decode_frames: bool = True
+    threads: int | None = None  # frame decoding threads; None: one per core (up to 16)
+
+
+@dataclass
+class PartReport:
+    """What one part found, by the check family, for :func:`merge_parts`."""
+
+    maps: list[Defect] = field(default_factory=list)
+    ego: list[Defect] = field(default_factory=list)
+    frame_index: list[Defect] = field(default_factory=list)
+    frame_files: list[Defect] = field(default_factory=list)
+    unreadable: dict[str, Defect] = field(default_factory=dict)  # table -> its read error
+    session_maps: list[tuple[str, str]] = field(default_factory=list)  # (session, map) of ego states
+
+
+_TABLE_KEYS = {
+    SESSIONS_FILE: "session_id",
+    EGO_STATES_FILE: "session_id",
+    FRAMES_FILE: "session_id",
+    CAMERAS_FILE: "camera",
+    MAPS_FILE: "map_id",
+}
+
+
+def scan_folder(log_dir: Path) -> FolderScan:
+    """Structure of every table, and the checks of sessions, maps and cameras tables (no ego, no frames)."""
+    log_dir = Path(log_dir)
+    head: list[Defect] = []
+    small: dict[str, pd.DataFrame | None] = {SESSIONS_FILE: None, CAMERAS_FILE: None, MAPS_FILE: None}
+    cols: dict[str, tuple[str, ...] | None] = {EGO_STATES_FILE: None, FRAMES_FILE: None}
+    wanted = {
+        SESSIONS_FILE: ("session_id", "map_id", "road_surface", "duration_s"),
+        EGO_STATES_FILE: _EGO_COLUMNS,
+        FRAMES_FILE: ("session_id", "state_index", "camera", "path"),
+        CAMERAS_FILE: schema.CAMERAS_TABLE.names,
+        MAPS_FILE: ("map_id", "origin_lat", "origin_lon"),
+    }
+    for name, required in schema.TABLES.items():
+        dataset, errs = open_table(log_dir, name)
+        head += errs
+        if dataset is None:
+            continue
+        head += check_columns(name, dataset.schema, required)
+        usable = usable_columns(dataset.schema, required, wanted[name])
+        if _TABLE_KEYS[name] not in usable:
+            continue
+        if name in cols:
+            cols[name] = tuple(usable)
+            continue
+        try:
+            small[name] = read_with_provenance(dataset, log_dir, name, usable)
+        except (pa.ArrowException, OSError) as err:
+            head.append(defect(name, "unreadable_table", f"{name} cannot be read: {err}"))
+
+    sessions, cameras, maps = small[SESSIONS_FILE], small[CAMERAS_FILE], small[MAPS_FILE]
+    session_ids = list(sessions["session_id"].dropna().astype(str)) if sessions is not None else []
+    map_ids = set(maps["map_id"].dropna().astype(str)) if maps is not None else None
+    if sessions is not None:
+        head += check_sessions(sessions, map_ids)
+    if maps is not None:
+        head += check_map_table(maps)
+    camera_defects = check_cameras(cameras) if cameras is not None else []
+    sizes = None
+    if cameras is not None and {"width", "height"} <= set(cameras.columns):
+        sizes = {
+            str(c): (int(w), int(h))
+            for c, w, h in zip(cameras["camera"], cameras["width"], cameras["height"], strict=True)
+            if pd.notna(w) and pd.notna(h)
+        }
+    session_maps: dict[str, set[str]] = {}
+    durations: dict[str, float] = {}
+    if sessions is not None:
+        if "map_id" in sessions:
+            for s, m in zip(
+                sessions["session_id"].astype(object), sessions["map_id"].astype(object), strict=True
+            ):
+                if pd.notna(s) and pd.notna(m):
+                    session_maps.setdefault(str(s), set()).add(str(m))
+        if "duration_s" in sessions:
+            dur = pd.to_numeric(sessions["duration_s"], errors="coerce")
+            durations = {
+                str(s): float(d) for s, d in zip(sessions["session_id"], dur, strict=True) if pd.notna(s)
+            }
+    return FolderScan(
+        log_dir=log_dir,
+        head=head,
+        camera_defects=camera_defects,
+        session_ids=session_ids,
+        map_ids=map_ids,
+        durations=durations,
+        session_maps=session_maps,
+        ego_columns=cols[EGO_STATES_FILE],
+        frame_columns=cols[FRAMES_FILE],
+        camera_names=tuple(cameras["camera"].astype(str)) if cameras is not None else None,
+        camera_sizes=sizes,
+    )
+
+
+def part_task(
+    scan: FolderScan,
+    maps: Sequence[str],
+    sessions: Sequence[str],
+    orphans: bool,
+    max_speed_mps: float,
+    max_jump_slack_m: float,
+    decode_frames: bool = True,
+    threads: int | None = None,
+) -> PartTask:
+    """The task that checks ``maps`` and ``sessions`` of a scanned folder."""
+    return PartTask(
+        maps=tuple(maps),
+        sessions=tuple(sessions),
+        orphans=orphans,
+        listed=frozenset(scan.session_ids),
+        map_ids=None if scan.map_ids is None else frozenset(scan.map_ids),
+        **pick(scan, "log_dir", "ego_columns", "frame_columns", "camera_names", "camera_sizes"),
+        max_speed_mps=max_speed_mps,
+        max_jump_slack_m=max_jump_slack_m,
+        decode_frames=decode_frames,
+        threads=threads,
+    )
+
+
+def check_part(task: PartTask) -> PartReport:
+    """The map files, ego states and frames of one part of a folder (see :func:`scan_folder`)."""
+    rep = PartReport()
+    for m in task.maps:
+        rep.maps += check_map_file(task.log_dir, m)
+    if not task.sessions and not task.orphans:
+        return rep
+    ego = frames = None
+    if task.ego_columns is not None:
+        try:
+            ego = read_session_rows(
+                task.log_dir,
+                EGO_STATES_FILE,
+                task.ego_columns,
+                task.sessions,
+                task.orphans,
+                task.listed,
+                categorical=("session_id", "map_id", "road_type"),
+            )
+        except (pa.ArrowException, OSError) as err:
+            rep.unreadable[EGO_STATES_FILE] = defect(
+                EGO_STATES_FILE, "unreadable_table", f"{EGO_STATES_FILE} cannot be read: {err}"
+            )
+    if task.frame_columns is not None:
+        try:
+            frames = read_session_rows(
+                task.log_dir, FRAMES_FILE, task.frame_columns, task.sessions, task.orphans, task.listed
+            )
+        except (pa.ArrowException, OSError) as err:
+            rep.unreadable[FRAMES_FILE] = defect(
+                FRAMES_FILE, "unreadable_table", f"{FRAMES_FILE} cannot be read: {err}"
+            )
+    map_ids = None if task.map_ids is None else set(task.map_ids)
+    if ego is not None:
+        log.info("checking %d ego states of %d sessions", len(ego), len(task.sessions))
+        rep.ego = check_ego_states(ego, task.sessions, map_ids, task.max_speed_mps, task.max_jump_slack_m)
+        if "map_id" in ego:
+            pairs = ego[["session_id", "map_id"]].drop_duplicates().astype(object).dropna()
+            rep.session_maps = [
+                (str(s), str(m)) for s, m in zip(pairs["session_id"], pairs["map_id"], strict=True)
+            ]
+    if frames is not None:
+        state_keys = ego if ego is not None and "state_index" in ego else None
+        cams = list(task.camera_names) if task.camera_names is not None else None
+        rep.frame_index = check_frame_index(frames, task.sessions, state_keys, cams)
+        log.info(
+            "checking %d frames (%s)", len(frames), "decoding" if task.decode_frames else "existence only"
+        )
+        rep.frame_files = check_frame_files(
+            frames, task.log_dir, task.decode_frames, task.camera_sizes, task.threads
+        )
+    return rep
+
+
+def merge_parts(scan: FolderScan, parts: Sequence[PartReport]) -> FolderReport:
+    """One report from the parts, in an order that does not depend on how the folder was cut.
+
+    Folder-wide defects first, then map files (in map order), cameras, and the ego, frame-index and
+    frame-file defects, each family ordered by the session's place in sessions.parquet (unlisted last).
+    """
+    rank: dict[str, int] = {}
+    for s in scan.session_ids:
+        rank.setdefault(s, len(rank))
+
+    def by_session(items: list[Defect]) -> list[Defect]:
+        return sorted(items, key=lambda d: rank.get(d.session_id, len(rank)) if d.session_id else len(rank))
+
+    unreadable: dict[str, Defect] = {}
+    for p in parts:
+        for name, d in p.unreadable.items():
+            unreadable.setdefault(name, d)
+    defects = list(scan.head) + [unreadable[n] for n in schema.TABLES if n in unreadable]
+    defects += [d for p in parts for d in p.maps]
+    defects += scan.camera_defects
+    for family in ("ego", "frame_index", "frame_files"):
+        defects += by_session([d for p in parts for d in getattr(p, family)])
+    session_maps = {s: set(m) for s, m in scan.session_maps.items()}
+    for p in parts:
+        for s, m in p.session_maps:
+            session_maps.setdefault(s, set()).add(m)
+    return FolderReport(defects=defects, sessions=quarantine(defects, scan.session_ids, session_maps))
+
+
+def check_folder(
+    log_dir: Path,
+    max_speed_mps: float,
+    max_jump_slack_m: float,
+    decode_frames: bool = True,
+    workers: int | None = None,
+) -> FolderReport:
+    """Run every check on ``log_dir``; a missing or malformed table skips only the checks that need it.
+
+    One part holding every map and session: the sharded validate stage runs the same pieces part by part.
+    """
+    scan = scan_folder(log_dir)
+    task = part_task(
+        scan,
+        sorted(scan.map_ids or ()),
+        list(dict.fromkeys(scan.session_ids)),
+        True,
+        max_speed_mps,
+        max_jump_slack_m,
+        decode_frames,
+        workers,
+    )
+    return merge_parts(scan, [check_part(task)])

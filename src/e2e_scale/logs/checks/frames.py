@@ -1,0 +1,163 @@
+"""Checks of frames.parquet: every frame row refers to a listed session, state and camera, and its file is a
+decodable image of its camera's size.
+
+Frames are probed in a thread pool because ``cv2.imdecode`` and file reads release the GIL.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.logs.checks.defects import FRAMES_FILE, Defect, Rows, fmt
+
+_FRAME_BATCH = 256
+
+
+def check_frame_index(
+    frames: pd.DataFrame,
+    session_ids: Iterable[str],
+    state_keys: pd.DataFrame | None,
+    cameras: Iterable[str] | None,
+    file: str = FRAMES_FILE,
+) -> list[Defect]:
+    """Every frame row refers to a listed session, one of its states, and a listed camera.
+
+    ``state_keys``: the (session_id, state_index) pairs of ego_states; None skips that check.
+    """
+    out: list[Defect] = []
+    if frames.empty:
+        return out
+    sid = frames["session_id"].astype(object)
+    rows = Rows(frames, file, session_id=sid)
+    known = set(session_ids)
+    unknown = ~sid.isin(list(known)).to_numpy()
+    out += rows.defects(
+        unknown,
+        "unknown_session",
+        lambda i: f"frame of session {sid.iat[i]!r}, which sessions.parquet does not list",
+    )
+    if state_keys is not None and "state_index" in frames:
+        # (session, state) pairs as int64 keys over the ego table's session codes: no Python tuples
+        ego_sid = pd.Categorical(state_keys["session_id"])
+        ego_si = state_keys["state_index"].to_numpy(dtype=np.float64, na_value=np.nan)
+        ok = (ego_sid.codes >= 0) & np.isfinite(ego_si)
+        ego_key = (ego_sid.codes[ok].astype(np.int64) << 32) + ego_si[ok].astype(np.int64)
+        fr_codes = pd.Categorical(sid, categories=ego_sid.categories).codes.astype(np.int64)
+        fr_si = frames["state_index"].to_numpy(dtype=np.float64, na_value=np.nan)
+        valid = (fr_codes >= 0) & np.isfinite(fr_si) & (np.abs(np.nan_to_num(fr_si)) < 2**31)
+        fr_key = (fr_codes << 32) + np.where(valid, np.nan_to_num(fr_si), 0).astype(np.int64)
+        hit = valid & np.isin(fr_key, ego_key)
+        out += rows.defects(
+            ~hit & ~unknown,
+            "unknown_state_index",
+            lambda i: (
+                f"frame refers to state_index {fmt(fr_si[i])} that session '{sid.iat[i]}' does not have"
+            ),
+        )
+    if cameras is not None and "camera" in frames:
+        cam = frames["camera"].astype(object)
+        out += rows.defects(
+            ~cam.isin(list(cameras)).to_numpy(),
+            "unknown_camera",
+            lambda i: f"camera {cam.iat[i]!r} is not in cameras.parquet",
+        )
+    return out
+
+
+def _probe_batch(
+    root: str, rels: Sequence[str], decode: bool
+) -> list[tuple[str, tuple[int, int] | None, str]]:
+    """(status, (height, width) or None, detail) per file: 'ok', 'missing' or 'undecodable'."""
+    import cv2
+
+    res: list[tuple[str, tuple[int, int] | None, str]] = []
+    for rel in rels:
+        full = os.path.join(root, rel)
+        if not decode:
+            res.append(("ok", None, "") if os.path.isfile(full) else ("missing", None, ""))
+            continue
+        try:
+            with open(full, "rb") as fh:
+                data = fh.read()
+        except FileNotFoundError:
+            res.append(("missing", None, ""))
+            continue
+        except OSError as err:  # a folder, no permission, ...
+            res.append(("undecodable", None, f"cannot be read: {err.strerror or err}"))
+            continue
+        try:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+        except cv2.error:
+            img = None
+        if img is None:
+            res.append(("undecodable", None, f"{len(data)} bytes do not decode as an image"))
+        else:
+            res.append(("ok", (int(img.shape[0]), int(img.shape[1])), ""))
+    return res
+
+
+def _safe_rel(p: Any) -> bool:
+    if not isinstance(p, str) or not p or os.path.isabs(p):
+        return False
+    return ".." not in Path(p).parts
+
+
+def check_frame_files(
+    frames: pd.DataFrame,
+    log_dir: Path,
+    decode: bool,
+    camera_sizes: Mapping[str, tuple[int, int]] | None = None,
+    workers: int | None = None,
+    file: str = FRAMES_FILE,
+) -> list[Defect]:
+    """Every frame's JPEG exists and (``decode``) decodes, at the size of its camera.
+
+    Files are read whole with plain reads and decoded from memory, in batches over a thread pool.
+    ``camera_sizes``: camera -> (width, height); None skips the size check.
+    """
+    out: list[Defect] = []
+    if frames.empty or "path" not in frames:
+        return out
+    rows = Rows(frames, file, session_id=frames["session_id"])
+    paths = frames["path"].astype(object).to_numpy()
+    cams = frames["camera"].astype(object).to_numpy() if "camera" in frames else np.full(len(frames), None)
+    safe = np.fromiter((_safe_rel(p) for p in paths), dtype=bool, count=len(paths))
+    out += rows.defects(
+        ~safe,
+        "bad_frame_path",
+        lambda i: f"path {paths[i]!r} must be relative to the log folder and stay inside it",
+    )
+    todo = np.flatnonzero(safe)
+    root = str(log_dir)
+    workers = workers or min(16, os.cpu_count() or 1)  # decoding is CPU-bound; more threads only contend
+    batches = [todo[k : k + _FRAME_BATCH] for k in range(0, len(todo), _FRAME_BATCH)]
+    at: list[int] = []
+    checks: list[str] = []
+    messages: list[str] = []
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        results = pool.map(lambda b: _probe_batch(root, [paths[i] for i in b], decode), batches)
+        for batch, res in zip(batches, results, strict=True):
+            for i, (status, shape, detail) in zip(batch, res, strict=True):
+                if status == "missing":
+                    check, message = "missing_frame", f"{paths[i]} does not exist"
+                elif status == "undecodable":
+                    check, message = "undecodable_frame", f"{paths[i]}: {detail}"
+                elif shape is not None and camera_sizes is not None and cams[i] in camera_sizes:
+                    w, h = camera_sizes[cams[i]]
+                    if shape == (h, w):
+                        continue
+                    check = "frame_size_mismatch"
+                    message = f"{paths[i]} is {shape[1]}x{shape[0]}, camera '{cams[i]}' is {w}x{h}"
+                else:
+                    continue
+                at.append(i)
+                checks.append(check)
+                messages.append(message)
+    return out + rows.at(np.array(at, dtype=np.int64), checks, messages)
