@@ -103,13 +103,19 @@ MANEUVERS = pa.schema(
     ]
 )
 
+SESSIONS_FILE = "sessions.parquet"
+EGO_STATES_FILE = "ego_states.parquet"
+FRAMES_FILE = "frames.parquet"
+CAMERAS_FILE = "cameras.parquet"
+MAPS_FILE = "maps.parquet"
+
 #: table file name -> required schema
 TABLES: dict[str, pa.Schema] = {
-    "sessions.parquet": SESSIONS,
-    "ego_states.parquet": EGO_STATES,
-    "frames.parquet": FRAMES,
-    "cameras.parquet": CAMERAS_TABLE,
-    "maps.parquet": MAPS,
+    SESSIONS_FILE: SESSIONS,
+    EGO_STATES_FILE: EGO_STATES,
+    FRAMES_FILE: FRAMES,
+    CAMERAS_FILE: CAMERAS_TABLE,
+    MAPS_FILE: MAPS,
 }
 
 

@@ -7,17 +7,7 @@ quarantined). The validate stage and the tests use the names below.
 """
 
 from e2e_scale.logs.checks.cameras import check_cameras
-from e2e_scale.logs.checks.defects import (
-    CAMERAS_FILE,
-    CHECK_DESCRIPTIONS,
-    EGO_STATES_FILE,
-    FRAMES_FILE,
-    MAPS_FILE,
-    SESSIONS_FILE,
-    STRUCTURAL_CHECKS,
-    Defect,
-    defects_frame,
-)
+from e2e_scale.logs.checks.defects import CHECK_DESCRIPTIONS, STRUCTURAL_CHECKS, Defect, defects_frame
 from e2e_scale.logs.checks.ego import check_ego_states
 from e2e_scale.logs.checks.folder import (
     FolderReport,
@@ -35,6 +25,7 @@ from e2e_scale.logs.checks.maps import LaneRefs, check_lanes, check_map_file, ch
 from e2e_scale.logs.checks.quarantine import quarantine
 from e2e_scale.logs.checks.sessions import check_sessions
 from e2e_scale.logs.checks.tables import check_columns, open_table, read_session_rows, read_with_provenance
+from e2e_scale.logs.schema import CAMERAS_FILE, EGO_STATES_FILE, FRAMES_FILE, MAPS_FILE, SESSIONS_FILE
 
 __all__ = [
     "CAMERAS_FILE",

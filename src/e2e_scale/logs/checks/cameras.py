@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.logs import schema
-from e2e_scale.logs.checks.defects import CAMERAS_FILE, Defect, Rows
+from e2e_scale.logs.checks.defects import Defect, Rows
+from e2e_scale.logs.schema import CAMERAS_FILE
 
 
 def check_cameras(cameras: pd.DataFrame, file: str = CAMERAS_FILE) -> list[Defect]:

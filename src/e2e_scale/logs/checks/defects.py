@@ -16,12 +16,6 @@ import pandas as pd
 
 from e2e_scale.logs import schema
 
-SESSIONS_FILE = "sessions.parquet"
-EGO_STATES_FILE = "ego_states.parquet"
-FRAMES_FILE = "frames.parquet"
-CAMERAS_FILE = "cameras.parquet"
-MAPS_FILE = "maps.parquet"
-
 #: checks whose defects make the whole folder unusable
 STRUCTURAL_CHECKS = frozenset(
     {"missing_table", "unreadable_table", "missing_column", "wrong_column_type", "bad_camera"}

@@ -13,7 +13,8 @@ import pandas as pd
 
 from e2e_scale.geo.frames import haversine_m
 from e2e_scale.logs import schema
-from e2e_scale.logs.checks.defects import EGO_STATES_FILE, SESSIONS_FILE, Defect, Rows, defect, fmt, strings
+from e2e_scale.logs.checks.defects import Defect, Rows, defect, fmt, strings
+from e2e_scale.logs.schema import EGO_STATES_FILE, SESSIONS_FILE
 
 
 def _grouped(rows: Rows, mask: np.ndarray, keys: dict[str, pd.Series]) -> Any:
@@ -23,6 +24,15 @@ def _grouped(rows: Rows, mask: np.ndarray, keys: dict[str, pd.Series]) -> Any:
         | {k: v[mask].astype(object).fillna("<null>").to_numpy() for k, v in keys.items()}
     )
     return frame.groupby(["f", *keys], sort=True)
+
+
+def _in_range(rows: Rows, name: str, values: np.ndarray, bound: float) -> tuple[np.ndarray, list[Defect]]:
+    """Where a coordinate (lat, lon) is finite and within [-bound, bound], and a defect where it is not."""
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(values) & (values >= -bound) & (values <= bound)
+    return ok, rows.defects(
+        ~ok, f"{name}_out_of_range", lambda i: f"{name} {fmt(values[i])} is not in [{-bound:g}, {bound:g}]"
+    )
 
 
 def check_ego_states(
@@ -121,21 +131,11 @@ def check_ego_states(
     lat, lon = col("lat"), col("lon")
     lat_ok = lon_ok = None
     if lat is not None:
-        with np.errstate(invalid="ignore"):
-            lat_ok = np.isfinite(lat) & (lat >= -90.0) & (lat <= 90.0)
-        out += rows.defects(
-            ~lat_ok,
-            "lat_out_of_range",
-            lambda i: f"lat {fmt(lat[i])} is not in [-90, 90]",
-        )
+        lat_ok, found = _in_range(rows, "lat", lat, 90.0)
+        out += found
     if lon is not None:
-        with np.errstate(invalid="ignore"):
-            lon_ok = np.isfinite(lon) & (lon >= -180.0) & (lon <= 180.0)
-        out += rows.defects(
-            ~lon_ok,
-            "lon_out_of_range",
-            lambda i: f"lon {fmt(lon[i])} is not in [-180, 180]",
-        )
+        lon_ok, found = _in_range(rows, "lon", lon, 180.0)
+        out += found
 
     x, y = col("x"), col("y")
     if x is not None and y is not None:

@@ -21,16 +21,7 @@ import pyarrow as pa
 from e2e_scale.fields import pick
 from e2e_scale.logs import schema
 from e2e_scale.logs.checks.cameras import check_cameras
-from e2e_scale.logs.checks.defects import (
-    CAMERAS_FILE,
-    EGO_STATES_FILE,
-    FRAMES_FILE,
-    MAPS_FILE,
-    SESSIONS_FILE,
-    STRUCTURAL_CHECKS,
-    Defect,
-    defect,
-)
+from e2e_scale.logs.checks.defects import STRUCTURAL_CHECKS, Defect, defect
 from e2e_scale.logs.checks.ego import check_ego_states
 from e2e_scale.logs.checks.frames import check_frame_files, check_frame_index
 from e2e_scale.logs.checks.maps import check_map_file, check_map_table
@@ -43,6 +34,7 @@ from e2e_scale.logs.checks.tables import (
     read_with_provenance,
     usable_columns,
 )
+from e2e_scale.logs.schema import CAMERAS_FILE, EGO_STATES_FILE, FRAMES_FILE, MAPS_FILE, SESSIONS_FILE
 
 log = logging.getLogger(__name__)
 

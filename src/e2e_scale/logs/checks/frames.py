@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from e2e_scale.logs.checks.defects import FRAMES_FILE, Defect, Rows, fmt
+from e2e_scale.logs.checks.defects import Defect, Rows, fmt
+from e2e_scale.logs.schema import FRAMES_FILE
 
 _FRAME_BATCH = 256
 

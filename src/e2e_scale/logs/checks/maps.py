@@ -12,7 +12,8 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.logs import io
-from e2e_scale.logs.checks.defects import MAPS_FILE, Defect, Rows, defect, fmt
+from e2e_scale.logs.checks.defects import Defect, Rows, defect, fmt
+from e2e_scale.logs.schema import MAPS_FILE
 
 _LANE_REFS = ("next_lanes", "prev_lanes", "adj_lanes_left", "adj_lanes_right")
 

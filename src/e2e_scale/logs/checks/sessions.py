@@ -5,7 +5,8 @@ from __future__ import annotations
 import pandas as pd
 
 from e2e_scale.logs import schema
-from e2e_scale.logs.checks.defects import SESSIONS_FILE, Defect, Rows
+from e2e_scale.logs.checks.defects import Defect, Rows
+from e2e_scale.logs.schema import SESSIONS_FILE
 
 
 def check_sessions(
