@@ -71,7 +71,7 @@ class Scene:
         self.is_billboard = np.concatenate([np.zeros(n_ground, bool), bb[:, 0] > 0])  # (N,)
         # (n_ground, 4, 3) the coarse quads of the ground rings
         self.quads = np.ascontiguousarray(rings[:n_ground][:, _QUAD])
-        # (N, 1, 4) (r, x, y, z) of every bounding sphere, as _draw's culling transform takes them
+        # (N, 1, 4) (r, x, y, z) of every bounding sphere, as raster._draw's culling transform takes them
         self._spheres = np.ascontiguousarray(np.concatenate([radii[:, None], centres], axis=1)[:, None, :])
         self.group_rank_list = [int(v) for v in group_rank]
         self.group_cls_list = [int(v) for v in group_cls]
