@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import pyarrow as pa
 
-ROAD_TYPES = ("motorway", "urban", "residential", "rural")
-DAYLIGHT_CLASSES = ("day", "night", "twilight")
-ROAD_SURFACES = ("dry", "wet", "snow")
+# the ODD values the tables may hold, defined once for synthetic and real data
+from e2e_scale.geo.odd_classes import DAYLIGHT_CLASSES as DAYLIGHT_CLASSES
+from e2e_scale.geo.odd_classes import ROAD_SURFACES as ROAD_SURFACES
+from e2e_scale.geo.odd_classes import ROAD_TYPES as ROAD_TYPES
+
 CAMERAS = ("front", "left", "right")
 MANEUVER_KINDS = ("lane_change_left", "lane_change_right", "turn_left", "turn_right")
 
@@ -99,11 +103,24 @@ MANEUVERS = pa.schema(
     ]
 )
 
+SESSIONS_FILE = "sessions.parquet"
+EGO_STATES_FILE = "ego_states.parquet"
+FRAMES_FILE = "frames.parquet"
+CAMERAS_FILE = "cameras.parquet"
+MAPS_FILE = "maps.parquet"
+
 #: table file name -> required schema
 TABLES: dict[str, pa.Schema] = {
-    "sessions.parquet": SESSIONS,
-    "ego_states.parquet": EGO_STATES,
-    "frames.parquet": FRAMES,
-    "cameras.parquet": CAMERAS_TABLE,
-    "maps.parquet": MAPS,
+    SESSIONS_FILE: SESSIONS,
+    EGO_STATES_FILE: EGO_STATES,
+    FRAMES_FILE: FRAMES,
+    CAMERAS_FILE: CAMERAS_TABLE,
+    MAPS_FILE: MAPS,
 }
+
+
+def column_names(table: pa.Schema, without: Iterable[str] = ()) -> list[str]:
+    """The contract's columns of ``table`` in their order, leaving out ``without``: what a reader asks for
+    when it needs all but a few, so that the column names are written only here."""
+    skip = set(without)
+    return [name for name in table.names if name not in skip]

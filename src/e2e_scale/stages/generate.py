@@ -15,15 +15,16 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
+from e2e_scale.fields import pick
 from e2e_scale.logs import io, schema
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.stages.contract import Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.world.camera import camera_rig
 from e2e_scale.world.driving import plan_recovery_clips
 from e2e_scale.world.figures import contact_sheet, region_maps
 from e2e_scale.world.geography import REGIONS
-from e2e_scale.world.render import camera_rig
 from e2e_scale.world.sessions import plan_sessions
 from e2e_scale.world.summary import world_summary
 from e2e_scale.world.synth import RegionResult, RegionTask, generate_region
@@ -143,18 +144,12 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
             region_index=r,
             is_hub=r in hubs,
             sessions=sessions,
-            seed=w.seed,
             out_dir=out,
             cameras=cameras,
-            stride=cam.stride,
             rate_hz=w.state_rate_hz,
-            turn_probability=w.turn_probability,
-            lane_changes_per_km=w.lane_changes_per_km,
-            lateral_noise_m=w.lateral_noise_m,
-            speed_noise=w.speed_noise,
-            jpeg_quality=cam.jpeg_quality,
-            ring_scale=w.ring_scale,
-            hub_grid_nodes=w.hub_grid_nodes,
+            **pick(w, "seed", "turn_probability", "lane_changes_per_km", "lateral_noise_m", "speed_noise"),
+            **pick(w, "ring_scale", "hub_grid_nodes"),
+            **pick(cam, "stride", "jpeg_quality"),
             sheet_camera=sheet_camera,
             sheet_sessions=sheet_ids,
             recovery=(
