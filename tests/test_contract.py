@@ -171,13 +171,15 @@ def test_a_toy_stage_runs_in_the_pipeline_and_the_report_and_as_a_plugin(tiny_st
     plugin = tmp_path / "plugin"
     plugin.mkdir()
     write_toy(plugin)
-    dist = plugin / "toy_cluster_sizes-0.1.dist-info"  # what `pip install` of a package with the entry point writes
+    dist = plugin / "toy_cluster_sizes-0.1.dist-info"  # what `pip install` of a package with it writes
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-cluster-sizes\nVersion: 0.1\n")
     (dist / "entry_points.txt").write_text(f"[e2e_scale.stages]\ncluster-sizes = {TOY_MODULE}\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin), os.environ.get("PYTHONPATH", "")])}
     cli = [sys.executable, "-m", "e2e_scale.cli"]
-    one = subprocess.run([*cli, "cluster-sizes", *overrides], env=env, capture_output=True, text=True, timeout=300)
+    one = subprocess.run(
+        [*cli, "cluster-sizes", *overrides], env=env, capture_output=True, text=True, timeout=300
+    )
     assert one.returncode == 0, one.stderr[-2000:]
     built = list((root / "cluster-sizes").glob("test-*/COMPLETE"))
     assert len(built) == 1
