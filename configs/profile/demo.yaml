@@ -18,7 +18,7 @@ model:
 train:
   image_width: 64              # training image width [px]: a quarter of the rendered pixels, ~2x the samples/s
   image_height: 24             # training image height [px]
-  precision: bf16              # bf16 autocast: ~1.7x faster on this kind of CPU (AMX)
+  precision: auto              # fp32 or bf16 by a few-second probe of this machine: bf16 is ~1.7x faster with AMX, 1.4-2.5x slower without [-]
   batch_size: 16               # effective batch [samples]: small, so a small rung still gets many optimiser steps
   base_lr: 0.001               # learning rate at base_batch, scaled linearly with the batch (the paper's rule)
   base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16

@@ -7,7 +7,7 @@ train:
   micro_batch: null            # forward/backward chunk per process (gradient accumulation) [samples]; null: whole share
   base_lr: 0.001               # learning rate at base_batch; lr = base_lr * batch_size / base_batch
   base_batch: 1024             # batch size base_lr refers to [samples]
-  precision: fp32              # fp32 (the paper's) | bf16 (autocast: opt-in for CPU demos)
+  precision: fp32              # fp32 (the paper's) | bf16 (autocast) | auto (the faster of the two on this machine, probed once and cached under <paths.root>/.probes; CUDA: bf16 if supported) [-]
   image_width: null            # training image width [px]; null: the frames' own
   image_height: null           # training image height [px]; null: the frames' own
   frame_cache: auto            # auto | true | false: decode frames once into a resized uint8 cache artifact

@@ -226,7 +226,7 @@ class TrainConfig:
     micro_batch: int | None = None
     base_lr: float = 0.001
     base_batch: int = 1024
-    precision: str = "fp32"
+    precision: str = "fp32"  # fp32 | bf16 | auto (training.precision.resolve_precision)
     image_width: int | None = None
     image_height: int | None = None
     frame_cache: str = "auto"

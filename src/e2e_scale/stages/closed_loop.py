@@ -35,10 +35,11 @@ from e2e_scale.sim.mdbf import mdbf
 from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
 from e2e_scale.sim.scenarios import SCENARIOS, Instance, Scenario, instances, world_scenario
 from e2e_scale.sim.vehicle import VehicleParams
-from e2e_scale.stages import train as train_stage
 from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
 from e2e_scale.stages.registry import artifact_for, train_image_size, train_run_name
 from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.training.checkpoint import load_trained
+from e2e_scale.training.runtime import check_train_config, setup_runtime
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ SIMS = ("world", "highway_env")
 
 def check_config(cfg: DictConfig) -> None:
     """Start-up checks of the closed_loop section (the train checks run too)."""
-    train_stage.check_config(cfg)
+    check_train_config(cfg)
     c = cfg.closed_loop
     if c.sim not in SIMS:
         raise UserError(f"closed_loop.sim={c.sim}: choose {' or '.join(SIMS)}")
@@ -184,8 +185,8 @@ def scenario_metrics(
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
     run = train_run_name(cfg)
-    rt = train_stage.setup_runtime(cfg)
-    model, meta = train_stage.load_trained(trained, rt.device)
+    rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
+    model, meta = load_trained(trained, rt.device)
     check_checkpoint(model, cfg, run)
     from e2e_scale.world.render import camera_rig
 

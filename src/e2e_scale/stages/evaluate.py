@@ -22,13 +22,15 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
+from e2e_scale.labeling.io import load_labels
 from e2e_scale.stages import frame_cache
-from e2e_scale.stages import train as train_stage
 from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 from e2e_scale.training import loop, metrics, samples
+from e2e_scale.training.checkpoint import load_trained
 from e2e_scale.training.data import TrajectoryDataset
+from e2e_scale.training.runtime import check_train_config, setup_runtime
 
 log = logging.getLogger(__name__)
 
@@ -63,20 +65,29 @@ def trajectory_figure(
     plt.close(fig)
 
 
+def train_inputs(trained: Path) -> tuple[Path, Path]:
+    """(make-splits folder, label folder) the train run was built from.
+
+    PLACEHOLDER for the stage contract (issue #12): this digs the paths out of train's manifest; the
+    plumbing rewrite replaces it with the train artifact's reader. Keep every such access in this one
+    function."""
+    inputs = json.loads((trained / MANIFEST).read_text())["inputs"]
+    return Path(inputs["make-splits"]["path"]), Path(inputs["label"]["path"])
+
+
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
     e = cfg.evaluate
     unknown = [s for s in e.splits if s not in ("val", "test")]
     if unknown or not e.splits:
         raise UserError(f"evaluate.splits={list(e.splits)}: choose from val, test")
     overrides = task_overrides()
-    rt = train_stage.setup_runtime(cfg)
-    model, meta = train_stage.load_trained(trained, rt.device)
-    train_manifest = json.loads((trained / MANIFEST).read_text())
-    ms_dir = Path(train_manifest["inputs"]["make-splits"]["path"])
-    labels = train_stage.load_labels(Path(train_manifest["inputs"]["label"]["path"]))
+    rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
+    model, meta = load_trained(trained, rt.device)
+    ms_dir, label_dir = train_inputs(trained)
+    labels = load_labels(label_dir)
     ms_summary = json.loads((ms_dir / MANIFEST).read_text())["summary"]
     source = frame_cache.log_source(cfg, overrides)
-    sessions, ego, frames = train_stage.log_tables(source)
+    sessions, ego, frames = samples.read_log_tables(source)
     results, baseline, excluded, rows_pred = {}, {}, {}, []
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
@@ -148,7 +159,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
 
 
 def run(cfg: DictConfig) -> Path:
-    train_stage.check_config(cfg)
+    check_train_config(cfg)
     trained = artifact_for("train", cfg, task_overrides()).require()
     path = run_stage(cfg, "evaluate", lambda c, art, tmp: build(c, art, tmp, trained))
     log.info("evaluate: %s", path / "metrics.json")

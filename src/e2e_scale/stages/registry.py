@@ -220,6 +220,9 @@ def _train_identity(cfg: DictConfig) -> tuple[str, Any, Sequence[str]]:
             "(names: configs/dataset/, sizes from ladder.min_hours to ladder.max_hours)"
         )
     train = {k: v for k, v in to_container(cfg.train).items() if k not in TRAIN_RUNTIME_KEYS}
+    from e2e_scale.training.precision import resolve_precision  # no torch on a cached probe
+
+    train["precision"] = resolve_precision(cfg)[0]  # auto: the probed fp32/bf16, never "auto" (#17)
     subset = {
         "dataset": str(cfg.dataset.name),
         "backbone": str(cfg.backbone.name),

@@ -14,10 +14,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import shutil
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import hydra
@@ -29,64 +27,25 @@ from omegaconf import DictConfig, OmegaConf
 from e2e_scale.config import CONFIG_DIR, to_container
 from e2e_scale.errors import UserError
 from e2e_scale.geo import ladder
-from e2e_scale.logs import io
-from e2e_scale.model.network import BACKBONES, ModelSpec, TrajectoryModel, parameter_counts
+from e2e_scale.labeling.io import load_labels
+from e2e_scale.model.network import TrajectoryModel, parameter_counts
 from e2e_scale.stages import frame_cache
 from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, publish
 from e2e_scale.training import loop, samples, schedule
+from e2e_scale.training.checkpoint import MODEL_FILE, save_model
 from e2e_scale.training.data import TrajectoryDataset
+from e2e_scale.training.precision import resolve_precision
+from e2e_scale.training.runtime import (  # noqa: F401 (export_...: tests/test_sweep.py reaches it here)
+    Runtime,
+    check_train_config,
+    export_submitit_distributed_env,
+    model_spec,
+    setup_runtime,
+)
 
 log = logging.getLogger(__name__)
-
-MODEL_FILE = "model.pt"
-LABELS_FILE = "labels.parquet"
-
-
-def model_spec(cfg: DictConfig) -> ModelSpec:
-    """The network's shape from ``backbone=``, ``cameras=`` and the model section, checked."""
-    if cfg.backbone.name not in BACKBONES:
-        raise UserError(f"unknown backbone={cfg.backbone.name}; choose one of: {', '.join(BACKBONES)}")
-    m = cfg.model
-    spec = ModelSpec(
-        backbone=str(cfg.backbone.name),
-        cameras=tuple(cfg.cameras.views),
-        token_dim=int(m.token_dim),
-        heads=int(m.heads),
-        planner_width=int(m.planner_width),
-        planner_layers=int(m.planner_layers),
-        distance_bins_m=tuple(float(b) for b in m.distance_bins_m),
-        output_scale_m=float(m.output_scale_m),
-        prior=str(m.prior),
-        waypoint_dt_s=1.0 / samples.WAYPOINT_HZ,
-    )
-    spec.check()
-    if list(spec.distance_bins_m) != sorted(spec.distance_bins_m):
-        raise UserError(f"model.distance_bins_m={list(spec.distance_bins_m)} must be increasing")
-    return spec
-
-
-def check_config(cfg: DictConfig) -> list[float]:
-    """Start-up checks of train/model/dataset; the ladder's sizes [h]."""
-    model_spec(cfg)
-    t = cfg.train
-    if t.precision not in ("fp32", "bf16"):
-        raise UserError(f"train.precision={t.precision}: choose fp32 or bf16")
-    if t.batch_size < 1 or t.base_batch < 1 or t.base_lr <= 0 or t.base_epochs <= 0:
-        raise UserError("train: need batch_size >= 1, base_batch >= 1, base_lr > 0 and base_epochs > 0")
-    if t.checkpoint_every < 1 or t.log_every < 1 or t.workers < 0:
-        raise UserError("train: need checkpoint_every >= 1, log_every >= 1 and workers >= 0")
-    if t.device not in ("auto", "cpu", "cuda"):
-        raise UserError(f"train.device={t.device}: choose auto, cpu or cuda")
-    sizes = ladder.ladder_sizes(float(cfg.ladder.min_hours), float(cfg.ladder.max_hours))
-    if not cfg.dataset.name:
-        raise UserError(
-            "train needs a rung of the ladder: add dataset=<name>, e.g. dataset=16h; sizes: "
-            + ", ".join(ladder.rung_name(s) for s in sizes)
-        )
-    ladder.check_dataset(cfg.dataset.name, sizes)
-    return sizes
 
 
 def rung_hours(cfg: DictConfig, sizes: Sequence[float]) -> float:
@@ -96,65 +55,6 @@ def rung_hours(cfg: DictConfig, sizes: Sequence[float]) -> float:
 def epochs(cfg: DictConfig, sizes: Sequence[float]) -> float:
     """The linearly decreasing schedule's epochs for this rung, from the composed ladder."""
     return schedule.linear_epochs(rung_hours(cfg, sizes), max(sizes), float(cfg.train.base_epochs))
-
-
-@dataclass
-class Runtime:
-    device: torch.device
-    rank: int
-    world: int
-    threads: int
-
-
-def export_submitit_distributed_env() -> None:
-    """In a submitit job of several tasks (``hydra.launcher.tasks_per_node``, one per GPU) and not under
-    torchrun: the torch.distributed variables (RANK, WORLD_SIZE, MASTER_ADDR, ...) from SLURM's."""
-    if "RANK" in os.environ or not os.environ.get("SUBMITIT_EXECUTOR"):
-        return
-    import submitit
-
-    if submitit.JobEnvironment().num_tasks > 1:
-        # keep CUDA_VISIBLE_DEVICES: each task picks cuda:LOCAL_RANK of the job's GPUs
-        submitit.helpers.TorchDistributedEnvironment().export(set_cuda_visible_devices=False)
-
-
-def setup_runtime(cfg: DictConfig) -> Runtime:
-    """Device, torch threads and, under torchrun or a submitit job of several tasks, the process group
-    (gloo on CPU, NCCL on GPU)."""
-    export_submitit_distributed_env()
-    want = str(cfg.train.device)
-    cuda = torch.cuda.is_available() and want != "cpu"
-    if want == "cuda" and not torch.cuda.is_available():
-        raise UserError("train.device=cuda but no CUDA device is visible; use train.device=cpu")
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if cuda else "gloo")
-    rank = dist.get_rank() if world > 1 else 0
-    device = torch.device(f"cuda:{local}" if cuda else "cpu")
-    if cuda:
-        torch.cuda.set_device(device)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    per_node = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
-    threads = cfg.train.threads or max(1, cores // per_node - int(cfg.train.workers))
-    torch.set_num_threads(int(threads))
-    return Runtime(device, rank, world, int(threads))
-
-
-def load_labels(label_dir: Path) -> pd.DataFrame:
-    """The label artifact's table (the contract in the label stage's docs)."""
-    from e2e_scale.labeling.io import load_labels as _load
-
-    return _load(label_dir / LABELS_FILE)
-
-
-def log_tables(source: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
-    """(sessions, ego states with the columns samples need, frames) of a log folder."""
-    return (
-        io.read_table(source, "sessions.parquet"),
-        io.read_table(source, "ego_states.parquet", columns=samples.EGO_COLUMNS),
-        io.read_table(source, "frames.parquet"),
-    )
 
 
 def sample_ids(table: pd.DataFrame):
@@ -168,7 +68,7 @@ def prepare(cfg: DictConfig, overrides: Sequence[str]) -> tuple[samples.SampleSe
     label_dir = artifact_for("label", cfg, overrides).require()
     segments = ladder.load_rung(ms_dir, str(cfg.dataset.name))
     source = frame_cache.log_source(cfg, overrides)
-    sessions, ego, frames = log_tables(source)
+    sessions, ego, frames = samples.read_log_tables(source)
     s = samples.build_samples(
         ego, sessions, frames, load_labels(label_dir), list(cfg.cameras.views), segments
     )
@@ -201,7 +101,7 @@ def fit_settings(cfg: DictConfig, n_samples: int, sizes: Sequence[float], world:
         log_every=int(t.log_every),
         workers=int(t.workers),
         prefetch=int(t.prefetch),
-        precision=str(t.precision),
+        precision=resolve_precision(cfg)[0],
         augment=loop.Augment(**to_container(t.augment)),
         fault_at_step=None if t.fault_at_step is None else int(t.fault_at_step),
         step_delay_s=float(t.step_delay_s),
@@ -214,11 +114,9 @@ def work_dir(artifact: Artifact) -> Path:
     return artifact.path.parent / f".work-{artifact.path.name}"
 
 
-def write_outputs(
-    out: Path, model: TrajectoryModel, spec: ModelSpec, work: Path, meta: dict
-) -> dict[str, float]:
+def write_outputs(out: Path, model: TrajectoryModel, work: Path, meta: dict) -> dict[str, float]:
     """model.pt, the step logs as JSONL and CSV, and a loss curve."""
-    torch.save({"model": model.state_dict(), "spec": asdict(spec), "meta": meta}, out / MODEL_FILE)
+    save_model(out / MODEL_FILE, model, meta)
     steps_jsonl = work / loop.STEP_LOG
     shutil.copy2(steps_jsonl, out / loop.STEP_LOG)
     steps = pd.read_json(steps_jsonl, lines=True)
@@ -274,7 +172,6 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
     s, dataset = prepared
     work = work_dir(artifact)
     model, settings, result = train_model(cfg, s, dataset, work, rt, sizes)
-    spec = model_spec(cfg)
     meta = {
         "dataset": str(cfg.dataset.name),
         "hours": rung_hours(cfg, sizes),
@@ -282,7 +179,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
         "cameras": len(cfg.cameras.views),
         "seed": int(cfg.train.seed),
     }
-    losses = write_outputs(out, model.cpu(), spec, work, meta)
+    losses = write_outputs(out, model.cpu(), work, meta)
     counts = {"samples": len(s), **{f"excluded_{k}": v for k, v in s.excluded.items()}}
     summary = {
         **meta,
@@ -291,6 +188,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
         "batch_size": settings.batch_size,
         "lr": settings.lr,
         "precision": settings.precision,
+        **({"precision_probe": probe} if (probe := resolve_precision(cfg)[1]) else {}),
         "world_size": rt.world,
         "resumed_from_step": result.resumed_from,
         "samples_per_s": round(result.samples_per_s, 2),
@@ -301,13 +199,13 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
 
 
 def run(cfg: DictConfig) -> Path:
-    sizes = check_config(cfg)
+    sizes = check_train_config(cfg)
     overrides = task_overrides()
     artifact = artifact_for("train", cfg, overrides)
     if artifact.complete and not cfg.force:
         log.info("train is up to date: %s (force=true retrains it)", artifact.path)
         return artifact.path
-    rt = setup_runtime(cfg)
+    rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     work = work_dir(artifact)
     if cfg.force and rt.rank == 0:
         shutil.rmtree(work, ignore_errors=True)
@@ -339,17 +237,6 @@ def run(cfg: DictConfig) -> Path:
             path,
         )
     return path
-
-
-def load_trained(path: Path, device: torch.device | str = "cpu") -> tuple[TrajectoryModel, dict]:
-    """A published run's model (eval mode) and its metadata."""
-    state = torch.load(Path(path) / MODEL_FILE, map_location=device, weights_only=False)
-    spec = dict(state["spec"])
-    for k in ("cameras", "distance_bins_m", "kin_scale"):
-        spec[k] = tuple(spec[k])
-    model = TrajectoryModel(ModelSpec(**spec))
-    model.load_state_dict(state["model"])
-    return model.eval(), state["meta"]
 
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")

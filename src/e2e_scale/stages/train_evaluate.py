@@ -30,6 +30,7 @@ from e2e_scale.stages import evaluate as evaluate_stage
 from e2e_scale.stages import registry
 from e2e_scale.stages import train as train_stage
 from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
+from e2e_scale.training.runtime import check_train_config
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +51,7 @@ def selected_run(cfg: DictConfig) -> DictConfig:
 def run(cfg: DictConfig) -> Path | None:
     """Train (or resume, or find finished) and evaluate; the evaluate artifact on rank 0, else None."""
     cfg = selected_run(cfg)
-    train_stage.check_config(cfg)
+    check_train_config(cfg)
     train_stage.run(cfg)
     rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
     if rank != 0:

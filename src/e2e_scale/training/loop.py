@@ -19,6 +19,7 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,6 +29,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from e2e_scale.errors import UserError
+from e2e_scale.training.checkpoint import load_resume
 from e2e_scale.training.data import ResumableBatchSampler, TrajectoryDataset
 from e2e_scale.training.schedule import cosine_factor
 
@@ -162,6 +164,91 @@ def tensorboard_writer(folder: Path):
     return SummaryWriter(log_dir=str(folder))
 
 
+class NonFiniteLossError(ArithmeticError):
+    """A step's loss was NaN or infinite; raised before the optimiser step, so the weights are untouched."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__(value)
+        self.value = value
+
+
+def autocast(device: torch.device, precision: str):
+    """bf16 autocast for ``precision="bf16"``, else nothing (fp32)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16" else nullcontext()
+
+
+@dataclass
+class StepFunction:
+    """One optimiser step of the loop on a collated batch: uint8 -> [0, 1], augmentation, forward and
+    backward in micro-batches (DDP syncs on the last), loss average over processes, Adam and the schedule.
+
+    ``fit`` runs exactly this, so a benchmark or a probe that calls it on batches in memory times the
+    loop's own step without its data loading."""
+
+    net: nn.Module
+    opt: torch.optim.Optimizer
+    sched: Any
+    device: torch.device
+    share: int  # samples per process and step
+    micro: int  # forward/backward chunk [samples]
+    world: int = 1
+    precision: str = "fp32"
+    augment: Augment = field(default_factory=Augment)
+    seed: int = 0
+    rank: int = 0
+
+    def __call__(self, batch: dict, step: int) -> float:
+        """The mean loss over the global batch; NonFiniteLossError (before stepping) if it is not finite."""
+        device, share = self.device, self.share
+        images = batch["images"].to(device, non_blocking=True).float().div_(255.0)
+        if self.augment.enabled:
+            gen = torch.Generator().manual_seed(self.seed * 1_000_003 + step * 7919 + self.rank)
+            images = augment_batch(images, self.augment, gen)
+        action = batch["action"].to(device, non_blocking=True)
+        kin = batch["kin"].to(device, non_blocking=True)
+        target = batch["target"].to(device, non_blocking=True)
+        self.opt.zero_grad(set_to_none=True)
+        total = torch.zeros((), device=device)
+        for lo in range(0, share, self.micro):
+            hi = min(lo + self.micro, share)
+            sync = hi >= share or self.world == 1
+            ctx = nullcontext() if sync or self.world == 1 else self.net.no_sync()
+            with ctx, autocast(device, self.precision):
+                pred = self.net(images[lo:hi], action[lo:hi], kin[lo:hi])
+                loss = loss_fn(pred.float(), target[lo:hi]).sum() / share
+            loss.backward()
+            total += loss.detach()
+        if self.world > 1:
+            dist.all_reduce(total)
+            total /= self.world
+        value = float(total)
+        if not math.isfinite(value):
+            raise NonFiniteLossError(value)
+        self.opt.step()
+        self.sched.step()
+        return value
+
+
+def make_step(
+    net: nn.Module, opt, sched, s: FitSettings, device: torch.device, rank: int = 0, world: int = 1
+) -> StepFunction:
+    """The loop's step for these settings (the per-process share of the batch, its micro-batches)."""
+    share = s.batch_size // world
+    return StepFunction(
+        net=net,
+        opt=opt,
+        sched=sched,
+        device=torch.device(device),
+        share=share,
+        micro=min(s.micro_batch or share, share),
+        world=world,
+        precision=s.precision,
+        augment=s.augment,
+        seed=s.seed,
+        rank=rank,
+    )
+
+
 def fit(
     model: nn.Module,
     dataset: TrajectoryDataset,
@@ -183,7 +270,7 @@ def fit(
     opt, sched = make_optimizer(model, s.lr, s.total_steps)
     start = 0
     if ckpt_path.is_file():
-        state = torch.load(ckpt_path, map_location=device, weights_only=False)
+        state = load_resume(ckpt_path, device)
         if state["total_steps"] != s.total_steps or state["batch_size"] != s.batch_size:
             raise UserError(
                 f"checkpoint {ckpt_path} is of another schedule ({state['total_steps']} steps, batch "
@@ -212,9 +299,7 @@ def fit(
         prefetch_factor=s.prefetch if s.workers else None,
         persistent_workers=False,
     )
-    share = s.batch_size // world
-    micro = min(s.micro_batch or share, share)
-    autocast = torch.autocast(device.type, dtype=torch.bfloat16) if s.precision == "bf16" else nullcontext()
+    train_step = make_step(net, opt, sched, s, device, rank, world)
     net.train()
     bar = tqdm(
         total=s.total_steps, initial=start, desc="train", unit="step", disable=rank != 0 or not s.progress
@@ -229,38 +314,16 @@ def fit(
             if s.step_delay_s > 0:
                 time.sleep(s.step_delay_s)
             t0 = time.time()
-            images = batch["images"].to(device, non_blocking=True).float().div_(255.0)
-            if s.augment.enabled:
-                gen = torch.Generator().manual_seed(s.seed * 1_000_003 + step * 7919 + rank)
-                images = augment_batch(images, s.augment, gen)
-            action = batch["action"].to(device, non_blocking=True)
-            kin = batch["kin"].to(device, non_blocking=True)
-            target = batch["target"].to(device, non_blocking=True)
-            opt.zero_grad(set_to_none=True)
-            total = torch.zeros((), device=device)
-            for lo in range(0, share, micro):
-                hi = min(lo + micro, share)
-                sync = hi >= share or world == 1
-                ctx = nullcontext() if sync or world == 1 else net.no_sync()
-                with ctx, autocast:
-                    pred = net(images[lo:hi], action[lo:hi], kin[lo:hi])
-                    loss = loss_fn(pred.float(), target[lo:hi]).sum() / share
-                loss.backward()
-                total += loss.detach()
-            if world > 1:
-                dist.all_reduce(total)
-                total /= world
-            value = float(total)
-            if not math.isfinite(value):
+            lr = opt.param_groups[0]["lr"]
+            try:
+                value = train_step(batch, step)
+            except NonFiniteLossError as err:
                 ids = sample_ids(batch["index"].tolist()) if sample_ids else batch["index"].tolist()
                 raise UserError(
-                    f"train: loss is {value} at step {step}; batch samples {ids[:16]}"
+                    f"train: loss is {err.value} at step {step}; batch samples {ids[:16]}"
                     f"{' ...' if len(ids) > 16 else ''}; the last good checkpoint {ckpt_path} is kept "
                     "(lower train.base_lr or check those samples)"
-                )
-            lr = opt.param_groups[0]["lr"]
-            opt.step()
-            sched.step()
+                ) from None
             last_loss, done = value, done + 1
             rate = s.batch_size / max(time.time() - t0, 1e-9)
             bar.set_postfix(loss=f"{value:.3f}", lr=f"{lr:.2e}", samples_s=f"{rate:.0f}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -161,3 +162,15 @@ def build_samples(
         table = pd.DataFrame(columns=[*LABEL_COLUMNS, "speed_mps", "accel_mps2", "jerk_mps3"])
         waypoints = np.zeros((0, len(times), 2), np.float32)
     return SampleSet(table.reset_index(drop=True), waypoints, excluded)
+
+
+def read_log_tables(source: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """(sessions, ego states with the columns samples need, frames) of a log folder: what
+    ``build_samples`` reads, loaded once by each consumer of a trained run."""
+    from e2e_scale.logs import io
+
+    return (
+        io.read_table(source, "sessions.parquet"),
+        io.read_table(source, "ego_states.parquet", columns=EGO_COLUMNS),
+        io.read_table(source, "frames.parquet"),
+    )

@@ -1,0 +1,283 @@
+"""``train.precision=auto``: fp32 or bf16, whichever this machine trains faster, measured, not assumed.
+
+bf16 autocast is ~1.7x faster than fp32 on a CPU with AMX tiles and 1.4-2.5x *slower* on one without
+(issue #17), and no flag read from ``/proc/cpuinfo`` is proven to predict which (AVX-512 bf16 alone does not
+pay). So ``auto`` times the loop's own step (forward, backward, Adam) of the actual model at the actual
+input size and batch, on the configured threads, in both precisions after warm-up, interleaved so that a
+drifting load on a shared machine hits both alike, and keeps fp32 (the paper's) unless bf16 is at least
+``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it.
+
+The decision enters the train artifact's key, so it is cached on disk under ``<paths.root>/.probes/``,
+keyed by the CPU model, its ISA flags, torch's version, the model, the input size, the batch and the
+threads: resolving a key (``e2e-scale status``) probes at most once per machine, and the cache-hit path
+imports no torch. A DDP run resolves with the single-process probe of its machine (the config's batch and
+threads), so every rank and every ``status`` agree on the key.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import fcntl
+import hashlib
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from e2e_scale.training import hardware
+
+log = logging.getLogger(__name__)
+
+PROBE_DIR = ".probes"
+BF16_MARGIN = 1.10  # bf16 must train this much faster than fp32 to be chosen [ratio]
+PROBE_SECONDS = 1.5  # timed steps per precision, after warm-up [s]
+PROBE_WARMUP = 2  # untimed steps per precision (allocator, oneDNN kernel selection) [steps]
+PROBE_ROUNDS = 3  # fp32/bf16 alternations the timed steps are spread over [count]
+
+_memo: dict[str, tuple[str, dict]] = {}
+
+
+def device_kind(device: str) -> str:
+    """``cpu`` or ``cuda`` for ``train.device`` (auto: CUDA when torch sees one; no torch without a GPU)."""
+    if device in ("cpu", "cuda"):
+        return device
+    if not hardware.may_have_gpu():
+        return "cpu"
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def probe_size(cfg: DictConfig) -> list[int]:
+    """[width, height] the model sees: train.image_width/height, else the front camera's own size (the
+    source's cameras.parquet for real logs, the camera section for the synthetic world)."""
+    w, h = cfg.train.image_width, cfg.train.image_height
+    if w is not None and h is not None:
+        return [int(w), int(h)]
+    source = cfg.get("source")
+    if source and (Path(source) / "cameras.parquet").exists():
+        from e2e_scale.logs import io
+
+        cams = io.read_table(Path(source), "cameras.parquet").set_index("camera")
+        if "front" in cams.index:
+            return [int(cams.at["front", "width"]), int(cams.at["front", "height"])]
+    return [int(cfg.camera.width), int(cfg.camera.height)]
+
+
+def probe_setup(cfg: DictConfig) -> dict:
+    """What the probe runs (and what its cache is keyed by, with the machine): one process's step."""
+    t = cfg.train
+    return {
+        "backbone": str(cfg.backbone.name),
+        "cameras": list(cfg.cameras.views),
+        "model": OmegaConf.to_container(cfg.model, resolve=True),
+        "size": probe_size(cfg),
+        "batch": int(t.micro_batch or t.batch_size),
+        "threads": hardware.resolve_threads(t.threads, int(t.workers)),
+    }
+
+
+def decide(samples_per_s: dict[str, float], margin: float = BF16_MARGIN) -> str:
+    """bf16 when it trains at least ``margin`` times as fast as fp32, else fp32 (the paper's)."""
+    return "bf16" if samples_per_s["bf16"] >= margin * samples_per_s["fp32"] else "fp32"
+
+
+def run_probe(setup: dict, device: str = "cpu", seconds: float = PROBE_SECONDS) -> dict:
+    """Samples/s of the loop's step in fp32 and bf16 for ``setup`` (see :func:`probe_setup`), with the
+    per-round figures and the load; torch's threads and RNG are left as they were."""
+    import torch
+
+    from e2e_scale.model.network import ModelSpec, TrajectoryModel
+    from e2e_scale.training import loop
+
+    m = setup["model"]
+    spec = ModelSpec(
+        backbone=setup["backbone"],
+        cameras=tuple(setup["cameras"]),
+        token_dim=int(m["token_dim"]),
+        heads=int(m["heads"]),
+        planner_width=int(m["planner_width"]),
+        planner_layers=int(m["planner_layers"]),
+        distance_bins_m=tuple(float(b) for b in m["distance_bins_m"]),
+        output_scale_m=float(m["output_scale_m"]),
+        prior=str(m["prior"]),
+    )
+    (w, h), b, dev = setup["size"], int(setup["batch"]), torch.device(device)
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(int(setup["threads"]))
+    load_before = os.getloadavg()
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(0)
+            gen = torch.Generator().manual_seed(0)
+            batch = {
+                "images": torch.randint(
+                    0, 256, (b, len(spec.cameras), 3, h, w), dtype=torch.uint8, generator=gen
+                ),
+                "action": torch.zeros(b, spec.action_dim),
+                "kin": torch.rand(b, 3, generator=gen),
+                "target": torch.rand(b, spec.waypoints, 2, generator=gen),
+            }
+            steps = {}
+            for precision in ("fp32", "bf16"):
+                model = TrajectoryModel(spec).to(dev).train()
+                opt, sched = loop.make_optimizer(model, 1e-5, 10**6)
+                settings = loop.FitSettings(batch_size=b, total_steps=10**6, lr=1e-5, precision=precision)
+                steps[precision] = loop.make_step(model, opt, sched, settings, dev)
+                for i in range(PROBE_WARMUP):
+                    steps[precision](batch, i)
+            done = {p: 0 for p in steps}
+            spent = {p: 0.0 for p in steps}
+            rounds: dict[str, list[float]] = {p: [] for p in steps}
+            for r in range(PROBE_ROUNDS):
+                for precision in steps if r % 2 == 0 else reversed(list(steps)):
+                    n, t0 = 0, time.perf_counter()
+                    while n == 0 or time.perf_counter() - t0 < seconds / PROBE_ROUNDS:
+                        steps[precision](batch, PROBE_WARMUP + done[precision] + n)
+                        n += 1
+                    if dev.type == "cuda":
+                        torch.cuda.synchronize(dev)
+                    took = time.perf_counter() - t0
+                    done[precision] += n
+                    spent[precision] += took
+                    rounds[precision].append(round(n * b / took, 2))
+    finally:
+        torch.set_num_threads(prev_threads)
+    return {
+        "samples_per_s": {p: round(done[p] * b / spent[p], 2) for p in steps},
+        "rounds_samples_per_s": rounds,
+        "steps": done,
+        "seconds": {p: round(spent[p], 3) for p in steps},
+        "load_before": [round(x, 2) for x in load_before],
+        "load_after": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
+def _cache_key(setup: dict, device: str) -> dict:
+    flags = hardware.cpu_flags()
+    return {
+        "cpu_model": hardware.cpu_model(),
+        "flags": flags,
+        "torch": hardware.torch_version(),
+        "device": device,
+        **setup,
+    }
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    """An exclusive lock beside ``path``: parallel jobs on one machine probe once, the others read it."""
+    with open(path.with_suffix(".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _read(path: Path, key: dict) -> dict | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if doc.get("key") == key and doc.get("resolved") in ("fp32", "bf16") else None
+
+
+def _probe_cpu(setup: dict, key: dict, path: Path | None) -> dict:
+    """Read the cached decision for ``key`` or probe and cache it (``path`` None: no cache)."""
+    if path is not None:
+        found = _read(path, key)
+        if found is not None:
+            return found
+    log.info(
+        "train.precision=auto: probing fp32 and bf16 on %s (%s, %dx%d, batch %d, %d thread(s))",
+        key["cpu_model"],
+        setup["backbone"],
+        *setup["size"],
+        setup["batch"],
+        setup["threads"],
+    )
+    figures = run_probe(setup, "cpu")
+    facts = hardware.machine_facts(setup["threads"], "cpu")
+    rates = figures["samples_per_s"]
+    resolved = decide(rates)
+    doc = {
+        "key": key,
+        "requested": "auto",
+        "resolved": resolved,
+        "reason": (
+            f"probe: bf16 {rates['bf16']:.1f} vs fp32 {rates['fp32']:.1f} samples/s "
+            f"({rates['bf16'] / rates['fp32']:.2f}x; bf16 needs >= {BF16_MARGIN:.2f}x)"
+        ),
+        "bf16_speedup": round(rates["bf16"] / rates["fp32"], 3),
+        "margin": BF16_MARGIN,
+        **figures,
+        "machine": facts,
+        "size": setup["size"],
+        "batch": setup["batch"],
+        "threads": setup["threads"],
+        "backbone": setup["backbone"],
+        "cameras": len(setup["cameras"]),
+        "probed_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+    }
+    if path is not None:
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        tmp.write_text(json.dumps(doc, indent=2))
+        os.replace(tmp, path)
+        doc_path = str(path)
+    else:
+        doc_path = None
+    log.info(
+        "train.precision=auto -> %s (%s)%s",
+        resolved,
+        doc["reason"],
+        f"; cached in {doc_path}" if doc_path else "",
+    )
+    return doc
+
+
+def resolve_precision(cfg: DictConfig) -> tuple[str, dict]:
+    """(fp32 | bf16, what decided it) for ``train.precision``: an explicit value as it is with ``{}``;
+    ``auto`` by the CUDA device's bf16 support or by the CPU probe, cached under ``<paths.root>/.probes/``
+    and memoised in the process."""
+    requested = str(cfg.train.precision)
+    if requested != "auto":
+        return requested, {}
+    kind = device_kind(str(cfg.train.device))
+    if kind == "cuda":
+        import torch
+
+        ok = bool(torch.cuda.is_bf16_supported())
+        return ("bf16" if ok else "fp32"), {
+            "requested": "auto",
+            "resolved": "bf16" if ok else "fp32",
+            "reason": f"CUDA device {'supports' if ok else 'does not support'} bf16",
+            "machine": hardware.machine_facts(None, "cuda"),
+        }
+    setup = probe_setup(cfg)
+    key = _cache_key(setup, kind)
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    folder = Path(str(cfg.paths.root)) / PROBE_DIR
+    path: Path | None = folder / f"precision-{digest}.json"
+    memo = f"{folder.resolve()}/{digest}"
+    if memo not in _memo:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:  # a read-only root: probe in this process only
+            log.warning("train.precision=auto: cannot cache the probe in %s (%s)", folder, err)
+            path = None
+        if path is None:
+            doc = _probe_cpu(setup, key, None)
+        else:
+            with _locked(path):
+                doc = _probe_cpu(setup, key, path)
+        info = {k: v for k, v in doc.items() if k != "key"}
+        if path is not None:
+            info["cache"] = str(path)
+        _memo[memo] = (doc["resolved"], info)
+    resolved, info = _memo[memo]
+    return resolved, dict(info)
