@@ -13,9 +13,8 @@ from hydra import compose, initialize_config_dir
 from e2e_scale.cli import main
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.stages import registry
-from e2e_scale.stages import train as train_stage
 from e2e_scale.store import BuildResult, publish
-from e2e_scale.training import metrics
+from e2e_scale.training import metrics, samples
 
 
 def test_ade_fde_mr_on_hand_made_predictions():
@@ -67,9 +66,7 @@ def _fixture_labels(source: Path) -> pd.DataFrame:
                 1.0,
             )
         )
-    return pd.DataFrame(rows, columns=list(train_stage.samples.LABEL_COLUMNS)).astype(
-        {"state_index": "int32"}
-    )
+    return pd.DataFrame(rows, columns=list(samples.LABEL_COLUMNS)).astype({"state_index": "int32"})
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +80,6 @@ def world(tmp_path_factory):
         "label", "test labels", identity=lambda cfg: (cfg.run_name, {"fixture": 1}, ["validate"])
     )
     mp.setitem(registry.STAGES, "label", spec)
-    mp.setattr(train_stage, "load_labels", lambda d: pd.read_parquet(d / "labels.parquet"))
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         cfg = compose("train", overrides=common)
     source = Path(

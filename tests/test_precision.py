@@ -1,0 +1,155 @@
+"""train.precision=auto: the probe, its per-machine cache, and the resolved value in the train key."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from e2e_scale.config import CONFIG_DIR
+from e2e_scale.stages import registry
+from e2e_scale.training import hardware, precision
+
+TINY_MODEL = ["model.planner_width=64", "model.token_dim=64", "model.heads=4"]
+
+
+def _cfg(root, *extra):
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        return compose(
+            "train",
+            overrides=["profile=test", f"paths.root={root}", "dataset=0.0625h", "train.device=cpu", *extra],
+        )
+
+
+@pytest.fixture
+def fake_probe(monkeypatch):
+    """run_probe replaced by given figures; counts its calls (the real probe is tested on its own)."""
+    calls = []
+    rates = {"fp32": 50.0, "bf16": 20.0}
+
+    def probe(setup, device="cpu", seconds=precision.PROBE_SECONDS):
+        calls.append(setup)
+        return {"samples_per_s": dict(rates), "load_before": [0.0] * 3, "load_after": [0.0] * 3}
+
+    monkeypatch.setattr(precision, "run_probe", probe)
+    monkeypatch.setattr(precision, "_memo", {})
+    return calls, rates
+
+
+def test_explicit_precision_is_kept_and_probes_nothing(tmp_path, fake_probe):
+    calls, _ = fake_probe
+    for value in ("fp32", "bf16"):
+        assert precision.resolve_precision(_cfg(tmp_path, f"train.precision={value}")) == (value, {})
+    assert not calls and not (tmp_path / precision.PROBE_DIR).exists()
+
+
+def test_decision_keeps_fp32_unless_bf16_is_clearly_faster():
+    assert precision.decide({"fp32": 43.0, "bf16": 20.0}) == "fp32"  # issue #17, no AMX: bf16 2x slower
+    assert precision.decide({"fp32": 40.0, "bf16": 68.0}) == "bf16"  # an AMX CPU: ~1.7x faster
+    assert precision.decide({"fp32": 40.0, "bf16": 42.0}) == "fp32"  # within the margin: the paper's fp32
+
+
+def test_auto_probes_once_per_machine_and_setup_and_caches_on_disk(tmp_path, fake_probe):
+    calls, rates = fake_probe
+    cfg = _cfg(tmp_path, "train.precision=auto", "train.threads=2", *TINY_MODEL)
+    resolved, info = precision.resolve_precision(cfg)
+    assert resolved == "fp32" and len(calls) == 1
+    assert info["samples_per_s"] == rates and info["machine"]["cpu_model"] == hardware.cpu_model()
+    assert {"cpu_capability", "amx", "threads"} <= set(info["machine"]) and info["threads"] == 2
+    (cached,) = (tmp_path / precision.PROBE_DIR).glob("precision-*.json")
+    doc = json.loads(cached.read_text())
+    assert doc["key"]["cpu_model"] == hardware.cpu_model() and doc["key"]["threads"] == 2
+    assert doc["key"]["size"] == [int(cfg.camera.width), int(cfg.camera.height)]
+    precision._memo.clear()  # a new process: reads the file, does not probe
+    rates["bf16"] = 500.0
+    assert precision.resolve_precision(cfg)[0] == "fp32" and len(calls) == 1
+    # another thread count or input size is another probe
+    assert precision.resolve_precision(
+        _cfg(tmp_path, "train.precision=auto", "train.threads=1", *TINY_MODEL)
+    )[0] == ("bf16")
+    precision.resolve_precision(
+        _cfg(
+            tmp_path,
+            "train.precision=auto",
+            "train.threads=2",
+            "train.image_width=32",
+            "train.image_height=16",
+        )
+    )
+    assert len(calls) == 3 and calls[-1]["size"] == [32, 16]
+    assert len(list((tmp_path / precision.PROBE_DIR).glob("precision-*.json"))) == 3
+
+
+@pytest.mark.parametrize("winner", ["fp32", "bf16"])
+def test_train_key_holds_the_resolved_precision(tmp_path, fake_probe, winner):
+    _, rates = fake_probe
+    rates.update({"fp32": 50.0, "bf16": 100.0 if winner == "bf16" else 20.0})
+    auto = registry.artifact_for("train", _cfg(tmp_path, "train.precision=auto"))
+    explicit = registry.artifact_for("train", _cfg(tmp_path, f"train.precision={winner}"))
+    other = registry.artifact_for(
+        "train", _cfg(tmp_path, f"train.precision={'fp32' if winner == 'bf16' else 'bf16'}")
+    )
+    assert auto.key == explicit.key != other.key
+    # evaluate and closed-loop sit on that train artifact: the same keys as with the explicit value
+    for stage in ("evaluate", "closed-loop"):
+        a = registry.artifact_for(stage, _cfg(tmp_path, "train.precision=auto"))
+        b = registry.artifact_for(stage, _cfg(tmp_path, f"train.precision={winner}"))
+        assert a.key == b.key, stage
+
+
+def test_cached_decision_resolves_without_importing_torch(tmp_path, fake_probe):
+    precision.resolve_precision(_cfg(tmp_path, "train.precision=auto"))  # writes the cache
+    code = (
+        "import sys\n"
+        "from hydra import compose, initialize_config_dir\n"
+        "from e2e_scale.config import CONFIG_DIR\n"
+        "from e2e_scale.training.precision import resolve_precision\n"
+        "with initialize_config_dir(str(CONFIG_DIR), version_base='1.3'):\n"
+        f"    cfg = compose('train', overrides=['profile=test', 'paths.root={tmp_path}', 'dataset=0.0625h',"
+        " 'train.device=cpu', 'train.precision=auto'])\n"
+        "print(resolve_precision(cfg)[0], 'torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["fp32", "False"]
+
+
+def test_real_probe_times_both_precisions_and_restores_threads():
+    setup = {
+        "backbone": "rn18",
+        "cameras": ["front"],
+        "model": {
+            "token_dim": 64,
+            "heads": 4,
+            "planner_width": 32,
+            "planner_layers": 1,
+            "distance_bins_m": [0.0, 10.0, 50.0],
+            "output_scale_m": 10.0,
+            "prior": "none",
+        },
+        "size": [32, 16],
+        "batch": 2,
+        "threads": 1,
+    }
+    before, rng = torch.get_num_threads(), torch.get_rng_state()
+    figures = precision.run_probe(setup, "cpu", seconds=0.3)
+    assert set(figures["samples_per_s"]) == {"fp32", "bf16"} and min(figures["samples_per_s"].values()) > 0
+    assert all(len(r) == precision.PROBE_ROUNDS for r in figures["rounds_samples_per_s"].values())
+    assert min(figures["steps"].values()) >= precision.PROBE_ROUNDS
+    assert torch.get_num_threads() == before and torch.equal(torch.get_rng_state(), rng)
+
+
+def test_machine_facts_name_the_kernel_path():
+    facts = hardware.machine_facts(3)
+    assert facts["threads"] == 3 and facts["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            amx = " amx_tile" in fh.read()
+    except OSError:
+        amx = False
+    assert facts["amx"] is amx
+    line = hardware.facts_line(facts)
+    assert facts["cpu_model"] in line and ("AMX yes" if amx else "AMX no") in line
