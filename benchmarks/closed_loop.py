@@ -3,8 +3,10 @@
 A control step is one instance advanced by 1/rate_hz: render its cameras, one model forward pass (batched
 over instances), pure pursuit + PID, the bicycle model, the footprint check. Also prints the share of time
 spent rendering, in the model and in the controller, and the oracle (no rendering, no model) as the
-simulator's own ceiling. Target: >= 100 steps/s with 8 batched scenarios. ``--sim highway_env`` runs the
-same on highway-env's circuit and winding road (its dynamics and IDM/MOBIL traffic, our renderer).
+simulator's own ceiling. The header names the precision and the machine (CPU model, torch's kernel level,
+AMX, threads), so figures from two machines are never compared blind. Target: >= 100 steps/s with 8
+batched scenarios. ``--sim highway_env`` runs the same on highway-env's circuit and winding road (its
+dynamics and IDM/MOBIL traffic, our renderer).
 
     .venv/bin/python benchmarks/closed_loop.py                       # 1 thread, front camera, 128x48
     .venv/bin/python benchmarks/closed_loop.py --sim both            # world, then highway-env
@@ -27,6 +29,7 @@ from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.loop import LoopSettings, Renderer, run_loop
 from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
 from e2e_scale.sim.vehicle import VehicleParams
+from e2e_scale.training.hardware import facts_line, machine_facts
 from e2e_scale.world.render import camera_rig
 
 
@@ -64,6 +67,7 @@ def main() -> None:
         f"{args.model_size or 'the same'}, {args.precision}, {args.threads} thread(s), "
         f"{args.device}, load {load}, {os.cpu_count()} CPUs"
     )
+    print(facts_line(machine_facts(torch.get_num_threads(), args.device)))  # the kernel path the figures used
     for sim in ("world", "highway_env") if args.sim == "both" else (args.sim,):
         scs, make_insts, dynamics = _sim(sim, args.length_m / 1000, args.vehicles, veh)
         for sc in scs:

@@ -1,11 +1,24 @@
-"""Training throughput: (a) model-only forward+backward+step on tensors in memory, (b) the full loop from
+"""Training throughput: (a) the loop's own step on batches already in memory, (b) the full loop from
 frames on disk (frame cache memory map and JPEG decoding), at the same batch size and resolution.
+
+(a) is ``loop.StepFunction``, the step ``loop.fit`` runs (uint8 -> [0, 1], forward, L1 loss, backward,
+fused Adam, cosine schedule), with the same model init, optimiser, precision, threads and warm-up as (b),
+on batches the same dataset and batch sampler produced, collated before the clock starts. So (b)/(a) is
+the share of the step that data loading leaves: it cannot exceed 1 beyond noise.
+
+Before (issue #16.5), (a) was a hand-written step that was not the loop's: plain ``torch.optim.Adam``
+(per-tensor kernels, ~50 ms a step for ResNet-18 on a CPU, against ~9 ms for the loop's fused Adam), no
+LR schedule, float images from ``torch.rand`` instead of the loop's uint8 -> float conversion, one constant
+batch. The loop then measured faster than its "baseline" (1.21x from the frame cache).
 
 Target: (b)/(a) >= 0.95 for RN18 at the demo resolution with 1 and 3 cameras (data loading hidden).
 Frames come from ``--source`` (a log folder) or are synthesised as JPEGs at ``--width``x``--height``.
+The header names the machine (CPU model, torch's kernel level, AMX, threads), so figures from two machines
+are never compared blind.
 
     .venv/bin/python benchmarks/train_throughput.py --source /tmp/demo2/generate/demo-6782fc46b5
     .venv/bin/python benchmarks/train_throughput.py --width 734 --height 270 --steps 3 --modes a
+    .venv/bin/python benchmarks/train_throughput.py --cameras 1 --threads 2   # issue #16.5's figures
 """
 
 from __future__ import annotations
@@ -14,19 +27,20 @@ import argparse
 import resource
 import tempfile
 import time
-from contextlib import nullcontext
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pandas as pd
 import torch
+from torch.utils.data import DataLoader
 
 from e2e_scale.logs.io import frame_path
 from e2e_scale.model.network import ModelSpec, TrajectoryModel
 from e2e_scale.training import frames as frame_io
 from e2e_scale.training import loop
-from e2e_scale.training.data import TrajectoryDataset
+from e2e_scale.training.data import ResumableBatchSampler, TrajectoryDataset
+from e2e_scale.training.hardware import facts_line, machine_facts
 from e2e_scale.training.samples import SampleSet
 
 CAMS = ("front", "left", "right")
@@ -61,37 +75,9 @@ def samples_for(keys: pd.DataFrame) -> SampleSet:
     return SampleSet(table, np.zeros((n, 15, 2), np.float32), {})
 
 
-def model_only(
-    spec: ModelSpec, batch: int, size: tuple[int, int], steps: int, warmup: int, device, precision
-):
-    """(a): samples/s of forward+backward+Adam step on a batch already in memory."""
-    torch.manual_seed(0)
-    model = TrajectoryModel(spec).to(device).train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    c = len(spec.cameras)
-    images = torch.rand(batch, c, 3, size[1], size[0], device=device)
-    action = torch.zeros(batch, spec.action_dim, device=device)
-    kin = torch.ones(batch, 3, device=device)
-    target = torch.zeros(batch, 15, 2, device=device)
-    ctx = torch.autocast(device.type, dtype=torch.bfloat16) if precision == "bf16" else nullcontext()
-    for i in range(warmup + steps):
-        if i == warmup:
-            sync(device)
-            t0 = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        with ctx:
-            loss = loop.loss_fn(model(images, action, kin).float(), target).mean()
-        loss.backward()
-        opt.step()
-    sync(device)
-    return batch * steps / (time.perf_counter() - t0)
-
-
-def full_loop(spec, ds, batch, steps, warmup, device, precision, workers, work):
-    """(b): samples/s of loop.fit (DataLoader, uint8 -> float, forward, backward, step), after warm-up."""
-    torch.manual_seed(0)
-    model = TrajectoryModel(spec)
-    settings = loop.FitSettings(
+def settings_for(batch: int, steps: int, warmup: int, precision: str, workers: int = 0) -> loop.FitSettings:
+    """The loop's settings for (a) and (b) alike."""
+    return loop.FitSettings(
         batch_size=batch,
         total_steps=warmup + steps,
         lr=1e-4,
@@ -100,7 +86,47 @@ def full_loop(spec, ds, batch, steps, warmup, device, precision, workers, work):
         precision=precision,
         progress=False,
     )
-    loop.fit(model, ds, settings, work, device)
+
+
+def memory_batches(ds: TrajectoryDataset, batch: int, n: int) -> list[dict]:
+    """The first n batches the loop would draw from ``ds`` (its sampler, its collation), in memory."""
+    sampler = ResumableBatchSampler(len(ds), batch, 0, 0, n)
+    return list(DataLoader(ds, batch_sampler=sampler, num_workers=0))
+
+
+def model_only(
+    spec: ModelSpec, ds: TrajectoryDataset, batch: int, steps: int, warmup: int, device, precision
+):
+    """(a): samples/s of the loop's own step function on batches already in memory, after warm-up."""
+    batches = memory_batches(ds, batch, warmup + steps)
+    torch.manual_seed(0)
+    model = TrajectoryModel(spec).to(device).train()
+    settings = settings_for(batch, steps, warmup, precision)
+    opt, sched = loop.make_optimizer(model, settings.lr, settings.total_steps)
+    step = loop.make_step(model, opt, sched, settings, device)
+    for i, b in enumerate(batches):
+        if i == warmup:
+            sync(device)
+            t0 = time.perf_counter()
+        step(b, i)
+    sync(device)
+    return batch * steps / (time.perf_counter() - t0)
+
+
+def memory_dataset(spec: ModelSpec, n: int, size: tuple[int, int]) -> TrajectoryDataset:
+    """n samples of random uint8 frames held in memory: (a) without a frame source."""
+    rng = np.random.default_rng(0)
+    keys = pd.DataFrame({"session_id": "s0", "state_index": np.arange(n)})
+    shape = (len(spec.cameras), size[1], size[0], 3)
+    frames = [rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(n)]
+    return TrajectoryDataset(samples_for(keys), frames, spec.distance_bins_m)
+
+
+def full_loop(spec, ds, batch, steps, warmup, device, precision, workers, work):
+    """(b): samples/s of loop.fit (DataLoader, uint8 -> float, forward, backward, step), after warm-up."""
+    torch.manual_seed(0)
+    model = TrajectoryModel(spec)
+    loop.fit(model, ds, settings_for(batch, steps, warmup, precision, workers), work, device)
     t = pd.read_json(Path(work) / loop.STEP_LOG, lines=True)["time"].to_numpy()
     return batch * steps / (t[-1] - t[warmup - 1])
 
@@ -121,7 +147,9 @@ def main() -> None:
     ap.add_argument("--cameras", type=int, nargs="+", default=[1, 3])
     ap.add_argument("--backbone", default="rn18")
     ap.add_argument("--precision", default="fp32")
-    ap.add_argument("--modes", default="ab", help="a: model only, b: full loop (cache and jpeg)")
+    ap.add_argument(
+        "--modes", default="ab", help="a: loop step on batches in memory, b: full loop (cache, jpeg)"
+    )
     ap.add_argument("--workers", type=int, default=0, help="DataLoader workers of the JPEG loop")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -131,10 +159,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     size = (args.width, args.height)
     n_states = args.batch * (args.steps + args.warmup)
-    print(
-        f"device {device}, torch threads {torch.get_num_threads()}, batch {args.batch}, {size[0]}x{size[1]}, "
-        f"{args.backbone}, {args.precision}"
-    )
+    print(f"batch {args.batch}, {size[0]}x{size[1]}, {args.backbone}, precision {args.precision}")
+    print(facts_line(machine_facts(torch.get_num_threads(), str(device))))
     with open("/proc/loadavg") as fh:
         print("load before:", fh.read().strip())
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,22 +174,23 @@ def main() -> None:
         for c in args.cameras:
             spec = ModelSpec(backbone=args.backbone, cameras=CAMS[:c])
             line = f"{c} camera(s):"
-            a = None
-            if "a" in args.modes:
-                a = model_only(spec, args.batch, size, args.steps, args.warmup, device, args.precision)
-                line += f"  (a) model only {a:8.1f} samples/s"
-            if "b" in args.modes:
+            ds = None
+            if "b" in args.modes:  # the frame cache first: (a) steps on the batches (b) reads from it
                 cache = tmp / f"cache{c}"
                 cache.mkdir()
                 t0 = time.perf_counter()
-                sub = frames[frames["session_id"].isin(frames["session_id"].unique())]
-                n = frame_io.build_cache(source, sub, CAMS[:c], size, cache, workers=2)
+                n = frame_io.build_cache(source, frames, CAMS[:c], size, cache, workers=2)
                 build_s = time.perf_counter() - t0
-                keys = pd.read_parquet(cache / frame_io.CACHE_INDEX)[["session_id", "state_index"]].iloc[
-                    :n_states
-                ]
-                s = samples_for(keys.reset_index(drop=True))
+                index = pd.read_parquet(cache / frame_io.CACHE_INDEX)
+                keys = index[["session_id", "state_index"]].iloc[:n_states].reset_index(drop=True)
+                s = samples_for(keys)
                 ds = TrajectoryDataset(s, frame_io.CachedFrames(cache, s.table), spec.distance_bins_m)
+            a = None
+            if "a" in args.modes:
+                mem = ds if ds is not None else memory_dataset(spec, n_states, size)
+                a = model_only(spec, mem, args.batch, args.steps, args.warmup, device, args.precision)
+                line += f"  (a) loop step in memory {a:8.1f} samples/s"
+            if ds is not None:
                 b = full_loop(
                     spec, ds, args.batch, args.steps, args.warmup, device, args.precision, 0, tmp / f"w{c}"
                 )
@@ -180,11 +207,10 @@ def main() -> None:
                     args.workers,
                     tmp / f"j{c}",
                 )
-                if "a" in args.modes:  # again after (b): the ratio uses the mean, so drifting load cancels
-                    a = 0.5 * (
-                        a
-                        + model_only(spec, args.batch, size, args.steps, args.warmup, device, args.precision)
-                    )
+                if a is not None:  # again after (b): the ratio uses the mean, so drifting load cancels
+                    a2 = model_only(spec, ds, args.batch, args.steps, args.warmup, device, args.precision)
+                    line += f" then {a2:8.1f}"
+                    a = 0.5 * (a + a2)
                     line += f" / mean {a:8.1f}"
                 line += f"  (b) cache {b:8.1f} samples/s"
                 if a:

@@ -159,3 +159,23 @@ def test_bad_input_is_one_line(world, capsys, extra, code, message):
     assert main(["train", *common, *extra]) == code
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_auto_precision_run_records_the_probe_and_is_keyed_by_its_decision(world, monkeypatch):
+    from e2e_scale.training import precision
+
+    root, common = world
+    rates = {"fp32": 10.0, "bf16": 30.0}  # as on an AMX CPU: bf16 wins
+    monkeypatch.setattr(precision, "_memo", {})
+    monkeypatch.setattr(
+        precision, "run_probe", lambda setup, device="cpu", seconds=1.0: {"samples_per_s": rates}
+    )
+    args = [*common, *TINY, "train.max_steps=2", "train.seed=3"]
+    assert main(["train", *args, "train.precision=auto"]) == 0
+    (run,) = (root / "train").glob("test-0.0625h-rn18-front-s3-*")
+    summary = json.loads((run / "manifest.json").read_text())["summary"]
+    assert summary["precision"] == "bf16" and summary["precision_probe"]["samples_per_s"] == rates
+    assert summary["precision_probe"]["machine"]["cpu_capability"]
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        explicit = compose("train", overrides=[*args, "train.precision=bf16"])
+    assert registry.artifact_for("train", explicit).path == run  # the same artifact as bf16 by hand
