@@ -137,8 +137,9 @@ def test_real_probe_times_both_precisions_and_restores_threads():
     before, rng = torch.get_num_threads(), torch.get_rng_state()
     figures = precision.run_probe(setup, "cpu", seconds=0.3)
     assert set(figures["samples_per_s"]) == {"fp32", "bf16"} and min(figures["samples_per_s"].values()) > 0
-    assert all(len(r) == precision.PROBE_ROUNDS for r in figures["rounds_samples_per_s"].values())
-    assert min(figures["steps"].values()) >= precision.PROBE_ROUNDS
+    assert min(figures["steps"].values()) >= precision.PROBE_MIN_STEPS
+    for p, (lo, hi) in figures["samples_per_s_range"].items():
+        assert lo <= figures["samples_per_s"][p] <= hi
     assert torch.get_num_threads() == before and torch.equal(torch.get_rng_state(), rng)
 
 

@@ -3,9 +3,10 @@
 bf16 autocast is ~1.7x faster than fp32 on a CPU with AMX tiles and 1.4-2.5x *slower* on one without
 (issue #17), and no flag read from ``/proc/cpuinfo`` is proven to predict which (AVX-512 bf16 alone does not
 pay). So ``auto`` times the loop's own step (forward, backward, Adam) of the actual model at the actual
-input size and batch, on the configured threads, in both precisions after warm-up, interleaved so that a
-drifting load on a shared machine hits both alike, and keeps fp32 (the paper's) unless bf16 is at least
-``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it.
+input size and batch, on the configured threads, in both precisions after warm-up, one step of each in
+turn so that a load that comes and goes on a shared machine hits both alike, rates from the median step,
+and keeps fp32 (the paper's) unless bf16 is at least ``BF16_MARGIN`` faster. On CUDA it is bf16 where
+the device supports it.
 
 The decision enters the train artifact's key, so it is cached on disk under ``<paths.root>/.probes/``,
 keyed by the CPU model, its ISA flags, torch's version, the model, the input size, the batch and the
@@ -23,6 +24,7 @@ import hashlib
 import json
 import logging
 import os
+import statistics
 import time
 from pathlib import Path
 
@@ -34,9 +36,10 @@ log = logging.getLogger(__name__)
 
 PROBE_DIR = ".probes"
 BF16_MARGIN = 1.10  # bf16 must train this much faster than fp32 to be chosen [ratio]
-PROBE_SECONDS = 1.5  # timed steps per precision, after warm-up [s]
+PROBE_SECONDS = 2.0  # timed steps per precision, after warm-up, at least [s]
 PROBE_WARMUP = 2  # untimed steps per precision (allocator, oneDNN kernel selection) [steps]
-PROBE_ROUNDS = 3  # fp32/bf16 alternations the timed steps are spread over [count]
+PROBE_MIN_STEPS = 5  # timed steps per precision, at least [steps]
+PROBE_MAX_STEPS = 40  # timed steps per precision, at most [steps]
 
 _memo: dict[str, tuple[str, dict]] = {}
 
@@ -130,28 +133,27 @@ def run_probe(setup: dict, device: str = "cpu", seconds: float = PROBE_SECONDS) 
                 steps[precision] = loop.make_step(model, opt, sched, settings, dev)
                 for i in range(PROBE_WARMUP):
                     steps[precision](batch, i)
-            done = {p: 0 for p in steps}
-            spent = {p: 0.0 for p in steps}
-            rounds: dict[str, list[float]] = {p: [] for p in steps}
-            for r in range(PROBE_ROUNDS):
-                for precision in steps if r % 2 == 0 else reversed(list(steps)):
-                    n, t0 = 0, time.perf_counter()
-                    while n == 0 or time.perf_counter() - t0 < seconds / PROBE_ROUNDS:
-                        steps[precision](batch, PROBE_WARMUP + done[precision] + n)
-                        n += 1
+            # one step of each in turn: a load that comes and goes on a shared machine hits both alike,
+            # and the median step ignores the steps it hit hardest
+            times: dict[str, list[float]] = {p: [] for p in steps}
+            while min(len(t) for t in times.values()) < PROBE_MIN_STEPS or (
+                min(sum(t) for t in times.values()) < seconds
+                and max(len(t) for t in times.values()) < PROBE_MAX_STEPS
+            ):
+                for precision, step in steps.items():
+                    t0 = time.perf_counter()
+                    step(batch, PROBE_WARMUP + len(times[precision]))
                     if dev.type == "cuda":
                         torch.cuda.synchronize(dev)
-                    took = time.perf_counter() - t0
-                    done[precision] += n
-                    spent[precision] += took
-                    rounds[precision].append(round(n * b / took, 2))
+                    times[precision].append(time.perf_counter() - t0)
     finally:
         torch.set_num_threads(prev_threads)
+    median = {p: statistics.median(t) for p, t in times.items()}
     return {
-        "samples_per_s": {p: round(done[p] * b / spent[p], 2) for p in steps},
-        "rounds_samples_per_s": rounds,
-        "steps": done,
-        "seconds": {p: round(spent[p], 3) for p in steps},
+        "samples_per_s": {p: round(b / median[p], 2) for p in times},  # from the median step
+        "samples_per_s_range": {p: [round(b / max(t), 2), round(b / min(t), 2)] for p, t in times.items()},
+        "steps": {p: len(t) for p, t in times.items()},
+        "seconds": {p: round(sum(t), 3) for p, t in times.items()},
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],
     }
@@ -214,6 +216,10 @@ def _probe_cpu(setup: dict, key: dict, path: Path | None) -> dict:
             f"({rates['bf16'] / rates['fp32']:.2f}x; bf16 needs >= {BF16_MARGIN:.2f}x)"
         ),
         "bf16_speedup": round(rates["bf16"] / rates["fp32"], 3),
+        # other work on the cores during the probe: its figures are then rougher (the median step helps)
+        "loaded": bool(
+            max(figures.get("load_before", [0.0])[:1] + figures.get("load_after", [0.0])[:1]) > facts["cores"]
+        ),
         "margin": BF16_MARGIN,
         **figures,
         "machine": facts,
