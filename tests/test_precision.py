@@ -154,3 +154,12 @@ def test_machine_facts_name_the_kernel_path():
     assert facts["amx"] is amx
     line = hardware.facts_line(facts)
     assert facts["cpu_model"] in line and ("AMX yes" if amx else "AMX no") in line
+
+
+@pytest.mark.parametrize("supported", [True, False])
+def test_auto_on_cuda_is_bf16_where_the_device_supports_it(tmp_path, fake_probe, monkeypatch, supported):
+    calls, _ = fake_probe
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: supported)
+    resolved, info = precision.resolve_precision(_cfg(tmp_path, "train.precision=auto", "train.device=cuda"))
+    assert resolved == ("bf16" if supported else "fp32") and "bf16" in info["reason"]
+    assert not calls  # no CPU probe on a GPU

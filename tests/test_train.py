@@ -18,6 +18,7 @@ from _train_helpers import REPO, TINY, run_fit, tiny_dataset
 from e2e_scale.errors import UserError
 from e2e_scale.model.network import TrajectoryModel
 from e2e_scale.training import loop, samples, schedule
+from e2e_scale.training.checkpoint import load_resume
 from e2e_scale.training.data import ResumableBatchSampler, epoch_order
 
 HELPER = Path(__file__).with_name("_train_helpers.py")
@@ -183,7 +184,7 @@ def test_killed_run_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path):
         [sys.executable, str(HELPER), "fit", str(tmp_path / "a"), str(steps), "5"], env=env
     )
     assert killed.returncode == -9  # SIGKILL at the start of step 5: steps 3 and 4 are lost
-    ckpt = torch.load(tmp_path / "a" / loop.CHECKPOINT, weights_only=False)
+    ckpt = load_resume(tmp_path / "a" / loop.CHECKPOINT)  # weights_only, as the loop loads it
     assert ckpt["step"] == 3
     resumed = run_fit(tmp_path / "a", steps)
     straight = run_fit(tmp_path / "b", steps)
@@ -235,3 +236,26 @@ def test_tensorboard_gets_the_step_log_when_installed(tmp_path):
     settings = loop.FitSettings(batch_size=4, total_steps=3, lr=1e-3, checkpoint_every=1000, progress=False)
     loop.fit(TrajectoryModel(TINY), tiny_dataset(4), settings, tmp_path)
     assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+
+
+def test_step_function_on_batches_in_memory_is_the_loops_step(tmp_path):
+    """train_throughput.py's baseline (a): the same batches through make_step give fit's weights."""
+    torch.set_num_threads(1)
+    ds = tiny_dataset(8)
+    settings = loop.FitSettings(batch_size=4, total_steps=4, lr=1e-3, checkpoint_every=1000, progress=False)
+    torch.manual_seed(0)
+    fitted = TrajectoryModel(TINY)
+    loop.fit(fitted, ds, settings, tmp_path)
+    from torch.utils.data import DataLoader
+
+    sampler = ResumableBatchSampler(len(ds), settings.batch_size, settings.seed, 0, settings.total_steps)
+    batches = list(DataLoader(ds, batch_sampler=sampler))
+    torch.manual_seed(0)
+    stepped = TrajectoryModel(TINY).train()
+    opt, sched = loop.make_optimizer(stepped, settings.lr, settings.total_steps)
+    step = loop.make_step(stepped, opt, sched, settings, torch.device("cpu"))
+    losses = [step(b, i) for i, b in enumerate(batches)]
+    logged = pd.read_json(tmp_path / loop.STEP_LOG, lines=True)["loss"].tolist()
+    assert losses == pytest.approx(logged, rel=1e-6)
+    for (name, p), q in zip(fitted.state_dict().items(), stepped.state_dict().values(), strict=True):
+        assert torch.equal(p, q), name
