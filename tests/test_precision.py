@@ -26,8 +26,10 @@ def _cfg(root, *extra):
 
 
 @pytest.fixture
-def fake_probe(monkeypatch):
-    """run_probe replaced by given figures; counts its calls (the real probe is tested on its own)."""
+def fake_probe(monkeypatch, tmp_path_factory):
+    """run_probe replaced by given figures; counts its calls (the real probe is tested on its own); a
+    per-user cache of the test's own."""
+    monkeypatch.setenv("E2E_SCALE_PROBE_CACHE", str(tmp_path_factory.mktemp("user-cache")))
     calls = []
     rates = {"fp32": 50.0, "bf16": 20.0}
 
@@ -82,6 +84,17 @@ def test_auto_probes_once_per_machine_and_setup_and_caches_on_disk(tmp_path, fak
     )
     assert len(calls) == 3 and calls[-1]["size"] == [32, 16]
     assert len(list((tmp_path / precision.PROBE_DIR).glob("precision-*.json"))) == 3
+
+
+def test_a_new_root_on_the_same_machine_reuses_the_per_user_cache(tmp_path, fake_probe, monkeypatch):
+    calls, _ = fake_probe
+    first = precision.resolve_precision(_cfg(tmp_path / "a", "train.precision=auto"))
+    second = precision.resolve_precision(_cfg(tmp_path / "b", "train.precision=auto"))
+    assert first[0] == second[0] and len(calls) == 1
+    assert list((tmp_path / "b" / precision.PROBE_DIR).glob("precision-*.json"))  # copied into the root
+    monkeypatch.setenv("E2E_SCALE_PROBE_CACHE", "")  # no per-user cache: a third root probes again
+    precision.resolve_precision(_cfg(tmp_path / "c", "train.precision=auto"))
+    assert len(calls) == 2
 
 
 @pytest.mark.parametrize("winner", ["fp32", "bf16"])

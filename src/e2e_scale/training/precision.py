@@ -1,18 +1,20 @@
 """``train.precision=auto``: fp32 or bf16, whichever this machine trains faster, measured, not assumed.
 
-bf16 autocast is ~1.7x faster than fp32 on a CPU with AMX tiles and 1.4-2.5x *slower* on one without
-(issue #17), and no flag read from ``/proc/cpuinfo`` is proven to predict which (AVX-512 bf16 alone does not
-pay). So ``auto`` times the loop's own step (forward, backward, Adam) of the actual model at the actual
-input size and batch, on the configured threads, in both precisions after warm-up, one step of each in
-turn so that a load that comes and goes on a shared machine hits both alike, rates from the median step,
-and keeps fp32 (the paper's) unless bf16 is at least ``BF16_MARGIN`` faster. On CUDA it is bf16 where
-the device supports it.
+bf16 autocast was measured ~1.7x faster than fp32 on one CPU with AMX and 1.4-2.5x *slower* on one
+without (issue #17), and no flag read from ``/proc/cpuinfo`` is proven to predict which (this project's
+own AMX machine measured bf16 slower at the demo's size). So ``auto`` times the loop's own step (forward,
+backward, Adam) of the actual model at the actual input size and batch, on the configured threads, in
+both precisions after warm-up, one step of each in turn so that a load that comes and goes on a shared
+machine hits both alike, rates from the median step, and keeps fp32 (the paper's) unless bf16 is at least
+``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it.
 
-The decision enters the train artifact's key, so it is cached on disk under ``<paths.root>/.probes/``,
-keyed by the CPU model, its ISA flags, torch's version, the model, the input size, the batch and the
-threads: resolving a key (``e2e-scale status``) probes at most once per machine, and the cache-hit path
-imports no torch. A DDP run resolves with the single-process probe of its machine (the config's batch and
-threads), so every rank and every ``status`` agree on the key.
+The decision enters the train artifact's key, so it is cached on disk under ``<paths.root>/.probes/``
+(and in a per-user cache, :func:`machine_cache`, so a fresh root does not probe again), keyed by the CPU
+model, its ISA flags, torch's version, the model, the input size, the batch and the threads: resolving a
+key (``e2e-scale status``) probes at most once per machine, and the cache-hit path imports no torch. A
+DDP run resolves with the single-process probe of its machine (the config's batch and threads), so every
+rank and every ``status`` agree on the key; a node of another CPU kind (a login node, a GPU node) may
+resolve differently, and then finds another key.
 """
 
 from __future__ import annotations
@@ -172,8 +174,15 @@ def _cache_key(setup: dict, device: str) -> dict:
 
 @contextlib.contextmanager
 def _locked(path: Path):
-    """An exclusive lock beside ``path``: parallel jobs on one machine probe once, the others read it."""
-    with open(path.with_suffix(".lock"), "w") as fh:
+    """An exclusive lock beside ``path``: parallel jobs on one machine probe once, the others read it
+    (none where the folder cannot be written)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path.with_suffix(".lock"), "w")  # noqa: SIM115 (closed below)
+    except OSError:
+        yield
+        return
+    with fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
@@ -189,11 +198,13 @@ def _read(path: Path, key: dict) -> dict | None:
     return doc if doc.get("key") == key and doc.get("resolved") in ("fp32", "bf16") else None
 
 
-def _probe_cpu(setup: dict, key: dict, path: Path | None) -> dict:
-    """Read the cached decision for ``key`` or probe and cache it (``path`` None: no cache)."""
-    if path is not None:
+def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
+    """The cached decision for ``key`` from the first of ``paths`` that has it (copied to the others),
+    else a new probe written to all of them."""
+    for path in paths:
         found = _read(path, key)
         if found is not None:
+            _write([p for p in paths if p != path and _read(p, key) is None], found)
             return found
     log.info(
         "train.precision=auto: probing fp32 and bf16 on %s (%s, %dx%d, batch %d, %d thread(s))",
@@ -230,26 +241,46 @@ def _probe_cpu(setup: dict, key: dict, path: Path | None) -> dict:
         "cameras": len(setup["cameras"]),
         "probed_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
-    if path is not None:
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(doc, indent=2))
-        os.replace(tmp, path)
-        doc_path = str(path)
-    else:
-        doc_path = None
+    written = _write(paths, doc)
     log.info(
         "train.precision=auto -> %s (%s)%s",
         resolved,
         doc["reason"],
-        f"; cached in {doc_path}" if doc_path else "",
+        f"; cached in {', '.join(map(str, written))}" if written else "",
     )
     return doc
+
+
+def _write(paths: list[Path], doc: dict) -> list[Path]:
+    """``doc`` into each of ``paths`` (temp file, rename); the ones that could be written."""
+    written = []
+    for path in paths:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+            tmp.write_text(json.dumps(doc, indent=2))
+            os.replace(tmp, path)
+            written.append(path)
+        except OSError as err:  # a read-only root or home: this process keeps the decision in memory
+            log.warning("train.precision=auto: cannot cache the probe in %s (%s)", path, err)
+    return written
+
+
+def machine_cache() -> Path | None:
+    """The per-user probe cache beside the root's, so a new ``paths.root`` (every test, every fresh study)
+    does not probe again: ``$E2E_SCALE_PROBE_CACHE`` (empty: none), else ``$XDG_CACHE_HOME/e2e-scale``
+    or ``~/.cache/e2e-scale``."""
+    env = os.environ.get("E2E_SCALE_PROBE_CACHE")
+    if env is not None:
+        return Path(env) if env else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "e2e-scale" / "probes"
 
 
 def resolve_precision(cfg: DictConfig) -> tuple[str, dict]:
     """(fp32 | bf16, what decided it) for ``train.precision``: an explicit value as it is with ``{}``;
     ``auto`` by the CUDA device's bf16 support or by the CPU probe, cached under ``<paths.root>/.probes/``
-    and memoised in the process."""
+    and in :func:`machine_cache`, and memoised in the process."""
     requested = str(cfg.train.precision)
     if requested != "auto":
         return requested, {}
@@ -268,22 +299,15 @@ def resolve_precision(cfg: DictConfig) -> tuple[str, dict]:
     key = _cache_key(setup, kind)
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     folder = Path(str(cfg.paths.root)) / PROBE_DIR
-    path: Path | None = folder / f"precision-{digest}.json"
-    memo = f"{folder.resolve()}/{digest}"
+    name = f"precision-{digest}.json"
+    memo = f"{folder.resolve()}/{name}"
     if memo not in _memo:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as err:  # a read-only root: probe in this process only
-            log.warning("train.precision=auto: cannot cache the probe in %s (%s)", folder, err)
-            path = None
-        if path is None:
-            doc = _probe_cpu(setup, key, None)
-        else:
-            with _locked(path):
-                doc = _probe_cpu(setup, key, path)
+        user = machine_cache()
+        paths = [folder / name] + ([user / name] if user is not None else [])
+        with _locked(folder / name):
+            doc = _probe_cpu(setup, key, paths)
         info = {k: v for k, v in doc.items() if k != "key"}
-        if path is not None:
-            info["cache"] = str(path)
+        info["cache"] = str(folder / name)
         _memo[memo] = (doc["resolved"], info)
     resolved, info = _memo[memo]
     return resolved, dict(info)
