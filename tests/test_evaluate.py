@@ -167,6 +167,7 @@ def test_auto_precision_run_records_the_probe_and_is_keyed_by_its_decision(world
     root, common = world
     rates = {"fp32": 10.0, "bf16": 30.0}  # as on an AMX CPU: bf16 wins
     monkeypatch.setattr(precision, "_memo", {})
+    monkeypatch.setenv("E2E_SCALE_PROBE_CACHE", "")  # the fake figures stay out of the per-user cache
     monkeypatch.setattr(
         precision, "run_probe", lambda setup, device="cpu", seconds=1.0: {"samples_per_s": rates}
     )
