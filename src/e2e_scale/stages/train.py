@@ -34,7 +34,11 @@ from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, publish
 from e2e_scale.training import loop, samples, schedule
-from e2e_scale.training.checkpoint import MODEL_FILE, save_model
+from e2e_scale.training.checkpoint import (  # noqa: F401 (load_trained: the train artifact's reader)
+    MODEL_FILE,
+    load_trained,
+    save_model,
+)
 from e2e_scale.training.data import TrajectoryDataset
 from e2e_scale.training.precision import resolve_precision
 from e2e_scale.training.runtime import (  # noqa: F401 (export_...: tests/test_sweep.py reaches it here)
