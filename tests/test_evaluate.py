@@ -13,9 +13,8 @@ from hydra import compose, initialize_config_dir
 from e2e_scale.cli import main
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.stages import registry
-from e2e_scale.stages import train as train_stage
 from e2e_scale.store import BuildResult, publish
-from e2e_scale.training import metrics
+from e2e_scale.training import metrics, samples
 
 
 def test_ade_fde_mr_on_hand_made_predictions():
@@ -67,9 +66,7 @@ def _fixture_labels(source: Path) -> pd.DataFrame:
                 1.0,
             )
         )
-    return pd.DataFrame(rows, columns=list(train_stage.samples.LABEL_COLUMNS)).astype(
-        {"state_index": "int32"}
-    )
+    return pd.DataFrame(rows, columns=list(samples.LABEL_COLUMNS)).astype({"state_index": "int32"})
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +78,6 @@ def world(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setattr(registry.get("label"), "identity", lambda cfg: (cfg.run_name, {"fixture": 1}))
     registry.forget()
-    mp.setattr(train_stage, "load_labels", lambda d: pd.read_parquet(d / "labels.parquet"))
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         cfg = compose("train", overrides=common)
     source = Path(
@@ -162,3 +158,24 @@ def test_bad_input_is_one_line(world, capsys, extra, code, message):
     assert main(["train", *common, *extra]) == code
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_auto_precision_run_records_the_probe_and_is_keyed_by_its_decision(world, monkeypatch):
+    from e2e_scale.training import precision
+
+    root, common = world
+    rates = {"fp32": 10.0, "bf16": 30.0}  # as on an AMX CPU: bf16 wins
+    monkeypatch.setattr(precision, "_memo", {})
+    monkeypatch.setenv("E2E_SCALE_PROBE_CACHE", "")  # the fake figures stay out of the per-user cache
+    monkeypatch.setattr(
+        precision, "run_probe", lambda setup, device="cpu", seconds=1.0: {"samples_per_s": rates}
+    )
+    args = [*common, *TINY, "train.max_steps=2", "train.seed=3"]
+    assert main(["train", *args, "train.precision=auto"]) == 0
+    (run,) = (root / "train").glob("test-0.0625h-rn18-front-s3-*")
+    summary = json.loads((run / "manifest.json").read_text())["summary"]
+    assert summary["precision"] == "bf16" and summary["precision_probe"]["samples_per_s"] == rates
+    assert summary["precision_probe"]["machine"]["cpu_capability"]
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        explicit = compose("train", overrides=[*args, "train.precision=bf16"])
+    assert registry.artifact_for("train", explicit).path == run  # the same artifact as bf16 by hand

@@ -14,7 +14,7 @@ from e2e_scale.cli import main
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.stages import registry, train_evaluate
-from e2e_scale.stages import train as train_stage
+from e2e_scale.training.runtime import export_submitit_distributed_env
 
 
 def _sweep_grid_module():
@@ -106,7 +106,7 @@ def test_submitit_tasks_get_the_torch_distributed_env(monkeypatch):
     }
     for key, value in slurm.items():
         monkeypatch.setenv(key, value)
-    train_stage.export_submitit_distributed_env()
+    export_submitit_distributed_env()
     env = {k: os.environ[k] for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "LOCAL_WORLD_SIZE", "MASTER_ADDR")}
     assert env == {
         "RANK": "3",
@@ -119,11 +119,11 @@ def test_submitit_tasks_get_the_torch_distributed_env(monkeypatch):
     # under torchrun (RANK set) or for a one-task job nothing is touched
     monkeypatch.setenv("RANK", "0")
     monkeypatch.setenv("WORLD_SIZE", "1")
-    train_stage.export_submitit_distributed_env()
+    export_submitit_distributed_env()
     assert os.environ["WORLD_SIZE"] == "1"
     monkeypatch.delenv("RANK")
     monkeypatch.setenv("SLURM_NTASKS", "1")
-    train_stage.export_submitit_distributed_env()
+    export_submitit_distributed_env()
     assert "RANK" not in os.environ
 
 

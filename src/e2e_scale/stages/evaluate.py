@@ -21,14 +21,15 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
-from e2e_scale.stages import frame_cache, registry
-from e2e_scale.stages import train as train_stage
+from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
-from e2e_scale.store import MANIFEST, Artifact, BuildResult
+from e2e_scale.store import Artifact, BuildResult
 from e2e_scale.training import loop, metrics, samples
+from e2e_scale.training.checkpoint import load_trained
 from e2e_scale.training.data import TrajectoryDataset
+from e2e_scale.training.runtime import check_train_config, setup_runtime
 
 log = logging.getLogger(__name__)
 
@@ -69,25 +70,25 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     if unknown or not e.splits:
         raise UserError(f"evaluate.splits={list(e.splits)}: choose from val, test")
     overrides = task_overrides()
-    rt = train_stage.setup_runtime(cfg)
-    model, meta = train_stage.load_trained(trained, rt.device)
-    train_manifest = json.loads((trained / MANIFEST).read_text())
-    ms_dir = Path(train_manifest["inputs"]["make-splits"]["path"])
-    labels = train_stage.load_labels(Path(train_manifest["inputs"]["label"]["path"]))
-    ms_summary = json.loads((ms_dir / MANIFEST).read_text())["summary"]
-    source = frame_cache.log_source(cfg, overrides)
-    sessions, ego, frames = train_stage.log_tables(source)
+    rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
+    model, meta = load_trained(trained, rt.device)
+    # the same config resolves the ladder and labels the train run was keyed by (and so trained on)
+    ladder = registry.read("make-splits", cfg, overrides)
+    labels = registry.read("label", cfg, overrides).labels()
+    source = registry.read("validate", cfg, overrides).usable_source()
+    frame_source = registry.get("frame-cache")
+    sessions, ego, frames = samples.read_log_tables(source)
     results, baseline, excluded, rows_pred = {}, {}, {}, []
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
     for split in e.splits:
-        ids = pd.read_parquet(ms_dir / f"{split}.parquet")["session_id"].tolist()
+        ids = ladder.held_out(split)["session_id"].tolist()
         s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), session_ids=ids)
         excluded[split] = {"samples": len(s), **s.excluded}
         if not len(s):
             raise UserError(f"evaluate: no {split} sample after filtering ({s.excluded}); check the labels")
         ds = TrajectoryDataset(
-            s, frame_cache.open_frames(cfg, s.table, overrides), list(cfg.model.distance_bins_m)
+            s, frame_source.open_frames(cfg, s.table, overrides), list(cfg.model.distance_bins_m)
         )
         pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
         results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, float(e.miss_threshold_m))
@@ -122,7 +123,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     hours = float(meta["hours"])
     doc = {
         **meta,
-        "rung_hours": ms_summary.get("hours", {}).get(meta["dataset"]),
+        "rung_hours": ladder.summary.get("hours", {}).get(meta["dataset"]),
         "miss_threshold_m": float(e.miss_threshold_m),
         "train_artifact": str(trained),
         "splits": results,
@@ -148,7 +149,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
 
 
 def run(cfg: DictConfig) -> Path:
-    train_stage.check_config(cfg)
+    check_train_config(cfg)
     trained = artifact_for("train", cfg, task_overrides()).require()
     path = run_stage(cfg, "evaluate", lambda c, art, tmp: build(c, art, tmp, trained))
     log.info("evaluate: %s", path / "metrics.json")
