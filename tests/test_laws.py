@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import brentq
 
 from e2e_scale.laws import FitFailedError, LawInputError, fit, get
-from e2e_scale.laws import analyses as analyses_mod
+from e2e_scale.laws.analyses import runner as analyses_mod
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
 from e2e_scale.laws.bootstrap import BootstrapSpec, interval
 from e2e_scale.laws.data import build_curves, validate_points
@@ -216,14 +216,14 @@ def test_short_ladders_skip_steps_with_reasons_not_fake_numbers():
 
 
 def test_an_estimator_failing_everywhere_is_reported_and_the_rest_run(monkeypatch):
-    real = analyses_mod.fit
+    real = analyses_mod.fitting.fit
 
     def failing(name, x, y, **kw):
         if name == "M4":
             raise FitFailedError("M4 did not converge from any of 27 starts (test)")
         return real(name, x, y, **kw)
 
-    monkeypatch.setattr(analyses_mod, "fit", failing)
+    monkeypatch.setattr(analyses_mod.fitting, "fit", failing)
     curves = _curves(backbones=("rn18",), metrics=("fde",), scenarios=("all", "turning"), noise=0.003)
     a = run_protocol(curves, ProtocolSettings(bootstrap=BootstrapSpec(replicates=0)), progress=False)
     sel = a.tables["selection"]

@@ -8,10 +8,12 @@ fit_laws:
   max_hours_by_cameras: {}     # largest rung per camera set, e.g. {three: 1024} (the paper stops 3 cameras there) [h]; absent: the ladder's
   split: test                  # evaluation split whose metrics are fitted (the geographically disjoint one) [val|test]
   metric: fde                  # primary metric of selection, Table 1, 2, 5 and the extrapolation [fde|ade|mr]
+  objective: log               # log: squared log residuals of the metric; reference: Alabdulmohsin et al.'s log residual of each law's left-hand side [log|reference]
+  ladder_hours: null           # rungs the protocol counts, smallest first [h]; null: the composed ladder's sizes (study) or every hours value of input=
   estimators: [M1, M2, M3, M4] # estimators compared in the selection and the comparison figure [names]
-  selection_fit_rungs: 6       # rungs the selection fits on, smallest first (paper: 16-512 h) [rungs]
-  selection_val_rungs: 2       # rungs after those that score the selection (paper: 1024, 2048 h) [rungs]
-  tie_tolerance: 0.1           # validation MSEs within this relative margin of the best tie; fewer parameters win [fraction]
+  selection_fit_rungs: 6       # first rungs of ladder_hours the selection fits on (paper: 16-512 h) [rungs]
+  selection_val_rungs: 2       # rungs of ladder_hours after those that score the selection (paper: 1024, 2048 h) [rungs]
+  tie_tolerance: 0.01          # lowest validation MSE wins; estimators within this relative margin of it tie, and of those the fewest parameters win (the paper's M2 over M4) [fraction]
   fallback_estimator: M2       # estimator used where the selection cannot run (too few rungs, every fit failed) [name]
   holdout_fit_rungs: 8         # Table 1: rungs the chosen law is refitted on before predicting the rest [rungs]
   improvements_pct: [1.0, 3.0, 5.0]  # FDE improvements over the largest rung to price in hours [%]

@@ -9,6 +9,8 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.laws.settings import ProtocolSettings
+
 #: Where the YAML configs live; E2E_SCALE_CONFIG_DIR points elsewhere (e.g. an installed copy).
 CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parents[2] / "configs"))
 
@@ -147,41 +149,17 @@ class LabelConfig:
 
 
 @dataclass
-class FitLawsBootstrapConfig:
-    replicates: int = 1000
-    method: str = "pairs"
-    level: float = 0.95
-    seed: int = 0
+class FitLawsConfig(ProtocolSettings):
+    """The protocol's keys come from the library's :class:`ProtocolSettings` (bootstrap: ``BootstrapSpec``);
+    these are the stage's own: where the points come from and what to write."""
 
-
-@dataclass
-class FitLawsConfig:
     input: str | None = None
     backbones: list[str] | None = None
     camera_sets: list[str] | None = None
     seeds: list[int] | None = None
     max_hours_by_cameras: dict[str, float] = field(default_factory=dict)
     split: str = "test"
-    metric: str = "fde"
-    estimators: list[str] = field(default_factory=lambda: ["M1", "M2", "M3", "M4"])
-    selection_fit_rungs: int = 6
-    selection_val_rungs: int = 2
-    tie_tolerance: float = 0.1
-    fallback_estimator: str = "M2"
-    holdout_fit_rungs: int = 8
-    improvements_pct: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0])
-    extrapolation_base: str = "fitted"
-    points_rungs: list[int] = field(default_factory=lambda: [5, 6, 7, 8])
-    points_estimator: str = "M2"
-    metrics: list[str] = field(default_factory=lambda: ["fde", "ade", "mr"])
-    metrics_scenario: str = "all"
-    metrics_estimator: str = "M2"
-    baseline_backbone: str = "rn18"
-    larger_backbone: str = "rn50"
-    cameras_compare: list[int] = field(default_factory=lambda: [1, 3])
-    cameras_rung_hours: float = 512.0
     figures: bool = True
-    bootstrap: FitLawsBootstrapConfig = field(default_factory=FitLawsBootstrapConfig)
 
 
 @dataclass

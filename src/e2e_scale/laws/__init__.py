@@ -5,20 +5,32 @@ Notebook use::
     from e2e_scale.laws import fit
     law = fit("M2", hours, fde)
     law.params, law.predict(16384), law.invert(0.9)
+
+The names below are imported on first use, so the config schema can import :mod:`e2e_scale.laws.settings`
+without loading scipy.
 """
 
-from e2e_scale.laws.errors import FitFailedError, LawInputError
-from e2e_scale.laws.estimators import ESTIMATORS, REGISTRY, Estimator, get
-from e2e_scale.laws.fitting import FitDiagnostics, FitResult, fit
+from __future__ import annotations
 
-__all__ = [
-    "ESTIMATORS",
-    "REGISTRY",
-    "Estimator",
-    "FitDiagnostics",
-    "FitFailedError",
-    "FitResult",
-    "LawInputError",
-    "fit",
-    "get",
-]
+import importlib
+from typing import Any
+
+_LAZY = {
+    "FitFailedError": "e2e_scale.laws.errors",
+    "LawInputError": "e2e_scale.laws.errors",
+    "ESTIMATORS": "e2e_scale.laws.estimators",
+    "REGISTRY": "e2e_scale.laws.estimators",
+    "Estimator": "e2e_scale.laws.estimators",
+    "get": "e2e_scale.laws.estimators",
+    "FitDiagnostics": "e2e_scale.laws.fitting",
+    "FitResult": "e2e_scale.laws.fitting",
+    "fit": "e2e_scale.laws.fitting",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'e2e_scale.laws' has no attribute {name!r}")

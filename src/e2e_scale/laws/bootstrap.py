@@ -13,17 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from e2e_scale.laws import reference
 from e2e_scale.laws.fitting import MIN_POINTS, FitResult, refit_batch
+from e2e_scale.laws.settings import BOOTSTRAP_METHODS as METHODS
+from e2e_scale.laws.settings import BootstrapSpec
 
-METHODS = ("pairs", "residual")
-
-
-@dataclass(frozen=True)
-class BootstrapSpec:
-    replicates: int = 1000
-    method: str = "pairs"
-    level: float = 0.95
-    seed: int = 0
+__all__ = ["METHODS", "BootstrapFit", "BootstrapSpec", "bootstrap_fit", "interval", "resample"]
 
 
 @dataclass
@@ -93,6 +88,9 @@ def bootstrap_fit(
     if spec.replicates <= 0:
         return BootstrapFit(point, np.empty((0, point.estimator.n_params)), np.zeros(0, bool))
     log_y, w = resample(per_seed, point, spec, rng)
+    if point.objective == "reference" and point.estimator.name in reference.LHS_FORMS:
+        theta, ok = reference.refit_reference_batch(point.estimator, point.theta, point.x, log_y, w)
+        return BootstrapFit(point, theta, ok)
     y_max = float(max(np.max(point.y), np.exp(log_y.max())))
     theta, ok = refit_batch(
         point.estimator, point.theta, np.log(point.x), log_y, w, y_max, max_iter=200, tol=1e-7

@@ -100,7 +100,7 @@ def read_points(path: Path) -> pd.DataFrame:
 
 
 def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
-    """Columns present, values finite and positive, labels canonical; one error line naming the rows."""
+    """Columns present, hours > 0, values finite and >= 0, labels canonical; one error line naming rows."""
     df = df.rename(columns={c: str(c).strip().lower() for c in df.columns})
     missing = [c for c in REQUIRED if c not in df.columns]
     if missing:
@@ -126,12 +126,20 @@ def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
             f"{source}: {int(bad.sum())} row(s) with NaN or non-numeric hours/value (CSV line "
             f"{rows(bad.to_numpy())}); fix or remove them"
         )
-    nonpos = (out["hours"] <= 0) | (out["value"] <= 0)
+    nonpos = out["hours"] <= 0
     if nonpos.any():
         raise LawInputError(
-            f"{source}: {int(nonpos.sum())} row(s) with hours or value <= 0 (CSV line "
-            f"{rows(nonpos.to_numpy())}); scaling laws are fitted on logs of positive numbers"
+            f"{source}: {int(nonpos.sum())} row(s) with hours <= 0 (CSV line "
+            f"{rows(nonpos.to_numpy())}); a rung has a positive number of hours"
         )
+    negative = out["value"] < 0
+    if negative.any():
+        raise LawInputError(
+            f"{source}: {int(negative.sum())} row(s) with a negative value (CSV line "
+            f"{rows(negative.to_numpy())}); metrics are errors, >= 0"
+        )
+    # a value of 0 (e.g. MR@2m on a small lane-change subset) is data: its curve is skipped by
+    # build_curves with the reason, the others are fitted
     for col, default in OPTIONAL_DEFAULTS.items():
         out[col] = df[col] if col in df.columns else default
         if out[col].isna().any():
@@ -153,13 +161,22 @@ def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
     return out
 
 
-def build_curves(points: pd.DataFrame) -> tuple[dict[tuple, Curve], list[str]]:
+def build_curves(
+    points: pd.DataFrame, skipped: list[dict[str, str]] | None = None
+) -> tuple[dict[tuple, Curve], list[str]]:
     """Curves keyed by (metric, scenario, backbone, cameras), plus warning lines for the report.
 
-    Several rows for the same seed and hours are averaged (the warning names them); curves with fewer than
-    3 distinct hours are dropped with a warning, since no law can be fitted to them.
+    Several rows for the same seed and hours are averaged (the warning names them). A curve no law can be
+    fitted to (fewer than 3 distinct hours, or a value of 0, which has no logarithm) is left out with its
+    reason, appended to ``skipped`` as a report row (step ``curve``); the other curves are kept.
     """
     warnings: list[str] = []
+    skipped = [] if skipped is None else skipped
+
+    def drop(label: str, reason: str) -> None:
+        skipped.append({"step": "curve", "where": label, "reason": reason})
+        warnings.append(f"{label}: {reason}")
+
     keys = [*CURVE_KEY, "seed", "hours"]
     counts = points.groupby(keys, sort=True)["value"].agg(["mean", "size"]).reset_index()
     dups = counts[counts["size"] > 1]
@@ -179,8 +196,14 @@ def build_curves(points: pd.DataFrame) -> tuple[dict[tuple, Curve], list[str]]:
         metric, scenario, backbone, cameras = key
         label = f"{metric}/{scenario}/{backbone}/{cameras}cam"
         if hours.size < MIN_POINTS:
-            warnings.append(
-                f"{label}: {hours.size} distinct hours; a law needs at least {MIN_POINTS}, skipped"
+            drop(label, f"{hours.size} distinct hours; a law needs at least {MIN_POINTS}, skipped")
+            continue
+        zero = np.unique(grp.loc[grp["mean"] <= 0, "hours"].to_numpy(float))
+        if zero.size:
+            drop(
+                label,
+                f"value 0 at {', '.join(f'{h:g} h' for h in zero)}: a law is fitted in log space and "
+                "cannot take it (e.g. no miss at all in a small subset); curve skipped, the others fitted",
             )
             continue
         if np.isnan(per_seed).any():
@@ -196,7 +219,8 @@ def build_curves(points: pd.DataFrame) -> tuple[dict[tuple, Curve], list[str]]:
             seeds=tuple(int(s) for s in wide.index),
         )
     if not curves:
-        raise LawInputError(f"no curve with at least {MIN_POINTS} distinct hours; nothing to fit")
+        reasons = "; ".join(f"{d['where']}: {d['reason']}" for d in skipped[:3])
+        raise LawInputError(f"no curve a law can be fitted to ({reasons}); nothing to fit")
     for w in warnings:
         log.warning("%s", w)
     return curves, warnings

@@ -1,12 +1,16 @@
-"""Fitting a scaling law: squared log residuals, a grid of starts, a bounded trust-region optimiser.
+"""Fitting a scaling law: squared log residuals, a grid of starts, a vectorised damped Gauss-Newton, L-BFGS-B.
 
-The objective is the sum of squared *log* residuals, ``sum w_i (ln y_hat_i - ln y_i)^2``: the RMSLE the
-scaling-law literature scores extrapolation with, and scale-free, so a curve of FDE in metres and one of
-miss rates in [0, 1] are fitted alike. ``fit`` runs ``scipy.optimize.least_squares`` (trust-region
-reflective, box bounds, analytic Jacobians) from every start of the estimator's grid and keeps the best
-converged one, recording the starts that failed. ``refit_batch`` is the bootstrap's workhorse: a damped
-Gauss-Newton (Levenberg-Marquardt) iteration vectorised over replicates, warm-started from the point
-estimate, that only ever accepts steps that lower each replicate's cost.
+The default objective (``log``) is the sum of squared *log* residuals, ``sum w_i (ln y_hat_i - ln y_i)^2``:
+the RMSLE the scaling-law literature scores extrapolation with, and scale-free, so a curve of FDE in metres
+and one of miss rates in [0, 1] are fitted alike. ``fit`` runs every start of the estimator's grid through
+:func:`refit_batch` (a damped Gauss-Newton / Levenberg-Marquardt iteration vectorised over starts, with box
+bounds by projection), then refines the best distinct end points with ``scipy.optimize.minimize``
+(L-BFGS-B, analytic gradient), keeps the best converged one and records the starts that failed.
+``refit_batch`` is also the bootstrap's workhorse, warm-started from the point estimate.
+
+``objective="reference"`` fits each law as the reference implementation of Alabdulmohsin et al. (NeurIPS
+2022) does: the log residual of the law's left-hand side against ``ln(beta x^c)``, with eps_inf <= min y
+and eps_0 >= max y (see :mod:`e2e_scale.laws.reference`).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from e2e_scale.laws import estimators
+from e2e_scale.laws import estimators, reference
 from e2e_scale.laws.errors import FitFailedError, LawInputError
 from e2e_scale.laws.estimators import Estimator
 
@@ -60,6 +64,7 @@ class FitResult:
     x: np.ndarray
     y: np.ndarray
     diagnostics: FitDiagnostics
+    objective: str = "log"
 
     @property
     def name(self) -> str:
@@ -145,6 +150,7 @@ def fit(
     polish: int = 5,
     max_iter: int = 1000,
     lm_iter: int = 300,
+    objective: str = "log",
 ) -> FitResult:
     """Fit one scaling law to points (x hours, y metric): the public entry point.
 
@@ -157,7 +163,7 @@ def fit(
     damped Gauss-Newton; the ``polish`` best distinct end points are then refined with
     ``scipy.optimize.minimize(method="L-BFGS-B")`` within the bounds. The best converged fit is kept and
     the failed starts are listed in ``.diagnostics.failed_starts``. Raises
-    :class:`FitFailedError` when no start converges.
+    :class:`FitFailedError` when no start converges. ``objective="reference"``: see the module docstring.
     """
     est = estimator if isinstance(estimator, Estimator) else estimators.get(estimator)
     t0 = time.perf_counter()
@@ -165,6 +171,14 @@ def fit(
     w = np.ones_like(xs) if weights is None else np.asarray(weights, float).ravel()
     if w.shape != xs.shape:
         raise LawInputError("weights must have one entry per distinct hours value")
+    if objective not in ("log", "reference"):
+        raise LawInputError(f"objective={objective!r}: choose log or reference")
+    if objective == "reference" and est.name in reference.LHS_FORMS:
+        ref = reference.fit_reference(est, xs, ys, w, starts)
+        diag = _diagnostics(xs, ys, est.predict(ref.theta, xs), ref.cost, t0, dups)
+        diag.n_starts, diag.n_polished, diag.n_converged = ref.n_starts, ref.n_starts, ref.n_converged
+        diag.failed_starts, diag.at_bounds, diag.nfev = ref.failed, ref.at_bounds, ref.nfev
+        return FitResult(est, ref.theta, xs, ys, diag, "reference")
     lx, ly, sw = np.log(xs), np.log(ys), np.sqrt(w)
     lo, hi = est.bounds(float(ys.max()))
     grid = list(starts) if starts is not None else est.starts(xs, ys)
@@ -249,22 +263,31 @@ def fit(
     at_bounds = [
         n for n, t, a, b, tl in zip(names, theta, lo, hi, tol, strict=True) if t - a <= tl or b - t <= tl
     ]
-    diag = FitDiagnostics(
+    diag = _diagnostics(xs, ys, yhat, cost, t0, dups)
+    diag.n_starts, diag.n_polished, diag.n_converged = len(grid), len(chosen), n_ok
+    diag.failed_starts, diag.at_bounds, diag.nfev = failed, at_bounds, nfev
+    return FitResult(est, theta, xs, ys, diag)
+
+
+def _diagnostics(
+    xs: np.ndarray, ys: np.ndarray, yhat: np.ndarray, cost: float, t0: float, dups: list[float]
+) -> FitDiagnostics:
+    """The data-side diagnostics of a fit (the optimiser's counts are filled in by the caller)."""
+    return FitDiagnostics(
         n_points=int(xs.size),
-        n_starts=len(grid),
-        n_polished=len(chosen),
-        n_converged=n_ok,
-        failed_starts=failed,
+        n_starts=0,
+        n_polished=0,
+        n_converged=0,
+        failed_starts=[],
         cost=cost,
-        rmsle=float(np.sqrt(np.mean((np.log(yhat) - ly) ** 2))),
+        rmsle=float(np.sqrt(np.mean((np.log(yhat) - np.log(ys)) ** 2))),
         mse=float(np.mean((yhat - ys) ** 2)),
-        at_bounds=at_bounds,
+        at_bounds=[],
         rising=is_rising(xs, ys),
-        nfev=nfev,
+        nfev=0,
         seconds=time.perf_counter() - t0,
         duplicates_averaged=[float(d) for d in dups],
     )
-    return FitResult(est, theta, xs, ys, diag)
 
 
 def refit_batch(

@@ -7,9 +7,17 @@ from pathlib import Path
 from typing import Any
 
 from e2e_scale.laws import figures, tables
-from e2e_scale.laws.analyses import Analysis, ProtocolSettings, group_label
+from e2e_scale.laws.analyses import Analysis, ProtocolSettings, group_label, rule_text
 
 log = logging.getLogger(__name__)
+
+OBJECTIVE_TEXT = {
+    "log": "Fits minimise the sum of squared log residuals of the metric (RMSLE) from a grid of starts; "
+    "positive parameters are fitted through their logs, within bounds (`fit_laws.objective=log`).",
+    "reference": "Fits minimise the reference objective of Alabdulmohsin et al. (NeurIPS 2022): the squared "
+    "log residual of each law's left-hand side (y − ε∞ for M2, (y − ε∞)/(ε0 − y)^α for M4, y for M1 and "
+    "M3) against β x^c, with ε∞ ≤ min y and ε0 ≥ max y (`fit_laws.objective=reference`).",
+}
 
 SECTIONS = (
     (
@@ -20,7 +28,10 @@ SECTIONS = (
     ("table2", "3. Table 2: chosen estimators on all rungs, FDE per action type divided by its maximum"),
     ("table3", "4. Table 3: ADE, FDE and MR@2m divided by their maximum, fitted with M2"),
     ("extrapolation", "5. Extrapolation beyond the data: extra hours for an FDE improvement"),
-    ("points", "6. Number of points (appendix Table 5): M2 on the first k rungs, loss on the rest"),
+    (
+        "points",
+        "6. Number of points (appendix Table 5): M2 on the first k rungs, RMSE on the rest",
+    ),
     (
         "model_size",
         "7a. Model size: hours the larger backbone needs for the baseline's FDE at its largest rung",
@@ -72,8 +83,8 @@ def write_report(analysis: Analysis, settings: ProtocolSettings, out: Path, meta
         f"Input: `{meta.get('input', '?')}` ({meta.get('rows', '?')} rows, {meta.get('curves', '?')} "
         f"curves). Primary metric: {settings.metric.upper()}.",
         "",
-        "Fits minimise the sum of squared log residuals (RMSLE) from a grid of starts; positive "
-        "parameters are fitted through their logs, within bounds. Intervals: "
+        OBJECTIVE_TEXT[settings.objective]
+        + " Intervals: "
         + (
             f"{b.level:.0%} percentile bootstrap, {b.replicates} replicates, {b.method} resampling of the "
             "fitting points (seeds resampled too where a curve has several), refitted from the point "
@@ -83,6 +94,9 @@ def write_report(analysis: Analysis, settings: ProtocolSettings, out: Path, meta
         ),
         f" Extrapolation improvements are relative to the {settings.extrapolation_base} FDE at the "
         "largest rung.",
+        "",
+        f"Selection rule: {rule_text(settings.tie_tolerance)}. Rungs are taken by their hours "
+        f"({', '.join(f'{h:g}' for h in analysis.summary.get('ladder_hours', []))} h), never by position.",
         "",
     ]
     if analysis.warnings:

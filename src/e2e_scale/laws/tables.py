@@ -73,6 +73,16 @@ def _params_cells(row: pd.Series, names: Sequence[str]) -> dict[str, str]:
     return out
 
 
+def _action_with_estimator(df: pd.DataFrame) -> list[str]:
+    """``Lane change [M2]``: the action type with the estimator fitted to it, as the paper labels rows."""
+    return [f"{scenario_label(s)} [{e}]" for s, e in zip(df["scenario"], df["estimator"], strict=True)]
+
+
+def _ci_cells(df: pd.DataFrame, value: str, lo: str, hi: str, fmt=fmt_num) -> list[str]:
+    """``value [lo, hi]`` cells of three columns."""
+    return [with_ci(v, a, b, fmt) for v, a, b in zip(df[value], df[lo], df[hi], strict=True)]
+
+
 def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
     """The Markdown view of one analysis table, close to the paper's layout."""
     if df.empty:
@@ -95,15 +105,10 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
         return pd.DataFrame(
             {
                 "group": df["group"],
-                "action type": [
-                    f"{scenario_label(s)} [{e}]" for s, e in zip(df["scenario"], df["estimator"], strict=True)
-                ],
+                "action type": _action_with_estimator(df),
                 "target FDE": df["target"].map(lambda v: f"{v:.3f}"),
                 "actual (h)": df["actual_hours"].map(fmt_hours),
-                "pred. (h)": [
-                    with_ci(v, lo, hi, fmt_hours)
-                    for v, lo, hi in zip(df["pred_hours"], df["pred_lo"], df["pred_hi"], strict=True)
-                ],
+                "pred. (h)": _ci_cells(df, "pred_hours", "pred_lo", "pred_hi", fmt_hours),
                 "": df["direction"],
             }
         )
@@ -121,11 +126,11 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
             base["estimator"] = r["estimator"]
             base.update(_params_cells(r, names))
             if name == "points":
-                sd = r["loss_sd"]
-                base["extrapolation loss"] = f"{r['extrapolation_loss']:.4f}" + (
+                sd = r["rmse_sd"]
+                base["extrapolation RMSE"] = f"{r['extrapolation_rmse']:.4f}" + (
                     "" if math.isnan(sd) else f" ± {sd:.4f}"
                 )
-                base["loss CI"] = with_ci(r["extrapolation_loss"], r["loss_lo"], r["loss_hi"]).split(" ", 1)[
+                base["RMSE CI"] = with_ci(r["extrapolation_rmse"], r["rmse_lo"], r["rmse_hi"]).split(" ", 1)[
                     -1
                 ]
             elif name == "comparison":
@@ -139,15 +144,10 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
         return pd.DataFrame(
             {
                 "group": df["group"],
-                "action type": [
-                    f"{scenario_label(s)} [{e}]" for s, e in zip(df["scenario"], df["estimator"], strict=True)
-                ],
+                "action type": _action_with_estimator(df),
                 "improvement": df["improvement_pct"].map(lambda v: f"{v:g} %"),
                 "target FDE": df["target_fde"].map(lambda v: f"{v:.4f}"),
-                "extra hours over the largest rung": [
-                    with_ci(v, lo, hi, fmt_hours)
-                    for v, lo, hi in zip(df["extra_hours"], df["lo"], df["hi"], strict=True)
-                ],
+                "extra hours over the largest rung": _ci_cells(df, "extra_hours", "lo", "hi", fmt_hours),
                 "from (h)": df["largest_hours"].map(fmt_hours),
             }
         )
@@ -158,16 +158,10 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 "action type": df["scenario"].map(scenario_label),
                 "target FDE": df["target_fde"].map(lambda v: f"{v:.3f}"),
                 "baseline (h)": df["baseline_hours"].map(fmt_hours),
-                "larger needs (h)": [
-                    with_ci(v, lo, hi, fmt_hours)
-                    for v, lo, hi in zip(df["larger_hours"], df["larger_lo"], df["larger_hi"], strict=True)
-                ],
-                "reduction": [
-                    with_ci(v, lo, hi, lambda x: f"{x:.0f} %")
-                    for v, lo, hi in zip(
-                        df["reduction_pct"], df["reduction_lo"], df["reduction_hi"], strict=True
-                    )
-                ],
+                "larger needs (h)": _ci_cells(df, "larger_hours", "larger_lo", "larger_hi", fmt_hours),
+                "reduction": _ci_cells(
+                    df, "reduction_pct", "reduction_lo", "reduction_hi", lambda x: f"{x:.0f} %"
+                ),
                 "note": df["note"],
             }
         )
@@ -182,10 +176,7 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
         )
         for c in fde_cols:
             out[c.replace("fde_", "FDE ")] = df[c].map(lambda v: f"{v:.3f}")
-        out["improvement"] = [
-            with_ci(v, lo, hi, lambda x: f"{x:.1f} %")
-            for v, lo, hi in zip(df["improvement_pct"], df["lo"], df["hi"], strict=True)
-        ]
+        out["improvement"] = _ci_cells(df, "improvement_pct", "lo", "hi", lambda x: f"{x:.1f} %")
         out["seeds"] = df["seeds"]
         return out
     return df

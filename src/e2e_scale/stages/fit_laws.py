@@ -11,16 +11,17 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR
+from e2e_scale.config import CONFIG_DIR, to_container
 from e2e_scale.errors import UserError
+from e2e_scale.geo.ladder import ladder_sizes
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
-from e2e_scale.laws.bootstrap import BootstrapSpec
 from e2e_scale.laws.data import SCENARIO_ORDER, build_curves, read_points
 from e2e_scale.laws.report import write_report
 from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
@@ -31,36 +32,15 @@ log = logging.getLogger(__name__)
 
 
 def settings_from(cfg: DictConfig) -> ProtocolSettings:
-    """The pure protocol settings from the ``fit_laws`` config section."""
-    f = cfg.fit_laws
-    if len(f.cameras_compare) != 2:
-        raise UserError(
-            f"fit_laws.cameras_compare={list(f.cameras_compare)}: give two camera counts, e.g. [1, 3]"
-        )
-    b = f.bootstrap
-    settings = ProtocolSettings(
-        metric=str(f.metric).lower(),
-        estimators=tuple(str(e).upper() for e in f.estimators),
-        selection_fit_rungs=int(f.selection_fit_rungs),
-        selection_val_rungs=int(f.selection_val_rungs),
-        tie_tolerance=float(f.tie_tolerance),
-        fallback_estimator=str(f.fallback_estimator).upper(),
-        holdout_fit_rungs=int(f.holdout_fit_rungs),
-        improvements_pct=tuple(float(p) for p in f.improvements_pct),
-        extrapolation_base=str(f.extrapolation_base),
-        points_rungs=tuple(int(k) for k in f.points_rungs),
-        points_estimator=str(f.points_estimator).upper(),
-        metrics=tuple(str(m).lower() for m in f.metrics),
-        metrics_scenario=str(f.metrics_scenario),
-        metrics_estimator=str(f.metrics_estimator).upper(),
-        baseline_backbone=str(f.baseline_backbone),
-        larger_backbone=str(f.larger_backbone),
-        cameras_compare=(int(f.cameras_compare[0]), int(f.cameras_compare[1])),
-        cameras_rung_hours=float(f.cameras_rung_hours),
-        bootstrap=BootstrapSpec(
-            replicates=int(b.replicates), method=str(b.method), level=float(b.level), seed=int(b.seed)
-        ),
-    )
+    """The pure protocol settings from the ``fit_laws`` section (its keys are ProtocolSettings' own).
+
+    Fitting the study's own runs, the rungs are the composed ladder's sizes unless ``fit_laws.ladder_hours``
+    names them; with ``input=`` they are the CSV's hours unless it does.
+    """
+    settings = ProtocolSettings.from_mapping(to_container(cfg.fit_laws))
+    if settings.ladder_hours is None and not cfg.fit_laws.input:
+        sizes = ladder_sizes(float(cfg.ladder.min_hours), float(cfg.ladder.max_hours))
+        settings = replace(settings, ladder_hours=tuple(float(h) for h in sizes))
     try:
         settings.check()
     except UserError as err:
@@ -94,10 +74,13 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     else:  # the finished evaluate artifacts of this config's grid, in fit-laws' long format
         path = collect_evaluations(cfg, out / "points.csv")
     points = read_points(path)
-    curves, warnings = build_curves(points)
+    dropped: list[dict[str, str]] = []
+    curves, warnings = build_curves(points, dropped)
     log.info("fitting %d curves from %s (%d rows)", len(curves), path, len(points))
     analysis = run_protocol(curves, settings)
     analysis.warnings[:0] = warnings
+    analysis.skipped[:0] = dropped
+    analysis.summary["skipped_steps"] = len(analysis.skipped)
     if not cfg.fit_laws.figures:
         analysis.plots = {}
     write_report(analysis, settings, out, {"input": str(path), "rows": len(points), "curves": len(curves)})

@@ -1,0 +1,96 @@
+"""Step 1, estimator selection (§4.2, appendix D): fit on the first rungs, score on the next ones.
+
+The rule is the paper's: the lowest validation MSE wins; Occam's razor (fewer parameters) decides only
+between estimators that *tie* with it, i.e. whose validation MSE is within ``tie_tolerance`` (relative) of
+the lowest: the paper's M2 over M4. An estimator whose MSE is clearly higher, such as the pure power law M1
+the paper rejects, is never chosen for having fewer parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from e2e_scale.laws import estimators
+from e2e_scale.laws.analyses.runner import Runner, fmt_rungs
+from e2e_scale.laws.data import Curve
+
+
+def rule_text(tie_tolerance: float) -> str:
+    """The selection rule in one sentence, for the report and the manifest summary."""
+    return (
+        "lowest validation MSE of FDE wins; Occam's razor (fewest parameters) only between estimators "
+        f"that tie with it (validation MSE within {tie_tolerance:.0%} of the lowest), as the paper "
+        "prefers M2 over M4"
+    )
+
+
+def choose(scored: list[dict[str, Any]], tie_tolerance: float) -> dict[str, Any]:
+    """The chosen row of ``scored`` (rows with ``mse_val`` and ``n_params``) under the paper's rule."""
+    best = min(float(r["mse_val"]) for r in scored)
+    tied = [r for r in scored if float(r["mse_val"]) <= best * (1.0 + tie_tolerance) + 1e-15]
+    return min(tied, key=lambda r: (r["n_params"], r["mse_val"]))
+
+
+def select(r: Runner, g: str, c: Curve, rows: list[dict]) -> str:
+    s = r.s
+    fb = estimators.get(s.fallback_estimator).name
+    nf, nv = s.selection_fit_rungs, s.selection_val_rungs
+    where = f"{g}/{c.scenario}"
+    hours = r.rungs(0, nf + nv)
+    if hours is None:
+        r.skip(
+            "selection",
+            where,
+            f"needs {nf + nv} rungs ({nf} to fit, {nv} to score); "
+            f"{r.ladder_reason(nf + nv)}; using the fallback estimator {fb}",
+        )
+        return fb
+    idx, missing = r.take(c, hours)
+    if idx is None:
+        r.skip(
+            "selection",
+            where,
+            f"needs {nf + nv} rungs ({nf} to fit, {nv} to score); no point at "
+            f"{fmt_rungs(missing)} (a run that did not finish or a row the input lacks); using the "
+            f"fallback estimator {fb}",
+        )
+        return fb
+    x_fit, y_fit = c.hours[idx[:nf]], c.values[idx[:nf]]
+    x_val, y_val = c.hours[idx[nf:]], c.values[idx[nf:]]
+    scored = []
+    for name in s.estimators:
+        est = estimators.get(name)
+        row = {
+            "group": g,
+            "scenario": c.scenario,
+            "estimator": est.name,
+            "n_params": est.n_params,
+            "fit_hours": f"{x_fit[0]:g}-{x_fit[-1]:g}",
+            "val_hours": f"{x_val[0]:g}-{x_val[-1]:g}",
+            "mse_val": np.nan,
+            "rmsle_val": np.nan,
+            "rmsle_fit": np.nan,
+            "chosen": False,
+            "status": "ok",
+        }
+        res, err = r.try_fit(est.name, x_fit, y_fit, where)
+        if res is None:
+            row["status"] = f"failed: {err}"
+            r.warn(f"selection {where}: {err}")
+        else:
+            pred = np.asarray(res.predict(x_val))
+            row["mse_val"] = float(np.mean((pred - y_val) ** 2))
+            row["rmsle_val"] = float(np.sqrt(np.mean(np.log(pred / y_val) ** 2)))
+            row["rmsle_fit"] = res.diagnostics.rmsle
+            if res.diagnostics.rising:
+                row["status"] = "ok (curve rises with data)"
+            scored.append(row)
+        rows.append(row)
+    if not scored:
+        r.skip("selection", where, f"every estimator failed to converge; using the fallback {fb}")
+        return fb
+    pick = choose(scored, s.tie_tolerance)
+    pick["chosen"] = True
+    return str(pick["estimator"])

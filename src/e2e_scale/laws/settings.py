@@ -1,0 +1,134 @@
+"""Settings of the fit-laws protocol: plain dataclasses, also the config schema's nodes (defaults once).
+
+``e2e_scale.config.FitLawsConfig`` extends :class:`ProtocolSettings` with the stage's own keys (input,
+grid, figures), so every protocol default lives here and only here. This module imports nothing heavy:
+the config schema imports it at start-up of every stage.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+#: fitting objectives: ``log`` squared log residuals of y (our default); ``reference`` the log residual of
+#: each law's left-hand side, as Alabdulmohsin et al.'s reference code fits it (docs/fit-laws.md)
+OBJECTIVES = ("log", "reference")
+BOOTSTRAP_METHODS = ("pairs", "residual")
+
+
+@dataclass
+class BootstrapSpec:
+    """Bootstrap of every fit: replicates (0 switches intervals off), resampling method, level, seed."""
+
+    replicates: int = 1000
+    method: str = "pairs"
+    level: float = 0.95
+    seed: int = 0
+
+
+@dataclass
+class ProtocolSettings:
+    """Knobs of the protocol; the defaults are the paper's. Rung counts index ``ladder_hours``."""
+
+    metric: str = "fde"
+    objective: str = "log"
+    ladder_hours: tuple[float, ...] | None = None
+    estimators: tuple[str, ...] = ("M1", "M2", "M3", "M4")
+    selection_fit_rungs: int = 6
+    selection_val_rungs: int = 2
+    tie_tolerance: float = 0.01
+    fallback_estimator: str = "M2"
+    holdout_fit_rungs: int = 8
+    improvements_pct: tuple[float, ...] = (1.0, 3.0, 5.0)
+    extrapolation_base: str = "fitted"
+    points_rungs: tuple[int, ...] = (5, 6, 7, 8)
+    points_estimator: str = "M2"
+    metrics: tuple[str, ...] = ("fde", "ade", "mr")
+    metrics_scenario: str = "all"
+    metrics_estimator: str = "M2"
+    baseline_backbone: str = "rn18"
+    larger_backbone: str = "rn50"
+    cameras_compare: tuple[int, int] = (1, 3)
+    cameras_rung_hours: float = 512.0
+    bootstrap: BootstrapSpec = field(default_factory=BootstrapSpec)
+
+    @classmethod
+    def from_mapping(cls, node: Mapping[str, Any]) -> ProtocolSettings:
+        """The protocol's fields of a config section (e.g. ``fit_laws``), canonical: other keys are ignored.
+
+        Generic, not a per-key translator: lists become tuples, the bootstrap mapping its dataclass, names
+        their canonical case (estimators upper, metrics lower).
+        """
+        kw: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name not in node:
+                continue
+            v = node[f.name]
+            if f.name == "bootstrap":
+                v = BootstrapSpec(**dict(v)) if not isinstance(v, BootstrapSpec) else v
+            elif isinstance(v, list | tuple):
+                v = tuple(v)
+            kw[f.name] = v
+        return cls(**kw).canonical()
+
+    def canonical(self) -> ProtocolSettings:
+        """A copy with names in canonical case and sequences as tuples (what the protocol compares)."""
+        from dataclasses import replace
+
+        return replace(
+            self,
+            metric=str(self.metric).lower(),
+            objective=str(self.objective).lower(),
+            ladder_hours=None if self.ladder_hours is None else tuple(float(h) for h in self.ladder_hours),
+            estimators=tuple(str(e).upper() for e in self.estimators),
+            fallback_estimator=str(self.fallback_estimator).upper(),
+            points_estimator=str(self.points_estimator).upper(),
+            metrics_estimator=str(self.metrics_estimator).upper(),
+            metrics=tuple(str(m).lower() for m in self.metrics),
+            improvements_pct=tuple(float(p) for p in self.improvements_pct),
+            points_rungs=tuple(int(k) for k in self.points_rungs),
+            cameras_compare=tuple(int(k) for k in self.cameras_compare),  # type: ignore[arg-type]
+            baseline_backbone=str(self.baseline_backbone).lower(),
+            larger_backbone=str(self.larger_backbone).lower(),
+        )
+
+    def check(self) -> None:
+        """One clear error for settings the protocol cannot run with."""
+        from e2e_scale.laws import estimators
+        from e2e_scale.laws.errors import LawInputError
+
+        for name in (
+            *self.estimators,
+            self.fallback_estimator,
+            self.points_estimator,
+            self.metrics_estimator,
+        ):
+            estimators.get(name)
+        if self.objective not in OBJECTIVES:
+            raise LawInputError(f"objective={self.objective!r}: choose one of {list(OBJECTIVES)}")
+        if self.selection_fit_rungs < 3 or self.selection_val_rungs < 1 or self.holdout_fit_rungs < 3:
+            raise LawInputError(
+                "selection needs >= 3 fitting rungs and >= 1 validation rung; holdout >= 3 rungs"
+            )
+        if any(k < 3 for k in self.points_rungs):
+            raise LawInputError(f"points_rungs {list(self.points_rungs)}: every fit needs at least 3 rungs")
+        if len(self.cameras_compare) != 2:
+            raise LawInputError(
+                f"cameras_compare={list(self.cameras_compare)}: give two camera counts, e.g. [1, 3]"
+            )
+        if self.ladder_hours is not None and (
+            any(h <= 0 for h in self.ladder_hours)
+            or list(self.ladder_hours) != sorted(set(self.ladder_hours))
+        ):
+            raise LawInputError(
+                f"ladder_hours={list(self.ladder_hours)}: give distinct positive hours, ascending"
+            )
+        if self.tie_tolerance < 0 or not 0 < self.bootstrap.level < 1:
+            raise LawInputError("tie_tolerance must be >= 0 and the bootstrap level in (0, 1)")
+        if self.extrapolation_base not in ("fitted", "observed"):
+            raise LawInputError(f"extrapolation_base={self.extrapolation_base!r}: choose fitted or observed")
+        if self.bootstrap.method not in BOOTSTRAP_METHODS or self.bootstrap.replicates < 0:
+            raise LawInputError("bootstrap method must be pairs or residual, replicates >= 0")
+        if any(not 0 < p < 100 for p in self.improvements_pct):
+            raise LawInputError(f"improvements_pct {list(self.improvements_pct)}: each must be in (0, 100)")
