@@ -12,9 +12,6 @@ turning), so its exponent is bounded positive.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-
 import numpy as np
 
 from e2e_scale.laws.errors import LawInputError
@@ -66,21 +63,57 @@ def solve_m4_u(R: np.ndarray, alpha: np.ndarray, tol: float = 1e-12, max_iter: i
     return u
 
 
-@dataclass(frozen=True)
 class Estimator:
-    """One scaling-law form: parameter names, optimiser-space bounds, predictions, inversion, starts."""
+    """One scaling-law form: parameter names, optimiser-space bounds, predictions, inversion, starts.
+
+    Each law is a subclass that defines its own ``_bounds``, ``_logpred``, ``_invert``, ``_floor`` and
+    ``_starts``; parameters whose optimiser-space name is ``ln_<name>`` are fitted through their logs.
+    """
 
     name: str
     formula: str
     param_names: tuple[str, ...]
     theta_names: tuple[str, ...]
-    _bounds: Callable[[float], tuple[np.ndarray, np.ndarray]]
-    _logpred: Callable[[np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
-    _to_params: Callable[[np.ndarray], dict[str, np.ndarray]]
-    _from_params: Callable[[dict[str, float]], np.ndarray]
-    _invert: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray]
-    _floor: Callable[[dict[str, np.ndarray]], np.ndarray]
-    _starts: Callable[[np.ndarray, np.ndarray], list[np.ndarray]]
+
+    def __init_subclass__(cls, *, name: str, formula: str, params: str, theta: str, **kw: object) -> None:
+        """A law declares itself in its class line: name, formula, parameters and optimiser-space names."""
+        super().__init_subclass__(**kw)
+        cls.name, cls.formula = name, formula
+        cls.param_names, cls.theta_names = tuple(params.split()), tuple(theta.split())
+
+    def __repr__(self) -> str:
+        return f"Estimator({self.name}: {self.formula})"
+
+    # ---- what each law defines ------------------------------------------------------------------------
+    def _bounds(self, y_max: float) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _logpred(self, theta: np.ndarray, lx: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        raise NotImplementedError
+
+    def _invert(self, p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _floor(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        raise NotImplementedError
+
+    def _starts(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def _to_params(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """Natural parameters of a theta batch: ``ln_<name>`` columns exponentiated, the rest as they are."""
+        return {
+            p: np.exp(t[:, i]) if tn == f"ln_{p}" else t[:, i]
+            for i, (p, tn) in enumerate(zip(self.param_names, self.theta_names, strict=True))
+        }
+
+    def _from_params(self, params: dict[str, float]) -> np.ndarray:
+        return np.array(
+            [
+                np.log(params[p]) if tn == f"ln_{p}" else params[p]
+                for p, tn in zip(self.param_names, self.theta_names, strict=True)
+            ]
+        )
 
     @property
     def n_params(self) -> int:
@@ -165,181 +198,174 @@ def _ols(u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     return float(b), float(c)
 
 
-# ---- M1: y = beta x^c ------------------------------------------------------------------------------------
-def _m1_bounds(y_max: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([-50.0, -C_MAX]), np.array([50.0, -C_MIN])
+class _M1(Estimator, name="M1", formula="y = β x^c", params="beta c", theta="ln_beta c"):
+    """M1, the pure power law: a straight line in log-log space, with no floor."""
+
+    def _bounds(self, y_max: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-50.0, -C_MAX]), np.array([50.0, -C_MIN])
+
+    def _logpred(self, theta: np.ndarray, lx: np.ndarray, jac: bool):
+        b, c = theta[:, 0:1], theta[:, 1:2]
+        logy = b + c * lx
+        J = np.stack([np.ones_like(lx), lx], axis=-1) if jac else None
+        return logy, J
+
+    def _starts(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+        b, c = _ols(np.log(x), np.log(y))
+        lm = np.mean(np.log(x))
+        return [np.array([b, c])] + [
+            np.array([np.mean(np.log(y)) - cc * lm, cc]) for cc in (-0.05, -0.3, -1.0)
+        ]
+
+    def _invert(self, p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
+        return np.where(y > 0, (y / p["beta"]) ** (1.0 / p["c"]), np.inf)
+
+    def _floor(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        return np.zeros_like(p["beta"])
 
 
-def _m1_logpred(theta: np.ndarray, lx: np.ndarray, jac: bool):
-    b, c = theta[:, 0:1], theta[:, 1:2]
-    logy = b + c * lx
-    J = np.stack([np.ones_like(lx), lx], axis=-1) if jac else None
-    return logy, J
+M1 = _M1()
 
 
-def _m1_starts(x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
-    b, c = _ols(np.log(x), np.log(y))
-    lm = np.mean(np.log(x))
-    return [np.array([b, c])] + [np.array([np.mean(np.log(y)) - cc * lm, cc]) for cc in (-0.05, -0.3, -1.0)]
+class _M2(Estimator, name="M2", formula="y − ε∞ = β x^c", params="beta c eps_inf", theta="ln_beta c eps_inf"):
+    """M2, a power law above a floor eps_inf (the error with infinite data).
+
+    eps_inf lies in [0, max y]: the log objective needs only y_hat > 0 (the reference one keeps it < min y).
+    """
+
+    def _bounds(self, y_max: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-50.0, -C_MAX, 0.0]), np.array([50.0, -C_MIN, y_max])
+
+    def _logpred(self, theta: np.ndarray, lx: np.ndarray, jac: bool):
+        b, c, e = theta[:, 0:1], theta[:, 1:2], theta[:, 2:3]
+        p = np.exp(b + c * lx)
+        yhat = e + p
+        logy = np.log(yhat)
+        J = np.stack([p / yhat, p * lx / yhat, 1.0 / yhat], axis=-1) if jac else None
+        return logy, J
+
+    def _starts(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for f in (0.0, 0.25, 0.5, 0.75, 0.9, 0.97):
+            e = f * np.min(y)
+            b, c = _ols(np.log(x), np.log(y - e))
+            out.append(np.array([b, min(c, -0.01), e]))
+        return out
+
+    def _invert(self, p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
+        return np.where(y > p["eps_inf"], ((y - p["eps_inf"]) / p["beta"]) ** (1.0 / p["c"]), np.inf)
+
+    def _floor(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        return p["eps_inf"]
 
 
-M1 = Estimator(
-    "M1",
-    "y = β x^c",
-    ("beta", "c"),
-    ("ln_beta", "c"),
-    _m1_bounds,
-    _m1_logpred,
-    lambda t: {"beta": np.exp(t[:, 0]), "c": t[:, 1]},
-    lambda p: np.array([np.log(p["beta"]), p["c"]]),
-    lambda p, y: np.where(y > 0, (y / p["beta"]) ** (1.0 / p["c"]), np.inf),
-    lambda p: np.zeros_like(p["beta"]),
-    _m1_starts,
-)
+M2 = _M2()
 
 
-# ---- M2: y - eps_inf = beta x^c ---------------------------------------------------------------------------
-def _m2_bounds(y_max: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([-50.0, -C_MAX, 0.0]), np.array([50.0, -C_MIN, y_max])
+class _M3(
+    Estimator, name="M3", formula="y = β (x⁻¹ + γ)^c", params="beta c gamma", theta="ln_beta c ln_gamma"
+):
+    """M3, a power law in ``1/x + gamma``: the shift gamma bends the curve at large x.
+
+    The exponent is positive here (the paper's Table 2 reports c = 0.110 for turning): y falls as
+    ``1/x`` falls towards ``gamma``, and the floor is ``beta gamma^c``.
+    """
+
+    def _bounds(self, y_max: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-50.0, C_MIN, np.log(1e-14)]), np.array([50.0, C_MAX, np.log(1e4)])
+
+    def _logpred(self, theta: np.ndarray, lx: np.ndarray, jac: bool):
+        b, c, g = theta[:, 0:1], theta[:, 1:2], theta[:, 2:3]
+        q = np.logaddexp(-lx, g)  # ln(1/x + gamma)
+        logy = b + c * q
+        J = np.stack([np.ones_like(q), q, c * _sigmoid(g + lx)], axis=-1) if jac else None
+        return logy, J
+
+    def _starts(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for f in (1e-3, 1e-2, 0.1, 0.3, 1.0, 3.0):
+            g = np.log(f / np.max(x))
+            b, c = _ols(np.logaddexp(-np.log(x), g), np.log(y))
+            out.append(np.array([b, max(c, 0.01), g]))
+        return out
+
+    def _invert(self, p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
+        inv = (y / p["beta"]) ** (1.0 / p["c"])  # 1/x + gamma
+        return np.where(inv > p["gamma"], 1.0 / (inv - p["gamma"]), np.inf)
+
+    def _floor(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        return p["beta"] * p["gamma"] ** p["c"]
 
 
-def _m2_logpred(theta: np.ndarray, lx: np.ndarray, jac: bool):
-    b, c, e = theta[:, 0:1], theta[:, 1:2], theta[:, 2:3]
-    p = np.exp(b + c * lx)
-    yhat = e + p
-    logy = np.log(yhat)
-    J = np.stack([p / yhat, p * lx / yhat, 1.0 / yhat], axis=-1) if jac else None
-    return logy, J
+M3 = _M3()
 
 
-def _m2_starts(x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
-    out = []
-    for f in (0.0, 0.25, 0.5, 0.75, 0.9, 0.97):
-        e = f * np.min(y)
-        b, c = _ols(np.log(x), np.log(y - e))
-        out.append(np.array([b, min(c, -0.01), e]))
-    return out
+class _M4(
+    Estimator,
+    name="M4",
+    formula="(y − ε∞) / (ε0 − y)^α = β x^c",
+    params="beta c eps_inf eps_0 alpha",
+    theta="ln_beta c eps_inf ln_eps0_minus_eps_inf ln_alpha",
+):
+    """M4 (Alabdulmohsin et al.): the excess error over eps_inf, normalised by (eps_0 - y)^alpha.
+
+    Its prediction is implicit, solved by :func:`solve_m4_u`; eps_0 is fitted as ``ln(eps_0 - eps_inf)``
+    so that eps_0 > eps_inf always holds, and alpha within [0.01, 10] keeps the optimum finite on curves
+    that show no upper plateau.
+    """
+
+    def _bounds(self, y_max: float) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.array([-50.0, -C_MAX, 0.0, np.log(1e-6 * y_max), np.log(1e-2)]),
+            np.array([50.0, -C_MIN, y_max, np.log(10.0 * y_max), np.log(10.0)]),
+        )
+
+    def _logpred(self, theta: np.ndarray, lx: np.ndarray, jac: bool):
+        b, c, e, d, a = (theta[:, i : i + 1] for i in range(5))
+        alpha, D = np.exp(a), np.exp(d)
+        u = solve_m4_u(b + c * lx + (alpha - 1.0) * d, alpha)
+        s, one_minus_s = _sigmoid(u), _sigmoid(-u)
+        yhat = e + D * s
+        logy = np.log(yhat)
+        if not jac:
+            return logy, None
+        denom = one_minus_s + alpha * s
+        inv = D * s * one_minus_s / denom  # dy/d ln beta = 1 / F_y
+        cols = [inv, lx * inv, np.ones_like(inv), alpha * D * s / denom, alpha * (d - _softplus(u)) * inv]
+        J = np.stack(cols, axis=-1) / yhat[..., None]
+        return logy, J
+
+    def _starts(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for fe in (0.0, 0.5, 0.9):
+            for f0 in (1.02, 1.3, 3.0):
+                for alpha in (0.5, 1.0, 2.0):
+                    e, e0 = fe * np.min(y), f0 * np.max(y)
+                    b, c = _ols(np.log(x), np.log(y - e) - alpha * np.log(e0 - y))
+                    out.append(np.array([b, min(c, -0.01), e, np.log(e0 - e), np.log(alpha)]))
+        return out
+
+    def _invert(self, p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
+        e, e0 = p["eps_inf"], p["eps_0"]
+        lhs = (y - e) / np.maximum(e0 - y, 1e-300) ** p["alpha"]
+        x = (lhs / p["beta"]) ** (1.0 / p["c"])
+        return np.where(y <= e, np.inf, np.where(y >= e0, 0.0, x))
+
+    def _floor(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        return p["eps_inf"]
+
+    def _to_params(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        out = super()._to_params(t)
+        out["eps_0"] = t[:, 2] + np.exp(t[:, 3])  # fitted as ln(eps_0 - eps_inf): eps_0 > eps_inf always
+        return out
+
+    def _from_params(self, params: dict[str, float]) -> np.ndarray:
+        theta = super()._from_params(params)
+        theta[3] = np.log(params["eps_0"] - params["eps_inf"])
+        return theta
 
 
-M2 = Estimator(
-    "M2",
-    "y − ε∞ = β x^c",
-    ("beta", "c", "eps_inf"),
-    ("ln_beta", "c", "eps_inf"),
-    _m2_bounds,
-    _m2_logpred,
-    lambda t: {"beta": np.exp(t[:, 0]), "c": t[:, 1], "eps_inf": t[:, 2]},
-    lambda p: np.array([np.log(p["beta"]), p["c"], p["eps_inf"]]),
-    lambda p, y: np.where(y > p["eps_inf"], ((y - p["eps_inf"]) / p["beta"]) ** (1.0 / p["c"]), np.inf),
-    lambda p: p["eps_inf"],
-    _m2_starts,
-)
-
-
-# ---- M3: y = beta (1/x + gamma)^c -------------------------------------------------------------------------
-def _m3_bounds(y_max: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([-50.0, C_MIN, np.log(1e-14)]), np.array([50.0, C_MAX, np.log(1e4)])
-
-
-def _m3_logpred(theta: np.ndarray, lx: np.ndarray, jac: bool):
-    b, c, g = theta[:, 0:1], theta[:, 1:2], theta[:, 2:3]
-    q = np.logaddexp(-lx, g)  # ln(1/x + gamma)
-    logy = b + c * q
-    J = np.stack([np.ones_like(q), q, c * _sigmoid(g + lx)], axis=-1) if jac else None
-    return logy, J
-
-
-def _m3_starts(x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
-    out = []
-    for f in (1e-3, 1e-2, 0.1, 0.3, 1.0, 3.0):
-        g = np.log(f / np.max(x))
-        b, c = _ols(np.logaddexp(-np.log(x), g), np.log(y))
-        out.append(np.array([b, max(c, 0.01), g]))
-    return out
-
-
-M3 = Estimator(
-    "M3",
-    "y = β (x⁻¹ + γ)^c",
-    ("beta", "c", "gamma"),
-    ("ln_beta", "c", "ln_gamma"),
-    _m3_bounds,
-    _m3_logpred,
-    lambda t: {"beta": np.exp(t[:, 0]), "c": t[:, 1], "gamma": np.exp(t[:, 2])},
-    lambda p: np.array([np.log(p["beta"]), p["c"], np.log(p["gamma"])]),
-    lambda p, y: np.where(
-        (y / p["beta"]) ** (1.0 / p["c"]) > p["gamma"],
-        1.0 / ((y / p["beta"]) ** (1.0 / p["c"]) - p["gamma"]),
-        np.inf,
-    ),
-    lambda p: p["beta"] * p["gamma"] ** p["c"],
-    _m3_starts,
-)
-
-
-# ---- M4: (y - eps_inf) / (eps_0 - y)^alpha = beta x^c -----------------------------------------------------
-def _m4_bounds(y_max: float) -> tuple[np.ndarray, np.ndarray]:
-    return (
-        np.array([-50.0, -C_MAX, 0.0, np.log(1e-6 * y_max), np.log(1e-2)]),
-        np.array([50.0, -C_MIN, y_max, np.log(10.0 * y_max), np.log(10.0)]),
-    )
-
-
-def _m4_logpred(theta: np.ndarray, lx: np.ndarray, jac: bool):
-    b, c, e, d, a = (theta[:, i : i + 1] for i in range(5))
-    alpha, D = np.exp(a), np.exp(d)
-    u = solve_m4_u(b + c * lx + (alpha - 1.0) * d, alpha)
-    s, one_minus_s = _sigmoid(u), _sigmoid(-u)
-    yhat = e + D * s
-    logy = np.log(yhat)
-    if not jac:
-        return logy, None
-    denom = one_minus_s + alpha * s
-    inv = D * s * one_minus_s / denom  # dy/d ln beta = 1 / F_y
-    cols = [inv, lx * inv, np.ones_like(inv), alpha * D * s / denom, alpha * (d - _softplus(u)) * inv]
-    J = np.stack(cols, axis=-1) / yhat[..., None]
-    return logy, J
-
-
-def _m4_starts(x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
-    out = []
-    for fe in (0.0, 0.5, 0.9):
-        for f0 in (1.02, 1.3, 3.0):
-            for alpha in (0.5, 1.0, 2.0):
-                e, e0 = fe * np.min(y), f0 * np.max(y)
-                b, c = _ols(np.log(x), np.log(y - e) - alpha * np.log(e0 - y))
-                out.append(np.array([b, min(c, -0.01), e, np.log(e0 - e), np.log(alpha)]))
-    return out
-
-
-def _m4_invert(p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
-    e, e0 = p["eps_inf"], p["eps_0"]
-    lhs = (y - e) / np.maximum(e0 - y, 1e-300) ** p["alpha"]
-    x = (lhs / p["beta"]) ** (1.0 / p["c"])
-    return np.where(y <= e, np.inf, np.where(y >= e0, 0.0, x))
-
-
-M4 = Estimator(
-    "M4",
-    "(y − ε∞) / (ε0 − y)^α = β x^c",
-    ("beta", "c", "eps_inf", "eps_0", "alpha"),
-    ("ln_beta", "c", "eps_inf", "ln_eps0_minus_eps_inf", "ln_alpha"),
-    _m4_bounds,
-    _m4_logpred,
-    lambda t: {
-        "beta": np.exp(t[:, 0]),
-        "c": t[:, 1],
-        "eps_inf": t[:, 2],
-        "eps_0": t[:, 2] + np.exp(t[:, 3]),
-        "alpha": np.exp(t[:, 4]),
-    },
-    lambda p: np.array(
-        [np.log(p["beta"]), p["c"], p["eps_inf"], np.log(p["eps_0"] - p["eps_inf"]), np.log(p["alpha"])]
-    ),
-    _m4_invert,
-    lambda p: p["eps_inf"],
-    _m4_starts,
-)
+M4 = _M4()
 
 REGISTRY: dict[str, Estimator] = {e.name: e for e in (M1, M2, M3, M4)}
 

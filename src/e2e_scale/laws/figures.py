@@ -40,37 +40,28 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-def normalised(entries: list[tuple], label_of: Any, title: str, path: Path) -> Path | None:
-    """Curves divided by their maximum, with their fitted laws: the paper's Figures 5 and 6."""
+#: the normalised figures: how each labels its curves, and its title after the group
+NORMALISED = {
+    "scenarios": (lambda c: SCENARIO_LABELS.get(c.scenario, c.scenario), "FDE per action type, normalised"),
+    "metrics": (lambda c: METRIC_LABELS.get(c.metric, c.metric), "metrics normalised, M2 fits"),
+}
+
+
+def normalised(kind: str, entries: list[tuple], group: str, path: Path) -> Path | None:
+    """Curves divided by their maximum, with their fitted laws: the paper's Figures 5 (``scenarios``, FDE
+    per action type) and 6 (``metrics``, FDE/ADE/MR@2m)."""
     if not entries:
         return None
+    label_of, title = NORMALISED[kind]
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for i, (curve, res, norm) in enumerate(entries):
         colour = f"C{i}"
         ax.plot(curve.hours, curve.values / norm, "o", color=colour, ms=4)
         xs = _grid(curve.hours)
         ax.plot(xs, res.predict(xs), "-", color=colour, label=f"{label_of(curve)} [{res.name}]")
-    ax.set_title(title, fontsize=9)
+    ax.set_title(f"{group}: {title}", fontsize=9)
     _finish(ax, "normalised value (÷ max)")
     return _save(fig, path)
-
-
-def scenarios(entries: list[tuple], group: str, path: Path) -> Path | None:
-    return normalised(
-        entries,
-        lambda c: SCENARIO_LABELS.get(c.scenario, c.scenario),
-        f"{group}: FDE per action type, normalised",
-        path,
-    )
-
-
-def metrics(entries: list[tuple], group: str, path: Path) -> Path | None:
-    return normalised(
-        entries,
-        lambda c: METRIC_LABELS.get(c.metric, c.metric),
-        f"{group}: metrics normalised, M2 fits",
-        path,
-    )
 
 
 def _panels(n: int) -> tuple[Any, np.ndarray]:
@@ -82,42 +73,39 @@ def _panels(n: int) -> tuple[Any, np.ndarray]:
     return fig, axes.ravel()
 
 
-def estimators(comparison: dict[str, tuple], group: str, path: Path) -> Path | None:
-    """All four estimators fitted on the full ladder, one panel per action type (appendix figure)."""
-    if not comparison:
+def _scenario_panels(by_scenario: dict[str, tuple], group: str, path: Path, draw: Any) -> Path | None:
+    """One panel per action type: its observed FDE, then ``draw(ax, xs, curve, fits)`` adds the laws."""
+    if not by_scenario:
         return None
-    fig, axes = _panels(len(comparison))
-    for ax, (sc, (curve, fits)) in zip(axes, comparison.items(), strict=False):
+    fig, axes = _panels(len(by_scenario))
+    for ax, (sc, (curve, fits)) in zip(axes, by_scenario.items(), strict=False):
         ax.plot(curve.hours, curve.values, "ko", ms=4, label="observed")
-        xs = _grid(curve.hours)
-        for name, res in fits.items():
-            ax.plot(
-                xs,
-                res.predict(xs),
-                "-",
-                color=COLOURS.get(name),
-                label=f"{name} (RMSLE {res.diagnostics.rmsle:.3f})",
-            )
+        draw(ax, _grid(curve.hours), curve, fits)
         ax.set_title(f"{group}: {SCENARIO_LABELS.get(sc, sc)}", fontsize=9)
         _finish(ax, "FDE [m]")
     return _save(fig, path)
+
+
+def estimators(comparison: dict[str, tuple], group: str, path: Path) -> Path | None:
+    """All four estimators fitted on the full ladder, one panel per action type (appendix figure)."""
+
+    def draw(ax: Any, xs: np.ndarray, curve: Any, fits: dict) -> None:
+        for name, res in fits.items():
+            label = f"{name} (RMSLE {res.diagnostics.rmsle:.3f})"
+            ax.plot(xs, res.predict(xs), "-", color=COLOURS.get(name), label=label)
+
+    return _scenario_panels(comparison, group, path, draw)
 
 
 def points(by_scenario: dict[str, tuple], group: str, path: Path) -> Path | None:
     """M2 fitted on the first k rungs, for each k (appendix Figure 8)."""
-    entries = {sc: v for sc, v in by_scenario.items() if v[1]}
-    if not entries:
-        return None
-    fig, axes = _panels(len(entries))
-    for ax, (sc, (curve, fits)) in zip(axes, entries.items(), strict=False):
-        ax.plot(curve.hours, curve.values, "ko", ms=4, label="observed")
-        xs = _grid(curve.hours)
+
+    def draw(ax: Any, xs: np.ndarray, curve: Any, fits: list) -> None:
         for i, (k, res) in enumerate(fits):
             ax.plot(xs, res.predict(xs), "-", color=f"C{i}", label=f"{res.name} on {k} points")
             ax.axvline(curve.hours[k - 1], color=f"C{i}", lw=0.6, ls=":")
-        ax.set_title(f"{group}: {SCENARIO_LABELS.get(sc, sc)}", fontsize=9)
-        _finish(ax, "FDE [m]")
-    return _save(fig, path)
+
+    return _scenario_panels({sc: v for sc, v in by_scenario.items() if v[1]}, group, path, draw)
 
 
 def model_size(pairs: list[tuple], path: Path) -> Path | None:

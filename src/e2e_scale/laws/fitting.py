@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from e2e_scale.laws import estimators, reference
-from e2e_scale.laws.errors import FitFailedError, LawInputError
+from e2e_scale.laws.errors import LawInputError, StartOutcomes
 from e2e_scale.laws.estimators import Estimator
 
 log = logging.getLogger(__name__)
@@ -201,7 +201,9 @@ def fit(
     pre = np.where(np.isfinite(pre), pre, S)
     with np.errstate(all="ignore"):
         pre_cost = 0.5 * np.sum(w * (est.log_predict(pre, lx)[0] - ly) ** 2, axis=1)
-    failed: list[str] = [f"start {i}: non-finite cost" for i in np.flatnonzero(~np.isfinite(pre_cost))]
+    outcomes = StartOutcomes()
+    for i in np.flatnonzero(~np.isfinite(pre_cost)):
+        outcomes.fail(int(i), "non-finite cost")
     order = [
         int(i)
         for i in np.argsort(np.where(np.isfinite(pre_cost), pre_cost, np.inf))
@@ -219,8 +221,7 @@ def fit(
         r = sw * (logy[0] - ly)
         return 0.5 * float(r @ r), (sw[:, None] * J[0]).T @ r
 
-    best: Any = None
-    n_ok, nfev = 0, 0
+    nfev = 0
     for i in chosen:
         try:
             with np.errstate(all="ignore"):
@@ -233,11 +234,11 @@ def fit(
                     options={"maxiter": max_iter, "ftol": 1e-13, "gtol": 1e-9},
                 )
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
-            failed.append(f"start {i}: {type(err).__name__}: {err}")
+            outcomes.fail(i, f"{type(err).__name__}: {err}")
             continue
         nfev += int(res.nfev)
         if not np.isfinite(res.fun) or not np.all(np.isfinite(res.x)):
-            failed.append(f"start {i}: non-finite result")
+            outcomes.fail(i, "non-finite result")
             continue
         # L-BFGS-B reports ABNORMAL when its line search cannot improve a point that is already optimal to
         # machine precision; the projected gradient tells that case from a real failure.
@@ -245,16 +246,10 @@ def fit(
         pushing = ((res.x <= lo) & (grad > 0)) | ((res.x >= hi) & (grad < 0))
         pgrad = float(np.max(np.abs(np.where(pushing, 0.0, grad))))
         if not (res.success or pgrad <= 1e-6 * max(1.0, abs(res.fun))):
-            failed.append(f"start {i}: {str(res.message).strip() or 'did not converge'}")
+            outcomes.fail(i, str(res.message).strip() or "did not converge")
             continue
-        n_ok += 1
-        if best is None or res.fun < best.fun:
-            best = res
-    if best is None:
-        raise FitFailedError(
-            f"{est.name} did not converge from any of {len(grid)} starts "
-            f"({'; '.join(failed[:3])}{'; ...' if len(failed) > 3 else ''})"
-        )
+        outcomes.converged(res, res.fun)
+    best = outcomes.best_or_raise(est.name, len(grid))
     theta = best.x
     cost = float(best.fun)
     yhat = est.predict(theta, xs)
@@ -264,8 +259,8 @@ def fit(
         n for n, t, a, b, tl in zip(names, theta, lo, hi, tol, strict=True) if t - a <= tl or b - t <= tl
     ]
     diag = _diagnostics(xs, ys, yhat, cost, t0, dups)
-    diag.n_starts, diag.n_polished, diag.n_converged = len(grid), len(chosen), n_ok
-    diag.failed_starts, diag.at_bounds, diag.nfev = failed, at_bounds, nfev
+    diag.n_starts, diag.n_polished, diag.n_converged = len(grid), len(chosen), outcomes.n_ok
+    diag.failed_starts, diag.at_bounds, diag.nfev = outcomes.failed, at_bounds, nfev
     return FitResult(est, theta, xs, ys, diag)
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from e2e_scale.laws.errors import FitFailedError, StartOutcomes
 from e2e_scale.laws.estimators import C_MAX, C_MIN, Estimator
 
 #: the reference code's ERR_MARGIN: eps_inf stays this far below min y, eps_0 this far above max y
@@ -97,8 +98,6 @@ def fit_reference(
     starts: Sequence[np.ndarray] | None = None,
 ) -> ReferenceFit:
     """Minimise the reference objective for M2 or M4 on clean points; best of the start grid."""
-    from e2e_scale.laws.errors import FitFailedError
-
     lo, hi = _bounds(est.name, y)
     fun = _residual(est.name, np.log(x), y, np.sqrt(w))
     grid = list(starts) if starts is not None else est.starts(x, y)
@@ -107,7 +106,7 @@ def fit_reference(
     ref0 = np.array([0.0, -0.5, hi[2]] + ([lo[3], 0.0] if est.name == "M4" else []))
     zs.append(ref0)
     span = hi - lo
-    best, failed, n_ok, nfev = None, [], 0, 0
+    outcomes, nfev = StartOutcomes(), 0
     for i, z0 in enumerate(zs):
         z0 = np.clip(np.where(np.isfinite(z0), z0, 0.5 * (lo + hi)), lo + 1e-9 * span, hi - 1e-9 * span)
         try:
@@ -125,35 +124,29 @@ def fit_reference(
                     max_nfev=2000,
                 )
         except (ValueError, np.linalg.LinAlgError) as err:
-            failed.append(f"start {i}: {type(err).__name__}: {err}")
+            outcomes.fail(i, f"{type(err).__name__}: {err}")
             continue
         nfev += int(res.nfev)
         if res.status <= 0 or not np.isfinite(res.cost):
-            failed.append(f"start {i}: {res.message}")
+            outcomes.fail(i, str(res.message))
             continue
-        n_ok += 1
-        if best is None or res.cost < best.cost:
-            best = res
-    if best is None:
-        raise FitFailedError(
-            f"{est.name} (reference objective) did not converge from any of {len(zs)} starts "
-            f"({'; '.join(failed[:3])})"
-        )
+        outcomes.converged(res, res.cost)
+    best = outcomes.best_or_raise(f"{est.name} (reference objective)", len(zs))
     tol = 1e-6 * np.maximum(span, 1e-12)
     at = [
         n
         for n, t, a, b, tl in zip(Z_NAMES[est.name], best.x, lo, hi, tol, strict=True)
         if t - a <= tl or b - t <= tl
     ]
-    return ReferenceFit(to_theta(est, best.x), float(best.cost), len(zs), n_ok, failed, at, nfev)
+    return ReferenceFit(
+        to_theta(est, best.x), float(best.cost), len(zs), outcomes.n_ok, outcomes.failed, at, nfev
+    )
 
 
 def refit_reference_batch(
     est: Estimator, theta0: np.ndarray, x: np.ndarray, log_y: np.ndarray, weights: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bootstrap replicates refitted with the reference objective, one by one from the point estimate."""
-    from e2e_scale.laws.errors import FitFailedError
-
     B = log_y.shape[0]
     theta = np.tile(np.asarray(theta0, float), (B, 1))
     ok = np.zeros(B, bool)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +46,8 @@ def _figures(analysis: Analysis, settings: ProtocolSettings, folder: Path) -> di
     made: dict[str, list[Path]] = {k: [] for k in ("table2", "table3", "points", "comparison", "model_size")}
     for g, plots in analysis.plots.items():
         for key, fn, data in (
-            ("table2", figures.scenarios, plots["scenarios"]),
-            ("table3", figures.metrics, plots["metrics"]),
+            ("table2", partial(figures.normalised, "scenarios"), plots["scenarios"]),
+            ("table3", partial(figures.normalised, "metrics"), plots["metrics"]),
             ("points", figures.points, plots["points"]),
             ("comparison", figures.estimators, plots["comparison"]),
         ):

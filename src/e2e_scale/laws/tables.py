@@ -123,6 +123,7 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 base["action type"] = scenario_label(r["scenario"])
             if name == "points":
                 base["# points"] = int(r["n_points"])
+                base["scored on (h)"] = r["test_hours"]
             base["estimator"] = r["estimator"]
             base.update(_params_cells(r, names))
             if name == "points":

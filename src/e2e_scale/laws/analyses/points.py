@@ -1,7 +1,9 @@
-"""Step 6, number of points (appendix Table 5): M2 on the first k rungs, extrapolation RMSE on the rest.
+"""Step 6, number of points (appendix Table 5): M2 on the first k rungs, extrapolation RMSE on held-out rungs.
 
-The loss is the paper's: the root mean squared error of FDE on the rungs after the k fitted ones (its
-8-point row, 0.0179, is the RMSE of the paper's parameters at the 4096 and 8192 h targets).
+The loss is the paper's: the root mean squared error of FDE on the same held-out rungs for every k, those
+after the largest k (the paper's 4096 and 8192 h, its Table 1 targets): the paper's parameters give exactly
+its loss column, 0.2002 / 0.0244 / 0.0338 / 0.0179 for 5-8 points, at those two rungs. Scoring each k on
+all the rungs after its own k (as this step did before) mixes in easier, nearer rungs for larger k.
 """
 
 from __future__ import annotations
@@ -22,19 +24,24 @@ def rmse(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
 def points(r: Runner, g: str, c: Curve, rows: list[dict], plots: dict) -> None:
     where = f"{g}/{c.scenario}"
     est = estimators.get(r.s.points_estimator).name
-    fits = []
-    for k in r.s.points_rungs:
-        hours = r.rungs(0, k)
-        if hours is None:
-            r.skip("points", f"{where} k={k}", r.ladder_reason(k))
-            continue
+    fits: list = []
+    usable = [k for k in r.s.points_rungs if k < r.ladder.size]
+    for k in (k for k in r.s.points_rungs if k not in usable):
+        r.skip("points", f"{where} k={k}", f"{k} point(s) leave no rung to score; {r.ladder_reason(k + 1)}")
+    if not usable:
+        plots["points"][c.scenario] = (c, fits)
+        return
+    held_out_after = float(r.ladder[max(usable) - 1])
+    test = np.flatnonzero(c.hours > held_out_after)
+    if test.size == 0:
+        r.skip("points", where, f"no point after {held_out_after:g} h to score the fits on")
+        plots["points"][c.scenario] = (c, fits)
+        return
+    for k in usable:
+        hours = r.ladder[:k]
         idx, missing = r.take(c, hours)
         if idx is None:
             r.skip("points", f"{where} k={k}", f"no point at {fmt_rungs(missing)}")
-            continue
-        test = np.flatnonzero(c.hours > hours[-1])
-        if test.size == 0:
-            r.skip("points", f"{where} k={k}", f"{k} point(s) leave no rung to score with {c.n} rungs")
             continue
         res, err = r.try_fit(est, c.hours[idx], c.values[idx], where)
         if res is None:
@@ -59,7 +66,7 @@ def points(r: Runner, g: str, c: Curve, rows: list[dict], plots: dict) -> None:
                 "rmse_sd": sd,
                 "rmse_lo": lo,
                 "rmse_hi": hi,
-                "test_rungs": int(test.size),
+                "test_hours": "/".join(f"{h:g}" for h in x_test),
             }
         )
         fits.append((k, res))
