@@ -10,8 +10,8 @@ import pytest
 from scipy.optimize import brentq
 
 from e2e_scale.laws import FitFailedError, LawInputError, fit, get
-from e2e_scale.laws.analyses import runner as analyses_mod
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
+from e2e_scale.laws.analyses import runner as analyses_mod
 from e2e_scale.laws.bootstrap import BootstrapSpec, interval
 from e2e_scale.laws.data import build_curves, validate_points
 from e2e_scale.laws.estimators import solve_m4_u

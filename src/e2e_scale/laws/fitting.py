@@ -261,7 +261,7 @@ def fit(
     diag = _diagnostics(xs, ys, yhat, cost, t0, dups)
     diag.n_starts, diag.n_polished, diag.n_converged = len(grid), len(chosen), outcomes.n_ok
     diag.failed_starts, diag.at_bounds, diag.nfev = outcomes.failed, at_bounds, nfev
-    return FitResult(est, theta, xs, ys, diag)
+    return FitResult(est, theta, xs, ys, diag, objective)
 
 
 def _diagnostics(
