@@ -81,6 +81,11 @@ def test_publishes_report_tables_figures_and_headlines(artifact):
     assert isinstance(one["hours"], float) and len(one["ci"]) == 2
     t1 = pd.read_csv(artifact / "tables" / "table1.csv")
     assert set(t1["actual_hours"]) == {4096.0, 8192.0}
+    assert "Selection rule: lowest validation MSE" in report and "Occam" in summary["selection_rule"]
+    assert summary["objective"] == "log"
+    pts = pd.read_csv(artifact / "tables" / "points.csv")
+    assert "extrapolation_rmse" in pts.columns and "extrapolation_loss" not in pts.columns
+    assert "extrapolation RMSE" in (artifact / "tables" / "points.md").read_text()
 
 
 def test_rerun_is_a_no_op_and_short_input_override_gives_the_same_key(artifact):
@@ -133,6 +138,29 @@ def test_minimal_csv_runs_with_skips(tmp_path):
     assert (path / "tables" / "table2.csv").is_file()
 
 
+def test_a_zero_metric_is_skipped_with_its_reason_and_the_reference_objective_runs(tmp_path):
+    csv = tmp_path / "zeros.csv"
+    hours = [16, 32, 64, 128, 256, 512]
+    fde = [1.6, 1.4, 1.25, 1.15, 1.08, 1.04]
+    mr = [0.3, 0.2, 0.12, 0.05, 0.01, 0.0]  # no miss at 512 h: the MR curve cannot be fitted in log space
+    rows = [{"hours": h, "value": v, "metric": "fde"} for h, v in zip(hours, fde, strict=True)]
+    rows += [{"hours": h, "value": v, "metric": "mr"} for h, v in zip(hours, mr, strict=True)]
+    pd.DataFrame(rows).to_csv(csv, index=False)
+    args = [f"input={csv}", "fit_laws.bootstrap.replicates=0", "fit_laws.figures=false"]
+    proc = _run([*args, "fit_laws.objective=reference"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    (path,) = (tmp_path / "fit-laws").glob("zeros-*")
+    report = (path / "report.md").read_text()
+    assert "**curve** (mr/all/model/1cam): value 0 at 512 h" in report
+    assert "reference objective of Alabdulmohsin" in report
+    t2 = pd.read_csv(path / "tables" / "table2.csv")
+    assert list(t2["scenario"]) == ["all"]  # the FDE curve is fitted
+    summary = json.loads((path / "manifest.json").read_text())["summary"]
+    assert summary["objective"] == "reference" and any(
+        s.startswith("curve (mr/all") for s in summary["skipped"]
+    )
+
+
 def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp_path):
     """The study path: fit-laws finds every rung's evaluate artifact from its own config, not from a path."""
     from hydra import compose, initialize_config_dir
@@ -176,3 +204,8 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
     assert set(points["split"]) == {"test"}
     summary = json.loads((path / "manifest.json").read_text())["summary"]
     assert summary["groups"]
+    assert summary["ladder_hours"] == [2.0**k for k in range(10)]  # the configured rungs, 512 h included
+    sel = pd.read_csv(path / "tables" / "selection.csv")
+    assert set(sel["fit_hours"]) == {"1-32"} and set(sel["val_hours"]) == {"64-128"}
+    pts = pd.read_csv(path / "tables" / "points.csv")
+    assert set(pts["test_hours"].astype(str)) == {"256"}  # 512 h was never evaluated: not invented
