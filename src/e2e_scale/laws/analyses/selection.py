@@ -53,7 +53,7 @@ def select(r: Runner, g: str, c: Curve, rows: list[dict]) -> str:
             "selection",
             where,
             f"needs {nf + nv} rungs ({nf} to fit, {nv} to score); no point at "
-            f"{fmt_rungs(missing)} (a run that did not finish or a row the input lacks); using the "
+            f"{fmt_rungs(missing)} (not evaluated, or not in the input); using the "
             f"fallback estimator {fb}",
         )
         return fb
