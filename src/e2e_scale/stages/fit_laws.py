@@ -11,16 +11,14 @@ from __future__ import annotations
 import json
 import logging
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
-from e2e_scale.config import CONFIG_DIR, to_container
+from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
-from e2e_scale.geo.ladder import ladder_sizes
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
 from e2e_scale.laws.data import SCENARIO_ORDER, build_curves, read_points
 from e2e_scale.laws.report import write_report
@@ -37,6 +35,11 @@ def settings_from(cfg: DictConfig) -> ProtocolSettings:
     Fitting the study's own runs, the rungs are the composed ladder's sizes unless ``fit_laws.ladder_hours``
     names them; with ``input=`` they are the CSV's hours unless it does.
     """
+    from dataclasses import replace
+
+    from e2e_scale.config import to_container
+    from e2e_scale.geo.ladder import ladder_sizes
+
     settings = ProtocolSettings.from_mapping(to_container(cfg.fit_laws))
     if settings.ladder_hours is None and not cfg.fit_laws.input:
         sizes = ladder_sizes(float(cfg.ladder.min_hours), float(cfg.ladder.max_hours))
