@@ -166,7 +166,10 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
     from hydra import compose, initialize_config_dir
 
     from e2e_scale.config import CONFIG_DIR
-    from e2e_scale.stages.registry import evaluation_grid
+    try:
+        from e2e_scale.stages.registry import evaluation_grid
+    except ImportError:  # the stage contract (main a36170f) moved it into the stage module
+        from e2e_scale.stages.fit_laws import evaluation_grid
     from e2e_scale.store import Artifact, BuildResult, publish
 
     overrides = [f"paths.root={tmp_path}", "ladder.min_hours=1", "ladder.max_hours=512", "dataset=16h"]
