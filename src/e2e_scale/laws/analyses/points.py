@@ -26,8 +26,13 @@ def points(r: Runner, g: str, c: Curve, rows: list[dict], plots: dict) -> None:
     est = estimators.get(r.s.points_estimator).name
     fits: list = []
     usable = [k for k in r.s.points_rungs if k < r.ladder.size]
-    for k in (k for k in r.s.points_rungs if k not in usable):
-        r.skip("points", f"{where} k={k}", f"{k} point(s) leave no rung to score; {r.ladder_reason(k + 1)}")
+    unusable = [k for k in r.s.points_rungs if k not in usable]
+    if unusable:
+        r.skip(
+            "points",
+            where if not usable else f"{where} k={','.join(map(str, unusable))}",
+            f"k={unusable} leave no rung to score; {r.ladder_reason(min(unusable) + 1)}",
+        )
     if not usable:
         plots["points"][c.scenario] = (c, fits)
         return
