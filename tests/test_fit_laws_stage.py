@@ -166,6 +166,7 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
     from hydra import compose, initialize_config_dir
 
     from e2e_scale.config import CONFIG_DIR
+
     try:
         from e2e_scale.stages.registry import evaluation_grid
     except ImportError:  # the stage contract (main a36170f) moved it into the stage module
