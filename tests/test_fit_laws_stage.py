@@ -167,10 +167,7 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
 
     from e2e_scale.config import CONFIG_DIR
 
-    try:
-        from e2e_scale.stages.registry import evaluation_grid
-    except ImportError:  # the stage contract (main a36170f) moved it into the stage module
-        from e2e_scale.stages.fit_laws import evaluation_grid
+    from e2e_scale.stages.fit_laws import evaluation_grid
     from e2e_scale.store import Artifact, BuildResult, publish
 
     overrides = [f"paths.root={tmp_path}", "ladder.min_hours=1", "ladder.max_hours=512", "dataset=16h"]
