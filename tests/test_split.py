@@ -15,6 +15,11 @@ from e2e_scale.cli import main
 from e2e_scale.geo import allocation, audit, cells, clusters, ladder, odd
 
 MUNICH = (48.137, 11.575)
+PAPER_TARGETS = {  # §3.2; speed has no printed target: the pool's own mix
+    "road_type": {"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04},
+    "daylight": {"day": 0.84, "night": 0.09, "twilight": 0.07},
+    "surface": {"dry": 0.7, "wet": 0.25, "snow": 0.05},
+}
 
 
 def _offset(lat: float, lon: float, east_m: float, north_m: float) -> tuple[float, float]:
@@ -141,13 +146,7 @@ def test_allocation_hits_hour_shares_and_sends_giant_clusters_to_train():
         {d: dict(zip(c, [1.0] * len(c), strict=True)) for d, c in odd.DIMENSIONS.items()}
     )
     ratios = np.array([0.96, 0.02, 0.02])
-    target = odd.LAYOUT.target_vector(
-        {
-            "road_type": {"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04},
-            "daylight": {"day": 0.84, "night": 0.09, "twilight": 0.07},
-            "surface": {"dry": 0.7, "wet": 0.25, "snow": 0.05},
-        }
-    )
+    target = odd.LAYOUT.target_vector(odd.resolve_targets(PAPER_TARGETS, mix.sum(axis=0)))
     res = allocation.allocate(hours, mix, ratios, target, seed=0, restarts=3, progress=False)
     assert res.split[0] == 0
     share = np.bincount(res.split, weights=hours, minlength=3) / hours.sum()
@@ -160,7 +159,78 @@ def test_allocation_hits_hour_shares_and_sends_giant_clusters_to_train():
     assert allocation.allocate(giant, mix, ratios, target, restarts=1, progress=False).split[0] == 0
 
 
+def test_speed_bins_are_the_appendix_10_kmh_bins_and_default_to_the_pool_mix():
+    assert odd.DIMENSIONS["speed"][:2] == ("0-10", "10-20") and odd.DIMENSIONS["speed"][-1] == "130+"
+    kmh = np.array([0.0, 9.99, 10.0, 55.0, 129.9, 130.0, 250.0, -1.0, np.nan])
+    codes = odd.speed_bin_codes(kmh / 3.6)
+    assert codes.tolist() == [0, 0, 1, 5, 12, 13, 13, 0, -1]
+    pool = np.zeros(len(odd.LAYOUT.columns))
+    col = {c: i for i, c in enumerate(odd.LAYOUT.columns)}
+    pool[col["speed:30-40"]], pool[col["speed:90-100"]] = 3.0, 1.0
+    resolved = odd.resolve_targets(PAPER_TARGETS, pool)
+    assert resolved["speed"]["30-40"] == 0.75 and resolved["speed"]["90-100"] == 0.25
+    assert resolved["road_type"]["urban"] == 0.52  # given targets are kept
+    odd.check_targets(PAPER_TARGETS, "split.odd_targets")  # speed may be left out
+    with pytest.raises(Exception, match="speed"):
+        odd.check_targets({**PAPER_TARGETS, "speed": {"0-10": 0.5}}, "split.odd_targets")
+
+
+def test_allocation_balances_speed_too():
+    # clusters alike in every dimension but speed: half all slow (20-30 km/h), half all fast (110-120 km/h).
+    # Without the speed dimension a 2 % split can end up all slow or all fast (TV up to 1).
+    rng = np.random.default_rng(3)
+    n = 400
+    hours = rng.uniform(0.5, 1.5, n)
+    base = odd.LAYOUT.target_vector(odd.resolve_targets(PAPER_TARGETS, np.ones(len(odd.LAYOUT.columns))))
+    mix = hours[:, None] * base[None, :]
+    speed = [c.startswith("speed:") for c in odd.LAYOUT.columns]
+    mix[:, speed] = 0.0
+    slow, fast = odd.LAYOUT.columns.index("speed:20-30"), odd.LAYOUT.columns.index("speed:110-120")
+    mix[: n // 2, slow], mix[n // 2 :, fast] = hours[: n // 2], hours[n // 2 :]
+    target = odd.LAYOUT.target_vector(odd.resolve_targets(PAPER_TARGETS, mix.sum(axis=0)))
+    res = allocation.allocate(hours, mix, np.array([0.8, 0.1, 0.1]), target, restarts=3, progress=False)
+    split_odd = np.stack([mix[res.split == k].sum(axis=0) for k in range(3)])
+    tv_speed = odd.tv_distance(split_odd, target)[:, odd.LAYOUT.dims.index("speed")]
+    assert tv_speed.max() < 0.05, tv_speed
+
+
 # ------------------------------------------------------------------------------------------------ ladder
+
+
+def _cluster_table(hours: np.ndarray, mix: np.ndarray) -> pd.DataFrame:
+    return pd.concat([pd.DataFrame({"hours": hours}), pd.DataFrame(mix, columns=odd.LAYOUT.columns)], axis=1)
+
+
+def test_cluster_ladder_nests_whole_clusters_within_one_percent_and_balanced():
+    hours, mix = _random_clusters(3000, 4)
+    hours = hours / 20  # many clusters far smaller than the smallest rung: every size reachable
+    mix = mix / 20
+    target = odd.LAYOUT.target_vector(odd.resolve_targets({}, mix.sum(axis=0)))  # the pool's mix: reachable
+    sizes = ladder.ladder_sizes(2.0, 64.0)
+    grown = ladder.cluster_ladder(_cluster_table(hours, mix), sizes, target, restarts=3)
+    member = grown.first_rung[None, :] <= np.arange(len(sizes))[:, None]
+    assert (member[:-1] <= member[1:]).all()  # nested: a cluster in rung k is in every larger rung
+    assert np.allclose(member @ hours, grown.hours)
+    assert np.all(np.abs(grown.hours / np.asarray(sizes) - 1) <= 0.01), grown.hours
+    tv = odd.tv_distance(grown.odd, target)
+    assert tv[1:].max() < 0.1, tv  # from 4 h on, every dimension within 0.1 of the target
+    again = ladder.cluster_ladder(_cluster_table(hours, mix), sizes, target, restarts=3)
+    assert np.array_equal(grown.first_rung, again.first_rung)
+
+
+def test_cluster_ladder_states_what_large_clusters_allow():
+    # the smallest cluster is bigger than the first rung: that rung cannot be held, and says so
+    hours = np.array([0.3, 0.35, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2, 2.5, 3.0])
+    share = odd.LAYOUT.target_vector(odd.resolve_targets({}, np.ones(len(odd.LAYOUT.columns))))
+    mix = hours[:, None] * share[None, :]
+    target = share
+    sizes = ladder.ladder_sizes(0.25, 4.0)
+    grown = ladder.cluster_ladder(_cluster_table(hours, mix), sizes, target, restarts=5)
+    assert np.isclose(grown.hours[0], 0.3)  # the best it can do: the smallest cluster alone, +20 %
+    assert np.all(np.diff(grown.hours) >= 0)
+    # 0.5 h: 0.3 + 0.35 (+30 %, nothing of 0.2 h is left); 1, 2, 4 h within 5, 5, 1.25 % (by hand)
+    err = np.abs(grown.hours / np.asarray(sizes) - 1)
+    assert np.all(err <= np.array([0.2, 0.3, 0.05, 0.05, 0.0125]) + 1e-9), grown.hours
 
 
 def test_ladder_sizes_and_dataset_names():
@@ -247,22 +317,58 @@ def test_same_seed_same_split_bit_identical(built):
         pd.testing.assert_frame_equal(df, pd.read_parquet(built["split"] / f), check_exact=True)
 
 
-def test_rungs_nest_and_hold_their_size(built):
+def _rung_states(seg: pd.DataFrame) -> set[tuple[str, int]]:
+    return {(r.session_id, i) for r in seg.itertuples() for i in range(r.start_state, r.end_state)}
+
+
+def test_cluster_rungs_nest_whole_clusters_and_state_their_size(built):
     out = built["ladder"]
     summary = json.loads((out / "manifest.json").read_text())["summary"]
+    assert summary["granularity"] == "cluster"  # the paper's growth is the default
     assert summary["rungs"] == ["0.0625h", "0.125h", "0.25h"] and summary["nested"]
-    train = set(pd.read_parquet(built["split"] / "sessions.parquet").query("split == 'train'")["session_id"])
+    sessions = pd.read_parquet(built["split"] / "sessions.parquet")
+    train = sessions.query("split == 'train'")
+    table = pd.read_parquet(out / "ladder.parquet").set_index("name")
+    prev = None
+    for name in summary["rungs"]:
+        seg = ladder.load_rung(out, name)
+        assert set(seg["session_id"]) <= set(train["session_id"])
+        # whole clusters: every train session of a cluster in the rung is in the rung, whole
+        held = train[train["cluster"].isin(seg["cluster"])]
+        assert set(held["session_id"]) == set(seg["session_id"])
+        assert np.isclose(seg["hours"].sum(), held["hours"].sum())
+        row = table.loc[name]
+        assert np.isclose(row["hours"], seg["hours"].sum()) and row["nominal_hours"] == float(name[:-1])
+        assert row["within_tolerance"] == (abs(row["hours"] / row["nominal_hours"] - 1) <= 0.01)
+        assert (name in summary["outside_tolerance"]) == (not row["within_tolerance"])
+        states = _rung_states(seg)
+        if prev is not None:
+            assert prev <= states
+        prev = states
+    assert max(json.loads((out / "rungs" / "0.25h.json").read_text())["tv"].values()) < 0.3
+    assert "speed" in json.loads((out / "rungs" / "0.25h.json").read_text())["tv"]
+    assert (out / "ladder_odd.png").is_file() and (out / "val.parquet").is_file()
+
+
+def test_segment_rungs_nest_and_hold_their_size(built):
+    args = [*built["args"], "ladder.granularity=segment"]
+    assert main(["make-splits", *args]) == 0
+    (out,) = [
+        p
+        for p in (built["root"] / "make-splits").glob("test-*")
+        if json.loads((p / "manifest.json").read_text())["summary"]["granularity"] == "segment"
+    ]
+    summary = json.loads((out / "manifest.json").read_text())["summary"]
+    assert summary["nested"] and not summary["outside_tolerance"]
     prev = None
     for name in summary["rungs"]:
         seg = ladder.load_rung(out, name)
         assert abs(seg["hours"].sum() / float(name[:-1]) - 1) < 0.01
-        assert set(seg["session_id"]) <= train
-        states = {(r.session_id, i) for r in seg.itertuples() for i in range(r.start_state, r.end_state)}
+        states = _rung_states(seg)
         if prev is not None:
             assert prev <= states
         prev = states
-        assert max(json.loads((out / "rungs" / f"{name}.json").read_text())["tv"].values()) < 0.15
-    assert (out / "ladder_odd.png").is_file() and (out / "val.parquet").is_file()
+        assert max(json.loads((out / "rungs" / f"{name}.json").read_text())["tv"].values()) < 0.2
 
 
 def test_one_line_errors(built, capsys):

@@ -22,6 +22,10 @@ split:
       dry: 0.70
       wet: 0.25
       snow: 0.05
+    # speed: 10 km/h bins of the ego speed ("0-10" ... "120-130", "130+") [fraction]. The paper balances
+    # speed too (§3.2) but prints no target, so when this key is left out the target is the pool's own
+    # speed mix (all usable sessions for the split, the train pool for the ladder); give shares per bin
+    # here to impose one.
   odd_weight: 1.0              # weight of the mean ODD TV distance against the relative hour error [factor]
   pool_share: 0.5              # each step draws a cluster from this smallest share of the remaining [fraction]
   oversize: 0.5                # a cluster above (1 + this) x a split's target hours never goes there [fraction]

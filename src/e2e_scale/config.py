@@ -108,9 +108,10 @@ class SplitConfig:
 class LadderConfig:
     min_hours: float = 16.0
     max_hours: float = 8192.0
-    granularity: str = "segment"
+    granularity: str = "cluster"
     segment_minutes: float = 5.0
     candidates: int = 64
+    restarts: int = 20
     seed: int = 0
     tolerance: float = 0.01
 

@@ -29,6 +29,15 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
+class Growth:
+    """Knobs of the randomised growth procedure, shared by the split and the cluster ladder."""
+
+    weight: float = 1.0  # weight of the mean ODD TV distance against the relative hour error
+    pool_share: float = 0.5  # each draw is from this smallest share of the remaining clusters
+    oversize: float = 0.5  # a cluster above (1 + this) x a portion's target hours never goes there
+
+
+@dataclass(frozen=True)
 class Allocation:
     split: np.ndarray  # split index per cluster
     objective: float
@@ -36,22 +45,26 @@ class Allocation:
     objectives: list[float]  # one per restart, in seed order
 
 
-def _fit(
-    hours: np.ndarray,
-    odd: np.ndarray,
-    goal: np.ndarray,
-    target: np.ndarray,
-    weight: float,
-    starts: np.ndarray,
-    sizes: np.ndarray,
-) -> np.ndarray:
-    """f_s for every row (split) of ``hours`` (n,) and ``odd`` (n, columns)."""
+def category_sizes() -> np.ndarray:
+    """Number of categories of each ODD dimension (the ``np.repeat`` counts of ``LAYOUT``)."""
+    return np.array([len(c) for c in LAYOUT.categories])
+
+
+def mean_tv(odd: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Mean over the ODD dimensions of the TV distance to the target, per row (1 for an empty row)."""
+    starts = LAYOUT.starts
     totals = np.add.reduceat(odd, starts, axis=1)
     safe = np.where(totals > 0, totals, 1.0)
-    shares = odd / np.repeat(safe, sizes, axis=1)
+    shares = odd / np.repeat(safe, category_sizes(), axis=1)
     tv = 0.5 * np.add.reduceat(np.abs(shares - target), starts, axis=1)
-    tv = np.where(totals > 0, tv, 1.0)
-    return np.abs(hours - goal) / goal + weight * tv.mean(axis=1)
+    return np.where(totals > 0, tv, 1.0).mean(axis=1)
+
+
+def fit_terms(
+    hours: np.ndarray, odd: np.ndarray, goal: np.ndarray, target: np.ndarray, weight: float
+) -> np.ndarray:
+    """f_s for every row (split) of ``hours`` (n,) and ``odd`` (n, columns)."""
+    return np.abs(hours - goal) / goal + weight * mean_tv(odd, target)
 
 
 def objective(
@@ -67,8 +80,20 @@ def objective(
     hours = np.bincount(split, weights=cluster_hours, minlength=k)
     odd = np.stack([cluster_odd[split == s].sum(axis=0) for s in range(k)])
     goal = ratios * cluster_hours.sum()
-    sizes = np.array([len(c) for c in LAYOUT.categories])
-    return float(_fit(hours, odd, goal, target, weight, LAYOUT.starts, sizes).sum())
+    return float(fit_terms(hours, odd, goal, target, weight).sum())
+
+
+def draw_order(cluster_hours: np.ndarray, rng: np.random.Generator, pool_share: float) -> np.ndarray:
+    """The order the procedure draws clusters in: each draw uniform among the smallest ``pool_share`` of
+    the clusters not drawn yet (ties by index). It does not depend on where the drawn clusters go."""
+    n = len(cluster_hours)
+    remaining = list(np.argsort(cluster_hours, kind="stable"))  # ascending hours
+    draws = rng.random(n)
+    out = np.empty(n, dtype=np.int64)
+    for step in range(n):
+        m = len(remaining)
+        out[step] = remaining.pop(int(draws[step] * max(1, int(np.ceil(pool_share * m)))))
+    return out
 
 
 def grow(
@@ -77,29 +102,20 @@ def grow(
     ratios: np.ndarray,
     target: np.ndarray,
     rng: np.random.Generator,
-    weight: float = 1.0,
-    pool_share: float = 0.5,
-    oversize: float = 0.5,
+    growth: Growth | None = None,
 ) -> np.ndarray:
     """One randomised greedy pass: the split index of every cluster."""
+    growth = growth or Growth()
     n, k = len(cluster_hours), len(ratios)
     goal = ratios * cluster_hours.sum()
-    starts = LAYOUT.starts
-    sizes = np.array([len(c) for c in LAYOUT.categories])
     hours = np.zeros(k)
     odd = np.zeros((k, cluster_odd.shape[1]))
-    current = _fit(hours, odd, goal, target, weight, starts, sizes)
-    allowed = cluster_hours[:, None] <= (1.0 + oversize) * goal[None, :]
+    current = fit_terms(hours, odd, goal, target, growth.weight)
+    allowed = cluster_hours[:, None] <= (1.0 + growth.oversize) * goal[None, :]
     allowed[:, int(np.argmax(ratios))] = True  # the largest split takes anything
-    remaining = list(np.argsort(cluster_hours, kind="stable"))  # ascending hours
     out = np.full(n, -1, dtype=np.int64)
-    draws = rng.random(n)
-    for step in range(n):
-        m = len(remaining)
-        pick = remaining.pop(int(draws[step] * max(1, int(np.ceil(pool_share * m)))))
-        after = _fit(
-            hours + cluster_hours[pick], odd + cluster_odd[pick], goal, target, weight, starts, sizes
-        )
+    for pick in draw_order(cluster_hours, rng, growth.pool_share):
+        after = fit_terms(hours + cluster_hours[pick], odd + cluster_odd[pick], goal, target, growth.weight)
         gain = np.where(allowed[pick], current - after, -np.inf)
         s = int(np.argmax(gain))
         out[pick] = s
@@ -114,20 +130,19 @@ def allocate(
     cluster_odd: np.ndarray,
     ratios: np.ndarray,
     target: np.ndarray,
+    *,
     seed: int = 0,
     restarts: int = 20,
-    weight: float = 1.0,
-    pool_share: float = 0.5,
-    oversize: float = 0.5,
+    growth: Growth | None = None,
     progress: bool = True,
 ) -> Allocation:
     """Best of ``restarts`` greedy passes (seeds ``[seed, r]``), by :func:`objective`."""
+    growth = growth or Growth()
     best: tuple[float, int, np.ndarray] | None = None
     objectives = []
     for r in tqdm(range(restarts), desc="allocate restarts", unit="restart", disable=not progress):
-        rng = np.random.default_rng([seed, r])
-        split = grow(cluster_hours, cluster_odd, ratios, target, rng, weight, pool_share, oversize)
-        obj = objective(split, cluster_hours, cluster_odd, ratios, target, weight)
+        split = grow(cluster_hours, cluster_odd, ratios, target, np.random.default_rng([seed, r]), growth)
+        obj = objective(split, cluster_hours, cluster_odd, ratios, target, growth.weight)
         objectives.append(obj)
         if best is None or obj < best[0]:
             best = (obj, r, split)

@@ -35,7 +35,7 @@ def odd_bars(report: pd.DataFrame, path: Path, title: str) -> None:
             )
         t = sub.drop_duplicates("category").set_index("category").reindex(list(cats))["target"]
         ax.scatter(x, t, marker="_", s=600, color="black", zorder=3, label="target")
-        ax.set_xticks(x, cats, fontsize=8)
+        ax.set_xticks(x, cats, fontsize=8 if len(cats) < 6 else 6, rotation=0 if len(cats) < 6 else 60)
         ax.set_title(dim, fontsize=9)
         ax.set_ylabel("share of hours")
     axes[0].legend(fontsize=7)
@@ -95,14 +95,14 @@ def ladder_odd(table: pd.DataFrame, targets: dict[str, dict[str, float]], path: 
     fig, axes = plt.subplots(1, len(DIMENSIONS), figsize=(4.2 * len(DIMENSIONS), 3.4))
     for ax, (dim, cats) in zip(axes, DIMENSIONS.items(), strict=True):
         for i, c in enumerate(cats):
-            color = plt.cm.tab10(i)
+            color = plt.cm.tab20(i % 20)
             ax.plot(table["nominal_hours"], table[f"{dim}:{c}"], marker="o", color=color, label=c)
             ax.axhline(targets[dim].get(c, 0.0), color=color, ls="--", lw=0.8)
         ax.set_xscale("log", base=2)
         ax.set_xlabel("training split [h]")
         ax.set_ylabel("share of hours")
         ax.set_title(dim, fontsize=9)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7 if len(cats) < 6 else 5, ncol=1 if len(cats) < 6 else 2)
     fig.suptitle("ODD mix of every rung (dashed: target)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)

@@ -1,11 +1,24 @@
 """The cumulative training ladder: nested training splits at powers of two, ODD-balanced at every size.
 
-Selection unit (``ladder.granularity``): ``segment`` cuts every train session into contiguous segments of
-``ladder.segment_minutes`` (the last one shorter); ``session`` uses whole sessions. The units of the train
-pool are put in one order, greedily: each next unit is the one, among ``ladder.candidates`` drawn at
-random from the remaining ones, that brings the running ODD mix closest to the target (mean TV distance).
-Rung S is the shortest prefix of that order holding S hours, with its last unit cut to a contiguous
-prefix of states so the rung holds S hours to within one state. Prefixes of one order nest by
+``ladder.granularity: cluster`` (the default, the paper's appendix): the ladder is grown from the train
+split's session clusters by the split's own procedure (:mod:`e2e_scale.geo.allocation`): clusters are drawn
+at random from the smallest ``pool_share`` of the remaining ones and each goes to the rung *increment*
+(rung k minus rung k-1, or none: left out) that improves the sum of the rungs' fits most, where rung k
+holds every increment up to k, so rungs nest by construction. A rung's fit is the split's
+``|h - S| / S + weight * mean TV`` plus a steep penalty for an hour error beyond ``ladder.tolerance``, so a
+rung is held within the tolerance wherever the clusters allow it. A greedy pass commits early, so each
+pass ends with a local search (:func:`refine_ladder`): the single move of one cluster to another increment
+(or out) that lowers the sum of fits most, repeated while one does. Clusters are indivisible and the small
+rungs are small against them (the paper's "challenging" small splits): the size each rung reaches is
+stated beside its nominal size, never hidden. Best of ``ladder.restarts`` passes.
+
+The other selection units (``segment``, the former default, and ``session``): ``segment`` cuts every train
+session into contiguous segments of ``ladder.segment_minutes`` (the last one shorter); ``session`` uses
+whole sessions. The units of the train pool are put in one order, greedily: each next unit is the one,
+among ``ladder.candidates`` drawn at random from the remaining ones, that brings the running ODD mix
+closest to the target (mean TV distance). Rung S is the shortest prefix of that order holding S hours,
+with its last unit cut to a contiguous prefix of states so the rung holds S hours to within one state.
+Prefixes of one order nest by
 construction: rung S is contained in rung 2S, state for state.
 """
 
@@ -21,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.errors import UserError
+from e2e_scale.geo import allocation
 from e2e_scale.geo.odd import LAYOUT, odd_hours
 
 RUNGS_DIR = "rungs"
@@ -173,6 +187,179 @@ def cut_rungs(
             {"unit": chosen, "session": session[start], "start": start, "end": end, "hours": hours}
         )
         rungs.append(Rung(rung_name(size), float(size), float(hours.sum()), table, odd))
+    return rungs
+
+
+#: rung fit penalty per unit of relative hour error beyond the tolerance: hours first, then the ODD mix
+OVER_TOLERANCE_PENALTY = 100.0
+
+
+@dataclass(frozen=True)
+class ClusterLadder:
+    """Where each cluster enters the ladder: ``first_rung[c]`` = index of the smallest rung holding
+    cluster ``c`` (``len(sizes)``: in none). ``hours``/``odd`` are each rung's totals."""
+
+    first_rung: np.ndarray
+    hours: np.ndarray  # (rungs,)
+    odd: np.ndarray  # (rungs, columns)
+    objective: float
+    restart: int
+
+
+def _rung_fit(
+    hours: np.ndarray, odd: np.ndarray, sizes: np.ndarray, target: np.ndarray, weight: float, tolerance: float
+) -> np.ndarray:
+    """Fit of every rung: the split's f_s plus the penalty beyond the tolerance."""
+    err = np.abs(hours - sizes) / sizes
+    return (
+        err
+        + OVER_TOLERANCE_PENALTY * np.maximum(err - tolerance, 0.0)
+        + weight * allocation.mean_tv(odd, target)
+    )
+
+
+def grow_ladder(
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    sizes: Sequence[float],
+    target: np.ndarray,
+    rng: np.random.Generator,
+    growth: allocation.Growth,
+    tolerance: float,
+) -> np.ndarray:
+    """One randomised pass: the first rung of every cluster (``len(sizes)``: left out)."""
+    goal = np.asarray(sizes, float)
+    k = len(goal)
+    increment = np.diff(np.r_[0.0, goal])
+    hours = np.zeros(k)
+    odd = np.zeros((k, cluster_odd.shape[1]))
+    current = _rung_fit(hours, odd, goal, target, growth.weight, tolerance)
+    out = np.full(len(cluster_hours), k, dtype=np.int64)
+    for c in allocation.draw_order(cluster_hours, rng, growth.pool_share):
+        after = _rung_fit(
+            hours + cluster_hours[c], odd + cluster_odd[c], goal, target, growth.weight, tolerance
+        )
+        # entering at rung j changes the fit of every rung from j on
+        gain = -np.cumsum((after - current)[::-1])[::-1]
+        gain = np.where(cluster_hours[c] <= (1.0 + growth.oversize) * increment, gain, -np.inf)
+        j = int(np.argmax(gain))
+        if gain[j] <= 0:
+            continue  # no rung gets better with it: it stays out of the ladder (for now and for good)
+        out[c] = j
+        hours[j:] += cluster_hours[c]
+        odd[j:] += cluster_odd[c]
+        current[j:] = after[j:]
+    return out
+
+
+#: local search after each growth pass: at most this many single-cluster moves [count]
+MAX_MOVES = 500
+
+
+def _move_deltas(
+    first: np.ndarray,
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    hours: np.ndarray,
+    odd: np.ndarray,
+    goal: np.ndarray,
+    target: np.ndarray,
+    weight: float,
+    tolerance: float,
+) -> np.ndarray:
+    """(clusters, rungs + 1): change of the sum of rung fits when cluster c enters at rung j instead."""
+    n, k = len(cluster_hours), len(goal)
+    now = _rung_fit(hours, odd, goal, target, weight, tolerance)
+    out = np.empty((n, k + 1))
+    for lo in range(0, n, 4096):  # chunks bound the (chunk, rungs, columns) temporaries
+        c = slice(lo, min(lo + 4096, n))
+        m = len(cluster_hours[c])
+        sign = np.where(first[c, None] <= np.arange(k)[None, :], -1.0, 1.0)  # in rung k: leaves it
+        h = hours[None, :] + sign * cluster_hours[c, None]
+        o = odd[None, :, :] + sign[:, :, None] * cluster_odd[c, None, :]
+        fit = _rung_fit(h.ravel(), o.reshape(m * k, -1), np.tile(goal, m), target, weight, tolerance)
+        change = np.cumsum(fit.reshape(m, k) - now[None, :], axis=1)
+        change = np.concatenate([np.zeros((m, 1)), change], axis=1)
+        # entering at j changes rungs between j and the current entry: a prefix-sum difference either way
+        cur = change[np.arange(m), first[c]]
+        before = np.arange(k + 1)[None, :] < first[c, None]
+        out[c] = np.where(before, cur[:, None] - change, change - cur[:, None])
+    return out
+
+
+def refine_ladder(
+    first: np.ndarray,
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    goal: np.ndarray,
+    target: np.ndarray,
+    weight: float,
+    tolerance: float,
+) -> np.ndarray:
+    """Best single moves (one cluster to another rung increment, or out) while one lowers the sum of fits."""
+    first = first.copy()
+    k = len(goal)
+    for _ in range(MAX_MOVES):
+        member = first[None, :] <= np.arange(k)[:, None]
+        hours, odd = member @ cluster_hours, member @ cluster_odd
+        delta = _move_deltas(first, cluster_hours, cluster_odd, hours, odd, goal, target, weight, tolerance)
+        c, j = np.unravel_index(int(np.argmin(delta)), delta.shape)
+        if delta[c, j] >= -1e-12:
+            break
+        first[c] = j
+    return first
+
+
+def cluster_ladder(
+    clusters: pd.DataFrame,
+    sizes: Sequence[float],
+    target: np.ndarray,
+    *,
+    seed: int = 0,
+    restarts: int = 20,
+    growth: allocation.Growth | None = None,
+    tolerance: float = 0.01,
+) -> ClusterLadder:
+    """Grow nested rungs of ``sizes`` hours from whole clusters, best of ``restarts`` passes.
+
+    ``clusters``: one row per train cluster with ``hours`` and the ODD hours in ``LAYOUT.columns``.
+    """
+    growth = growth or allocation.Growth()
+    hours = clusters["hours"].to_numpy(float)
+    odd = clusters[LAYOUT.columns].to_numpy(float)
+    goal = np.asarray(sizes, float)
+    best: ClusterLadder | None = None
+    for r in range(restarts):
+        first = grow_ladder(hours, odd, goal, target, np.random.default_rng([seed, 11, r]), growth, tolerance)
+        first = refine_ladder(first, hours, odd, goal, target, growth.weight, tolerance)
+        member = first[None, :] <= np.arange(len(goal))[:, None]  # (rungs, clusters)
+        r_hours, r_odd = member @ hours, member @ odd
+        obj = float(_rung_fit(r_hours, r_odd, goal, target, growth.weight, tolerance).sum())
+        if best is None or obj < best.objective:
+            best = ClusterLadder(first, r_hours, r_odd, obj, r)
+    assert best is not None
+    return best
+
+
+def cluster_rungs(
+    units: Units, unit_cluster: np.ndarray, grown: ClusterLadder, sizes: Sequence[float]
+) -> list[Rung]:
+    """The rungs of a grown cluster ladder as whole-session units (``units`` from ``make_units(.., None)``,
+    ``unit_cluster``: the cluster index of each unit's session)."""
+    rungs = []
+    for k, size in enumerate(sizes):
+        chosen = np.flatnonzero(grown.first_rung[unit_cluster] <= k)
+        table = pd.DataFrame(
+            {
+                "unit": chosen,
+                "session": units.session[chosen],
+                "start": units.start[chosen],
+                "end": units.end[chosen],
+                "hours": units.hours[chosen],
+            }
+        )
+        odd = units.odd[chosen].sum(axis=0)
+        rungs.append(Rung(rung_name(size), float(size), float(units.hours[chosen].sum()), table, odd))
     return rungs
 
 

@@ -1,8 +1,13 @@
 """ODD bookkeeping shared by the split and the ladder: categories per state, hours per group, TV distance.
 
 Every ODD dimension is measured in driving time, so a share is "fraction of hours", whatever the unit of
-selection (session, cluster or segment) is. Road type and solar class vary per state; the road surface is a
-session attribute and is broadcast to the session's states.
+selection (session, cluster or segment) is. Road type, solar class and speed vary per state; the road
+surface is a session attribute and is broadcast to the session's states.
+
+Speed (paper §3.2 lists it with road type and solar elevation) is binned in 10 km/h bins as in the
+appendix's speed histogram, the last bin open. The paper prints no speed target, so a dimension left out
+of the targets (``POOL_DIMENSIONS``: speed) takes the pool's own mix as its target (:func:`resolve_targets`):
+balancing then keeps every split and rung at the speed mix of the data it is cut from.
 """
 
 from __future__ import annotations
@@ -16,12 +21,23 @@ import pandas as pd
 from e2e_scale.logs import schema
 from e2e_scale.world.summary import state_daylight
 
+#: speed bin width [km/h] (the appendix histogram's) and the lower edge of the last, open bin [km/h]
+SPEED_BIN_KMH = 10
+SPEED_OPEN_KMH = 130
+SPEED_BINS: tuple[str, ...] = (
+    *(f"{lo}-{lo + SPEED_BIN_KMH}" for lo in range(0, SPEED_OPEN_KMH, SPEED_BIN_KMH)),
+    f"{SPEED_OPEN_KMH}+",
+)
+
 #: ODD dimension -> its categories, in report order (names as in split.odd_targets)
 DIMENSIONS: dict[str, tuple[str, ...]] = {
     "road_type": schema.ROAD_TYPES,
     "daylight": schema.DAYLIGHT_CLASSES,
     "surface": schema.ROAD_SURFACES,
+    "speed": SPEED_BINS,
 }
+#: dimensions whose target defaults to the pool's own mix when split.odd_targets leaves them out
+POOL_DIMENSIONS = ("speed",)
 
 
 @dataclass(frozen=True)
@@ -53,10 +69,13 @@ LAYOUT = OddLayout(tuple(DIMENSIONS), tuple(DIMENSIONS.values()))
 
 
 def check_targets(targets: Mapping[str, Mapping[str, float]], where: str) -> None:
-    """Every dimension present, only known categories, shares >= 0 summing to 1 (within 1e-6)."""
+    """Every dimension present (those of ``POOL_DIMENSIONS`` may be left out: the pool's mix), only known
+    categories, shares >= 0 summing to 1 (within 1e-6)."""
     from e2e_scale.errors import UserError
 
     for d, cats in DIMENSIONS.items():
+        if d not in targets and d in POOL_DIMENSIONS:
+            continue
         if d not in targets:
             raise UserError(f"{where}.{d} is missing: give the target shares over {list(cats)}")
         mix = dict(targets[d])
@@ -66,6 +85,28 @@ def check_targets(targets: Mapping[str, Mapping[str, float]], where: str) -> Non
     extra = set(targets) - set(DIMENSIONS)
     if extra:
         raise UserError(f"{where}: unknown ODD dimension(s) {sorted(extra)}; known: {list(DIMENSIONS)}")
+
+
+def resolve_targets(
+    targets: Mapping[str, Mapping[str, float]], pool_hours: np.ndarray
+) -> dict[str, dict[str, float]]:
+    """Targets of every dimension: the given ones, and the pool's own mix (``pool_hours``, (columns,)
+    hours of the data being split) for each dimension the targets leave out."""
+    pool = shares_frame(np.asarray(pool_hours, float)[None, :], ["pool"]).iloc[0]
+    out = {}
+    for d, cats in DIMENSIONS.items():
+        given = targets.get(d)
+        out[d] = {c: float(given.get(c, 0.0)) if given is not None else float(pool[f"{d}:{c}"]) for c in cats}
+    return out
+
+
+def speed_bin_codes(speed_mps: np.ndarray) -> np.ndarray:
+    """Index into ``SPEED_BINS`` of each speed (-1: not finite); negative speeds count as 0 km/h."""
+    kmh = np.asarray(speed_mps, float) * 3.6
+    ok = np.isfinite(kmh)
+    code = np.full(len(kmh), -1, dtype=np.int64)
+    code[ok] = np.minimum(np.maximum(kmh[ok], 0.0) // SPEED_BIN_KMH, len(SPEED_BINS) - 1).astype(np.int64)
+    return code
 
 
 def state_weights(session_codes: np.ndarray, timestamp_s: np.ndarray) -> np.ndarray:
@@ -83,10 +124,14 @@ def state_weights(session_codes: np.ndarray, timestamp_s: np.ndarray) -> np.ndar
 
 
 def state_category_codes(sessions: pd.DataFrame, ego: pd.DataFrame) -> np.ndarray:
-    """(n_states, n_dims) int8 category codes per state into ``LAYOUT`` (-1: unknown category)."""
+    """(n_states, n_dims) int8 category codes per state into ``LAYOUT`` (-1: unknown category).
+
+    ``ego`` needs session_id, lat, lon, timestamp_s, road_type and speed_mps."""
     out = np.full((len(ego), len(LAYOUT.dims)), -1, dtype=np.int8)
     surface = ego["session_id"].map(sessions.set_index("session_id")["road_surface"])
     values = {"road_type": ego["road_type"].to_numpy(), "surface": surface.to_numpy()}
+    speed = speed_bin_codes(ego["speed_mps"].to_numpy(float))
+    values["speed"] = np.asarray((*SPEED_BINS, ""), dtype=object)[speed]  # -1 -> "": unknown
     ok = np.isfinite(ego["lat"].to_numpy()) & np.isfinite(ego["lon"].to_numpy())
     daylight = np.full(len(ego), None, dtype=object)
     if ok.any():

@@ -1,8 +1,10 @@
 """`e2e-scale make-splits`: the cumulative training ladder from the split's train pool (paper §3.1).
 
 Every rung is written as ``rungs/<name>.parquet`` (one row per segment: session, first and one-past-last
-``state_index``, hours) with ``rungs/<name>.json`` (hours, ODD mix, TV per dimension); ``ladder.parquet``
-holds one row per rung and ``ladder_odd.png`` plots the mix against size. Val and test are the split's,
+``state_index``, hours; with ``ladder.granularity=cluster`` whole sessions of whole clusters) with
+``rungs/<name>.json`` (nominal and achieved hours, ODD mix, TV per dimension); ``ladder.parquet`` holds one
+row per rung (``nominal_hours`` beside the achieved ``hours``, ``within_tolerance``) and ``ladder_odd.png``
+plots the mix against size. Val and test are the split's,
 shared by every rung: ``val.parquet`` and ``test.parquet`` list their sessions. Later stages pick a rung
 with ``dataset=<name>`` and read it with :func:`e2e_scale.geo.ladder.load_rung`.
 """
@@ -21,7 +23,7 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import CONFIG_DIR, to_container
 from e2e_scale.errors import UserError
-from e2e_scale.geo import figures, ladder, odd
+from e2e_scale.geo import allocation, figures, ladder, odd
 from e2e_scale.logs import io
 from e2e_scale.stages import split as split_stage
 from e2e_scale.stages._runner import run_stage, task_overrides, user_errors_as_one_line
@@ -35,8 +37,10 @@ def check_config(cfg: DictConfig) -> list[float]:
     """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h]."""
     split_stage.check_config(cfg)
     lad = cfg.ladder
-    if lad.granularity not in ("segment", "session"):
-        raise UserError(f"ladder.granularity={lad.granularity}: choose segment or session")
+    if lad.granularity not in ("cluster", "segment", "session"):
+        raise UserError(f"ladder.granularity={lad.granularity}: choose cluster, segment or session")
+    if lad.restarts < 1:
+        raise UserError(f"ladder.restarts={lad.restarts}: need at least one growth pass")
     if lad.granularity == "segment" and lad.segment_minutes <= 0:
         raise UserError("ladder.segment_minutes must be > 0 with ladder.granularity=segment")
     if lad.candidates < 1 or not 0 < lad.tolerance < 1:
@@ -70,14 +74,46 @@ def build(
     sess = ego["code"].to_numpy(np.int64)
     weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
     codes = odd.state_category_codes(sessions, ego)
-    segment_s = float(lad.segment_minutes) * 60.0 if lad.granularity == "segment" else None
-    units = ladder.make_units(sess, weights, codes, segment_s)
-    targets = to_container(cfg.split.odd_targets)
-    target = odd.LAYOUT.target_vector(targets)
-    order = ladder.order_units(
-        units, target, sizes[-1], int(lad.candidates), np.random.default_rng([int(lad.seed), 11])
+    targets = odd.resolve_targets(
+        to_container(cfg.split.odd_targets),
+        odd.odd_hours(np.zeros(len(sess), np.int64), 1, codes, weights)[0],
     )
-    rungs = ladder.cut_rungs(units, order, sizes, sess, weights, codes)
+    target = odd.LAYOUT.target_vector(targets)
+    if lad.granularity == "cluster":
+        units = ladder.make_units(sess, weights, codes, None)
+        cluster_code, cluster_ids = pd.factorize(train["cluster"].to_numpy()[units.session], sort=True)
+        per_cluster = np.zeros((len(cluster_ids), units.odd.shape[1]))
+        np.add.at(per_cluster, cluster_code, units.odd)
+        cluster_tab = pd.DataFrame(per_cluster, columns=odd.LAYOUT.columns)
+        cluster_tab.insert(
+            0, "hours", np.bincount(cluster_code, weights=units.hours, minlength=len(cluster_ids))
+        )
+        grown = ladder.cluster_ladder(
+            cluster_tab,
+            sizes,
+            target,
+            seed=int(lad.seed),
+            restarts=int(lad.restarts),
+            growth=allocation.Growth(
+                float(cfg.split.odd_weight), float(cfg.split.pool_share), float(cfg.split.oversize)
+            ),
+            tolerance=float(lad.tolerance),
+        )
+        rungs = ladder.cluster_rungs(units, cluster_code, grown, sizes)
+    else:
+        segment_s = float(lad.segment_minutes) * 60.0 if lad.granularity == "segment" else None
+        units = ladder.make_units(sess, weights, codes, segment_s)
+        order = ladder.order_units(
+            units, target, sizes[-1], int(lad.candidates), np.random.default_rng([int(lad.seed), 11])
+        )
+        rungs = ladder.cut_rungs(units, order, sizes, sess, weights, codes)
+    empty = [r.name for r in rungs if r.hours <= 0]
+    if empty:
+        smallest = pd.Series(train.groupby("cluster")["hours"].sum()).min()
+        raise UserError(
+            f"ladder.granularity=cluster: rung(s) {', '.join(empty)} got no cluster (the smallest train "
+            f"cluster holds {smallest:.4f} h); raise ladder.min_hours or use ladder.granularity=segment"
+        )
 
     rung_dir = out / ladder.RUNGS_DIR
     rung_dir.mkdir()
@@ -85,8 +121,17 @@ def build(
     cluster = train.set_index("session_id")["cluster"]
     rows = []
     for r in rungs:
-        if abs(r.hours / r.nominal_hours - 1.0) > float(lad.tolerance):
+        within = abs(r.hours / r.nominal_hours - 1.0) <= float(lad.tolerance)
+        if not within and lad.granularity != "cluster":
             raise UserError(f"rung {r.name} holds {r.hours:.4f} h, more than ladder.tolerance from its size")
+        if not within:
+            log.warning(
+                "rung %s holds %.4f h: the train clusters allow no closer fit to %g h (ladder.tolerance %g)",
+                r.name,
+                r.hours,
+                r.nominal_hours,
+                float(lad.tolerance),
+            )
         t = r.table
         sid = code[t["session"].to_numpy()]
         seg = pd.DataFrame(
@@ -105,8 +150,11 @@ def build(
             "name": r.name,
             "nominal_hours": r.nominal_hours,
             "hours": round(r.hours, 6),
+            "hour_error": round(r.hours / r.nominal_hours - 1.0, 6),
+            "within_tolerance": bool(within),
             "segments": len(seg),
             "sessions": int(seg["session_id"].nunique()),
+            "clusters": int(seg["cluster"].nunique()),
             "odd_mix": {c: round(float(v), 4) for c, v in shares.items()},
             "tv": {d: round(float(tv[j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
         }
@@ -116,8 +164,11 @@ def build(
                 "name": r.name,
                 "nominal_hours": r.nominal_hours,
                 "hours": r.hours,
+                "hour_error": r.hours / r.nominal_hours - 1.0,
+                "within_tolerance": bool(within),
                 "segments": len(seg),
                 "sessions": info["sessions"],
+                "clusters": info["clusters"],
                 **{f"tv_{d}": float(tv[j]) for j, d in enumerate(odd.LAYOUT.dims)},
                 **shares.to_dict(),
             }
@@ -135,10 +186,14 @@ def build(
     summary_out = {
         "source": str(source),
         "granularity": lad.granularity,
-        "segment_minutes": float(lad.segment_minutes) if segment_s else None,
+        "segment_minutes": float(lad.segment_minutes) if lad.granularity == "segment" else None,
         "train_pool_hours": round(pool_hours, 4),
+        "train_clusters": int(train["cluster"].nunique()),
         "rungs": [r.name for r in rungs],
+        "nominal_hours": {r.name: r.nominal_hours for r in rungs},
         "hours": {r.name: round(r.hours, 5) for r in rungs},
+        "outside_tolerance": [row["name"] for row in rows if not row["within_tolerance"]],
+        "odd_targets": targets,
         "tv": {row["name"]: {d: round(row[f"tv_{d}"], 4) for d in odd.LAYOUT.dims} for row in rows},
         "nested": nested,
         "val_hours": round(float(table.loc[table["split"] == "val", "hours"].sum()), 4),

@@ -283,6 +283,7 @@ STAGES: dict[str, StageSpec] = {
             "geofenced, ODD-balanced train/val/test split on H3 cells",
             module="e2e_scale.stages.split",
             issue=3,
+            schema_version=2,  # 2: speed bins in the ODD objective, tables and report (#13.7)
             identity=_split_identity,
         ),
         StageSpec(
@@ -297,6 +298,7 @@ STAGES: dict[str, StageSpec] = {
             "cumulative, nested training splits in powers of two",
             module="e2e_scale.stages.make_splits",
             issue=3,
+            schema_version=2,  # 2: cluster ladder by default; nominal/achieved hours per rung (#13.2, #13.7)
             identity=_make_splits_identity,
         ),
         StageSpec(

@@ -35,7 +35,7 @@ EXCLUDED = "excluded.parquet"
 CELLS = "cells.parquet"
 ODD_REPORT = "odd_report.parquet"
 REPORT = "report.md"
-EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type"]
+EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type", "speed_mps"]
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -141,7 +141,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
 
     # allocation
     ratios = np.array([float(s.ratios[k]) for k in SPLITS])
-    targets = to_container(s.odd_targets)
+    targets = odd.resolve_targets(to_container(s.odd_targets), session_odd.sum(axis=0))  # speed: the pool's
     target = odd.LAYOUT.target_vector(targets)
     result = allocation.allocate(
         cluster_hours,
@@ -150,9 +150,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
         target,
         seed=int(s.seed),
         restarts=int(s.restarts),
-        weight=float(s.odd_weight),
-        pool_share=float(s.pool_share),
-        oversize=float(s.oversize),
+        growth=allocation.Growth(float(s.odd_weight), float(s.pool_share), float(s.oversize)),
     )
     split_idx = result.split[label]
     split_name = np.asarray(SPLITS, dtype=object)[split_idx]
@@ -274,6 +272,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
         "clusters_larger_than_train_share": len(oversized),
         "empty_splits": empty,
         "splits": per_split,
+        "odd_targets": targets,
+        "pool_target_dimensions": [d for d in odd.POOL_DIMENSIONS if d not in s.odd_targets],
         "objective": round(result.objective, 5),
         "best_restart": result.seed,
         "audit": verdict.as_dict(),
@@ -310,7 +310,14 @@ def render_report(
         f"{summary['cells']} cells; largest cluster {summary['largest_cluster_share']:.1%} of the hours.",
         "",
         f"Allocation: best of {s.restarts} restarts (restart {summary['best_restart']}), objective "
-        f"{summary['objective']} = sum over splits of |hours/target - 1| + {s.odd_weight} x mean TV.",
+        f"{summary['objective']} = sum over splits of |hours/target - 1| + {s.odd_weight} x mean TV "
+        f"over {', '.join(odd.LAYOUT.dims)}"
+        + (
+            f"; target of {', '.join(summary['pool_target_dimensions'])}: the pool's own mix (the paper "
+            "prints none)."
+            if summary["pool_target_dimensions"]
+            else "."
+        ),
         "",
         f"**Leakage audit: {'passed' if audit_['passed'] else 'FAILED'}** — {audit_['cells_checked']} cells "
         f"checked, {audit_['shared_cells']} shared by two splits, "
