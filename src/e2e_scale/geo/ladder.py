@@ -287,6 +287,52 @@ def _move_deltas(
     return out
 
 
+#: swap candidates tried per rung outside the tolerance: clusters of the rung x nearest outsiders [count]
+SWAP_CLUSTERS, SWAP_NEIGHBOURS = 512, 2
+
+
+def _best_swap(
+    first: np.ndarray,
+    cluster_hours: np.ndarray,
+    cluster_odd: np.ndarray,
+    hours: np.ndarray,
+    odd: np.ndarray,
+    goal: np.ndarray,
+    target: np.ndarray,
+    weight: float,
+    tolerance: float,
+) -> tuple[float, int, int]:
+    """The best exchange of a cluster ``a`` inside a rung outside the tolerance with a cluster ``b`` that
+    enters later (or never) and is about the rung's hour gap larger: (change of the sum of fits, a, b)."""
+    k = len(goal)
+    now = _rung_fit(hours, odd, goal, target, weight, tolerance)
+    pairs = []
+    for r in np.flatnonzero(np.abs(hours / goal - 1.0) > tolerance):
+        inside = np.flatnonzero(first <= r)[:SWAP_CLUSTERS]
+        outside = np.flatnonzero(first > r)
+        if not len(inside) or not len(outside):
+            continue
+        outside = outside[np.argsort(cluster_hours[outside], kind="stable")]
+        want = cluster_hours[inside] + (goal[r] - hours[r])
+        at = np.searchsorted(cluster_hours[outside], want)
+        for d in range(-SWAP_NEIGHBOURS, SWAP_NEIGHBOURS):
+            j = np.clip(at + d, 0, len(outside) - 1)
+            pairs.append(np.column_stack([inside, outside[j]]))
+    if not pairs:
+        return 0.0, -1, -1
+    ab = np.unique(np.concatenate(pairs), axis=0)
+    a, b = ab[:, 0], ab[:, 1]
+    # rungs from a's entry up to b's entry lose a and gain b
+    span = (first[a, None] <= np.arange(k)[None, :]) & (np.arange(k)[None, :] < first[b, None])
+    h = hours[None, :] + span * (cluster_hours[b] - cluster_hours[a])[:, None]
+    o = odd[None, :, :] + span[:, :, None] * (cluster_odd[b] - cluster_odd[a])[:, None, :]
+    m = len(ab)
+    fit = _rung_fit(h.ravel(), o.reshape(m * k, -1), np.tile(goal, m), target, weight, tolerance)
+    change = (fit.reshape(m, k) - now[None, :]).sum(axis=1)
+    best = int(np.argmin(change))
+    return float(change[best]), int(a[best]), int(b[best])
+
+
 def refine_ladder(
     first: np.ndarray,
     cluster_hours: np.ndarray,
@@ -296,17 +342,24 @@ def refine_ladder(
     weight: float,
     tolerance: float,
 ) -> np.ndarray:
-    """Best single moves (one cluster to another rung increment, or out) while one lowers the sum of fits."""
+    """Local search after a growth pass: the best single move (one cluster to another rung increment, or
+    out) or exchange (a cluster of a rung outside the tolerance for a later one of about the missing size),
+    while one lowers the sum of fits."""
     first = first.copy()
     k = len(goal)
+    args = (target, weight, tolerance)
     for _ in range(MAX_MOVES):
         member = first[None, :] <= np.arange(k)[:, None]
         hours, odd = member @ cluster_hours, member @ cluster_odd
-        delta = _move_deltas(first, cluster_hours, cluster_odd, hours, odd, goal, target, weight, tolerance)
+        delta = _move_deltas(first, cluster_hours, cluster_odd, hours, odd, goal, *args)
         c, j = np.unravel_index(int(np.argmin(delta)), delta.shape)
-        if delta[c, j] >= -1e-12:
+        swap, a, b = _best_swap(first, cluster_hours, cluster_odd, hours, odd, goal, *args)
+        if min(delta[c, j], swap) >= -1e-12:
             break
-        first[c] = j
+        if delta[c, j] <= swap:
+            first[c] = j
+        else:
+            first[a], first[b] = first[b], first[a]
     return first
 
 
