@@ -26,8 +26,9 @@ import numpy as np
 import yaml
 
 from e2e_scale.labeling import lanelet2
-from e2e_scale.labeling.actions import LabelParams, label_session
+from e2e_scale.labeling.actions import label_session
 from e2e_scale.labeling.graph import lane_graph_from_vector_map
+from e2e_scale.labeling.params import LabelParams
 from e2e_scale.logs import io
 
 REPO = Path(__file__).resolve().parents[1]

@@ -11,9 +11,10 @@ import pytest
 
 from e2e_scale.cli import main
 from e2e_scale.labeling import accuracy, dmap, lanelet2, segments
-from e2e_scale.labeling.actions import LANE_KEEP, LEFT, RIGHT, TURN, LabelParams, label_session
+from e2e_scale.labeling.actions import label_session
 from e2e_scale.labeling.graph import build_lane_graph, lane_graph_from_vector_map
 from e2e_scale.labeling.io import LABEL_COLUMNS, load_labels
+from e2e_scale.labeling.params import LANE_KEEP, LEFT, RIGHT, TURN, LabelParams
 from e2e_scale.logs import io
 
 P = LabelParams()
@@ -353,7 +354,7 @@ def _route(g, lanes: list[int], lateral: dict[int, int] | None = None) -> np.nda
 
 def test_lanelet2_turns_left_and_right_with_angles_and_distances(karlsruhe):
     g = karlsruhe
-    from e2e_scale.labeling.actions import local_turn_angle
+    from e2e_scale.labeling.geometry import local_turn_angle
 
     found = {1: None, -1: None}
     for f in range(len(g)):

@@ -112,9 +112,9 @@ def test_fixes_200m_apart_mark_every_cell_between():
 def test_audit_rejects_a_leaking_assignment_and_passes_a_clean_one():
     session = np.array([0, 0, 1, 1, 2])
     cell = np.array([10, 11, 11, 12, 99], dtype=np.uint64) + np.uint64(0x08B1FB46622D8000)
-    leaking = audit.audit_leakage(session, cell, np.array(["train", "test", "val"]))
+    leaking = audit.audit_leakage(cell, np.array(["train", "test", "val"])[session])
     assert not leaking.passed and leaking.shared_cells == 1
-    clean = audit.audit_leakage(session, cell, np.array(["train", "train", "val"]))
+    clean = audit.audit_leakage(cell, np.array(["train", "train", "val"])[session])
     assert clean.passed and clean.shared_cells == 0 and clean.cells_checked == 4
 
 
@@ -124,8 +124,8 @@ def test_audit_with_buffer_rejects_neighbouring_cells_of_two_splits():
     far = h3.api.basic_int.latlng_to_cell(*_offset(*MUNICH, 500.0, 0.0), 11)
     cell = np.array([c, nbr, far], dtype=np.uint64)
     split = np.array(["train", "test", "val"])
-    assert audit.audit_leakage(np.arange(3), cell, split, buffer_rings=0).passed
-    buffered = audit.audit_leakage(np.arange(3), cell, split, buffer_rings=1)
+    assert audit.audit_leakage(cell, split, buffer_rings=0).passed
+    buffered = audit.audit_leakage(cell, split, buffer_rings=1)
     assert not buffered.passed and buffered.adjacent_pairs == 1
 
 

@@ -34,18 +34,12 @@ class AuditResult:
 
 
 def audit_leakage(
-    session: np.ndarray,
-    cell: np.ndarray,
-    split_of_session: np.ndarray,
-    buffer_rings: int = 0,
-    max_examples: int = 10,
+    cell: np.ndarray, split: np.ndarray, buffer_rings: int = 0, max_examples: int = 10
 ) -> AuditResult:
-    """Check ``split_of_session[session]`` never differs for one cell (or cells within the buffer)."""
+    """Check ``split`` (one per (session, cell) incidence) never differs for one cell (or for cells
+    within the buffer); it takes nothing from the clustering, so it checks it independently."""
     pairs = pd.DataFrame(
-        {
-            "cell": np.asarray(cell, dtype=np.uint64),
-            "split": np.asarray(split_of_session)[np.asarray(session)],
-        }
+        {"cell": np.asarray(cell, dtype=np.uint64), "split": np.asarray(split)}
     ).drop_duplicates()
     n_splits = pairs.groupby("cell", sort=True)["split"].nunique()
     shared = n_splits[n_splits > 1]

@@ -206,39 +206,39 @@ class ClusterLadder:
     restart: int
 
 
-def _rung_fit(
-    hours: np.ndarray, odd: np.ndarray, sizes: np.ndarray, target: np.ndarray, weight: float, tolerance: float
-) -> np.ndarray:
-    """Fit of every rung: the split's f_s plus the penalty beyond the tolerance."""
-    err = np.abs(hours - sizes) / sizes
-    return (
-        err
-        + OVER_TOLERANCE_PENALTY * np.maximum(err - tolerance, 0.0)
-        + weight * allocation.mean_tv(odd, target)
-    )
+@dataclass(frozen=True)
+class RungFit:
+    """Fit of nested rungs of sizes ``goal``: the split's f_s plus a steep penalty beyond the tolerance."""
+
+    goal: np.ndarray  # (rungs,) nominal hours
+    target: np.ndarray
+    weight: float
+    tolerance: float
+
+    def __call__(self, hours: np.ndarray, odd: np.ndarray) -> np.ndarray:
+        """Fit per row; rows cycle through the rungs (``hours`` may hold several ladders, rung-major)."""
+        goal = np.resize(self.goal, len(hours))
+        err = np.abs(hours - goal) / goal
+        over = OVER_TOLERANCE_PENALTY * np.maximum(err - self.tolerance, 0.0)
+        return err + over + self.weight * allocation.mean_tv(odd, self.target)
 
 
 def grow_ladder(
     cluster_hours: np.ndarray,
     cluster_odd: np.ndarray,
-    sizes: Sequence[float],
-    target: np.ndarray,
+    fit: RungFit,
     rng: np.random.Generator,
     growth: allocation.Growth,
-    tolerance: float,
 ) -> np.ndarray:
-    """One randomised pass: the first rung of every cluster (``len(sizes)``: left out)."""
-    goal = np.asarray(sizes, float)
-    k = len(goal)
-    increment = np.diff(np.r_[0.0, goal])
+    """One randomised pass: the first rung of every cluster (``len(fit.goal)``: left out)."""
+    k = len(fit.goal)
+    increment = np.diff(np.r_[0.0, fit.goal])
     hours = np.zeros(k)
     odd = np.zeros((k, cluster_odd.shape[1]))
-    current = _rung_fit(hours, odd, goal, target, growth.weight, tolerance)
+    current = fit(hours, odd)
     out = np.full(len(cluster_hours), k, dtype=np.int64)
     for c in allocation.draw_order(cluster_hours, rng, growth.pool_share):
-        after = _rung_fit(
-            hours + cluster_hours[c], odd + cluster_odd[c], goal, target, growth.weight, tolerance
-        )
+        after = fit(hours + cluster_hours[c], odd + cluster_odd[c])
         # entering at rung j changes the fit of every rung from j on
         gain = -np.cumsum((after - current)[::-1])[::-1]
         gain = np.where(cluster_hours[c] <= (1.0 + growth.oversize) * increment, gain, -np.inf)
@@ -252,115 +252,90 @@ def grow_ladder(
     return out
 
 
-#: local search after each growth pass: at most this many single-cluster moves [count]
+#: local search after each growth pass: at most this many moves or exchanges [count]
 MAX_MOVES = 500
-
-
-def _move_deltas(
-    first: np.ndarray,
-    cluster_hours: np.ndarray,
-    cluster_odd: np.ndarray,
-    hours: np.ndarray,
-    odd: np.ndarray,
-    goal: np.ndarray,
-    target: np.ndarray,
-    weight: float,
-    tolerance: float,
-) -> np.ndarray:
-    """(clusters, rungs + 1): change of the sum of rung fits when cluster c enters at rung j instead."""
-    n, k = len(cluster_hours), len(goal)
-    now = _rung_fit(hours, odd, goal, target, weight, tolerance)
-    out = np.empty((n, k + 1))
-    for lo in range(0, n, 4096):  # chunks bound the (chunk, rungs, columns) temporaries
-        c = slice(lo, min(lo + 4096, n))
-        m = len(cluster_hours[c])
-        sign = np.where(first[c, None] <= np.arange(k)[None, :], -1.0, 1.0)  # in rung k: leaves it
-        h = hours[None, :] + sign * cluster_hours[c, None]
-        o = odd[None, :, :] + sign[:, :, None] * cluster_odd[c, None, :]
-        fit = _rung_fit(h.ravel(), o.reshape(m * k, -1), np.tile(goal, m), target, weight, tolerance)
-        change = np.cumsum(fit.reshape(m, k) - now[None, :], axis=1)
-        change = np.concatenate([np.zeros((m, 1)), change], axis=1)
-        # entering at j changes rungs between j and the current entry: a prefix-sum difference either way
-        cur = change[np.arange(m), first[c]]
-        before = np.arange(k + 1)[None, :] < first[c, None]
-        out[c] = np.where(before, cur[:, None] - change, change - cur[:, None])
-    return out
-
-
-#: swap candidates tried per rung outside the tolerance: clusters of the rung x nearest outsiders [count]
+#: exchange candidates per rung outside the tolerance: clusters of the rung x nearest outsiders [count]
 SWAP_CLUSTERS, SWAP_NEIGHBOURS = 512, 2
 
 
-def _best_swap(
-    first: np.ndarray,
-    cluster_hours: np.ndarray,
-    cluster_odd: np.ndarray,
-    hours: np.ndarray,
-    odd: np.ndarray,
-    goal: np.ndarray,
-    target: np.ndarray,
-    weight: float,
-    tolerance: float,
-) -> tuple[float, int, int]:
-    """The best exchange of a cluster ``a`` inside a rung outside the tolerance with a cluster ``b`` that
-    enters later (or never) and is about the rung's hour gap larger: (change of the sum of fits, a, b)."""
-    k = len(goal)
-    now = _rung_fit(hours, odd, goal, target, weight, tolerance)
-    pairs = []
-    for r in np.flatnonzero(np.abs(hours / goal - 1.0) > tolerance):
-        inside = np.flatnonzero(first <= r)[:SWAP_CLUSTERS]
-        outside = np.flatnonzero(first > r)
-        if not len(inside) or not len(outside):
-            continue
-        outside = outside[np.argsort(cluster_hours[outside], kind="stable")]
-        want = cluster_hours[inside] + (goal[r] - hours[r])
-        at = np.searchsorted(cluster_hours[outside], want)
-        for d in range(-SWAP_NEIGHBOURS, SWAP_NEIGHBOURS):
-            j = np.clip(at + d, 0, len(outside) - 1)
-            pairs.append(np.column_stack([inside, outside[j]]))
-    if not pairs:
-        return 0.0, -1, -1
-    ab = np.unique(np.concatenate(pairs), axis=0)
-    a, b = ab[:, 0], ab[:, 1]
-    # rungs from a's entry up to b's entry lose a and gain b
-    span = (first[a, None] <= np.arange(k)[None, :]) & (np.arange(k)[None, :] < first[b, None])
-    h = hours[None, :] + span * (cluster_hours[b] - cluster_hours[a])[:, None]
-    o = odd[None, :, :] + span[:, :, None] * (cluster_odd[b] - cluster_odd[a])[:, None, :]
-    m = len(ab)
-    fit = _rung_fit(h.ravel(), o.reshape(m * k, -1), np.tile(goal, m), target, weight, tolerance)
-    change = (fit.reshape(m, k) - now[None, :]).sum(axis=1)
-    best = int(np.argmin(change))
-    return float(change[best]), int(a[best]), int(b[best])
+@dataclass
+class _Search:
+    """The state of the local search: where each cluster enters, and the rungs' totals."""
+
+    hours_c: np.ndarray  # (clusters,)
+    odd_c: np.ndarray  # (clusters, columns)
+    fit: RungFit
+    first: np.ndarray  # (clusters,) entry rung, len(goal): out
+
+    def totals(self) -> tuple[np.ndarray, np.ndarray]:
+        member = self.first[None, :] <= np.arange(len(self.fit.goal))[:, None]
+        return member @ self.hours_c, member @ self.odd_c
+
+    def move_deltas(self) -> np.ndarray:
+        """(clusters, rungs + 1): change of the sum of fits when cluster c enters at rung j instead."""
+        hours, odd = self.totals()
+        now, k, n = self.fit(hours, odd), len(hours), len(self.hours_c)
+        out = np.empty((n, k + 1))
+        for lo in range(0, n, 4096):  # chunks bound the (chunk, rungs, columns) temporaries
+            c = slice(lo, min(lo + 4096, n))
+            first = self.first[c]
+            m = len(first)
+            sign = np.where(first[:, None] <= np.arange(k)[None, :], -1.0, 1.0)  # in rung k: leaves it
+            h = hours[None, :] + sign * self.hours_c[c, None]
+            o = odd[None, :, :] + sign[:, :, None] * self.odd_c[c, None, :]
+            change = np.cumsum(self.fit(h.ravel(), o.reshape(m * k, -1)).reshape(m, k) - now, axis=1)
+            change = np.concatenate([np.zeros((m, 1)), change], axis=1)
+            # entering at j changes the rungs between j and the current entry: a prefix-sum difference
+            cur = change[np.arange(m), first][:, None]
+            out[c] = np.where(np.arange(k + 1)[None, :] < first[:, None], cur - change, change - cur)
+        return out
+
+    def best_swap(self) -> tuple[float, int, int]:
+        """The best exchange of a cluster ``a`` of a rung outside the tolerance with a cluster ``b`` that
+        enters later (or never) and is about the rung's missing hours larger: (change of the fit, a, b)."""
+        hours, odd = self.totals()
+        goal, first, k = self.fit.goal, self.first, len(hours)
+        pairs = []
+        for r in np.flatnonzero(np.abs(hours / goal - 1.0) > self.fit.tolerance):
+            inside = np.flatnonzero(first <= r)[:SWAP_CLUSTERS]
+            outside = np.flatnonzero(first > r)
+            if not len(inside) or not len(outside):
+                continue
+            outside = outside[np.argsort(self.hours_c[outside], kind="stable")]
+            at = np.searchsorted(self.hours_c[outside], self.hours_c[inside] + (goal[r] - hours[r]))
+            for d in range(-SWAP_NEIGHBOURS, SWAP_NEIGHBOURS):
+                pairs.append(np.column_stack([inside, outside[np.clip(at + d, 0, len(outside) - 1)]]))
+        if not pairs:
+            return 0.0, -1, -1
+        a, b = np.unique(np.concatenate(pairs), axis=0).T
+        # the rungs from a's entry up to b's entry lose a and gain b
+        span = (first[a, None] <= np.arange(k)[None, :]) & (np.arange(k)[None, :] < first[b, None])
+        h = hours[None, :] + span * (self.hours_c[b] - self.hours_c[a])[:, None]
+        o = odd[None, :, :] + span[:, :, None] * (self.odd_c[b] - self.odd_c[a])[:, None, :]
+        m = len(a)
+        change = (self.fit(h.ravel(), o.reshape(m * k, -1)).reshape(m, k) - self.fit(hours, odd)).sum(axis=1)
+        best = int(np.argmin(change))
+        return float(change[best]), int(a[best]), int(b[best])
 
 
 def refine_ladder(
-    first: np.ndarray,
-    cluster_hours: np.ndarray,
-    cluster_odd: np.ndarray,
-    goal: np.ndarray,
-    target: np.ndarray,
-    weight: float,
-    tolerance: float,
+    first: np.ndarray, cluster_hours: np.ndarray, cluster_odd: np.ndarray, fit: RungFit
 ) -> np.ndarray:
     """Local search after a growth pass: the best single move (one cluster to another rung increment, or
     out) or exchange (a cluster of a rung outside the tolerance for a later one of about the missing size),
     while one lowers the sum of fits."""
-    first = first.copy()
-    k = len(goal)
-    args = (target, weight, tolerance)
+    state = _Search(cluster_hours, cluster_odd, fit, first.copy())
     for _ in range(MAX_MOVES):
-        member = first[None, :] <= np.arange(k)[:, None]
-        hours, odd = member @ cluster_hours, member @ cluster_odd
-        delta = _move_deltas(first, cluster_hours, cluster_odd, hours, odd, goal, *args)
+        delta = state.move_deltas()
         c, j = np.unravel_index(int(np.argmin(delta)), delta.shape)
-        swap, a, b = _best_swap(first, cluster_hours, cluster_odd, hours, odd, goal, *args)
+        swap, a, b = state.best_swap()
         if min(delta[c, j], swap) >= -1e-12:
             break
         if delta[c, j] <= swap:
-            first[c] = j
+            state.first[c] = j
         else:
-            first[a], first[b] = first[b], first[a]
-    return first
+            state.first[a], state.first[b] = state.first[b], state.first[a]
+    return state.first
 
 
 def cluster_ladder(
@@ -380,16 +355,15 @@ def cluster_ladder(
     growth = growth or allocation.Growth()
     hours = clusters["hours"].to_numpy(float)
     odd = clusters[LAYOUT.columns].to_numpy(float)
-    goal = np.asarray(sizes, float)
+    fit = RungFit(np.asarray(sizes, float), target, growth.weight, tolerance)
     best: ClusterLadder | None = None
     for r in range(restarts):
-        first = grow_ladder(hours, odd, goal, target, np.random.default_rng([seed, 11, r]), growth, tolerance)
-        first = refine_ladder(first, hours, odd, goal, target, growth.weight, tolerance)
-        member = first[None, :] <= np.arange(len(goal))[:, None]  # (rungs, clusters)
-        r_hours, r_odd = member @ hours, member @ odd
-        obj = float(_rung_fit(r_hours, r_odd, goal, target, growth.weight, tolerance).sum())
+        first = grow_ladder(hours, odd, fit, np.random.default_rng([seed, 11, r]), growth)
+        state = _Search(hours, odd, fit, refine_ladder(first, hours, odd, fit))
+        r_hours, r_odd = state.totals()
+        obj = float(fit(r_hours, r_odd).sum())
         if best is None or obj < best.objective:
-            best = ClusterLadder(first, r_hours, r_odd, obj, r)
+            best = ClusterLadder(state.first, r_hours, r_odd, obj, r)
     assert best is not None
     return best
 

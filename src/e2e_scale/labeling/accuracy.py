@@ -19,8 +19,9 @@ import numpy as np
 import pandas as pd
 import shapely
 
-from e2e_scale.labeling.actions import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, driven_distance
+from e2e_scale.labeling.geometry import driven_distance
 from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN
 
 KIND_TO_ACTION = {"lane_change_left": LEFT, "lane_change_right": RIGHT, "turn_left": TURN, "turn_right": TURN}
 

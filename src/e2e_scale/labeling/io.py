@@ -10,7 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from e2e_scale.errors import UserError
-from e2e_scale.labeling.actions import ACTIONS
+from e2e_scale.labeling.params import ACTIONS
 
 LABELS_FILE = "labels.parquet"
 STATUSES = ("labelled", "unlabelled")

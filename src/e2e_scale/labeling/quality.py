@@ -11,8 +11,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from e2e_scale.labeling.actions import ACTIONS, TURN, global_turn_angle
+from e2e_scale.labeling.geometry import global_turn_angle
 from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.params import ACTIONS, TURN
 
 
 def turn_alignment(graph: LaneGraph, turns: pd.DataFrame, tolerance_deg: float) -> pd.DataFrame:

@@ -156,7 +156,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
     split_name = np.asarray(SPLITS, dtype=object)[split_idx]
 
     # independent leakage audit, before anything is written
-    verdict = audit.audit_leakage(inc.session, inc.cell, split_name, int(s.buffer_rings))
+    verdict = audit.audit_leakage(inc.cell, split_name[inc.session], int(s.buffer_rings))
     if not verdict.passed:
         raise UserError(
             f"leakage audit failed: {verdict.shared_cells} cell(s) shared by two splits, "
