@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -273,6 +274,39 @@ def test_overlapping_branches_after_a_fork_fold_into_the_one_driven():
     assert not lp.broken.any()
 
 
+def _fork():
+    return build_lane_graph(
+        [
+            _straight("a", 0.0, 0, 50, next={"b", "c"}),
+            _straight("b", 0.0, 50, 200),
+            _curve("c", 50.0, 60.0, 1.0, 90.0),  # 90 m on a 60 m radius: 86 deg to the left
+        ]
+    )
+
+
+def test_turn_threshold_labels_the_straight_fork_branch_lane_keep_and_reports_it_as_a_turn():
+    """The paper calls every fork a turn; min_turn_deg (30 deg) keeps the straight branch lane keeping.
+    Both labellings come out of one run, and ``action_any_fork`` equals a run without the threshold."""
+    g = _fork()
+    straight = _drive(np.vstack([g.centers[g.index["a"]][:-1], g.centers[g.index["b"]]]))
+    frames = np.arange(0, len(straight[0]), 5)
+    table, voted, counts = label_session(g, *straight, frames, P)
+    done = table[table["status"] == "labelled"]
+    assert voted.empty and (done["action"] == LANE_KEEP).all()
+    before = done[(done["driven_m"] <= 50) & (done["driven_m"] + done["horizon_m"] >= 50)]
+    assert len(before) and (before["action_any_fork"] == TURN).all()  # the fork is inside their horizon
+    assert (done.loc[~done.index.isin(before.index), "action_any_fork"] == LANE_KEEP).all()
+    assert counts["voted_any_fork"] == {LEFT: 0, RIGHT: 0, TURN: 1}
+    every_fork = dataclasses.replace(P, min_turn_deg=-1.0)
+    ref, ref_voted, _ = label_session(g, *straight, frames, every_fork)
+    assert ref["action"].tolist() == table["action_any_fork"].tolist()
+    assert ref_voted["action"].tolist() == [TURN] and abs(ref_voted["angle_deg"].iloc[0]) < 1.0
+    # the curved branch turns by more than the threshold: a turn either way
+    curved = _drive(np.vstack([g.centers[g.index["a"]][:-1], g.centers[g.index["c"]]]))
+    table, voted, _ = label_session(g, *curved, np.arange(0, len(curved[0]), 5), P)
+    assert voted["action"].tolist() == [TURN] and (table["action"] == table["action_any_fork"]).all()
+
+
 def test_a_branch_merging_before_a_join_folds_into_the_lane_driven():
     # m1 comes straight in, m2 joins at a shallow angle; both end where z starts
     m2 = np.column_stack([np.linspace(0, 50, 51), 4.0 * np.linspace(1.0, 0.0, 51) ** 2])
@@ -323,6 +357,12 @@ def test_stage_writes_the_label_contract(world):
     assert (done.loc[done["action"].isin([LEFT, RIGHT]), "action_angle_deg"] == 0).all()
     summary = json.loads((out / "manifest.json").read_text())["summary"]
     assert summary["frames"] == len(labels) and summary["frames_labelled"] == len(done)
+    # the action mix with the 30 deg turn threshold and with every fork a turn (the paper's definition)
+    mix, any_fork = summary["action_mix"], summary["action_mix_any_fork"]
+    assert abs(sum(any_fork.values()) - 1) < 1e-3 and any_fork[TURN] >= mix[TURN]
+    assert summary["voted_actions_any_fork"][TURN] >= summary["voted_actions"][TURN]
+    assert summary["voted_actions_any_fork"][LEFT] == summary["voted_actions"][LEFT]
+    assert "every fork a turn" in (out / "report.md").read_text()
     for name in ("actions.parquet", "turn_alignment.parquet", "speed_distribution.png", "report.md"):
         assert (out / name).exists()
 

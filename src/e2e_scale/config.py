@@ -9,6 +9,8 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.labeling.params import LabelParams
+
 #: Where the YAML configs live; E2E_SCALE_CONFIG_DIR points elsewhere (e.g. an installed copy).
 CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parents[2] / "configs"))
 
@@ -123,25 +125,10 @@ class DatasetConfig:
 
 
 @dataclass
-class LabelConfig:
-    horizon_s: float = 3.0
-    alpha: float = 0.5
-    window_m: float = 80.0
-    snapshot_spacing_m: float = 20.0
-    start_margin_m: float = 5.0
-    end_margin_m: float = 15.0
-    start_radius_m: float = 2.5
-    max_heading_deg: float = 60.0
-    off_lane_m: float = 3.5
-    max_lane_changes: int = 2
-    max_paths: int = 64
-    top_k: int = 4
-    min_score: float = 0.6
-    min_turn_deg: float = 30.0
-    tangent_m: float = 1.0
-    vote_radius_m: float = 10.0
-    vote_share: float = 0.5
-    point_spacing_m: float = 1.0
+class LabelConfig(LabelParams):
+    """The label section: the labeler's own parameters (their defaults live in LabelParams) plus the
+    stage's keys (turn-angle quality check, processes)."""
+
     turn_angle_tolerance_deg: float = 10.0
     turn_angle_bin_deg: float = 15.0
     workers: int = 2

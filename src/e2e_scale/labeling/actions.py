@@ -10,6 +10,12 @@ from the old lane into the new one (equidistant from both centre lines). Several
 location, so a majority vote keeps one action per location. A frame then gets the next voted action within
 the distance the ego really drives over the horizon; frames with none keep the lane.
 
+The paper calls every fork a turn ("all cases with multiple outgoing longitudinal edges"); the
+``min_turn_deg`` threshold is ours. Turns are detected with no threshold and the threshold is applied to
+the detections before the vote (the vote groups by action and lanes, so this is exactly the labelling a
+run with the threshold gives); the frame table also carries ``action_any_fork``, the action with every fork
+a turn, so the effect of the threshold on the action mix can be reported.
+
 Snapshots overlap, so their anchor paths are not searched one by one: the ego's lane sequence is matched
 once per stretch of the session (:mod:`e2e_scale.labeling.segments`) and every snapshot on it takes its
 piece and score from there; only snapshots over a stretch the lane graph cannot chain (a gap, an
@@ -19,6 +25,7 @@ paths. ``reuse=False`` matches every snapshot on its own (the reference, and the
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -30,7 +37,7 @@ from e2e_scale.labeling.graph import LaneGraph
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, LabelParams
 from e2e_scale.labeling.voting import VOTE_COLUMNS, vote
 
-__all__ = ["ACTIONS", "LANE_KEEP", "LEFT", "RIGHT", "TURN", "LabelParams", "label_session"]
+__all__ = ["ACTIONS", "LANE_KEEP", "LEFT", "RIGHT", "TURN", "LabelParams", "label_session", "next_actions"]
 
 # windows this far apart are matched as one stretch (the points between cost less than a second start) [m]
 STRETCH_GAP_M = 300.0
@@ -51,7 +58,10 @@ def label_session(
 
     Returns (frame table, voted actions, counts). The frame table has ``state`` (position), ``status``,
     ``reason``, ``action``, ``action_distance_m``, ``action_angle_deg``, ``lane_sequence_id``,
-    ``match_score``, ``driven_m``, ``horizon_m``; actions have global ``position_m`` and graph lane indices.
+    ``match_score``, ``driven_m``, ``horizon_m`` and ``action_any_fork`` (the action when every fork
+    successor is a turn, ``min_turn_deg`` ignored); actions have global ``position_m`` and graph lane
+    indices, and are those of ``min_turn_deg``; ``counts["voted_any_fork"]`` counts the voted actions
+    without it.
     ``reuse``: snapshots take their anchor path from the stretch's lane sequence (False: each is matched
     on its own, the slow reference).
     """
@@ -62,12 +72,13 @@ def label_session(
     status = np.full(nf, "labelled", dtype=object)
     reason = np.full(nf, "", dtype=object)
     action = np.full(nf, LANE_KEEP, dtype=object)
+    action_any = np.full(nf, LANE_KEEP, dtype=object)
     dist_out = np.full(nf, np.nan)
     angle_out = np.full(nf, np.nan)
     seq_out = np.full(nf, "", dtype=object)
     score_out = np.full(nf, np.nan)
     horizon_m = np.full(nf, np.nan)
-    counts = {"snapshots": 0, "unmatched_snapshots": 0, "own_match_snapshots": 0}
+    counts: dict = {"snapshots": 0, "unmatched_snapshots": 0, "own_match_snapshots": 0, "voted_any_fork": {}}
 
     def fail(mask: np.ndarray, why: str) -> None:
         sel = mask & (status == "labelled")
@@ -87,6 +98,7 @@ def label_session(
                 "match_score": score_out,
                 "driven_m": d[frames] if n else np.zeros(nf),
                 "horizon_m": horizon_m,
+                "action_any_fork": action_any,
             }
         )
         cols = {c: np.array([r[c] for r in voted], dtype=t) for c, t in VOTE_COLUMNS.items()}
@@ -130,6 +142,7 @@ def label_session(
     kk = np.searchsorted(lo_s, core_hi + p.vote_radius_m, side="right") - 1
     needed = (kk >= 0) & (hi_max[np.maximum(kk, 0)] >= core_lo - p.vote_radius_m)
     a_idx, b_idx = starts[needed], ends[needed]
+    every_fork = dataclasses.replace(p, min_turn_deg=-1.0)  # detect every fork; the threshold comes later
     snaps = Snapshots.empty(core_lo[needed], core_hi[needed])
     detections: list[dict] = []
     own = np.arange(len(a_idx))
@@ -140,13 +153,15 @@ def label_session(
         rest = []
         for c0, c1 in itertools.pairwise(cut):
             ks = np.arange(c0, c1)
-            found, left = stretch_snapshots(graph, x, y, d, finite, ks, a_idx[ks], b_idx[ks], snaps, p)
+            found, left = stretch_snapshots(
+                graph, x, y, d, finite, ks, a_idx[ks], b_idx[ks], snaps, every_fork
+            )
             detections += found
             rest.append(left)
         own = np.concatenate(rest)
     for k in own.tolist():
         snap = Snapshot()
-        found = dmap_snapshot(graph, x, y, d, finite, int(a_idx[k]), int(b_idx[k]), snap, p)
+        found = dmap_snapshot(graph, x, y, d, finite, int(a_idx[k]), int(b_idx[k]), snap, every_fork)
         snaps.own[k], snaps.score[k], snaps.reason[k] = snap, snap.score, snap.reason
         lo, hi = snaps.core_lo[k], snaps.core_hi[k]
         detections += [{**det, "snapshot": k} for det in found if lo <= det["position_m"] <= hi]
@@ -154,25 +169,27 @@ def label_session(
     counts["snapshots"] = len(a_idx)
     counts["unmatched_snapshots"] = int(failed.sum())
     counts["own_match_snapshots"] = len(own)
-    voted = vote(detections, snaps, p)
-    for row in voted:
+    voted_any = vote(detections, snaps, p)
+    for row in voted_any:
         if row["action"] in (LEFT, RIGHT):
             row["position_m"] = lane_change_position(
                 graph, x, y, d, row["position_m"], row["from_lane"], row["lane"], p.vote_radius_m
             )
-    voted.sort(key=lambda r: r["position_m"])
+    voted_any.sort(key=lambda r: r["position_m"])
+    # the threshold drops whole (action, lane) vote groups, so filtering the voted rows equals voting the
+    # filtered detections
+    voted = [r for r in voted_any if r["action"] != TURN or abs(r["angle_deg"]) > p.min_turn_deg]
+    counts["voted_any_fork"] = {
+        a: sum(r["action"] == a for r in voted_any) for a in ACTIONS if a != LANE_KEEP
+    }
 
     # frames: a failed snapshot covering the frame's future makes it unlabelled; else the next voted action
     s_lo, s_hi = snaps.core_lo, snaps.core_hi
-    a_pos = np.array([r["position_m"] for r in voted], float)
-    a_kind = [r["action"] for r in voted]
-    a_angle = [r["angle_deg"] for r in voted]
     # snapshot cores are sorted by start; the cover of [lo, hi] is a contiguous run of snapshots
     first = np.searchsorted(s_hi, f_lo, side="left")
     last = np.searchsorted(s_lo, f_hi, side="right") - 1
     failed_cum = np.concatenate([[0], np.cumsum(failed)])
     scores = snaps.score
-    a_next = np.searchsorted(a_pos, f_lo, side="left")
     for k in np.nonzero(status == "labelled")[0]:
         i0, i1 = int(first[k]), int(last[k])
         if i1 < i0:
@@ -187,12 +204,25 @@ def label_session(
         cover = cover[np.isfinite(cover)]
         score_out[k] = cover.min() if len(cover) else np.nan
         seq_out[k] = _frame_sequence(graph, snaps, i0 + int(np.argmax(overlap)), lo, hi)
-        j = int(a_next[k])
-        if j < len(a_pos) and a_pos[j] <= hi:
-            action[k] = a_kind[j]
-            dist_out[k] = a_pos[j] - lo
-            angle_out[k] = a_angle[j]
+    done = status == "labelled"
+    kind, where, angle = next_actions(voted, f_lo, f_hi)
+    action[done], dist_out[done], angle_out[done] = kind[done], where[done], angle[done]
+    action_any[done] = next_actions(voted_any, f_lo, f_hi)[0][done]
     return result(voted)
+
+
+def next_actions(voted: list[dict], lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per frame with future [lo, hi] (global m): the first voted action at or after lo within hi, its
+    distance from lo [m] and angle [deg] (lane keep, NaN, NaN where none). ``voted`` sorted by position."""
+    pos = np.array([r["position_m"] for r in voted], float)
+    kinds = np.array([r["action"] for r in voted] + [LANE_KEEP], dtype=object)
+    angles = np.array([r["angle_deg"] for r in voted] + [np.nan], float)
+    j = np.searchsorted(pos, lo, side="left")
+    hit = j < len(pos)
+    hit[hit] = pos[j[hit]] <= hi[hit]
+    j = np.where(hit, j, len(pos))
+    dist = np.where(hit, np.append(pos, np.nan)[j] - lo, np.nan)
+    return kinds[j], dist, angles[j]
 
 
 def _frame_sequence(graph: LaneGraph, snaps: Snapshots, k: int, lo: float, hi: float) -> str:

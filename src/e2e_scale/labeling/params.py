@@ -14,6 +14,9 @@ ACTIONS = (LANE_KEEP, LEFT, RIGHT, TURN)
 
 @dataclass  # not frozen: OmegaConf makes a frozen dataclass node read-only
 class LabelParams:
+    """Parameters of the labeler (paper §3.3 and appendix); the YAML comments in configs/section/label.yaml
+    give each one's unit."""
+
     horizon_s: float = 3.0  # future the action must lie within (the model's horizon) [s]
     alpha: float = 0.5  # weight of s_IoU against s_LI in the match score
     window_m: float = 80.0  # length of each snapshot's ego path [m]

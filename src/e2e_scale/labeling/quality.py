@@ -85,11 +85,11 @@ def histogram(values: np.ndarray, width: float, unit: str) -> pd.DataFrame:
     )
 
 
-def action_mix(labels: pd.DataFrame) -> dict[str, float]:
-    """Share of labelled frames per action."""
+def action_mix(labels: pd.DataFrame, column: str = "action") -> dict[str, float]:
+    """Share of labelled frames per action (``column``: ``action_any_fork`` for every fork a turn)."""
     done = labels[labels["status"] == "labelled"]
     n = max(len(done), 1)
-    return {a: round(float((done["action"] == a).sum() / n), 4) for a in ACTIONS}
+    return {a: round(float((done[column] == a).sum() / n), 4) for a in ACTIONS}
 
 
 def bar_figure(table: pd.DataFrame, x: str, y: str, xlabel: str, title: str, path: Path) -> None:

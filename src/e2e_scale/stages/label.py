@@ -11,20 +11,20 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import fields
 from pathlib import Path
 
 import hydra
 import numpy as np
 import pandas as pd
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.labeling import quality
-from e2e_scale.labeling.actions import ACTIONS, LANE_KEEP, TURN, LabelParams, label_session
+from e2e_scale.labeling.actions import label_session
 from e2e_scale.labeling.graph import LaneGraph, lane_graph_from_vector_map
 from e2e_scale.labeling.io import LABELS_FILE, write_labels
+from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, TURN, LabelParams
 from e2e_scale.logs import io
 from e2e_scale.stages._runner import task_overrides, user_errors_as_one_line
 from e2e_scale.stages._shards import Plan, Units, run_sharded
@@ -41,11 +41,6 @@ DISTANCE = "action_distance_distribution.parquet"
 MAP_PROBLEMS = "map_problems.parquet"
 REPORT = "report.md"
 EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "x", "y", "heading", "speed_mps", "map_id"]
-
-
-def params_of(cfg: DictConfig) -> LabelParams:
-    """The labeler's parameters from the config's label section."""
-    return LabelParams(**{f.name: cfg.label[f.name] for f in fields(LabelParams)})
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -88,7 +83,7 @@ def label_map(
     if graph is not None:
         problems += [{"map_id": map_id, **pr} for pr in graph.problems]
     tables, voted_all, turn_q = [], [], []
-    counts = {"snapshots": 0, "unmatched_snapshots": 0}
+    counts: dict = {"snapshots": 0, "unmatched_snapshots": 0, "voted_any_fork": dict.fromkeys(ACTIONS[1:], 0)}
     for sid, e in ego.groupby("session_id", sort=False):
         if sid not in frames:
             continue
@@ -107,8 +102,7 @@ def label_map(
             p,
             problem,
         )
-        for k in counts:
-            counts[k] += c[k]
+        _add_counts(counts, c)
         table["session_id"] = sid
         table["state_index"] = want[found]
         table["speed_mps"] = e["speed_mps"].to_numpy(float)[pos[found]]
@@ -131,6 +125,16 @@ def label_map(
     return tables, voted_all, turn_q, problems, counts
 
 
+def _add_counts(total: dict, part: dict) -> None:
+    """Add a session's (or a task's) counts into ``total`` (numbers, and dicts of numbers by key)."""
+    for k, v in total.items():
+        if isinstance(v, dict):
+            for a in v:
+                v[a] += part[k].get(a, 0)
+        else:
+            total[k] = v + part[k]
+
+
 def _unlabelled(sid: str, states: np.ndarray, reason: str) -> pd.DataFrame:
     return pd.DataFrame(
         {
@@ -143,6 +147,7 @@ def _unlabelled(sid: str, states: np.ndarray, reason: str) -> pd.DataFrame:
             "action_angle_deg": np.nan,
             "lane_sequence_id": "",
             "match_score": np.nan,
+            "action_any_fork": LANE_KEEP,
         }
     )
 
@@ -156,7 +161,7 @@ def plan(cfg: DictConfig, artifact: Artifact, validated: Path, source: Path) -> 
 
     A task labels a run of one map's sessions with one lane graph; its weight is the session's ego states.
     """
-    p = params_of(cfg)
+    p: LabelParams = OmegaConf.to_object(cfg.label)  # the schema node is the library's LabelParams
     tolerance = float(cfg.label.turn_angle_tolerance_deg)
     verdicts = pd.read_parquet(validated / "sessions.parquet")
     frames_tab = io.read_table(source, "frames.parquet", columns=["session_id", "state_index"])
@@ -218,7 +223,7 @@ def write_artifact(
 ) -> BuildResult:
     """The label artifact from every task's result, in unit order (however the units were cut)."""
     voted_all, turn_q, problems = [], [], []
-    counts = {"snapshots": 0, "unmatched_snapshots": 0}
+    counts: dict = {"snapshots": 0, "unmatched_snapshots": 0, "voted_any_fork": dict.fromkeys(ACTIONS[1:], 0)}
     seen_maps: set[str] = set()
     for map_id, (t, v, q, pr, c) in results:
         tables += t
@@ -227,8 +232,7 @@ def write_artifact(
         if map_id not in seen_maps:  # every task of a map reports the map's problems
             problems += pr
             seen_maps.add(map_id)
-        for k in counts:
-            counts[k] += c[k]
+        _add_counts(counts, c)
     labels = pd.concat(tables, ignore_index=True) if tables else _unlabelled("", np.zeros(0, int), "")
     labels = labels.sort_values(["session_id", "state_index"], kind="stable").reset_index(drop=True)
     write_labels(labels, out / LABELS_FILE)
@@ -295,6 +299,11 @@ def write_artifact(
         "action_mix": quality.action_mix(labels),
         "action_counts": {a: int((done["action"] == a).sum()) for a in ACTIONS},
         "voted_actions": {a: int((voted["action"] == a).sum()) for a in ACTIONS if a != LANE_KEEP},
+        # the paper's definition, every fork a turn: what label.min_turn_deg changes
+        "min_turn_deg": float(cfg.label.min_turn_deg),
+        "action_mix_any_fork": quality.action_mix(labels, "action_any_fork"),
+        "action_counts_any_fork": {a: int((done["action_any_fork"] == a).sum()) for a in ACTIONS},
+        "voted_actions_any_fork": {a: int(n) for a, n in counts["voted_any_fork"].items()},
         "turn_angle_agreement": None if agreement is None else round(agreement, 4),
         "turns_checked": len(tq),
         "unlabelled_reasons": {str(k): int(v) for k, v in reasons.items()},
@@ -323,10 +332,19 @@ def render_report(summary: dict, tq: pd.DataFrame, problems: list[dict]) -> str:
         "",
         "## Action mix (labelled frames)",
         "",
-        "| action | frames | share |",
-        "|---|---:|---:|",
+        f"With `label.min_turn_deg` = {summary['min_turn_deg']:g}° a fork successor turning less is lane "
+        'keeping; the paper calls every fork a turn ("multiple outgoing longitudinal edges"). Both:',
+        "",
+        "| action | frames | share | frames, every fork a turn | share, every fork a turn "
+        "| voted actions | voted, every fork a turn |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    lines += [f"| {a} | {summary['action_counts'][a]} | {summary['action_mix'][a]:.2%} |" for a in ACTIONS]
+    lines += [
+        f"| {a} | {summary['action_counts'][a]} | {summary['action_mix'][a]:.2%} "
+        f"| {summary['action_counts_any_fork'][a]} | {summary['action_mix_any_fork'][a]:.2%} "
+        f"| {summary['voted_actions'].get(a, '–')} | {summary['voted_actions_any_fork'].get(a, '–')} |"
+        for a in ACTIONS
+    ]
     lines += ["", "## Unlabelled frames by reason", ""]
     if summary["unlabelled_reasons"]:
         lines += ["| reason | frames |", "|---|---:|"]

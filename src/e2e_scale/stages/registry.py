@@ -291,6 +291,7 @@ STAGES: dict[str, StageSpec] = {
             "action labels (lane keep/change, turn) from vector maps",
             module="e2e_scale.stages.label",
             issue=4,
+            schema_version=2,  # 2: the action mix with every fork a turn beside min_turn_deg's (#13.8)
             identity=_label_identity,
         ),
         StageSpec(
