@@ -29,6 +29,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -388,6 +389,20 @@ def cluster_rungs(
         odd = units.odd[chosen].sum(axis=0)
         rungs.append(Rung(rung_name(size), float(size), float(units.hours[chosen].sum()), table, odd))
     return rungs
+
+
+def grow_cluster_rungs(
+    units: Units, cluster_of_unit: np.ndarray, sizes: Sequence[float], target: np.ndarray, **options: Any
+) -> list[Rung]:
+    """The cluster ladder of whole-session ``units`` (``make_units(.., None)``) whose sessions belong to
+    clusters ``cluster_of_unit`` (any labels); ``options``: the keywords of :func:`cluster_ladder`."""
+    code, ids = pd.factorize(np.asarray(cluster_of_unit), sort=True)
+    per_cluster = np.zeros((len(ids), units.odd.shape[1]))
+    np.add.at(per_cluster, code, units.odd)
+    table = pd.DataFrame(per_cluster, columns=LAYOUT.columns)
+    table.insert(0, "hours", np.bincount(code, weights=units.hours, minlength=len(ids)))
+    grown = cluster_ladder(table, sizes, target, **options)
+    return cluster_rungs(units, code, grown, sizes)
 
 
 def load_rung(artifact_path: Path, name: str) -> pd.DataFrame:

@@ -81,15 +81,9 @@ def build(
     target = odd.LAYOUT.target_vector(targets)
     if lad.granularity == "cluster":
         units = ladder.make_units(sess, weights, codes, None)
-        cluster_code, cluster_ids = pd.factorize(train["cluster"].to_numpy()[units.session], sort=True)
-        per_cluster = np.zeros((len(cluster_ids), units.odd.shape[1]))
-        np.add.at(per_cluster, cluster_code, units.odd)
-        cluster_tab = pd.DataFrame(per_cluster, columns=odd.LAYOUT.columns)
-        cluster_tab.insert(
-            0, "hours", np.bincount(cluster_code, weights=units.hours, minlength=len(cluster_ids))
-        )
-        grown = ladder.cluster_ladder(
-            cluster_tab,
+        rungs = ladder.grow_cluster_rungs(
+            units,
+            train["cluster"].to_numpy()[units.session],
             sizes,
             target,
             seed=int(lad.seed),
@@ -99,7 +93,6 @@ def build(
             ),
             tolerance=float(lad.tolerance),
         )
-        rungs = ladder.cluster_rungs(units, cluster_code, grown, sizes)
     else:
         segment_s = float(lad.segment_minutes) * 60.0 if lad.granularity == "segment" else None
         units = ladder.make_units(sess, weights, codes, segment_s)
