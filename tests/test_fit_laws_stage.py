@@ -166,7 +166,6 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
     from hydra import compose, initialize_config_dir
 
     from e2e_scale.config import CONFIG_DIR
-
     from e2e_scale.stages.fit_laws import evaluation_grid
     from e2e_scale.store import Artifact, BuildResult, publish
 

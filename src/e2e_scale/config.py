@@ -9,6 +9,7 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.labeling.params import LabelParams
 from e2e_scale.laws.settings import ProtocolSettings
 
 #: Where the YAML configs live; E2E_SCALE_CONFIG_DIR points elsewhere (e.g. an installed copy).
@@ -110,9 +111,10 @@ class SplitConfig:
 class LadderConfig:
     min_hours: float = 16.0
     max_hours: float = 8192.0
-    granularity: str = "segment"
+    granularity: str = "cluster"
     segment_minutes: float = 5.0
     candidates: int = 64
+    restarts: int = 20
     seed: int = 0
     tolerance: float = 0.01
 
@@ -124,25 +126,10 @@ class DatasetConfig:
 
 
 @dataclass
-class LabelConfig:
-    horizon_s: float = 3.0
-    alpha: float = 0.5
-    window_m: float = 80.0
-    snapshot_spacing_m: float = 20.0
-    start_margin_m: float = 5.0
-    end_margin_m: float = 15.0
-    start_radius_m: float = 2.5
-    max_heading_deg: float = 60.0
-    off_lane_m: float = 3.5
-    max_lane_changes: int = 2
-    max_paths: int = 64
-    top_k: int = 4
-    min_score: float = 0.6
-    min_turn_deg: float = 30.0
-    tangent_m: float = 1.0
-    vote_radius_m: float = 10.0
-    vote_share: float = 0.5
-    point_spacing_m: float = 1.0
+class LabelConfig(LabelParams):
+    """The label section: the labeler's own parameters (their defaults live in LabelParams) plus the
+    stage's keys (turn-angle quality check, processes)."""
+
     turn_angle_tolerance_deg: float = 10.0
     turn_angle_bin_deg: float = 15.0
     workers: int = 2

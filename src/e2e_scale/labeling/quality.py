@@ -11,8 +11,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from e2e_scale.labeling.actions import ACTIONS, TURN, global_turn_angle
+from e2e_scale.labeling.geometry import global_turn_angle
 from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.params import ACTIONS, TURN
 
 
 def turn_alignment(graph: LaneGraph, turns: pd.DataFrame, tolerance_deg: float) -> pd.DataFrame:
@@ -84,11 +85,11 @@ def histogram(values: np.ndarray, width: float, unit: str) -> pd.DataFrame:
     )
 
 
-def action_mix(labels: pd.DataFrame) -> dict[str, float]:
-    """Share of labelled frames per action."""
+def action_mix(labels: pd.DataFrame, column: str = "action") -> dict[str, float]:
+    """Share of labelled frames per action (``column``: ``action_any_fork`` for every fork a turn)."""
     done = labels[labels["status"] == "labelled"]
     n = max(len(done), 1)
-    return {a: round(float((done["action"] == a).sum() / n), 4) for a in ACTIONS}
+    return {a: round(float((done[column] == a).sum() / n), 4) for a in ACTIONS}
 
 
 def bar_figure(table: pd.DataFrame, x: str, y: str, xlabel: str, title: str, path: Path) -> None:

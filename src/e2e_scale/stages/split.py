@@ -35,7 +35,7 @@ EXCLUDED = "excluded.parquet"
 CELLS = "cells.parquet"
 ODD_REPORT = "odd_report.parquet"
 REPORT = "report.md"
-EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type"]
+EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type", "speed_mps"]
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -137,7 +137,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
 
     # allocation
     ratios = np.array([float(s.ratios[k]) for k in SPLITS])
-    targets = to_container(s.odd_targets)
+    targets = odd.resolve_targets(to_container(s.odd_targets), session_odd.sum(axis=0))  # speed: the pool's
     target = odd.LAYOUT.target_vector(targets)
     result = allocation.allocate(
         cluster_hours,
@@ -146,15 +146,13 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
         target,
         seed=int(s.seed),
         restarts=int(s.restarts),
-        weight=float(s.odd_weight),
-        pool_share=float(s.pool_share),
-        oversize=float(s.oversize),
+        growth=allocation.Growth(float(s.odd_weight), float(s.pool_share), float(s.oversize)),
     )
     split_idx = result.split[label]
     split_name = np.asarray(SPLITS, dtype=object)[split_idx]
 
     # independent leakage audit, before anything is written
-    verdict = audit.audit_leakage(inc.session, inc.cell, split_name, int(s.buffer_rings))
+    verdict = audit.audit_leakage(inc.cell, split_name[inc.session], int(s.buffer_rings))
     if not verdict.passed:
         raise UserError(
             f"leakage audit failed: {verdict.shared_cells} cell(s) shared by two splits, "
@@ -270,6 +268,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, sourc
         "clusters_larger_than_train_share": len(oversized),
         "empty_splits": empty,
         "splits": per_split,
+        "odd_targets": targets,
+        "pool_target_dimensions": [d for d in odd.POOL_DIMENSIONS if d not in s.odd_targets],
         "objective": round(result.objective, 5),
         "best_restart": result.seed,
         "audit": verdict.as_dict(),
@@ -306,7 +306,14 @@ def render_report(
         f"{summary['cells']} cells; largest cluster {summary['largest_cluster_share']:.1%} of the hours.",
         "",
         f"Allocation: best of {s.restarts} restarts (restart {summary['best_restart']}), objective "
-        f"{summary['objective']} = sum over splits of |hours/target - 1| + {s.odd_weight} x mean TV.",
+        f"{summary['objective']} = sum over splits of |hours/target - 1| + {s.odd_weight} x mean TV "
+        f"over {', '.join(odd.LAYOUT.dims)}"
+        + (
+            f"; target of {', '.join(summary['pool_target_dimensions'])}: the pool's own mix (the paper "
+            "prints none)."
+            if summary["pool_target_dimensions"]
+            else "."
+        ),
         "",
         f"**Leakage audit: {'passed' if audit_['passed'] else 'FAILED'}** — {audit_['cells_checked']} cells "
         f"checked, {audit_['shared_cells']} shared by two splits, "
@@ -399,6 +406,7 @@ class SplitReader(Reader):
 class Split(Stage):
     name = "split"
     help = "geofenced, ODD-balanced train/val/test split on H3 cells"
+    schema_version = 2  # 2: speed bins in the ODD objective, tables and report (#13.7)
     inputs = (Input("validate"),)
     reader = SplitReader
 
