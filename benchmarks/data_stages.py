@@ -45,7 +45,7 @@ def make_plan(stage: str, cfg) -> Plan:
     if stage == "validate":
         return validate.plan(cfg, artifact, artifact_for("generate", cfg).require())
     validated = registry.read("validate", cfg)
-    return label.plan(cfg, artifact, validated.path, validated.usable_source())
+    return label.plan(cfg, artifact, validated, validated.usable_source())
 
 
 def sessions_in(stage: str, plan: Plan, span: range) -> int:

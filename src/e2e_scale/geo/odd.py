@@ -39,6 +39,9 @@ DIMENSIONS: dict[str, tuple[str, ...]] = {
 #: dimensions whose target defaults to the pool's own mix when split.odd_targets leaves them out
 POOL_DIMENSIONS = ("speed",)
 
+#: the ego-state columns geofencing and ODD balancing read from a log folder (split, make-splits)
+EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type", "speed_mps"]
+
 
 @dataclass(frozen=True)
 class OddLayout:

@@ -155,14 +155,14 @@ def _label_map_task(args: tuple) -> tuple:
     return args[1], label_map(*args)  # (map id, its result): finish keeps one copy of each map's problems
 
 
-def plan(cfg: DictConfig, artifact: Artifact, validated: Path, source: Path) -> Plan:
+def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -> Plan:
     """Every (map, session) of the usable sessions as a unit, maps in order, sessions as driven on them.
 
     A task labels a run of one map's sessions with one lane graph; its weight is the session's ego states.
     """
     p: LabelParams = OmegaConf.to_object(cfg.label)  # the schema node is the library's LabelParams
     tolerance = float(cfg.label.turn_angle_tolerance_deg)
-    verdicts = pd.read_parquet(validated / "sessions.parquet")
+    verdicts = validated.sessions()
     frames_tab = io.read_table(source, "frames.parquet", columns=["session_id", "state_index"])
     frames_tab = frames_tab.drop_duplicates().sort_values(["session_id", "state_index"], kind="stable")
     ok = set(verdicts.loc[verdicts["status"] == "ok", "session_id"])
@@ -410,7 +410,7 @@ class Label(Stage):
         overrides = task_overrides()
         validated = registry.read("validate", cfg, overrides)
         source = validated.usable_source()
-        out = run_sharded(cfg, "label", lambda c, art: plan(c, art, validated.path, source))
+        out = run_sharded(cfg, "label", lambda c, art: plan(c, art, validated, source))
         if cfg.shard is not None:
             return out  # one part: the merge writes the artifact and its summary
         s = LabelReader(registry.artifact_for("label", cfg, overrides)).summary

@@ -26,17 +26,16 @@ from e2e_scale.errors import UserError
 from e2e_scale.geo import allocation, figures, ladder, odd
 from e2e_scale.logs import io
 from e2e_scale.stages import registry
-from e2e_scale.stages import split as split_stage
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage
-from e2e_scale.store import MANIFEST, Artifact, BuildResult
+from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
 
 
 def check_config(cfg: DictConfig) -> list[float]:
     """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h]."""
-    split_stage.check_config(cfg)
+    registry.get("split").check(cfg)
     lad = cfg.ladder
     if lad.granularity not in ("cluster", "segment", "session"):
         raise UserError(f"ladder.granularity={lad.granularity}: choose cluster, segment or session")
@@ -52,12 +51,12 @@ def check_config(cfg: DictConfig) -> list[float]:
 
 
 def build(
-    cfg: DictConfig, artifact: Artifact, out: Path, split_dir: Path, sizes: Sequence[float]
+    cfg: DictConfig, artifact: Artifact, out: Path, split: Reader, sizes: Sequence[float]
 ) -> BuildResult:
+    """The ladder from the train sessions of ``split`` (the split's reader)."""
     lad = cfg.ladder
-    summary = json.loads((split_dir / MANIFEST).read_text())["summary"]
-    source = Path(summary["source"])
-    table = pd.read_parquet(split_dir / split_stage.SESSIONS)
+    source = split.source
+    table = split.sessions()
     train = table[table["split"] == "train"].reset_index(drop=True)
     pool_hours = float(train["hours"].sum())
     if sizes[-1] > pool_hours:
@@ -68,7 +67,7 @@ def build(
     sessions = io.read_table(source, "sessions.parquet")
     sessions = sessions[sessions["session_id"].isin(train["session_id"])]
     code = pd.Index(train["session_id"])
-    ego = io.read_table(source, "ego_states.parquet", columns=split_stage.EGO_COLUMNS)
+    ego = io.read_table(source, "ego_states.parquet", columns=odd.EGO_COLUMNS)
     ego = ego[ego["session_id"].isin(code)].copy()
     ego["code"] = code.get_indexer(ego["session_id"])
     ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
@@ -254,8 +253,8 @@ class MakeSplits(Stage):
     def run(self, cfg: DictConfig) -> Path:
         sizes = check_config(cfg)
         overrides = task_overrides()
-        split_dir = registry.read("split", cfg, overrides).path
-        out = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split_dir, sizes))
+        split = registry.read("split", cfg, overrides)
+        out = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes))
         summary = LadderReader(registry.artifact_for("make-splits", cfg, overrides)).summary
         for name in summary["rungs"]:
             log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])

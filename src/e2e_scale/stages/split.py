@@ -35,7 +35,6 @@ EXCLUDED = "excluded.parquet"
 CELLS = "cells.parquet"
 ODD_REPORT = "odd_report.parquet"
 REPORT = "report.md"
-EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "lat", "lon", "road_type", "speed_mps"]
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -95,11 +94,12 @@ def _markdown(df: pd.DataFrame) -> list[str]:
     return markdown_table(df, float_format="{:.4f}").splitlines()
 
 
-def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Path, source: Path) -> BuildResult:
+def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, source: Path) -> BuildResult:
+    """The split of ``source``'s sessions that ``validated`` (validate's reader) did not quarantine."""
     s = cfg.split
     sessions_all = io.read_table(source, "sessions.parquet")
-    ego = io.read_table(source, "ego_states.parquet", columns=EGO_COLUMNS)
-    screen = screen_sessions(sessions_all, ego, pd.read_parquet(validated / "sessions.parquet"))
+    ego = io.read_table(source, "ego_states.parquet", columns=odd.EGO_COLUMNS)
+    screen = screen_sessions(sessions_all, ego, validated.sessions())
     excluded = screen[screen["reason"] != ""].reset_index(drop=True)
     kept_ids = screen.loc[screen["reason"] == "", "session_id"]
     sessions = sessions_all[sessions_all["session_id"].isin(kept_ids)].reset_index(drop=True)
@@ -422,7 +422,7 @@ class Split(Stage):
         overrides = task_overrides()
         validated = registry.read("validate", cfg, overrides)
         source = validated.usable_source()
-        out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated.path, source))
+        out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
         summary = SplitReader(registry.artifact_for("split", cfg, overrides)).summary
         for name, v in summary["splits"].items():
             log.info(
