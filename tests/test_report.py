@@ -14,8 +14,7 @@ import pytest
 from _study_helpers import RUNGS, tiny_study_once
 from e2e_scale import study, study_figures
 from e2e_scale.cli import main
-from e2e_scale.markdown import markdown_table
-from e2e_scale.stages.report import Doc, parse_markdown_table
+from e2e_scale.markdown import Doc, markdown_table
 
 REPO_NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "scaling_report.ipynb"
 
@@ -41,11 +40,15 @@ SECTIONS = (
 
 
 # ---- pure pieces -------------------------------------------------------------------------------------------
-def test_markdown_tables_round_trip_and_html_inlines_images(tmp_path):
+def test_markdown_tables_escape_cells_and_html_inlines_images(tmp_path):
     df = pd.DataFrame({"a b": ["x|y", "`z`"], "n": ["1", "2"]})
-    back = parse_markdown_table(markdown_table(df))
-    assert back.equals(df)
-    assert parse_markdown_table("_(no rows)_\n").empty
+    assert markdown_table(df).splitlines() == [
+        "| a b  | n |",
+        "| ---- | - |",
+        "| x\\|y | 1 |",
+        "| `z`  | 2 |",
+    ]
+    assert markdown_table(df.iloc[:0]) == "_(no rows)_\n"
     (tmp_path / "figures").mkdir()
     (tmp_path / "figures" / "f.png").write_bytes(b"\x89PNG fake")
     doc = Doc()

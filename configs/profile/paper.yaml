@@ -15,6 +15,8 @@ generate:
 ladder:
   min_hours: 16.0              # smallest training split [h], the paper's
   max_hours: 8192.0            # largest training split [h], the paper's
+train:
+  batch_size: 1024             # effective batch over all processes [samples]: the paper's, where base_lr 0.001 applies (appendix E); train.micro_batch sets what one GPU holds
 fit_laws:
   backbones: [rn18, rn50]      # both backbones of the paper [names]
   camera_sets: [front, three]  # 1 and 3 cameras [names]

@@ -1,0 +1,249 @@
+"""The report's results: open-loop FDE per rung against the constant-velocity baseline, the scaling curves
+(Figure 1), closed-loop MDBF against hours and the hardware and wall time of every stage."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale import __version__, study_figures
+from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
+from e2e_scale.report.fit import skipped
+from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_sd, num, sample_runs
+from e2e_scale.store import git_revision, host_record
+from e2e_scale.study import Study, fitted_law
+
+#: stages in pipeline order, for the wall-time table
+STAGE_ORDER = (
+    "generate",
+    "validate",
+    "split",
+    "label",
+    "make-splits",
+    "plan",
+    "frame-cache",
+    "train",
+    "evaluate",
+    "fit-laws",
+    "closed-loop",
+)
+
+
+def _open_loop(s: Study, split: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    m = s.metrics()
+    b = s.baseline()
+    return m[m["split"] == split], b[b["split"] == split] if len(b) else b
+
+
+def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> None:
+    d = w.doc
+    d.h(2, "3. Open-loop results per rung")
+    metrics, base = _open_loop(s, split)
+    d.h(3, "FDE per rung vs constant-velocity baseline")
+    if metrics.empty:
+        d.p("No evaluated run yet.")
+        return
+    d.p(
+        "Mean over seeds (± standard deviation where a rung has several). The constant-velocity baseline "
+        "drives straight ahead at the current speed on the same samples; every rung should beat it, or the "
+        "curve measures an unfinished optimisation rather than data."
+        + (
+            ""
+            if len(base)
+            else " **The baseline is absent** from these evaluate artifacts (built before it)."
+        )
+    )
+    rows = []
+    allm = metrics[metrics["scenario"] == "all"]
+    for (h, b, c), g in allm.groupby(["hours", "backbone", "cameras"]):
+        row: dict[str, Any] = {
+            "rung (h)": hours(h),
+            "backbone": b,
+            "cameras": int(c),
+            "seeds": g["seed"].nunique(),
+        }
+        for metric, label in (("fde", "FDE [m]"), ("ade", "ADE [m]"), ("mr", "MR@2m")):
+            row[label] = mean_sd(g.loc[g["metric"] == metric, "value"])
+        if len(base):
+            gb = base[(base["scenario"] == "all") & (base["hours"] == h) & (base["backbone"] == b)]
+            gb = gb[gb["cameras"] == c]
+            cv = gb.loc[gb["metric"] == "fde", "value"].mean()
+            fde = g.loc[g["metric"] == "fde", "value"].mean()
+            row["CV FDE [m]"] = num(cv)
+            row["CV ADE [m]"] = num(gb.loc[gb["metric"] == "ade", "value"].mean())
+            row["CV MR@2m"] = num(gb.loc[gb["metric"] == "mr", "value"].mean())
+            row["FDE / CV"] = num(fde / cv) if cv and not np.isnan(cv) else "–"
+            row["beats CV"] = "✓" if fde < cv else "✗"
+        else:
+            row["CV FDE [m]"] = "n/a"
+        rows.append(row)
+    d.table(pd.DataFrame(rows))
+    d.h(3, "FDE per action type")
+    fde = metrics[(metrics["metric"] == "fde") & metrics["scenario"].isin(SCENARIO_ORDER)]
+    wide = fde.groupby(["hours", "backbone", "cameras", "scenario"])["value"].mean().unstack("scenario")
+    table = pd.DataFrame(
+        {
+            "rung (h)": [hours(i[0]) for i in wide.index],
+            "backbone": [i[1] for i in wide.index],
+            "cameras": [int(i[2]) for i in wide.index],
+        }
+    )
+    for sc in [x for x in SCENARIO_ORDER if x in wide.columns]:
+        table[f"{SCENARIO_LABELS.get(sc, sc)} FDE [m]"] = [num(v) for v in wide[sc]]
+    d.table(table)
+    for r in sample_runs(s.evaluated(), n_sample_runs):
+        w.copy_figure(
+            r.evaluate,
+            "trajectories.png",
+            f"Predicted (x) against true (o) 3 s paths on {r.label}, last evaluated split",
+            prefix=f"evaluate-{r.evaluate.name}",
+        )
+
+
+def _laws(table2: pd.DataFrame) -> dict[tuple[str, str], tuple[str, Any]]:
+    out = {}
+    for _, row in table2.iterrows():
+        out[(str(row["group"]), str(row["scenario"]))] = (
+            str(row["estimator"]),
+            lambda x, row=row: fitted_law(row, x),
+        )
+    return out
+
+
+def scaling_section(w: Writer, s: Study, split: str) -> None:
+    d = w.doc
+    d.h(2, "4. Scaling curves per action type and backbone (Figure 1)")
+    table2 = s.fit_tables().get("table2", pd.DataFrame())
+    points = s.fit_points()
+    metric = str(s.cfg.fit_laws.metric).lower()
+    if not points.empty and "metric" in points:
+        points = points[points["metric"] == metric]
+    if "split" in points:
+        points = points[points["split"] == split]
+    laws = _laws(table2) if not table2.empty else {}
+    unit = METRIC_LABELS.get(metric, metric.upper()) + (" [m]" if metric in ("fde", "ade") else "")
+    path = study_figures.scaling_by_action(
+        points, laws, w.fig_path("study-scaling_by_action.png"), unit, w.dpi
+    )
+    w.own_figure(
+        path,
+        f"{unit} against training hours per action type and backbone, with the law fit-laws chose for each "
+        "(Table 2), extended ×4 beyond the largest rung",
+    )
+    if path is None:
+        d.p("No fitted points.")
+    fit = s.fit_laws
+    figs = sorted((fit.path / "figures").glob("model_size_*.png")) if fit else []
+    for p in figs:
+        w.copy_figure(
+            fit, f"figures/{p.name}", f"Figure 1 (fit-laws): both backbones per action type, {p.stem}"
+        )
+    if not figs:
+        why = "; ".join(t.removeprefix("**skipped** ") for t in skipped(s, "model_size"))
+        d.p(f"No two-backbone figure: fit-laws skipped the model-size comparison ({why or 'one backbone'}).")
+
+
+def closed_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> None:
+    d = w.doc
+    d.h(2, "6. Closed loop: MDBF against training hours")
+    driven = s.driven()
+    keyed = [r for r in s.runs if r.closed_loop is not None]
+    todo = [r for r in keyed if not r.closed_loop.complete]
+    if not driven:
+        if todo:
+            d.p(
+                f"Closed-loop not run (0 of {len(keyed)} runs driven): build one with "
+                f"`{todo[0].closed_loop.build_command}`, or every run with `{w.commands.pipeline}`."
+            )
+        else:
+            d.p(f"Closed-loop not available for this config: {'; '.join(s.notes) or 'no run in the grid'}.")
+        return
+    mdbf = s.mdbf()
+    c = s.cfg.closed_loop
+    d.p(
+        f"{len(driven)} of {len(keyed)} runs driven in `sim={c.sim}` ({', '.join(c.scenarios)}; "
+        f"{c.instances} instance(s) of {c.length_km} km each at {c.rate_hz} Hz). A failure is the footprint "
+        f"leaving the drivable area; MDBF = distance / failures with the {float(c.confidence):.0%} Poisson "
+        "(Garwood) interval; a run without failure has only a lower bound."
+    )
+    table = pd.DataFrame(
+        {
+            "rung (h)": mdbf["hours"].map(hours),
+            "backbone": mdbf["backbone"],
+            "cameras": mdbf["cameras"],
+            "seed": mdbf["seed"],
+            "scenario": mdbf["scenario"],
+            "distance [km]": mdbf["distance_km"].map(num),
+            "failures": mdbf["failures"],
+            "MDBF [km]": [mdbf_text(r) for _, r in mdbf.iterrows()],
+            "oracle failures": mdbf["oracle_failures"],
+        }
+    )
+    d.table(table)
+    if todo:
+        d.p(f"{len(todo)} run(s) not driven yet; the first: `{todo[0].closed_loop.build_command}`.")
+    metrics, base = _open_loop(s, split)
+    fde = metrics[(metrics["metric"] == "fde") & (metrics["scenario"] == "all")]
+    cv = base[(base["metric"] == "fde") & (base["scenario"] == "all")] if len(base) else None
+    path = study_figures.closed_vs_open_loop(
+        fde, mdbf[mdbf["scenario"] == "all"], w.fig_path("study-closed_vs_open_loop.png"), cv, w.dpi
+    )
+    w.own_figure(
+        path,
+        f"Closed-loop MDBF (all scenarios, Poisson interval; ▵ no failure: lower bound) beside open-loop FDE "
+        f"({split} split) against training hours",
+    )
+    for r in sample_runs(driven, n_sample_runs):
+        prefix = f"closed-loop-{r.closed_loop.name}"
+        w.copy_figure(r.closed_loop, "failures.png", f"Failures of {r.label}: where it left the road", prefix)
+        w.copy_figure(
+            r.closed_loop, "rollout.gif", f"Rollout of {r.label}: front camera and predicted path", prefix
+        )
+
+
+def hardware_section(w: Writer, s: Study) -> None:
+    d = w.doc
+    d.h(2, "7. Hardware and wall time")
+    man = s.manifests()
+    me = host_record()
+    d.p(
+        f"This report: built {datetime.now(UTC).isoformat(timespec='seconds')} on `{me['hostname']}` "
+        f"({me['cpu']}, {me['cores']} cores, GPU: {me['gpu'] or 'none'}) by e2e-scale {__version__}, git "
+        f"{(git_revision() or 'unknown')[:12]}. Wall time is each artifact's `build_seconds` (its manifest), "
+        "summed over the grid for train, evaluate and closed-loop; the machine is the one that built it."
+    )
+    if man.empty:
+        return
+    man = man.assign(
+        machine=[
+            f"{h} ({cpu}, {int(c)} cores, GPU: {g or 'none'})" if h else "unknown (built before host records)"
+            for h, cpu, c, g in zip(
+                man["hostname"], man["cpu"], man["cores"].fillna(0), man["gpu"], strict=True
+            )
+        ]
+    )
+    rows = []
+    for stage in [st for st in STAGE_ORDER if st in set(man["stage"])]:
+        g = man[man["stage"] == stage]
+        rows.append(
+            {
+                "stage": stage,
+                "artifacts": len(g),
+                "wall time [s]": num(g["build_seconds"].sum(), 1),
+                "per artifact [s]": num(g["build_seconds"].mean(), 1),
+                "built on": "; ".join(sorted(set(g["machine"]))),
+            }
+        )
+    rows.append(
+        {
+            "stage": "**total**",
+            "artifacts": len(man),
+            "wall time [s]": num(man["build_seconds"].sum(), 1),
+            "per artifact [s]": "",
+            "built on": "",
+        }
+    )
+    d.table(pd.DataFrame(rows))
