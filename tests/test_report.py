@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shlex
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -14,12 +15,15 @@ import pytest
 from _study_helpers import RUNGS, tiny_study_once
 from e2e_scale import study, study_figures
 from e2e_scale.cli import main
+from e2e_scale.laws.report import SECTIONS as FIT_SECTIONS
 from e2e_scale.markdown import Doc, markdown_table
+from e2e_scale.report.fit import FIT_ORDER, NOTES_KEY, WARNINGS_KEY, from_csv, summary_lines, table_view
 
 REPO_NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "scaling_report.ipynb"
 
 #: headings of the report, in the paper's order
 SECTIONS = (
+    "## Protocol",
     "## 1. Dataset and ODD",
     "### 1.2 ODD per split",
     "### 1.3 Action labels",
@@ -59,6 +63,23 @@ def test_markdown_tables_escape_cells_and_html_inlines_images(tmp_path):
     assert 'src="data:image/png;base64,' in page and "figures/f.png" not in page
     assert "<code>code</code>" in page and "<strong>caption</strong>" in page and "x|y" in page
     assert "![a **caption**](figures/f.png)" in doc.markdown()
+
+
+def test_fit_tables_come_back_from_csv_with_infinite_hours_and_empty_text():
+    csv = pd.DataFrame(
+        {"pred_hours": ["12.5", "unreachable", None], "note": ["a", None, "b"], "n": [1, 2, 3]}
+    )
+    back = from_csv(csv)
+    assert back["pred_hours"].iloc[0] == 12.5 and np.isinf(back["pred_hours"].iloc[1])
+    assert np.isnan(back["pred_hours"].iloc[2]) and back["note"].tolist() == ["a", "", "b"]
+    assert back["n"].tolist() == [1, 2, 3]
+    assert sorted(FIT_ORDER) == sorted(name for name, _ in FIT_SECTIONS)  # every section of fit-laws, once
+    assert FIT_ORDER[:2] == ("selection", "comparison")
+    # warnings and interval notes only where fit-laws' summary lists them ("warnings" today is a count)
+    assert summary_lines({"warnings": 2}, WARNINGS_KEY) == [] and summary_lines({}, NOTES_KEY) == []
+    assert summary_lines({NOTES_KEY: ["rn18-1cam/all: 18 of 20 refits"]}, NOTES_KEY) == [
+        "rn18-1cam/all: 18 of 20 refits"
+    ]
 
 
 def test_fitted_law_evaluates_the_table_row():
@@ -148,6 +169,67 @@ def test_report_has_every_section_in_order_and_every_figure(tiny_study):
     assert manifest["host"]["cores"] and manifest["counts"]["figures"] == len(images)
     stamp = (art / "COMPLETE").stat().st_mtime_ns
     assert main(["report", *args]) == 0 and (art / "COMPLETE").stat().st_mtime_ns == stamp  # a no-op
+
+
+def test_report_opens_with_the_protocol_table(tiny_study):
+    root, args, _ = tiny_study
+    assert main(["report", *args]) == 0
+    md = (root / "report" / "report.md").read_text()
+    protocol = md[md.index("## Protocol") : md.index("## 1. Dataset and ODD")]
+    assert md.index("## Protocol") < md.index("## 1. Dataset and ODD")
+    head = next(line for line in protocol.splitlines() if line.startswith("| setting"))
+    assert [c.strip() for c in head.strip("| ").split("|")] == [
+        "setting",
+        "paper",
+        "this run",
+        "paper section",
+    ]
+    rows = {line.split("|")[1].strip(): line for line in protocol.splitlines() if line.startswith("| ")}
+    # the tiny study's own overrides (train.batch_size=8, train.max_steps=3) and profile=test's ladder
+    assert "| 1024 " in rows["effective batch [samples] (`train.batch_size`)"]
+    assert "| 8 " in rows["effective batch [samples] (`train.batch_size`)"]
+    assert (
+        "| none " in rows["step cap (`train.max_steps`)"] and "| 3 " in rows["step cap (`train.max_steps`)"]
+    )
+    assert "0.0625 … 0.25" in rows["training ladder [h] (`ladder.min_hours`, `ladder.max_hours`)"]
+    assert "§5.1" in rows["step cap (`train.max_steps`)"]
+    assert not any("train.precision" in r or "model.prior" in r for r in rows)  # test keeps fp32, no prior
+
+
+def test_fit_laws_tables_from_csv_match_its_own_markdown(tiny_study):
+    _root, args, _ = tiny_study
+    s = study.load(args)
+    tables = s.fit_tables()
+    assert {"selection", "table1", "table2", "extrapolation"} <= set(tables)
+    for name, df in tables.items():
+        own = (s.fit_laws.path / "tables" / f"{name}.md").read_text()
+        assert markdown_table(table_view(name, df)) == own, name
+
+
+def test_report_reads_fit_laws_as_data_not_markdown(tiny_study, tmp_path):
+    """A copy of the study without any of fit-laws' Markdown gives the same tables; its warnings and interval
+    notes come from its manifest summary."""
+    root, args, _ = tiny_study
+    assert main(["report", *args]) == 0
+    original = (root / "report" / "report.md").read_text()
+    copy = tmp_path / "root"
+    shutil.copytree(root, copy, symlinks=True)
+    (fit,) = (copy / "fit-laws").glob("*-*")
+    for md in fit.rglob("*.md"):
+        md.unlink()
+    manifest = json.loads((fit / "manifest.json").read_text())
+    manifest["summary"][WARNINGS_KEY] = ["a warning fit-laws lists"]
+    manifest["summary"][NOTES_KEY] = ["an interval note"]
+    (fit / "manifest.json").write_text(json.dumps(manifest))
+    other = [a for a in args if not a.startswith("paths.root=")]
+    assert main(["report", *other, f"paths.root={copy}", "force=true"]) == 0
+    md = (copy / "report" / "report.md").read_text()
+    section = md[md.index("## 5. Scaling laws") : md.index("## 6. Closed loop")]
+    before = original[original.index("## 5. Scaling laws") : original.index("## 6. Closed loop")]
+    tables = [line for line in section.splitlines() if line.startswith("|")]
+    assert tables and tables == [line for line in before.splitlines() if line.startswith("|")]
+    assert "Warnings of the fit:\n\n- a warning fit-laws lists" in section
+    assert "### Interval notes\n\n- an interval note" in section
 
 
 def test_report_without_closed_loop_names_the_command(tiny_study):

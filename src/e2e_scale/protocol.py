@@ -334,7 +334,7 @@ PAPER: tuple[Setting, ...] = (
 
 #: what the paper trained on, for the hardware row (App. E: distributed training)
 PAPER_DEVICE = "GPU"
-PAPER_DEVICE_SECTION = "App. E (Hyperparameters): distributed training; its hardware part gives no detail"
+PAPER_DEVICE_SECTION = "App. E (Hyperparameters): distributed training (its hardware subsection is empty)"
 
 
 def differences(

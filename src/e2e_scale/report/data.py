@@ -67,9 +67,9 @@ def protocol_section(w: Writer, s: Study, devices: Iterable[str] = ()) -> None:
         )
         return
     d.p(
-        f"Where this study departs from the paper's protocol: {len(table)} of the "
-        f"{len(protocol.PAPER)} settings `e2e_scale.protocol.PAPER` compares, computed from this config. "
-        "Its curves measure this protocol, not the paper's."
+        "Where this study departs from the paper's protocol, computed from this config against "
+        f"`e2e_scale.protocol.PAPER` ({len(protocol.PAPER)} settings, each with the paper's section) and "
+        "from the machines its runs trained on. Its curves measure this protocol, not the paper's."
     )
     d.table(table)
 

@@ -32,9 +32,9 @@ def from_csv(df: pd.DataFrame) -> pd.DataFrame:
     numeric again; text cells a CSV left empty back to ''."""
     out = df.copy()
     for col in out.columns:
-        if out[col].dtype != object:
-            continue
         values = out[col]
+        if not (pd.api.types.is_object_dtype(values) or pd.api.types.is_string_dtype(values)):
+            continue
         never = values.eq(UNREACHABLE)
         numbers = pd.to_numeric(values.where(~never), errors="coerce")
         if never.any() and (numbers.notna() | never | values.isna()).all():
