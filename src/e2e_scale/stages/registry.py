@@ -353,6 +353,7 @@ STAGES: dict[str, StageSpec] = {
             "the study's report: every table and figure in the paper's order, report.md and report.html",
             module="e2e_scale.stages.report",
             issue=8,
+            schema_version=2,  # 2: the report opens with the protocol table (issue 13.9)
             identity=_report_identity,
         ),
         StageSpec(
