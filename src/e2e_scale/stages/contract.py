@@ -20,6 +20,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, ClassVar
 
+import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
@@ -67,17 +68,10 @@ class Reader:
     def counts(self) -> dict[str, Any]:
         return self.manifest.get("counts", {})
 
-    def report_lines(self) -> list[str]:
-        """Markdown for the study report of a stage that has no section of its own: its headline figures."""
+    def report_table(self) -> pd.DataFrame:
+        """What the study report shows of a stage without a section of its own: its headline figures."""
         flat = {k: v for k, v in self.summary.items() if isinstance(v, (str, int, float, bool))}
-        if not flat:
-            return []
-        import pandas as pd
-
-        from e2e_scale.markdown import markdown_table
-
-        rows = pd.DataFrame({"figure": list(flat), "value": [str(v) for v in flat.values()]})
-        return [markdown_table(rows), ""]
+        return pd.DataFrame({"figure": list(flat), "value": [str(v) for v in flat.values()]})
 
 
 class Stage(ABC):
