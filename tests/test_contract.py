@@ -148,6 +148,19 @@ def test_no_stage_module_imports_another():
     assert not offenders, offenders
 
 
+def test_help_imports_no_heavy_library():
+    """Stage modules keep torch, the simulator and figures inside their functions: `--help` stays quick."""
+    code = (
+        "import sys; from e2e_scale.cli import main; main(['--help']); "
+        "print(sorted(m for m in ('torch', 'trajdata', 'matplotlib', 'networkx', 'shapely', 'cv2') "
+        "if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
 def test_every_registered_stage_is_a_stage_with_help():
     for name, stage in registry.stages().items():
         assert isinstance(stage, Stage) and stage.name == name and stage.help

@@ -21,28 +21,24 @@ import json
 import logging
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
-from e2e_scale.sim import figures
-from e2e_scale.sim.controller import ControllerGains
-from e2e_scale.sim.loop import DynamicsFactory, LoopResult, LoopSettings, Renderer, run_loop
-from e2e_scale.sim.mdbf import mdbf
-from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
-from e2e_scale.sim.scenarios import SCENARIOS, Instance, Scenario, instances, world_scenario
-from e2e_scale.sim.vehicle import VehicleParams
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
-from e2e_scale.training.checkpoint import load_trained
-from e2e_scale.training.inputs import train_image_size
-from e2e_scale.training.runtime import check_train_config, setup_runtime
+
+if TYPE_CHECKING:
+    from e2e_scale.sim.controller import ControllerGains
+    from e2e_scale.sim.loop import DynamicsFactory, LoopResult, LoopSettings
+    from e2e_scale.sim.scenarios import Instance, Scenario
+    from e2e_scale.sim.vehicle import VehicleParams
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +47,9 @@ SIMS = ("world", "highway_env")
 
 def check_config(cfg: DictConfig) -> None:
     """Start-up checks of the closed_loop section (the train checks run too)."""
+    from e2e_scale.sim.scenarios import SCENARIOS
+    from e2e_scale.training.runtime import check_train_config
+
     check_train_config(cfg)
     c = cfg.closed_loop
     if c.sim not in SIMS:
@@ -115,6 +114,9 @@ def scenarios_from_config(
     cfg: DictConfig, vehicle: VehicleParams | None = None
 ) -> tuple[list[Scenario], list[Instance], DynamicsFactory | None]:
     """The scenarios, their instances and the dynamics that drive them (None: our bicycle)."""
+    from e2e_scale.sim.scenarios import instances, world_scenario
+    from e2e_scale.sim.vehicle import VehicleParams
+
     c = cfg.closed_loop
     if c.sim == "highway_env":
         from e2e_scale.sim import highway
@@ -157,6 +159,10 @@ def scenarios_from_config(
 def settings_from_config(
     cfg: DictConfig, record: bool
 ) -> tuple[VehicleParams, ControllerGains, LoopSettings]:
+    from e2e_scale.sim.controller import ControllerGains
+    from e2e_scale.sim.loop import LoopSettings
+    from e2e_scale.sim.vehicle import VehicleParams
+
     c = cfg.closed_loop
     settings = LoopSettings(
         rate_hz=float(c.rate_hz),
@@ -172,6 +178,8 @@ def scenario_metrics(
     scs: list[Scenario], insts: list[Instance], result: LoopResult, confidence: float
 ) -> dict[str, dict]:
     """MDBF per scenario and over all of them."""
+    from e2e_scale.sim.mdbf import mdbf
+
     out = {}
     groups = {sc.name: [i for i, inst in enumerate(insts) if inst.scenario == k] for k, sc in enumerate(scs)}
     groups["all"] = list(range(len(insts)))
@@ -187,6 +195,13 @@ def scenario_metrics(
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
+    from e2e_scale.sim import figures
+    from e2e_scale.sim.loop import Renderer, run_loop
+    from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
+    from e2e_scale.training.checkpoint import load_trained
+    from e2e_scale.training.inputs import train_image_size
+    from e2e_scale.training.runtime import setup_runtime
+
     run = artifact_for("train", cfg).name
     rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     model, meta = load_trained(trained, rt.device)

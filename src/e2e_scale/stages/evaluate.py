@@ -26,10 +26,6 @@ from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
-from e2e_scale.training import loop, metrics, samples
-from e2e_scale.training.checkpoint import load_trained
-from e2e_scale.training.data import TrajectoryDataset
-from e2e_scale.training.runtime import check_train_config, setup_runtime
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +61,11 @@ def trajectory_figure(
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
+    from e2e_scale.training import loop, metrics, samples
+    from e2e_scale.training.checkpoint import load_trained
+    from e2e_scale.training.data import TrajectoryDataset
+    from e2e_scale.training.runtime import setup_runtime
+
     e = cfg.evaluate
     unknown = [s for s in e.splits if s not in ("val", "test")]
     if unknown or not e.splits:
@@ -149,6 +150,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
 
 
 def run(cfg: DictConfig) -> Path:
+    from e2e_scale.training.runtime import check_train_config
+
     check_train_config(cfg)
     trained = artifact_for("train", cfg, task_overrides()).require()
     path = run_stage(cfg, "evaluate", lambda c, art, tmp: build(c, art, tmp, trained))

@@ -13,15 +13,15 @@ import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
-from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
-from e2e_scale.laws.data import SCENARIO_ORDER, build_curves, read_points
-from e2e_scale.laws.report import write_report
+
+if TYPE_CHECKING:
+    from e2e_scale.laws.analyses import ProtocolSettings
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
@@ -41,6 +41,7 @@ def settings_from(cfg: DictConfig) -> ProtocolSettings:
 
     from e2e_scale.config import to_container
     from e2e_scale.geo.ladder import ladder_sizes
+    from e2e_scale.laws.analyses import ProtocolSettings
 
     settings = ProtocolSettings.from_mapping(to_container(cfg.fit_laws))
     if settings.ladder_hours is None and not cfg.fit_laws.input:
@@ -55,6 +56,8 @@ def settings_from(cfg: DictConfig) -> ProtocolSettings:
 
 def collect_evaluations(cfg: DictConfig, path: Path) -> Path:
     """Concatenate the metrics.csv of every finished evaluate run of the grid into ``path``; list the rest."""
+    from e2e_scale.laws.data import SCENARIO_ORDER
+
     grid = evaluation_grid(cfg, task_overrides())
     done = [a for a in grid if a.complete]
     for missing in (a for a in grid if not a.complete):
@@ -73,6 +76,10 @@ def collect_evaluations(cfg: DictConfig, path: Path) -> Path:
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
+    from e2e_scale.laws.analyses import run_protocol
+    from e2e_scale.laws.data import build_curves, read_points
+    from e2e_scale.laws.report import write_report
+
     settings = settings_from(cfg)
     if cfg.fit_laws.input:
         path = Path(cfg.fit_laws.input).resolve()

@@ -22,8 +22,6 @@ from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult, publish
-from e2e_scale.training import frames as frame_io
-from e2e_scale.training.inputs import train_image_size
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +33,8 @@ def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
 
 def frame_size(cfg: DictConfig, source: Path) -> tuple[int, int]:
     """(width, height) the model sees: train.image_width/height, else the front camera's own size."""
+    from e2e_scale.training.inputs import train_image_size
+
     size = train_image_size(cfg)
     if size is not None:
         return int(size[0]), int(size[1])
@@ -52,6 +52,8 @@ def frame_size(cfg: DictConfig, source: Path) -> tuple[int, int]:
 
 def wanted(cfg: DictConfig, n_states: int, size: tuple[int, int]) -> bool:
     """Whether train/evaluate read frames from the cache (``train.frame_cache``: auto | true | false)."""
+    from e2e_scale.training import frames as frame_io
+
     mode = str(cfg.train.frame_cache).lower()
     if mode not in ("auto", "true", "false"):
         raise UserError(f"train.frame_cache={cfg.train.frame_cache}: choose auto, true or false")
@@ -62,6 +64,8 @@ def wanted(cfg: DictConfig, n_states: int, size: tuple[int, int]) -> bool:
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, source: Path) -> BuildResult:
+    from e2e_scale.training import frames as frame_io
+
     size = frame_size(cfg, source)
     frames = io.read_table(source, "frames.parquet")
     n = frame_io.build_cache(source, frames, list(cfg.cameras.views), size, out, int(cfg.train.cache_workers))
@@ -82,6 +86,8 @@ def ensure(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
 
 def open_frames(cfg: DictConfig, keys: pd.DataFrame, overrides: Sequence[str] = ()):
     """Frames for the samples ``keys``: from the cache when wanted, else decoded from the JPEGs."""
+    from e2e_scale.training import frames as frame_io
+
     source = log_source(cfg, overrides)
     size = frame_size(cfg, source)
     frames = io.read_table(source, "frames.parquet")
@@ -103,6 +109,8 @@ class FrameCache(Stage):
     reader = FrameCacheReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        from e2e_scale.training.inputs import train_image_size
+
         subset = {"size": train_image_size(cfg), "cameras": list(cfg.cameras.views)}
         return f"{cfg.run_name}-{cfg.cameras.name}", subset
 

@@ -7,7 +7,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -21,18 +21,16 @@ from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.stages.contract import Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
-from e2e_scale.world.camera import camera_rig
-from e2e_scale.world.driving import plan_recovery_clips
-from e2e_scale.world.figures import contact_sheet, region_maps
-from e2e_scale.world.geography import REGIONS
-from e2e_scale.world.sessions import plan_sessions
-from e2e_scale.world.summary import world_summary
-from e2e_scale.world.synth import RegionResult, RegionTask, generate_region
+
+if TYPE_CHECKING:
+    from e2e_scale.world.synth import RegionResult
 
 log = logging.getLogger(__name__)
 
 
 def _check_config(cfg: DictConfig) -> None:
+    from e2e_scale.world.geography import REGIONS
+
     w = cfg.world
     if not 1 <= w.regions <= len(REGIONS):
         raise UserError(f"world.regions={w.regions}: the catalogue has 1 to {len(REGIONS)} regions")
@@ -59,6 +57,8 @@ def _check_config(cfg: DictConfig) -> None:
 
 def recovery_clips(cfg: DictConfig, plans: list) -> list | None:
     """The recovery clips' plans and perturbations (``generate.recovery``), or None when off."""
+    from e2e_scale.world.driving import plan_recovery_clips
+
     g, w = cfg.generate, cfg.world
     if not g.recovery:
         return None
@@ -100,6 +100,10 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
 
     A task drives a run of one region's sessions on one map and scene; a session's weight is its length.
     """
+    from e2e_scale.world.camera import camera_rig
+    from e2e_scale.world.sessions import plan_sessions
+    from e2e_scale.world.synth import RegionTask, generate_region
+
     _check_config(cfg)
     w, cam = cfg.world, cfg.camera
     plans, hubs = plan_sessions(
@@ -223,6 +227,10 @@ def write_world(
     recovery: list | None,
 ) -> BuildResult:
     """The log folder's tables, figures and summary from one result per region, in region order."""
+    from e2e_scale.world.figures import contact_sheet, region_maps
+    from e2e_scale.world.geography import REGIONS
+    from e2e_scale.world.summary import world_summary
+
     w = cfg.world
     sessions = pd.concat([r.sessions for r in results], ignore_index=True)
     ego = pd.concat([r.ego_states for r in results], ignore_index=True)

@@ -11,18 +11,17 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.errors import UserError
-from e2e_scale.labeling import quality
-from e2e_scale.labeling.actions import label_session
-from e2e_scale.labeling.graph import LaneGraph, lane_graph_from_vector_map
-from e2e_scale.labeling.io import LABELS_FILE, load_labels, write_labels
-from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, TURN, LabelParams
+
+if TYPE_CHECKING:
+    from e2e_scale.labeling.graph import LaneGraph
+    from e2e_scale.labeling.params import LabelParams
 from e2e_scale.logs import io
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
@@ -66,6 +65,11 @@ def label_map(
     tolerance_deg: float,
 ) -> tuple[list[pd.DataFrame], list[pd.DataFrame], list[pd.DataFrame], list[dict], dict]:
     """Label every session of one map: (frame tables, voted actions, turn quality, map problems, counts)."""
+    from e2e_scale.labeling import quality
+    from e2e_scale.labeling.actions import label_session
+    from e2e_scale.labeling.graph import lane_graph_from_vector_map
+    from e2e_scale.labeling.params import ACTIONS, TURN
+
     path = io.map_file(source, map_id)
     graph: LaneGraph | None = None
     problem = ""
@@ -135,6 +139,8 @@ def _add_counts(total: dict, part: dict) -> None:
 
 
 def _unlabelled(sid: str, states: np.ndarray, reason: str) -> pd.DataFrame:
+    from e2e_scale.labeling.params import LANE_KEEP
+
     return pd.DataFrame(
         {
             "session_id": sid,
@@ -221,6 +227,10 @@ def write_artifact(
     n_sessions: int,
 ) -> BuildResult:
     """The label artifact from every task's result, in unit order (however the units were cut)."""
+    from e2e_scale.labeling import quality
+    from e2e_scale.labeling.io import LABELS_FILE, write_labels
+    from e2e_scale.labeling.params import ACTIONS, LANE_KEEP
+
     voted_all, turn_q, problems = [], [], []
     counts: dict = {"snapshots": 0, "unmatched_snapshots": 0, "voted_any_fork": dict.fromkeys(ACTIONS[1:], 0)}
     seen_maps: set[str] = set()
@@ -323,6 +333,8 @@ def write_artifact(
 
 
 def render_report(summary: dict, tq: pd.DataFrame, problems: list[dict]) -> str:
+    from e2e_scale.labeling.params import ACTIONS
+
     lines = [
         f"# Action labels of `{summary['source']}`",
         "",
@@ -392,6 +404,8 @@ class LabelReader(Reader):
     """The finished labels: one row per frame (action type, distance ahead, angle, status and reason)."""
 
     def labels(self) -> pd.DataFrame:
+        from e2e_scale.labeling.io import LABELS_FILE, load_labels
+
         return load_labels(self.path / LABELS_FILE)
 
 

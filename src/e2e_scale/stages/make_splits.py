@@ -15,7 +15,7 @@ import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -23,7 +23,9 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
-from e2e_scale.geo import allocation, figures, ladder, odd
+
+if TYPE_CHECKING:
+    from e2e_scale.geo import ladder
 from e2e_scale.logs import io
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
@@ -35,6 +37,8 @@ log = logging.getLogger(__name__)
 
 def check_config(cfg: DictConfig) -> list[float]:
     """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h]."""
+    from e2e_scale.geo import ladder
+
     registry.get("split").check(cfg)
     lad = cfg.ladder
     if lad.granularity not in ("cluster", "segment", "session"):
@@ -54,6 +58,8 @@ def build(
     cfg: DictConfig, artifact: Artifact, out: Path, split: Reader, sizes: Sequence[float]
 ) -> BuildResult:
     """The ladder from the train sessions of ``split`` (the split's reader)."""
+    from e2e_scale.geo import allocation, figures, ladder, odd
+
     lad = cfg.ladder
     source = split.source
     table = split.sessions()
@@ -225,6 +231,8 @@ class LadderReader(Reader):
 
     def rung(self, name: str) -> pd.DataFrame:
         """The training segments of rung ``name`` (session_id, start, end, hours)."""
+        from e2e_scale.geo import ladder
+
         return ladder.load_rung(self.path, name)
 
     def held_out(self, split: str) -> pd.DataFrame:
@@ -234,6 +242,8 @@ class LadderReader(Reader):
         return pd.read_parquet(self.path / f"{split}.parquet")
 
     def table(self) -> pd.DataFrame:
+        from e2e_scale.geo import ladder
+
         return pd.read_parquet(self.path / ladder.LADDER_TABLE)
 
 

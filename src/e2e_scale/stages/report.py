@@ -18,8 +18,6 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from e2e_scale import report
-from e2e_scale.report import FIGURES, Commands
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
@@ -42,9 +40,13 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, found: Study) -> BuildResult:
+    from e2e_scale.report import Commands
+
     commands = Commands(
         report=build_command("report", found.overrides), pipeline=build_command("pipeline", found.overrides)
     )
+    from e2e_scale import report
+
     doc = report.write(found, out, commands)
     (out / REPORT_MD).write_text(doc.markdown())
     profile = profile_name(cfg, found.overrides)
@@ -62,6 +64,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, found: Study) -> Build
 
 def publish_latest(path: Path, root: Path) -> tuple[Path, Path | None]:
     """Copy the artifact's report to ``<root>/report/`` (links point into the artifact's figures)."""
+    from e2e_scale.report import FIGURES
+
     md = (path / REPORT_MD).read_text().replace(f"]({FIGURES}/", f"]({path.name}/{FIGURES}/")
     top = root / "report"
     write_atomic(top / REPORT_MD, md)

@@ -18,7 +18,6 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
-from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
 from e2e_scale.logs import io
 from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import registry
@@ -39,6 +38,8 @@ REPORT = "report.md"
 
 def check_config(cfg: DictConfig) -> None:
     """Start-up checks of the split section: fail before any data is read."""
+    from e2e_scale.geo import odd
+
     s = cfg.split
     ratios = dict(s.ratios)
     if set(ratios) != set(SPLITS) or any(v <= 0 for v in ratios.values()):
@@ -96,6 +97,8 @@ def _markdown(df: pd.DataFrame) -> list[str]:
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, source: Path) -> BuildResult:
     """The split of ``source``'s sessions that ``validated`` (validate's reader) did not quarantine."""
+    from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
+
     s = cfg.split
     sessions_all = io.read_table(source, "sessions.parquet")
     ego = io.read_table(source, "ego_states.parquet", columns=odd.EGO_COLUMNS)
@@ -295,6 +298,8 @@ def render_report(
     sessions: pd.DataFrame,
     cfg: DictConfig,
 ) -> str:
+    from e2e_scale.geo import odd
+
     s = cfg.split
     audit_ = summary["audit"]
     lines = [

@@ -17,48 +17,40 @@ import math
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
-import torch
-import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
-from e2e_scale.geo import ladder
-from e2e_scale.model.network import TrajectoryModel, parameter_counts
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, publish
-from e2e_scale.training import loop, samples, schedule
-from e2e_scale.training.checkpoint import (
-    MODEL_FILE,
-    load_trained,
-    save_model,
-)
-from e2e_scale.training.data import TrajectoryDataset
-from e2e_scale.training.inputs import train_image_size
-from e2e_scale.training.precision import resolve_precision
-from e2e_scale.training.runtime import (  # noqa: F401 (export_...: tests/test_sweep.py reaches it here)
-    Runtime,
-    check_train_config,
-    export_submitit_distributed_env,
-    model_spec,
-    setup_runtime,
-)
+
+if TYPE_CHECKING:
+    import torch
+
+    from e2e_scale.model.network import TrajectoryModel
+    from e2e_scale.training import loop, samples
+    from e2e_scale.training.data import TrajectoryDataset
+    from e2e_scale.training.runtime import Runtime
 
 log = logging.getLogger(__name__)
 
 
 def rung_hours(cfg: DictConfig, sizes: Sequence[float]) -> float:
+    from e2e_scale.geo import ladder
+
     return float(next(s for s in sizes if ladder.rung_name(s) == str(cfg.dataset.name)))
 
 
 def epochs(cfg: DictConfig, sizes: Sequence[float]) -> float:
     """The linearly decreasing schedule's epochs for this rung, from the composed ladder."""
+    from e2e_scale.training import schedule
+
     return schedule.linear_epochs(rung_hours(cfg, sizes), max(sizes), float(cfg.train.base_epochs))
 
 
@@ -69,6 +61,9 @@ def sample_ids(table: pd.DataFrame):
 
 def prepare(cfg: DictConfig, overrides: Sequence[str]) -> tuple[samples.SampleSet, TrajectoryDataset]:
     """The rung's training samples and their Dataset (frames from the cache when it pays)."""
+    from e2e_scale.training import samples
+    from e2e_scale.training.data import TrajectoryDataset
+
     segments = registry.read("make-splits", cfg, overrides).rung(str(cfg.dataset.name))
     labels = registry.read("label", cfg, overrides).labels()
     source = registry.read("validate", cfg, overrides).usable_source()
@@ -85,6 +80,9 @@ def prepare(cfg: DictConfig, overrides: Sequence[str]) -> tuple[samples.SampleSe
 
 
 def fit_settings(cfg: DictConfig, n_samples: int, sizes: Sequence[float], world: int) -> loop.FitSettings:
+    from e2e_scale.training import loop, schedule
+    from e2e_scale.training.precision import resolve_precision
+
     t = cfg.train
     if t.batch_size % world:
         raise UserError(f"train.batch_size={t.batch_size} must be divisible by the {world} processes")
@@ -118,6 +116,9 @@ def work_dir(artifact: Artifact) -> Path:
 
 def write_outputs(out: Path, model: TrajectoryModel, work: Path, meta: dict) -> dict[str, float]:
     """model.pt, the step logs as JSONL and CSV, and a loss curve."""
+    from e2e_scale.training import loop
+    from e2e_scale.training.checkpoint import MODEL_FILE, save_model
+
     save_model(out / MODEL_FILE, model, meta)
     steps_jsonl = work / loop.STEP_LOG
     shutil.copy2(steps_jsonl, out / loop.STEP_LOG)
@@ -148,6 +149,12 @@ def train_model(
     rt: Runtime,
     sizes: Sequence[float],
 ) -> tuple[TrajectoryModel, loop.FitSettings, loop.FitResult]:
+    import torch
+
+    from e2e_scale.model.network import TrajectoryModel
+    from e2e_scale.training import loop
+    from e2e_scale.training.runtime import model_spec
+
     spec = model_spec(cfg)
     torch.manual_seed(int(cfg.train.seed))
     model = TrajectoryModel(spec)
@@ -171,6 +178,9 @@ def train_model(
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime, sizes) -> BuildResult:
+    from e2e_scale.model.network import parameter_counts
+    from e2e_scale.training.precision import resolve_precision
+
     s, dataset = prepared
     work = work_dir(artifact)
     model, settings, result = train_model(cfg, s, dataset, work, rt, sizes)
@@ -201,6 +211,10 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
 
 
 def run(cfg: DictConfig) -> Path:
+    import torch.distributed as dist
+
+    from e2e_scale.training.runtime import check_train_config, setup_runtime
+
     sizes = check_train_config(cfg)
     overrides = task_overrides()
     artifact = artifact_for("train", cfg, overrides)
@@ -262,6 +276,8 @@ class TrainReader(Reader):
     """A trained run: its model (eval mode) with metadata, and the inputs it was trained on."""
 
     def model(self, device: torch.device | str = "cpu") -> tuple[TrajectoryModel, dict]:
+        from e2e_scale.training.checkpoint import load_trained
+
         return load_trained(self.path, device)
 
 
@@ -273,6 +289,9 @@ class Train(Stage):
     reader = TrainReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        from e2e_scale.training.inputs import train_image_size
+        from e2e_scale.training.precision import resolve_precision
+
         if not cfg.dataset.name:
             raise UserError(
                 "train and evaluate need a rung of the ladder: add dataset=<name>, e.g. dataset=16h "
@@ -293,9 +312,13 @@ class Train(Stage):
         return name, subset
 
     def check(self, cfg: DictConfig) -> None:
+        from e2e_scale.training.runtime import check_train_config
+
         check_train_config(cfg)
 
     def run(self, cfg: DictConfig) -> Path:
+        import torch.distributed as dist
+
         try:
             return run(cfg)
         finally:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import torch.distributed as dist
 from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
@@ -46,6 +45,8 @@ def selected_run(cfg: DictConfig) -> DictConfig:
 
 def run(cfg: DictConfig) -> Path | None:
     """Train (or resume, or find finished) and evaluate; the evaluate artifact on rank 0, else None."""
+    import torch.distributed as dist
+
     cfg = selected_run(cfg)
     train = registry.get("train")
     train.check(cfg)
@@ -70,6 +71,8 @@ class TrainEvaluate(Stage):
     produces_artifact = False
 
     def run(self, cfg: DictConfig) -> Path | None:
+        import torch.distributed as dist
+
         try:
             return run(cfg)
         finally:
