@@ -15,6 +15,7 @@ defaults:
   - section/evaluate
   - section/plan
   - section/closed_loop
+  - closed_loop/sim: world  # world | highway_env: the closed-loop simulator backend (src/e2e_scale/sim/backends.py)
   - section/report
   - section/pipeline
   - _self_                  # the keys below, before the profile so the profile can change them

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import asdict, replace
 
 import numpy as np
@@ -266,11 +267,11 @@ def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):
         UserError, match=r"closed-loop test-0.0625h-rn18-front-s0: the checkpoint has .*cameras"
     ):
         closed_loop.build(_cfg(tmp_path), None, tmp_path, trained)
-    with pytest.raises(UserError, match=r"closed_loop\.sim=carla: choose world or highway_env"):
+    with pytest.raises(UserError, match=r"closed_loop\.sim=carla: .*closed_loop/sim=<name> \(highway_env"):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=carla"))
     with pytest.raises(UserError, match=r"closed_loop\.scenarios"):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
-    with pytest.raises(UserError, match=r"highway-env.s roads: sim=highway_env"):
+    with pytest.raises(UserError, match=r"highway-env.s roads: closed_loop/sim=highway_env"):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[circuit]"))
 
 
@@ -280,9 +281,9 @@ def test_highway_env_settings_key_only_highway_env_runs(tmp_path):
     def key(*extra):
         return artifact_for("closed-loop", _cfg(tmp_path, *extra)).key
 
-    assert key() == key("closed_loop.highway_env.vehicles=3")  # sim=world: not its settings
-    he = ("closed_loop.sim=highway_env",)
-    assert key(*he) != key(*he, "closed_loop.highway_env.vehicles=3") and key(*he) != key()
+    he = ("closed_loop/sim=highway_env",)
+    assert key(*he) != key(*he, "closed_loop.sim.vehicles=3") and key(*he) != key()
+    assert key() == key("closed_loop/sim=world")
 
 
 @pytest.mark.slow
@@ -305,3 +306,58 @@ def test_cli_trains_then_drives_a_tiny_checkpoint(tmp_path_factory):
         assert (run / "rollout.gif").stat().st_size > 0 and (run / "COMPLETE").exists()
     finally:
         gen.close()
+
+
+TOY_BACKEND = '''
+"""A toy simulator backend: the world's rural ring only, under another name (one module, one node)."""
+from dataclasses import dataclass
+
+from e2e_scale.sim.backends import WorldSim, register
+
+
+@dataclass
+class ToySim(WorldSim):
+    _target_: str = "toy_backend.ToySim"
+    name: str = "toy"
+    ring_scale: float = 0.3  # the toy's own setting: its ring's size [factor]
+
+    def check(self, loop):
+        pass
+
+    def build(self, loop, vehicle):
+        from e2e_scale.sim.scenarios import instances, world_scenario
+
+        sc = world_scenario("rural", 0, 0, self.ring_scale, float(loop.length_km), None, "day", "dry")
+        return [sc], instances(sc, 0, int(loop.instances)), None
+
+
+register("toy", ToySim)
+'''
+
+
+def test_a_toy_backend_is_one_module_and_one_config_node(tmp_path, monkeypatch):
+    """A backend added with one module and its config node drives the loop; its settings key only its runs."""
+    from e2e_scale.stages import closed_loop
+    from e2e_scale.stages.registry import artifact_for
+
+    (tmp_path / "toy_backend.py").write_text(TOY_BACKEND)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import toy_backend  # noqa: F401 (its one ConfigStore line offers closed_loop/sim=toy)
+
+    (tmp_path / "run").mkdir()
+    trained = _checkpoint(tmp_path / "run")
+    out = tmp_path / "out"
+    out.mkdir()
+    cfg = _cfg(tmp_path, "closed_loop/sim=toy", "closed_loop.length_km=0.1")
+    closed_loop.check_config(cfg)
+    closed_loop.build(cfg, None, out, trained)
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["sim"] == "toy" and set(doc["scenarios"]) == {"rural", "all"}
+    assert doc["oracle"]["all"]["failures"] == 0
+    key = artifact_for("closed-loop", cfg).key
+    assert key != artifact_for("closed-loop", _cfg(tmp_path, "closed_loop.length_km=0.1")).key
+    other = _cfg(
+        tmp_path, "closed_loop/sim=toy", "closed_loop.length_km=0.1", "closed_loop.sim.ring_scale=0.5"
+    )
+    assert artifact_for("closed-loop", other).key != key
+    sys.modules.pop("toy_backend", None)

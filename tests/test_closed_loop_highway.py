@@ -1,4 +1,4 @@
-"""Closed loop on highway-env (issue 7, ``sim=highway_env``): adapter, dynamics, baselines, stage, errors."""
+"""Closed loop on highway-env (``closed_loop/sim=highway_env``): adapter, dynamics, baselines, stage, errors."""
 
 from __future__ import annotations
 
@@ -111,8 +111,8 @@ def test_missing_highway_env_is_a_one_line_error_naming_the_extra(monkeypatch, t
     from test_closed_loop import _cfg
 
     monkeypatch.setitem(sys.modules, "highway_env", None)  # import highway_env -> ImportError
-    with pytest.raises(UserError, match=r"closed_loop\.sim=highway_env: .*pip install -e '\.\[sim\]'") as err:
-        closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=highway_env"))
+    with pytest.raises(UserError, match=r"closed_loop/sim=highway_env: .*pip install -e '\.\[sim\]'") as err:
+        closed_loop.check_config(_cfg(tmp_path, "closed_loop/sim=highway_env"))
     assert "\n" not in str(err.value)
 
 
@@ -126,9 +126,9 @@ def test_stage_drives_a_checkpoint_on_highway_env(tmp_path):
     out.mkdir()
     cfg = _cfg(
         tmp_path,
-        "closed_loop.sim=highway_env",
-        "closed_loop.highway_env.scenarios=[winding]",
-        "closed_loop.highway_env.vehicles=2",
+        "closed_loop/sim=highway_env",
+        "closed_loop.sim.scenarios=[winding]",
+        "closed_loop.sim.vehicles=2",
         "closed_loop.length_km=0.15",
     )
     closed_loop.check_config(cfg)
@@ -139,7 +139,7 @@ def test_stage_drives_a_checkpoint_on_highway_env(tmp_path):
     assert doc["distance_km"] > 0 and result.summary["oracle_failures"] == 0
     for f in ("rollout.gif", "rollout.mp4", "failures.png"):
         assert (out / f).stat().st_size > 0, f
-    with pytest.raises(UserError, match=r"closed_loop\.highway_env\.scenarios"):
+    with pytest.raises(UserError, match=r"closed_loop\.sim\.scenarios"):
         closed_loop.check_config(
-            _cfg(tmp_path, "closed_loop.sim=highway_env", "closed_loop.highway_env.scenarios=[moon]")
+            _cfg(tmp_path, "closed_loop/sim=highway_env", "closed_loop.sim.scenarios=[moon]")
         )

@@ -1,8 +1,7 @@
 # @package _global_
 # `e2e-scale closed-loop`: drive the trained model in a simulator loop and report MDBF (paper §5.3).
 closed_loop:
-  sim: world                   # world: the synthetic world's maps, our bicycle; highway_env: highway-env (.[sim])
-  scenarios: [motorway, rural] # sim=world: motorway, rural (lane keeping on the rings), urban (grid, turns)
+  scenarios: [motorway, rural] # closed_loop/sim=world: motorway, rural (lane keeping on the rings), urban (grid, turns)
   region: 0                    # region of the synthetic world whose maps are driven [index]
   map_seed: 0                  # seed of the region's road network [-]
   ring_scale: 0.4              # size of the ring roads (1: the generator's full size) [factor]
@@ -35,14 +34,3 @@ closed_loop:
     ki: 0.1                    # integral gain [1/s^2]
     kd: 0.0                    # derivative gain [-]
     integral_limit: 5.0        # anti-windup bound of the integrated speed error [m]
-  highway_env:                 # sim=highway_env: highway-env's roads, IDM/MOBIL traffic and ego dynamics
-    scenarios: [circuit, winding] # circuit (closed stadium), winding (open, curves both ways), straight
-    lanes: 3                   # lanes per direction [count]
-    lane_width_m: 3.75         # lane width [m]
-    speed_mps: 25.0            # ego cruise speed (oracle, route, start) [m/s]
-    curve_radius_m: 350.0      # circuit's half-circle radius; winding road's mean curve radius [m]
-    straight_m: 800.0          # circuit's straights; winding road's longest straight [m]
-    vehicles: 6                # IDM/MOBIL traffic vehicles per instance [count]
-    traffic_speed_min: 1.0     # traffic target speed, lowest, as a multiple of the ego's cruise speed [-]
-    traffic_speed_max: 1.2     # traffic target speed, highest [-]
-    substeps: 1                # highway-env integration steps per control step [count]

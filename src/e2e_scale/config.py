@@ -5,12 +5,16 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.labeling.params import LabelParams
 from e2e_scale.laws.settings import ProtocolSettings
+from e2e_scale.sim import backends  # noqa: F401 (registers the closed_loop/sim group's nodes)
+from e2e_scale.sim.controller import ControllerGains
+from e2e_scale.sim.vehicle import VehicleParams
 
 #: Where the YAML configs live; E2E_SCALE_CONFIG_DIR points elsewhere (e.g. an installed copy).
 CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parents[2] / "configs"))
@@ -232,46 +236,8 @@ class PlanConfig:
 
 
 @dataclass
-class ClosedLoopVehicleConfig:
-    wheelbase_m: float = 2.8
-    length_m: float = 4.7
-    width_m: float = 1.9
-    rear_overhang_m: float = 0.95
-    max_steer_rad: float = 0.55
-    max_steer_rate_radps: float = 0.8
-    max_accel_mps2: float = 3.0
-    max_decel_mps2: float = 6.0
-    max_speed_mps: float = 45.0
-
-
-@dataclass
-class ClosedLoopControllerConfig:
-    lookahead_s: float = 1.0
-    min_lookahead_m: float = 4.0
-    speed_horizon_s: float = 1.0
-    kp: float = 1.0
-    ki: float = 0.1
-    kd: float = 0.0
-    integral_limit: float = 5.0
-
-
-@dataclass
-class ClosedLoopHighwayEnvConfig:
-    scenarios: list[str] = field(default_factory=lambda: ["circuit", "winding"])
-    lanes: int = 3
-    lane_width_m: float = 3.75
-    speed_mps: float = 25.0
-    curve_radius_m: float = 350.0
-    straight_m: float = 800.0
-    vehicles: int = 6
-    traffic_speed_min: float = 1.0
-    traffic_speed_max: float = 1.2
-    substeps: int = 1
-
-
-@dataclass
 class ClosedLoopConfig:
-    sim: str = "world"
+    sim: Any = None  # the backend's node (closed_loop/sim=world|highway_env, sim/backends.py)
     scenarios: list[str] = field(default_factory=lambda: ["motorway", "rural"])
     region: int = 0
     map_seed: int = 0
@@ -287,9 +253,8 @@ class ClosedLoopConfig:
     confidence: float = 0.95
     batch: int = 16
     rollout_steps: int = 40
-    vehicle: ClosedLoopVehicleConfig = field(default_factory=ClosedLoopVehicleConfig)
-    controller: ClosedLoopControllerConfig = field(default_factory=ClosedLoopControllerConfig)
-    highway_env: ClosedLoopHighwayEnvConfig = field(default_factory=ClosedLoopHighwayEnvConfig)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    controller: ControllerGains = field(default_factory=ControllerGains)
 
 
 @dataclass

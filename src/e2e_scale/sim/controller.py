@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass
 class ControllerGains:
     lookahead_s: float = 1.0  # pure-pursuit look-ahead time (distance = time x speed) [s]
     min_lookahead_m: float = 4.0  # shortest look-ahead distance [m]

@@ -1,4 +1,4 @@
-"""``sim=highway_env``: the open-source highway-env drives the egos, the traffic and the road network.
+"""``closed_loop/sim=highway_env``: the open-source highway-env drives the egos, the traffic and the road network.
 
 highway-env (``pip install -e '.[sim]'``) provides the road network (its lanes: straight, circular arcs,
 sines), the traffic (IDM for speed, MOBIL for lane changes) and the ego's dynamics (its own kinematic
@@ -27,6 +27,7 @@ from functools import cache
 import numpy as np
 
 from e2e_scale.errors import UserError
+from e2e_scale.sim.backends import HighwayEnvSettings
 from e2e_scale.sim.road import Route, lane_chain, route_from_lanes
 from e2e_scale.sim.scenarios import LATERAL_MPS2, ROUTE_MARGIN_M, Instance, Scenario
 from e2e_scale.sim.vehicle import VehicleParams
@@ -47,26 +48,10 @@ def require_highway_env():
         import highway_env
     except ImportError as err:
         raise UserError(
-            f"closed_loop.sim=highway_env: the highway-env package is not installed ({err.name}); "
+            f"closed_loop/sim=highway_env: the highway-env package is not installed ({err.name}); "
             f"{INSTALL_HINT}"
         ) from None
     return highway_env
-
-
-@dataclass(frozen=True)
-class HighwayEnvSettings:
-    """The roads and traffic of the highway-env scenarios (``closed_loop.highway_env``)."""
-
-    scenarios: tuple[str, ...] = ("circuit", "winding")
-    lanes: int = 3  # lanes per direction [count]
-    lane_width_m: float = 3.75  # [m]
-    speed_mps: float = 25.0  # ego cruise speed, the oracle's and the route's [m/s]
-    curve_radius_m: float = 350.0  # radius of the circuit's half circles; the winding road's mean radius [m]
-    straight_m: float = 800.0  # length of the circuit's straights; the winding road's longest straight [m]
-    vehicles: int = 6  # traffic vehicles per instance [count]
-    traffic_speed_min: float = 1.0  # traffic target speed, lowest, as a multiple of the ego's [-]
-    traffic_speed_max: float = 1.2  # ... highest [-]
-    substeps: int = 1  # highway-env integration steps per control step [count]
 
 
 # -- road networks ---------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass
 class VehicleParams:
     wheelbase_m: float = 2.8  # rear axle to front axle [m]
     length_m: float = 4.7  # footprint length [m]

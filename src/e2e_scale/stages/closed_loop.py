@@ -28,6 +28,7 @@ from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
+from e2e_scale.sim import backends
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
@@ -42,48 +43,15 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SIMS = ("world", "highway_env")
-
 
 def check_config(cfg: DictConfig) -> None:
-    """Start-up checks of the closed_loop section (the train checks run too)."""
-    from e2e_scale.sim.scenarios import SCENARIOS
+    """Start-up checks of the closed_loop section and its simulator backend (the train checks run too)."""
+    from e2e_scale.sim.backends import backend_of
     from e2e_scale.training.runtime import check_train_config
 
     check_train_config(cfg)
     c = cfg.closed_loop
-    if c.sim not in SIMS:
-        raise UserError(f"closed_loop.sim={c.sim}: choose {' or '.join(SIMS)}")
-    if c.sim == "highway_env":
-        from e2e_scale.sim import highway
-
-        highway.require_highway_env()
-        h = c.highway_env
-        unknown = [s for s in h.scenarios if s not in highway.HIGHWAY_ENV_SCENARIOS]
-        if unknown or not h.scenarios:
-            raise UserError(
-                f"closed_loop.highway_env.scenarios={list(h.scenarios)}: choose from "
-                f"{', '.join(highway.HIGHWAY_ENV_SCENARIOS)}"
-            )
-        if h.lanes < 1 or h.vehicles < 0 or h.substeps < 1 or h.speed_mps <= 0 or h.curve_radius_m <= 0:
-            raise UserError(
-                "closed_loop.highway_env: need lanes >= 1, vehicles >= 0, substeps >= 1, speed_mps > 0, "
-                "curve_radius_m > 0"
-            )
-        if h.curve_radius_m <= h.lanes * h.lane_width_m:
-            raise UserError(
-                f"closed_loop.highway_env.curve_radius_m={h.curve_radius_m}: must exceed the road's width "
-                f"({h.lanes} x {h.lane_width_m} m)"
-            )
-    else:
-        unknown = [s for s in c.scenarios if s not in SCENARIOS]
-        if unknown or not c.scenarios:
-            hint = ""
-            if set(unknown) & {"circuit", "winding", "straight"}:
-                hint = " (highway-env's roads: sim=highway_env and closed_loop.highway_env.scenarios)"
-            raise UserError(
-                f"closed_loop.scenarios={list(c.scenarios)}: choose from {', '.join(SCENARIOS)}{hint}"
-            )
+    backend_of(c).check(c)
     if c.rate_hz <= 0 or c.length_km <= 0 or c.instances < 1 or c.batch < 1 or c.ring_scale <= 0:
         raise UserError(
             "closed_loop: need rate_hz > 0, length_km > 0, ring_scale > 0, instances >= 1, batch >= 1"
@@ -103,57 +71,15 @@ def check_checkpoint(model, cfg: DictConfig, run: str) -> None:
         )
 
 
-def highway_env_settings(cfg: DictConfig):
-    from e2e_scale.sim.highway import HighwayEnvSettings
-
-    h = dict(cfg.closed_loop.highway_env)
-    return HighwayEnvSettings(**{**h, "scenarios": tuple(h["scenarios"])})
-
-
 def scenarios_from_config(
     cfg: DictConfig, vehicle: VehicleParams | None = None
 ) -> tuple[list[Scenario], list[Instance], DynamicsFactory | None]:
-    """The scenarios, their instances and the dynamics that drive them (None: our bicycle)."""
-    from e2e_scale.sim.scenarios import instances, world_scenario
+    """The scenarios, their instances and the dynamics that drive them (None: our bicycle), from the
+    configured backend (``closed_loop/sim``)."""
+    from e2e_scale.sim.backends import backend_of
     from e2e_scale.sim.vehicle import VehicleParams
 
-    c = cfg.closed_loop
-    if c.sim == "highway_env":
-        from e2e_scale.sim import highway
-
-        s = highway_env_settings(cfg)
-        scs = [
-            highway.highway_env_scenario(
-                name,
-                s,
-                float(c.length_km),
-                int(c.map_seed),
-                int(c.instances),
-                str(c.daylight),
-                str(c.surface),
-            )
-            for name in s.scenarios
-        ]
-        insts = [
-            i for k, sc in enumerate(scs) for i in highway.highway_env_instances(sc, k, int(c.instances), s)
-        ]
-        dyn = highway.highway_env_dynamics(scs, insts, vehicle or VehicleParams(), s, int(c.map_seed))
-        return scs, insts, dyn
-    scs = [
-        world_scenario(
-            name,
-            int(c.region),
-            int(c.map_seed),
-            float(c.ring_scale),
-            float(c.length_km),
-            c.speed_mps,
-            str(c.daylight),
-            str(c.surface),
-        )
-        for name in c.scenarios
-    ]
-    insts = [inst for k, sc in enumerate(scs) for inst in instances(sc, k, int(c.instances))]
-    return scs, insts, None
+    return backend_of(cfg.closed_loop).build(cfg.closed_loop, vehicle or VehicleParams())
 
 
 def settings_from_config(
@@ -247,7 +173,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         **meta,
         "run": run,
         "train_artifact": str(trained),
-        "sim": str(cfg.closed_loop.sim),
+        "sim": backends.key_of(cfg.closed_loop)["sim"],
         "recovery": recovery_enabled(cfg),
         # the headline over every scenario, for the MDBF-vs-hours comparison across runs
         "distance_km": total["distance_km"],
@@ -402,9 +328,8 @@ class ClosedLoop(Stage):
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         # the batch only changes how fast the loop runs; the camera rig changes what the model sees
-        loop = section(cfg.closed_loop, exclude=("batch",))
-        if loop.get("sim") != "highway_env":  # highway-env's settings do not change a sim=world run
-            loop.pop("highway_env", None)
+        # the backend's name, and its own settings under it: another backend's settings never enter the key
+        loop = {**section(cfg.closed_loop, exclude=("batch", "sim")), **backends.key_of(cfg.closed_loop)}
         return registry.artifact_for("train", cfg).name, {
             "closed_loop": loop,
             "camera": to_container(cfg.camera),
