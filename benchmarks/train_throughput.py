@@ -97,20 +97,29 @@ def memory_batches(ds: TrajectoryDataset, batch: int, n: int) -> list[dict]:
 def model_only(
     spec: ModelSpec, ds: TrajectoryDataset, batch: int, steps: int, warmup: int, device, precision
 ):
-    """(a): samples/s of the loop's own step function on batches already in memory, after warm-up."""
+    """(a): samples/s of the loop's own step function on batches already in memory, after warm-up:
+    (over the timed steps, from the median step)."""
     batches = memory_batches(ds, batch, warmup + steps)
     torch.manual_seed(0)
     model = TrajectoryModel(spec).to(device).train()
     settings = settings_for(batch, steps, warmup, precision)
     opt, sched = loop.make_optimizer(model, settings.lr, settings.total_steps)
     step = loop.make_step(model, opt, sched, settings, device)
+    stamps = []
     for i, b in enumerate(batches):
-        if i == warmup:
+        if i >= warmup - 1:
             sync(device)
-            t0 = time.perf_counter()
+            stamps.append(time.perf_counter())
         step(b, i)
     sync(device)
-    return batch * steps / (time.perf_counter() - t0)
+    stamps.append(time.perf_counter())
+    return rates(batch, np.array(stamps[-(steps + 1) :]))
+
+
+def rates(batch: int, stamps: np.ndarray) -> tuple[float, float]:
+    """(mean, median-step) samples/s from the time stamps before the first and after each timed step;
+    the median step is the figure a burst of other work on a shared machine disturbs least."""
+    return batch * (len(stamps) - 1) / (stamps[-1] - stamps[0]), batch / float(np.median(np.diff(stamps)))
 
 
 def memory_dataset(spec: ModelSpec, n: int, size: tuple[int, int]) -> TrajectoryDataset:
@@ -128,7 +137,7 @@ def full_loop(spec, ds, batch, steps, warmup, device, precision, workers, work):
     model = TrajectoryModel(spec)
     loop.fit(model, ds, settings_for(batch, steps, warmup, precision, workers), work, device)
     t = pd.read_json(Path(work) / loop.STEP_LOG, lines=True)["time"].to_numpy()
-    return batch * steps / (t[-1] - t[warmup - 1])
+    return rates(batch, t[warmup - 1 :])  # step-log stamps after each step: the loading is inside
 
 
 def sync(device):
@@ -189,7 +198,7 @@ def main() -> None:
             if "a" in args.modes:
                 mem = ds if ds is not None else memory_dataset(spec, n_states, size)
                 a = model_only(spec, mem, args.batch, args.steps, args.warmup, device, args.precision)
-                line += f"  (a) loop step in memory {a:8.1f} samples/s"
+                line += f"  (a) loop step in memory {a[0]:7.1f} (median step {a[1]:7.1f}) samples/s"
             if ds is not None:
                 b = full_loop(
                     spec, ds, args.batch, args.steps, args.warmup, device, args.precision, 0, tmp / f"w{c}"
@@ -209,16 +218,14 @@ def main() -> None:
                 )
                 if a is not None:  # again after (b): the ratio uses the mean, so drifting load cancels
                     a2 = model_only(spec, ds, args.batch, args.steps, args.warmup, device, args.precision)
-                    line += f" then {a2:8.1f}"
-                    a = 0.5 * (a + a2)
-                    line += f" / mean {a:8.1f}"
-                line += f"  (b) cache {b:8.1f} samples/s"
-                if a:
-                    line += f" = {b / a:.3f} x (a)"
-                line += f"  (b) jpeg w={args.workers} {bj:8.1f} samples/s"
-                if a:
-                    line += f" = {bj / a:.3f} x (a)"
-                line += f"  [cache of {n} states built in {build_s:.1f} s]"
+                    line += f" then {a2[0]:7.1f} ({a2[1]:7.1f})"
+                    a = (0.5 * (a[0] + a2[0]), 0.5 * (a[1] + a2[1]))
+                    line += f" / mean {a[0]:7.1f} ({a[1]:7.1f})"
+                for label, r in ((" (b) cache", b), (f" (b) jpeg w={args.workers}", bj)):
+                    line += f"\n   {label} {r[0]:7.1f} (median step {r[1]:7.1f}) samples/s"
+                    if a:
+                        line += f" = {r[0] / a[0]:.3f} x (a) (median steps: {r[1] / a[1]:.3f} x)"
+                line += f"\n    [cache of {n} states built in {build_s:.1f} s]"
             print(line, flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {peak:.0f} MiB", end="")
