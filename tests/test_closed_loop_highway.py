@@ -1,4 +1,4 @@
-"""Closed loop on highway-env (``closed_loop/sim=highway_env``): adapter, dynamics, baselines, stage, errors."""
+"""Closed loop on highway-env (``closed_loop/sim=highway_env``): adapter, dynamics, baselines, stage."""
 
 from __future__ import annotations
 

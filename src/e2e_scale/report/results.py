@@ -165,7 +165,8 @@ def closed_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> 
     c = s.cfg.closed_loop
     scenarios = c.sim.scenarios if "scenarios" in c.sim else c.scenarios  # a backend's own roads
     d.p(
-        f"{len(driven)} of {len(keyed)} runs driven in `closed_loop/sim={c.sim.name}` ({', '.join(scenarios)}; "
+        f"{len(driven)} of {len(keyed)} runs driven in `closed_loop/sim={c.sim.name}` "
+        f"({', '.join(scenarios)}; "
         f"{c.instances} instance(s) of {c.length_km} km each at {c.rate_hz} Hz). A failure is the footprint "
         f"leaving the drivable area; MDBF = distance / failures with the {float(c.confidence):.0%} Poisson "
         "(Garwood) interval; a run without failure has only a lower bound."

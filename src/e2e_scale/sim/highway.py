@@ -1,4 +1,4 @@
-"""``closed_loop/sim=highway_env``: the open-source highway-env drives the egos, the traffic and the road network.
+"""``closed_loop/sim=highway_env``: the open-source highway-env drives the egos, the traffic and the roads.
 
 highway-env (``pip install -e '.[sim]'``) provides the road network (its lanes: straight, circular arcs,
 sines), the traffic (IDM for speed, MOBIL for lane changes) and the ego's dynamics (its own kinematic
