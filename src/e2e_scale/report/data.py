@@ -10,6 +10,7 @@ import pandas as pd
 
 from e2e_scale import protocol
 from e2e_scale.report.writer import Writer, hours, num, pct, summary
+from e2e_scale.stages import registry
 from e2e_scale.study import Study, profile_name
 
 
@@ -145,9 +146,8 @@ def _split(w: Writer, s: Study) -> None:
     ]
     d.table(pd.DataFrame(rows))
     d.h(3, "1.2 ODD per split")
-    odd_path = split.path / "odd_report.parquet"
-    if odd_path.is_file():
-        odd = pd.read_parquet(odd_path)
+    odd = registry.reader_of(split).odd_report() if split.complete else pd.DataFrame()
+    if not odd.empty:
         wide = odd.pivot_table(index=["dimension", "category"], columns="group", values="share", sort=False)
         target = odd.groupby(["dimension", "category"], sort=False)["target"].first()
         table = pd.DataFrame({"dimension": [i[0] for i in wide.index], "class": [i[1] for i in wide.index]})
@@ -197,9 +197,8 @@ def _ladder(w: Writer, s: Study) -> None:
     d = w.doc
     ms = s.data["make-splits"]
     d.h(3, "1.4 Training ladder")
-    lad_path = ms.path / "ladder.parquet"
-    if lad_path.is_file():
-        lad = pd.read_parquet(lad_path)
+    lad = registry.reader_of(ms).table() if ms.complete else pd.DataFrame()
+    if not lad.empty:
         cols = {"name": "rung", "hours": "hours", "segments": "segments", "sessions": "sessions"}
         table = lad[list(cols)].rename(columns=cols)
         table["hours"] = table["hours"].map(lambda v: num(v, 4))
@@ -222,7 +221,7 @@ def schedules_section(w: Writer, s: Study) -> None:
     if not plan.complete:
         d.p(f"Not built: the compute plan comes from `{plan.build_command}`.")
         return
-    table = pd.read_csv(plan.path / "plan.csv")
+    table = registry.reader_of(plan).table()
     ps = summary(plan)
     d.p(
         f"Sample-steps and GPU-hours of the ladder {hours(table['hours'].min())} … "

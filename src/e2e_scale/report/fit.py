@@ -13,6 +13,7 @@ import pandas as pd
 from e2e_scale.laws.report import SECTIONS as FIT_SECTIONS
 from e2e_scale.laws.tables import pretty
 from e2e_scale.report.writer import Writer
+from e2e_scale.stages import registry
 from e2e_scale.study import Study
 
 #: shown first: the estimator comparison (all four laws on the full ladder) is the selection's picture
@@ -89,7 +90,7 @@ def fit_sections(w: Writer, s: Study) -> None:
         d.bullets(warnings)
     tables = s.fit_tables()
     titles = dict(FIT_SECTIONS)
-    figures = sorted((fit.path / "figures").glob("*.png"))
+    figures = registry.reader_of(fit).figures()
     for k, name in enumerate(FIT_ORDER, 1):
         d.h(3, f"5.{k} {titles[name].split('. ', 1)[-1]}")
         table = table_view(name, tables.get(name, pd.DataFrame()))

@@ -13,6 +13,7 @@ from e2e_scale import __version__, study_figures
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
 from e2e_scale.report.fit import skipped
 from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_sd, num, sample_runs
+from e2e_scale.stages import registry
 from e2e_scale.store import git_revision, host_record
 from e2e_scale.study import Study, fitted_law
 
@@ -136,7 +137,8 @@ def scaling_section(w: Writer, s: Study, split: str) -> None:
     if path is None:
         d.p("No fitted points.")
     fit = s.fit_laws
-    figs = sorted((fit.path / "figures").glob("model_size_*.png")) if fit else []
+    done = fit is not None and fit.complete
+    figs = [f for f in registry.reader_of(fit).figures() if f.name.startswith("model_size_")] if done else []
     for p in figs:
         w.copy_figure(
             fit, f"figures/{p.name}", f"Figure 1 (fit-laws): both backbones per action type, {p.stem}"

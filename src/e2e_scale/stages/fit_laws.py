@@ -100,6 +100,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
         **analysis.summary,
         "input": str(path),
         "warnings": len(analysis.warnings),
+        "warning_messages": list(analysis.warnings),  # the report shows them (it never parses report.md)
+        "interval_notes": list(analysis.notes),
         "skipped": [f"{s['step']} ({s['where']}): {s['reason']}" for s in analysis.skipped],
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
