@@ -379,6 +379,10 @@ def test_one_line_errors(built, capsys):
     assert main(["make-splits", *args, "ladder.max_hours=1.0", "ladder.min_hours=0.5"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "h available" in err
+    # a rung smaller than any train cluster (the test world's are >= 2 min): the stage says what to do
+    assert main(["make-splits", *args, "ladder.min_hours=0.015625", "ladder.max_hours=0.25"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "got no cluster" in err and "ladder.granularity=segment" in err
     assert main(["split", *args, "split.ratios.val=0.05"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "must sum to 1" in err
