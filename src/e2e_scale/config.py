@@ -16,8 +16,8 @@ from e2e_scale.sim import backends  # noqa: F401 (registers the closed_loop/sim 
 from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.vehicle import VehicleParams
 
-#: Where the YAML configs live; E2E_SCALE_CONFIG_DIR points elsewhere (e.g. an installed copy).
-CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parents[2] / "configs"))
+#: Where the YAML configs live: inside the package (a wheel carries them); E2E_SCALE_CONFIG_DIR points elsewhere.
+CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parent / "configs"))
 
 
 @dataclass
