@@ -16,7 +16,7 @@ from e2e_scale.sim import backends  # noqa: F401 (registers the closed_loop/sim 
 from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.vehicle import VehicleParams
 
-#: Where the YAML configs live: inside the package (a wheel carries them); E2E_SCALE_CONFIG_DIR points elsewhere.
+#: The YAML configs: inside the package (a wheel carries them); E2E_SCALE_CONFIG_DIR points elsewhere.
 CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parent / "configs"))
 
 
