@@ -17,21 +17,6 @@ from e2e_scale.stages import registry
 from e2e_scale.store import git_revision, host_record
 from e2e_scale.study import Study, fitted_law
 
-#: stages in pipeline order, for the wall-time table
-STAGE_ORDER = (
-    "generate",
-    "validate",
-    "split",
-    "label",
-    "make-splits",
-    "plan",
-    "frame-cache",
-    "train",
-    "evaluate",
-    "fit-laws",
-    "closed-loop",
-)
-
 
 def _open_loop(s: Study, split: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     m = s.metrics()
@@ -230,7 +215,8 @@ def hardware_section(w: Writer, s: Study) -> None:
         ]
     )
     rows = []
-    for stage in [st for st in STAGE_ORDER if st in set(man["stage"])]:
+    built = set(man["stage"])
+    for stage in [st for st in registry.stages() if st in built]:  # the registry's order: data stages first
         g = man[man["stage"] == stage]
         rows.append(
             {

@@ -13,7 +13,7 @@ from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.stages.contract import Build, Stage
 from e2e_scale.stages.registry import artifact_for, batch, current_overrides
-from e2e_scale.store import publish
+from e2e_scale.store import BuildResult, publish
 
 log = logging.getLogger("e2e_scale")
 
@@ -28,6 +28,15 @@ def run_stage(cfg: DictConfig, stage: str, build: Build) -> Path:
     artifact = artifact_for(stage, cfg, task_overrides())
     resolved = OmegaConf.to_yaml(cfg, resolve=True)
     return publish(artifact, resolved, lambda tmp: build(cfg, artifact, tmp), force=bool(cfg.force))
+
+
+def run_on(cfg: DictConfig, stage: str, upstream: str, build: Callable[..., BuildResult]) -> Path:
+    """Build ``stage`` from the finished artifact of ``upstream`` for the same config (evaluate and
+    closed-loop on their train run): ``build(cfg, artifact, out, upstream_folder)``."""
+    folder = artifact_for(upstream, cfg, task_overrides()).require()
+    path = run_stage(cfg, stage, lambda c, art, tmp: build(c, art, tmp, folder))
+    log.info("%s: %s", stage, path)
+    return path
 
 
 def user_errors_as_one_line(stage: str, fn: Callable[[], object]) -> object:

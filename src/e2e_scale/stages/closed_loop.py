@@ -30,7 +30,7 @@ from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.sim import backends
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages._runner import run_on, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
@@ -301,10 +301,7 @@ _FAILURE_COLUMNS = ("instance", "scenario", "step", "x", "y", "heading", "distan
 
 def run(cfg: DictConfig) -> Path:
     check_config(cfg)
-    trained = artifact_for("train", cfg, task_overrides()).require()
-    path = run_stage(cfg, "closed-loop", lambda c, art, tmp: build(c, art, tmp, trained))
-    log.info("closed-loop: %s", path / "metrics.json")
-    return path
+    return run_on(cfg, "closed-loop", "train", build)
 
 
 class ClosedLoopReader(Reader):

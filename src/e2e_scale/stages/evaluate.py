@@ -22,9 +22,8 @@ from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages._runner import run_on, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
-from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
@@ -153,10 +152,7 @@ def run(cfg: DictConfig) -> Path:
     from e2e_scale.training.runtime import check_train_config
 
     check_train_config(cfg)
-    trained = artifact_for("train", cfg, task_overrides()).require()
-    path = run_stage(cfg, "evaluate", lambda c, art, tmp: build(c, art, tmp, trained))
-    log.info("evaluate: %s", path / "metrics.json")
-    return path
+    return run_on(cfg, "evaluate", "train", build)
 
 
 class EvaluateReader(Reader):
