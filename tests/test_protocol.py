@@ -47,7 +47,7 @@ def test_every_setting_reads_keys_the_config_has():
 def test_the_demo_profile_says_how_it_departs_from_the_paper():
     rows = _rows(["profile=demo"])
     assert rows["train.min_steps"]["this run"] == "200 steps" and rows["train.min_steps"]["paper"] == "none"
-    assert rows["train.precision"]["this run"] == "bf16" and rows["train.precision"]["paper"] == "fp32"
+    assert rows["train.precision"]["this run"] == "auto" and rows["train.precision"]["paper"] == "fp32"
     lr = rows["train.base_lr"]
     assert lr["paper"] == "0.001 at batch 1024, linear in the batch"
     assert lr["this run"] == "0.001 at batch 64, linear in the batch (lr 0.00025 at batch 16)"

@@ -42,7 +42,11 @@ def test_a_wheel_in_a_fresh_venv_runs_help_and_the_test_study(tmp_path):
     (site,) = (venv / "lib").glob("python3*/site-packages")
     (site / "deps.pth").write_text(f"{purelib}\n")
     py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], check=True, timeout=600)
+    subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", "--no-deps", "--ignore-installed", str(wheel)],
+        check=True,
+        timeout=600,
+    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "E2E_SCALE_CONFIG_DIR")}
