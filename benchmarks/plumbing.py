@@ -2,13 +2,15 @@
 source fingerprint of a log folder with many frame files, for this checkout and (optionally) another one.
 
     .venv/bin/python benchmarks/plumbing.py --root /tmp/demo-root               # a finished `make demo` root
-    .venv/bin/python benchmarks/plumbing.py --root /tmp/demo-root --baseline-src ../old/src --frames 100000
+    .venv/bin/python benchmarks/plumbing.py --root /tmp/demo-root --baseline-src ../old/src \
+        --baseline-root /tmp/old-demo-root --frames 100000 --profile test --overrides "train.max_steps=3"
 
 Each command runs as a subprocess, as a user types it, ``--repeat`` times (the best is reported). With
-``--baseline-src`` (another checkout's ``src``) the same commands run on that code too and the table gives
-the ratio baseline / this. ``--frames N`` builds a log folder with N frame files (the demo world's tables
-and N tiny files under ``frames/``) and times ``status source=<it>``: every lookup of validate's key
-fingerprints that folder, so this is what a real fleet folder costs the plumbing.
+``--baseline-src`` (another checkout's ``src``) the same commands run on that code too, on
+``--baseline-root`` (a root that code finished; default ``--root``), and the table gives baseline / this.
+``--frames N`` builds a log folder with N frame files (the world's tables and N tiny files under
+``frames/``) and times ``status source=<it>``: every lookup of validate's key fingerprints that folder,
+so this is what a real fleet folder costs the plumbing.
 """
 
 from __future__ import annotations
@@ -56,15 +58,22 @@ def main() -> None:
     ap.add_argument("--root", type=Path, required=True, help="a finished study root (make demo's outputs)")
     ap.add_argument("--profile", default="demo")
     ap.add_argument("--baseline-src", type=Path, help="another checkout's src/ to compare with")
+    ap.add_argument("--baseline-root", type=Path, help="the study root the baseline code finished")
     ap.add_argument("--frames", type=int, default=0, help="also time a log folder of this many frame files")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--overrides", default="", help="more overrides of the study, space-separated")
     args = ap.parse_args()
     cli = [sys.executable, "-m", "e2e_scale.cli"]
-    study = [f"profile={args.profile}", f"paths.root={args.root}"]
-    cases = {
-        "status": [*cli, "status", *study],
-        "pipeline (no-op)": [*cli, "pipeline", *study],
-        "--help": [*cli, "--help"],
+    extra = args.overrides.split() if args.overrides else []
+
+    def study(root: Path) -> list[str]:
+        return [f"profile={args.profile}", f"paths.root={root}", *extra]
+
+    base_root = args.baseline_root or args.root
+    cases = {  # name -> (this code's command, the baseline's)
+        "status": ([*cli, "status", *study(args.root)], [*cli, "status", *study(base_root)]),
+        "pipeline (no-op)": ([*cli, "pipeline", *study(args.root)], [*cli, "pipeline", *study(base_root)]),
+        "--help": ([*cli, "--help"], [*cli, "--help"]),
     }
     scratch = Path(tempfile.mkdtemp(prefix="plumbing-"))
     try:
@@ -75,13 +84,8 @@ def main() -> None:
             t0 = time.perf_counter()
             logs = fleet_folder(worlds[0], args.frames, scratch)
             print(f"built a log folder with {args.frames:,} frame files in {time.perf_counter() - t0:.1f} s")
-            cases[f"status source=<{args.frames:,} frames>"] = [
-                *cli,
-                "status",
-                f"profile={args.profile}",
-                f"paths.root={scratch / 'root'}",
-                f"source={logs}",
-            ]
+            cmd = [*cli, "status", *study(scratch / "root"), f"source={logs}"]
+            cases[f"status source=<{args.frames:,} frames>"] = (cmd, cmd)
         sources = {"this": REPO / "src"}
         if args.baseline_src:
             sources["baseline"] = args.baseline_src.resolve()
@@ -89,13 +93,13 @@ def main() -> None:
         header = "| command | this [s] |" + (" baseline [s] | baseline / this |" if args.baseline_src else "")
         print(header)
         print("|---" * (header.count("|") - 1) + "|")
-        for name, cmd in cases.items():
+        for name, (cmd, base_cmd) in cases.items():
             this, out = timed(cmd, sources["this"], args.repeat)
             if name == "pipeline (no-op)" and "nothing to do" not in out:
                 print(f"  note: the no-op pipeline built something with this code:\n{out[-1500:]}")
             row = f"| {name} | {this:.2f} |"
             if args.baseline_src:
-                base, _ = timed(cmd, sources["baseline"], args.repeat)
+                base, _ = timed(base_cmd, sources["baseline"], args.repeat)
                 row += f" {base:.2f} | {base / this:.2f}x |"
             print(row)
     finally:
