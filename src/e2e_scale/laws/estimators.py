@@ -12,6 +12,8 @@ turning), so its exponent is bounded positive.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 from e2e_scale.laws.errors import LawInputError
@@ -63,7 +65,7 @@ def solve_m4_u(R: np.ndarray, alpha: np.ndarray, tol: float = 1e-12, max_iter: i
     return u
 
 
-class Estimator:
+class Estimator(ABC):
     """One scaling-law form: parameter names, optimiser-space bounds, predictions, inversion, starts.
 
     Each law is a subclass that defines its own ``_bounds``, ``_logpred``, ``_invert``, ``_floor`` and
@@ -85,20 +87,25 @@ class Estimator:
         return f"Estimator({self.name}: {self.formula})"
 
     # ---- what each law defines ------------------------------------------------------------------------
+    @abstractmethod
     def _bounds(self, y_max: float) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Lower and upper bounds of theta for a curve whose largest value is ``y_max``."""
 
+    @abstractmethod
     def _logpred(self, theta: np.ndarray, lx: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        raise NotImplementedError
+        """ln ŷ at ln x (and its Jacobian in theta when ``jac``)."""
 
+    @abstractmethod
     def _invert(self, p: dict[str, np.ndarray], y: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Hours at which the law reaches ``y`` (inf below its floor)."""
 
+    @abstractmethod
     def _floor(self, p: dict[str, np.ndarray]) -> np.ndarray:
-        raise NotImplementedError
+        """The value the law approaches with unlimited data."""
 
+    @abstractmethod
     def _starts(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
-        raise NotImplementedError
+        """Initial thetas of the multi-start fit."""
 
     def _to_params(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """Natural parameters of a theta batch: ``ln_<name>`` columns exponentiated, the rest as they are."""
