@@ -6,9 +6,11 @@ One place defines it; the pipeline, fit-laws, the report, ``train-evaluate study
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -36,6 +38,12 @@ class RunSpec:
         return f"{self.rung} {self.backbone} {self.cameras} s{self.seed}"
 
 
+@functools.lru_cache(maxsize=64)
+def _group_option(path: Path, mtime_ns: int) -> DictConfig:
+    """A group option's YAML, read once per process and version of the file (the grid merges it per run)."""
+    return OmegaConf.load(path)
+
+
 def run_config(
     cfg: DictConfig, rung: str, hours: float, backbone: str, cameras: str, seed: int
 ) -> DictConfig:
@@ -48,7 +56,7 @@ def run_config(
                 f"fit_laws: unknown {group} '{option}' (configs/{group}/ has "
                 f"{sorted(p.stem for p in path.parent.glob('*.yaml'))})"
             )
-        run[group] = OmegaConf.merge(run[group], OmegaConf.load(path))
+        run[group] = OmegaConf.merge(run[group], _group_option(path, path.stat().st_mtime_ns))
     run.dataset.name, run.dataset.hours = rung, float(hours)
     run.train.seed = int(seed)
     return run

@@ -17,11 +17,11 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
 from e2e_scale.stages.contract import Reader, Stage
-from e2e_scale.store import Artifact, artifact_key, content_key
+from e2e_scale.store import Artifact, artifact_key
 
 log = logging.getLogger(__name__)
 
@@ -152,10 +152,6 @@ def forget() -> None:
     _ARTIFACTS.clear()
 
 
-def config_digest(cfg: DictConfig) -> str:
-    return content_key({"cfg": OmegaConf.to_container(cfg, resolve=True)})
-
-
 def artifact_for(stage: str, cfg: DictConfig, overrides: Sequence[str] = ()) -> Artifact:
     """The artifact ``stage`` writes for the composed config, with its upstream artifacts resolved.
 
@@ -167,9 +163,11 @@ def artifact_for(stage: str, cfg: DictConfig, overrides: Sequence[str] = ()) -> 
         raise UserError(f"stage '{stage}' writes no artifact of its own")
     if spec.volatile or _BATCH_DEPTH == 0:
         return _resolve(spec, cfg, overrides)
-    return memoised(
-        ("artifact", stage, config_digest(cfg), tuple(overrides)), lambda: _resolve(spec, cfg, overrides)
-    )
+    # keyed by the config object, held in the memo so its id is not reused within the batch: a study passes
+    # the same config objects (the grid's runs) to every lookup, and hashing a whole config costs more than
+    # the identity itself
+    memo = ("artifact", stage, id(cfg), tuple(overrides))
+    return memoised(memo, lambda: (cfg, _resolve(spec, cfg, overrides)))[1]
 
 
 def _resolve(spec: Stage, cfg: DictConfig, overrides: Sequence[str]) -> Artifact:
