@@ -13,7 +13,7 @@ setting of another backend never changes a run's key.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 from hydra.core.config_store import ConfigStore
@@ -151,7 +151,7 @@ register("world", WorldSim)
 register("highway_env", HighwayEnvSettings)
 
 
-def backend_of(loop: DictConfig) -> Any:
+def backend_of(loop: DictConfig) -> Backend:
     """The backend object of ``closed_loop.sim`` (its node instantiated); one line for a bare string."""
     node = loop.sim
     if not OmegaConf.is_config(node) or "_target_" not in node:
@@ -176,8 +176,3 @@ def key_of(loop: DictConfig) -> dict[str, Any]:
     name = str(node.pop("name", "?"))
     node.pop("_target_", None)
     return {"sim": name, **({name: node} if node else {})}
-
-
-def settings_dict(backend: Any) -> dict[str, Any]:
-    """A backend's settings as a plain dict (for manifests)."""
-    return {k: v for k, v in asdict(backend).items() if k != "_target_"}
