@@ -43,16 +43,15 @@ def read_table(log_dir: Path, name: str, columns: list[str] | None = None) -> pd
 
 
 def save_vector_map(vec_map, path: Path) -> None:
-    """Serialize a trajdata VectorMap the way trajdata caches maps (VectorizedMap protobuf)."""
+    """Serialize a trajdata VectorMap the way trajdata caches maps (VectorizedMap protobuf, same bytes)."""
+    from e2e_scale.logs.mapcodec import encode_vector_map
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(vec_map.to_proto().SerializeToString())
+    path.write_bytes(encode_vector_map(vec_map))
 
 
 def load_vector_map(path: Path):
     """Read a map written by :func:`save_vector_map` back into a trajdata VectorMap with lanes."""
-    import trajdata.proto.vectorized_map_pb2 as map_proto
-    from trajdata.maps.vec_map import VectorMap
+    from e2e_scale.logs.mapcodec import decode_vector_map
 
-    proto = map_proto.VectorizedMap()
-    proto.ParseFromString(Path(path).read_bytes())
-    return VectorMap.from_proto(proto, incl_road_lanes=True)
+    return decode_vector_map(Path(path).read_bytes(), incl_road_lanes=True)
