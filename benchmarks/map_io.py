@@ -17,6 +17,17 @@ import time
 import numpy as np
 
 
+def serialise(vm) -> bytes:
+    return vm.to_proto().SerializeToString()
+
+
+def parse(data: bytes):
+    import trajdata.proto.vectorized_map_pb2 as map_proto
+    from trajdata.maps.vec_map import VectorMap
+
+    return VectorMap.from_proto(map_proto.VectorizedMap.FromString(data))
+
+
 def cpu_seconds(fn, *args):
     start = time.process_time()
     out = fn(*args)
@@ -24,13 +35,12 @@ def cpu_seconds(fn, *args):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--scales", default="0.25,0.5,1", help="ring road scale factors [factor]")
     parser.add_argument("--hub", action="store_true", help="hub regions (one large central grid)")
     args = parser.parse_args()
-
-    import trajdata.proto.vectorized_map_pb2 as map_proto
-    from trajdata.maps.vec_map import VectorMap
 
     from e2e_scale.logs.mapcodec import decode_vector_map, encode_vector_map
     from e2e_scale.training.hardware import facts_line, machine_facts
@@ -39,15 +49,18 @@ def main() -> None:
     from e2e_scale.world.region import build_region_network
 
     print(facts_line(machine_facts(1)))
-    print("| ring scale | lanes | MB | protobuf write [s] | codec write [s] | x | protobuf read [s] | codec read [s] | x |")
+    print(
+        "| ring scale | lanes | MB | protobuf write [s] | codec write [s] | x "
+        "| protobuf read [s] | codec read [s] | x |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for scale in (float(s) for s in args.scales.split(",")):
         net = build_region_network(REGIONS[0], args.hub, np.random.default_rng(0), scale, 7)
         vm = to_vector_map(net, "synthetic:" + REGIONS[0].name)
-        reference, t_pb_write = cpu_seconds(lambda: vm.to_proto().SerializeToString())
+        reference, t_pb_write = cpu_seconds(serialise, vm)
         mine, t_write = cpu_seconds(encode_vector_map, vm)
         assert mine == reference, "the codec's bytes differ from protobuf's"
-        _, t_pb_read = cpu_seconds(lambda: VectorMap.from_proto(map_proto.VectorizedMap.FromString(reference)))
+        _, t_pb_read = cpu_seconds(parse, reference)
         _, t_read = cpu_seconds(decode_vector_map, reference)
         lanes = len(vm.lanes or [])
         print(
