@@ -10,6 +10,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale import importers  # noqa: F401 (registers the format group's nodes)
 from e2e_scale.labeling.params import LabelParams
 from e2e_scale.laws.settings import ProtocolSettings
 from e2e_scale.sim import backends  # noqa: F401 (registers the closed_loop/sim group's nodes)
@@ -76,6 +77,12 @@ class GenerateConfig:
     recovery_heading_deg: float = 4.0
     recovery_settle_s: float = 3.0
     recovery_stride: int = 5
+
+
+@dataclass
+class ImporterConfig:
+    workers: int = 2
+    link_frames: bool = True
 
 
 @dataclass
@@ -276,6 +283,7 @@ class Config:
     stage: str = "status"
     run_name: str = "demo"
     source: str | None = None
+    format: Any = None  # the importer's node (format=native|gnss|commonroad|av2, e2e_scale/importers/)
     seeds: list[int] | None = None
     study_run: int | None = None
     shards: int | None = None
@@ -286,6 +294,7 @@ class Config:
     world: WorldConfig = field(default_factory=WorldConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     generate: GenerateConfig = field(default_factory=GenerateConfig)
+    importer: ImporterConfig = field(default_factory=ImporterConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
     ladder: LadderConfig = field(default_factory=LadderConfig)

@@ -5,6 +5,8 @@ defaults:
   - section/world
   - section/camera
   - section/generate
+  - section/importer
+  - format: native          # native | gnss | commonroad | av2: how source= is read (src/e2e_scale/importers/)
   - section/validate
   - section/split
   - section/ladder
@@ -26,7 +28,7 @@ defaults:
   - cameras: front          # front | three: cameras fed to the model (configs/cameras/)
 
 run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
-source: null                # log folder to validate (yours); null: this config's generate artifact
+source: null                # your data: a log folder (format=native) or a dataset folder to import (format=...); null: this config's generate artifact
 seeds: null                 # training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed
 study_run: null             # train-evaluate: run i of the study's grid (registry.study_grid; make sweep); null: this config's run [index]
 shards: null                # generate/validate/label as N parts, one per job (-m shard='range(N)'); then once without shard= to merge [parts]

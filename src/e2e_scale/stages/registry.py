@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 #: every stage module, in the order ``--help`` lists them (the study's order is derived from their inputs)
 STAGE_MODULES: list[str] = [
     "e2e_scale.stages.generate",
+    "e2e_scale.stages.importer",
     "e2e_scale.stages.validate",
     "e2e_scale.stages.split",
     "e2e_scale.stages.label",
@@ -114,7 +115,7 @@ def current_overrides() -> list[str]:
 
 def build_command(stage: str, overrides: Sequence[str]) -> str:
     """The command that builds ``stage`` for the same config the user composed."""
-    kept = [o for o in overrides if not o.startswith(("force=", "hydra.", "source="))]
+    kept = [o for o in overrides if not o.startswith(("force=", "hydra."))]
     return " ".join(["e2e-scale", stage, *kept])
 
 

@@ -18,6 +18,7 @@ from typing import Any
 import pandas as pd
 from omegaconf import DictConfig
 
+from e2e_scale import importers
 from e2e_scale.errors import UserError
 from e2e_scale.logs import checks, io
 from e2e_scale.stages import registry
@@ -36,8 +37,11 @@ REPORT_DEFECTS_PER_CHECK = 200
 
 
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
-    """The folder to check: ``source``, else this config's finished generate artifact."""
-    if cfg.source:
+    """The folder to check: the import of ``source`` (``format=`` other than native), ``source`` itself,
+    else this config's finished generate artifact."""
+    if importers.imports(cfg):
+        source = registry.read("import", cfg, overrides).log_folder
+    elif cfg.source:
         source = Path(cfg.source).resolve()  # as the identity keys it
         if not source.is_dir():
             raise UserError(f"source={source} is not a directory; point it at a log folder")
@@ -278,11 +282,16 @@ class ValidateReader(Reader):
 class Validate(Stage):
     name = "validate"
     help = "check a log folder against the data contract and quarantine defective sessions"
-    inputs = (Input("generate", when=lambda cfg: not cfg.source),)
+    inputs = (
+        Input("generate", when=lambda cfg: not cfg.source),
+        Input("import", when=importers.imports),  # format=<name> source=<dataset>: the imported log folder
+    )
     reader = ValidateReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         checks_cfg = section(cfg.validate, exclude=("workers",))  # workers do not change the verdicts
+        if importers.imports(cfg):  # the import artifact's key enters through the input
+            return f"import-{importers.format_name(cfg)}-{Path(cfg.source).resolve().name}", checks_cfg
         if cfg.source:
             source = Path(cfg.source).resolve()
             return source.name, {

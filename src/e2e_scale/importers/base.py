@@ -1,0 +1,119 @@
+"""What an importer is: a structured config node (``format=<name>``) that finds a dataset's units and
+converts each into sessions, maps and cameras of the log format.
+
+A format is a dataclass registered in Hydra's ConfigStore under the group ``format`` (as the closed-loop
+simulators are under ``closed_loop/sim``): its fields are its settings, written once, and its methods are
+the importer. The import stage asks it for the *units* of a source folder (a trace file, a scenario, a
+log: what one task converts, with a cost weight), and converts units in any grouping over processes and
+cluster jobs; :mod:`e2e_scale.importers.writer` turns the converted units into the log folder. Adding a
+format is one module with such a dataclass and one :func:`e2e_scale.importers.register` line.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from e2e_scale.importers.tracks import Track
+
+#: road type / surface of states and sessions the source says nothing about (log contract v2, item 3)
+UNKNOWN = "unknown"
+
+
+@dataclass(frozen=True)
+class Unit:
+    """What one task converts: a trace file, a scenario file, a log folder."""
+
+    id: str  # unique within the source; session ids start with it
+    path: str  # relative to the source folder
+    weight: float  # rough cost (bytes or states), to balance shards and workers
+    key: str  # units with the same key share a set-up (a map) and stay in one task where they can
+
+
+@dataclass
+class Frame:
+    """One camera image of a session: the source file, copied (or hard-linked) into ``frames/``."""
+
+    state_index: int
+    camera: str  # the log format's name: front | left | right
+    source: str  # absolute path of the source JPEG
+
+
+@dataclass
+class Session:
+    """One converted session: its 10 Hz track, positions and ODD as far as the source knows them."""
+
+    session_id: str
+    track: Track
+    lat: np.ndarray
+    lon: np.ndarray
+    region: str = UNKNOWN
+    country: str = ""
+    map_id: str | None = None  # None: no map; x/y then lie in the tangent plane at the first state
+    start_time_utc: Any = None  # pandas Timestamp (UTC) or None where the source is anonymised
+    road_surface: str = UNKNOWN
+    road_type: str = UNKNOWN
+    frames: list[Frame] = field(default_factory=list)
+
+
+@dataclass
+class MapOut:
+    """One converted map: a trajdata VectorMap and where its frame lies on Earth."""
+
+    map_id: str  # env:name
+    vector_map: Any  # trajdata.maps.vec_map.VectorMap
+    origin_lat: float
+    origin_lon: float
+    region: str = UNKNOWN
+    country: str = ""
+
+
+@dataclass
+class Converted:
+    """Everything one unit gave: sessions, maps, camera rows (cameras.parquet columns) and counts of what
+    was dropped or repaired (they go in the manifest)."""
+
+    sessions: list[Session] = field(default_factory=list)
+    maps: list[MapOut] = field(default_factory=list)
+    cameras: list[dict] = field(default_factory=list)
+    stats: dict[str, int] = field(default_factory=dict)
+
+    def count(self, what: str, n: int = 1) -> None:
+        if n:
+            self.stats[what] = self.stats.get(what, 0) + int(n)
+
+
+@dataclass
+class Format(ABC):
+    """Base of every importing format node. Subclasses set ``_target_``, ``name`` and ``license`` defaults
+    and implement :meth:`units` and :meth:`convert`."""
+
+    _target_: str = ""
+    name: str = ""
+    license: str = ""  # what the dataset's terms allow, recorded in the manifest
+
+    @abstractmethod
+    def check(self) -> None:
+        """One-line UserError for unusable settings (or a missing optional package)."""
+
+    @abstractmethod
+    def units(self, source: Path) -> list[Unit]:
+        """The units of ``source`` in a canonical order (the same in every job); UserError when none."""
+
+    @abstractmethod
+    def convert(self, source: Path, unit: Unit) -> Converted:
+        """One unit in the log format (maps in their own frame, sessions in the map's or their own)."""
+
+    def dataset_version(self, source: Path) -> str:
+        """The dataset's own version where it states one (a release name, a file format version)."""
+        return "unstated"
+
+    def settings(self) -> dict[str, Any]:
+        """The fields that change the output: they enter the import key (``_target_`` does not)."""
+        from dataclasses import asdict
+
+        return {k: v for k, v in asdict(self).items() if k != "_target_"}

@@ -1,0 +1,223 @@
+"""Converted units into a log folder (docs/data-format.md, log contract v2): the one writer every format uses.
+
+A task converts a run of units and writes what is a file of its own (map protobufs, camera frames) under
+the task's output folder; the tables come back as DataFrames and :func:`write_log` concatenates them in
+unit order, so the folder is the same however the units were cut over processes and jobs. A log without
+cameras has no ``frames.parquet``, ``frames/`` or ``cameras.parquet``; a log without maps has no
+``maps.parquet`` or ``maps/`` and its sessions' ``map_id`` is null.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.errors import UserError
+from e2e_scale.importers.base import Converted, Format, Session, Unit
+from e2e_scale.logs import io, schema
+
+
+@dataclass
+class ImportTask:
+    """A run of units to convert in one process (picklable: the format node is a plain dataclass)."""
+
+    fmt: Format
+    source: str
+    units: list[Unit]
+    out: str
+    link_frames: bool = True
+
+
+@dataclass
+class TaskResult:
+    """The tables of a task's units, in unit order, and what they dropped or repaired."""
+
+    units: list[str]
+    sessions: pd.DataFrame
+    ego: pd.DataFrame
+    frames: pd.DataFrame
+    cameras: pd.DataFrame
+    maps: pd.DataFrame
+    stats: dict[str, int] = field(default_factory=dict)
+
+
+def _ego_frame(s: Session) -> pd.DataFrame:
+    t = s.track
+    n = len(t)
+    return pd.DataFrame(
+        {
+            "session_id": np.full(n, s.session_id, dtype=object),
+            "state_index": np.arange(n, dtype=np.int32),
+            "timestamp_s": t.timestamp_s,
+            "lat": s.lat,
+            "lon": s.lon,
+            "x": t.x,
+            "y": t.y,
+            "heading": t.heading,
+            "speed_mps": t.speed_mps,
+            "accel_mps2": t.accel_mps2,
+            "jerk_mps3": t.jerk_mps3,
+            "road_type": np.full(n, s.road_type, dtype=object),
+            "map_id": np.full(n, s.map_id, dtype=object),
+        }
+    )
+
+
+def _place(src: Path, dest: Path, link: bool) -> None:
+    """A source frame into the log folder: a hard link where the file systems allow, else a copy."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if link:
+        try:
+            os.link(src, dest)
+            return
+        except OSError:
+            pass
+    shutil.copyfile(src, dest)
+
+
+def session_row(s: Session) -> dict:
+    t = s.track
+    return {
+        "session_id": s.session_id,
+        "region": s.region,
+        "country": s.country,
+        "map_id": s.map_id,
+        "start_time_utc": s.start_time_utc,
+        "duration_s": float(t.timestamp_s[-1] - t.timestamp_s[0]) if len(t) else 0.0,
+        "distance_m": float(np.hypot(np.diff(t.x), np.diff(t.y)).sum()),
+        "road_surface": s.road_surface,
+    }
+
+
+def _frame(rows: list[dict], table: object) -> pd.DataFrame:
+    names = table.names  # type: ignore[attr-defined]
+    return pd.DataFrame(rows, columns=names) if rows else pd.DataFrame({c: [] for c in names})
+
+
+def run_task(task: ImportTask) -> TaskResult:
+    """Convert the task's units; maps and frames go under ``task.out``, tables come back."""
+    out = Path(task.out)
+    source = Path(task.source)
+    sessions, egos, frames, cameras, maps = [], [], [], [], []
+    stats: dict[str, int] = {}
+    for unit in task.units:
+        conv: Converted = task.fmt.convert(source, unit)
+        for k, v in conv.stats.items():
+            stats[k] = stats.get(k, 0) + v
+        for m in conv.maps:
+            io.save_vector_map(m.vector_map, io.map_file(out, m.map_id))
+            maps.append(
+                {
+                    "map_id": m.map_id,
+                    "region": m.region,
+                    "country": m.country,
+                    "origin_lat": m.origin_lat,
+                    "origin_lon": m.origin_lon,
+                }
+            )
+        for row in conv.cameras:
+            cameras.append({**row, "unit": unit.id})
+        for s in conv.sessions:
+            if len(s.track) < 2:
+                stats["sessions_too_short"] = stats.get("sessions_too_short", 0) + 1
+                continue
+            sessions.append(session_row(s))
+            egos.append(_ego_frame(s))
+            for f in s.frames:
+                rel = io.frame_path(s.session_id, f.camera, f.state_index)
+                _place(Path(f.source), out / rel, task.link_frames)
+                frames.append(
+                    {
+                        "session_id": s.session_id,
+                        "state_index": f.state_index,
+                        "camera": f.camera,
+                        "path": rel,
+                    }
+                )
+    ego = pd.concat(egos, ignore_index=True) if egos else _frame([], schema.EGO_STATES)
+    cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
+    return TaskResult(
+        units=[u.id for u in task.units],
+        sessions=_frame(sessions, schema.SESSIONS),
+        ego=ego,
+        frames=_frame(frames, schema.FRAMES),
+        cameras=cam,
+        maps=_frame(maps, schema.MAPS),
+        stats=stats,
+    )
+
+
+def _concat(frames: list[pd.DataFrame]) -> pd.DataFrame:
+    kept = [f for f in frames if len(f)]
+    return pd.concat(kept, ignore_index=True) if kept else frames[0]
+
+
+def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, int]:
+    """The log folder's tables from every task's result (in unit order); counts for the manifest.
+
+    One ``cameras.parquet`` row per camera: the first unit's calibration (``calibration.parquet`` keeps
+    every unit's, since real rigs are calibrated per log).
+    """
+    if not results:
+        raise UserError(f"import: nothing to import in {source}")
+    sessions = _concat([r.sessions for r in results])
+    if sessions.empty:
+        raise UserError(
+            f"import: no session in {source} had two or more fixes; check the format= and the files"
+        )
+    dup = sessions["session_id"][sessions["session_id"].duplicated()]
+    if len(dup):
+        raise UserError(f"import: session id {dup.iloc[0]} occurs twice in {source}; rename one source file")
+    sessions["start_time_utc"] = pd.to_datetime(sessions["start_time_utc"], utc=True)
+    ego = _concat([r.ego for r in results])
+    io.write_table(sessions, out / schema.SESSIONS_FILE, schema.SESSIONS)
+    io.write_table(ego, out / schema.EGO_STATES_FILE, schema.EGO_STATES)
+    frames = _concat([r.frames for r in results])
+    cams = [r.cameras for r in results if len(r.cameras)]
+    counts = {"sessions": len(sessions), "ego_states": len(ego), "frames": len(frames), "maps": 0}
+    if len(frames):
+        calibration = pd.concat(cams, ignore_index=True)
+        first = calibration.drop_duplicates("camera", keep="first").drop(columns=["unit"])
+        io.write_table(first, out / schema.CAMERAS_FILE, schema.CAMERAS_TABLE)
+        calibration.to_parquet(out / "calibration.parquet", index=False)
+        io.write_table(frames, out / schema.FRAMES_FILE, schema.FRAMES)
+    maps = _concat([r.maps for r in results]).drop_duplicates("map_id", keep="first")
+    if len(maps):
+        io.write_table(maps, out / schema.MAPS_FILE, schema.MAPS)
+        counts["maps"] = len(maps)
+    return counts
+
+
+def merged_stats(results: list[TaskResult]) -> dict[str, int]:
+    stats: dict[str, int] = {}
+    for r in results:
+        for k, v in r.stats.items():
+            stats[k] = stats.get(k, 0) + v
+    return dict(sorted(stats.items()))
+
+
+def fingerprint(source: Path) -> str:
+    """Names, sizes and modification times of every file under ``source``: a changed file changes the key.
+
+    (validate keys a native log folder the same way; an import keys the dataset folder it reads.)
+    """
+    from e2e_scale.store import content_key
+
+    entries: list[tuple[str, int, int]] = []
+    stack = [(source, "")]
+    while stack:
+        folder, rel = stack.pop()
+        with os.scandir(folder) as it:
+            for entry in it:
+                name = f"{rel}{entry.name}"
+                if entry.is_dir(follow_symlinks=False):
+                    stack.append((Path(entry.path), f"{name}/"))
+                else:
+                    st = entry.stat()
+                    entries.append((name, st.st_size, st.st_mtime_ns))
+    return content_key({"files": sorted(entries)})
