@@ -1,0 +1,209 @@
+"""``format=commonroad``: CommonRoad scenarios (XML, format 2020a) read with commonroad-io.
+
+Each scenario file is a unit: its lanelet network becomes one VectorMap (``commonroad:<benchmark id>``,
+map frame = the scenario's metric frame, origin at its ``location`` GPS position), and each dynamic
+obstacle of a vehicle type with a trajectory becomes a pose-only session on that map (x, y, orientation,
+velocity at the scenario's time step, resampled to 10 Hz). Lanelets vehicles do not use (sidewalks,
+crosswalks, bicycle lanes) are left out; neighbours of the opposite direction are not lane-change targets.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from e2e_scale.errors import UserError
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit
+from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
+from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
+
+NOT_FOR_VEHICLES = {"sidewalk", "crosswalk", "bicycleLane"}
+#: scenario tags -> road type of its sessions (a scenario with none or several says nothing)
+TAG_ROAD_TYPES = {"highway": "motorway", "interstate": "motorway", "urban": "urban", "rural": "rural"}
+INSTALL = (
+    "pip install -e '.[commonroad]' && pip install --no-deps commonroad-io "
+    "(commonroad-io pins protobuf 3.20, trajdata 3.19; its XML reader works with either)"
+)
+
+
+def require_commonroad() -> None:
+    try:
+        import commonroad  # noqa: F401
+    except ImportError:
+        raise UserError(f"format=commonroad needs commonroad-io: {INSTALL}") from None
+
+
+@dataclass
+class CommonRoadFormat(Format):
+    """CommonRoad scenarios: every vehicle's trajectory a pose-only session, the lanelets a VectorMap."""
+
+    _target_: str = "e2e_scale.importers.commonroad.CommonRoadFormat"
+    name: str = "commonroad"
+    license: str = "as each scenario file states (the recording's own terms apply, e.g. NGSIM's)"
+    obstacle_types: list[str] = field(
+        default_factory=lambda: ["car", "truck", "bus", "taxi", "motorcycle", "priorityVehicle"]
+    )  # CommonRoad obstacle types imported as sessions
+    min_duration_s: float = 1.0  # shorter trajectories are left out [s]
+    rate_hz: float = NOMINAL_RATE_HZ  # rate the states are resampled to [Hz]
+    origin_lat: float | None = None  # map origin when a scenario states no GPS position [deg]
+    origin_lon: float | None = None  # ... [deg]
+    region: str = UNKNOWN  # region written to sessions.parquet and maps.parquet [name]
+
+    def check(self) -> None:
+        require_commonroad()
+        if self.rate_hz <= 0 or self.min_duration_s < 0:
+            raise UserError("format (commonroad): need rate_hz > 0 and min_duration_s >= 0")
+
+    def units(self, source: Path) -> list[Unit]:
+        files = sorted(p for p in source.rglob("*.xml") if p.is_file())
+        if not files:
+            raise UserError(f"import format=commonroad: no *.xml scenario under {source}")
+        return [
+            Unit(
+                id=_safe(p.relative_to(source).with_suffix("")),
+                path=str(p.relative_to(source)),
+                weight=float(p.stat().st_size),
+                key=str(p.relative_to(source)),
+            )
+            for p in files
+        ]
+
+    def dataset_version(self, source: Path) -> str:
+        seen = set()
+        for unit in self.units(source):
+            root = _root_attributes(source / unit.path)
+            seen.add(
+                f"CommonRoad {root.get('commonRoadVersion', '?')} ({root.get('source', 'source unstated')})"
+            )
+        return "; ".join(sorted(seen))
+
+    def convert(self, source: Path, unit: Unit) -> Converted:
+        from commonroad.common.file_reader import CommonRoadFileReader
+
+        path = source / unit.path
+        try:
+            scenario, _problems = CommonRoadFileReader(str(path)).open()
+        except Exception as err:  # a damaged or foreign file: name it
+            raise UserError(f"import format=commonroad: cannot read {path}: {err}") from None
+        conv = Converted()
+        lat0, lon0 = self._origin(scenario, path)
+        country = str(getattr(scenario.scenario_id, "country_id", "") or "")
+        map_id = f"commonroad:{unit.id}"  # the file name: unique, where benchmark ids may repeat
+        lanes = lanelet_lanes(scenario.lanelet_network, conv)
+        if not lanes:
+            raise UserError(f"import format=commonroad: {path} has no lanelet vehicles drive on")
+        conv.stats.update({k: v for k, v in lane_graph_stats(lanes).items() if v})
+        for k, v in tidy(lanes).items():
+            conv.count(k, v)
+        conv.maps.append(
+            MapOut(map_id, vector_map(map_id, lanes), lat0, lon0, region=self.region, country=country)
+        )
+        road_types = {TAG_ROAD_TYPES[t.value] for t in scenario.tags or () if t.value in TAG_ROAD_TYPES}
+        road_type = road_types.pop() if len(road_types) == 1 else UNKNOWN
+        wanted = set(self.obstacle_types)
+        for obstacle in scenario.dynamic_obstacles:
+            if obstacle.obstacle_type.value not in wanted:
+                conv.count("obstacles_not_vehicles")
+                continue
+            states = [obstacle.initial_state]
+            trajectory = getattr(obstacle.prediction, "trajectory", None)
+            states += list(trajectory.state_list) if trajectory is not None else []
+            t = np.array([s.time_step for s in states], dtype=float) * float(scenario.dt)
+            if len(states) < 2 or t[-1] - t[0] < self.min_duration_s:
+                conv.count("obstacles_too_short")
+                continue
+            xy = np.array([np.asarray(s.position, dtype=float)[:2] for s in states])
+            heading = _attribute(states, "orientation")
+            speed = _attribute(states, "velocity")
+            track = resample_track(
+                t, xy[:, 0], xy[:, 1], heading, None if speed is None else np.abs(speed), self.rate_hz
+            )
+            from e2e_scale.geo.frames import local_to_wgs84
+
+            lat, lon = local_to_wgs84(track.x, track.y, lat0, lon0)
+            conv.sessions.append(
+                Session(
+                    session_id=f"{unit.id}-{obstacle.obstacle_id}",
+                    track=track,
+                    lat=np.asarray(lat),
+                    lon=np.asarray(lon),
+                    region=self.region,
+                    country=country,
+                    map_id=map_id,
+                    road_type=road_type,
+                )
+            )
+        return conv
+
+    def _origin(self, scenario, path: Path) -> tuple[float, float]:
+        loc = getattr(scenario.lanelet_network, "location", None)
+        lat = getattr(loc, "gps_latitude", 999)
+        lon = getattr(loc, "gps_longitude", 999)
+        if lat is not None and lon is not None and abs(lat) <= 90 and abs(lon) <= 180:
+            return float(lat), float(lon)
+        if self.origin_lat is None or self.origin_lon is None:
+            raise UserError(
+                f"import format=commonroad: {path} states no GPS position (location gpsLatitude/"
+                "gpsLongitude); set format.origin_lat= and format.origin_lon= to the scenario's origin"
+            )
+        return float(self.origin_lat), float(self.origin_lon)
+
+
+def _safe(rel: Path) -> str:
+    return "_".join(rel.parts)
+
+
+def _root_attributes(path: Path) -> dict[str, str]:
+    for _event, elem in ET.iterparse(path, events=("start",)):
+        return dict(elem.attrib)
+    return {}
+
+
+def _attribute(states: list, name: str) -> np.ndarray | None:
+    """A state attribute over the trajectory, or None where any state lacks it."""
+    values = [getattr(s, name, None) for s in states]
+    if any(v is None for v in values):
+        return None
+    return np.array([float(np.asarray(v).ravel()[0]) for v in values])
+
+
+def lanelet_lanes(network, conv: Converted) -> list[Lane]:
+    """The network's vehicle lanelets as lanes; neighbours only where CommonRoad says same direction."""
+    lanes = []
+    for ll in network.lanelets:
+        types = {t.value for t in ll.lanelet_type or ()}
+        if types and types <= NOT_FOR_VEHICLES:
+            conv.count("lanelets_not_for_vehicles")
+            continue
+        left_adj, right_adj = set(), set()
+        if ll.adj_left is not None:
+            if ll.adj_left_same_direction:
+                left_adj.add(str(ll.adj_left))
+            else:
+                conv.count("oncoming_neighbours_dropped")
+        if ll.adj_right is not None:
+            if ll.adj_right_same_direction:
+                right_adj.add(str(ll.adj_right))
+            else:
+                conv.count("oncoming_neighbours_dropped")
+        lanes.append(
+            Lane(
+                id=str(ll.lanelet_id),
+                center=np.asarray(ll.center_vertices, float)[:, :2],
+                left=np.asarray(ll.left_vertices, float)[:, :2],
+                right=np.asarray(ll.right_vertices, float)[:, :2],
+                next={str(i) for i in ll.successor or ()},
+                prev={str(i) for i in ll.predecessor or ()},
+                left_adj=left_adj,
+                right_adj=right_adj,
+            )
+        )
+    kept = {lane.id for lane in lanes}
+    skipped = {str(ll.lanelet_id) for ll in network.lanelets} - kept
+    for lane in lanes:  # references to lanelets left out here (not to ones the file lacks) go with them
+        for attr in ("next", "prev", "left_adj", "right_adj"):
+            setattr(lane, attr, getattr(lane, attr) - skipped)
+    return lanes

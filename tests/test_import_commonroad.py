@@ -1,0 +1,220 @@
+"""`format=commonroad`: a scenario written with commonroad-io's own writer, with the awkward parts real
+maps have: a turn-only lanelet with a single successor, parallel lanelets without adjacency, an oncoming
+neighbour link, a sidewalk, a successor outside the map (a crop), and a 25 Hz time step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
+from e2e_scale.geo.frames import wgs84_to_local
+from e2e_scale.logs import io
+
+pytest.importorskip("commonroad", reason="format=commonroad needs commonroad-io (see docs/importers.md)")
+
+DT = 0.04  # 25 Hz, NGSIM/highD-like, not the log format's 10 Hz
+ORIGIN = (34.14, -118.36)
+SPEED = 10.0
+
+
+def _arc(center: tuple[float, float], radius: float, a0: float, a1: float, n: int = 20) -> np.ndarray:
+    a = np.linspace(a0, a1, n)
+    return np.column_stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)])
+
+
+def _line(p0: tuple[float, float], p1: tuple[float, float], n: int = 20) -> np.ndarray:
+    return np.column_stack([np.linspace(p0[0], p1[0], n), np.linspace(p0[1], p1[1], n)])
+
+
+def _bounds(center: np.ndarray, half: float = 1.75) -> tuple[np.ndarray, np.ndarray]:
+    d = np.gradient(center, axis=0)
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    return center + half * normal, center - half * normal
+
+
+def _drive(path: np.ndarray, speed: float, seconds: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and orientations every DT along ``path`` at ``speed``."""
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    length = s[-1] if seconds is None else min(s[-1], speed * seconds)
+    at = np.arange(0.0, length, speed * DT)
+    xy = np.column_stack([np.interp(at, s, path[:, 0]), np.interp(at, s, path[:, 1])])
+    d = np.gradient(xy, axis=0)
+    return xy, np.arctan2(d[:, 1], d[:, 0])
+
+
+def write_scenario(path: Path) -> None:
+    from commonroad.common.common_scenario import Location, ScenarioID
+    from commonroad.common.file_writer import CommonRoadFileWriter
+    from commonroad.common.util import FileFormat
+    from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
+    from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
+    from commonroad.planning.planning_problem import PlanningProblemSet
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.lanelet import Lanelet, LaneletType
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
+    from commonroad.scenario.scenario import Scenario, Tag
+    from commonroad.scenario.state import CustomState, InitialState
+    from commonroad.scenario.trajectory import Trajectory
+
+    sc = Scenario(dt=DT, scenario_id=ScenarioID(country_id="USA", map_name="Fixture", map_id=1))
+    centers = {
+        1: _line((0, 0), (100, 0)),  # east; successors 3 (left turn) and 5 (straight)
+        2: _line((0, -3.5), (100, -3.5)),  # parallel to 1, no adjacency; successor 99 is outside the map
+        3: _arc((100, 20), 20, -np.pi / 2, 0.0)[:, ::-1] * [1, 1],  # placeholder, replaced below
+        4: _line((100, 3.5), (0, 3.5)),  # oncoming, linked to 1 as its (opposite-direction) neighbour
+        5: _line((100, 0), (200, 0)),
+        6: _line((120, 20), (120, 80)),
+        7: _line((0, -7.0), (100, -7.0)),  # a sidewalk
+    }
+    centers[3] = _arc((100, 20), 20, -np.pi / 2, 0.0)  # from (100, 0) turning left to (120, 20)
+    refs = {
+        1: {"successor": [3, 5], "adjacent_left": 4, "adjacent_left_same_direction": False},
+        2: {"successor": [99]},
+        3: {"predecessor": [1], "successor": [6]},  # turn-only: a single successor
+        4: {"adjacent_left": 1, "adjacent_left_same_direction": False},
+        5: {"predecessor": [1]},
+        6: {},  # predecessor 3 left for the importer to complete
+        7: {},
+    }
+    for lid, c in centers.items():
+        left, right = _bounds(c)
+        kind = {LaneletType.SIDEWALK} if lid == 7 else {LaneletType.URBAN}
+        sc.add_objects(Lanelet(left, c, right, lid, lanelet_type=kind, **refs[lid]))
+    sc.lanelet_network.location = Location(gps_latitude=ORIGIN[0], gps_longitude=ORIGIN[1])
+    shape = RectObstacleShape(width=1.8, length=4.5)
+    turn = np.concatenate([centers[1], centers[3][1:], centers[6][1:]])
+    drives = {
+        10: (ObstacleType.CAR, *_drive(turn, SPEED)),
+        11: (ObstacleType.CAR, *_drive(centers[2], SPEED, seconds=8.0)),
+        12: (ObstacleType.PEDESTRIAN, *_drive(centers[7], 1.4, seconds=5.0)),
+        13: (ObstacleType.TRUCK, *_drive(centers[5], SPEED, seconds=0.5)),
+    }
+    for oid, (kind, xy, yaw) in drives.items():
+        first = InitialState(
+            position=xy[0],
+            orientation=yaw[0],
+            velocity=SPEED,
+            time_step=0,
+            acceleration=0.0,
+            yaw_rate=0.0,
+            slip_angle=0.0,
+        )
+        rest = [
+            CustomState(position=xy[i], orientation=yaw[i], velocity=SPEED, time_step=i)
+            for i in range(1, len(xy))
+        ]
+        sc.add_objects(
+            DynamicObstacle(oid, kind, shape, first, TrajectoryPrediction(Trajectory(1, rest), shape))
+        )
+    writer = CommonRoadFileWriter(
+        sc,
+        PlanningProblemSet(),
+        author="e2e-scale tests",
+        affiliation="e2e-scale",
+        source="handcrafted",
+        tags={Tag.URBAN},
+        file_format=FileFormat.XML,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer.write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+
+
+@pytest.fixture(scope="module")
+def scenario_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("commonroad") / "scenarios"
+    write_scenario(folder / "USA_Fixture-1_1_T-1.xml")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def imported(scenario_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("root")
+    mp = pytest.MonkeyPatch()
+    try:
+        args = [
+            "import",
+            "format=commonroad",
+            f"source={scenario_dir}",
+            f"paths.root={root}",
+            "importer.workers=1",
+        ]
+        assert run(mp, *args) == 0
+    finally:
+        mp.undo()
+    return root, artifact(root, "import")
+
+
+def test_commonroad_lanelets_become_a_vector_map(imported: tuple[Path, Path]) -> None:
+    _root, log_dir = imported
+    assert_contract_schema(log_dir)
+    maps = pd.read_parquet(log_dir / "maps.parquet")
+    assert maps["map_id"].tolist() == ["commonroad:USA_Fixture-1_1_T-1"]
+    assert (maps["origin_lat"].iloc[0], maps["origin_lon"].iloc[0]) == ORIGIN
+    vm = io.load_vector_map(io.map_file(log_dir, maps["map_id"].iloc[0]))
+    lanes = {lane.id: lane for lane in vm.lanes}
+    assert set(lanes) == {"1", "2", "3", "4", "5", "6"}  # the sidewalk is left out
+    assert lanes["1"].next_lanes == {"3", "5"} and lanes["3"].next_lanes == {"6"}
+    assert lanes["6"].prev_lanes == {"3"}  # completed from 3's successor
+    assert not lanes["1"].adj_lanes_left and not lanes["4"].adj_lanes_left  # oncoming: no lane change
+    assert not lanes["1"].adj_lanes_right and not lanes["2"].adj_lanes_left  # parallel, unlinked: as given
+    assert lanes["2"].next_lanes == {"99"}  # the crop's reference stays; the map reader drops it (#14)
+    for lane in vm.lanes:
+        steps = np.hypot(*np.diff(lane.center.points[:, :2], axis=0).T)
+        assert steps.max() <= 1.0 + 1e-9
+    stats = manifest(log_dir)["summary"]["dropped_or_repaired"]
+    assert stats == {
+        "lane_refs_outside_map": 1,
+        "lanelets_not_for_vehicles": 1,
+        "obstacles_not_vehicles": 1,
+        "obstacles_too_short": 1,
+        "oncoming_neighbours_dropped": 2,
+        "predecessors_completed": 1,
+    }
+
+
+def test_commonroad_vehicles_become_pose_only_sessions(imported: tuple[Path, Path]) -> None:
+    _root, log_dir = imported
+    for absent in ("frames.parquet", "frames", "cameras.parquet"):
+        assert not (log_dir / absent).exists()
+    sessions = pd.read_parquet(log_dir / "sessions.parquet").set_index("session_id")
+    assert sorted(sessions.index) == ["USA_Fixture-1_1_T-1-10", "USA_Fixture-1_1_T-1-11"]
+    assert sessions["start_time_utc"].isna().all()  # CommonRoad states no date
+    assert (sessions["map_id"] == "commonroad:USA_Fixture-1_1_T-1").all()
+    ego = pd.read_parquet(log_dir / "ego_states.parquet")
+    assert 250 <= len(ego) <= 320 and set(ego["road_type"]) == {"urban"}  # the scenario's tag
+    for _sid, g in ego.groupby("session_id"):
+        assert np.allclose(np.diff(g["timestamp_s"]), 0.1)
+        assert np.allclose(g["speed_mps"], SPEED)
+        x, y = wgs84_to_local(g["lat"], g["lon"], *ORIGIN)
+        assert np.allclose(x, g["x"], atol=1e-3) and np.allclose(y, g["y"], atol=1e-3)
+    turn = ego[ego["session_id"].str.endswith("-10")]
+    assert turn["heading"].iloc[0] == pytest.approx(0.0, abs=0.02)
+    assert turn["heading"].iloc[-1] == pytest.approx(np.pi / 2, abs=0.02)  # left turn, then north
+
+
+def test_commonroad_scenario_without_gps_needs_an_origin(
+    scenario_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = (scenario_dir / "USA_Fixture-1_1_T-1.xml").read_text()
+    src = tmp_path / "nogps"
+    src.mkdir()
+    (src / "s.xml").write_text(text.replace(f"<gpsLatitude>{ORIGIN[0]}", "<gpsLatitude>999"))
+    args = ["import", "format=commonroad", f"source={src}", f"paths.root={tmp_path}", "importer.workers=1"]
+    assert run(monkeypatch, *args) == 1
+    assert "format.origin_lat" in capsys.readouterr().err
+    assert run(monkeypatch, *args, "format.origin_lat=34.0", "format.origin_lon=-118.0") == 0
+
+
+@NEEDS_ISSUE14
+def test_commonroad_import_validate_split_label(
+    imported: tuple[Path, Path], scenario_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root, _log = imported
+    out = downstream(monkeypatch, root, ["format=commonroad", f"source={scenario_dir}"])
+    assert (pd.read_parquet(out["validate"] / "sessions.parquet")["status"] == "ok").all()
+    assert manifest(out["label"])["summary"]  # the turn of session -10 is labelled from the map
