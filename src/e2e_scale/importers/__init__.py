@@ -15,6 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.errors import UserError
+from e2e_scale.importers.av2 import Av2Format
 from e2e_scale.importers.commonroad import CommonRoadFormat
 from e2e_scale.importers.gnss import GnssFormat
 from e2e_scale.importers.native import NativeFormat
@@ -31,6 +32,7 @@ def register(name: str, node: type) -> None:
 register(NATIVE, NativeFormat)
 register("gnss", GnssFormat)
 register("commonroad", CommonRoadFormat)
+register("av2", Av2Format)
 
 
 def format_name(cfg: DictConfig) -> str:
