@@ -88,6 +88,7 @@ def test_the_derived_order_is_the_papers(tmp_path):
     names = [s.name for s in dag.study_order()]
     assert names == [
         "generate",
+        "import",
         "validate",
         "split",
         "label",
@@ -100,7 +101,7 @@ def test_the_derived_order_is_the_papers(tmp_path):
         "report",
     ]
     cfg = compose(["profile=test", f"paths.root={tmp_path}"], "pipeline")
-    assert [s.name for s in dag.data_stages(cfg)] == names[:6]
+    assert [s.name for s in dag.data_stages(cfg)] == [n for n in names[:7] if n != "import"]  # no source=
     real = compose(["profile=test", f"paths.root={tmp_path}", f"source={tmp_path}"], "pipeline")
     assert "generate" not in [s.name for s in dag.data_stages(real)]
 

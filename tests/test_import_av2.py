@@ -15,16 +15,15 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
+from scipy.spatial.transform import Rotation
 
+from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
 from e2e_scale.geo.frames import haversine_m
+from e2e_scale.importers.av2 import euler_from_ego_cam
 from e2e_scale.logs import io
 
 pytest.importorskip("av2", reason="format=av2 needs the av2 package: pip install -e '.[av2]'")
 
-from scipy.spatial.transform import Rotation  # noqa: E402
-
-from e2e_scale.importers.av2 import euler_from_ego_cam  # noqa: E402
 
 CITY_START = np.array([1000.0, 2000.0])  # where the fixture's road lies in the PIT city frame [m]
 SPEED = 7.0

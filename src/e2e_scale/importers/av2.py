@@ -32,7 +32,7 @@ POSES_FILE = "city_SE3_egovehicle.feather"
 #: AV2's ring cameras that match the paper's rig -> the log format's names
 CAMERAS = {"ring_front_center": "front", "ring_front_left": "left", "ring_front_right": "right"}
 INSTALL = "pip install -e '.[av2]'"
-#: OpenCV camera axes (x right, y down, z forward) in a forward-looking camera's ego axes (x fwd, y left, z up)
+#: OpenCV camera axes (x right, y down, z forward) in a forward camera's ego axes (x fwd, y left, z up)
 _CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 

@@ -15,8 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from e2e_scale.labeling.graph import densify
-
 #: a neighbour whose centre line runs against this one's (mean direction cosine below this) is oncoming
 ONCOMING_COS = 0.0
 
@@ -77,6 +75,8 @@ def vector_map(map_id: str, lanes: list[Lane]):
     """The lanes as a trajdata VectorMap with road lanes (z = 0)."""
     from trajdata.maps.vec_map import VectorMap
     from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
+
+    from e2e_scale.labeling.graph import densify
 
     elements: dict = defaultdict(dict)
     lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
