@@ -1,0 +1,170 @@
+"""Speed of `e2e-scale import` (issue #15): 10 Hz states written per second per core, for each importer.
+
+Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
+larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
+length) without cameras. A unit is converted once untimed first (the process's set-up: importing trajdata,
+torch and the dataset's package), then every unit is converted as an import task does it (maps written,
+tables built) and the tables written as the artifact's finish does. Speeds are per CPU-second of this
+process (one core; robust to other load), wall time beside. Each importer runs at two sizes, so the cost per
+state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
+With frames (AV2's three ring cameras): frames placed per second, hard-linked (the default) and copied.
+Target: >= 20,000 states/s/core without frames.
+
+    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2] [--scales 1,4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.geo.frames import EARTH_RADIUS_M
+from e2e_scale.importers import writer as writer_module
+from e2e_scale.importers.writer import ImportTask, run_task, write_log
+from e2e_scale.training.hardware import facts_line, machine_facts
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the fixtures' writers
+TARGET = 20_000.0  # states/s/core without frames
+writer_io = writer_module.io
+
+
+def gnss_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """2 x scale traces of 30 min at 1 Hz, a slow curve with speed and course columns."""
+    from e2e_scale.importers.gnss import GnssFormat
+
+    folder.mkdir(parents=True)
+    t = np.arange(0, 1800.0)
+    for k in range(2 * scale):
+        a = t / 300.0 + k
+        lat = 48.0 + k * 0.01 + np.degrees(400 * np.sin(a) / EARTH_RADIUS_M)
+        lon = 11.0 + np.degrees(400 * np.cos(a) / (EARTH_RADIUS_M * np.cos(np.radians(48.0))))
+        df = pd.DataFrame({"time_s": 1.7e9 + t, "lat": lat, "lon": lon, "speed_mps": 400 / 300.0})
+        df.to_csv(folder / f"trace_{k:03d}.csv", index=False)
+    return GnssFormat(), folder
+
+
+def commonroad_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """10 x scale copies of the test's CommonRoad scenario (2 vehicles, 7 lanelets)."""
+    import test_import_commonroad as cr
+    from e2e_scale.importers.commonroad import CommonRoadFormat
+
+    cr.write_scenario(folder / "s_000.xml")
+    for k in range(1, 10 * scale):
+        shutil.copy(folder / "s_000.xml", folder / f"s_{k:03d}.xml")
+    return CommonRoadFormat(), folder
+
+
+def av2_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object, Path]:
+    """4 x scale AV2 logs of 15 s (20 Hz poses), with or without the three ring cameras."""
+    import test_import_av2 as av
+    from e2e_scale.importers.av2 import Av2Format
+
+    av.SECONDS = 15.0
+    for k in range(4 * scale):
+        av.write_log(folder / "val", f"{k:08d}-bdfa-3061-8d3d-03b13aa21f68", cameras=cameras)
+    return Av2Format(cameras=cameras), folder
+
+
+SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
+    "gnss": gnss_source,
+    "commonroad": commonroad_source,
+    "av2": av2_source,
+}
+
+
+MAP_CPU = [0.0]  # CPU seconds spent serialising maps (trajdata's protobuf), measured apart
+
+
+def _timed_save(save: Callable) -> Callable:
+    def wrapped(vec_map, path: Path) -> None:
+        c0 = time.process_time()
+        save(vec_map, path)
+        MAP_CPU[0] += time.process_time() - c0
+
+    return wrapped
+
+
+writer_io.save_vector_map = _timed_save(writer_io.save_vector_map)
+
+
+def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, float]:
+    """Convert every unit (after one untimed warm-up) and write the tables: states, frames, CPU s, wall s,
+    and the CPU s of those that went into serialising maps."""
+    units = fmt.units(source)
+    warm = out.parent / f"{out.name}-warm"
+    run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
+    shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
+    out.mkdir(parents=True)
+    MAP_CPU[0] = 0.0
+    c0, w0 = time.process_time(), time.perf_counter()
+    result = run_task(ImportTask(fmt, str(source), units, str(out), link))
+    counts = write_log([result], out, source)
+    return {
+        "units": len(units),
+        "states": counts["ego_states"],
+        "frames": counts["frames"],
+        "cpu": time.process_time() - c0,
+        "wall": time.perf_counter() - w0,
+        "map_cpu": MAP_CPU[0],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--formats", default="gnss,commonroad,av2")
+    parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    print(facts_line(machine_facts()))
+    scales = [int(s) for s in args.scales.split(",")]
+    print(
+        f"{'importer':<22}{'scale':>6}{'units':>7}{'states':>10}{'CPU s':>8}{'wall s':>8}"
+        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}  target"
+    )
+    with tempfile.TemporaryDirectory(prefix="e2e-import-bench-") as tmp:
+        for name in args.formats.split(","):
+            for scale in scales:
+                try:
+                    fmt, source = SOURCES[name](Path(tmp) / f"{name}-{scale}" / "src", scale)
+                    fmt.check()
+                except Exception as err:  # an optional package missing: say so, go on
+                    print(f"{name:<22}{scale:>6}  skipped: {err}")
+                    break
+                r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / "out")
+                rate = r["states"] / r["cpu"]
+                ok = "ok" if rate >= TARGET else "BELOW"
+                print(
+                    f"{name:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}{r['wall']:>8.2f}"
+                    f"{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}  >= {TARGET:,.0f}: "
+                    f"{ok}"
+                )
+        if "av2" in args.formats.split(","):
+            for link in (True, False):
+                try:
+                    fmt, source = av2_source(Path(tmp) / f"av2-frames-{link}" / "src", 1, cameras=True)
+                    fmt.check()
+                except Exception as err:
+                    print(f"av2 with frames: skipped: {err}")
+                    break
+                r = timed_import(fmt, source, Path(tmp) / f"av2-frames-{link}" / "out", link=link)
+                how = "hard-linked" if link else "copied"
+                print(
+                    f"{'av2 + 3 cameras':<22}{1:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
+                    f"{r['wall']:>8.2f}  {r['frames'] / r['wall']:,.0f} frames/s wall ({how}, "
+                    f"{r['frames']} frames)"
+                )
+    print("The generate renderer's frames/s on this machine: python benchmarks/generate.py")
+
+
+if __name__ == "__main__":
+    main()
