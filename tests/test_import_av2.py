@@ -279,3 +279,59 @@ def test_av2_import_validate_split_label(
     out, _log = imported
     done = downstream(monkeypatch, out, ["format=av2", f"source={av2_root}"])
     assert (pd.read_parquet(done["validate"] / "sessions.parquet")["status"] == "ok").all()
+
+
+def test_sharded_av2_import_with_frames_equals_the_whole_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = tmp_path / "sensor"
+    write_log(src / "val", LOG_A, cameras=True)
+    write_log(src / "val", LOG_B, cameras=True)
+    base = ["import", "format=av2", f"source={src}"]
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'whole'}", "importer.workers=1") == 0
+    for i in range(2):
+        assert (
+            run(
+                monkeypatch,
+                *base,
+                f"paths.root={tmp_path / 'parts'}",
+                "shards=2",
+                f"shard={i}",
+                "importer.workers=1",
+            )
+            == 0
+        )
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'parts'}", "shards=2") == 0
+    whole, merged = artifact(tmp_path / "whole", "import"), artifact(tmp_path / "parts", "import")
+    assert whole.name == merged.name
+    for table in (
+        "sessions.parquet",
+        "ego_states.parquet",
+        "frames.parquet",
+        "maps.parquet",
+        "cameras.parquet",
+    ):
+        pd.testing.assert_frame_equal(pd.read_parquet(whole / table), pd.read_parquet(merged / table))
+    frames = pd.read_parquet(merged / "frames.parquet")
+    assert len(frames) == 2 * 3 * 201 and all((merged / p).is_file() for p in frames["path"])
+    assert sorted(p.name for p in (merged / "maps").iterdir()) == sorted(
+        io.map_file(merged, f"av2:{log}").name for log in (LOG_A, LOG_B)
+    )
+    assert not list((tmp_path / "parts" / "import").glob(".parts-*"))  # parts removed after the merge
+
+
+def test_av2_damaged_map_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    log = write_log(tmp_path / "sensor" / "val", LOG_B, cameras=False)
+    (map_json,) = (log / "map").glob("log_map_archive_*.json")
+    map_json.write_text(json.dumps({"lane_segments": {"1": {"id": 1}}, "drivable_areas": {}}))
+    args = [
+        "import",
+        "format=av2",
+        f"source={tmp_path / 'sensor'}",
+        f"paths.root={tmp_path}",
+        "importer.workers=1",
+    ]
+    assert run(monkeypatch, *args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and map_json.name in err[0] and "not an AV2 vector map" in err[0]
+    assert not [p for p in (tmp_path / "import").iterdir() if (p / "COMPLETE").exists()]
