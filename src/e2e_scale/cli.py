@@ -6,6 +6,7 @@ Each stage keeps every Hydra feature (`-m`, `--cfg job`, `--help`, launchers) be
 
 from __future__ import annotations
 
+import contextlib
 import sys
 
 from e2e_scale import __version__
@@ -30,17 +31,24 @@ def _natural_key(name: str) -> tuple[float, str]:
 
 def unknown_group_option(args: list[str]) -> str | None:
     """One line for ``group=option`` naming a config file that does not exist (Hydra's says it in many)."""
+    from hydra.core.config_store import ConfigStore
+
     from e2e_scale.config import CONFIG_DIR
 
     for arg in args:
         group, sep, value = arg.partition("=")
         folder = CONFIG_DIR / group
-        if not sep or "." in group or "(" in value or not folder.is_dir():
-            continue  # not a group, or a sweep function (choice, range, glob) Hydra checks itself
+        if not sep or "." in group or "(" in value or group.lstrip("+~").startswith("hydra"):
+            continue  # not a group, a sweep function (choice, range, glob) or Hydra's own: Hydra checks it
+        names = {p.stem for p in folder.glob("*.yaml")} if folder.is_dir() else set()
+        with contextlib.suppress(OSError):  # structured nodes (format, closed_loop/sim): ConfigStore
+            names |= {n.removesuffix(".yaml") for n in ConfigStore.instance().list(group)}
+        if not names:
+            continue
         for option in value.split(","):  # a multirun sweep: dataset=16h,32h
-            if option and option != "null" and not (folder / f"{option}.yaml").is_file():
-                names = sorted((p.stem for p in folder.glob("*.yaml")), key=_natural_key)
-                return f"unknown {group}={option}; choose one of: {', '.join(names)}"
+            if option and option != "null" and option not in names:
+                options = ", ".join(sorted(names, key=_natural_key))
+                return f"unknown {group}={option}; choose one of: {options}"
     return None
 
 

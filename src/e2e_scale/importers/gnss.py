@@ -28,6 +28,8 @@ ALIASES: dict[str, tuple[str, ...]] = {
 SUFFIXES = (".csv", ".parquet")
 #: numeric times above this are Unix seconds (after 2000-01-01); an anonymised clock stays far below
 UNIX_2000_S = 946_684_800.0
+#: numeric times above this (the year 2920 in seconds) are milliseconds or finer: refused, not guessed
+TOO_LARGE_S = 3e10
 
 
 @dataclass
@@ -160,6 +162,11 @@ def parse_times(column, time_base: str, path: Path):
         finite = t[np.isfinite(t)]
         if finite.size == 0:
             raise UserError(f"import format=gnss: {path}: the time column holds no number")
+        if finite.max() > TOO_LARGE_S:
+            raise UserError(
+                f"import format=gnss: {path}: times up to {finite.max():.3g} look like milli- or "
+                "microseconds; write seconds in the time column"
+            )
         return t, time_base == "unix" or (time_base == "auto" and finite.min() > UNIX_2000_S)
     try:
         stamps = pd.to_datetime(column, utc=True)  # naive strings are read as UTC (docs/importers.md)

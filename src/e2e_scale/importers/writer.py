@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import Converted, Format, Session, Unit
@@ -81,6 +82,7 @@ def _place(src: Path, dest: Path, link: bool) -> None:
 
 
 def session_row(s: Session) -> dict:
+    """sessions.parquet's row of a converted session (duration and distance from its states)."""
     t = s.track
     return {
         "session_id": s.session_id,
@@ -94,8 +96,9 @@ def session_row(s: Session) -> dict:
     }
 
 
-def _frame(rows: list[dict], table: object) -> pd.DataFrame:
-    names = table.names  # type: ignore[attr-defined]
+def _frame(rows: list[dict], table: pa.Schema) -> pd.DataFrame:
+    """Rows as a DataFrame with the contract's columns (an empty one keeps them too)."""
+    names = table.names
     return pd.DataFrame(rows, columns=names) if rows else pd.DataFrame({c: [] for c in names})
 
 
@@ -194,6 +197,7 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
 
 
 def merged_stats(results: list[TaskResult]) -> dict[str, int]:
+    """What every task dropped or repaired, summed by reason."""
     stats: dict[str, int] = {}
     for r in results:
         for k, v in r.stats.items():
