@@ -236,6 +236,13 @@ def test_later_stages_resolve_the_import_from_format_and_source(gnss_source: Pat
     assert art.inputs == {} and not registry.get("import").enabled(native)
 
 
+def test_format_native_imports_nothing(
+    gnss_source: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert run(monkeypatch, "import", f"source={gnss_source}", f"paths.root={tmp_path}") == 0
+    assert not (tmp_path / "import").exists()  # validate reads a native folder as it is
+
+
 def test_validate_names_the_import_command_when_it_is_missing(
     gnss_source: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
