@@ -47,17 +47,15 @@ def _drive(path: np.ndarray, speed: float = 10.0, rate: float = 10.0) -> tuple[n
 # --------------------------------------------------------------------------------------- graph and paths
 
 
-def test_lane_graph_drops_oncoming_neighbours_and_records_dangling_references():
+def test_lane_graph_drops_oncoming_neighbours_and_counts_references_outside_the_map():
     a = _straight("a", 0.0, left_adj={"b"}, right_adj={"ghost"}, next={"missing"})
     b = _straight("b", 3.5)
     b["center"] = b["center"][::-1]  # oncoming traffic on the left
     g = build_lane_graph([a, b])
-    assert g.left[0] is None and g.dropped_oncoming == 1
-    assert {p["problem"] for p in g.problems} == {
-        "successor missing is not in the map",
-        "right neighbour ghost is not in the map",
-    }
-    assert g.bad == {0}
+    assert g.left[0] is None and g.dropped_oncoming == 1  # never imputed back either: it runs the other way
+    # a map crop's references to lanes outside it: dropped and counted, the lane marked cut, not unusable
+    assert g.dropped_references == 2 and g.cut == {0} and g.cut_next == {0: 1}
+    assert not g.problems and not g.bad
     assert max(np.diff(g.arcs[0])) <= 1.0 + 1e-9
 
 
@@ -123,10 +121,14 @@ def test_bad_input_is_unlabelled_with_reasons():
     # a map without lanes
     empty, _, _ = label_session(build_lane_graph([]), t, x, y, h, np.array([0, 50]), P)
     assert (empty["reason"] == "map has no lanes").all()
-    # a path over a lane with a dangling reference
-    broken = build_lane_graph([_straight("r", 0.0, 0, 300, next={"nowhere"})])
+    # a path over a lane with a degenerate centre line
+    broken = build_lane_graph([_straight("r", 0.0, 0, 300, next={"dot"}), {"id": "dot", "center": [[300, 0]]}])
     bad, _, _ = label_session(broken, t, x, y, h, np.array([0, 50]), P)
-    assert (bad["status"] == "unlabelled").all() and bad["reason"].str.contains("dangling").all()
+    assert broken.bad == {1}
+    # a crop's reference outside the map does not stop the labels
+    cropped = build_lane_graph([_straight("r", 0.0, 0, 300, next={"outside"})])
+    ok, _, _ = label_session(cropped, t, x, y, h, np.array([0, 50]), P)
+    assert (ok["status"] == "labelled").all() and (ok["action"] == LANE_KEEP).all()
 
 
 # --------------------------------------------------------------------------- accuracy on the synthetic world

@@ -4,11 +4,13 @@ The session's driven distance from its start is the global frame. Snapshots star
 ``snapshot_spacing_m`` along it and look ``window_m`` ahead; each has a best anchor path: the lane sequence
 that explains the ego's real path there (see :mod:`e2e_scale.labeling.dmap`), and reports the actions along
 it at their global positions: a **turn** where the sequence enters a successor at a fork (a lane with
-several successors) whose heading departs from straight by more than ``min_turn_deg``, placed where the ego
-passes the successor's start; a **lane change** where it takes a lateral edge, placed where the ego crosses
-from the old lane into the new one (equidistant from both centre lines). Several snapshots see each
+several successors) whose heading departs from straight by more than ``min_turn_deg``, or a junction lane
+or the lane after a turn pocket that turns that much (:mod:`e2e_scale.labeling.topology`), placed where the
+ego passes the successor's start; a **lane change** where it takes a lateral edge, placed where the ego
+crosses from the old lane into the new one (equidistant from both centre lines). Several snapshots see each
 location, so a majority vote keeps one action per location. A frame then gets the next voted action within
-the distance the ego really drives over the horizon; frames with none keep the lane.
+the distance the ego really drives over the horizon; frames with none keep the lane, and frames whose next
+action is a place the map cannot decide (a turn or a bend where a crop cut the topology) are unlabelled.
 
 The paper calls every fork a turn ("all cases with multiple outgoing longitudinal edges"); the
 ``min_turn_deg`` threshold is ours. Turns are detected with no threshold and the threshold is applied to
@@ -25,7 +27,6 @@ paths. ``reuse=False`` matches every snapshot on its own (the reference, and the
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
@@ -34,7 +35,7 @@ import pandas as pd
 from e2e_scale.labeling.detect import SEPARATOR, Snapshot, Snapshots, dmap_snapshot, stretch_snapshots
 from e2e_scale.labeling.geometry import driven_distance, lane_change_position
 from e2e_scale.labeling.graph import LaneGraph
-from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, LabelParams
+from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, UNDECIDED, LabelParams
 from e2e_scale.labeling.voting import VOTE_COLUMNS, vote
 
 __all__ = ["ACTIONS", "LANE_KEEP", "LEFT", "RIGHT", "TURN", "LabelParams", "label_session", "next_actions"]
@@ -78,7 +79,13 @@ def label_session(
     seq_out = np.full(nf, "", dtype=object)
     score_out = np.full(nf, np.nan)
     horizon_m = np.full(nf, np.nan)
-    counts: dict = {"snapshots": 0, "unmatched_snapshots": 0, "own_match_snapshots": 0, "voted_any_fork": {}}
+    counts: dict = {
+        "snapshots": 0,
+        "unmatched_snapshots": 0,
+        "own_match_snapshots": 0,
+        "undecided_turns": 0,
+        "voted_any_fork": {},
+    }
 
     def fail(mask: np.ndarray, why: str) -> None:
         sel = mask & (status == "labelled")
@@ -142,7 +149,6 @@ def label_session(
     kk = np.searchsorted(lo_s, core_hi + p.vote_radius_m, side="right") - 1
     needed = (kk >= 0) & (hi_max[np.maximum(kk, 0)] >= core_lo - p.vote_radius_m)
     a_idx, b_idx = starts[needed], ends[needed]
-    every_fork = dataclasses.replace(p, min_turn_deg=-1.0)  # detect every fork; the threshold comes later
     snaps = Snapshots.empty(core_lo[needed], core_hi[needed])
     detections: list[dict] = []
     own = np.arange(len(a_idx))
@@ -153,15 +159,13 @@ def label_session(
         rest = []
         for c0, c1 in itertools.pairwise(cut):
             ks = np.arange(c0, c1)
-            found, left = stretch_snapshots(
-                graph, x, y, d, finite, ks, a_idx[ks], b_idx[ks], snaps, every_fork
-            )
+            found, left = stretch_snapshots(graph, x, y, d, finite, ks, a_idx[ks], b_idx[ks], snaps, p)
             detections += found
             rest.append(left)
         own = np.concatenate(rest)
     for k in own.tolist():
         snap = Snapshot()
-        found = dmap_snapshot(graph, x, y, d, finite, int(a_idx[k]), int(b_idx[k]), snap, every_fork)
+        found = dmap_snapshot(graph, x, y, d, finite, int(a_idx[k]), int(b_idx[k]), snap, p)
         snaps.own[k], snaps.score[k], snaps.reason[k] = snap, snap.score, snap.reason
         lo, hi = snaps.core_lo[k], snaps.core_hi[k]
         detections += [{**det, "snapshot": k} for det in found if lo <= det["position_m"] <= hi]
@@ -178,7 +182,11 @@ def label_session(
     voted_any.sort(key=lambda r: r["position_m"])
     # the threshold drops whole (action, lane) vote groups, so filtering the voted rows equals voting the
     # filtered detections
-    voted = [r for r in voted_any if r["action"] != TURN or abs(r["angle_deg"]) > p.min_turn_deg]
+    # fork turns are detected at any angle: the threshold here drops whole (action, lane) vote groups, so
+    # filtering the voted rows equals voting the filtered detections
+    with_undecided = [r for r in voted_any if r["action"] != TURN or abs(r["angle_deg"]) > p.min_turn_deg]
+    voted = [r for r in with_undecided if r["action"] != UNDECIDED]
+    counts["undecided_turns"] = len(with_undecided) - len(voted)
     counts["voted_any_fork"] = {
         a: sum(r["action"] == a for r in voted_any) for a in ACTIONS if a != LANE_KEEP
     }
@@ -204,10 +212,18 @@ def label_session(
         cover = cover[np.isfinite(cover)]
         score_out[k] = cover.min() if len(cover) else np.nan
         seq_out[k] = _frame_sequence(graph, snaps, i0 + int(np.argmax(overlap)), lo, hi)
+    kind, where, angle = next_actions(with_undecided, f_lo, f_hi)
+    for k in np.flatnonzero((kind == UNDECIDED) & (status == "labelled")):
+        row = with_undecided[int(np.searchsorted([r["position_m"] for r in with_undecided], f_lo[k]))]
+        status[k] = "unlabelled"
+        reason[k] = (
+            f"turn or bend undecided: lane {graph.ids[row['lane']]} turns {row['angle_deg']:.0f} deg but the "
+            "map crop cut the references that decide"
+        )
     done = status == "labelled"
-    kind, where, angle = next_actions(voted, f_lo, f_hi)
     action[done], dist_out[done], angle_out[done] = kind[done], where[done], angle[done]
-    action_any[done] = next_actions(voted_any, f_lo, f_hi)[0][done]
+    any_kind = next_actions(voted_any, f_lo, f_hi)[0]
+    action_any[done] = np.where(any_kind == UNDECIDED, LANE_KEEP, any_kind)[done]
     return result(voted)
 
 

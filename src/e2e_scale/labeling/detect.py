@@ -1,11 +1,13 @@
 """Detections of one session's snapshots: each snapshot's anchor path (from its stretch's lane sequence or
 matched on its own) and the turns and lane changes along it, at their global positions.
 
-A **turn** is where the sequence enters a successor at a fork (a lane with several successors) whose heading
-departs from straight by more than ``min_turn_deg``, placed where the ego passes the successor's start; a
-**lane change** is where it takes a lateral edge, placed where the ego crosses from the old lane into the new
-one. Every detection carries its angle, so a caller can drop turns below a threshold after detecting them
-with none (:func:`keep_turns_above`).
+A **turn** is where the sequence enters a successor that :func:`e2e_scale.labeling.topology.turn_class`
+calls a turn: at a fork (a lane with several successors), where a junction lane or a lane after a turn
+pocket turns by more than ``min_turn_deg``; it is placed where the ego passes the successor's start. Fork
+turns are detected at any angle, so a caller can apply the threshold after the vote and report both
+action mixes. Where a map crop cut the topology that decides, an ``undecided`` detection takes the turn's
+place. A **lane change** is where the sequence takes a lateral edge (the map's or an imputed one), placed
+where the ego crosses from the old lane into the new one.
 """
 
 from __future__ import annotations
@@ -14,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from e2e_scale.labeling import dmap, segments
-from e2e_scale.labeling.geometry import local_turn_angle, locate, subsample
+from e2e_scale.labeling import dmap, segments, topology
+from e2e_scale.labeling.geometry import locate, subsample
 from e2e_scale.labeling.graph import LaneGraph
-from e2e_scale.labeling.params import LEFT, RIGHT, TURN, LabelParams
+from e2e_scale.labeling.params import LEFT, RIGHT, TURN, UNDECIDED, LabelParams
 
 SEPARATOR = {dmap.START: "", dmap.NEXT: "/", dmap.LEFT: "<", dmap.RIGHT: ">"}
 
@@ -86,8 +88,8 @@ def snapshot_actions(
             out.append(
                 dict(action=action, position_m=pos, angle_deg=0.0, from_lane=prev, lane=lane, after=-1)
             )
-        elif kind == dmap.NEXT and len(graph.successors[prev]) > 1:
-            turn = _turn(graph, lane, ego, e, p)
+        elif kind == dmap.NEXT:
+            turn = _turn(graph, prev, lane, ego, e, p)
             if turn is not None:
                 nxt = j + 1 < len(path.lanes) and path.kinds[j + 1] == dmap.NEXT
                 after = _after(graph, lane, path.lanes[j + 1] if nxt else -1)
@@ -95,15 +97,20 @@ def snapshot_actions(
     return out
 
 
-def _turn(graph: LaneGraph, lane: int, ego: np.ndarray, e: np.ndarray, p: LabelParams) -> dict | None:
-    """A turn into ``lane`` if it turns enough: placed where the ego path ``ego`` passes the lane's start."""
-    key = (lane, p.tangent_m)
-    angle = graph.cache.get(key)
-    if angle is None:
-        angle = graph.cache[key] = local_turn_angle(graph, lane, p.tangent_m)
-    if abs(angle) <= p.min_turn_deg:
+def _turn(
+    graph: LaneGraph, prev: int, lane: int, ego: np.ndarray, e: np.ndarray, p: LabelParams
+) -> dict | None:
+    """A turn from ``prev`` into ``lane`` (a fork at any angle; a junction or pocket lane turning more than
+    ``min_turn_deg``), an undecided one, or None; placed where the ego path passes the lane's start."""
+    if p.min_turn_deg < 0:  # the paper's definition: every fork a turn, and only forks
+        cls = topology.FORK if topology.is_fork(graph, prev) else topology.BEND
+    else:
+        cls = topology.turn_class(graph, prev, lane, p.min_turn_deg, p.tangent_m)
+    if cls == topology.BEND:
         return None
-    return dict(action=TURN, position_m=locate(ego, e, graph.centers[lane][0]), angle_deg=angle)
+    angle = topology.turn_angle(graph, lane, p.tangent_m)
+    action = UNDECIDED if cls == topology.UNDECIDED else TURN
+    return dict(action=action, position_m=locate(ego, e, graph.centers[lane][0]), angle_deg=angle)
 
 
 def _after(graph: LaneGraph, lane: int, after: int) -> int:
@@ -135,12 +142,12 @@ def path_actions(
                     after=-1,
                 )
             )
-        elif kind == dmap.NEXT and len(graph.successors[prev]) > 1:
+        elif kind == dmap.NEXT:
             i = next((f for f in path.first[j:] if f >= 0), n - 1)
             lo, hi = max(i - 30, 0), min(i + 30, n - 1)
             if hi <= lo:
                 continue
-            turn = _turn(graph, lane, pts[lo : hi + 1], e[lo : hi + 1], p)
+            turn = _turn(graph, prev, lane, pts[lo : hi + 1], e[lo : hi + 1], p)
             if turn is not None:
                 nxt = j + 1 < len(path.lanes) and path.kinds[j + 1] == dmap.NEXT
                 after = _after(graph, lane, path.lanes[j + 1] if nxt else -1)
@@ -183,7 +190,7 @@ def dmap_snapshot(
     used = int(best.assign[-1])
     bad = [graph.ids[lane] for lane in best.path.lanes[: used + 1] if lane in graph.bad]
     if bad:
-        snap.reason = _dangling(graph, bad[0])
+        snap.reason = _unusable(graph, bad[0])
         return []
     snap.score = best.score
     snap.sequence = sequence_string(graph, best.path, used)
@@ -195,9 +202,9 @@ def dmap_snapshot(
     return snapshot_actions(graph, ego, e, best, p)
 
 
-def _dangling(graph: LaneGraph, lane_id: str) -> str:
+def _unusable(graph: LaneGraph, lane_id: str) -> str:
     why = "; ".join(pr["problem"] for pr in graph.problems if pr["lane_id"] == lane_id)
-    return f"lane {lane_id} has a dangling reference ({why})"
+    return f"lane {lane_id} is unusable ({why})"
 
 
 def stretch_snapshots(
@@ -265,7 +272,7 @@ def stretch_snapshots(
     for r in np.flatnonzero(clean & ~low & has_bad):
         j = int(np.flatnonzero(bad[i0[r] : i1[r] + 1])[0]) + int(i0[r])
         lanes = lp.lanes[: int(lp.entry[j]) + 1]
-        snaps.reason[ks[r]] = _dangling(
+        snaps.reason[ks[r]] = _unusable(
             graph, next(graph.ids[la] for la in reversed(lanes) if la in graph.bad)
         )
     taken = clean & ~low & ~has_bad

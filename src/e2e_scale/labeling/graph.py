@@ -1,8 +1,11 @@
 """The lane graph a labeler walks: lanes of a trajdata VectorMap as a networkx DiGraph plus geometry.
 
 Edges are ``next`` (successor), ``left`` and ``right`` (same-direction neighbours, the only lateral moves a
-lane change can make). A neighbour whose heading opposes the lane's (oncoming traffic) and a reference to
-a lane id the map does not hold are dropped and recorded, so a broken map is reported, never guessed at.
+lane change can make). A neighbour whose heading opposes the lane's (oncoming traffic) is dropped and
+counted. A reference to a lane id the map does not hold (a map crop's lanes outside the crop) is dropped and
+counted, and the lane is marked ``cut``: where a rule needs the missing topology the labeler says it cannot
+decide (see :mod:`e2e_scale.labeling.topology`). Lateral links the map lacks between same-direction lanes
+running side by side are imputed (the paper's pipeline does so) and counted.
 """
 
 from __future__ import annotations
@@ -62,9 +65,14 @@ class LaneGraph:
     successors: list[list[int]]
     left: list[int | None]
     right: list[int | None]
-    problems: list[dict] = field(default_factory=list)  # lane_id, problem (dangling reference, ...)
-    bad: set[int] = field(default_factory=set)  # lanes with a dangling reference
+    problems: list[dict] = field(default_factory=list)  # lane_id, problem (a degenerate centre line)
+    bad: set[int] = field(default_factory=set)  # lanes no path may use (degenerate centre lines)
     dropped_oncoming: int = 0  # neighbour links dropped because they point at oncoming traffic
+    dropped_references: int = 0  # references to lanes the map does not hold (a crop), dropped
+    cut: set[int] = field(default_factory=set)  # lanes that lost a reference that way
+    cut_next: dict[int, int] = field(default_factory=dict)  # lane -> successors it lost that way
+    imputed_lateral: int = 0  # lateral links (one per lane side) imputed where the map had none
+    predecessors: list[list[int]] = field(init=False)
     lines: list[shapely.LineString] = field(init=False)
     lengths: np.ndarray = field(init=False)
     polygon_array: np.ndarray = field(init=False)  # the polygons, prepared, for vectorised containment
@@ -80,6 +88,10 @@ class LaneGraph:
 
     def __post_init__(self) -> None:
         self.index = {lid: i for i, lid in enumerate(self.ids)}
+        self.predecessors = [[] for _ in self.ids]
+        for i, succ in enumerate(self.successors):
+            for j in succ:
+                self.predecessors[j].append(i)
         self.lines = [shapely.LineString(c) if len(c) > 1 else shapely.LineString() for c in self.centers]
         self.polygon_array = np.array(self.polygons, dtype=object)
         shapely.prepare(self.polygon_array)
@@ -157,10 +169,12 @@ def _lane_polygon(center: np.ndarray, left: np.ndarray | None, right: np.ndarray
     return shapely.LineString(center).buffer(DEFAULT_HALF_WIDTH_M, cap_style="flat")
 
 
-def build_lane_graph(lanes: list[dict]) -> LaneGraph:
-    """The graph of plain lane records: id, center (N,2+), left, right, next, left_adj, right_adj (sets).
+def build_lane_graph(lanes: list[dict], impute: bool = True) -> LaneGraph:
+    """The graph of plain lane records: id, center (N,2+), left, right, next, prev, left_adj, right_adj
+    (sets; ``prev`` optional, read only to count references a crop dropped).
 
-    Kept free of trajdata so tests can build broken graphs (dangling references) directly.
+    Kept free of trajdata so tests can build broken graphs (dangling references) directly. ``impute``:
+    add the lateral links the map lacks (see :func:`e2e_scale.labeling.topology.impute_lateral`).
     """
     ids = [str(lane["id"]) for lane in lanes]
     index = {lid: i for i, lid in enumerate(ids)}
@@ -179,24 +193,30 @@ def build_lane_graph(lanes: list[dict]) -> LaneGraph:
     successors: list[list[int]] = [[] for _ in ids]
     left: list[int | None] = [None] * len(ids)
     right: list[int | None] = [None] * len(ids)
-    oncoming = 0
+    oncoming = dropped = 0
+    cut: set[int] = set()
+    cut_next: dict[int, int] = {}
     for i, lane in enumerate(lanes):
         for ref in sorted(lane.get("next", ())):
             j = index.get(str(ref))
             if j is None:
-                problems.append({"lane_id": ids[i], "problem": f"successor {ref} is not in the map"})
-                bad.add(i)
+                dropped += 1
+                cut.add(i)
+                cut_next[i] = cut_next.get(i, 0) + 1
                 continue
-            g.add_edge(i, j, kind="next")
-            successors[i].append(j)
+            if j not in successors[i]:
+                g.add_edge(i, j, kind="next")
+                successors[i].append(j)
+        missing_prev = [ref for ref in lane.get("prev", ()) if str(ref) not in index]
+        if missing_prev:
+            dropped += len(missing_prev)
+            cut.add(i)
         for side, refs in (("left", lane.get("left_adj", ())), ("right", lane.get("right_adj", ()))):
             for ref in sorted(refs):
                 j = index.get(str(ref))
                 if j is None:
-                    problems.append(
-                        {"lane_id": ids[i], "problem": f"{side} neighbour {ref} is not in the map"}
-                    )
-                    bad.add(i)
+                    dropped += 1
+                    cut.add(i)
                     continue
                 if not _same_direction(centers[i], centers[j]):
                     oncoming += 1
@@ -207,7 +227,46 @@ def build_lane_graph(lanes: list[dict]) -> LaneGraph:
         if len(c) < 2:
             problems.append({"lane_id": ids[i], "problem": "centre line has fewer than 2 distinct points"})
             bad.add(i)
-    return LaneGraph(ids, centers, arcs, polygons, g, successors, left, right, problems, bad, oncoming)
+    imputed = 0
+    if impute:
+        from e2e_scale.labeling.topology import impute_lateral
+
+        linked = [set(s) for s in successors]
+        for i, succ in enumerate(successors):
+            for j in succ:
+                linked[j].add(i)
+        for i, j, side in impute_lateral(
+            centers,
+            [None if lane.get("left") is None else np.asarray(lane["left"], float)[:, :2] for lane in lanes],
+            [
+                None if lane.get("right") is None else np.asarray(lane["right"], float)[:, :2]
+                for lane in lanes
+            ],
+            linked,
+            left,
+            right,
+            2 * DEFAULT_HALF_WIDTH_M,
+        ):
+            g.add_edge(i, j, kind=side)
+            (left if side == "left" else right)[i] = j
+            imputed += 1
+    return LaneGraph(
+        ids,
+        centers,
+        arcs,
+        polygons,
+        g,
+        successors,
+        left,
+        right,
+        problems,
+        bad,
+        oncoming,
+        dropped,
+        cut,
+        cut_next,
+        imputed,
+    )
 
 
 def _same_direction(a: np.ndarray, b: np.ndarray) -> bool:
@@ -231,6 +290,7 @@ def lane_graph_from_vector_map(vec_map) -> LaneGraph:
                 "left": None if lane.left_edge is None else lane.left_edge.points[:, :2],
                 "right": None if lane.right_edge is None else lane.right_edge.points[:, :2],
                 "next": set(lane.next_lanes),
+                "prev": set(lane.prev_lanes),
                 "left_adj": set(lane.adj_lanes_left),
                 "right_adj": set(lane.adj_lanes_right),
             }

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 LANE_KEEP, LEFT, RIGHT, TURN = "lane_keep", "lane_change_left", "lane_change_right", "turn"
 ACTIONS = (LANE_KEEP, LEFT, RIGHT, TURN)
+UNDECIDED = "undecided"  # a detection, never a label: the map cannot tell a turn from a bend there
 
 
 @dataclass  # not frozen: OmegaConf makes a frozen dataclass node read-only
