@@ -122,7 +122,9 @@ def test_bad_input_is_unlabelled_with_reasons():
     empty, _, _ = label_session(build_lane_graph([]), t, x, y, h, np.array([0, 50]), P)
     assert (empty["reason"] == "map has no lanes").all()
     # a path over a lane with a degenerate centre line
-    broken = build_lane_graph([_straight("r", 0.0, 0, 300, next={"dot"}), {"id": "dot", "center": [[300, 0]]}])
+    broken = build_lane_graph(
+        [_straight("r", 0.0, 0, 300, next={"dot"}), {"id": "dot", "center": [[300, 0]]}]
+    )
     bad, _, _ = label_session(broken, t, x, y, h, np.array([0, 50]), P)
     assert broken.bad == {1}
     # a crop's reference outside the map does not stop the labels
@@ -349,16 +351,28 @@ def test_stage_writes_the_label_contract(world):
     assert list(labels.columns[: len(LABEL_COLUMNS)]) == LABEL_COLUMNS
     gen = next((world / "generate").glob("test-*"))
     frames = io.read_table(gen, "frames.parquet")[["session_id", "state_index"]].drop_duplicates()
-    assert len(labels) == len(frames)
-    assert set(map(tuple, labels[["session_id", "state_index"]].to_numpy())) == set(
+    rows = labels[labels["frame"]]  # every frame row, and the states at label.state_rate_hz (10 Hz: all)
+    assert len(rows) == len(frames)
+    assert set(map(tuple, rows[["session_id", "state_index"]].to_numpy())) == set(
         map(tuple, frames.to_numpy())
     )
+    assert len(labels) == len(io.read_table(gen, "ego_states.parquet"))
     done = labels[labels["status"] == "labelled"]
     assert (done["reason"] == "").all() and done["action"].isin([LANE_KEEP, LEFT, RIGHT, TURN]).all()
     assert done.loc[done["action"] == LANE_KEEP, "action_distance_m"].isna().all()
     assert (done.loc[done["action"].isin([LEFT, RIGHT]), "action_angle_deg"] == 0).all()
     summary = json.loads((out / "manifest.json").read_text())["summary"]
-    assert summary["frames"] == len(labels) and summary["frames_labelled"] == len(done)
+    assert summary["states"] == len(labels) and summary["states_labelled"] == len(done)
+    assert summary["frames"] == len(rows) and summary["frames_labelled"] == int(
+        (rows["status"] == "labelled").sum()
+    )
+    # the synthetic maps link every same-direction neighbour on roads: imputed links are the parallel
+    # connectors through intersections, counted per map
+    topology = pd.read_parquet(out / "map_topology.parquet")
+    assert summary["imputed_lateral_links"] == topology["imputed_lateral"].sum() > 0
+    heading = pd.read_parquet(out / "heading_check.parquet")
+    assert len(heading) == labels["session_id"].nunique() and heading["heading_events"].sum() > 0
+    assert "map-free heading-change detector" in (out / "report.md").read_text()
     # the action mix with the 30 deg turn threshold and with every fork a turn (the paper's definition)
     mix, any_fork = summary["action_mix"], summary["action_mix_any_fork"]
     assert abs(sum(any_fork.values()) - 1) < 1e-3 and any_fork[TURN] >= mix[TURN]

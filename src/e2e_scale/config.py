@@ -136,6 +136,11 @@ class LabelConfig(LabelParams):
 
     turn_angle_tolerance_deg: float = 10.0
     turn_angle_bin_deg: float = 15.0
+    state_rate_hz: float = 10.0
+    heading_check_window_m: float = 30.0
+    heading_check_large_deg: float = 45.0
+    heading_check_small_deg: float = 15.0
+    graph_cache: bool = True
     workers: int = 2
 
 

@@ -123,6 +123,11 @@ class LaneGraph:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def __setstate__(self, state: dict) -> None:
+        """Unpickled (the lane-graph cache): shapely's prepared state is not pickled, so prepare again."""
+        self.__dict__.update(state)
+        shapely.prepare(self.polygon_array)
+
     def near(self, xy: np.ndarray, heading: float, radius: float, max_heading_rad: float) -> list[tuple]:
         """(lane, arc, distance) of every lane with a vertex within ``radius`` heading roughly like the ego.
 

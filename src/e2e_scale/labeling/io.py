@@ -1,4 +1,8 @@
-"""The label artifact's frame table (``labels.parquet``): the contract between the labeler and training."""
+"""The label artifact's state table (``labels.parquet``): the contract between the labeler and training.
+
+One row per labelled ego state: the states at ``label.state_rate_hz`` and every camera frame's state
+(``frame`` true), so a frame row takes its state's label and a log without cameras still gets labels.
+"""
 
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ LABELS_SCHEMA = pa.schema(
         ("action_angle_deg", pa.float64()),
         ("lane_sequence_id", pa.string()),
         ("match_score", pa.float64()),
+        ("frame", pa.bool_()),  # the state has a camera frame
     ]
 )
 LABEL_COLUMNS = list(LABELS_SCHEMA.names)

@@ -1,4 +1,5 @@
-"""Label quality and statistics: turn-angle alignment (local against global) and the appendix's histograms."""
+"""Label quality and statistics: turn-angle alignment (local against global), a map-free heading-change
+check of the labels, and the appendix's histograms."""
 
 from __future__ import annotations
 
@@ -48,6 +49,77 @@ def turn_alignment(graph: LaneGraph, turns: pd.DataFrame, tolerance_deg: float) 
             "after_lane",
         ],
     )
+
+
+HEADING_COLUMNS = [
+    "session_id",
+    "states_labelled",
+    "heading_events",
+    "events_labelled_turn",
+    "events_lane_keep",
+    "turns",
+    "turns_small_change",
+    "states_disagreeing",
+]
+
+
+def heading_check(
+    table: pd.DataFrame,
+    d: np.ndarray,
+    heading: np.ndarray,
+    window_m: float,
+    large_deg: float,
+    small_deg: float,
+) -> dict:
+    """The labels of one session against a map-free detector: where the ego's heading changes by at least
+    ``large_deg`` within ``window_m`` of driving (a heading event) some labelled state should see a turn
+    ahead; a labelled turn should change the heading by at least ``small_deg`` over ``window_m`` from its
+    place. A missed junction turn (every state before it ``lane_keep``) shows as an event labelled lane keep.
+
+    ``table``: label_session's rows (``driven_m``, ``horizon_m``, ``status``, ``action``,
+    ``action_distance_m``); ``d``, ``heading``: every state's driven distance [m] and heading [rad].
+    Events on road bends (no fork, no junction) are lane keeping by definition and show here too: the table
+    is a list of places to look at, not an error count.
+    """
+    done = table[table["status"] == "labelled"]
+    out = dict.fromkeys(HEADING_COLUMNS[1:], 0)
+    out["states_labelled"] = len(done)
+    ok = np.isfinite(heading)
+    if len(d) < 2 or ok.sum() < 2 or d[-1] < window_m or not len(done):
+        return out
+    grid = np.arange(0.0, d[-1] + 1e-9, 1.0)
+    hu = np.interp(grid, d[ok], np.unwrap(heading[ok]))
+    w = int(window_m)
+    change = np.degrees(hu[w:] - hu[:-w])  # heading change over the next window_m from each metre
+    big = np.abs(change) >= large_deg
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], big.astype(int), [0]])))
+    events = list(zip(edges[::2].tolist(), (edges[1::2] - 1 + w).tolist(), strict=True))
+    lo = done["driven_m"].to_numpy(float)
+    hi = lo + np.nan_to_num(done["horizon_m"].to_numpy(float))
+    act = done["action"].to_numpy(object)
+    where = lo + done["action_distance_m"].to_numpy(float)
+    turn = act == TURN
+    disagree = np.zeros(len(done), bool)
+    for a, b in events:
+        seen = (lo <= a) & (hi >= a)  # states whose horizon reaches the start of the heading change
+        if not seen.any():
+            continue
+        out["heading_events"] += 1
+        if (turn & (where >= a - window_m) & (where <= b)).any():
+            out["events_labelled_turn"] += 1
+        else:
+            out["events_lane_keep"] += 1
+            disagree |= seen & (act == "lane_keep")
+    places = np.unique(np.round(where[turn], 0))
+    out["turns"] = len(places)
+    for x in places:
+        k = int(np.clip(x, 0, len(grid) - 1))
+        span = hu[max(k - 5, 0) : min(k + w, len(hu) - 1) + 1]
+        if np.degrees(span.max() - span.min()) < small_deg:
+            out["turns_small_change"] += 1
+            disagree |= turn & (np.abs(where - x) <= 1.0)
+    out["states_disagreeing"] = int(disagree.sum())
+    return out
 
 
 def alignment_by_bin(quality: pd.DataFrame, bin_deg: float) -> pd.DataFrame:
@@ -105,4 +177,12 @@ def bar_figure(table: pd.DataFrame, x: str, y: str, xlabel: str, title: str, pat
     plt.close(fig)
 
 
-__all__ = ["TURN", "action_mix", "alignment_by_bin", "bar_figure", "histogram", "turn_alignment"]
+__all__ = [
+    "TURN",
+    "action_mix",
+    "alignment_by_bin",
+    "bar_figure",
+    "heading_check",
+    "histogram",
+    "turn_alignment",
+]

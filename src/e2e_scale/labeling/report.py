@@ -1,0 +1,284 @@
+"""The label artifact from every task's result: the label table, voted actions, quality tables, statistics,
+the per-map topology table (imputed lateral links, dropped references) and ``report.md``.
+
+Kept out of the stage module so the stage stays thin; every function here is a pure function of the
+results and the config's label section.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from e2e_scale.labeling import quality
+from e2e_scale.labeling.io import LABELS_FILE, write_labels
+from e2e_scale.labeling.params import ACTIONS, LANE_KEEP
+from e2e_scale.labeling.run import NO_MAP_REASON, add_counts, new_counts, unlabelled
+
+ACTIONS_FILE = "actions.parquet"
+TURN_QUALITY = "turn_quality.parquet"
+TURN_ALIGNMENT = "turn_alignment.parquet"
+SPEED = "speed_distribution.parquet"
+DISTANCE = "action_distance_distribution.parquet"
+MAP_PROBLEMS = "map_problems.parquet"
+MAP_TOPOLOGY = "map_topology.parquet"
+HEADING_CHECK = "heading_check.parquet"
+REPORT = "report.md"
+TOPOLOGY_COLUMNS = ["map_id", "lanes", "imputed_lateral", "dropped_references", "oncoming"]
+
+
+def write_artifact(
+    lab,
+    out: Path,
+    source: Path,
+    tables: list[pd.DataFrame],
+    results: list[tuple],
+    n_sessions: int,
+) -> tuple[dict, dict]:
+    """Write the label artifact's files from every task's result, in unit order (however the units were
+    cut); ``lab`` is the config's label section. Returns (counts, summary) for the manifest."""
+    voted_all, turn_q, problems, topo, checks = [], [], [], [], []
+    counts = new_counts()
+    seen_maps: set[str] = set()
+    for map_id, (t, v, q, pr, c, tp, ch) in results:
+        tables += t
+        voted_all += v
+        turn_q += q
+        checks += ch
+        if map_id not in seen_maps:  # every task of a map reports the map's problems and topology
+            problems += pr
+            if tp:
+                topo.append(tp)
+            seen_maps.add(map_id)
+        add_counts(counts, c)
+    labels = pd.concat(tables, ignore_index=True) if tables else unlabelled("", np.zeros(0, int), "")
+    labels = labels.sort_values(["session_id", "state_index"], kind="stable").reset_index(drop=True)
+    labels["frame"] = labels["frame"].astype(bool)
+    write_labels(labels, out / LABELS_FILE)
+    act_cols = [
+        "session_id",
+        "action",
+        "position_m",
+        "angle_deg",
+        "votes",
+        "voters",
+        "from_lane",
+        "lane",
+        "after",
+    ]
+    voted = pd.concat(voted_all, ignore_index=True)[act_cols] if voted_all else pd.DataFrame(columns=act_cols)
+    voted.to_parquet(out / ACTIONS_FILE, index=False)
+    tq = pd.concat(turn_q, ignore_index=True) if turn_q else quality.turn_alignment(None, voted.iloc[:0], 0.0)
+    tq.to_parquet(out / TURN_QUALITY, index=False)
+    by_bin = quality.alignment_by_bin(tq, float(lab.turn_angle_bin_deg))
+    by_bin.to_parquet(out / TURN_ALIGNMENT, index=False)
+    pd.DataFrame(problems, columns=["map_id", "lane_id", "problem"]).to_parquet(
+        out / MAP_PROBLEMS, index=False
+    )
+    topology = pd.DataFrame(topo, columns=TOPOLOGY_COLUMNS)
+    topology.to_parquet(out / MAP_TOPOLOGY, index=False)
+    heading = pd.DataFrame(checks, columns=quality.HEADING_COLUMNS)
+    heading.to_parquet(out / HEADING_CHECK, index=False)
+    done = labels[labels["status"] == "labelled"]
+    frames = labels[labels["frame"]]
+    speed = quality.histogram(done["speed_mps"].to_numpy(float) * 3.6, 10.0, "kph")
+    dist = quality.histogram(done["action_distance_m"].to_numpy(float), 2.0, "m")
+    speed.to_parquet(out / SPEED, index=False)
+    dist.to_parquet(out / DISTANCE, index=False)
+    quality.bar_figure(
+        speed,
+        "bin_lo_kph",
+        "share",
+        "speed [km/h]",
+        "Speed distribution (labelled states)",
+        out / "speed_distribution.png",
+    )
+    quality.bar_figure(
+        dist,
+        "bin_lo_m",
+        "count",
+        "action distance [m]",
+        "Distance to the action",
+        out / "action_distance_distribution.png",
+    )
+    quality.bar_figure(
+        by_bin,
+        "bin_lo_deg",
+        "match_rate",
+        "|turn angle| [deg]",
+        "Turn angle alignment: local against global",
+        out / "turn_alignment.png",
+    )
+    reasons = labels.loc[labels["status"] == "unlabelled", "reason"].value_counts()
+    agreement = float(tq["match"].astype(bool).mean()) if len(tq) else None
+    events = int(heading["heading_events"].sum()) if len(heading) else 0
+    summary = {
+        "source": str(source),
+        "state_rate_hz": float(lab.state_rate_hz),
+        "states": len(labels),
+        "states_labelled": len(done),
+        "frames": len(frames),
+        "frames_labelled": int((frames["status"] == "labelled").sum()),
+        "frames_unlabelled": int((frames["status"] != "labelled").sum()),
+        "states_without_map": int((labels["reason"] == NO_MAP_REASON).sum()),
+        "sessions_without_map": int(labels.loc[labels["reason"] == NO_MAP_REASON, "session_id"].nunique()),
+        "action_mix": quality.action_mix(labels),
+        "action_counts": {a: int((done["action"] == a).sum()) for a in ACTIONS},
+        "voted_actions": {a: int((voted["action"] == a).sum()) for a in ACTIONS if a != LANE_KEEP},
+        # the paper's definition, every fork a turn: what label.min_turn_deg changes
+        "min_turn_deg": float(lab.min_turn_deg),
+        "action_mix_any_fork": quality.action_mix(labels, "action_any_fork"),
+        "action_counts_any_fork": {a: int((done["action_any_fork"] == a).sum()) for a in ACTIONS},
+        "voted_actions_any_fork": {a: int(n) for a, n in counts["voted_any_fork"].items()},
+        "undecided_turns": counts["undecided_turns"],
+        "turn_angle_agreement": None if agreement is None else round(agreement, 4),
+        "turns_checked": len(tq),
+        "unlabelled_reasons": {str(k): int(v) for k, v in reasons.items()},
+        "map_problems": len(problems),
+        "imputed_lateral_links": int(topology["imputed_lateral"].sum()),
+        "dropped_references": int(topology["dropped_references"].sum()),
+        "heading_events": events,
+        "heading_events_lane_keep": int(heading["events_lane_keep"].sum()) if len(heading) else 0,
+        "turns_small_heading_change": int(heading["turns_small_change"].sum()) if len(heading) else 0,
+        "snapshots": counts["snapshots"],
+        "unmatched_snapshots": counts["unmatched_snapshots"],
+    }
+    (out / REPORT).write_text(render_report(summary, tq, problems, topology, heading))
+    counts_out = {
+        "states": len(labels),
+        "states_labelled": len(done),
+        "frames": len(frames),
+        "frames_labelled": summary["frames_labelled"],
+        "actions": len(voted),
+        "sessions": n_sessions,
+    }
+    return counts_out, summary
+
+
+def render_report(
+    summary: dict, tq: pd.DataFrame, problems: list[dict], topology: pd.DataFrame, heading: pd.DataFrame
+) -> str:
+    """``report.md`` of the label artifact."""
+    lines = [
+        f"# Action labels of `{summary['source']}`",
+        "",
+        f"{summary['states_labelled']} of {summary['states']} ego states labelled (at "
+        f"{summary['state_rate_hz']:g} Hz, plus every camera frame's state); "
+        f"{summary['frames_labelled']} of {summary['frames']} camera frames labelled; "
+        f"{summary['sessions_without_map']} session(s) without a map "
+        f"({summary['states_without_map']} states `unlabelled: no map`); "
+        f"{summary['snapshots']} snapshots, {summary['unmatched_snapshots']} without a matching anchor path; "
+        f"{summary['undecided_turns']} places where the map cannot tell a turn from a bend (their states "
+        "unlabelled).",
+        "",
+        "## Action mix (labelled states)",
+        "",
+        f"With `label.min_turn_deg` = {summary['min_turn_deg']:g}° a fork successor turning less is lane "
+        'keeping; the paper calls every fork a turn ("multiple outgoing longitudinal edges"). Both:',
+        "",
+        "| action | states | share | states, every fork a turn | share, every fork a turn "
+        "| voted actions | voted, every fork a turn |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    lines += [
+        f"| {a} | {summary['action_counts'][a]} | {summary['action_mix'][a]:.2%} "
+        f"| {summary['action_counts_any_fork'][a]} | {summary['action_mix_any_fork'][a]:.2%} "
+        f"| {summary['voted_actions'].get(a, '–')} | {summary['voted_actions_any_fork'].get(a, '–')} |"
+        for a in ACTIONS
+    ]
+    lines += ["", "## Unlabelled states by reason", ""]
+    if summary["unlabelled_reasons"]:
+        lines += ["| reason | states |", "|---|---:|"]
+        lines += [f"| {r.replace('|', '/')} | {n} |" for r, n in summary["unlabelled_reasons"].items()]
+    else:
+        lines.append("None.")
+    agreement = summary["turn_angle_agreement"]
+    lines += [
+        "",
+        "## Turn angle alignment (local tangents against whole-lanelet chords)",
+        "",
+        f"{summary['turns_checked']} voted turns; agreement "
+        + ("n/a" if agreement is None else f"{agreement:.1%}")
+        + ". Table by angle bin: `turn_alignment.parquet`, figure `turn_alignment.png`.",
+        "",
+    ]
+    bad = tq[~tq["match"].astype(bool)] if len(tq) else tq
+    if len(bad):
+        lines += [
+            "Mismatches:",
+            "",
+            "| session | position [m] | local [deg] | global [deg] | turn lane |",
+            "|---|---:|---:|---:|---|",
+        ]
+        lines += [
+            f"| {r.session_id} | {r.position_m:.1f} | {r.local_deg:.1f} | {r.global_deg:.1f} "
+            f"| {r.turn_lane} |"
+            for r in bad.head(200).itertuples(index=False)
+        ]
+        lines.append("")
+    lines += _heading_section(heading)
+    lines += [
+        "## Map topology",
+        "",
+        "Lateral links imputed between same-direction lanes running side by side where the map had none "
+        "(one per lane side), references to lanes the map does not hold (a crop) dropped, neighbour links "
+        "to oncoming lanes dropped:",
+        "",
+    ]
+    if len(topology):
+        lines += ["| map | lanes | imputed lateral links | dropped references | oncoming links dropped |"]
+        lines += ["|---|---:|---:|---:|---:|"]
+        lines += [
+            f"| {r.map_id} | {r.lanes} | {r.imputed_lateral} | {r.dropped_references} | {r.oncoming} |"
+            for r in topology.itertuples(index=False)
+        ]
+    else:
+        lines.append("No maps read.")
+    lines += ["", "## Map problems", ""]
+    if problems:
+        lines += ["| map | lane | problem |", "|---|---|---|"]
+        lines += [f"| {p['map_id']} | {p['lane_id']} | {p['problem']} |" for p in problems[:200]]
+    else:
+        lines.append("None.")
+    lines += [
+        "",
+        "Statistics: `speed_distribution.*` (10 km/h bins), `action_distance_distribution.*` (2 m bins).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _heading_section(heading: pd.DataFrame) -> list[str]:
+    """The heading-change disagreement table: where a map-free detector and the labels disagree."""
+    lines = [
+        "## Labels against a map-free heading-change detector",
+        "",
+        "A heading event is where the ego's heading changes by at least `label.heading_check_large_deg` "
+        "within `label.heading_check_window_m` of driving; states whose horizon reaches one should see a "
+        "turn (events labelled lane keep: a missed junction turn, or a road bend, which is lane keeping by "
+        "definition); a labelled turn should change the heading by `label.heading_check_small_deg` at "
+        "least. Table: `heading_check.parquet`.",
+        "",
+    ]
+    if not len(heading):
+        return [*lines, "No session checked.", ""]
+    total = heading[quality.HEADING_COLUMNS[1:]].sum()
+    lines += [
+        "| session | states labelled | heading events | labelled turn | labelled lane keep | turns "
+        "| turns, small heading change | states disagreeing |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    shown = heading.sort_values(["states_disagreeing", "session_id"], ascending=[False, True]).head(100)
+    for r in shown.itertuples(index=False):
+        lines.append(
+            f"| {r.session_id} | {r.states_labelled} | {r.heading_events} | {r.events_labelled_turn} "
+            f"| {r.events_lane_keep} | {r.turns} | {r.turns_small_change} | {r.states_disagreeing} |"
+        )
+    lines.append(
+        f"| all {len(heading)} | {total['states_labelled']} | {total['heading_events']} "
+        f"| {total['events_labelled_turn']} | {total['events_lane_keep']} | {total['turns']} "
+        f"| {total['turns_small_change']} | {total['states_disagreeing']} |"
+    )
+    return [*lines, ""]
