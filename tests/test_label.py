@@ -125,8 +125,7 @@ def test_bad_input_is_unlabelled_with_reasons():
     broken = build_lane_graph(
         [_straight("r", 0.0, 0, 300, next={"dot"}), {"id": "dot", "center": [[300, 0]]}]
     )
-    bad, _, _ = label_session(broken, t, x, y, h, np.array([0, 50]), P)
-    assert broken.bad == {1}
+    assert broken.bad == {1} and broken.problems[0]["problem"].startswith("centre line has fewer")
     # a crop's reference outside the map does not stop the labels
     cropped = build_lane_graph([_straight("r", 0.0, 0, 300, next={"outside"})])
     ok, _, _ = label_session(cropped, t, x, y, h, np.array([0, 50]), P)
