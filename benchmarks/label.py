@@ -8,8 +8,10 @@ and one per 50 states, the demo's), which need nearly as many snapshots as dense
 Speeds are per CPU-second of this process (one core; robust to other load) with wall time beside.
 Synthetic: a generate artifact folder (--world), else a profile=test world generated into a temporary
 folder first. Lanelet2: random routes through ../shared/data/lanelet2/mapping_example.osm (successors, turns
-at forks, lane changes). Map loading is timed apart: it is paid once per map, not per frame. Target: >= 2,000
-frames/s per core on both maps.
+at forks, lane changes). Map loading is timed apart: it is paid once per map, not per frame; it is timed
+both ways, parsing the protobuf and building the lane graph (with imputed lateral links) against loading
+the graph from the lane-graph cache (``labeling/maps.py``, keyed by the map file's hash), ratio beside.
+Target: >= 2,000 frames/s per core on both maps.
 
     .venv/bin/python benchmarks/label.py [--world PATH] [--maps N] [--routes N] [--stride N]
 """
@@ -28,6 +30,7 @@ import yaml
 from e2e_scale.labeling import lanelet2
 from e2e_scale.labeling.actions import label_session
 from e2e_scale.labeling.graph import lane_graph_from_vector_map
+from e2e_scale.labeling.maps import read_lane_graph
 from e2e_scale.labeling.params import LabelParams
 from e2e_scale.logs import io
 
@@ -67,19 +70,27 @@ def compare(name: str, sessions: list[tuple], strides: list[int], p: LabelParams
         )
 
 
-def world_sessions(world: Path, maps: int) -> tuple[list[tuple], float, int]:
+def world_sessions(world: Path, maps: int, cache: Path) -> tuple[list[tuple], float, float, int]:
+    """Sessions of the first ``maps`` maps; map loading per map (CPU s) without and with the graph cache."""
     ego_all = io.read_table(world, "ego_states.parquet")
     map_ids = sorted(ego_all["map_id"].unique())[:maps]
-    sessions, load_s = [], 0.0
+    sessions, cold, warm = [], 0.0, 0.0
     for mid in map_ids:
-        t0 = time.perf_counter()
-        g = lane_graph_from_vector_map(io.load_vector_map(io.map_file(world, mid)))
-        load_s += time.perf_counter() - t0
+        path = io.map_file(world, mid)
+        t0 = time.process_time()
+        read_lane_graph(path, None)  # protobuf and graph, no cache
+        t1 = time.process_time()
+        read_lane_graph(path, cache)  # writes the cache entry
+        t2 = time.process_time()
+        g = read_lane_graph(path, cache)  # reads it
+        warm += time.process_time() - t2
+        cold += t1 - t0
         for _sid, e in ego_all[ego_all["map_id"] == mid].groupby("session_id"):
             e = e.sort_values("state_index")
             cols = ("timestamp_s", "x", "y", "heading")
             sessions.append((g, *(e[c].to_numpy(float) for c in cols)))
-    return sessions, load_s / max(len(map_ids), 1), len(map_ids)
+    n = max(len(map_ids), 1)
+    return sessions, cold / n, warm / n, len(map_ids)
 
 
 def onward(g, steps: int = 200) -> np.ndarray:
@@ -159,17 +170,21 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="runs of the fast approach (the best is kept)")
     args = ap.parse_args()
     p = LabelParams()
+    from e2e_scale.training.hardware import facts_line, machine_facts
+
+    print(f"machine: {facts_line(machine_facts(threads=1))}")
     print(f"load average before: {os.getloadavg()}, {os.cpu_count()} CPUs")
     with tempfile.TemporaryDirectory(prefix="label-bench-") as tmp:
         world = args.world or test_world(Path(tmp))
         strides = {1, args.stride or 50}
         if args.stride is None and (world / "config.yaml").is_file():
             strides.add(int(yaml.safe_load((world / "config.yaml").read_text())["camera"]["stride"]))
-        sessions, load_s, maps = world_sessions(world, args.maps)
+        sessions, cold, warm, maps = world_sessions(world, args.maps, Path(tmp) / "graph-cache")
         states = sum(len(s[1]) for s in sessions)
         print(
-            f"synthetic {world.name}: {maps} maps, {len(sessions)} sessions, {states} states; "
-            f"map loading + lane graph {load_s:.2f} s per map (once per map)"
+            f"synthetic {world.name}: {maps} maps, {len(sessions)} sessions, {states} states; map loading "
+            f"per map (CPU s): protobuf + lane graph {cold:.2f} s, from the lane-graph cache {warm:.3f} s "
+            f"({cold / max(warm, 1e-9):.0f}x)"
         )
         compare("synthetic", sessions, sorted(strides), p, args.repeats)
     if not OSM.is_file():

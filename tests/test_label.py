@@ -159,7 +159,12 @@ def labelled(world) -> tuple[pd.DataFrame, pd.DataFrame]:
             cols = [e[c].to_numpy() for c in ("timestamp_s", "x", "y", "heading")]
             table, voted, _ = label_session(g, *cols, frames, P)
             truth = accuracy.true_actions(g, e, man[man["session_id"] == sid])
-            rows.append(pd.concat([table, accuracy.expected_labels(table, truth)], axis=1))
+            forks = accuracy.expected_labels(table, truth, junction_turns=False)["true_action"]
+            rows.append(
+                pd.concat([table, accuracy.expected_labels(table, truth)], axis=1).assign(
+                    true_fork_only=forks
+                )
+            )
             errors.append(accuracy.action_errors(truth, voted))
     res = pd.concat(rows, ignore_index=True)
     return res[res["status"] == "labelled"], pd.concat(errors, ignore_index=True)
@@ -176,6 +181,10 @@ def test_accuracy_against_the_generators_ground_truth(labelled):
         f"action-type accuracy: {acc_near:.4%} near a maneuver ({len(near)}), "
         f"{acc_far:.4%} elsewhere ({len(far)})"
     )
+    # against the paper's fork-only truth the junction turns (stems of T junctions) count as lane keeping
+    fork_near = (near["action"] == near["true_fork_only"]).mean()
+    fork_far = (far["action"] == far["true_fork_only"]).mean()
+    print(f"against the fork-only truth: {fork_near:.4%} near a maneuver, {fork_far:.4%} elsewhere")
     assert acc_near >= 0.99 and acc_far >= 0.999
     hit = done[(done["action"] == done["true_action"]) & (done["action"] != LANE_KEEP)]
     err = (hit["action_distance_m"] - hit["true_distance_m"]).abs()

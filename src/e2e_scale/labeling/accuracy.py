@@ -1,9 +1,12 @@
 """The labeler against the synthetic generator's ground truth (``ground_truth/maneuvers.parquet``).
 
-The truth a frame should get, under the paper's definitions: the next true maneuver whose position lies
-within the distance the ego really drives over the horizon. A turn counts only when the generator took it
-at a fork (``at_fork``: the lane before had several successors); a corner turn without a fork is lane
-keeping, as the labeler (and the paper) defines it. A turn's position is where the ego passes the start of
+The truth a frame should get: the next true maneuver whose position lies within the distance the ego really
+drives over the horizon. A turn counts when the generator took it at a fork (``at_fork``: the lane before
+had several successors; the paper's definition) or at a junction (``at_junction``: the lane it turns into is
+also entered from another approach, a node of three or more roads, such as the stem of a T whose lanes each
+turn one way only: issue #14's single-successor junction turn); a corner of a street grid (two roads, no
+fork) is a bend, lane keeping. ``junction_turns=False`` gives the paper's fork-only truth.
+A turn's position is where the ego passes the start of
 the turn connector; a lane change's is where the ego's path crosses from the generator's ``from_lane`` into
 its ``to_lane`` within the maneuver's span (equidistant from both centre lines, the lane boundary).
 
@@ -36,8 +39,11 @@ def true_actions(graph: LaneGraph, ego: pd.DataFrame, maneuvers: pd.DataFrame) -
     for m in maneuvers.itertuples(index=False):
         s0, s1 = int(m.start_state), int(m.end_state)
         action = KIND_TO_ACTION[m.kind]
+        at_junction = False
         if action == TURN:
             conn = _connector(graph, m.from_lane, m.to_lane)
+            to = graph.index.get(m.to_lane)
+            at_junction = to is not None and len(graph.predecessors[to]) > 1
             if conn is None or line is None:
                 pos = d[s0]
             else:
@@ -65,9 +71,10 @@ def true_actions(graph: LaneGraph, ego: pd.DataFrame, maneuvers: pd.DataFrame) -
                 "span_lo": d[s0],
                 "span_hi": d[s1],
                 "at_fork": bool(getattr(m, "at_fork", True)),
+                "at_junction": at_junction,
             }
         )
-    cols = ["action", "position_m", "angle_deg", "intended_m", "span_lo", "span_hi", "at_fork"]
+    cols = ["action", "position_m", "angle_deg", "intended_m", "span_lo", "span_hi", "at_fork", "at_junction"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -106,14 +113,25 @@ def _connector(graph: LaneGraph, from_lane: str, to_lane: str) -> int | None:
     return None
 
 
-def expected_labels(frames: pd.DataFrame, truth: pd.DataFrame, near_m: float = 50.0) -> pd.DataFrame:
+def counted_maneuvers(truth: pd.DataFrame, junction_turns: bool = True) -> pd.DataFrame:
+    """The true maneuvers a label should show: lane changes, turns at forks, and (``junction_turns``)
+    turns at junctions."""
+    keep = (truth["action"] != TURN) | truth["at_fork"]
+    if junction_turns:
+        keep |= truth["at_junction"]
+    return truth[keep]
+
+
+def expected_labels(
+    frames: pd.DataFrame, truth: pd.DataFrame, near_m: float = 50.0, junction_turns: bool = True
+) -> pd.DataFrame:
     """Per frame (driven_m, horizon_m): the true action, its distance and angle, and whether it is near.
 
     Near: within ``near_m`` of a true maneuver's span (corner turns included).
     """
     lo = frames["driven_m"].to_numpy(float)
     hi = lo + np.nan_to_num(frames["horizon_m"].to_numpy(float))
-    counted = truth[(truth["action"] != TURN) | truth["at_fork"]].sort_values("position_m")
+    counted = counted_maneuvers(truth, junction_turns).sort_values("position_m")
     pos = counted["position_m"].to_numpy(float)
     j = np.searchsorted(pos, lo, side="left")
     has = (j < len(pos)) & (pos[np.minimum(j, len(pos) - 1)] <= hi) if len(pos) else np.zeros(len(lo), bool)
@@ -143,13 +161,14 @@ def confusion(true: pd.Series, pred: pd.Series) -> pd.DataFrame:
     ).rename_axis(index="true", columns="labelled")
 
 
-def action_errors(truth: pd.DataFrame, voted: pd.DataFrame, radius_m: float = 20.0) -> pd.DataFrame:
+def action_errors(
+    truth: pd.DataFrame, voted: pd.DataFrame, radius_m: float = 20.0, junction_turns: bool = True
+) -> pd.DataFrame:
     """Per true lane change and fork turn, the voted action of its type nearest to it (within ``radius_m``):
     ``error_m`` (voted against true position), ``intended_error_m`` (against the generator's noise-free
     middle of the move); NaN where none was voted near it."""
     rows = []
-    counted = truth[(truth["action"] != TURN) | truth["at_fork"]]
-    for t in counted.itertuples(index=False):
+    for t in counted_maneuvers(truth, junction_turns).itertuples(index=False):
         cand = voted.loc[voted["action"] == t.action, "position_m"].to_numpy(float)
         near = cand[np.abs(cand - t.position_m) <= radius_m]
         best = near[np.argmin(np.abs(near - t.position_m))] if len(near) else np.nan
