@@ -30,15 +30,16 @@ LABELS_SCHEMA = pa.schema(
         ("action_angle_deg", pa.float64()),
         ("lane_sequence_id", pa.string()),
         ("match_score", pa.float64()),
-        ("frame", pa.bool_()),  # the state has a camera frame
     ]
 )
-LABEL_COLUMNS = list(LABELS_SCHEMA.names)
+LABEL_COLUMNS = list(LABELS_SCHEMA.names)  # what a reader may rely on
+# written too: whether the state has a camera frame (a table without it has one row per frame: all true)
+WRITTEN_SCHEMA = LABELS_SCHEMA.append(pa.field("frame", pa.bool_()))
 
 
 def write_labels(df: pd.DataFrame, path: Path) -> None:
     """Write the contract's columns with their types (extra columns are not part of the contract)."""
-    table = pa.Table.from_pandas(df[LABEL_COLUMNS], preserve_index=False).cast(LABELS_SCHEMA)
+    table = pa.Table.from_pandas(df[WRITTEN_SCHEMA.names], preserve_index=False).cast(WRITTEN_SCHEMA)
     pq.write_table(table, path)
 
 
@@ -58,4 +59,6 @@ def load_labels(path: Path | str) -> pd.DataFrame:
     if bad_status or bad_action:
         raise UserError(f"{path}: unknown status {sorted(bad_status)} or action {sorted(bad_action)}")
     df["state_index"] = df["state_index"].astype(np.int32)
+    if "frame" not in df.columns:
+        df["frame"] = True
     return df
