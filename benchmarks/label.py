@@ -13,7 +13,10 @@ both ways, parsing the protobuf and building the lane graph (with imputed latera
 the graph from the lane-graph cache (``labeling/maps.py``, keyed by the map file's hash), ratio beside.
 Target: >= 2,000 frames/s per core on both maps.
 
-    .venv/bin/python benchmarks/label.py [--world PATH] [--maps N] [--routes N] [--stride N]
+With ``--stage`` the label stage itself is timed on the synthetic world (one worker, CPU s of this
+process): without the lane-graph cache, filling it, and reading it.
+
+    .venv/bin/python benchmarks/label.py [--world PATH] [--maps N] [--routes N] [--stride N] [--stage]
 """
 
 from __future__ import annotations
@@ -153,6 +156,23 @@ def lanelet2_sessions(routes: int) -> tuple[list[tuple], float, int]:
     return sessions, load, len(g)
 
 
+def time_stage(root: Path) -> None:
+    """``e2e-scale label`` on the world under ``root`` (one worker): CPU s and wall s per build."""
+    from e2e_scale.cli import main as cli
+
+    common = ["profile=test", f"paths.root={root}", "label.workers=1"]
+    assert cli(["validate", *common]) in (0, None)
+    for name, extra in (
+        ("no lane-graph cache", ["label.graph_cache=false"]),
+        ("filling the cache", []),
+        ("from the cache", []),
+    ):
+        c0, w0 = time.process_time(), time.perf_counter()
+        assert cli(["label", *common, "force=true", *extra]) in (0, None)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        print(f"label stage, {name}: {cpu:.2f} CPU s ({wall:.2f} wall s)")
+
+
 def test_world(root: Path) -> Path:
     from e2e_scale.cli import main as cli
 
@@ -168,6 +188,7 @@ def main() -> None:
     ap.add_argument("--routes", type=int, default=40, help="random Lanelet2 routes")
     ap.add_argument("--stride", type=int, default=None, help="sparse frames: states per frame")
     ap.add_argument("--repeats", type=int, default=3, help="runs of the fast approach (the best is kept)")
+    ap.add_argument("--stage", action="store_true", help="also time the label stage on a profile=test world")
     args = ap.parse_args()
     p = LabelParams()
     from e2e_scale.training.hardware import facts_line, machine_facts
@@ -187,6 +208,8 @@ def main() -> None:
             f"({cold / max(warm, 1e-9):.0f}x)"
         )
         compare("synthetic", sessions, sorted(strides), p, args.repeats)
+        if args.stage and args.world is None:
+            time_stage(Path(tmp))
     if not OSM.is_file():
         print(f"lanelet2: {OSM} absent, skipped")
     else:
