@@ -83,6 +83,10 @@ def world_sessions(world: Path, maps: int, cache: Path) -> tuple[list[tuple], fl
         t0 = time.process_time()
         read_lane_graph(path, None)  # protobuf and graph, no cache
         t1 = time.process_time()
+        if not cold:  # the first map also paid trajdata's and protobuf's imports: once more
+            t0 = time.process_time()
+            read_lane_graph(path, None)
+            t1 = time.process_time()
         read_lane_graph(path, cache)  # writes the cache entry
         t2 = time.process_time()
         g = read_lane_graph(path, cache)  # reads it
@@ -163,6 +167,7 @@ def time_stage(root: Path) -> None:
     common = ["profile=test", f"paths.root={root}", "label.workers=1"]
     assert cli(["validate", *common]) in (0, None)
     for name, extra in (
+        ("warm-up (imports), no cache", ["label.graph_cache=false"]),
         ("no lane-graph cache", ["label.graph_cache=false"]),
         ("filling the cache", []),
         ("from the cache", []),
