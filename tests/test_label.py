@@ -47,17 +47,15 @@ def _drive(path: np.ndarray, speed: float = 10.0, rate: float = 10.0) -> tuple[n
 # --------------------------------------------------------------------------------------- graph and paths
 
 
-def test_lane_graph_drops_oncoming_neighbours_and_records_dangling_references():
+def test_lane_graph_drops_oncoming_neighbours_and_counts_references_outside_the_map():
     a = _straight("a", 0.0, left_adj={"b"}, right_adj={"ghost"}, next={"missing"})
     b = _straight("b", 3.5)
     b["center"] = b["center"][::-1]  # oncoming traffic on the left
     g = build_lane_graph([a, b])
-    assert g.left[0] is None and g.dropped_oncoming == 1
-    assert {p["problem"] for p in g.problems} == {
-        "successor missing is not in the map",
-        "right neighbour ghost is not in the map",
-    }
-    assert g.bad == {0}
+    assert g.left[0] is None and g.dropped_oncoming == 1  # never imputed back either: it runs the other way
+    # a map crop's references to lanes outside it: dropped and counted, the lane marked cut, not unusable
+    assert g.dropped_references == 2 and g.cut == {0} and g.cut_next == {0: 1}
+    assert not g.problems and not g.bad
     assert max(np.diff(g.arcs[0])) <= 1.0 + 1e-9
 
 
@@ -123,10 +121,15 @@ def test_bad_input_is_unlabelled_with_reasons():
     # a map without lanes
     empty, _, _ = label_session(build_lane_graph([]), t, x, y, h, np.array([0, 50]), P)
     assert (empty["reason"] == "map has no lanes").all()
-    # a path over a lane with a dangling reference
-    broken = build_lane_graph([_straight("r", 0.0, 0, 300, next={"nowhere"})])
-    bad, _, _ = label_session(broken, t, x, y, h, np.array([0, 50]), P)
-    assert (bad["status"] == "unlabelled").all() and bad["reason"].str.contains("dangling").all()
+    # a path over a lane with a degenerate centre line
+    broken = build_lane_graph(
+        [_straight("r", 0.0, 0, 300, next={"dot"}), {"id": "dot", "center": [[300, 0]]}]
+    )
+    assert broken.bad == {1} and broken.problems[0]["problem"].startswith("centre line has fewer")
+    # a crop's reference outside the map does not stop the labels
+    cropped = build_lane_graph([_straight("r", 0.0, 0, 300, next={"outside"})])
+    ok, _, _ = label_session(cropped, t, x, y, h, np.array([0, 50]), P)
+    assert (ok["status"] == "labelled").all() and (ok["action"] == LANE_KEEP).all()
 
 
 # --------------------------------------------------------------------------- accuracy on the synthetic world
@@ -156,7 +159,12 @@ def labelled(world) -> tuple[pd.DataFrame, pd.DataFrame]:
             cols = [e[c].to_numpy() for c in ("timestamp_s", "x", "y", "heading")]
             table, voted, _ = label_session(g, *cols, frames, P)
             truth = accuracy.true_actions(g, e, man[man["session_id"] == sid])
-            rows.append(pd.concat([table, accuracy.expected_labels(table, truth)], axis=1))
+            forks = accuracy.expected_labels(table, truth, junction_turns=False)["true_action"]
+            rows.append(
+                pd.concat([table, accuracy.expected_labels(table, truth)], axis=1).assign(
+                    true_fork_only=forks
+                )
+            )
             errors.append(accuracy.action_errors(truth, voted))
     res = pd.concat(rows, ignore_index=True)
     return res[res["status"] == "labelled"], pd.concat(errors, ignore_index=True)
@@ -173,6 +181,10 @@ def test_accuracy_against_the_generators_ground_truth(labelled):
         f"action-type accuracy: {acc_near:.4%} near a maneuver ({len(near)}), "
         f"{acc_far:.4%} elsewhere ({len(far)})"
     )
+    # against the paper's fork-only truth the junction turns (stems of T junctions) count as lane keeping
+    fork_near = (near["action"] == near["true_fork_only"]).mean()
+    fork_far = (far["action"] == far["true_fork_only"]).mean()
+    print(f"against the fork-only truth: {fork_near:.4%} near a maneuver, {fork_far:.4%} elsewhere")
     assert acc_near >= 0.99 and acc_far >= 0.999
     hit = done[(done["action"] == done["true_action"]) & (done["action"] != LANE_KEEP)]
     err = (hit["action_distance_m"] - hit["true_distance_m"]).abs()
@@ -347,16 +359,28 @@ def test_stage_writes_the_label_contract(world):
     assert list(labels.columns[: len(LABEL_COLUMNS)]) == LABEL_COLUMNS
     gen = next((world / "generate").glob("test-*"))
     frames = io.read_table(gen, "frames.parquet")[["session_id", "state_index"]].drop_duplicates()
-    assert len(labels) == len(frames)
-    assert set(map(tuple, labels[["session_id", "state_index"]].to_numpy())) == set(
+    rows = labels[labels["frame"]]  # every frame row, and the states at label.state_rate_hz (10 Hz: all)
+    assert len(rows) == len(frames)
+    assert set(map(tuple, rows[["session_id", "state_index"]].to_numpy())) == set(
         map(tuple, frames.to_numpy())
     )
+    assert len(labels) == len(io.read_table(gen, "ego_states.parquet"))
     done = labels[labels["status"] == "labelled"]
     assert (done["reason"] == "").all() and done["action"].isin([LANE_KEEP, LEFT, RIGHT, TURN]).all()
     assert done.loc[done["action"] == LANE_KEEP, "action_distance_m"].isna().all()
     assert (done.loc[done["action"].isin([LEFT, RIGHT]), "action_angle_deg"] == 0).all()
     summary = json.loads((out / "manifest.json").read_text())["summary"]
-    assert summary["frames"] == len(labels) and summary["frames_labelled"] == len(done)
+    assert summary["states"] == len(labels) and summary["states_labelled"] == len(done)
+    assert summary["frames"] == len(rows) and summary["frames_labelled"] == int(
+        (rows["status"] == "labelled").sum()
+    )
+    # the synthetic maps link every same-direction neighbour on roads: imputed links are the parallel
+    # connectors through intersections, counted per map
+    topology = pd.read_parquet(out / "map_topology.parquet")
+    assert summary["imputed_lateral_links"] == topology["imputed_lateral"].sum() > 0
+    heading = pd.read_parquet(out / "heading_check.parquet")
+    assert len(heading) == labels["session_id"].nunique() and heading["heading_events"].sum() > 0
+    assert "map-free heading-change detector" in (out / "report.md").read_text()
     # the action mix with the 30 deg turn threshold and with every fork a turn (the paper's definition)
     mix, any_fork = summary["action_mix"], summary["action_mix_any_fork"]
     assert abs(sum(any_fork.values()) - 1) < 1e-3 and any_fork[TURN] >= mix[TURN]
