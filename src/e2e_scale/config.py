@@ -84,6 +84,12 @@ class ValidateConfig:
     max_jump_slack_m: float = 5.0
     decode_frames: bool = True
     workers: int = 2
+    nominal_rate_hz: float = 10.0
+    rate_tolerance: float = 0.05
+    max_position_error_m: float = 5.0
+    position_error_share: float = 0.05
+    max_successor_gap_m: float = 2.0
+    max_neighbour_angle_deg: float = 90.0
 
 
 def _paper_odd_targets() -> dict[str, dict[str, float]]:

@@ -2,6 +2,8 @@
 
 Road type and road surface are stored in the logs; the daylight class is not: it follows from each state's
 UTC time and position through the solar elevation, the same way for generated and for recorded drives.
+Real logs may not know a class (an anonymised start time, a road type the source does not give): they say
+``unknown``, which every stage carries as such and never replaces by an invented class.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import suncalc
 ROAD_TYPES = ("motorway", "urban", "residential", "rural")
 DAYLIGHT_CLASSES = ("day", "night", "twilight")
 ROAD_SURFACES = ("dry", "wet", "snow")
+#: the value a log gives an ODD field it does not know (road_type, road_surface; daylight without a time)
+UNKNOWN = "unknown"
 TWILIGHT_LOWER_DEG = -6.0  # civil twilight: the sun between -6 deg and the horizon [deg]
 
 
@@ -31,15 +35,24 @@ def solar_elevation_deg(
 
 
 def daylight_class(elevation_deg: np.ndarray) -> np.ndarray:
-    """'day' (sun above the horizon), 'twilight' (-6..0 deg) or 'night' (below -6 deg)."""
+    """'day' (sun above the horizon), 'twilight' (-6..0 deg), 'night' (below -6 deg); NaN: 'unknown'."""
     elevation = np.asarray(elevation_deg, dtype=float)
-    return np.where(elevation > 0.0, "day", np.where(elevation > TWILIGHT_LOWER_DEG, "twilight", "night"))
+    known = np.where(elevation > 0.0, "day", np.where(elevation > TWILIGHT_LOWER_DEG, "twilight", "night"))
+    return np.where(np.isfinite(elevation), known, UNKNOWN)
 
 
 def state_daylight(sessions: pd.DataFrame, ego: pd.DataFrame) -> np.ndarray:
-    """Solar elevation class of every ego state, from its UTC time and position."""
-    start = ego["session_id"].map(sessions.set_index("session_id")["start_time_utc"])
-    times = start.dt.tz_convert("UTC").dt.tz_localize(None).to_numpy().astype("datetime64[us]") + (
-        ego["timestamp_s"].to_numpy() * 1e6
+    """Solar elevation class of every ego state, from its UTC time and position.
+
+    A session whose ``start_time_utc`` is null (anonymised) gets ``unknown``: suncalc would read the
+    missing time as some instant and invent a class.
+    """
+    start = pd.to_datetime(
+        ego["session_id"].map(sessions.set_index("session_id")["start_time_utc"]), utc=True
+    )
+    times = start.dt.tz_localize(None).to_numpy().astype("datetime64[us]") + (
+        np.nan_to_num(ego["timestamp_s"].to_numpy(float)) * 1e6
     ).astype("timedelta64[us]")
-    return daylight_class(solar_elevation_deg(times, ego["lat"].to_numpy(), ego["lon"].to_numpy()))
+    elevation = solar_elevation_deg(times, ego["lat"].to_numpy(), ego["lon"].to_numpy())
+    known_time = ~np.isnat(times) & np.isfinite(ego["timestamp_s"].to_numpy(float))
+    return daylight_class(np.where(known_time, elevation, np.nan))

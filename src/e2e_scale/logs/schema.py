@@ -10,6 +10,11 @@ import pyarrow as pa
 from e2e_scale.geo.odd_classes import DAYLIGHT_CLASSES as DAYLIGHT_CLASSES
 from e2e_scale.geo.odd_classes import ROAD_SURFACES as ROAD_SURFACES
 from e2e_scale.geo.odd_classes import ROAD_TYPES as ROAD_TYPES
+from e2e_scale.geo.odd_classes import UNKNOWN as UNKNOWN
+
+#: the values the ODD columns may hold: the known classes, or ``unknown`` (balancing uses known ones only)
+ROAD_TYPE_VALUES = (*ROAD_TYPES, UNKNOWN)
+ROAD_SURFACE_VALUES = (*ROAD_SURFACES, UNKNOWN)
 
 CAMERAS = ("front", "left", "right")
 MANEUVER_KINDS = ("lane_change_left", "lane_change_right", "turn_left", "turn_right")
@@ -108,6 +113,10 @@ EGO_STATES_FILE = "ego_states.parquet"
 FRAMES_FILE = "frames.parquet"
 CAMERAS_FILE = "cameras.parquet"
 MAPS_FILE = "maps.parquet"
+
+#: the optional groups of the format (docs/data-format.md): each is all present or all absent
+CAMERA_GROUP = (FRAMES_FILE, "frames", CAMERAS_FILE)
+MAP_GROUP = (MAPS_FILE, "maps")
 
 #: table file name -> required schema
 TABLES: dict[str, pa.Schema] = {

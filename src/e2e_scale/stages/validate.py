@@ -1,8 +1,10 @@
 """`e2e-scale validate`: check a log folder against docs/data-format.md and quarantine defective sessions.
 
-The artifact holds ``report.md`` (for people), ``defects.parquet`` (every defect, file and row) and
-``sessions.parquet`` (every session: ``ok`` or ``quarantined`` and why), so later stages read only the
-sessions that passed and nothing is dropped without a record. Exit status 1 when the folder is unusable.
+The artifact holds ``report.md`` (for people), ``defects.parquet`` (every defect, file and row),
+``notes.parquet`` (information that costs nothing: a pose-only log, no maps, lane references dropped from a
+map crop) and ``sessions.parquet`` (every session: ``ok`` or ``quarantined`` and why, and its measured
+state rate), so later stages read only the sessions that passed and nothing is dropped without a record.
+Exit status 1 when the folder is unusable.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ log = logging.getLogger(__name__)
 
 REPORT = "report.md"
 DEFECTS = "defects.parquet"
+NOTES = "notes.parquet"
 SESSIONS = "sessions.parquet"
 #: defects listed per check in report.md; defects.parquet always holds all of them
 REPORT_DEFECTS_PER_CHECK = 200
@@ -102,9 +105,28 @@ def render_report(
     if report.usable:
         lines.append(f"**Usable**: {report.usable_sessions} of {len(sessions)} sessions pass every check.")
     elif structural:
-        lines.append(f"**Not usable**: {len(structural)} structural defect(s) (missing tables or columns).")
+        lines.append(
+            f"**Not usable**: {len(structural)} structural defect(s) (missing tables or columns); no session "
+            "is usable."
+        )
     else:
         lines.append(f"**Not usable**: none of the {len(sessions)} sessions passes every check.")
+    lines += ["", "## Information (costs nothing)", ""]
+    if report.notes:
+        lines += ["| note | file | map | message |", "|---|---|---|---|"]
+        lines += [
+            f"| `{n.check}` | {_cell(n.file)} | {_cell(n.map_id or '')} | {_cell(n.message)} |"
+            for n in report.notes
+        ]
+    else:
+        lines.append("None: cameras and maps present, no lane reference outside its map.")
+    rates = sessions["state_rate_hz"].dropna() if "state_rate_hz" in sessions else pd.Series(dtype=float)
+    if len(rates):
+        lines += [
+            "",
+            f"Measured state rate (1 / median step) over {len(rates)} sessions: min {rates.min():.3g} Hz, "
+            f"median {rates.median():.3g} Hz, max {rates.max():.3g} Hz (per session in `{SESSIONS}`).",
+        ]
     lines += [
         "",
         "| | count |",
@@ -160,6 +182,9 @@ def render_report(
     return "\n".join(lines)
 
 
+#: the tolerances of the rate, position-frame and lane-graph checks (validate section keys)
+LIMIT_KEYS = (*checks.EgoLimits.__dataclass_fields__, *checks.LaneLimits.__dataclass_fields__)
+
 ORPHANS = ("orphans",)  # the unit holding rows of sessions sessions.parquet does not list
 
 
@@ -177,7 +202,9 @@ def plan(cfg: DictConfig, artifact: Artifact, source: Path) -> Plan:
     v = cfg.validate
     if v.workers < 1:
         raise UserError(f"validate.workers={v.workers}: need >= 1 process")
-    params = {k: v[k] for k in ("max_speed_mps", "max_jump_slack_m", "decode_frames")}
+    params = {k: v[k] for k in ("max_speed_mps", "max_jump_slack_m", "decode_frames", *LIMIT_KEYS)}
+    limits = checks.EgoLimits(**{k: float(v[k]) for k in checks.EgoLimits.__dataclass_fields__})
+    lane_limits = checks.LaneLimits(**{k: float(v[k]) for k in checks.LaneLimits.__dataclass_fields__})
     started = time.perf_counter()
     scan = checks.scan_folder(source)
     scan_seconds = time.perf_counter() - started
@@ -205,6 +232,8 @@ def plan(cfg: DictConfig, artifact: Artifact, source: Path) -> Plan:
                     float(v.max_jump_slack_m),
                     bool(v.decode_frames),
                     threads,
+                    limits,
+                    lane_limits,
                 )
             )
         return out
@@ -230,6 +259,7 @@ def write_artifact(
 ) -> BuildResult:
     """Report, defects and session verdicts into ``out_dir``."""
     checks.defects_frame(report.defects).to_parquet(out_dir / DEFECTS, index=False)
+    checks.defects_frame(report.notes).to_parquet(out_dir / NOTES, index=False)
     report.sessions.to_parquet(out_dir / SESSIONS, index=False)
     (out_dir / REPORT).write_text(render_report(report, source, params, seconds))
     quarantined = int((report.sessions["status"] == "quarantined").sum())
@@ -240,6 +270,7 @@ def write_artifact(
             "quarantined_sessions": quarantined,
             "defects": len(report.defects),
             "structural_defects": len(report.structural),
+            "dropped_lane_refs": sum(report.dropped_lane_refs.values()),
         },
         summary={
             "source": str(source),
@@ -247,6 +278,11 @@ def write_artifact(
             "usable_sessions": report.usable_sessions,
             "quarantined_sessions": quarantined,
             "defects_by_check": report.counts_by_check(),
+            "notes_by_check": report.notes_by_check(),
+            "pose_only": report.pose_only,
+            "dropped_lane_refs": sum(report.dropped_lane_refs.values()),
+            "dropped_lane_refs_by_map": report.dropped_lane_refs,
+            "off_nominal_rate_sessions": report.counts_by_check().get("off_nominal_rate", 0),
             "usable": report.usable,
             "check_seconds": round(seconds, 2),
         },
@@ -264,11 +300,32 @@ class ValidateReader(Reader):
     def usable(self) -> bool:
         return bool(self.summary.get("usable", False))
 
+    @property
+    def pose_only(self) -> bool:
+        """The folder has no frames or cameras (docs/data-format.md: a pose-only log)."""
+        return bool(self.summary.get("pose_only", False))
+
     def usable_source(self) -> Path:
         """The checked log folder; one line naming the report when validate found it unusable."""
         if not self.usable:
             raise UserError(f"validate found {self.source} unusable; see {self.path / REPORT}")
         return self.source
+
+    def camera_source(self, stage: str, cameras: Sequence[str]) -> Path:
+        """:meth:`usable_source` for a stage that needs camera frames; one line when the log is pose-only."""
+        source = self.usable_source()
+        if self.pose_only:
+            raise UserError(
+                f"{stage}: {source} is a pose-only log (no frames.parquet, frames/ or cameras.parquet), so "
+                f"camera(s) {', '.join(cameras)} are missing; {stage} needs camera frames: convert the log "
+                "with its cameras, or run only validate, split, make-splits and label on it"
+            )
+        return source
+
+    def notes(self) -> pd.DataFrame:
+        """Information records (pose-only, no maps, dropped lane references): file, map_id, check, message."""
+        path = self.path / NOTES
+        return pd.read_parquet(path) if path.is_file() else checks.defects_frame([])
 
     def sessions(self) -> pd.DataFrame:
         """One row per session: ``session_id``, ``status`` (usable | quarantined) and the reason."""
@@ -278,6 +335,7 @@ class ValidateReader(Reader):
 class Validate(Stage):
     name = "validate"
     help = "check a log folder against the data contract and quarantine defective sessions"
+    schema_version = 2  # 2: notes.parquet, state_rate_hz per session, frame/rate/lane-graph checks (#14)
     inputs = (Input("generate", when=lambda cfg: not cfg.source),)
     reader = ValidateReader
 
@@ -318,12 +376,14 @@ class Validate(Stage):
                 out / REPORT,
             )
             raise UserError(f"{source} is not usable: {why}; see {out / REPORT}")
+        notes = ", ".join(f"{c}={n}" for c, n in summary.get("notes_by_check", {}).items()) or "none"
         log.info(
-            "validate: %d of %d sessions usable, %d quarantined; defects: %s; report: %s",
+            "validate: %d of %d sessions usable, %d quarantined; defects: %s; information: %s; report: %s",
             summary["usable_sessions"],
             summary["sessions"],
             summary["quarantined_sessions"],
             by_check,
+            notes,
             out / REPORT,
         )
         return out

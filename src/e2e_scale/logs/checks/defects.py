@@ -18,8 +18,26 @@ from e2e_scale.logs import schema
 
 #: checks whose defects make the whole folder unusable
 STRUCTURAL_CHECKS = frozenset(
-    {"missing_table", "unreadable_table", "missing_column", "wrong_column_type", "bad_camera"}
+    {
+        "missing_table",
+        "unreadable_table",
+        "missing_column",
+        "wrong_column_type",
+        "bad_camera",
+        "incomplete_cameras",
+        "incomplete_maps",
+    }
 )
+
+#: information, not defects: what a real log legitimately lacks or what was repaired where it was read;
+#: they quarantine nothing and are reported apart from the defects
+INFO_DESCRIPTIONS: dict[str, str] = {
+    "pose_only": "no frames.parquet, frames/ or cameras.parquet: a pose-only log (train, evaluate and "
+    "closed-loop need cameras)",
+    "no_maps": "no maps.parquet or maps/: every session is map-less (x/y on a tangent plane at its first "
+    "state)",
+    "dropped_lane_refs": "references to lanes outside the map (a crop) dropped where the map is read",
+}
 
 #: one line per check code, for the report
 CHECK_DESCRIPTIONS: dict[str, str] = {
@@ -28,9 +46,11 @@ CHECK_DESCRIPTIONS: dict[str, str] = {
     "missing_column": "a required column is missing",
     "wrong_column_type": "a required column has a type that cannot hold its values",
     "bad_camera": "camera with a non-positive image size or non-finite calibration",
+    "incomplete_cameras": "frames.parquet, frames/ and cameras.parquet must be all present or all absent",
+    "incomplete_maps": "maps/ without maps.parquet: maps.parquet and maps/ must be present together",
     "duplicate_session_id": "session_id appears more than once in sessions.parquet",
     "bad_session_id": "session_id is empty or contains '/'",
-    "unknown_road_surface": f"road_surface not in {list(schema.ROAD_SURFACES)}",
+    "unknown_road_surface": f"road_surface not in {list(schema.ROAD_SURFACE_VALUES)}",
     "unknown_map": "refers to a map_id that maps.parquet does not list",
     "empty_session": "session without ego states",
     "unknown_session": "row refers to a session_id that sessions.parquet does not list",
@@ -43,7 +63,13 @@ CHECK_DESCRIPTIONS: dict[str, str] = {
     "bad_speed": "speed_mps is NaN or negative",
     "jump_xy": "consecutive x/y further apart than max_speed_mps * dt + max_jump_slack_m",
     "jump_latlon": "consecutive lat/lon further apart than max_speed_mps * dt + max_jump_slack_m",
-    "unknown_road_type": f"road_type not in {list(schema.ROAD_TYPES)}",
+    "unknown_road_type": f"road_type not in {list(schema.ROAD_TYPE_VALUES)}",
+    "nan_heading": "heading is NaN or infinite",
+    "nan_accel": "accel_mps2 is NaN or infinite",
+    "nan_jerk": "jerk_mps3 is NaN or infinite",
+    "latlon_xy_mismatch": "lat/lon and x/y disagree by more than max_position_error_m (+ share x distance to "
+    "the frame origin): lat/lon swapped, or x/y in another frame than the map",
+    "off_nominal_rate": "measured state rate off nominal_rate_hz by more than rate_tolerance (resample)",
     "unknown_state_index": "frame refers to a state_index its session does not have",
     "unknown_camera": "frame refers to a camera that cameras.parquet does not list",
     "bad_frame_path": "frame path is empty, absolute or leaves the log folder",
@@ -55,7 +81,8 @@ CHECK_DESCRIPTIONS: dict[str, str] = {
     "missing_map_file": "map file maps/<map_id>.pb does not exist",
     "unreadable_map": "map file is not a readable trajdata VectorMap",
     "no_lanes": "map has no lanes",
-    "dangling_lane_ref": "a lane refers to a lane id the map does not have",
+    "disconnected_successor": "a lane ends further than max_successor_gap_m from the start of its successor",
+    "oncoming_neighbour": "a left/right neighbour runs against its lane (more than max_neighbour_angle_deg)",
 }
 
 
@@ -153,3 +180,31 @@ class Rows:
                 self.file[pos], self.row[pos].tolist(), sids, mids, checks, messages, strict=True
             )
         ]
+
+
+def grouped(
+    rows: Rows, mask: np.ndarray, check: str, what: Callable[[int, int, int, np.ndarray], str]
+) -> list[Defect]:
+    """One ``check`` defect per (file, session) of the positions under ``mask``, at its first row.
+
+    For defects that come in runs (a NaN column, a session in another frame): one record per session
+    names the count and the row range, ``what(count, first_row, last_row, mask_positions)``, instead of
+    one record per state.
+    """
+    at = np.flatnonzero(mask)
+    if not len(at):
+        return []
+    pos = at if rows.order is None else rows.order[at]
+    sid = (
+        rows.session_id.iloc[pos].astype(object)
+        if rows.session_id is not None
+        else pd.Series([None] * len(at))
+    )
+    keys = pd.DataFrame({"f": rows.file[pos], "s": sid.fillna("").to_numpy()})
+    out: list[Defect] = []
+    for idx in keys.groupby(["f", "s"], sort=False).indices.values():
+        r = rows.row[pos[idx]]
+        first = int(idx[np.argmin(r)])
+        (d,) = rows.at(at[[first]], [check], [what(len(idx), int(r.min()), int(r.max()), at[idx])])
+        out.append(d)
+    return out

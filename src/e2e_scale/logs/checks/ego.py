@@ -5,7 +5,8 @@ Vectorised over NumPy arrays sorted by (session, state_index), because real fold
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,15 @@ import pandas as pd
 from e2e_scale.geo.frames import haversine_m
 from e2e_scale.logs import schema
 from e2e_scale.logs.checks.defects import Defect, Rows, defect, fmt, strings
+from e2e_scale.logs.checks.motion import (
+    FINITE_COLUMNS,
+    EgoLimits,
+    check_finite,
+    check_frame,
+    check_rate,
+    frame_origins,
+    session_rates,
+)
 from e2e_scale.logs.schema import EGO_STATES_FILE, SESSIONS_FILE
 
 
@@ -35,19 +45,46 @@ def _in_range(rows: Rows, name: str, values: np.ndarray, bound: float) -> tuple[
     )
 
 
+@dataclass
+class EgoCheck:
+    """What the ego-state checks found: defects, and each session's measured state rate [Hz]."""
+
+    defects: list[Defect]
+    rates: dict[str, float] = field(default_factory=dict)
+
+
 def check_ego_states(
     ego: pd.DataFrame,
     session_ids: Iterable[str],
     map_ids: set[str] | None,
     max_speed_mps: float,
     max_jump_slack_m: float,
+    limits: EgoLimits | None = None,
+    origins: Mapping[str, tuple[float, float]] | None = None,
 ) -> list[Defect]:
-    """Per-session checks of the 10 Hz states: order, time, position, plausible motion, ODD road type.
+    """The defects of :func:`check_ego` (the per-session rates left out)."""
+    return check_ego(ego, session_ids, map_ids, max_speed_mps, max_jump_slack_m, limits, origins).defects
+
+
+def check_ego(
+    ego: pd.DataFrame,
+    session_ids: Iterable[str],
+    map_ids: set[str] | None,
+    max_speed_mps: float,
+    max_jump_slack_m: float,
+    limits: EgoLimits | None = None,
+    origins: Mapping[str, tuple[float, float]] | None = None,
+) -> EgoCheck:
+    """Per-session checks of the 10 Hz states: order, time, rate, position and its frame, finite and
+    plausible motion, ODD road type.
 
     ``ego`` may carry ``_file``/``_row`` (see :func:`read_with_provenance`); missing optional columns skip
     their checks (the structure check reports them). States are ordered by ``state_index`` within each
     session before anything consecutive is compared, so the file's row order does not matter.
+    ``origins``: map_id -> (origin_lat, origin_lon) of maps.parquet (None: the frame check only for
+    map-less states, whose frame is the tangent plane at their session's first state).
     """
+    limits = limits or EgoLimits()
     out: list[Defect] = []
     known = pd.Index(pd.unique(pd.Series(list(session_ids), dtype=object)))
     sid = ego["session_id"]
@@ -58,7 +95,7 @@ def check_ego_states(
             defect(SESSIONS_FILE, "empty_session", f"session '{s}' has no rows in ego_states", session_id=s)
         )
     if ego.empty:
-        return out
+        return EgoCheck(out)
 
     # Rows of sessions the folder does not list: one defect per (file, session), naming the rows; the
     # per-state checks below skip them (they belong to no session that could be quarantined).
@@ -85,7 +122,7 @@ def check_ego_states(
             )
     n = len(order)
     if n == 0:
-        return out
+        return EgoCheck(out)
     codes = codes[order]
     first = np.ones(n, dtype=bool)
     first[1:] = codes[1:] != codes[:-1]
@@ -127,6 +164,11 @@ def check_ego_states(
             "non_monotonic_timestamp",
             lambda i: f"timestamp_s {fmt(ts[i])} is not after the previous {fmt(t_prev[i])}",
         )
+        rates_by_code = session_rates(codes, first, ts, len(uniques))
+        out += check_rate(rows, codes, first, rates_by_code, limits)
+        rates = {str(uniques[c]): float(r) for c, r in enumerate(rates_by_code) if str(uniques[c]) in known}
+    else:
+        rates = {}
 
     lat, lon = col("lat"), col("lon")
     lat_ok = lon_ok = None
@@ -141,6 +183,17 @@ def check_ego_states(
     if x is not None and y is not None:
         bad_xy = ~(np.isfinite(x) & np.isfinite(y))
         out += rows.defects(bad_xy, "nan_xy", lambda i: f"x={fmt(x[i])}, y={fmt(y[i])}")
+
+    if x is not None and y is not None and lat is not None and lon is not None:
+        if "map_id" in ego:
+            map_codes, map_names = pd.factorize(ego["map_id"], use_na_sentinel=True)
+            map_codes = map_codes[order]
+        else:
+            map_codes, map_names = np.full(n, -1), pd.Index([])
+        lat0, lon0 = frame_origins(map_codes, pd.Index(map_names), origins or {}, first, lat, lon)
+        out += check_frame(rows, lat, lon, x, y, lat0, lon0, limits)
+
+    out += check_finite(rows, {c: v for c in FINITE_COLUMNS if (v := col(c)) is not None})
 
     speed = col("speed_mps")
     if speed is not None:
@@ -184,8 +237,8 @@ def check_ego_states(
 
     if "road_type" in ego:
         road_type = ego["road_type"]
-        bad_rt = ~road_type.isin(schema.ROAD_TYPES).to_numpy()[order]
-        allowed = list(schema.ROAD_TYPES)
+        bad_rt = ~road_type.isin(schema.ROAD_TYPE_VALUES).to_numpy()[order]
+        allowed = list(schema.ROAD_TYPE_VALUES)
         at = np.flatnonzero(bad_rt)
         values = dict(zip(at.tolist(), strings(road_type, order[at]), strict=True))
         out += rows.defects(
@@ -193,7 +246,8 @@ def check_ego_states(
         )
 
     if rows.map_id is not None and map_ids is not None:
-        bad_m = ~rows.map_id.isin(list(map_ids)).to_numpy() & ~unknown
+        # a null map_id is a map-less state (allowed); a named map must be listed
+        bad_m = ~rows.map_id.isin(list(map_ids)).to_numpy() & rows.map_id.notna().to_numpy() & ~unknown
         if bad_m.any():
             for (f, s, m), g in _grouped(rows, bad_m, {"s": sid, "m": rows.map_id}):
                 out.append(
@@ -207,4 +261,4 @@ def check_ego_states(
                         map_id=None if m == "<null>" else m,
                     )
                 )
-    return out
+    return EgoCheck(out, rates)

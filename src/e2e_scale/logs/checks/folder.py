@@ -6,6 +6,9 @@ What a defect costs follows from its record:
 * a defect with a ``session_id`` quarantines that session;
 * a defect with only a ``map_id`` quarantines every session driven on that map;
 * anything else (rows that refer to sessions the folder does not have) is reported and quarantines nothing.
+
+Information (:data:`INFO_DESCRIPTIONS`: a pose-only log, a folder without maps, lane references dropped
+from a map crop) is reported apart from the defects and costs nothing.
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ from e2e_scale.fields import pick
 from e2e_scale.logs import schema
 from e2e_scale.logs.checks.cameras import check_cameras
 from e2e_scale.logs.checks.defects import STRUCTURAL_CHECKS, Defect, defect
-from e2e_scale.logs.checks.ego import check_ego_states
+from e2e_scale.logs.checks.ego import check_ego
 from e2e_scale.logs.checks.frames import check_frame_files, check_frame_index
-from e2e_scale.logs.checks.maps import check_map_file, check_map_table
+from e2e_scale.logs.checks.maps import LaneLimits, check_map_file, check_map_table
+from e2e_scale.logs.checks.motion import EgoLimits
 from e2e_scale.logs.checks.quarantine import quarantine
 from e2e_scale.logs.checks.sessions import check_sessions
 from e2e_scale.logs.checks.tables import (
@@ -38,9 +42,9 @@ from e2e_scale.logs.schema import CAMERAS_FILE, EGO_STATES_FILE, FRAMES_FILE, MA
 
 log = logging.getLogger(__name__)
 
-#: columns the ego-state checks need (all of the contract's but the motion derivatives); a missing one is
-#: reported once by the structure check
-_EGO_COLUMNS = tuple(schema.column_names(schema.EGO_STATES, without=("heading", "accel_mps2", "jerk_mps3")))
+#: columns the ego-state checks read (all of the contract's); a missing one is reported once by the
+#: structure check and skips only the checks that need it
+_EGO_COLUMNS = tuple(schema.column_names(schema.EGO_STATES))
 
 
 @dataclass
@@ -48,7 +52,10 @@ class FolderReport:
     """Everything validate found in one folder."""
 
     defects: list[Defect]
-    sessions: pd.DataFrame  # session_id, status, reason
+    sessions: pd.DataFrame  # session_id, status, reason, state_rate_hz
+    notes: list[Defect] = field(default_factory=list)  # information (INFO_DESCRIPTIONS), not defects
+    dropped_lane_refs: dict[str, int] = field(default_factory=dict)  # map -> references dropped on reading
+    pose_only: bool = False  # no frames or cameras (train, evaluate and closed-loop refuse the folder)
 
     @property
     def structural(self) -> list[Defect]:
@@ -66,6 +73,12 @@ class FolderReport:
     def counts_by_check(self) -> dict[str, int]:
         counts: dict[str, int] = {}
         for d in self.defects:
+            counts[d.check] = counts.get(d.check, 0) + 1
+        return dict(sorted(counts.items()))
+
+    def notes_by_check(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for d in self.notes:
             counts[d.check] = counts.get(d.check, 0) + 1
         return dict(sorted(counts.items()))
 
@@ -89,6 +102,9 @@ class FolderScan:
     frame_columns: tuple[str, ...] | None
     camera_names: tuple[str, ...] | None
     camera_sizes: dict[str, tuple[int, int]] | None  # camera -> (width, height)
+    notes: list[Defect] = field(default_factory=list)  # pose-only, no maps
+    map_origins: dict[str, tuple[float, float]] = field(default_factory=dict)  # map -> (lat, lon)
+    pose_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -109,6 +125,9 @@ class PartTask:
     max_jump_slack_m: float
     decode_frames: bool = True
     threads: int | None = None  # frame decoding threads; None: one per core (up to 16)
+    limits: EgoLimits = field(default_factory=EgoLimits)
+    lane_limits: LaneLimits = field(default_factory=LaneLimits)
+    map_origins: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -121,6 +140,9 @@ class PartReport:
     frame_files: list[Defect] = field(default_factory=list)
     unreadable: dict[str, Defect] = field(default_factory=dict)  # table -> its read error
     session_maps: list[tuple[str, str]] = field(default_factory=list)  # (session, map) of ego states
+    notes: list[Defect] = field(default_factory=list)  # maps' dropped references
+    dropped: dict[str, int] = field(default_factory=dict)  # map -> references dropped
+    rates: dict[str, float] = field(default_factory=dict)  # session -> measured state rate [Hz]
 
 
 _TABLE_KEYS = {
@@ -132,10 +154,63 @@ _TABLE_KEYS = {
 }
 
 
+def _optional_groups(log_dir: Path) -> tuple[set[str], list[Defect], list[Defect], bool, bool]:
+    """The tables of the optional groups that are absent by design, the structural defects of a group
+    that is half there, the information notes, and whether the log is pose-only / has maps."""
+    skip: set[str] = set()
+    head: list[Defect] = []
+    notes: list[Defect] = []
+    cams = {name: (log_dir / name).exists() for name in schema.CAMERA_GROUP}
+    pose_only = not any(cams.values())
+    if pose_only:
+        skip |= {schema.FRAMES_FILE, schema.CAMERAS_FILE}
+        notes.append(
+            defect(
+                schema.FRAMES_FILE,
+                "pose_only",
+                "pose-only log: no frames.parquet, frames/ or cameras.parquet (validate, split, make-splits "
+                "and label use it; train, evaluate and closed-loop need camera frames)",
+            )
+        )
+    elif not all(cams.values()):
+        missing = [n for n, there in cams.items() if not there]
+        present = [n for n, there in cams.items() if there]
+        skip |= {n for n in missing if n.endswith(".parquet")}
+        head.append(
+            defect(
+                missing[0],
+                "incomplete_cameras",
+                f"{', '.join(present)} present but {', '.join(missing)} missing: the camera tables and "
+                "frames/ are all present (a camera log) or all absent (a pose-only log)",
+            )
+        )
+    has_maps = (log_dir / schema.MAPS_FILE).exists()
+    if not has_maps:
+        skip.add(schema.MAPS_FILE)
+        if (log_dir / "maps").exists():
+            head.append(
+                defect(
+                    schema.MAPS_FILE,
+                    "incomplete_maps",
+                    "maps/ present but maps.parquet missing: list the maps (map_id, origin) or remove maps/",
+                )
+            )
+        else:
+            notes.append(
+                defect(
+                    schema.MAPS_FILE,
+                    "no_maps",
+                    "no maps.parquet or maps/: every session must be map-less (null map_id; x/y on the "
+                    "tangent plane at its first state)",
+                )
+            )
+    return skip, head, notes, pose_only, has_maps
+
+
 def scan_folder(log_dir: Path) -> FolderScan:
     """Structure of every table, and the checks of sessions, maps and cameras tables (no ego, no frames)."""
     log_dir = Path(log_dir)
-    head: list[Defect] = []
+    skip, head, notes, pose_only, has_maps = _optional_groups(log_dir)
     small: dict[str, pd.DataFrame | None] = {SESSIONS_FILE: None, CAMERAS_FILE: None, MAPS_FILE: None}
     cols: dict[str, tuple[str, ...] | None] = {EGO_STATES_FILE: None, FRAMES_FILE: None}
     wanted = {
@@ -146,6 +221,8 @@ def scan_folder(log_dir: Path) -> FolderScan:
         MAPS_FILE: ("map_id", "origin_lat", "origin_lon"),
     }
     for name, required in schema.TABLES.items():
+        if name in skip:
+            continue
         dataset, errs = open_table(log_dir, name)
         head += errs
         if dataset is None:
@@ -165,6 +242,13 @@ def scan_folder(log_dir: Path) -> FolderScan:
     sessions, cameras, maps = small[SESSIONS_FILE], small[CAMERAS_FILE], small[MAPS_FILE]
     session_ids = list(sessions["session_id"].dropna().astype(str)) if sessions is not None else []
     map_ids = set(maps["map_id"].dropna().astype(str)) if maps is not None else None
+    if not has_maps:
+        map_ids = set()  # no maps by design: every named map is unknown
+    origins: dict[str, tuple[float, float]] = {}
+    if maps is not None and {"origin_lat", "origin_lon"} <= set(maps.columns):
+        for m, la, lo in zip(maps["map_id"], maps["origin_lat"], maps["origin_lon"], strict=True):
+            if pd.notna(m) and pd.notna(la) and pd.notna(lo):
+                origins.setdefault(str(m), (float(la), float(lo)))
     if sessions is not None:
         head += check_sessions(sessions, map_ids)
     if maps is not None:
@@ -203,6 +287,9 @@ def scan_folder(log_dir: Path) -> FolderScan:
         frame_columns=cols[FRAMES_FILE],
         camera_names=tuple(cameras["camera"].astype(str)) if cameras is not None else None,
         camera_sizes=sizes,
+        notes=notes,
+        map_origins=origins,
+        pose_only=pose_only,
     )
 
 
@@ -215,6 +302,8 @@ def part_task(
     max_jump_slack_m: float,
     decode_frames: bool = True,
     threads: int | None = None,
+    limits: EgoLimits | None = None,
+    lane_limits: LaneLimits | None = None,
 ) -> PartTask:
     """The task that checks ``maps`` and ``sessions`` of a scanned folder."""
     return PartTask(
@@ -228,6 +317,9 @@ def part_task(
         max_jump_slack_m=max_jump_slack_m,
         decode_frames=decode_frames,
         threads=threads,
+        limits=limits or EgoLimits(),
+        lane_limits=lane_limits or LaneLimits(),
+        map_origins=dict(scan.map_origins),
     )
 
 
@@ -235,7 +327,10 @@ def check_part(task: PartTask) -> PartReport:
     """The map files, ego states and frames of one part of a folder (see :func:`scan_folder`)."""
     rep = PartReport()
     for m in task.maps:
-        rep.maps += check_map_file(task.log_dir, m)
+        found = check_map_file(task.log_dir, m, task.lane_limits)
+        rep.maps += found.defects
+        rep.notes += found.notes
+        rep.dropped[m] = found.dropped
     if not task.sessions and not task.orphans:
         return rep
     ego = frames = None
@@ -266,7 +361,16 @@ def check_part(task: PartTask) -> PartReport:
     map_ids = None if task.map_ids is None else set(task.map_ids)
     if ego is not None:
         log.info("checking %d ego states of %d sessions", len(ego), len(task.sessions))
-        rep.ego = check_ego_states(ego, task.sessions, map_ids, task.max_speed_mps, task.max_jump_slack_m)
+        found_ego = check_ego(
+            ego,
+            task.sessions,
+            map_ids,
+            task.max_speed_mps,
+            task.max_jump_slack_m,
+            task.limits,
+            task.map_origins,
+        )
+        rep.ego, rep.rates = found_ego.defects, found_ego.rates
         if "map_id" in ego:
             pairs = ego[["session_id", "map_id"]].drop_duplicates().astype(object).dropna()
             rep.session_maps = [
@@ -308,10 +412,29 @@ def merge_parts(scan: FolderScan, parts: Sequence[PartReport]) -> FolderReport:
     for family in ("ego", "frame_index", "frame_files"):
         defects += by_session([d for p in parts for d in getattr(p, family)])
     session_maps = {s: set(m) for s, m in scan.session_maps.items()}
+    rates: dict[str, float] = {}
+    dropped: dict[str, int] = {}
     for p in parts:
         for s, m in p.session_maps:
             session_maps.setdefault(s, set()).add(m)
-    return FolderReport(defects=defects, sessions=quarantine(defects, scan.session_ids, session_maps))
+        rates.update(p.rates)
+        dropped.update(p.dropped)
+    verdicts = quarantine(defects, scan.session_ids, session_maps)
+    structural = [d for d in defects if d.check in STRUCTURAL_CHECKS]
+    if structural:
+        # a folder that is not usable has no usable session, whatever the per-session checks said
+        why = f"folder not usable: {len(structural)} structural defect(s)"
+        verdicts["reason"] = [why if not r else f"{why}; {r}" for r in verdicts["reason"]]
+        verdicts["status"] = "quarantined"
+    verdicts["state_rate_hz"] = verdicts["session_id"].map(rates).astype(float)
+    notes = list(scan.notes) + [n for m in sorted(dropped) for p in parts for n in p.notes if n.map_id == m]
+    return FolderReport(
+        defects=defects,
+        sessions=verdicts,
+        notes=notes,
+        dropped_lane_refs={m: n for m, n in sorted(dropped.items()) if n},
+        pose_only=scan.pose_only,
+    )
 
 
 def check_folder(
@@ -320,6 +443,8 @@ def check_folder(
     max_jump_slack_m: float,
     decode_frames: bool = True,
     workers: int | None = None,
+    limits: EgoLimits | None = None,
+    lane_limits: LaneLimits | None = None,
 ) -> FolderReport:
     """Run every check on ``log_dir``; a missing or malformed table skips only the checks that need it.
 
@@ -335,5 +460,7 @@ def check_folder(
         max_jump_slack_m,
         decode_frames,
         workers,
+        limits,
+        lane_limits,
     )
     return merge_parts(scan, [check_part(task)])

@@ -12,7 +12,8 @@ from e2e_scale.logs.schema import SESSIONS_FILE
 def check_sessions(
     sessions: pd.DataFrame, map_ids: set[str] | None, file: str = SESSIONS_FILE
 ) -> list[Defect]:
-    """Identity, ODD surface and map reference of every session row (``map_ids=None``: maps unknown)."""
+    """Identity, ODD surface (a known class or ``unknown``) and map reference of every session row
+    (``map_ids=None``: maps.parquet unreadable, references not checked; a null map_id: no map)."""
     out: list[Defect] = []
     sid = sessions["session_id"].astype(object).reset_index(drop=True)
     mid = sessions["map_id"].astype(object).reset_index(drop=True) if "map_id" in sessions else None
@@ -33,13 +34,14 @@ def check_sessions(
     if "road_surface" in sessions:
         surf = sessions["road_surface"].astype(object).reset_index(drop=True)
         out += rows.defects(
-            ~surf.isin(schema.ROAD_SURFACES).to_numpy(),
+            ~surf.isin(schema.ROAD_SURFACE_VALUES).to_numpy(),
             "unknown_road_surface",
-            lambda i: f"road_surface {surf.iat[i]!r} is not one of {list(schema.ROAD_SURFACES)}",
+            lambda i: f"road_surface {surf.iat[i]!r} is not one of {list(schema.ROAD_SURFACE_VALUES)}",
         )
     if mid is not None and map_ids is not None:
+        # a null map_id is a session without a map (allowed); a named map must be in maps.parquet
         out += rows.defects(
-            ~mid.isin(list(map_ids)).to_numpy(),
+            ~mid.isin(list(map_ids)).to_numpy() & mid.notna().to_numpy(),
             "unknown_map",
             lambda i: f"map_id {mid.iat[i]!r} is not in maps.parquet",
         )
