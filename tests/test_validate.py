@@ -302,7 +302,6 @@ CORRUPTIONS = [
     (empty_session, "empty_session", {"s1"}),
     (unknown_road_type, "unknown_road_type", {"s0"}),
     (unknown_road_surface, "unknown_road_surface", {"s2"}),
-    (dangling_lane_ref, "dangling_lane_ref", {"s2"}),
     (no_lanes, "no_lanes", {"s0", "s1"}),
     (unreadable_map, "unreadable_map", {"s2"}),
     (missing_map_file, "missing_map_file", {"s2"}),
@@ -371,10 +370,17 @@ def test_frame_size_must_match_camera(logs: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("table", "drop"),
-    [("frames.parquet", None), ("ego_states.parquet", "lat"), ("sessions.parquet", "road_surface")],
+    ("table", "drop", "check"),
+    [
+        ("frames.parquet", None, "incomplete_cameras"),  # cameras.parquet and frames/ are there
+        ("ego_states.parquet", None, "missing_table"),
+        ("ego_states.parquet", "lat", "missing_column"),
+        ("sessions.parquet", "road_surface", "missing_column"),
+    ],
 )
-def test_structural_defects_make_the_folder_unusable(logs: Path, table: str, drop: str | None) -> None:
+def test_structural_defects_make_the_folder_unusable(
+    logs: Path, table: str, drop: str | None, check: str
+) -> None:
     if drop is None:
         (logs / table).unlink()
     else:
@@ -382,8 +388,11 @@ def test_structural_defects_make_the_folder_unusable(logs: Path, table: str, dro
         df.to_parquet(logs / table, index=False)
     report = run_checks(logs)
     assert report.structural and not report.usable
-    assert {d.check for d in report.structural} == {"missing_table" if drop is None else "missing_column"}
+    assert {d.check for d in report.structural} == {check}
     assert all(d.file == table for d in report.structural)
+    # a folder that is not usable never reports a usable session
+    assert report.usable_sessions == 0 and set(report.sessions["status"]) == {"quarantined"}
+    assert report.sessions["reason"].str.startswith("folder not usable").all()
 
 
 def test_ego_states_as_a_folder_of_parts(logs: Path) -> None:
@@ -457,14 +466,14 @@ def test_wrong_column_type_is_structural(logs: Path) -> None:
 
 
 def test_check_lanes_on_plain_records() -> None:
+    from e2e_scale.logs.maps import DroppedRef, dangling_refs
+
     lanes = [
         checks.LaneRefs("a", next_lanes=frozenset({"b"})),
         checks.LaneRefs("b", adj_lanes_left=frozenset({"x"})),
     ]
-    (d,) = checks.check_lanes("m:x", lanes, "maps/m__x.pb")
-    assert (
-        d.check == "dangling_lane_ref" and "'x'" in d.message and d.map_id == "m:x" and d.session_id is None
-    )
+    assert checks.check_lanes("m:x", lanes, "maps/m__x.pb") == []  # no geometry: only the count
+    assert dangling_refs(lanes) == [DroppedRef("b", "adj_lanes_left", "x")]
     assert checks.check_lanes("m:x", [], "maps/m__x.pb")[0].check == "no_lanes"
 
 

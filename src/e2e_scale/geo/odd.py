@@ -4,6 +4,10 @@ Every ODD dimension is measured in driving time, so a share is "fraction of hour
 selection (session, cluster or segment) is. Road type, solar class and speed vary per state; the road
 surface is a session attribute and is broadcast to the session's states.
 
+A state whose class is unknown in a dimension (``unknown`` road type or surface, a null start time: no
+solar class, a NaN speed) has no category there: balancing and the TV distances use the known classes
+only, and :func:`unknown_shares` reports how much of each group's time is unknown per dimension.
+
 Speed (paper §3.2 lists it with road type and solar elevation) is binned in 10 km/h bins as in the
 appendix's speed histogram, the last bin open. The paper prints no speed target, so a dimension left out
 of the targets (``POOL_DIMENSIONS``: speed) takes the pool's own mix as its target (:func:`resolve_targets`):
@@ -156,6 +160,16 @@ def odd_hours(group: np.ndarray, n_groups: int, codes: np.ndarray, weights_s: np
         flat = group[known].astype(np.int64) * ncol + starts[j] + c[known]
         out += np.bincount(flat, weights=weights_s[known], minlength=n_groups * ncol).reshape(n_groups, ncol)
     return out / 3600.0
+
+
+def unknown_shares(hours: np.ndarray, odd: np.ndarray) -> np.ndarray:
+    """(n_groups, n_dims) share of each group's ``hours`` (n_groups,) that has no known class in each
+    dimension: what ``odd`` (n_groups, columns; known classes only) leaves out. 0 for an empty group."""
+    hours = np.atleast_1d(np.asarray(hours, float))
+    known = np.add.reduceat(np.atleast_2d(odd), LAYOUT.starts, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(hours[:, None] > 0, 1.0 - known / hours[:, None], 0.0)
+    return np.clip(share, 0.0, 1.0)
 
 
 def tv_distance(hours: np.ndarray, target: np.ndarray) -> np.ndarray:

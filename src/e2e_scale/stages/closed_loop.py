@@ -335,7 +335,14 @@ class ClosedLoop(Stage):
     def enabled(self, cfg: DictConfig) -> bool:
         return bool(cfg.pipeline.closed_loop)
 
+    def check(self, cfg: DictConfig) -> None:
+        """A pose-only log (validated already) trains no model to drive: one line naming the cameras."""
+        validated = registry.artifact_for("validate", cfg, task_overrides())
+        if validated.complete:
+            registry.reader_of(validated).camera_source(self.name, list(cfg.cameras.views))
+
     def run(self, cfg: DictConfig) -> Path:
+        self.check(cfg)
         return run(cfg)
 
 

@@ -75,7 +75,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     # the same config resolves the ladder and labels the train run was keyed by (and so trained on)
     ladder = registry.read("make-splits", cfg, overrides)
     labels = registry.read("label", cfg, overrides).labels()
-    source = registry.read("validate", cfg, overrides).usable_source()
+    source = registry.read("validate", cfg, overrides).camera_source("evaluate", list(cfg.cameras.views))
     frame_source = registry.get("frame-cache")
     sessions, ego, frames = samples.read_log_tables(source)
     results, baseline, excluded, rows_pred = {}, {}, {}, []
@@ -177,7 +177,14 @@ class Evaluate(Stage):
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         return registry.artifact_for("train", cfg).name, section(cfg.evaluate)
 
+    def check(self, cfg: DictConfig) -> None:
+        """A pose-only log (validated already) has no frames to evaluate on: one line naming the cameras."""
+        validated = registry.artifact_for("validate", cfg, task_overrides())
+        if validated.complete:
+            registry.reader_of(validated).camera_source(self.name, list(cfg.cameras.views))
+
     def run(self, cfg: DictConfig) -> Path:
+        self.check(cfg)
         return run(cfg)
 
 

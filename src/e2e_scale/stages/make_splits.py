@@ -144,6 +144,7 @@ def build(
         )
         seg.to_parquet(rung_dir / f"{r.name}.parquet", index=False)
         tv = odd.tv_distance(r.odd, target)[0]
+        unknown = odd.unknown_shares(np.array([r.hours]), r.odd[None, :])[0]
         shares = odd.shares_frame(r.odd[None, :], [r.name]).iloc[0]
         info = {
             "name": r.name,
@@ -156,6 +157,7 @@ def build(
             "clusters": int(seg["cluster"].nunique()),
             "odd_mix": {c: round(float(v), 4) for c, v in shares.items()},
             "tv": {d: round(float(tv[j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
+            "unknown_share": {d: round(float(unknown[j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
         }
         (rung_dir / f"{r.name}.json").write_text(json.dumps(info, indent=2))
         rows.append(
@@ -169,6 +171,7 @@ def build(
                 "sessions": info["sessions"],
                 "clusters": info["clusters"],
                 **{f"tv_{d}": float(tv[j]) for j, d in enumerate(odd.LAYOUT.dims)},
+                **{f"unknown_{d}": float(unknown[j]) for j, d in enumerate(odd.LAYOUT.dims)},
                 **shares.to_dict(),
             }
         )
@@ -194,6 +197,10 @@ def build(
         "outside_tolerance": [row["name"] for row in rows if not row["within_tolerance"]],
         "odd_targets": targets,
         "tv": {row["name"]: {d: round(row[f"tv_{d}"], 4) for d in odd.LAYOUT.dims} for row in rows},
+        # balanced on known classes; the share of each rung's hours whose class is unknown, per dimension
+        "unknown_share": {
+            row["name"]: {d: round(row[f"unknown_{d}"], 4) for d in odd.LAYOUT.dims} for row in rows
+        },
         "nested": nested,
         "val_hours": round(float(table.loc[table["split"] == "val", "hours"].sum()), 4),
         "test_hours": round(float(table.loc[table["split"] == "test", "hours"].sum()), 4),
@@ -250,7 +257,7 @@ class LadderReader(Reader):
 class MakeSplits(Stage):
     name = "make-splits"
     help = "cumulative, nested training splits in powers of two"
-    schema_version = 2  # 2: cluster ladder by default; nominal/achieved hours per rung (#13.2, #13.7)
+    schema_version = 3  # 2: cluster ladder, nominal/achieved hours (#13.2, #13.7); 3: unknown ODD share (#14)
     inputs = (Input("split"),)
     reader = LadderReader
 

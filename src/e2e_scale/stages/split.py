@@ -200,6 +200,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
     split_hours = np.bincount(result.split, weights=cluster_hours, minlength=len(SPLITS))
     split_odd = np.stack([cluster_odd[result.split == k].sum(axis=0) for k in range(len(SPLITS))])
     tv = odd.tv_distance(split_odd, target)
+    unknown = odd.unknown_shares(split_hours, split_odd)  # balanced on known classes; unknown reported
     split_shares = odd.shares_frame(split_odd, list(SPLITS))
     rows = []
     for k, name in enumerate(SPLITS):
@@ -253,6 +254,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
             "sessions": int((split_idx == k).sum()),
             "clusters": int((result.split == k).sum()),
             "tv": {d: round(float(tv[k, j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
+            "unknown_share": {d: round(float(unknown[k, j]), 4) for j, d in enumerate(odd.LAYOUT.dims)},
         }
         for k, name in enumerate(SPLITS)
     }
@@ -339,12 +341,17 @@ def render_report(
                 "sessions": v["sessions"],
                 "clusters": v["clusters"],
                 **{f"TV {d}": v["tv"][d] for d in odd.LAYOUT.dims},
+                **{f"unknown {d}": v["unknown_share"][d] for d in odd.LAYOUT.dims},
             }
             for k, v in summary["splits"].items()
         ]
     )
     lines += [
         *_markdown(table),
+        "",
+        "ODD shares and TV distances are over the known classes only; `unknown <dimension>` is the share of "
+        "each split's hours whose class is unknown there (an `unknown` road type or surface, a null "
+        "`start_time_utc`: no solar class, a NaN speed).",
         "",
         "Bar chart: `odd_report.png`; map: `map.png`; cluster sizes: `cluster_sizes.png`.",
         "",
@@ -411,7 +418,7 @@ class SplitReader(Reader):
 class Split(Stage):
     name = "split"
     help = "geofenced, ODD-balanced train/val/test split on H3 cells"
-    schema_version = 2  # 2: speed bins in the ODD objective, tables and report (#13.7)
+    schema_version = 3  # 2: speed bins in the ODD objective (#13.7); 3: unknown ODD share per split (#14)
     inputs = (Input("validate"),)
     reader = SplitReader
 

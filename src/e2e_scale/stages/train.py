@@ -66,7 +66,7 @@ def prepare(cfg: DictConfig, overrides: Sequence[str]) -> tuple[samples.SampleSe
 
     segments = registry.read("make-splits", cfg, overrides).rung(str(cfg.dataset.name))
     labels = registry.read("label", cfg, overrides).labels()
-    source = registry.read("validate", cfg, overrides).usable_source()
+    source = registry.read("validate", cfg, overrides).camera_source("train", list(cfg.cameras.views))
     sessions, ego, frames = samples.read_log_tables(source)
     s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), segments)
     log.info("rung %s: %d samples; left out %s", cfg.dataset.name, len(s), s.excluded)
@@ -315,10 +315,15 @@ class Train(Stage):
         from e2e_scale.training.runtime import check_train_config
 
         check_train_config(cfg)
+        # a pose-only log (validated already) has no frames to train on: one line naming the cameras
+        validated = registry.artifact_for("validate", cfg, task_overrides())
+        if validated.complete:
+            registry.reader_of(validated).camera_source(self.name, list(cfg.cameras.views))
 
     def run(self, cfg: DictConfig) -> Path:
         import torch.distributed as dist
 
+        self.check(cfg)
         try:
             return run(cfg)
         finally:
