@@ -356,3 +356,53 @@ def test_a_metric_map_frame_turned_like_utm_passes_but_a_swap_of_x_and_y_does_no
     swapped = ego.assign(x=y + 50.0, y=x)
     found = checks.check_ego_states(swapped, ["a"], {"m:a"}, **PARAMS, origins=origins)
     assert [d.check for d in found] == ["latlon_xy_mismatch"]
+
+
+def test_split_and_ladder_of_a_map_less_pose_only_log_report_the_unknown_share(
+    logs: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A GNSS-only folder goes through validate, split and make-splits; the unknown shares are reported."""
+    from e2e_scale import cli
+
+    pose_only(logs)
+    map_less(logs)
+    known = {"s0"}  # one session with its ODD known: dry, urban, a start time
+
+    def some_known(df: pd.DataFrame) -> pd.DataFrame:
+        return df.assign(road_type=df["road_type"].mask(df["session_id"].isin(known), "urban"))
+
+    _edit_ego(logs, some_known)
+    _edit_table(
+        logs,
+        "sessions.parquet",
+        schema.SESSIONS,
+        lambda df: df.assign(
+            road_surface=df["road_surface"].mask(df["session_id"].isin(known), "dry"),
+            start_time_utc=df["start_time_utc"].mask(
+                df["session_id"].isin(known), pd.Timestamp("2024-06-01 10:00", tz="UTC")
+            ),
+        ),
+    )
+    root = tmp_path / "out"
+    args = ["profile=test", f"paths.root={root}", f"source={logs}"]
+    assert run_cli(monkeypatch, logs, root, "profile=test") == 0
+    assert cli.main(["split", *args]) == 0
+    (split_dir,) = (root / "split").glob("test-*")
+    summary = json.loads((split_dir / "manifest.json").read_text())["summary"]
+    sessions = pd.read_parquet(split_dir / "sessions.parquet").set_index("session_id")
+    for name, v in summary["splits"].items():
+        ids = set(sessions.index[sessions["split"] == name])
+        expected = 0.0 if ids <= known else (1.0 if not ids & known else None)
+        if expected is not None:
+            assert v["unknown_share"]["surface"] == pytest.approx(expected), (name, ids)
+            assert v["unknown_share"]["daylight"] == pytest.approx(expected)
+        assert v["unknown_share"]["speed"] == 0.0
+    assert "unknown surface" in (split_dir / "report.md").read_text()
+    rung = ["ladder.granularity=segment", "ladder.min_hours=0.0078125", "ladder.max_hours=0.0078125"]
+    assert cli.main(["make-splits", *args, *rung]) == 0
+    (ladder_dir,) = (root / "make-splits").glob("test-*")
+    lad = json.loads((ladder_dir / "manifest.json").read_text())["summary"]
+    (share,) = lad["unknown_share"].values()
+    seg = pd.read_parquet(next((ladder_dir / "rungs").glob("*.parquet")))
+    unknown_hours = seg.loc[~seg["session_id"].isin(known), "hours"].sum()
+    assert share["surface"] == pytest.approx(unknown_hours / seg["hours"].sum(), abs=1e-3)

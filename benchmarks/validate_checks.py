@@ -1,0 +1,55 @@
+"""Time of validate's checks on one log folder, in one process: the cost of the per-state and per-lane checks.
+
+Run: ``PYTHONPATH=<src> .venv/bin/python benchmarks/validate_checks.py LOG_FOLDER [--repeat 3] [--decode]``
+(a log folder, e.g. a finished demo world ``<root>/generate/demo-<key>/logs``). It times
+``checks.check_folder`` with one worker, frames checked for existence only unless ``--decode`` (decoding
+JPEGs is the same before and after a change of the table checks, and dominates otherwise), and prints the
+best of ``--repeat`` runs with sessions, states and states/s, the machine and the 1-minute load average.
+Point ``PYTHONPATH`` at two checkouts to compare them on the same folder (the signature used is the one
+both share). Cost grows linearly with the states (every check is a vectorised pass over sorted arrays) and
+with the map vertices (the lane checks); 10 -> 100 -> 1,000 h multiplies it by about 10 each step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+import e2e_scale
+from e2e_scale.logs import checks
+from e2e_scale.training.hardware import facts_line, machine_facts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("logs", type=Path)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--decode", action="store_true", help="decode every JPEG too")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    states = pq.ParquetDataset(args.logs / "ego_states.parquet").read(columns=["session_id"]).num_rows
+    times, report = [], None
+    for _ in range(max(1, args.repeat)):
+        started = time.perf_counter()
+        report = checks.check_folder(
+            args.logs, max_speed_mps=90.0, max_jump_slack_m=5.0, decode_frames=args.decode, workers=1
+        )
+        times.append(time.perf_counter() - started)
+    assert report is not None
+    best = min(times)
+    print(f"e2e_scale from {Path(e2e_scale.__file__).parent}")
+    print(f"machine: {facts_line(machine_facts())}; load average (1 min) {os.getloadavg()[0]:.1f}")
+    print(
+        f"check_folder({args.logs.name}, decode_frames={args.decode}): best {best:.2f} s of "
+        f"{[round(t, 2) for t in times]}; {len(report.sessions)} sessions, {states} states, "
+        f"{states / best:,.0f} states/s; defects {report.counts_by_check() or 'none'}"
+    )
+
+
+if __name__ == "__main__":
+    main()
