@@ -30,6 +30,7 @@ def main() -> None:
     ap.add_argument("logs", type=Path)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--decode", action="store_true", help="decode every JPEG too")
+    ap.add_argument("--breakdown", action="store_true", help="also time the ego and lane-graph checks alone")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     states = pq.ParquetDataset(args.logs / "ego_states.parquet").read(columns=["session_id"]).num_rows
@@ -48,6 +49,43 @@ def main() -> None:
         f"check_folder({args.logs.name}, decode_frames={args.decode}): best {best:.2f} s of "
         f"{[round(t, 2) for t in times]}; {len(report.sessions)} sessions, {states} states, "
         f"{states / best:,.0f} states/s; defects {report.counts_by_check() or 'none'}"
+    )
+    if args.breakdown:
+        breakdown(args.logs, max(1, args.repeat))
+
+
+def breakdown(logs: Path, repeat: int) -> None:
+    """The ego-state checks and the lane-graph checks on data read once (this checkout's functions)."""
+    import pandas as pd
+
+    from e2e_scale.logs import io, schema
+    from e2e_scale.logs.maps import read_vector_map
+
+    ego = pd.read_parquet(logs / "ego_states.parquet")
+    for c in ("session_id", "map_id", "road_type"):
+        ego[c] = ego[c].astype("category")
+    maps = pd.read_parquet(logs / "maps.parquet")
+    origins = {
+        m: (la, lo) for m, la, lo in zip(maps["map_id"], maps["origin_lat"], maps["origin_lon"], strict=True)
+    }
+    sessions = list(pd.read_parquet(logs / "sessions.parquet")["session_id"])
+    started = time.perf_counter()
+    lanes = {m: read_vector_map(io.map_file(logs, m)).lanes for m in maps["map_id"]}
+    read_s = time.perf_counter() - started
+    ego_s, lane_s = [], []
+    for _ in range(repeat):
+        started = time.perf_counter()
+        checks.check_ego(ego, sessions, set(origins), 90.0, 5.0, origins=origins)
+        ego_s.append(time.perf_counter() - started)
+        started = time.perf_counter()
+        for m, ls in lanes.items():
+            checks.check_lane_geometry(m, ls, str(io.map_file(logs, m)), 2.0, 90.0)
+        lane_s.append(time.perf_counter() - started)
+    n_lanes = sum(len(v) for v in lanes.values())
+    print(
+        f"breakdown: reading {len(lanes)} maps ({n_lanes} lanes) {read_s:.2f} s; ego checks on {len(ego)} "
+        f"states best {min(ego_s):.3f} s ({len(ego) / min(ego_s):,.0f} states/s); lane-graph checks best "
+        f"{min(lane_s):.3f} s ({n_lanes / min(lane_s):,.0f} lanes/s); columns {len(schema.EGO_STATES.names)}"
     )
 
 

@@ -437,14 +437,16 @@ class Split(Stage):
         out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
         summary = SplitReader(registry.artifact_for("split", cfg, overrides)).summary
         for name, v in summary["splits"].items():
+            unknown = {d: x for d, x in v.get("unknown_share", {}).items() if x > 0}
             log.info(
-                "split %-5s %8.3f h (%.2f%%, target %.0f%%), %d clusters, TV %s",
+                "split %-5s %8.3f h (%.2f%%, target %.0f%%), %d clusters, TV %s%s",
                 name,
                 v["hours"],
                 100 * v["share"],
                 100 * v["target_share"],
                 v["clusters"],
                 v["tv"],
+                f", unknown share {unknown}" if unknown else "",
             )
         log.info(
             "split: %d sessions, %d clusters (largest %.1f%% of hours), %d excluded, audit %s -> %s",
