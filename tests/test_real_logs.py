@@ -406,3 +406,25 @@ def test_split_and_ladder_of_a_map_less_pose_only_log_report_the_unknown_share(
     seg = pd.read_parquet(next((ladder_dir / "rungs").glob("*.parquet")))
     unknown_hours = seg.loc[~seg["session_id"].isin(known), "hours"].sum()
     assert share["surface"] == pytest.approx(unknown_hours / seg["hours"].sum(), abs=1e-3)
+
+
+def _arc(lane_id: str, radius: float, reverse: bool = False, **refs: set[str]) -> RoadLane:
+    """A half circle (a hairpin) of ``radius`` around the origin, counter-clockwise unless ``reverse``."""
+    a = np.linspace(0.0, math.pi, max(3, int(math.pi * radius)))[:: -1 if reverse else 1]
+    pts = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros_like(a), np.zeros_like(a)], axis=1)
+    return RoadLane(lane_id, Polyline(pts), **refs)
+
+
+def test_lane_graph_checks_compare_directions_where_curved_lanes_are_closest() -> None:
+    """On a hairpin the two lanes' chords point the same way whatever their directions: the check must
+    compare them where they run side by side."""
+    same = [_arc("in", 20.0, adj_lanes_right={"out"}), _arc("out", 23.5, adj_lanes_left={"in"})]
+    assert checks.check_lane_geometry("m:x", same, "maps/m__x.pb", 2.0, 90.0) == []
+    against = [_arc("in", 20.0, adj_lanes_right={"out"}), _arc("out", 23.5, reverse=True)]
+    (d,) = checks.check_lane_geometry("m:x", against, "maps/m__x.pb", 2.0, 90.0)
+    assert d.check == "oncoming_neighbour" and d.row == 0 and d.map_id == "m:x"
+    chain = [_arc("a", 20.0, next_lanes={"b"}), _arc("b", 20.0, reverse=True)]  # b starts where a ends
+    assert checks.check_lane_geometry("m:x", chain, "maps/m__x.pb", 2.0, 90.0) == []
+    chain[1] = _arc("b", 20.0)  # b starts at a's start, 40 m from a's end
+    (d,) = checks.check_lane_geometry("m:x", chain, "maps/m__x.pb", 2.0, 90.0)
+    assert d.check == "disconnected_successor" and "40.0 m" in d.message
