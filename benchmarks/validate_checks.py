@@ -13,6 +13,7 @@ with the map vertices (the lane checks); 10 -> 100 -> 1,000 h multiplies it by a
 from __future__ import annotations
 
 import argparse
+import inspect
 import logging
 import os
 import time
@@ -55,11 +56,11 @@ def main() -> None:
 
 
 def breakdown(logs: Path, repeat: int) -> None:
-    """The ego-state checks and the lane-graph checks on data read once (this checkout's functions)."""
+    """The ego-state checks and the lane-graph checks on data read once (this checkout's functions: run it
+    with the checkout before a change too, where the lane-graph checks are absent and take 0 s)."""
     import pandas as pd
 
-    from e2e_scale.logs import io, schema
-    from e2e_scale.logs.maps import read_vector_map
+    from e2e_scale.logs import io
 
     ego = pd.read_parquet(logs / "ego_states.parquet")
     for c in ("session_id", "map_id", "road_type"):
@@ -69,23 +70,26 @@ def breakdown(logs: Path, repeat: int) -> None:
         m: (la, lo) for m, la, lo in zip(maps["map_id"], maps["origin_lat"], maps["origin_lon"], strict=True)
     }
     sessions = list(pd.read_parquet(logs / "sessions.parquet")["session_id"])
+    # the frame check's origins where this checkout has it (before: the ego checks without the new ones)
+    extra = {"origins": origins} if "origins" in inspect.signature(checks.check_ego_states).parameters else {}
     started = time.perf_counter()
-    lanes = {m: read_vector_map(io.map_file(logs, m)).lanes for m in maps["map_id"]}
+    lanes = {m: list(io.load_vector_map(io.map_file(logs, m)).lanes or []) for m in maps["map_id"]}
     read_s = time.perf_counter() - started
     ego_s, lane_s = [], []
     for _ in range(repeat):
         started = time.perf_counter()
-        checks.check_ego(ego, sessions, set(origins), 90.0, 5.0, origins=origins)
+        checks.check_ego_states(ego, sessions, set(origins), 90.0, 5.0, **extra)
         ego_s.append(time.perf_counter() - started)
         started = time.perf_counter()
         for m, ls in lanes.items():
-            checks.check_lane_geometry(m, ls, str(io.map_file(logs, m)), 2.0, 90.0)
+            if hasattr(checks, "check_lane_geometry"):  # absent before the lane-graph checks
+                checks.check_lane_geometry(m, ls, str(io.map_file(logs, m)), 2.0, 90.0)
         lane_s.append(time.perf_counter() - started)
     n_lanes = sum(len(v) for v in lanes.values())
     print(
         f"breakdown: reading {len(lanes)} maps ({n_lanes} lanes) {read_s:.2f} s; ego checks on {len(ego)} "
         f"states best {min(ego_s):.3f} s ({len(ego) / min(ego_s):,.0f} states/s); lane-graph checks best "
-        f"{min(lane_s):.3f} s ({n_lanes / min(lane_s):,.0f} lanes/s); columns {len(schema.EGO_STATES.names)}"
+        f"{min(lane_s):.3f} s"
     )
 
 

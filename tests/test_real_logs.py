@@ -194,8 +194,6 @@ def test_map_crop_references_are_dropped_where_the_map_is_read_and_counted(logs:
     lanes = {lane.id: lane for lane in read.lanes}
     assert lanes["r0"].prev_lanes == set() and lanes["r1"].next_lanes == set()
     assert lanes["l1"].adj_lanes_left == set() and lanes["r0"].next_lanes == {"r1"}
-    # every stage reads maps through the same rule
-    assert io.load_vector_map(io.map_file(logs, "test:m0")).get_road_lane("r1").next_lanes == set()
     report = run_checks(logs)
     assert report.defects == [] and not quarantined(report)
     assert report.dropped_lane_refs == {"test:m0": 3}

@@ -49,11 +49,10 @@ def save_vector_map(vec_map, path: Path) -> None:
 
 
 def load_vector_map(path: Path):
-    """Read a map written by :func:`save_vector_map` back into a trajdata VectorMap with lanes.
+    """Read a map written by :func:`save_vector_map` back into a trajdata VectorMap with lanes."""
+    import trajdata.proto.vectorized_map_pb2 as map_proto
+    from trajdata.maps.vec_map import VectorMap
 
-    References to lanes outside the map (a crop) are dropped, by :func:`e2e_scale.logs.maps.read_vector_map`
-    (which also says how many): the one rule for every reader of maps.
-    """
-    from e2e_scale.logs.maps import read_vector_map
-
-    return read_vector_map(path).vec_map
+    proto = map_proto.VectorizedMap()
+    proto.ParseFromString(Path(path).read_bytes())
+    return VectorMap.from_proto(proto, incl_road_lanes=True)

@@ -67,15 +67,13 @@ def drop_dangling_refs(lanes: Iterable[Any]) -> list[DroppedRef]:
 
 
 def read_vector_map(path: Path) -> MapRead:
-    """The trajdata VectorMap in ``path`` (a serialized VectorizedMap protobuf) with references to lanes
-    outside the map dropped: use this, not ``VectorMap.from_proto``, wherever a stage reads a map.
+    """The trajdata VectorMap in ``path`` with references to lanes outside the map dropped: what every
+    stage that reads a map uses (``io.load_vector_map`` is the bare decoder underneath, whatever codec
+    it uses).
 
-    Raises what protobuf or trajdata raise for a file that is not a map (validate reports it).
+    Raises what the decoder raises for a file that is not a map (validate reports it).
     """
-    import trajdata.proto.vectorized_map_pb2 as map_proto
-    from trajdata.maps.vec_map import VectorMap
+    from e2e_scale.logs import io
 
-    proto = map_proto.VectorizedMap()
-    proto.ParseFromString(Path(path).read_bytes())
-    vec_map = VectorMap.from_proto(proto, incl_road_lanes=True)
+    vec_map = io.load_vector_map(path)
     return MapRead(vec_map=vec_map, dropped=drop_dangling_refs(vec_map.lanes or []))

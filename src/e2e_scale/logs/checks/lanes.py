@@ -14,6 +14,10 @@ import numpy as np
 
 from e2e_scale.logs.checks.defects import Defect, defect
 
+#: vertices of a neighbour searched for the one closest to its lane's middle, evenly spaced along it (a
+#: few metres apart on a 100 m lane: the direction there is the direction at the closest point)
+_CANDIDATES = 32
+
 
 def _centres(lanes: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(vertices (N, 2), unit directions (N, 2), start offset of each lane (n + 1,)) of the centre lines.
@@ -83,15 +87,15 @@ def check_lane_geometry(
     sides = ("adj_lanes_left", "adj_lanes_right")
     a, b, k = _pairs(lanes, index, sides)
     if len(a):
-        # the lane's middle vertex, and the neighbour's vertex closest to it (segment-wise argmin)
+        # the lane's middle vertex, and the neighbour's vertex closest to it (segment-wise argmin over at
+        # most _CANDIDATES evenly spaced vertices of the neighbour: a ring road's lane has thousands)
         mid = offsets[a] + (offsets[a + 1] - offsets[a]) // 2
-        counts = offsets[b + 1] - offsets[b]
+        sizes = offsets[b + 1] - offsets[b]
+        counts = np.minimum(sizes, _CANDIDATES)
         pair = np.repeat(np.arange(len(a)), counts)
-        cand = (
-            np.arange(counts.sum())
-            - np.repeat(np.cumsum(counts) - counts, counts)
-            + np.repeat(offsets[b], counts)
-        )
+        within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        stride = np.repeat((sizes - 1) / np.maximum(counts - 1, 1), counts)
+        cand = np.rint(within * stride).astype(np.int64) + np.repeat(offsets[b], counts)
         d2 = ((verts[cand] - verts[mid[pair]]) ** 2).sum(axis=1)
         best = cand[np.lexsort((d2, pair))[np.concatenate([[0], np.cumsum(counts)[:-1]])]]
         cos = (direction[mid] * direction[best]).sum(axis=1)
