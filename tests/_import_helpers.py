@@ -15,14 +15,9 @@ import pytest
 from e2e_scale import cli
 from e2e_scale.logs import schema
 
-#: validate, split and label accept pose-only and map-less logs only with issue #14 (branches reallogs,
-#: labeler). Until both are merged these steps skip; after the merge, delete this marker's condition (or
-#: set E2E_SCALE_ISSUE14=1) so CI runs them.
-NEEDS_ISSUE14 = pytest.mark.skipif(
-    os.environ.get("E2E_SCALE_ISSUE14") != "1",
-    reason="validate/split/label of pose-only, map-less logs need issue #14 (branches reallogs + labeler); "
-    "set E2E_SCALE_ISSUE14=1 after merging them",
-)
+#: validate, split and label of pose-only, map-less logs (issue #14): no longer skipped; kept as a marker of
+#: the tests that run the chain import -> validate -> split -> label.
+NEEDS_ISSUE14 = pytest.mark.import_chain
 
 
 def run(monkeypatch: pytest.MonkeyPatch, *args: str) -> int:

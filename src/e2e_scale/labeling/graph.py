@@ -284,8 +284,22 @@ def _same_direction(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(abs(wrap(ha - hb)) < OPPOSING_HEADING_RAD)
 
 
-def lane_graph_from_vector_map(vec_map) -> LaneGraph:
-    """The lane graph of a trajdata VectorMap (its ``lanes``: RoadLane elements)."""
+#: RoadLane attribute -> lane record key, for references the map reader dropped
+_RECORD_KEY = {
+    "next_lanes": "next",
+    "prev_lanes": "prev",
+    "adj_lanes_left": "left_adj",
+    "adj_lanes_right": "right_adj",
+}
+
+
+def lane_graph_from_vector_map(vec_map, dropped=()) -> LaneGraph:
+    """The lane graph of a trajdata VectorMap (its ``lanes``: RoadLane elements).
+
+    ``dropped``: the references ``logs.maps.read_vector_map`` removed (a map crop); they are handed back to
+    the graph builder, which counts them and marks their lanes cut, so the labeler knows where the map's
+    topology is incomplete rather than taking the crop's edge for the road's.
+    """
     records = []
     for lane in vec_map.lanes:
         records.append(
@@ -300,4 +314,7 @@ def lane_graph_from_vector_map(vec_map) -> LaneGraph:
                 "right_adj": set(lane.adj_lanes_right),
             }
         )
+    by_id = {r["id"]: r for r in records}
+    for ref in dropped:
+        by_id[ref.lane_id][_RECORD_KEY[ref.attr]].add(ref.ref)
     return build_lane_graph(records)

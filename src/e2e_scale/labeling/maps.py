@@ -5,9 +5,9 @@ seconds per map, paid again by every label run and every task that labels sessio
 graph loads in tens of milliseconds (``benchmarks/label.py`` measures both). The key is the SHA-256 of the
 map file and :data:`GRAPH_VERSION`, so an edited map or a changed graph builder never reads a stale entry.
 
-The contract's rule for map crops (references to lanes absent from the map are dropped where the map is
-read and counted) is applied by :func:`e2e_scale.labeling.graph.build_lane_graph`; the lead unifies it with
-the logs package's map reader at merge.
+The map is read by the contract's one reader (``logs.maps.read_vector_map``: references to lanes absent
+from a crop dropped and counted); the graph keeps which lanes lost a reference, so the labeler can say
+where it cannot decide.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def read_lane_graph(path: Path, cache_dir: Path | None = None) -> LaneGraph:
     A cache entry is written atomically (temporary file, then rename), so concurrent tasks never read half
     of one; an unreadable entry is rebuilt.
     """
-    from e2e_scale.logs import io
+    from e2e_scale.logs.maps import read_vector_map
 
     path = Path(path)
     entry = None
@@ -55,7 +55,8 @@ def read_lane_graph(path: Path, cache_dir: Path | None = None) -> LaneGraph:
                     return graph
             except Exception as err:  # a damaged entry: rebuilt below
                 log.warning("lane-graph cache %s unreadable (%s); rebuilding it", entry, err)
-    graph = lane_graph_from_vector_map(io.load_vector_map(path))
+    read = read_vector_map(path)
+    graph = lane_graph_from_vector_map(read.vec_map, read.dropped)
     if entry is not None:
         entry.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=entry.parent, suffix=".tmp")
