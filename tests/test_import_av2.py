@@ -140,8 +140,9 @@ def write_log(split: Path, log_id: str, cameras: bool) -> Path:
             "tz_m": 1.4,
         }
     ).to_feather(log / "calibration" / "egovehicle_SE3_sensor.feather")
-    jpg = cv2.imencode(".jpg", np.full((12, 16, 3), 128, np.uint8))[1].tobytes()
-    for n in names:
+    for n, height, width in zip(names, [2048, 1550, 1550], [1550, 2048, 2048], strict=True):
+        # one flat image of the calibration's size (AV2's front camera is portrait), written for every stamp
+        jpg = cv2.imencode(".jpg", np.full((height, width, 3), 128, np.uint8))[1].tobytes()
         folder = log / "sensors" / "cameras" / n
         folder.mkdir(parents=True)
         for k in range(int(SECONDS * POSE_HZ) + 1):  # 20 Hz images, 7 ms after the poses (as AV2's lag)
