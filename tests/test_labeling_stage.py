@@ -148,3 +148,19 @@ def test_the_lane_graph_cache_returns_the_graph_it_was_given(pose_only_log, tmp_
     assert inside.any() and np.array_equal(shapely.contains_xy(cached.polygon_array[0], x, y), inside)
     entry.write_bytes(b"not a pickle")  # a damaged entry is rebuilt, not trusted
     assert read_lane_graph(path, tmp_path).ids == built.ids
+
+
+def test_a_cache_entry_others_could_write_is_never_unpickled(pose_only_log, tmp_path, monkeypatch):
+    import pickle
+
+    logs, _ = pose_only_log
+    path = io.map_file(logs, MAP_ID)
+    built = read_lane_graph(path, tmp_path)
+    (entry,) = tmp_path.glob("*.pkl")
+    loads = []
+    monkeypatch.setattr(pickle, "load", lambda f: loads.append(f) or built)
+    entry.chmod(0o666)  # group/world-writable: somebody else may have put a payload there
+    assert read_lane_graph(path, tmp_path).ids == built.ids and not loads
+    entry.chmod(0o600)
+    read_lane_graph(path, tmp_path)
+    assert len(loads) == 1

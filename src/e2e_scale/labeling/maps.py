@@ -35,6 +35,18 @@ def file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def _trusted(entry: Path) -> bool:
+    """Whether a cache entry may be unpickled: written by this user and writable by nobody else.
+
+    The root can be a shared cluster folder; a pickle someone else could have written is not loaded.
+    """
+    st = entry.stat()
+    if st.st_uid != os.getuid() or st.st_mode & 0o022:
+        log.warning("lane-graph cache %s is not this user's own file; ignoring it", entry)
+        return False
+    return True
+
+
 def read_lane_graph(path: Path, cache_dir: Path | None = None) -> LaneGraph:
     """The lane graph of a trajdata map file, from ``cache_dir`` when it holds it (None: no cache).
 
@@ -47,7 +59,7 @@ def read_lane_graph(path: Path, cache_dir: Path | None = None) -> LaneGraph:
     entry = None
     if cache_dir is not None:
         entry = Path(cache_dir) / f"{file_hash(path)}-v{GRAPH_VERSION}.pkl"
-        if entry.is_file():
+        if entry.is_file() and _trusted(entry):
             try:
                 with open(entry, "rb") as f:
                     graph = pickle.load(f)
