@@ -14,6 +14,7 @@ from e2e_scale.labeling.params import LabelParams
 from e2e_scale.laws.settings import ProtocolSettings
 from e2e_scale.sim import backends  # noqa: F401 (registers the closed_loop/sim group's nodes)
 from e2e_scale.sim.controller import ControllerGains
+from e2e_scale.sim.diagnosis import DiagnosisSettings
 from e2e_scale.sim.vehicle import VehicleParams
 
 #: The YAML configs: inside the package (a wheel carries them); E2E_SCALE_CONFIG_DIR points elsewhere.
@@ -241,7 +242,7 @@ class ClosedLoopConfig:
     scenarios: list[str] = field(default_factory=lambda: ["motorway", "rural"])
     region: int = 0
     map_seed: int = 0
-    ring_scale: float = 0.4
+    ring_scale: float | None = None
     length_km: float = 4.0
     instances: int = 2
     speed_mps: float | None = None
@@ -255,6 +256,7 @@ class ClosedLoopConfig:
     rollout_steps: int = 40
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     controller: ControllerGains = field(default_factory=ControllerGains)
+    diagnosis: DiagnosisSettings = field(default_factory=DiagnosisSettings)
 
 
 @dataclass

@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from e2e_scale.markdown import Doc
+from e2e_scale.report.closed_loop_diagnosis import closed_loop_diagnosis_section
 from e2e_scale.report.data import (
     dataset_section,
     header,
@@ -49,6 +50,7 @@ def write(s: Study, out: Path, commands: Commands) -> Doc:
     scaling_section(w, s, split)
     fit_sections(w, s)
     closed_loop_section(w, s, split, int(r.sample_runs))
+    closed_loop_diagnosis_section(w, s)
     other_stages_section(w, s)
     hardware_section(w, s)
     return w.doc

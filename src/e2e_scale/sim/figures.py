@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from e2e_scale.sim.loop import LoopResult
 from e2e_scale.sim.scenarios import Instance, Scenario
@@ -171,3 +172,55 @@ def write_rollout(
     cv2.imwrite(str(path_png), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
     written.append(path_png)
     return written, note
+
+
+def diagnosis_plot(
+    offsets: pd.DataFrame,
+    kappa_true: np.ndarray,
+    kappa_pred: np.ndarray,
+    sweep: pd.DataFrame,
+    path: Path,
+    bins_per_m: int = 12,
+) -> None:
+    """Three panels: offset towards the curve's inside against |curvature| (model and oracle), predicted
+    against true path curvature on the oracle's frames, the oracle's lateral error against look-ahead."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    ax = axes[0]
+    f = offsets.assign(
+        k=offsets["kappa"].abs() * 1000, inside=offsets["offset_m"] * np.sign(offsets["kappa"])
+    )
+    edges = np.linspace(0, max(float(f["k"].quantile(0.99)), 1e-3), bins_per_m + 1)
+    for name, g in f.groupby("policy"):
+        b = np.clip(np.digitize(g["k"], edges) - 1, 0, len(edges) - 2)
+        means = g.groupby(b)["inside"].agg(["mean", "size"])
+        means = means[means["size"] >= 5]
+        centre = (edges[means.index] + edges[means.index + 1]) / 2
+        ax.plot(centre, means["mean"], "o-", ms=3, label=str(name))
+    ax.axhline(0, color="0.6", lw=0.8)
+    ax.set_xlabel("|route curvature| [1/km]")
+    ax.set_ylabel("mean offset towards the inside [m]\n(< 0: too straight, > 0: cuts)")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    kt, kp = np.asarray(kappa_true) * 1000, np.asarray(kappa_pred) * 1000
+    if len(kt):
+        ax.plot(kt, kp, ".", ms=2, alpha=0.5)
+        lim = max(np.abs(kt).max(), np.abs(kp).max(), 1e-3)
+        ax.plot([-lim, lim], [-lim, lim], color="0.5", lw=0.8, label="predicted = true")
+        slope = float((kp * kt).sum() / max((kt**2).sum(), 1e-12))
+        ax.plot(
+            [-lim, lim], [-lim * slope, lim * slope], color="tab:red", lw=1, label=f"fit: slope {slope:.2f}"
+        )
+        ax.legend(fontsize=7)
+    ax.set_xlabel("true path curvature [1/km]")
+    ax.set_ylabel("predicted path curvature [1/km]")
+    ax.set_title("model on the oracle's frames (open loop)", fontsize=8)
+    ax = axes[2]
+    for factor, g in sweep.groupby("speed_factor"):
+        ax.plot(g["lookahead_s"], g["p95_abs_offset_m"], "o-", ms=3, label=f"speed x{factor:g}")
+    ax.set_xlabel("pure-pursuit look-ahead [s]")
+    ax.set_ylabel("oracle: 95th pct |lateral offset| [m]")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -50,7 +50,7 @@ def check_config(cfg: DictConfig) -> None:
     from e2e_scale.training.runtime import check_train_config
 
     check_train_config(cfg)
-    c = cfg.closed_loop
+    c = loop_config(cfg)
     backend_of(c).check(c)
     if c.rate_hz <= 0 or c.length_km <= 0 or c.instances < 1 or c.batch < 1 or c.ring_scale <= 0:
         raise UserError(
@@ -58,6 +58,23 @@ def check_config(cfg: DictConfig) -> None:
         )
     if not 0 < c.confidence < 1:
         raise UserError(f"closed_loop.confidence={c.confidence}: must lie in (0, 1)")
+    if c.diagnosis.shadow_every < 1 or not c.diagnosis.lookahead_s or not c.diagnosis.speed_factors:
+        raise UserError(
+            "closed_loop.diagnosis: need shadow_every >= 1 and at least one lookahead_s and speed_factors"
+        )
+
+
+def loop_config(cfg: DictConfig) -> DictConfig:
+    """The closed_loop section with ``ring_scale: null`` resolved to the world's ring size, so the rings
+    driven have the curvature of the roads the model was trained on (0.4 of it gave 2.5x their curvature,
+    beyond the 99th percentile of the training motorways'; see the diagnosis)."""
+    c = cfg.closed_loop
+    if c.get("ring_scale") is not None:
+        return c
+    c = c.copy()
+    world = cfg.get("world")
+    c.ring_scale = float(world.ring_scale) if world is not None and "ring_scale" in world else 1.0
+    return c
 
 
 def check_checkpoint(model, cfg: DictConfig, run: str) -> None:
@@ -79,7 +96,8 @@ def scenarios_from_config(
     from e2e_scale.sim.backends import backend_of
     from e2e_scale.sim.vehicle import VehicleParams
 
-    return backend_of(cfg.closed_loop).build(cfg.closed_loop, vehicle or VehicleParams())
+    loop = loop_config(cfg)
+    return backend_of(loop).build(loop, vehicle or VehicleParams())
 
 
 def settings_from_config(
@@ -163,6 +181,24 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
             progress=True,
             dynamics=dynamics,
         )
+        diag = None
+        if cfg.closed_loop.diagnosis.enabled:
+            from e2e_scale.sim.diagnosis import DiagnosisSettings, diagnose
+
+            d_cfg = DiagnosisSettings(**to_container(cfg.closed_loop.diagnosis))
+            diag = diagnose(
+                scs,
+                insts,
+                ModelPolicy(model, rt.device),
+                result,
+                oracle,
+                vehicle,
+                gains,
+                settings,
+                renderer,
+                model.spec.distance_bins_m,
+                d_cfg,
+            )
     except UserError as err:
         raise UserError(f"closed-loop {run}: {err}") from None
     metrics = scenario_metrics(scs, insts, result, confidence)
@@ -201,6 +237,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         "steps_per_s": steps_per_s,
         "seconds": result.seconds,
     }
+    if diag is not None:
+        doc["diagnosis"] = write_diagnosis(diag, out)
     doc["recovery_comparison"] = write_recovery_comparison(cfg, doc, out)
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     pd.DataFrame([asdict(f) for f in result.failures], columns=list(_FAILURE_COLUMNS)).to_csv(
@@ -223,11 +261,35 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         **{f"{name}_mdbf_lower_km": round(m["lower"], 4) for name, m in metrics.items()},
         **{f"{name}_failures": m["failures"] for name, m in metrics.items()},
         "oracle_failures": oracle_metrics["all"]["failures"],
+        **(diag.summary() if diag is not None else {}),
         "collisions": metrics["all"]["collisions"],
         **({"rollout_note": rollout_note} if rollout_note else {}),
     }
     counts = {"instances": len(insts), "failures": len(result.failures), "steps": result.steps}
     return BuildResult(counts=counts, summary=summary)
+
+
+def write_diagnosis(diag, out: Path) -> dict:
+    """``diagnosis.json`` (the tables), ``diagnosis_shadow.csv`` (per frame) and ``diagnosis.png``;
+    returns what metrics.json carries under ``diagnosis``."""
+    from e2e_scale.sim import figures
+
+    doc = {
+        "curves": diag.curves.to_dict(orient="records"),
+        "failure_sides": diag.sides["side"].value_counts().to_dict() if len(diag.sides) else {},
+        "curvature": diag.agreement,
+        "shadow_errors_m": {
+            k: float(diag.shadow[k].abs().mean()) if len(diag.shadow) else None
+            for k in ("lateral_err_1s_m", "lateral_err_3s_m", "longitudinal_err_3s_m")
+        },
+        "oracle_sweep": diag.sweep.to_dict(orient="records"),
+    }
+    (out / "diagnosis.json").write_text(json.dumps(doc, indent=2, default=float))
+    diag.shadow.to_csv(out / "diagnosis_shadow.csv", index=False)
+    figures.diagnosis_plot(
+        diag.offsets, diag.shadow["kappa_true"], diag.shadow["kappa_pred"], diag.sweep, out / "diagnosis.png"
+    )
+    return doc
 
 
 def recovery_counterpart(cfg: DictConfig, overrides: list[str]) -> Artifact:
@@ -314,8 +376,16 @@ class ClosedLoopReader(Reader):
     def failures(self) -> pd.DataFrame:
         return pd.read_csv(self.path / "failures.csv")
 
+    def diagnosis(self) -> dict | None:
+        """diagnosis.json: lateral error by curvature, failure sides, predicted vs true curvature, the
+        oracle's controller sweep; None when the run was driven with ``closed_loop.diagnosis.enabled=false``."""
+        path = self.path / "diagnosis.json"
+        return json.loads(path.read_text()) if path.exists() else None
+
 
 class ClosedLoop(Stage):
+    # 2: the rings have the world's size by default, and the diagnosis (diagnosis.json/.png) (#17.3)
+    schema_version = 2
     name = "closed-loop"
     help = "drive the model in a simulator loop and report MDBF"
     scope = RUN
@@ -326,7 +396,8 @@ class ClosedLoop(Stage):
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         # the batch only changes how fast the loop runs; the camera rig changes what the model sees
         # the backend's name, and its own settings under it: another backend's settings never enter the key
-        loop = {**section(cfg.closed_loop, exclude=("batch", "sim")), **backends.key_of(cfg.closed_loop)}
+        c = loop_config(cfg)
+        loop = {**section(c, exclude=("batch", "sim")), **backends.key_of(c)}
         return registry.artifact_for("train", cfg).name, {
             "closed_loop": loop,
             "camera": to_container(cfg.camera),

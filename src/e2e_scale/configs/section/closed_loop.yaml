@@ -4,7 +4,7 @@ closed_loop:
   scenarios: [motorway, rural] # closed_loop/sim=world: motorway, rural (lane keeping on the rings), urban (grid, turns)
   region: 0                    # region of the synthetic world whose maps are driven [index]
   map_seed: 0                  # seed of the region's road network [-]
-  ring_scale: 0.4              # size of the ring roads (1: the generator's full size) [factor]
+  ring_scale: null             # size of the ring roads (1: the generator's full size) [factor]; null: the world's (world.ring_scale), so the curves are the training data's
   length_km: 4.0               # distance each instance drives [km]
   instances: 2                 # drives per scenario, spread over the ring and its lanes [count]
   speed_mps: null              # cruise speed the oracle and route use [m/s]; null: the speed limit
@@ -34,3 +34,8 @@ closed_loop:
     ki: 0.1                    # integral gain [1/s^2]
     kd: 0.0                    # derivative gain [-]
     integral_limit: 5.0        # anti-windup bound of the integrated speed error [m]
+  diagnosis:                   # why the policy leaves the road (diagnosis.json, diagnosis.png, the report)
+    enabled: true              # measure lateral error against curvature, predicted curvature, controller sweep
+    shadow_every: 3            # the model predicts on every n-th frame of the oracle's drive [steps]
+    lookahead_s: [0.5, 1.0, 1.5, 2.0, 3.0]  # look-ahead times of the oracle's controller sweep [s]
+    speed_factors: [0.8, 1.0, 1.2]          # cruise speeds of the sweep [x the scenario's]
