@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -91,7 +92,7 @@ def curve_table(frame: pd.DataFrame, bins: Sequence[float] = CURVATURE_BINS) -> 
 def _bin_labels(bins: Sequence[float]) -> list[str]:
     """Bins as radius ranges, which a reader pictures more easily than curvatures."""
     labels = []
-    for lo, hi in zip(bins[:-1], bins[1:], strict=True):
+    for lo, hi in pairwise(bins):
         r_hi = "inf" if lo == 0 else f"{1 / lo:.0f}"
         r_lo = "0" if not np.isfinite(hi) else f"{1 / hi:.0f}"
         labels.append(f"R {r_lo}-{r_hi} m")
@@ -121,7 +122,7 @@ def curvature_agreement(pred_kappa: np.ndarray, true_kappa: np.ndarray) -> dict[
     slope = float((p * t).sum() / den) if den > 0 else float("nan")
     corr = float(np.corrcoef(p, t)[0, 1]) if len(p) > 2 and p.std() > 0 and t.std() > 0 else float("nan")
     return {
-        "frames": int(len(p)),
+        "frames": len(p),
         "slope": slope,
         "corr": corr,
         "mean_abs_err": float(np.abs(p - t).mean()) if len(p) else float("nan"),

@@ -378,7 +378,7 @@ class ClosedLoopReader(Reader):
 
     def diagnosis(self) -> dict | None:
         """diagnosis.json: lateral error by curvature, failure sides, predicted vs true curvature, the
-        oracle's controller sweep; None when the run was driven with ``closed_loop.diagnosis.enabled=false``."""
+        oracle's controller sweep; None when driven with ``closed_loop.diagnosis.enabled=false``."""
         path = self.path / "diagnosis.json"
         return json.loads(path.read_text()) if path.exists() else None
 
