@@ -223,6 +223,9 @@ def _cfg(tmp_path, *extra):
                 "closed_loop.instances=1",
                 "closed_loop.ring_scale=0.3",
                 "closed_loop.rollout_steps=6",
+                "closed_loop.diagnosis.lookahead_s=[1.0]",
+                "closed_loop.diagnosis.speed_factors=[1.0]",
+                "closed_loop.diagnosis.probe_poses=3",
                 *extra,
             ],
         )
@@ -254,8 +257,17 @@ def test_stage_build_writes_mdbf_figures_and_rollout(tmp_path):
     assert doc["failures"] == doc["scenarios"]["all"]["failures"] and doc["recovery"] is False
     assert doc["mdbf_lower_km"] == doc["scenarios"]["all"]["lower"]
     assert {"hours", "seed", "cameras", "backbone"} <= set(doc)
-    for f in ("failures.csv", "failures.png", "rollout.gif", "rollout.mp4", "rollout.png"):
+    files = ("failures.csv", "failures.png", "rollout.gif", "rollout.mp4", "rollout.png", "diagnosis.png")
+    for f in files:
         assert (out / f).stat().st_size > 0, f
+    diag = json.loads((out / "diagnosis.json").read_text())
+    assert diag.keys() == doc["diagnosis"].keys() and {"model", "oracle"} <= {
+        c["policy"] for c in diag["curves"]
+    }
+    assert sum(diag["failure_sides"].values()) == doc["failures"]
+    assert diag["curvature"]["path"]["frames"] > 0 and len(diag["oracle_sweep"]) == 1
+    assert [r["offset_m"] for r in diag["offset_response"]] == [-1.0, -0.5, 0.0, 0.5, 1.0] * 2
+    assert "curvature_slope" in result.summary and "return_gain_3s" in result.summary
 
 
 def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):

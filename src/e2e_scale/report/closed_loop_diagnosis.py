@@ -30,7 +30,9 @@ def closed_loop_diagnosis_section(w: Writer, s: Study) -> None:
         "oracle's drive of the same scenarios: *curvature slope* is the least-squares slope of the "
         "predicted path's curvature on the true path's (1: it carries all of it, 0: straight paths), fitted "
         "as the circle through the ego tangent to its heading; *at look-ahead* fits only the points the "
-        "pure-pursuit controller reaches."
+        "pure-pursuit controller reaches. *Return gain* is the slope of the planned lateral position at "
+        "3 s on the ego's offset from the lane centre (rendered 1 m left ... 1 m right): -1 plans back to "
+        "the centre, 0 plans the same path whatever the offset (no lateral feedback)."
     )
     rows = []
     for r, diag in runs:
@@ -49,6 +51,7 @@ def closed_loop_diagnosis_section(w: Writer, s: Study) -> None:
                 "slope at look-ahead": num(cur["lookahead"]["slope"], 2),
                 "lateral error 1 s [m]": num(err.get("lateral_err_1s_m"), 2),
                 "lateral error 3 s [m]": num(err.get("lateral_err_3s_m"), 2),
+                "return gain": num(diag.get("return_gain_3s"), 2),
             }
         )
     d.table(pd.DataFrame(rows))

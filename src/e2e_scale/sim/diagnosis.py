@@ -32,6 +32,8 @@ class DiagnosisSettings:
     shadow_every: int = 3  # the model predicts on every n-th frame of the oracle's drive [steps]
     lookahead_s: list[float] = field(default_factory=lambda: [0.5, 1.0, 1.5, 2.0])  # oracle sweep [s]
     speed_factors: list[float] = field(default_factory=lambda: [0.8, 1.0, 1.2])  # oracle sweep [x cruise]
+    offsets_m: list[float] = field(default_factory=lambda: [-1.0, -0.5, 0.0, 0.5, 1.0])  # probe [m, left +]
+    probe_poses: int = 20  # poses per scenario the offset probe renders at each offset [count]
 
 
 #: curvature bins [1/m]: straight, motorway curves (R > 1 km), rural curves (R 300 m-1 km), tighter
@@ -244,6 +246,7 @@ class Diagnosis:
     agreement: dict  # curvature_agreement on the oracle's frames, over the whole path and at 1 s x speed
     shadow: pd.DataFrame  # per shadow frame: true and predicted curvature, speed, lateral error at 1 s
     sweep: pd.DataFrame  # controller_sweep of the oracle
+    response: pd.DataFrame  # offset_response: does the model steer back when it is off the centre?
     offsets: pd.DataFrame = field(repr=False, default_factory=pd.DataFrame)  # driven_offsets, both
 
     def summary(self) -> dict:
@@ -255,6 +258,7 @@ class Diagnosis:
             "failures_straight": int(counts.get("straight", 0)),
             "curvature_slope": round(float(self.agreement["path"]["slope"]), 3),
             "curvature_corr": round(float(self.agreement["path"]["corr"]), 3),
+            "return_gain_3s": round(feedback_gain(self.response), 3) if len(self.response) else None,
         }
 
 
@@ -306,7 +310,17 @@ def diagnose(
     sweep = controller_sweep(
         scenarios, insts, OraclePolicy(), vehicle, gains, quiet, d.lookahead_s, d.speed_factors
     )
+    response = pd.concat(
+        [
+            offset_response(
+                model_policy, sc, inst.route, renderer, d.offsets_m, d.probe_poses, distance_bins_m
+            )
+            for sc, inst in _first_instance_per_scenario(scenarios, insts)
+        ],
+        ignore_index=True,
+    )
     return Diagnosis(
+        response=response,
         curves=curve_table(offsets[["policy", "kappa", "offset_m"]]),
         sides=failure_sides(model_result.failures, [i.route for i in insts]),
         agreement=agreement,
@@ -326,3 +340,74 @@ def _curvature_within(path: np.ndarray, reach_m: np.ndarray) -> np.ndarray:
     num = 2.0 * (keep * path[..., 1] * r2).sum(axis=-1)
     den = (keep * r2**2).sum(axis=-1)
     return np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
+
+
+def _first_instance_per_scenario(scenarios: Sequence, insts: Sequence) -> list[tuple]:
+    seen: dict[int, object] = {}
+    for inst in insts:
+        seen.setdefault(inst.scenario, inst)
+    return [(scenarios[k], inst) for k, inst in sorted(seen.items())]
+
+
+def offset_response(
+    policy,
+    scenario,
+    route: Route,
+    renderer,
+    offsets_m: Sequence[float],
+    poses: int,
+    distance_bins_m: Sequence[float],
+    margin_m: float = 100.0,
+) -> pd.DataFrame:
+    """The policy's predicted lateral position at 1 s and 3 s when the ego sits ``offset`` metres left of
+    the lane centre, heading along it, at ``poses`` places of the route, at the cruise speed.
+
+    A driver that returns to the lane plans y(3 s) ≈ -offset (gain -1 per metre); one trained only on
+    centred driving may plan the same path whatever its offset (gain 0): no lateral feedback, the
+    covariate shift of behaviour cloning the paper names (§5.3).
+    """
+    from e2e_scale.sim.loop import Observation, route_commands
+    from e2e_scale.training.samples import waypoint_times
+
+    s = np.linspace(margin_m, max(margin_m + 1.0, route.length - 2 * margin_m), int(poses))
+    base = route.pose_at(s)
+    true = _route_ahead(route, s, base, scenario.speed_mps)
+    v = np.full(len(s), float(scenario.speed_mps))
+    kin = np.stack([v, np.zeros_like(v), np.zeros_like(v)], axis=1).astype(np.float32)
+    action = route_commands([route] * len(s), s, v, distance_bins_m)
+    times = waypoint_times()
+    i1 = int(np.argmin(np.abs(times - 1.0)))
+    rows = []
+    for off in offsets_m:
+        p = base.copy()
+        p[:, 0] -= np.sin(p[:, 2]) * off
+        p[:, 1] += np.cos(p[:, 2]) * off
+        images = renderer([scenario] * len(p), p) if getattr(policy, "needs_images", False) else None
+        obs = Observation(images, action, kin, p, s, [route] * len(s), v)
+        pred = np.asarray(policy(obs), dtype=float) - true  # relative to the lane-centre path ahead
+        rows.append(
+            {
+                "scenario": scenario.name,
+                "offset_m": float(off),
+                "dy_1s_m": float(pred[:, i1, 1].mean()),
+                "dy_3s_m": float(pred[:, -1, 1].mean()),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _route_ahead(route: Route, s: np.ndarray, poses: np.ndarray, speed: float) -> np.ndarray:
+    """(N, T, 2) the lane centre ahead of each pose at ``speed``, in the ego frame of the centred pose."""
+    from e2e_scale.sim.policies import to_ego
+    from e2e_scale.training.samples import waypoint_times
+
+    pts = route.xy_at(s[:, None] + speed * waypoint_times()[None, :])
+    return to_ego(pts, poses)
+
+
+def feedback_gain(response: pd.DataFrame) -> float:
+    """Least-squares slope of the planned lateral position at 3 s on the offset [m/m]: -1 returns to the
+    centre within the horizon, 0 ignores the offset."""
+    x, y = response["offset_m"].to_numpy(float), response["dy_3s_m"].to_numpy(float)
+    x = x - x.mean()
+    return float((x * (y - y.mean())).sum() / max((x**2).sum(), 1e-12))

@@ -58,9 +58,15 @@ def check_config(cfg: DictConfig) -> None:
         )
     if not 0 < c.confidence < 1:
         raise UserError(f"closed_loop.confidence={c.confidence}: must lie in (0, 1)")
-    if c.diagnosis.shadow_every < 1 or not c.diagnosis.lookahead_s or not c.diagnosis.speed_factors:
+    dc = c.diagnosis
+    if (
+        dc.shadow_every < 1
+        or dc.probe_poses < 1
+        or not (dc.lookahead_s and dc.speed_factors and dc.offsets_m)
+    ):
         raise UserError(
-            "closed_loop.diagnosis: need shadow_every >= 1 and at least one lookahead_s and speed_factors"
+            "closed_loop.diagnosis: need shadow_every >= 1, probe_poses >= 1 and at least one value in "
+            "lookahead_s, speed_factors and offsets_m"
         )
 
 
@@ -283,6 +289,8 @@ def write_diagnosis(diag, out: Path) -> dict:
             for k in ("lateral_err_1s_m", "lateral_err_3s_m", "longitudinal_err_3s_m")
         },
         "oracle_sweep": diag.sweep.to_dict(orient="records"),
+        "offset_response": diag.response.to_dict(orient="records"),
+        "return_gain_3s": diag.summary()["return_gain_3s"],
     }
     (out / "diagnosis.json").write_text(json.dumps(doc, indent=2, default=float))
     diag.shadow.to_csv(out / "diagnosis_shadow.csv", index=False)

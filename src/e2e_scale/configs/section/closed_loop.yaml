@@ -39,3 +39,5 @@ closed_loop:
     shadow_every: 3            # the model predicts on every n-th frame of the oracle's drive [steps]
     lookahead_s: [0.5, 1.0, 1.5, 2.0, 3.0]  # look-ahead times of the oracle's controller sweep [s]
     speed_factors: [0.8, 1.0, 1.2]          # cruise speeds of the sweep [x the scenario's]
+    offsets_m: [-1.0, -0.5, 0.0, 0.5, 1.0]  # lateral offsets of the return-to-centre probe [m, left +]
+    probe_poses: 20            # places per scenario the probe renders at each offset [count]
