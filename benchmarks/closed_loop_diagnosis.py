@@ -92,9 +92,7 @@ def main() -> None:
     rungs = args.rungs.split(",")
     cfg0 = _cfg(args.root, args.profile, rungs[0], args.override)
     loop = closed_loop.loop_config(cfg0)
-    print(
-        f"\nrings driven: ring_scale {loop.ring_scale} (world {cfg0.world.ring_scale}); |curvature| of the routes:"
-    )
+    print(f"\nrings driven: ring_scale {loop.ring_scale} (world {cfg0.world.ring_scale}); route |curvature|:")
     print(_ring_curvature(cfg0, sorted({float(loop.ring_scale), 0.4})).to_string(index=False))
     vehicle, gains, _ = closed_loop.settings_from_config(cfg0, record=False)
     settings = LoopSettings(batch=int(cfg0.closed_loop.batch))
