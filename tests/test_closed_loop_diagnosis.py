@@ -136,3 +136,18 @@ def test_closed_loop_rings_default_to_the_world_ring_size(tmp_path):
     assert closed_loop.loop_config(cfg).ring_scale == cfg.world.ring_scale
     assert closed_loop.loop_config(pinned).ring_scale == 0.4
     assert cfg.closed_loop.diagnosis.enabled is True  # the diagnosis runs by default
+
+
+def test_report_shows_the_diagnosis_of_the_driven_run(tmp_path_factory):
+    from _study_helpers import tiny_study_once
+
+    from e2e_scale.cli import main
+
+    root, args, _ = tiny_study_once(tmp_path_factory)
+    assert main(["report", *args]) == 0
+    md = (root / "report" / "report.md").read_text()
+    section = md[md.index("### 6b. Closed-loop diagnosis") :]
+    assert md.index("## 6. Closed loop") < md.index("### 6b.") < md.index("## 7. Hardware")
+    assert "| failures out / in / straight" in section and "return gain" in section
+    assert "towards inside [m]" in section and "speed x1" in section
+    assert "diagnosis.png" in section
