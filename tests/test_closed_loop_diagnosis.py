@@ -140,7 +140,6 @@ def test_closed_loop_rings_default_to_the_world_ring_size(tmp_path):
 
 def test_report_shows_the_diagnosis_of_the_driven_run(tmp_path_factory):
     from _study_helpers import tiny_study_once
-
     from e2e_scale.cli import main
 
     root, args, _ = tiny_study_once(tmp_path_factory)
