@@ -6,6 +6,7 @@ For each rung given, on the study's trained run (found through the artifact stor
 - where the failures left the road (outside / inside of the curve, straight road);
 - the predicted path's curvature against the true path's on the same frames of the oracle's drive (slope,
   correlation) and the lateral error at 1 s and 3 s there;
+- MDBF of the oracle's path with its lateral part scaled by 0.2 ... 1 (what a curvature slope buys);
 - the return-to-centre probe: the planned lateral position at 3 s when the ego is rendered off the centre;
 and once: the oracle's controller sweep (look-ahead x speed), and the curvature of the rings driven at the
 configured ring size beside 0.4 (the former default).
@@ -101,6 +102,10 @@ def main() -> None:
     print(f"{len(insts)} instances, {km:.1f} km per drive")
     base = dg.controller_sweep(scs, insts, StraightPolicy(), vehicle, gains, settings, [gains.lookahead_s])
     print(f"\nstraight-ahead planner: {_mdbf_text(base.iloc[0])}")
+    slopes = dg.mdbf_by_slope(scs, insts, vehicle, gains, settings, [0.2, 0.4, 0.6, 0.8, 0.9, 1.0])
+    print("\nthe oracle's path with its lateral part scaled by a slope (what a model's curvature slope buys):")
+    for row in slopes.to_dict(orient="records"):
+        print(f"  slope {row['slope']:.1f}: {_mdbf_text(row)}")
     d = cfg0.closed_loop.diagnosis
     t0 = time.perf_counter()
     sweep = dg.controller_sweep(

@@ -150,3 +150,11 @@ def test_report_shows_the_diagnosis_of_the_driven_run(tmp_path_factory):
     assert "| failures out / in / straight" in section and "return gain" in section
     assert "towards inside [m]" in section and "speed x1" in section
     assert "diagnosis.png" in section
+
+
+def test_a_damped_oracle_fails_more_the_straighter_it_plans():
+    scs, insts = _circle_scenario(radius=250.0, half_width=2.0)
+    scs[0].length_m = 600.0
+    t = dg.mdbf_by_slope(scs, insts, VEH, ControllerGains(), LoopSettings(), [0.0, 0.5, 1.0])
+    fails = t.set_index("slope")["failures"]
+    assert fails[1.0] == 0 and fails[0.0] > 0 and fails[0.0] >= fails[0.5]

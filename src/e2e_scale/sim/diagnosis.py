@@ -411,3 +411,44 @@ def feedback_gain(response: pd.DataFrame) -> float:
     x, y = response["offset_m"].to_numpy(float), response["dy_3s_m"].to_numpy(float)
     x = x - x.mean()
     return float((x * (y - y.mean())).sum() / max((x**2).sum(), 1e-12))
+
+
+class DampedOracle:
+    """The oracle's path with its lateral coordinate scaled by ``slope``: a planner that carries that share
+    of the road's curvature and of the way back to the lane centre (0: straight ahead, 1: the oracle).
+
+    It measures what a model's measured ``curvature_agreement`` slope buys in closed loop, without a model.
+    """
+
+    needs_images = False
+
+    def __init__(self, slope: float) -> None:
+        from e2e_scale.sim.policies import OraclePolicy
+
+        self.oracle, self.slope = OraclePolicy(), float(slope)
+
+    def __call__(self, obs) -> np.ndarray:
+        path = self.oracle(obs)
+        path[..., 1] *= self.slope
+        return path
+
+
+def mdbf_by_slope(
+    scenarios: Sequence, insts: Sequence, vehicle, gains, settings, slopes: Sequence[float]
+) -> pd.DataFrame:
+    """MDBF of ``DampedOracle`` for each slope: how much of the curvature a planner must carry to drive a
+    given distance between failures on these scenarios."""
+    from e2e_scale.sim.loop import run_loop
+    from e2e_scale.sim.mdbf import mdbf
+
+    rows = []
+    for a in slopes:
+        res = run_loop(scenarios, insts, DampedOracle(a), vehicle, gains, settings)
+        m = mdbf(float(res.distance_m.sum() / 1000.0), len(res.failures))
+        rows.append(
+            {
+                "slope": float(a),
+                **{k: m[k] for k in ("distance_km", "failures", "estimate", "lower", "upper")},
+            }
+        )
+    return pd.DataFrame(rows)
