@@ -103,7 +103,9 @@ def main() -> None:
     base = dg.controller_sweep(scs, insts, StraightPolicy(), vehicle, gains, settings, [gains.lookahead_s])
     print(f"\nstraight-ahead planner: {_mdbf_text(base.iloc[0])}")
     slopes = dg.mdbf_by_slope(scs, insts, vehicle, gains, settings, [0.2, 0.4, 0.6, 0.8, 0.9, 1.0])
-    print("\nthe oracle's path with its lateral part scaled by a slope (what a model's curvature slope buys):")
+    print(
+        "\nthe oracle's path with its lateral part scaled by a slope (what a model's curvature slope buys):"
+    )
     for row in slopes.to_dict(orient="records"):
         print(f"  slope {row['slope']:.1f}: {_mdbf_text(row)}")
     d = cfg0.closed_loop.diagnosis

@@ -158,3 +158,16 @@ def test_a_damped_oracle_fails_more_the_straighter_it_plans():
     t = dg.mdbf_by_slope(scs, insts, VEH, ControllerGains(), LoopSettings(), [0.0, 0.5, 1.0])
     fails = t.set_index("slope")["failures"]
     assert fails[1.0] == 0 and fails[0.0] > 0 and fails[0.0] >= fails[0.5]
+
+
+def test_separation_needs_the_ratio_and_disjoint_intervals():
+    from e2e_scale.sim.mdbf import mdbf, separation
+
+    small = mdbf(4.0, 60)  # the demo's 1/16 h rung: MDBF 0.067 km [0.051, 0.086]
+    assert separation(small, mdbf(4.0, 50))["met"] is False  # 1.2x, overlapping
+    s = separation(small, mdbf(4.0, 10))  # 6x: [0.21, 0.74] km, disjoint
+    assert s["met"] and s["disjoint"] and s["ratio"] == pytest.approx(6.0)
+    close = separation(mdbf(1.0, 3), mdbf(1.0, 1))  # 3x, but three failures vs one overlap
+    assert close["ratio"] == pytest.approx(3.0) and not close["disjoint"] and not close["met"]
+    none = separation(small, mdbf(4.0, 0))  # no failure in 4 km: MDBF >= 1.34 km
+    assert none["met"] and none["ratio_is_lower_bound"]

@@ -43,3 +43,20 @@ def mdbf(distance_km: float, failures: int, confidence: float = 0.95) -> dict:
         "confidence": confidence,
         "text": f"MDBF {est:.2f} km [{d / rate_hi:.2f}, {d / rate_lo:.2f}] ({k} failures in {d:.2f} km)",
     }
+
+
+def separation(small: dict, large: dict, factor: float = 3.0) -> dict:
+    """Does the larger run's MDBF reach ``factor`` x the smaller's with disjoint intervals? (issue 17's
+    test that closed loop separates rungs). ``small`` and ``large`` are :func:`mdbf` results; a run
+    without failure counts with its lower bound (so the ratio is then itself a lower bound)."""
+    big = large["estimate"] if large["estimate"] is not None else large["lower"]
+    ref = small["estimate"] if small["estimate"] is not None else small["lower"]
+    ratio = big / ref if ref > 0 else math.inf
+    disjoint = small["upper"] is not None and large["lower"] > small["upper"]
+    return {
+        "ratio": ratio,
+        "ratio_is_lower_bound": large["estimate"] is None,
+        "disjoint": bool(disjoint),
+        "met": bool(ratio >= factor and disjoint),
+        "factor": factor,
+    }
