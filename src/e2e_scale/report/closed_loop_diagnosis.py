@@ -104,6 +104,13 @@ def _separation(w: Writer, s: Study) -> None:
     from e2e_scale.sim.mdbf import separation
 
     driven = sorted(s.driven(), key=lambda r: r.hours)
+    if driven:  # one ladder: the backbone, cameras and seed of the first run
+        first = driven[0]
+        driven = [
+            r
+            for r in driven
+            if (r.backbone, r.cameras, r.seed) == (first.backbone, first.cameras, first.seed)
+        ]
     if len(driven) < 2:
         return
     small, large = (
