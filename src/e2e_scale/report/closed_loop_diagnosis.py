@@ -89,7 +89,7 @@ def closed_loop_diagnosis_section(w: Writer, s: Study) -> None:
         table.columns = [f"speed x{c:g}" for c in table.columns]
         d.table(table.reset_index().rename(columns={"lookahead_s": "look-ahead [s]"}))
     small = min(runs, key=lambda rd: rd[0].hours)[0]
-    for r in dict.fromkeys([small, big]):
+    for r in [small] if small is big else [small, big]:
         w.copy_figure(
             r.closed_loop,
             "diagnosis.png",
