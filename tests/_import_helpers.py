@@ -5,7 +5,6 @@ and the end-to-end chain import -> validate -> split -> label that depends on is
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
