@@ -23,8 +23,9 @@ import pandas as pd
 log = logging.getLogger(__name__)
 
 R_EARTH_M = 6_371_008.8
-#: points per task sent to a worker process: large enough that pickling is noise, small enough to balance
-CHUNK = 1_000_000
+#: points per task sent to a worker process: large enough that pickling is noise, small enough that a
+#: chunk of a streamed table (``logs.io.CHUNK_ROWS`` states) still goes to every core
+CHUNK = 250_000
 #: h3's Cython kernel behind ``h3.api.basic_int.latlng_to_cell``, called without the public wrapper's extra
 #: Python frame (1.7 vs 1.4 M/s here); the public function if a later h3 moves it. Tests pin equality.
 _latlng_to_cell = getattr(getattr(h3, "_cy", None), "latlng_to_cell", h3.api.basic_int.latlng_to_cell)
@@ -126,6 +127,67 @@ def _fill_paths(group: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.nd
     return np.asarray(extra_g, dtype=np.int64), np.asarray(extra_c, dtype=np.uint64), fills
 
 
+@dataclass(frozen=True)
+class CellParts:
+    """The cells of some whole sessions before de-duplication: run starts (a session's consecutive repeats
+    dropped) and the ``grid_path_cells`` fills, kept apart so parts of many chunks merge into exactly the
+    incidences of one call over all sessions (:func:`merge_parts`)."""
+
+    session: np.ndarray  # int64, sorted (the caller's session codes)
+    cell: np.ndarray  # uint64
+    fill_session: np.ndarray  # int64
+    fill_cell: np.ndarray  # uint64
+    points: int
+    path_fills: int
+
+
+def session_cell_parts(
+    session: np.ndarray,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    res: int = 11,
+    max_gap_m: float = 5.0,
+    workers: int = 2,
+) -> CellParts:
+    """The cells of whole sessions (points sorted by session and time, finite, in WGS84), not yet unique."""
+    g, la, lo = densify(
+        np.asarray(session, dtype=np.int64), np.asarray(lat, float), np.asarray(lon, float), max_gap_m
+    )
+    cells = latlng_to_cells_parallel(la, lo, res, workers)
+    points = len(cells)
+    fill_g, fill_c, fills = _fill_paths(g, cells) if len(cells) > 1 else (g[:0], cells[:0], 0)
+    # consecutive repeats first (10 Hz fixes stay ~20 states in a cell); the hash-based unique in merge_parts
+    keep = np.ones(len(cells), dtype=bool)
+    keep[1:] = (cells[1:] != cells[:-1]) | (g[1:] != g[:-1])
+    return CellParts(g[keep], cells[keep], fill_g, fill_c, points, fills)
+
+
+def merge_parts(parts: list[CellParts]) -> Incidences:
+    """Unique (session, cell) pairs of parts that each hold whole sessions, in any order: the same
+    incidences, in the same order, as one :func:`session_cells` call over all their points."""
+    if not parts:
+        return Incidences(np.zeros(0, np.int64), np.zeros(0, np.uint64), 0, 0)
+
+    def by_session(g: list[np.ndarray], c: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        g_all, c_all = np.concatenate(g), np.concatenate(c)
+        if len(parts) == 1:
+            return g_all, c_all
+        order = np.argsort(g_all, kind="stable")  # parts' sessions are whole: their own order is kept
+        return g_all[order], c_all[order]
+
+    g, c = by_session([p.session for p in parts], [p.cell for p in parts])
+    fg, fc = by_session([p.fill_session for p in parts], [p.fill_cell for p in parts])
+    pairs = pd.DataFrame(
+        {"session": np.concatenate([g, fg]), "cell": np.concatenate([c, fc]).astype(np.uint64)}
+    ).drop_duplicates(ignore_index=True)
+    return Incidences(
+        pairs["session"].to_numpy(),
+        pairs["cell"].to_numpy(np.uint64),
+        sum(p.points for p in parts),
+        sum(p.path_fills for p in parts),
+    )
+
+
 def session_cells(
     session: np.ndarray,
     lat: np.ndarray,
@@ -135,16 +197,4 @@ def session_cells(
     workers: int = 2,
 ) -> Incidences:
     """Every cell each session visits. Points must be sorted by session and time, finite and in WGS84."""
-    g, la, lo = densify(
-        np.asarray(session, dtype=np.int64), np.asarray(lat, float), np.asarray(lon, float), max_gap_m
-    )
-    cells = latlng_to_cells_parallel(la, lo, res, workers)
-    points = len(cells)
-    fill_g, fill_c, fills = _fill_paths(g, cells) if len(cells) > 1 else (g[:0], cells[:0], 0)
-    # consecutive repeats first (10 Hz fixes stay ~20 states in a cell), then a hash-based unique
-    keep = np.ones(len(cells), dtype=bool)
-    keep[1:] = (cells[1:] != cells[:-1]) | (g[1:] != g[:-1])
-    g = np.concatenate([g[keep], fill_g])
-    cells = np.concatenate([cells[keep], fill_c])
-    pairs = pd.DataFrame({"session": g, "cell": cells}).drop_duplicates(ignore_index=True)
-    return Incidences(pairs["session"].to_numpy(), pairs["cell"].to_numpy(np.uint64), points, fills)
+    return merge_parts([session_cell_parts(session, lat, lon, res, max_gap_m, workers)])

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Collection, Iterator
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+log = logging.getLogger(__name__)
+
 MAPS_DIR = "maps"
+#: rows read at a time when a table is scanned in chunks of whole sessions: ~150 MB of ego states in
+#: pandas, so a stage's peak memory does not grow with the hours of the log
+CHUNK_ROWS = 1_000_000
 FRAMES_DIR = "frames"
 GROUND_TRUTH_DIR = "ground_truth"
 LANE_ATTRIBUTES_FILE = "lane_attributes.parquet"
@@ -40,6 +49,84 @@ def write_table(df: pd.DataFrame, path: Path, table_schema: pa.Schema) -> None:
 def read_table(log_dir: Path, name: str, columns: list[str] | None = None) -> pd.DataFrame:
     """A table of a log folder (a Parquet file or a folder of parts) as a DataFrame."""
     return pd.read_parquet(Path(log_dir) / name, columns=columns)
+
+
+def table_files(log_dir: Path, name: str) -> list[Path]:
+    """The Parquet file(s) of a table: the file itself, or a folder's parts in path order (as pandas and
+    pyarrow datasets read them)."""
+    path = Path(log_dir) / name
+    return sorted(path.rglob("*.parquet")) if path.is_dir() else [path]
+
+
+def scan_table(
+    log_dir: Path, name: str, columns: list[str], batch_rows: int | None = None
+) -> Iterator[pa.RecordBatch]:
+    """A table's rows in file order, ``batch_rows`` (default :data:`CHUNK_ROWS`) at a time, reading only
+    ``columns``."""
+    for path in table_files(log_dir, name):
+        yield from pq.ParquetFile(path).iter_batches(batch_size=batch_rows or CHUNK_ROWS, columns=columns)
+
+
+def sessions_contiguous(log_dir: Path, name: str) -> bool:
+    """Whether every session's rows of a table are one run (as generate and the importers write them):
+    what lets :func:`session_chunks` stream it. Reads only ``session_id``."""
+    seen: set[str] = set()
+    last = None
+    for batch in scan_table(log_dir, name, ["session_id"]):
+        ids = batch.column(0).to_numpy(zero_copy_only=False)
+        if not len(ids):
+            continue
+        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        runs = ids[starts].tolist()
+        if runs[0] == last:
+            runs = runs[1:]
+        if len(set(runs)) != len(runs) or not seen.isdisjoint(runs):
+            return False
+        seen.update(runs)
+        last = ids[-1]
+    return True
+
+
+def session_chunks(
+    log_dir: Path,
+    name: str,
+    columns: list[str],
+    sessions: Collection[str] | None = None,
+    chunk_rows: int | None = None,
+) -> Iterator[pd.DataFrame]:
+    """A per-state table (with ``session_id``) as DataFrames of whole sessions, about ``chunk_rows`` rows
+    (default :data:`CHUNK_ROWS`) each, in file order; only the rows of ``sessions`` when given. Memory
+    stays at a chunk, not the table.
+
+    A table whose sessions are not contiguous (rows of a session in two places) cannot be cut so; it is
+    read whole and yielded as one chunk, with a warning, so the result is the same either way."""
+    if "session_id" not in columns:
+        raise ValueError("session_chunks needs the session_id column")
+    keep = None if sessions is None else pa.array(list(sessions), pa.string())
+    if not sessions_contiguous(log_dir, name):
+        log.warning("%s: a session's rows are not contiguous; reading the table whole", Path(log_dir) / name)
+        df = read_table(log_dir, name, columns=columns)
+        yield df if keep is None else df[df["session_id"].isin(keep.to_pylist())].reset_index(drop=True)
+        return
+    carry: pa.Table | None = None
+    for batch in scan_table(log_dir, name, columns, chunk_rows or CHUNK_ROWS):
+        table = pa.Table.from_batches([batch])
+        if keep is not None:
+            table = table.filter(pc.is_in(table.column("session_id"), value_set=keep))
+        if carry is not None:
+            table = pa.concat_tables([carry, table])
+        if not table.num_rows:
+            continue
+        ids = table.column("session_id").to_numpy()
+        change = np.flatnonzero(ids[1:] != ids[:-1])
+        if not len(change):  # one session so far: it may go on in the next batch
+            carry = table
+            continue
+        cut = int(change[-1]) + 1  # the last session may go on in the next batch
+        carry = table.slice(cut)
+        yield table.slice(0, cut).to_pandas()
+    if carry is not None and carry.num_rows:
+        yield carry.to_pandas()
 
 
 def save_vector_map(vec_map, path: Path) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -73,20 +74,11 @@ def build(
     sessions = io.read_table(source, "sessions.parquet")
     sessions = sessions[sessions["session_id"].isin(train["session_id"])]
     code = pd.Index(train["session_id"])
-    ego = io.read_table(source, "ego_states.parquet", columns=odd.EGO_COLUMNS)
-    ego = ego[ego["session_id"].isin(code)].copy()
-    ego["code"] = code.get_indexer(ego["session_id"])
-    ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
-    sess = ego["code"].to_numpy(np.int64)
-    weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
-    codes = odd.state_category_codes(sessions, ego)
-    targets = odd.resolve_targets(
-        to_container(cfg.split.odd_targets),
-        odd.odd_hours(np.zeros(len(sess), np.int64), 1, codes, weights)[0],
-    )
+    st = train_states(source, sessions, code, per_state=lad.granularity != "cluster")
+    targets = odd.resolve_targets(to_container(cfg.split.odd_targets), st.pool_odd_h)
     target = odd.LAYOUT.target_vector(targets)
     if lad.granularity == "cluster":
-        units = ladder.make_units(sess, weights, codes, None)
+        units = st.units if st.units is not None else ladder.make_units(st.sess, st.weights, st.codes, None)
         rungs = ladder.grow_cluster_rungs(
             units,
             train["cluster"].to_numpy()[units.session],
@@ -101,6 +93,7 @@ def build(
         )
     else:
         segment_s = float(lad.segment_minutes) * 60.0 if lad.granularity == "segment" else None
+        sess, weights, codes = st.sess, st.weights, st.codes
         units = ladder.make_units(sess, weights, codes, segment_s)
         order = ladder.order_units(
             units, target, sizes[-1], int(lad.candidates), np.random.default_rng([int(lad.seed), 11])
@@ -116,7 +109,7 @@ def build(
 
     rung_dir = out / ladder.RUNGS_DIR
     rung_dir.mkdir()
-    state_index = ego["state_index"].to_numpy(np.int64)
+    state_index = st.state_index
     cluster = train.set_index("session_id")["cluster"]
     rows = []
     for r in rungs:
@@ -202,6 +195,72 @@ def build(
         counts={"rungs": len(rungs), "units": len(units.hours), "train_sessions": len(train)},
         summary=summary_out,
     )
+
+
+@dataclass
+class TrainStates:
+    """The train sessions' ego states as the ladder needs them, in (session code, state_index) order."""
+
+    state_index: np.ndarray  # (states,) int32
+    pool_odd_h: np.ndarray  # (ODD columns,) hours of every category over all states
+    units: ladder.Units | None = None  # one unit per session (read in chunks, no per-state arrays)
+    sess: np.ndarray | None = None  # (states,) session code: per-state mode only
+    weights: np.ndarray | None = None  # (states,) seconds
+    codes: np.ndarray | None = None  # (states, dims) ODD category codes
+
+
+def train_states(source: Path, sessions: pd.DataFrame, code: pd.Index, per_state: bool) -> TrainStates:
+    """Read the train sessions' ego states in chunks of whole sessions.
+
+    With ``per_state`` (segment granularity) every state's session, weight and ODD codes are kept, sorted
+    by session code. Without it only the per-session units and ``state_index`` are kept, so memory grows
+    with the sessions, not the states; that needs the table's sessions in code order (as generate writes
+    them), and falls back to ``per_state`` otherwise. Either way the figures equal those computed over
+    the whole table at once (the pool's ODD hours are accumulated state by state in the same order)."""
+    from e2e_scale.geo import ladder, odd
+
+    ncol = len(odd.LAYOUT.columns)
+    pool = np.zeros(ncol)  # seconds
+    kept: dict[str, list[np.ndarray]] = {"sess": [], "weights": [], "codes": [], "state_index": []}
+    units: list[ladder.Units] = []
+    offset, last_code = 0, -1
+    for ego in io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code):
+        ego = ego.assign(code=code.get_indexer(ego["session_id"]))
+        ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
+        sess = ego["code"].to_numpy(np.int64)
+        if not per_state and sess[0] <= last_code:  # sessions out of code order: keep every state
+            log.info("make-splits: ego states not in session order; keeping per-state arrays")
+            return train_states(source, sessions, code, per_state=True)
+        last_code = int(sess[-1])
+        weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
+        codes = odd.state_category_codes(sessions, ego)
+        kept["state_index"].append(ego["state_index"].to_numpy(np.int32))
+        if per_state:
+            kept["sess"].append(sess)
+            kept["weights"].append(weights)
+            kept["codes"].append(codes)
+            continue
+        for j, start in enumerate(odd.LAYOUT.starts):  # state by state, as np.bincount over all states
+            c = codes[:, j].astype(np.int64)
+            col, w = start + c[c >= 0], weights[c >= 0]
+            for k in np.unique(col):
+                pool[k] = np.cumsum(np.r_[pool[k], w[col == k]])[-1]
+        u = ladder.make_units(sess, weights, codes, None)
+        units.append(ladder.Units(u.session, u.start + offset, u.end + offset, u.hours, u.odd))
+        offset += len(sess)
+    if not per_state:
+        merged = ladder.Units(
+            *(np.concatenate([getattr(u, f) for u in units]) for f in ("session", "start", "end", "hours")),
+            np.concatenate([u.odd for u in units]) if units else np.zeros((0, ncol)),
+        )
+        return TrainStates(np.concatenate(kept["state_index"]), pool / 3600.0, units=merged)
+    sess = np.concatenate(kept["sess"])
+    order = np.argsort(sess, kind="stable")  # chunks hold whole sessions, each sorted by state_index
+    sess, weights = sess[order], np.concatenate(kept["weights"])[order]
+    codes = np.concatenate(kept["codes"])[order]
+    pool = odd.odd_hours(np.zeros(len(sess), np.int64), 1, codes, weights)[0]
+    state_index = np.concatenate(kept["state_index"])[order]
+    return TrainStates(state_index, pool, sess=sess, weights=weights, codes=codes)
 
 
 def _contains(big: ladder.Rung, small: ladder.Rung) -> bool:

@@ -9,6 +9,7 @@ train/val/test, and audits the result independently before anything is published
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -53,20 +54,29 @@ def check_config(cfg: DictConfig) -> None:
         raise UserError("split: need max_gap_m > 0, buffer_rings >= 0, restarts >= 1 and 0 < pool_share <= 1")
 
 
+def fix_stats(ego: pd.DataFrame) -> pd.DataFrame:
+    """Per session_id (first-seen order): states ``n``, ``finite`` fixes, fixes ``outside`` WGS84."""
+    lat, lon = ego["lat"].to_numpy(float), ego["lon"].to_numpy(float)
+    finite = np.isfinite(lat) & np.isfinite(lon)
+    outside = finite & ((np.abs(lat) > 90) | (np.abs(lon) > 180))
+    per = pd.DataFrame({"sid": ego["session_id"].to_numpy(), "finite": finite, "outside": outside})
+    return per.groupby("sid", sort=False).agg(
+        n=("finite", "size"), finite=("finite", "sum"), outside=("outside", "sum")
+    )
+
+
 def screen_sessions(sessions: pd.DataFrame, ego: pd.DataFrame, verdicts: pd.DataFrame) -> pd.DataFrame:
     """session_id and reason for every session that cannot enter the split (empty reason: kept)."""
+    return screen_by_stats(sessions, fix_stats(ego), verdicts)
+
+
+def screen_by_stats(sessions: pd.DataFrame, stats: pd.DataFrame, verdicts: pd.DataFrame) -> pd.DataFrame:
+    """:func:`screen_sessions` from the per-session :func:`fix_stats` (of a table read in chunks)."""
     reasons: dict[str, list[str]] = {sid: [] for sid in sessions["session_id"]}
     quarantined = verdicts[verdicts["status"] != "ok"]
     for sid, why in zip(quarantined["session_id"], quarantined["reason"], strict=True):
         if sid in reasons:
             reasons[sid].append(f"quarantined by validate: {why}")
-    lat, lon = ego["lat"].to_numpy(float), ego["lon"].to_numpy(float)
-    finite = np.isfinite(lat) & np.isfinite(lon)
-    outside = finite & ((np.abs(lat) > 90) | (np.abs(lon) > 180))
-    per = pd.DataFrame({"sid": ego["session_id"].to_numpy(), "finite": finite, "outside": outside})
-    stats = per.groupby("sid", sort=False).agg(
-        n=("finite", "size"), finite=("finite", "sum"), outside=("outside", "sum")
-    )
     for sid in reasons:
         if sid not in stats.index:
             reasons[sid].append("no ego state (no fix)")
@@ -91,18 +101,74 @@ def screen_sessions(sessions: pd.DataFrame, ego: pd.DataFrame, verdicts: pd.Data
     return table
 
 
+@dataclass
+class SessionPass:
+    """What the split needs of the ego states, per kept session (index = code): no per-state table."""
+
+    hours: np.ndarray  # (sessions,) driving hours
+    odd: np.ndarray  # (sessions, ODD columns) hours per category
+    incidences: Any  # geo.cells.Incidences
+    nan_fixes: pd.Series  # NaN fixes by code, sessions with any
+    map_fixes: pd.DataFrame  # every map_stride-th finite fix (code, session_id, lat, lon), code order
+
+
+def session_pass(
+    source: Path, sessions: pd.DataFrame, code: pd.Index, stats: pd.DataFrame, s: DictConfig
+) -> SessionPass:
+    """Hours, ODD hours, H3 incidences and map fixes of the kept sessions, reading the ego states in
+    chunks of whole sessions: the same figures as over the whole table, at a chunk's memory."""
+    from e2e_scale.geo import cells, odd
+
+    n = len(sessions)
+    hours = np.zeros(n)
+    odd_h = np.zeros((n, len(odd.LAYOUT.columns)))
+    nan = np.zeros(n, np.int64)
+    parts, fixes = [], []
+    stride = max(1, int(s.map_stride))
+    # each session's first finite fix counted over the sessions in code order, for the map's sampling
+    finite_n = stats["finite"].reindex(code, fill_value=0).to_numpy(np.int64)
+    finite_before = np.concatenate([[0], np.cumsum(finite_n)[:-1]])
+    for ego in io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code):
+        ego = ego.assign(code=code.get_indexer(ego["session_id"]))
+        ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
+        sess = ego["code"].to_numpy(np.int64)
+        lat, lon = ego["lat"].to_numpy(float), ego["lon"].to_numpy(float)
+        finite = np.isfinite(lat) & np.isfinite(lon)
+        nan += np.bincount(sess[~finite], minlength=n)
+        weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
+        hours += np.bincount(sess, weights=weights, minlength=n) / 3600.0
+        odd_h += odd.odd_hours(sess, n, odd.state_category_codes(sessions, ego), weights)
+        parts.append(
+            cells.session_cell_parts(
+                sess[finite], lat[finite], lon[finite], int(s.resolution), float(s.max_gap_m), int(s.workers)
+            )
+        )
+        fs = sess[finite]
+        first = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
+        rank = np.arange(len(fs)) - np.repeat(first, np.diff(np.r_[first, len(fs)]))
+        pos = finite_before[fs] + rank  # position among all finite fixes in code order
+        pick = np.flatnonzero(finite)[pos % stride == 0]
+        fixes.append(ego.loc[pick, ["code", "session_id", "lat", "lon"]].assign(pos=pos[pos % stride == 0]))
+    map_fixes = pd.concat(fixes).sort_values("pos", kind="stable").drop(columns="pos").reset_index(drop=True)
+    nan_fixes = pd.Series(nan)
+    return SessionPass(hours, odd_h, cells.merge_parts(parts), nan_fixes[nan_fixes > 0], map_fixes)
+
+
 def _markdown(df: pd.DataFrame) -> list[str]:
     return markdown_table(df, float_format="{:.4f}").splitlines()
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, source: Path) -> BuildResult:
     """The split of ``source``'s sessions that ``validated`` (validate's reader) did not quarantine."""
-    from e2e_scale.geo import allocation, audit, cells, clusters, figures, odd
+    from e2e_scale.geo import allocation, audit, clusters, figures, odd
 
     s = cfg.split
     sessions_all = io.read_table(source, "sessions.parquet")
-    ego = io.read_table(source, "ego_states.parquet", columns=odd.EGO_COLUMNS)
-    screen = screen_sessions(sessions_all, ego, validated.sessions())
+    stats = pd.concat(
+        [fix_stats(c) for c in io.session_chunks(source, "ego_states.parquet", ["session_id", "lat", "lon"])]
+    )
+    stats = stats.groupby(level=0, sort=False).sum()  # one row per session, were a table's runs cut
+    screen = screen_by_stats(sessions_all, stats, validated.sessions())
     excluded = screen[screen["reason"] != ""].reset_index(drop=True)
     kept_ids = screen.loc[screen["reason"] == "", "session_id"]
     sessions = sessions_all[sessions_all["session_id"].isin(kept_ids)].reset_index(drop=True)
@@ -111,25 +177,10 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
             f"no session of {source} can be split: all {len(screen)} excluded; see {out / REPORT}"
         )
     code = pd.Index(sessions["session_id"])
-    ego = ego[ego["session_id"].isin(code)].copy()
-    ego["code"] = code.get_indexer(ego["session_id"])
-    ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
-    sess = ego["code"].to_numpy(np.int64)
-    lat, lon = ego["lat"].to_numpy(float), ego["lon"].to_numpy(float)
-    finite = np.isfinite(lat) & np.isfinite(lon)
-    nan_fixes = pd.Series(~finite).groupby(sess).sum()
-    nan_fixes = nan_fixes[nan_fixes > 0]
+    per = session_pass(source, sessions, code, stats, s)
+    session_hours, session_odd, inc, nan_fixes = per.hours, per.odd, per.incidences, per.nan_fixes
 
-    # ODD hours per session (driving time per category)
-    weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
-    codes = odd.state_category_codes(sessions, ego)
-    session_hours = np.bincount(sess, weights=weights, minlength=len(sessions)) / 3600.0
-    session_odd = odd.odd_hours(sess, len(sessions), codes, weights)
-
-    # geofence cells and clusters
-    inc = cells.session_cells(
-        sess[finite], lat[finite], lon[finite], int(s.resolution), float(s.max_gap_m), int(s.workers)
-    )
+    # geofence clusters
     cell_code, uniques = clusters.relabel(inc.cell)
     links = clusters.ring_links(uniques, int(s.buffer_rings))
     label = clusters.session_clusters(inc.session, cell_code, len(sessions), len(uniques), links)
@@ -227,8 +278,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
 
     # figures
     figures.odd_bars(odd_report, out / "odd_report.png", "ODD mix per split (black: target)")
-    stride = max(1, int(s.map_stride))
-    fix = ego.loc[finite].iloc[::stride]
+    fix = per.map_fixes
     figures.split_map(
         pd.DataFrame(
             {
