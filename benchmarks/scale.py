@@ -13,7 +13,8 @@ log(hours), least squares over the sizes: 1.0 grows in proportion to the hours, 
 line (``training/hardware.py``) and the load average around each stage (the machine may be shared). The
 figures go to ``--out`` as JSON too: ``e2e-scale plan plan.scale_table=<that file>`` projects them to the
 paper's 8,192 h. Every size builds in a fresh folder under ``--root`` (removed afterwards unless
-``--keep``), so a finished artifact is never a no-op timing.
+``--keep``), so a finished artifact is never a no-op timing; ``--reuse --stages split,make-splits`` reruns
+those stages (``force=true``) on the folders a ``--keep`` run left, e.g. to time a change to them.
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ def child_samples(rung: str, overrides: list[str]) -> None:
     segments = registry.read("make-splits", cfg).rung(str(cfg.dataset.name))
     labels = registry.read("label", cfg).labels()
     source = registry.read("validate", cfg).usable_source()
-    sessions, ego, frames = samples.read_log_tables(source)
+    sessions, ego, frames = samples.read_log_tables(source, segments["session_id"].unique())
     s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), segments)
     log.info("rung %s: %d samples; left out %s", rung, len(s), s.excluded)
 
@@ -161,6 +162,11 @@ def main() -> None:
     ap.add_argument("--samples-at", default=None, help="build samples only at this size [h] (default: all)")
     ap.add_argument("--stages", default=",".join(STAGES), help="stages to run, in order")
     ap.add_argument("--keep", action="store_true", help="keep each size's folder")
+    ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="run --stages on the folders a --keep run left (force=true: rebuilt, timed afresh)",
+    )
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every stage")
     args = ap.parse_args()
 
@@ -177,9 +183,13 @@ def main() -> None:
         if args.rung and (args.samples_at is None or float(args.samples_at) == h):
             stages.append(SAMPLES)
         folder = scratch / f"{h:g}h"
-        shutil.rmtree(folder, ignore_errors=True)
-        rows += measure(h, folder, list(args.overrides), args.rung, stages)
-        if not args.keep:
+        extra = list(args.overrides)
+        if args.reuse:
+            extra.append("force=true")
+        else:
+            shutil.rmtree(folder, ignore_errors=True)
+        rows += measure(h, folder, extra, args.rung, stages)
+        if not (args.keep or args.reuse):
             shutil.rmtree(folder, ignore_errors=True)
     table = report(rows)
     sys.stdout.write(f"\nmachine: {machine}\nconfig: {' '.join(POSE_DENSE)} {' '.join(args.overrides)}\n\n")

@@ -233,6 +233,9 @@ class PlanConfig:
     base_epochs: float = 2.0
     constant_epochs: float | None = None
     constant_compute_samples: float | None = None
+    scale_table: str | None = None
+    project_hours: float = 8192.0
+    node_cores: int = 64
 
 
 @dataclass

@@ -46,9 +46,16 @@ def write_table(df: pd.DataFrame, path: Path, table_schema: pa.Schema) -> None:
     pq.write_table(table, path)
 
 
-def read_table(log_dir: Path, name: str, columns: list[str] | None = None) -> pd.DataFrame:
-    """A table of a log folder (a Parquet file or a folder of parts) as a DataFrame."""
-    return pd.read_parquet(Path(log_dir) / name, columns=columns)
+def read_table(
+    log_dir: Path, name: str, columns: list[str] | None = None, sessions: Collection[str] | None = None
+) -> pd.DataFrame:
+    """A table of a log folder (a Parquet file or a folder of parts) as a DataFrame; only the rows of
+    ``sessions`` when given (filtered while scanning, so memory holds the selection, not the table)."""
+    if sessions is None:
+        return pd.read_parquet(Path(log_dir) / name, columns=columns)
+    return pd.read_parquet(
+        Path(log_dir) / name, columns=columns, filters=[("session_id", "in", list(sessions))]
+    )
 
 
 def table_files(log_dir: Path, name: str) -> list[Path]:

@@ -67,7 +67,7 @@ def prepare(cfg: DictConfig, overrides: Sequence[str]) -> tuple[samples.SampleSe
     segments = registry.read("make-splits", cfg, overrides).rung(str(cfg.dataset.name))
     labels = registry.read("label", cfg, overrides).labels()
     source = registry.read("validate", cfg, overrides).usable_source()
-    sessions, ego, frames = samples.read_log_tables(source)
+    sessions, ego, frames = samples.read_log_tables(source, segments["session_id"].unique())
     s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), segments)
     log.info("rung %s: %d samples; left out %s", cfg.dataset.name, len(s), s.excluded)
     if not len(s):

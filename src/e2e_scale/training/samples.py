@@ -152,13 +152,16 @@ def build_samples(
     return SampleSet(table.reset_index(drop=True), waypoints, excluded)
 
 
-def read_log_tables(source: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+def read_log_tables(
+    source: Path, session_ids: Sequence[str] | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """(sessions, ego states with the columns samples need, frames) of a log folder: what
-    ``build_samples`` reads, loaded once by each consumer of a trained run."""
+    ``build_samples`` reads, loaded once by each consumer of a trained run. With ``session_ids`` (a
+    rung's sessions) only their ego states and frames are read: the same samples, at the rung's memory."""
     from e2e_scale.logs import io
 
     return (
         io.read_table(source, "sessions.parquet"),
-        io.read_table(source, "ego_states.parquet", columns=EGO_COLUMNS),
-        io.read_table(source, "frames.parquet"),
+        io.read_table(source, "ego_states.parquet", columns=EGO_COLUMNS, sessions=session_ids),
+        io.read_table(source, "frames.parquet", sessions=session_ids),
     )

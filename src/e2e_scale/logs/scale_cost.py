@@ -1,0 +1,92 @@
+"""What the data stages cost at a size nobody ran: power laws fitted to measured sizes, projected.
+
+``benchmarks/scale.py`` measures wall, CPU time and peak RSS of every data stage at a few world sizes;
+each figure is fitted as ``c * hours**k`` (least squares in log-log, the growth exponent ``k`` the
+benchmark prints) and evaluated at the projected size. Wall time on a node is the projected CPU time over
+the cores a stage can use: the per-session stages (generate, validate, label) spread sessions over
+worker processes, the others run in one process. Peak RSS is per process (the benchmark's ``ru_maxrss``);
+a node running ``cores`` workers holds up to that many of them for the per-session stages.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+#: stages whose work is spread over worker processes by session (``<stage>.workers``)
+PER_SESSION = ("generate", "validate", "label")
+
+#: issue #16's measurement on the 2-core machine before bounded memory (pose-dense demo worlds:
+#: ``profile=demo world.hours=H camera.stride=6000``): hours, stage, wall [s], peak RSS [GB]. CPU time
+#: was not recorded; :func:`documented_rows` takes 2 cores busy for the whole wall time (an upper bound).
+DOCUMENTED = (
+    (10, "generate", 151, 1.1),
+    (100, "generate", 245, 2.6),
+    (400, "generate", 390, 7.6),
+    (10, "validate", 69, 1.1),
+    (100, "validate", 82, 1.7),
+    (400, "validate", 79, 2.7),
+    (10, "split", 16, 0.43),
+    (100, "split", 32, 1.76),
+    (400, "split", 85, 6.3),
+    (10, "label", 87, 1.06),
+    (100, "label", 94, 1.73),
+    (400, "label", 127, 4.1),
+    (10, "make-splits", 7, 0.43),
+    (100, "make-splits", 18, 1.6),
+    (400, "make-splits", 52, 5.6),
+)
+DOCUMENTED_SOURCE = "issue #16's measurement (10/100/400 h, 2 cores, before bounded memory; CPU = 2 x wall)"
+
+
+def documented_rows() -> pd.DataFrame:
+    """:data:`DOCUMENTED` as measured rows (hours, stage, wall_s, cpu_s, peak_rss_gb)."""
+    df = pd.DataFrame(DOCUMENTED, columns=["hours", "stage", "wall_s", "peak_rss_gb"])
+    return df.assign(cpu_s=2.0 * df["wall_s"])
+
+
+def read_scale_table(path: Path) -> tuple[pd.DataFrame, str]:
+    """The successful rows of a ``benchmarks/scale.py --out`` file, and a line saying where they came from."""
+    data = json.loads(Path(path).read_text())
+    rows = pd.DataFrame(data["rows"])
+    rows = rows[rows["rc"] == 0]
+    sizes = ", ".join(f"{h:g}" for h in sorted(rows["hours"].unique()))
+    return rows, f"measured by benchmarks/scale.py ({path}: {sizes} h on {data.get('machine', '?')})"
+
+
+def power_law(hours: Sequence[float], values: Sequence[float]) -> tuple[float, float]:
+    """(c, k) of ``values ~ c * hours**k``; k = 1 (proportional) from a single size."""
+    h, v = np.asarray(hours, float), np.asarray(values, float)
+    ok = (h > 0) & (v > 0)
+    h, v = h[ok], v[ok]
+    if len(np.unique(h)) < 2:
+        return (float(v.mean() / h.mean()) if len(v) else 0.0), 1.0
+    k, logc = np.polyfit(np.log(h), np.log(v), 1)
+    return float(np.exp(logc)), float(k)
+
+
+def project(rows: pd.DataFrame, hours: float, cores: int) -> pd.DataFrame:
+    """Per stage: growth exponents, and CPU hours, wall hours on ``cores`` and peak RSS at ``hours``."""
+    out = []
+    for stage, g in rows.groupby("stage", sort=False):
+        c_cpu, k_cpu = power_law(g["hours"], g["cpu_s"])
+        c_rss, k_rss = power_law(g["hours"], g["peak_rss_gb"])
+        cpu_s = c_cpu * hours**k_cpu
+        used = cores if stage in PER_SESSION else 1
+        out.append(
+            {
+                "stage": stage,
+                "measured_hours": ",".join(f"{h:g}" for h in sorted(g["hours"].unique())),
+                "exponent_cpu": round(k_cpu, 3),
+                "exponent_rss": round(k_rss, 3),
+                "cpu_hours": cpu_s / 3600.0,
+                "cores_used": used,
+                "wall_hours": cpu_s / used / 3600.0,
+                "peak_rss_gb_per_process": c_rss * hours**k_rss,
+            }
+        )
+    return pd.DataFrame(out)
