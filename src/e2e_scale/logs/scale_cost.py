@@ -1,8 +1,10 @@
 """What the data stages cost at a size nobody ran: power laws fitted to measured sizes, projected.
 
-``benchmarks/scale.py`` measures wall, CPU time and peak RSS of every data stage at a few world sizes;
-each figure is fitted as ``c * hours**k`` (least squares in log-log, the growth exponent ``k`` the
-benchmark prints) and evaluated at the projected size. Wall time on a node is the projected CPU time over
+``benchmarks/scale.py`` measures wall, CPU time and peak RSS of every data stage at a few world sizes.
+Each figure is fitted as ``a + b * hours`` (non-negative least squares: a fixed part, start-up and maps,
+plus a part per hour, which a power law fitted over start-up-dominated small sizes would underestimate)
+and evaluated at the projected size; the growth exponent (log-log slope, what the benchmark prints) is
+reported beside it. Wall time on a node is the projected CPU time over
 the cores a stage can use: the per-session stages (generate, validate, label) spread sessions over
 worker processes, the others run in one process. Peak RSS is per process (the benchmark's ``ru_maxrss``);
 a node running ``cores`` workers holds up to that many of them for the per-session stages.
@@ -69,13 +71,26 @@ def power_law(hours: Sequence[float], values: Sequence[float]) -> tuple[float, f
     return float(np.exp(logc)), float(k)
 
 
+def affine(hours: Sequence[float], values: Sequence[float]) -> tuple[float, float]:
+    """(a, b) >= 0 of ``values ~ a + b * hours`` (least squares); from one size, all of it per hour."""
+    from scipy.optimize import nnls
+
+    h, v = np.asarray(hours, float), np.asarray(values, float)
+    if len(np.unique(h)) < 2:
+        return 0.0, float(v.mean() / h.mean()) if len(v) else 0.0
+    (a, b), _ = nnls(np.stack([np.ones_like(h), h], axis=1), v)
+    return float(a), float(b)
+
+
 def project(rows: pd.DataFrame, hours: float, cores: int) -> pd.DataFrame:
     """Per stage: growth exponents, and CPU hours, wall hours on ``cores`` and peak RSS at ``hours``."""
     out = []
     for stage, g in rows.groupby("stage", sort=False):
-        c_cpu, k_cpu = power_law(g["hours"], g["cpu_s"])
-        c_rss, k_rss = power_law(g["hours"], g["peak_rss_gb"])
-        cpu_s = c_cpu * hours**k_cpu
+        _, k_cpu = power_law(g["hours"], g["cpu_s"])
+        _, k_rss = power_law(g["hours"], g["peak_rss_gb"])
+        a_cpu, b_cpu = affine(g["hours"], g["cpu_s"])
+        a_rss, b_rss = affine(g["hours"], g["peak_rss_gb"])
+        cpu_s = a_cpu + b_cpu * hours
         used = cores if stage in PER_SESSION else 1
         out.append(
             {
@@ -83,10 +98,11 @@ def project(rows: pd.DataFrame, hours: float, cores: int) -> pd.DataFrame:
                 "measured_hours": ",".join(f"{h:g}" for h in sorted(g["hours"].unique())),
                 "exponent_cpu": round(k_cpu, 3),
                 "exponent_rss": round(k_rss, 3),
+                "cpu_s_per_hour": round(b_cpu, 3),
                 "cpu_hours": cpu_s / 3600.0,
                 "cores_used": used,
                 "wall_hours": cpu_s / used / 3600.0,
-                "peak_rss_gb_per_process": c_rss * hours**k_rss,
+                "peak_rss_gb_per_process": a_rss + b_rss * hours,
             }
         )
     return pd.DataFrame(out)

@@ -101,19 +101,22 @@ def projection_lines(proj: pd.DataFrame, source: str, cfg: DictConfig) -> list[s
         "",
         f"## Data stages at {p.project_hours:,.0f} h on a {p.node_cores}-core node",
         "",
-        f"Power laws c * hours^k fitted per stage, {source}. Per-session stages use every core, the "
-        "others one; peak RSS is per process.",
+        f"Fixed + per-hour costs (a + b * hours) fitted per stage, {source}; the exponents are the "
+        "log-log slopes over the measured sizes. Per-session stages use every core, the others one; "
+        "peak RSS is per process. The figures are those of the worlds measured (benchmarks/scale.py: "
+        "pose-dense, one frame per 10 min): rendering every frame adds its own cost on top.",
         "",
-        "| stage | measured at [h] | exponent CPU | exponent RSS | CPU-hours | cores | wall hours | "
-        "peak RSS per process [GB] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| stage | measured at [h] | exponent CPU | exponent RSS | CPU s per hour | CPU-hours | cores | "
+        "wall hours | peak RSS per process [GB] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {r.stage} | {r.measured_hours} | {r.exponent_cpu:.2f} | {r.exponent_rss:.2f} | "
-        f"{r.cpu_hours:,.1f} | {r.cores_used} | {r.wall_hours:,.2f} | {r.peak_rss_gb_per_process:,.1f} |"
+        f"{r.cpu_s_per_hour:.2f} | {r.cpu_hours:,.1f} | {r.cores_used} | {r.wall_hours:,.2f} | "
+        f"{r.peak_rss_gb_per_process:,.1f} |"
         for r in proj.itertuples()
     ]
-    lines.append(f"| total | | | | {proj['cpu_hours'].sum():,.1f} | | {proj['wall_hours'].sum():,.2f} | |")
+    lines.append(f"| total | | | | | {proj['cpu_hours'].sum():,.1f} | | {proj['wall_hours'].sum():,.2f} | |")
     return lines
 
 
