@@ -54,6 +54,115 @@ def test_a_table_with_a_session_in_two_places_is_read_whole(tmp_path):
     assert len(chunks) == 1 and list(chunks[0]["x"]) == list(df["x"])
 
 
+def _log_folder(folder: Path, reverse: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A small log folder (sessions, 10 Hz ego states near Munich) without generate: seconds to write."""
+    rng = np.random.default_rng(4)
+    n, rows = 9, []
+    for k in range(n):
+        m = int(rng.integers(40, 400))
+        heading = np.cumsum(rng.normal(0, 0.05, m)) + k
+        step = rng.uniform(0.5, 3.0, m)  # [m] per 0.1 s
+        north, east = np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading))
+        lat = 48.137 + (k % 3) * 0.002 + north / 111_200.0
+        lon = 11.575 + east / 74_300.0
+        if k == 4:
+            lat[5:9] = np.nan  # NaN fixes are counted and skipped
+        rows.append(
+            pd.DataFrame(
+                {
+                    "session_id": f"s{k:02d}",
+                    "state_index": np.arange(m, dtype=np.int32),
+                    "timestamp_s": np.arange(m) * 0.1,
+                    "lat": lat,
+                    "lon": lon,
+                    "road_type": rng.choice(["motorway", "urban", "rural"], m),
+                    "speed_mps": step * 10.0,
+                }
+            )
+        )
+    ego = pd.concat(rows[::-1] if reverse else rows, ignore_index=True)
+    sessions = pd.DataFrame(
+        {
+            "session_id": [f"s{k:02d}" for k in range(n)],
+            "region": "munich",
+            "start_time_utc": pd.Timestamp("2024-06-01 10:00", tz="UTC") + pd.to_timedelta(np.arange(n), "h"),
+            "road_surface": ["dry", "wet", "snow"] * 3,
+        }
+    )
+    folder.mkdir(parents=True, exist_ok=True)
+    pq.write_table(
+        pa.Table.from_pandas(ego, preserve_index=False), folder / "ego_states.parquet", row_group_size=50
+    )
+    sessions.to_parquet(folder / "sessions.parquet", index=False)
+    return sessions, ego
+
+
+def _split_pass(folder: Path, sessions: pd.DataFrame):
+    from omegaconf import OmegaConf
+
+    from e2e_scale.stages import split
+
+    stats = (
+        pd.concat(
+            [
+                split.fix_stats(c)
+                for c in io.session_chunks(folder, "ego_states.parquet", ["session_id", "lat", "lon"])
+            ]
+        )
+        .groupby(level=0, sort=False)
+        .sum()
+    )
+    s = OmegaConf.create({"resolution": 11, "max_gap_m": 5.0, "workers": 1, "map_stride": 7})
+    return split.session_pass(folder, sessions, pd.Index(sessions["session_id"]), stats, s)
+
+
+def _train_states(folder: Path, sessions: pd.DataFrame, per_state: bool):
+    from e2e_scale.stages import make_splits
+
+    return make_splits.train_states(folder, sessions, pd.Index(sessions["session_id"]), per_state)
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_split_and_ladder_inputs_do_not_depend_on_the_chunks(tmp_path, monkeypatch, reverse):
+    """Fast: the session pass of split and the ladder's state arrays, one chunk against 61-row chunks
+    (under every session's length), with the sessions in code order and reversed in the file."""
+    sessions, _ = _log_folder(tmp_path, reverse)
+    monkeypatch.setattr(io, "CHUNK_ROWS", 10**9)
+    whole = _split_pass(tmp_path, sessions)
+    lad = {p: _train_states(tmp_path, sessions, p) for p in (False, True)}
+    monkeypatch.setattr(io, "CHUNK_ROWS", 61)
+    cut = _split_pass(tmp_path, sessions)
+    assert whole.nan_fixes.to_dict() == cut.nan_fixes.to_dict() == {4: 4}
+    assert np.array_equal(whole.hours, cut.hours) and np.array_equal(whole.odd, cut.odd)
+    assert np.array_equal(whole.incidences.session, cut.incidences.session)
+    assert np.array_equal(whole.incidences.cell, cut.incidences.cell)
+    assert whole.incidences.points == cut.incidences.points > 0
+    pd.testing.assert_frame_equal(whole.map_fixes, cut.map_fixes, check_exact=True)
+    for per_state in (False, True):
+        a, b = lad[per_state], _train_states(tmp_path, sessions, per_state)
+        assert np.array_equal(a.state_index, b.state_index) and np.array_equal(a.pool_odd_h, b.pool_odd_h)
+        if per_state:
+            assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("sess", "weights", "codes"))
+        elif not reverse:  # in code order: per-session units, no per-state arrays
+            assert b.sess is None and len(b.units.hours) == len(sessions)
+            assert all(
+                np.array_equal(getattr(a.units, f), getattr(b.units, f)) for f in ("start", "end", "odd")
+            )
+    # the per-session units equal those cut from the per-state arrays
+    from e2e_scale.geo import ladder, odd
+
+    full = lad[True]
+    ref = ladder.make_units(full.sess, full.weights, full.codes, None)
+    if lad[False].units is not None:
+        assert np.array_equal(ref.hours, lad[False].units.hours) and np.array_equal(
+            ref.odd, lad[False].units.odd
+        )
+    assert np.array_equal(
+        odd.odd_hours(np.zeros(len(full.sess), np.int64), 1, full.codes, full.weights)[0],
+        lad[False].pool_odd_h,
+    )
+
+
 @pytest.fixture(scope="module")
 def world(tmp_path_factory) -> dict:
     """The test world through split and make-splits with the default chunks (one chunk here)."""
@@ -86,6 +195,7 @@ def _assert_same(a: dict[str, pd.DataFrame], b: dict[str, pd.DataFrame]) -> None
         pd.testing.assert_frame_equal(a[name], b[name], check_exact=True, obj=name)
 
 
+@pytest.mark.slow
 def test_split_and_ladder_do_not_depend_on_the_chunks(world, monkeypatch):
     segment = [*world["args"], "ladder.granularity=segment"]
     assert main(["make-splits", *segment]) == 0
@@ -99,6 +209,7 @@ def test_split_and_ladder_do_not_depend_on_the_chunks(world, monkeypatch):
     _assert_same(segments, _tables(world["root"], "make-splits", "segment"))
 
 
+@pytest.mark.slow
 def test_ladder_from_a_table_out_of_session_order_is_the_same(world, monkeypatch):
     """Sessions reversed in the file: make-splits keeps per-state arrays then, and gets the same rungs."""
     (gen,) = (world["root"] / "generate").glob("test-*")
