@@ -109,7 +109,7 @@ class SessionPass:
     odd: np.ndarray  # (sessions, ODD columns) hours per category
     incidences: Any  # geo.cells.Incidences
     nan_fixes: pd.Series  # NaN fixes by code, sessions with any
-    map_fixes: pd.DataFrame  # every map_stride-th finite fix (code, session_id, lat, lon), code order
+    map_fixes: pd.DataFrame  # every map_stride-th finite fix (code, lat, lon), in code order
 
 
 def session_pass(
@@ -148,7 +148,11 @@ def session_pass(
         rank = np.arange(len(fs)) - np.repeat(first, np.diff(np.r_[first, len(fs)]))
         pos = finite_before[fs] + rank  # position among all finite fixes in code order
         pick = np.flatnonzero(finite)[pos % stride == 0]
-        fixes.append(ego.loc[pick, ["code", "session_id", "lat", "lon"]].assign(pos=pos[pos % stride == 0]))
+        fixes.append(
+            pd.DataFrame(
+                {"code": sess[pick], "lat": lat[pick], "lon": lon[pick], "pos": pos[pos % stride == 0]}
+            )
+        )
     map_fixes = pd.concat(fixes).sort_values("pos", kind="stable").drop(columns="pos").reset_index(drop=True)
     nan_fixes = pd.Series(nan)
     return SessionPass(hours, odd_h, cells.merge_parts(parts), nan_fixes[nan_fixes > 0], map_fixes)
@@ -286,7 +290,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
                 "lat": fix["lat"],
                 "lon": fix["lon"],
                 "split": split_name[fix["code"]],
-                "session_id": fix["session_id"],
+                "session_id": sessions["session_id"].to_numpy()[fix["code"]],
             }
         ),
         out / "map.png",
