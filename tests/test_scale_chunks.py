@@ -227,3 +227,20 @@ def test_ladder_from_a_table_out_of_session_order_is_the_same(world, monkeypatch
         _assert_same(world["ladder"], _tables(world["root"], "make-splits"))
     finally:
         path.write_bytes(original)
+
+
+@pytest.mark.slow
+def test_generate_in_small_tasks_writes_the_same_world(tmp_path, monkeypatch):
+    """generate's tasks hold at most generate.TASK_HOURS and spill their ego states to part files: a
+    world cut into ~3-minute tasks equals the one built in region-sized tasks."""
+    from e2e_scale.stages import generate
+
+    def tables(root: Path) -> dict[str, pd.DataFrame]:
+        (folder,) = (root / "generate").glob("test-*")
+        assert not (folder / generate.EGO_PARTS).exists()
+        return {p.name: pd.read_parquet(p) for p in sorted(folder.glob("*.parquet"))}
+
+    assert main(["generate", "profile=test", f"paths.root={tmp_path / 'a'}"]) == 0
+    monkeypatch.setattr(generate, "TASK_HOURS", 0.05)
+    assert main(["generate", "profile=test", f"paths.root={tmp_path / 'b'}"]) == 0
+    _assert_same(tables(tmp_path / "a"), tables(tmp_path / "b"))

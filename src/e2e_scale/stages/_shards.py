@@ -65,6 +65,7 @@ class Plan:
     workers: int = 1  # processes of this job [processes]
     desc: str = "sessions"  # progress bar label
     unit: str = "session"  # what the progress bar counts
+    max_task_weight: float | None = None  # cut runs heavier than this: a task's result stays bounded
 
 
 # ------------------------------------------------------------------------------------------- partitions
@@ -91,12 +92,30 @@ def partition(weights: Sequence[float], n: int) -> list[range]:
     return [range(int(bounds[i]), int(bounds[i + 1])) for i in range(n)]
 
 
-def task_ranges(units: Units, span: range, workers: int) -> list[range]:
+def task_ranges(units: Units, span: range, workers: int, max_weight: float | None = None) -> list[range]:
     """The tasks of one job: runs of ``span`` with one key; with several workers, long runs are cut too.
 
     One worker keeps a key's units together (one set-up each); several workers cut a run heavier than
     1/(2 workers) of the span, so the largest region or map does not leave the other processes idle.
+    ``max_weight`` also cuts any run heavier than it, whatever the workers: what one task holds in memory
+    then does not grow with the span.
     """
+    runs = _task_ranges(units, span, workers)
+    if max_weight is None:
+        return runs
+    out = []
+    for run in runs:
+        weight = float(sum(units.weights[i] for i in run))
+        pieces = min(len(run), max(1, int(np.ceil(weight / max_weight))))
+        out += [
+            range(run.start + r.start, run.start + r.stop)
+            for r in partition(units.weights[run.start : run.stop], pieces)
+            if len(r)
+        ]
+    return out
+
+
+def _task_ranges(units: Units, span: range, workers: int) -> list[range]:
     runs: list[range] = []
     start = span.start
     for i in range(span.start + 1, span.stop + 1):
@@ -152,7 +171,7 @@ def run_tasks(
 
 def run_span(plan: Plan, span: range, out: Path) -> list[Any]:
     """Do the units of ``span`` in this job; files the tasks write go under ``out``."""
-    spans = task_ranges(plan.units, span, plan.workers)
+    spans = task_ranges(plan.units, span, plan.workers, plan.max_task_weight)
     tasks = plan.tasks(spans, out)
     sizes = [sum(plan.units.sizes[i] for i in s) for s in spans]
     weights = [float(sum(plan.units.weights[i] for i in s)) for s in spans]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -11,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
@@ -23,9 +25,15 @@ from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 
 if TYPE_CHECKING:
-    from e2e_scale.world.synth import RegionResult
+    from e2e_scale.world.synth import RegionResult, RegionTask
 
 log = logging.getLogger(__name__)
+
+#: the ego states' part files of the tasks, in the build folder until ``ego_states.parquet`` is written
+EGO_PARTS = ".ego-parts"
+#: hours of driving one task holds at most (its ego states, ~45 MB per hour): memory does not grow with
+#: the world; a region's map is built once per task, so not much smaller
+TASK_HOURS = 10.0
 
 
 def _check_config(cfg: DictConfig) -> None:
@@ -102,7 +110,7 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
     """
     from e2e_scale.world.camera import camera_rig
     from e2e_scale.world.sessions import plan_sessions
-    from e2e_scale.world.synth import RegionTask, generate_region
+    from e2e_scale.world.synth import RegionTask
 
     _check_config(cfg)
     w, cam = cfg.world, cfg.camera
@@ -179,11 +187,51 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
         tasks=lambda spans, out: [
             region_task(ordered[s.start].region_index, [ordered[i] for i in s], out) for s in spans
         ],
-        work=generate_region,
+        work=generate_spilled,
         finish=lambda results, out: write_world(cfg, out, by_region(results), cameras, hubs, recovery),
         workers=int(cfg.generate.workers),
         desc="generate sessions",
+        max_task_weight=TASK_HOURS * 3600.0,
     )
+
+
+def _ego_part(out: Path, session_id: str) -> Path:
+    return out / EGO_PARTS / f"{session_id}.parquet"
+
+
+def generate_spilled(task: RegionTask) -> RegionResult:
+    """:func:`generate_region`, its ego states written to a part file under the task's folder instead of
+    returned: the parent never holds the world's states, whatever its hours."""
+    from e2e_scale.world.synth import generate_region
+
+    r = generate_region(task)
+    if len(r.ego_states):
+        io.write_table(
+            r.ego_states, _ego_part(task.out_dir, r.sessions["session_id"].iloc[0]), schema.EGO_STATES
+        )
+    return replace(r, ego_states=r.ego_states.iloc[:0])
+
+
+def write_ego_parts(out: Path, session_ids: Sequence[str]) -> None:
+    """``ego_states.parquet`` from the tasks' part files, streamed in session order (then removed)."""
+    parts = [p for p in (_ego_part(out, sid) for sid in session_ids) if p.is_file()]
+    writer = None
+    try:
+        for path in parts:
+            table = pq.read_table(path)
+            if writer is None:
+                writer = pq.ParquetWriter(out / "ego_states.parquet", table.schema)
+            writer.write_table(table.cast(writer.schema))
+    finally:
+        if writer is not None:
+            writer.close()
+    if writer is None:  # no state at all: the empty table with the contract's columns
+        io.write_table(
+            pd.DataFrame({c: [] for c in schema.EGO_STATES.names}),
+            out / "ego_states.parquet",
+            schema.EGO_STATES,
+        )
+    shutil.rmtree(out / EGO_PARTS, ignore_errors=True)
 
 
 def _concat(parts: list[pd.DataFrame]) -> pd.DataFrame:
@@ -229,15 +277,14 @@ def write_world(
     """The log folder's tables, figures and summary from one result per region, in region order."""
     from e2e_scale.world.figures import contact_sheet, region_maps
     from e2e_scale.world.geography import REGIONS
-    from e2e_scale.world.summary import world_summary
+    from e2e_scale.world.summary import world_summary_chunked
 
     w = cfg.world
     sessions = pd.concat([r.sessions for r in results], ignore_index=True)
-    ego = pd.concat([r.ego_states for r in results], ignore_index=True)
     frames = pd.concat([r.frames for r in results], ignore_index=True)
     maneuvers = pd.concat([r.maneuvers for r in results], ignore_index=True)
     io.write_table(sessions, out / "sessions.parquet", schema.SESSIONS)
-    io.write_table(ego, out / "ego_states.parquet", schema.EGO_STATES)
+    write_ego_parts(out, list(sessions["session_id"]))
     io.write_table(frames, out / "frames.parquet", schema.FRAMES)
     io.write_table(
         pd.DataFrame([asdict(c) for c in cameras]).rename(columns={"name": "camera"}),
@@ -261,7 +308,14 @@ def write_world(
     region_maps(
         [(REGIONS[r.region_index].name, r.plot_lanes, r.plot_sessions) for r in results], out / "regions.png"
     )
-    summary = world_summary(sessions, ego, frames, maneuvers, w.state_rate_hz)
+    ego_columns = ["session_id", "timestamp_s", "lat", "lon", "road_type"]
+    summary = world_summary_chunked(
+        sessions,
+        io.session_chunks(out, "ego_states.parquet", ego_columns),
+        len(frames),
+        maneuvers,
+        w.state_rate_hz,
+    )
     summary["hub_regions"] = [REGIONS[h].name for h in hubs]
     if recovery is not None:
         summary["recovery"] = recovery_summary(sessions, frames)
@@ -273,7 +327,7 @@ def write_world(
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     counts = {
         "sessions": len(sessions),
-        "ego_states": len(ego),
+        "ego_states": summary["ego_states"],
         "frames": len(frames),
         "maps": len(results),
         "maneuvers": len(maneuvers),
