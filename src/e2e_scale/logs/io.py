@@ -119,7 +119,8 @@ def session_chunks(
     for batch in scan_table(log_dir, name, columns, chunk_rows or CHUNK_ROWS):
         table = pa.Table.from_batches([batch])
         if keep is not None:
-            table = table.filter(pc.is_in(table.column("session_id"), value_set=keep))
+            ids = table.column("session_id")
+            table = table.filter(pc.is_in(ids, value_set=keep.cast(ids.type)))
         if carry is not None:
             table = pa.concat_tables([carry, table])
         if not table.num_rows:
