@@ -167,8 +167,23 @@ def main() -> None:
         action="store_true",
         help="run --stages on the folders a --keep run left (force=true: rebuilt, timed afresh)",
     )
+    ap.add_argument(
+        "--tables",
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="print the table of earlier --out files (merged; a later file's stage and size wins) and exit",
+    )
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every stage")
     args = ap.parse_args()
+    if args.tables:
+        merged: dict[tuple[float, str], dict] = {}
+        for path in args.tables:
+            data = json.loads(Path(path).read_text())
+            log.info("%s: %s", path, data["machine"])
+            merged.update({(r["hours"], r["stage"]): r for r in data["rows"]})
+        sys.stdout.write(report(list(merged.values())) + "\n")
+        return
 
     from e2e_scale.training.hardware import facts_line, machine_facts
 
