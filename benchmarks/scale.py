@@ -149,6 +149,12 @@ def child_samples(rung: str, overrides: list[str]) -> None:
     log.info("rung %s: %d samples; left out %s", rung, len(s), s.excluded)
 
 
+def write_json(path: Path, machine: str, overrides: list[str], rows: list[dict]) -> None:
+    path.write_text(
+        json.dumps({"machine": machine, "overrides": [*POSE_DENSE, *overrides], "rows": rows}, indent=1)
+    )
+
+
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if len(sys.argv) > 2 and sys.argv[1] == "--child-samples":
@@ -206,12 +212,12 @@ def main() -> None:
         rows += measure(h, folder, extra, args.rung, stages)
         if not (args.keep or args.reuse):
             shutil.rmtree(folder, ignore_errors=True)
+        write_json(
+            Path(args.out), machine, list(args.overrides), rows
+        )  # after every size: a partial run counts
     table = report(rows)
     sys.stdout.write(f"\nmachine: {machine}\nconfig: {' '.join(POSE_DENSE)} {' '.join(args.overrides)}\n\n")
     sys.stdout.write(table + "\n")
-    Path(args.out).write_text(
-        json.dumps({"machine": machine, "overrides": [*POSE_DENSE, *args.overrides], "rows": rows}, indent=1)
-    )
     log.info("figures written to %s", args.out)
 
 
