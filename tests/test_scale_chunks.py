@@ -244,3 +244,13 @@ def test_generate_in_small_tasks_writes_the_same_world(tmp_path, monkeypatch):
     monkeypatch.setattr(generate, "TASK_HOURS", 0.05)
     assert main(["generate", "profile=test", f"paths.root={tmp_path / 'b'}"]) == 0
     _assert_same(tables(tmp_path / "a"), tables(tmp_path / "b"))
+
+
+def test_read_table_of_some_sessions_is_the_filtered_table(tmp_path):
+    """Sample building reads only a rung's sessions: the same rows, in the same order, as a filter after
+    reading everything."""
+    _, ego = _log_folder(tmp_path, reverse=True)
+    some = ["s07", "s02", "s05"]
+    got = io.read_table(tmp_path, "ego_states.parquet", sessions=some)
+    want = ego[ego["session_id"].isin(some)].reset_index(drop=True)
+    pd.testing.assert_frame_equal(got, want, check_exact=True, check_dtype=False)
