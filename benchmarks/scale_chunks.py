@@ -16,6 +16,7 @@ import argparse
 import logging
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -84,6 +85,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", required=True, help="a generate artifact (log folder) to replicate")
     ap.add_argument("--copies", default="1,10", help="world sizes as copies of --world, comma-separated")
+    ap.add_argument("--modes", default="whole,chunks", help="whole (one chunk), chunks (as shipped) or both")
     ap.add_argument("--scratch", default=None)
     args = ap.parse_args()
 
@@ -98,7 +100,8 @@ def main() -> None:
     for copies in [int(c) for c in args.copies.split(",")]:
         folder = scratch / f"x{copies}"
         replicate(world, copies, folder)
-        for mode, chunk in (("whole", 10**12), ("chunks", io.CHUNK_ROWS)):
+        modes = {"whole": 10**12, "chunks": io.CHUNK_ROWS}
+        for mode, chunk in [(m, modes[m]) for m in args.modes.split(",")]:
             load = os.getloadavg()[0]
             t0 = time.perf_counter()
             proc = subprocess.Popen(
@@ -125,6 +128,7 @@ def main() -> None:
                 }
             )
             log.info("%s", rows[-1])
+        shutil.rmtree(folder, ignore_errors=True)
     df = pd.DataFrame(rows)
     print(df.to_string(index=False))
     for mode, g in df.groupby("mode", sort=False):
