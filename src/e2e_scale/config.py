@@ -216,11 +216,22 @@ class TrainConfig:
 
 
 @dataclass
+class IntervalConfig:
+    """Bootstrap interval of every open-loop metric (``training.intervals``)."""
+
+    level: float = 0.95
+    replicates: int = 1000
+    block_s: float = 30.0
+    seed: int = 0
+
+
+@dataclass
 class EvaluateConfig:
     splits: list[str] = field(default_factory=lambda: ["val", "test"])
     batch_size: int = 128
     miss_threshold_m: float = 2.0
     figure_samples: int = 8
+    interval: IntervalConfig = field(default_factory=IntervalConfig)
 
 
 @dataclass

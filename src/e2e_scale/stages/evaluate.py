@@ -4,7 +4,10 @@ Evaluates the ``train`` artifact of the same config on make-splits' val and test
 frame with 3 s of future), overall, per action type (lane keeping, lane change left/right/both, turning)
 and per ODD class (road type, daylight, surface). ``metrics.json`` carries the rung's hours as the ladder
 names them plus backbone, cameras and seed, and ``metrics.csv`` is the same in fit-laws' long format
-(hours, value, metric, scenario, backbone, cameras, seed, split); ``trajectories.png`` draws predicted
+(hours, achieved_hours, value, lo, hi, metric, scenario, backbone, cameras, seed, split): ``hours`` the
+rung's nominal size, ``achieved_hours`` what it holds, ``lo``/``hi`` the bootstrap interval of the value
+(``evaluate.interval``: blocks of one session resampled, :mod:`e2e_scale.training.intervals`), whose
+replicates are in ``replicates.parquet`` for fit-laws to resample; ``trajectories.png`` draws predicted
 against true paths on sample frames. ``baseline`` in metrics.json holds the same metrics of the
 constant-velocity baseline (straight ahead at the current speed) on the same samples.
 """
@@ -60,7 +63,7 @@ def trajectory_figure(
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
-    from e2e_scale.training import loop, metrics, samples
+    from e2e_scale.training import intervals, loop, metrics, samples
     from e2e_scale.training.checkpoint import load_trained
     from e2e_scale.training.data import TrajectoryDataset
     from e2e_scale.training.runtime import setup_runtime
@@ -69,6 +72,11 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     unknown = [s for s in e.splits if s not in ("val", "test")]
     if unknown or not e.splits:
         raise UserError(f"evaluate.splits={list(e.splits)}: choose from val, test")
+    if not 0 < float(e.interval.level) < 1 or int(e.interval.replicates) < 1 or float(e.interval.block_s) < 0:
+        raise UserError(
+            "evaluate.interval: level must be in (0, 1), replicates >= 1 and block_s >= 0 "
+            f"(got {e.interval.level}, {e.interval.replicates}, {e.interval.block_s})"
+        )
     overrides = task_overrides()
     rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     model, meta = load_trained(trained, rt.device)
@@ -78,7 +86,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     source = registry.read("validate", cfg, overrides).usable_source()
     frame_source = registry.get("frame-cache")
     sessions, ego, frames = samples.read_log_tables(source)
-    results, baseline, excluded, rows_pred = {}, {}, {}, []
+    results, baseline, excluded, rows_pred, rows_rep = {}, {}, {}, [], []
+    iv = e.interval
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
     for split in e.splits:
@@ -91,10 +100,27 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
             s, frame_source.open_frames(cfg, s.table, overrides), list(cfg.model.distance_bins_m)
         )
         pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
-        results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, float(e.miss_threshold_m))
+        thr = float(e.miss_threshold_m)
+        results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, thr)
         cv = metrics.constant_velocity(s.table["speed_mps"].to_numpy(), samples.waypoint_times())
-        baseline[split] = metrics.grouped_metrics(cv, s.waypoints, s.table, float(e.miss_threshold_m))
+        baseline[split] = metrics.grouped_metrics(cv, s.waypoints, s.table, thr)
         err = metrics.displacement(pred, s.waypoints)
+        boot = intervals.resampling(
+            s.table["session_id"].to_numpy(),
+            s.table["timestamp_s"].to_numpy(float),
+            float(iv.block_s),
+            int(iv.replicates),
+            float(iv.level),
+            int(iv.seed),
+        )
+        reps = intervals.grouped_replicates(err, s.table, boot, thr, metrics.SCENARIOS)
+        intervals.attach_intervals(results[split], reps, boot.level)
+        cv_reps = intervals.grouped_replicates(
+            metrics.displacement(cv, s.waypoints), s.table, boot, thr, metrics.SCENARIOS
+        )
+        intervals.attach_intervals(baseline[split], cv_reps, boot.level)
+        rows_rep.append(intervals.replicate_rows(split, reps))
+        excluded[split]["blocks"] = int(boot.counts.shape[1])
         rows_pred.append(
             s.table[["session_id", "state_index", "action"]].assign(
                 split=split, ade=err.mean(axis=1), fde=err[:, -1]
@@ -110,32 +136,51 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         a = results[split]["all"]
         b = baseline[split]["all"]
         log.info(
-            "%s: %d samples  ADE %.3f  FDE %.3f  MR %.3f  (constant velocity: ADE %.3f  FDE %.3f  MR %.3f)",
+            "%s: %d samples in %d blocks  ADE %.3f  FDE %.3f [%.3f, %.3f]  MR %.3f  (constant velocity: "
+            "ADE %.3f  FDE %.3f  MR %.3f)",
             split,
             a["n"],
+            excluded[split]["blocks"],
             a["ade"],
             a["fde"],
+            a.get("fde_lo", float("nan")),
+            a.get("fde_hi", float("nan")),
             a["mr"],
             b["ade"],
             b["fde"],
             b["mr"],
         )
     hours = float(meta["hours"])
+    achieved = ladder.summary.get("hours", {}).get(meta["dataset"])
     doc = {
         **meta,
-        "rung_hours": ladder.summary.get("hours", {}).get(meta["dataset"]),
+        "rung_hours": achieved,
         "miss_threshold_m": float(e.miss_threshold_m),
+        "interval": {
+            "level": float(iv.level),
+            "replicates": int(iv.replicates),
+            "block_s": float(iv.block_s),
+            "seed": int(iv.seed),
+            "unit": "contiguous blocks of block_s of one session, drawn with replacement"
+            if float(iv.block_s) > 0
+            else "single samples, drawn with replacement",
+        },
         "train_artifact": str(trained),
         "splits": results,
         "baseline": baseline,  # constant velocity: straight ahead at the current speed, same samples
         "excluded": excluded,
     }
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
-    long = metrics.long_rows(
-        results,
-        {"hours": hours, "backbone": meta["backbone"], "cameras": meta["cameras"], "seed": meta["seed"]},
-    )
-    pd.DataFrame(long).to_csv(out / "metrics.csv", index=False)
+    run_meta = {
+        "hours": hours,
+        "achieved_hours": float(achieved) if achieved is not None else hours,
+        "backbone": meta["backbone"],
+        "cameras": meta["cameras"],
+        "seed": meta["seed"],
+    }
+    pd.DataFrame(metrics.long_rows(results, run_meta)).to_csv(out / "metrics.csv", index=False)
+    reps_all = pd.concat(rows_rep, ignore_index=True)
+    reps_all.assign(**run_meta).to_parquet(out / "replicates.parquet", index=False)
     pd.concat(rows_pred, ignore_index=True).to_parquet(out / "errors.parquet", index=False)
     trajectory_figure(
         fig_images, np.array(fig_pred), np.array(fig_true), fig_titles, out / "trajectories.png"
@@ -143,6 +188,13 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     summary = {
         **meta,
         **{f"{sp}_{k}": round(v["all"][k], 5) for sp, v in results.items() for k in ("ade", "fde", "mr")},
+        **{
+            f"{sp}_{k}_{end}": round(v["all"].get(f"{k}_{end}", float("nan")), 5)
+            for sp, v in results.items()
+            for k in ("ade", "fde", "mr")
+            for end in ("lo", "hi")
+        },
+        "interval_level": float(iv.level),
         **{f"{sp}_cv_{k}": round(v["all"][k], 5) for sp, v in baseline.items() for k in ("ade", "fde", "mr")},
     }
     return BuildResult(counts={f"{sp}_samples": v["samples"] for sp, v in excluded.items()}, summary=summary)
@@ -162,6 +214,12 @@ class EvaluateReader(Reader):
         """hours, value, metric, scenario, backbone, cameras, seed, split, n: one row per figure."""
         return pd.read_csv(self.path / "metrics.csv")
 
+    def replicates(self) -> pd.DataFrame:
+        """Bootstrap replicates of every metric: split, scenario, metric, replicate, value and the run's
+        hours, achieved_hours, backbone, cameras, seed (empty for an artifact built before them)."""
+        path = self.path / "replicates.parquet"
+        return pd.read_parquet(path) if path.is_file() else pd.DataFrame()
+
     def document(self) -> dict:
         """metrics.json: the run's hours, backbone, cameras, seed, per-split results and the baseline."""
         return json.loads((self.path / "metrics.json").read_text())
@@ -173,6 +231,9 @@ class Evaluate(Stage):
     scope = RUN
     inputs = (Input("train"),)
     reader = EvaluateReader
+    schema_version = (
+        2  # 2: bootstrap intervals (lo, hi) and replicates per metric; achieved hours (#17.2, #13)
+    )
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         return registry.artifact_for("train", cfg).name, section(cfg.evaluate)

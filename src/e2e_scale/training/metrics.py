@@ -56,7 +56,8 @@ def grouped_metrics(
 
 
 def long_rows(split_metrics: Mapping[str, dict], meta: Mapping[str, object]) -> list[dict]:
-    """fit-laws input rows (hours, value, metric, scenario, ...) of every split, metric and scenario."""
+    """fit-laws input rows (hours, value, metric, scenario, ...) of every split, metric and scenario; with
+    ``lo``/``hi`` where the metrics carry a bootstrap interval (``<metric>_lo``, ``training.intervals``)."""
     rows = []
     for split, m in split_metrics.items():
         groups = {"all": m["all"], **m["by_action"]}
@@ -71,6 +72,8 @@ def long_rows(split_metrics: Mapping[str, dict], meta: Mapping[str, object]) -> 
                             "metric": metric,
                             "value": values[metric],
                             "n": values["n"],
+                            "lo": values.get(f"{metric}_lo", float("nan")),
+                            "hi": values.get(f"{metric}_hi", float("nan")),
                         }
                     )
     return rows

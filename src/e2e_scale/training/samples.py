@@ -134,6 +134,7 @@ def build_samples(
         )
         rows = e.iloc[pos]
         g = g.assign(
+            timestamp_s=rows["timestamp_s"].to_numpy(float),
             speed_mps=rows["speed_mps"].to_numpy(float),
             accel_mps2=rows["accel_mps2"].to_numpy(float),
             jerk_mps3=rows["jerk_mps3"].to_numpy(float),
@@ -147,7 +148,7 @@ def build_samples(
         table["surface"] = table["session_id"].map(surface).to_numpy()
         waypoints = np.concatenate(wps).astype(np.float32)
     else:
-        table = pd.DataFrame(columns=[*LABEL_COLUMNS, "speed_mps", "accel_mps2", "jerk_mps3"])
+        table = pd.DataFrame(columns=[*LABEL_COLUMNS, "timestamp_s", "speed_mps", "accel_mps2", "jerk_mps3"])
         waypoints = np.zeros((0, len(times), 2), np.float32)
     return SampleSet(table.reset_index(drop=True), waypoints, excluded)
 
