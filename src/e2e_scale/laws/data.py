@@ -22,6 +22,9 @@ log = logging.getLogger(__name__)
 REQUIRED = ("hours", "value")
 #: columns evaluate's metrics.csv carries that fitting does not use (samples per point, the split): no warning
 INFORMATIONAL = ("n", "split")
+#: optional numeric columns: the hours a rung really holds (fitted instead of ``hours``, which names the
+#: rung) and the value's interval (evaluate's bootstrap); absent: ``hours`` itself and no interval
+NUMERIC_OPTIONAL = ("achieved_hours", "lo", "hi")
 OPTIONAL_DEFAULTS: dict[str, object] = {
     "metric": "fde",
     "scenario": "all",
@@ -54,20 +57,40 @@ METRIC_LABELS = {"fde": "FDE", "ade": "ADE", "mr": "MR@2m"}
 
 @dataclass(frozen=True)
 class Curve:
-    """One metric against hours for one (scenario, backbone, cameras), averaged over seeds."""
+    """One metric against hours for one (scenario, backbone, cameras), averaged over seeds.
+
+    ``hours`` are what each rung holds (the x every law is fitted at); ``nominal`` the sizes the ladder
+    names the rungs by (the protocol selects rungs by them). ``draws`` are evaluate's bootstrap replicates
+    of each value, which fit-laws resamples instead of treating the values as exact.
+    """
 
     metric: str
     scenario: str
     backbone: str
     cameras: int
-    hours: np.ndarray  # (n,) ascending
+    hours: np.ndarray  # (n,) ascending: achieved hours, mean over seeds [h]
     values: np.ndarray  # (n,) mean over seeds
     per_seed: np.ndarray  # (S, n), NaN where a seed lacks a rung
     seeds: tuple[int, ...]
+    nominal: np.ndarray | None = None  # (n,) nominal rung sizes [h]; None: the same as hours
+    lo: np.ndarray | None = None  # (S, n) each value's interval from the input (NaN: none)
+    hi: np.ndarray | None = None
+    draws: np.ndarray | None = None  # (S, n, R) evaluate's bootstrap replicates (NaN: none)
+    value_lo: np.ndarray | None = None  # (n,) interval of each rung's value (Runner sets it; NaN: none)
+    value_hi: np.ndarray | None = None
 
     @property
     def n(self) -> int:
         return int(self.hours.size)
+
+    @property
+    def rungs(self) -> np.ndarray:
+        """The rungs' nominal sizes [h]: what the ladder and the protocol call them."""
+        return self.hours if self.nominal is None else self.nominal
+
+    def draws_at(self, idx: np.ndarray | slice = slice(None), scale: float = 1.0) -> np.ndarray | None:
+        """(S, k, R) replicates of rungs ``idx`` divided by ``scale`` (None without replicates)."""
+        return None if self.draws is None else self.draws[:, idx, :] / scale
 
     @property
     def label(self) -> str:
@@ -140,6 +163,9 @@ def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
         )
     # a value of 0 (e.g. MR@2m on a small lane-change subset) is data: its curve is skipped by
     # build_curves with the reason, the others are fitted
+    for col in NUMERIC_OPTIONAL:
+        out[col] = pd.to_numeric(df[col], errors="coerce") if col in df.columns else np.nan
+    out["achieved_hours"] = out["achieved_hours"].where(out["achieved_hours"] > 0, out["hours"])
     for col, default in OPTIONAL_DEFAULTS.items():
         out[col] = df[col] if col in df.columns else default
         if out[col].isna().any():
@@ -155,7 +181,9 @@ def validate_points(df: pd.DataFrame, source: str = "input") -> pd.DataFrame:
                 f"{rows((num.isna() | (num != num.round())).to_numpy())})"
             )
         out[col] = num.astype(int)
-    extra = sorted(set(df.columns) - set(REQUIRED) - set(OPTIONAL_DEFAULTS) - set(INFORMATIONAL))
+    extra = sorted(
+        set(df.columns) - set(REQUIRED) - set(OPTIONAL_DEFAULTS) - set(INFORMATIONAL) - set(NUMERIC_OPTIONAL)
+    )
     if extra:
         log.warning("%s: ignoring column(s) %s", source, extra)
     return out
@@ -178,7 +206,14 @@ def build_curves(
         warnings.append(f"{label}: {reason}")
 
     keys = [*CURVE_KEY, "seed", "hours"]
-    counts = points.groupby(keys, sort=True)["value"].agg(["mean", "size"]).reset_index()
+    points = points.copy()
+    for col in NUMERIC_OPTIONAL:  # a long table from elsewhere may lack them
+        if col not in points:
+            points[col] = points["hours"] if col == "achieved_hours" else np.nan
+    grouped = points.groupby(keys, sort=True)
+    counts = grouped["value"].agg(["mean", "size"]).reset_index()
+    for col in NUMERIC_OPTIONAL:
+        counts[col] = grouped[col].mean().to_numpy()
     dups = counts[counts["size"] > 1]
     if len(dups):
         named = "; ".join(
@@ -193,6 +228,10 @@ def build_curves(
         wide = grp.pivot(index="seed", columns="hours", values="mean").sort_index(axis=1)
         hours = wide.columns.to_numpy(float)
         per_seed = wide.to_numpy(float)
+        lo, hi, achieved = (
+            grp.pivot(index="seed", columns="hours", values=col).reindex_like(wide).to_numpy(float)
+            for col in ("lo", "hi", "achieved_hours")
+        )
         metric, scenario, backbone, cameras = key
         label = f"{metric}/{scenario}/{backbone}/{cameras}cam"
         if hours.size < MIN_POINTS:
@@ -213,10 +252,13 @@ def build_curves(
             scenario=scenario,
             backbone=backbone,
             cameras=int(cameras),
-            hours=hours,
+            hours=np.nanmean(achieved, axis=0),
             values=np.nanmean(per_seed, axis=0),
             per_seed=per_seed,
             seeds=tuple(int(s) for s in wide.index),
+            nominal=hours,
+            lo=lo,
+            hi=hi,
         )
     if not curves:
         reasons = "; ".join(f"{d['where']}: {d['reason']}" for d in skipped[:3])
@@ -224,3 +266,38 @@ def build_curves(
     for w in warnings:
         log.warning("%s", w)
     return curves, warnings
+
+
+def attach_draws(curves: dict[tuple, Curve], replicates: pd.DataFrame) -> dict[tuple, Curve]:
+    """``curves`` with evaluate's bootstrap replicates as ``draws`` (S, n, R), matched by curve key, seed
+    and nominal hours; a curve without replicates is returned as it is (its values then count as exact)."""
+    from dataclasses import replace
+
+    if replicates is None or replicates.empty:
+        return curves
+    reps = replicates.copy()
+    reps["metric"] = _canon(reps["metric"], METRIC_ALIASES)
+    reps["scenario"] = _canon(reps["scenario"], SCENARIO_ALIASES)
+    reps["backbone"] = reps["backbone"].astype(str).str.strip().str.lower()
+    R = int(reps["replicate"].max()) + 1
+    out = dict(curves)
+    for key, grp in reps.groupby(list(CURVE_KEY), sort=False):
+        key = (str(key[0]), str(key[1]), str(key[2]), int(key[3]))
+        c = curves.get(key)
+        if c is None:
+            continue
+        seed_pos = {s: i for i, s in enumerate(c.seeds)}
+        si = grp["seed"].map(seed_pos).to_numpy()
+        hi = np.array([_rung_index(c.rungs, h) for h in grp["hours"].to_numpy(float)])
+        ok = ~pd.isna(si) & (hi >= 0)
+        draws = np.full((len(c.seeds), c.n, R), np.nan)
+        draws[si[ok].astype(int), hi[ok], grp["replicate"].to_numpy(int)[ok]] = grp["value"].to_numpy(float)[
+            ok
+        ]
+        out[key] = replace(c, draws=draws)
+    return out
+
+
+def _rung_index(rungs: np.ndarray, h: float) -> int:
+    hit = np.flatnonzero(np.isclose(rungs, h, rtol=1e-9))
+    return int(hit[0]) if hit.size else -1

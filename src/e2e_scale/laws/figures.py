@@ -1,7 +1,8 @@
 """The paper's figures for fitted laws (matplotlib, Agg): scenarios, metrics, number of points, estimators.
 
-Each figure plots the observed points and the fitted curves on a log-hours axis, extended a factor of four
-beyond the largest rung so the extrapolation that the tables quote is visible.
+Each figure plots the observed points, with each rung's interval as an error bar (the one the fits'
+bootstrap resamples), and the fitted curves on a log-hours axis, extended a factor of four beyond the
+largest rung so the extrapolation that the tables quote is visible.
 """
 
 from __future__ import annotations
@@ -32,6 +33,19 @@ def _finish(ax: Any, ylabel: str) -> None:
     ax.legend(fontsize=7)
 
 
+def observed(ax: Any, curve: Any, scale: float = 1.0, **kw: Any) -> Any:
+    """The curve's points (divided by ``scale``) at the hours they hold, with their intervals as error
+    bars where they have one."""
+    y = np.asarray(curve.values, float) / scale
+    lo, hi = curve.value_lo, curve.value_hi
+    if lo is None or hi is None or not np.isfinite(lo).any():
+        return ax.errorbar(curve.hours, y, fmt="o", **kw)
+    lo = np.where(np.isfinite(lo), np.asarray(lo, float) / scale, y)
+    hi = np.where(np.isfinite(hi), np.asarray(hi, float) / scale, y)
+    yerr = np.vstack([np.clip(y - lo, 0, None), np.clip(hi - y, 0, None)])
+    return ax.errorbar(curve.hours, y, yerr=yerr, fmt="o", capsize=2.5, elinewidth=0.9, **kw)
+
+
 def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -56,7 +70,7 @@ def normalised(kind: str, entries: list[tuple], group: str, path: Path) -> Path 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for i, (curve, res, norm) in enumerate(entries):
         colour = f"C{i}"
-        ax.plot(curve.hours, curve.values / norm, "o", color=colour, ms=4)
+        observed(ax, curve, norm, color=colour, ms=4)
         xs = _grid(curve.hours)
         ax.plot(xs, res.predict(xs), "-", color=colour, label=f"{label_of(curve)} [{res.name}]")
     ax.set_title(f"{group}: {title}", fontsize=9)
@@ -79,7 +93,7 @@ def _scenario_panels(by_scenario: dict[str, tuple], group: str, path: Path, draw
         return None
     fig, axes = _panels(len(by_scenario))
     for ax, (sc, (curve, fits)) in zip(axes, by_scenario.items(), strict=False):
-        ax.plot(curve.hours, curve.values, "ko", ms=4, label="observed")
+        observed(ax, curve, color="k", ms=4, label="observed (interval: bars)")
         draw(ax, _grid(curve.hours), curve, fits)
         ax.set_title(f"{group}: {SCENARIO_LABELS.get(sc, sc)}", fontsize=9)
         _finish(ax, "FDE [m]")
@@ -115,7 +129,7 @@ def model_size(pairs: list[tuple], path: Path) -> Path | None:
     fig, axes = _panels(len(pairs))
     for ax, (sc, entries) in zip(axes, pairs, strict=False):
         for i, (label, curve, res, norm) in enumerate(entries):
-            ax.plot(curve.hours, curve.values, "o", color=f"C{i}", ms=4)
+            observed(ax, curve, color=f"C{i}", ms=4)
             xs = _grid(curve.hours)
             ax.plot(xs, np.asarray(res.predict(xs)) * norm, "-", color=f"C{i}", label=f"{label} [{res.name}]")
         ax.set_title(SCENARIO_LABELS.get(sc, sc), fontsize=9)

@@ -21,6 +21,7 @@ OBJECTIVE_TEXT = {
 }
 
 SECTIONS = (
+    ("rungs", "0. The rungs fitted: each value with its interval, at the hours the rung holds"),
     (
         "selection",
         "1. Estimator selection (fit on the first rungs, score on the next; paper §4.2, appendix D)",
@@ -88,13 +89,20 @@ def write_report(analysis: Analysis, settings: ProtocolSettings, out: Path, meta
         + " Intervals: "
         + (
             f"{b.level:.0%} percentile bootstrap, {b.replicates} replicates, {b.method} resampling of the "
-            "fitting points (seeds resampled too where a curve has several), refitted from the point "
-            "estimate."
+            "fitting points, refitted from the point estimate; each replicate first draws every rung's "
+            "value from evaluate's own bootstrap of it over the test samples (replicate b of every rung "
+            "resamples the same blocks of the same test sessions, so the rungs stay paired) and resamples "
+            "the seeds where a curve has several, so the values are not treated as exact (a curve from a "
+            "CSV without replicates is: its interval column says so)."
             if b.replicates > 0
             else "none (bootstrap replicates = 0)."
         ),
         f" Extrapolation improvements are relative to the {settings.extrapolation_base} FDE at the "
         "largest rung.",
+        "",
+        "Every law is fitted at the hours each rung really holds (`achieved_hours`, recorded by "
+        "make-splits; a cluster-grown rung can miss its nominal size), not at the nominal size that names "
+        "the rung; the rungs table shows both.",
         "",
         f"Selection rule: {rule_text(settings.tie_tolerance)}. Rungs are taken by their hours "
         f"({', '.join(f'{h:g}' for h in analysis.summary.get('ladder_hours', []))} h), never by position.",
@@ -107,6 +115,17 @@ def write_report(analysis: Analysis, settings: ProtocolSettings, out: Path, meta
         "- none: every step had the rungs it needs"
     ]
     lines.append("")
+    rises = analysis.summary.get("rises_outside_interval", [])
+    if rises:
+        lines += [
+            "## Rises outside the interval",
+            "",
+            "The metric rises from one rung to the next by more than the larger rung's interval reaches: "
+            "noise in the test samples does not explain it (optimisation or data may).",
+            "",
+            *(f"- {x}" for x in rises),
+            "",
+        ]
     if analysis.notes:
         lines += ["## Interval notes", "", *(f"- {n}" for n in analysis.notes), ""]
     for name, title in SECTIONS:

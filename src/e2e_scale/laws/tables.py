@@ -87,6 +87,20 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
     """The Markdown view of one analysis table, close to the paper's layout."""
     if df.empty:
         return df
+    if name == "rungs":
+        return pd.DataFrame(
+            {
+                "group": df["group"],
+                "metric": df["metric"].map(lambda m: METRIC_LABELS.get(m, m)),
+                "action type": df["scenario"].map(scenario_label),
+                "rung (h)": df["rung_hours"].map(lambda v: f"{v:g}"),
+                "achieved (h)": df["achieved_hours"].map(lambda v: f"{v:.4g}"),
+                "value [interval]": _ci_cells(df, "value", "lo", "hi"),
+                "seeds": df["seeds"],
+                "rise beyond interval": df["rise_outside_interval"].map(lambda v: "⚠" if v else ""),
+                "interval": df["interval"],
+            }
+        )
     if name == "selection":
         return pd.DataFrame(
             {

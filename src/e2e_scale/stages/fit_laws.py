@@ -1,7 +1,11 @@
 """`e2e-scale fit-laws`: the scaling laws M1-M4 and every analysis of the paper, on a table of metrics.
 
 Input: ``fit_laws.input=<csv>`` (short form ``input=<csv>``) with columns ``hours``, ``value`` and any of
-``metric``, ``scenario``, ``backbone``, ``cameras``, ``seed``. Output: ``report.md`` with every table,
+``metric``, ``scenario``, ``backbone``, ``cameras``, ``seed`` (and optionally ``achieved_hours``, the hours a
+rung really holds, which the laws are fitted at, and ``lo``/``hi``, an interval shown beside each value).
+Without ``input``, the study's evaluate runs: their metrics (``points.csv``, fitted at each rung's achieved
+hours) and their bootstrap replicates (``replicates.parquet``), which every fit's bootstrap resamples.
+Output: ``report.md`` with every table,
 the skipped protocol steps and why, ``tables/*.csv|md``, ``figures/*.png`` and a manifest summary with
 the headline numbers (chosen estimator per scenario, hours for each FDE improvement with intervals).
 """
@@ -55,7 +59,8 @@ def settings_from(cfg: DictConfig) -> ProtocolSettings:
 
 
 def collect_evaluations(cfg: DictConfig, path: Path) -> Path:
-    """Concatenate the metrics.csv of every finished evaluate run of the grid into ``path``; list the rest."""
+    """Concatenate the metrics.csv of every finished evaluate run of the grid into ``path`` (and their
+    bootstrap replicates into ``replicates.parquet`` beside it); list the runs that are missing."""
     from e2e_scale.laws.data import SCENARIO_ORDER
 
     grid = evaluation_grid(cfg, task_overrides())
@@ -71,13 +76,23 @@ def collect_evaluations(cfg: DictConfig, path: Path) -> Path:
     metrics = pd.concat([registry.reader_of(a).metrics() for a in done], ignore_index=True)
     metrics = metrics[(metrics["split"] == cfg.fit_laws.split) & metrics["scenario"].isin(SCENARIO_ORDER)]
     metrics.to_csv(path, index=False)
+    reps = [registry.reader_of(a).replicates() for a in done]
+    reps = [
+        r[(r["split"] == cfg.fit_laws.split) & r["scenario"].isin(SCENARIO_ORDER)] for r in reps if len(r)
+    ]
+    if reps:
+        pd.concat(reps, ignore_index=True).to_parquet(path.parent / "replicates.parquet", index=False)
+    else:
+        log.warning(
+            "no evaluate run carries bootstrap replicates (built before them): values fitted as exact"
+        )
     log.info("fitting the metrics of %d of %d evaluate runs", len(done), len(grid))
     return path
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     from e2e_scale.laws.analyses import run_protocol
-    from e2e_scale.laws.data import build_curves, read_points
+    from e2e_scale.laws.data import attach_draws, build_curves, read_points
     from e2e_scale.laws.report import write_report
 
     settings = settings_from(cfg)
@@ -88,6 +103,9 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     points = read_points(path)
     dropped: list[dict[str, str]] = []
     curves, warnings = build_curves(points, dropped)
+    reps_path = out / "replicates.parquet"
+    if not cfg.fit_laws.input and reps_path.is_file():
+        curves = attach_draws(curves, pd.read_parquet(reps_path))
     log.info("fitting %d curves from %s (%d rows)", len(curves), path, len(points))
     analysis = run_protocol(curves, settings)
     analysis.warnings[:0] = warnings
@@ -164,6 +182,11 @@ class FitLawsReader(Reader):
             path = Path(self.summary.get("input", ""))
         return pd.read_csv(path) if path.is_file() else pd.DataFrame()
 
+    def replicates(self) -> pd.DataFrame:
+        """evaluate's bootstrap replicates the fits resampled (empty for a CSV input or old runs)."""
+        path = self.path / "replicates.parquet"
+        return pd.read_parquet(path) if path.is_file() else pd.DataFrame()
+
     def figures(self) -> list[Path]:
         return sorted((self.path / "figures").glob("*.png"))
 
@@ -173,6 +196,7 @@ class FitLaws(Stage):
     help = "fit the M1-M4 scaling laws and write the paper's tables and figures"
     inputs = (Input("evaluate", fan_in=True),)
     volatile = True  # keyed by which evaluate runs are finished
+    schema_version = 2  # 2: fitted at achieved hours, evaluate's replicates resampled, rungs table (#17, #13)
     reader = FitLawsReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:

@@ -27,11 +27,11 @@ def camera_counts(r: Runner, rows: list[dict]) -> None:
         c1s, c3s = r.scen_curves(b, k1), r.scen_curves(b, k3)
         for sc in [sc for sc in c1s if sc in c3s]:
             c1, c3 = c1s[sc], c3s[sc]
-            if rung not in c1.hours or rung not in c3.hours:
+            if rung not in c1.rungs or rung not in c3.rungs:
                 r.skip("cameras", f"{b}/{sc}", f"rung {rung:g} h missing for {k1} or {k3} cameras")
                 continue
-            v1 = c1.per_seed[:, int(np.flatnonzero(c1.hours == rung)[0])]
-            v3 = c3.per_seed[:, int(np.flatnonzero(c3.hours == rung)[0])]
+            v1 = c1.per_seed[:, int(np.flatnonzero(c1.rungs == rung)[0])]
+            v3 = c3.per_seed[:, int(np.flatnonzero(c3.rungs == rung)[0])]
             v1, v3 = v1[np.isfinite(v1)], v3[np.isfinite(v3)]
             f1, f3 = float(v1.mean()), float(v3.mean())
             lo = hi = np.nan

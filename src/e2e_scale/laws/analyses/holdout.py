@@ -29,7 +29,7 @@ def holdout(r: Runner, g: str, c: Curve, chosen: str, rows: list[dict]) -> None:
             "table1", where, f"no point at {fmt_rungs(missing)}, one of the {k} rungs the law is fitted on"
         )
         return
-    later = np.flatnonzero(c.hours > hours[-1])
+    later = np.flatnonzero(c.rungs > hours[-1])
     if later.size == 0:
         r.skip("table1", where, f"needs more than {k} rungs ({k} to fit, at least one to predict), has {c.n}")
         return
@@ -37,7 +37,7 @@ def holdout(r: Runner, g: str, c: Curve, chosen: str, rows: list[dict]) -> None:
     if res is None:
         r.skip("table1", where, f"{chosen} failed on the first {k} rungs: {err}")
         return
-    bf = r.boot(res, c.per_seed[:, idx], f"table1/{where}")
+    bf = r.boot(res, c, f"table1/{where}", idx)
     for j in later:
         target, actual = float(c.values[j]), float(c.hours[j])
         pred = float(res.invert(target))

@@ -27,7 +27,7 @@ def metrics(r: Runner, backbone: str, cameras: int, rows: list[dict], plots: dic
             r.skip("table3", f"{g}/{m}", f"{est} failed: {err}")
             continue
         r.flag_rising(res, f"{g}/{sc}/{m}")
-        bf = r.boot(res, c.per_seed / norm, f"table3/{g}/{m}")
+        bf = r.boot(res, c, f"table3/{g}/{m}", norm=norm)
         rows.append(
             {
                 "group": g,

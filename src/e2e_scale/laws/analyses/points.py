@@ -37,7 +37,7 @@ def points(r: Runner, g: str, c: Curve, rows: list[dict], plots: dict) -> None:
         plots["points"][c.scenario] = (c, fits)
         return
     held_out_after = float(r.ladder[max(usable) - 1])
-    test = np.flatnonzero(c.hours > held_out_after)
+    test = np.flatnonzero(c.rungs > held_out_after)
     if test.size == 0:
         r.skip("points", where, f"no point after {held_out_after:g} h to score the fits on")
         plots["points"][c.scenario] = (c, fits)
@@ -54,7 +54,7 @@ def points(r: Runner, g: str, c: Curve, rows: list[dict], plots: dict) -> None:
             continue
         x_test, y_test = c.hours[test], c.values[test]
         loss = float(rmse(res.predict(x_test), y_test))
-        bf = r.boot(res, c.per_seed[:, idx], f"points/{where}/{k}")
+        bf = r.boot(res, c, f"points/{where}/{k}", idx)
         lo = hi = sd = np.nan
         if bf is not None and bf.n_ok:
             lb = rmse(res.estimator.predict(bf.good, x_test), y_test)

@@ -19,6 +19,7 @@ from e2e_scale.laws.analyses.holdout import holdout
 from e2e_scale.laws.analyses.metrics import metrics
 from e2e_scale.laws.analyses.model_size import model_size
 from e2e_scale.laws.analyses.points import points
+from e2e_scale.laws.analyses.rungs import rungs
 from e2e_scale.laws.analyses.runner import Analysis, Runner, group_label, json_hours
 from e2e_scale.laws.analyses.selection import rule_text, select
 from e2e_scale.laws.analyses.table2 import all_rungs
@@ -27,6 +28,7 @@ from e2e_scale.laws.errors import LawInputError
 from e2e_scale.laws.settings import ProtocolSettings
 
 TABLES = (
+    "rungs",
     "selection",
     "table1",
     "table2",
@@ -79,6 +81,7 @@ def run(r: Runner) -> Analysis:
     rows: dict[str, list[dict]] = {k: [] for k in TABLES}
     table2_fits: dict[tuple[str, int, str], tuple[Any, ...]] = {}
     summary_groups: dict[str, Any] = {}
+    rungs(r, rows["rungs"])
     for backbone, cameras in groups:
         g = group_label(backbone, cameras)
         curves = r.scen_curves(backbone, cameras)
@@ -114,6 +117,12 @@ def run(r: Runner) -> Analysis:
             for row in rows["model_size"]
         },
         "skipped_steps": len(r.out.skipped),
+        "fitted_at": "achieved hours of each rung (nominal hours name the rungs)",
+        "rises_outside_interval": [
+            f"{row['group']}/{row['metric']}/{row['scenario']} at {row['rung_hours']:g} h"
+            for row in rows["rungs"]
+            if row["rise_outside_interval"]
+        ],
         "bootstrap": {
             "replicates": r.s.bootstrap.replicates,
             "method": r.s.bootstrap.method,

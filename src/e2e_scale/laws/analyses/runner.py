@@ -16,7 +16,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from e2e_scale.laws import fitting
-from e2e_scale.laws.bootstrap import BootstrapFit, bootstrap_fit, interval
+from e2e_scale.laws.bootstrap import BootstrapFit, bootstrap_fit, interval, rung_intervals
 from e2e_scale.laws.data import Curve, scenario_sort_key
 from e2e_scale.laws.errors import FitFailedError, LawInputError
 from e2e_scale.laws.fitting import FitResult
@@ -53,16 +53,40 @@ class Runner:
     def __init__(self, curves: dict[tuple, Curve], settings: ProtocolSettings, progress: bool) -> None:
         settings = settings.canonical()
         settings.check()
-        self.curves = curves
         self.s = settings
         self.level = settings.bootstrap.level
         self.out = Analysis()
         self.progress = progress
         self.bar: tqdm | None = None
+        self.curves = {k: self._with_intervals(k, c) for k, c in curves.items()}
         if settings.ladder_hours is not None:
             self.ladder = np.asarray(settings.ladder_hours, float)
         else:  # every hours value of the input: a curve lacking one that others have is named, not shifted
-            self.ladder = np.unique(np.concatenate([c.hours for c in curves.values()]))
+            self.ladder = np.unique(np.concatenate([c.rungs for c in curves.values()]))
+
+    def _with_intervals(self, key: tuple, c: Curve) -> Curve:
+        """``c`` with each rung's value interval: the resampling the fits use (evaluate's replicates and
+        the seeds), or, for one seed without replicates, the interval the input gives (display only)."""
+        from dataclasses import replace
+
+        spec = self.s.bootstrap
+        rng = np.random.default_rng([spec.seed, zlib.crc32(("rungs/" + "/".join(map(str, key))).encode())])
+        lo, hi = rung_intervals(c.per_seed, self.level, spec.replicates, rng, c.draws)
+        if c.draws is None and len(c.seeds) == 1 and c.lo is not None and c.hi is not None:
+            lo, hi = c.lo[0], c.hi[0]
+        return replace(c, value_lo=lo, value_hi=hi)
+
+    def interval_source(self, c: Curve) -> str:
+        """How the interval of ``c``'s values is made, in words (the rungs table and the report)."""
+        parts = []
+        if c.draws is not None and np.isfinite(c.draws).any():
+            parts.append("evaluate's bootstrap over test samples")
+        if len(c.seeds) > 1:
+            parts.append(f"{len(c.seeds)} seeds resampled")
+        if not parts:
+            has_input = c.lo is not None and np.isfinite(c.lo).any()
+            return "input lo/hi (shown; fits treat values as exact)" if has_input else "none (values exact)"
+        return " + ".join(parts)
 
     # ---- rungs by hours ----------------------------------------------------------------------------------
     def rungs(self, first: int, count: int) -> np.ndarray | None:
@@ -72,11 +96,12 @@ class Runner:
         return self.ladder[first : first + count]
 
     def take(self, c: Curve, hours: np.ndarray) -> tuple[np.ndarray | None, list[float]]:
-        """Indexes of ``hours`` in curve ``c``, or None and the rungs ``c`` has no point at."""
-        missing = [float(h) for h in hours if not np.any(np.isclose(c.hours, h, rtol=1e-9))]
+        """Indexes of the rungs named ``hours`` (nominal sizes) in curve ``c``, or None and the rungs ``c``
+        has no point at. The fits then use ``c.hours[idx]``: what those rungs hold."""
+        missing = [float(h) for h in hours if not np.any(np.isclose(c.rungs, h, rtol=1e-9))]
         if missing:
             return None, missing
-        return np.array([int(np.flatnonzero(np.isclose(c.hours, h, rtol=1e-9))[0]) for h in hours]), []
+        return np.array([int(np.flatnonzero(np.isclose(c.rungs, h, rtol=1e-9))[0]) for h in hours]), []
 
     def ladder_reason(self, need: int) -> str:
         return f"the ladder has {self.ladder.size} rungs ({fmt_rungs(self.ladder)}), this step needs {need}"
@@ -99,12 +124,16 @@ class Runner:
             self.warn(f"{where}: duplicate hours averaged: {res.diagnostics.duplicates_averaged}")
         return res, ""
 
-    def boot(self, res: FitResult, per_seed: np.ndarray, tag: str) -> BootstrapFit | None:
+    def boot(
+        self, res: FitResult, c: Curve, tag: str, idx: np.ndarray | slice = slice(None), norm: float = 1.0
+    ) -> BootstrapFit | None:
+        """Bootstrap of ``res``, fitted to rungs ``idx`` of ``c`` divided by ``norm``: seeds, evaluate's
+        replicates of each value (where ``c`` has them) and the fitting points resampled."""
         spec = self.s.bootstrap
         if spec.replicates <= 0:
             return None
         rng = np.random.default_rng([spec.seed, zlib.crc32(tag.encode())])
-        bf = bootstrap_fit(res, per_seed, spec, rng)
+        bf = bootstrap_fit(res, c.per_seed[:, idx] / norm, spec, rng, c.draws_at(idx, norm))
         if self.bar is not None:
             self.bar.update()
         if bf.n_ok < 0.5 * spec.replicates:

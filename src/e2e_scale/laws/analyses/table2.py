@@ -20,7 +20,7 @@ def all_rungs(
         r.skip("table2", where, f"{chosen} failed on all rungs: {err}")
         return None
     r.flag_rising(res, where)
-    bf = r.boot(res, c.per_seed / norm, f"table2/{where}")
+    bf = r.boot(res, c, f"table2/{where}", norm=norm)
     rows.append(
         {
             "group": g,
