@@ -134,6 +134,15 @@ def test_train_then_evaluate_writes_metrics_with_hours(world, capsys):
         assert doc["excluded"][split]["unlabelled"] > 0
     csv = pd.read_csv(ev / "metrics.csv")
     assert {"hours", "value", "metric", "scenario", "backbone", "cameras", "seed"} <= set(csv.columns)
+    # every value carries its bootstrap interval, and the run the hours the rung really holds
+    assert (csv["lo"] <= csv["value"] + 1e-9).all() and (csv["value"] <= csv["hi"] + 1e-9).all()
+    assert (csv["hi"] > csv["lo"]).any() and csv["achieved_hours"].iloc[0] == doc["rung_hours"]
+    assert doc["interval"]["level"] == 0.95 and doc["excluded"]["test"]["blocks"] > 1
+    reps = pd.read_parquet(ev / "replicates.parquet")
+    assert set(reps["split"]) == {"val", "test"} and reps["replicate"].max() + 1 == 1000
+    fde = reps[(reps.split == "test") & (reps.scenario == "all") & (reps.metric == "fde")]["value"]
+    row = csv[(csv.split == "test") & (csv.scenario == "all") & (csv.metric == "fde")].iloc[0]
+    assert np.quantile(fde, 0.025) == pytest.approx(row["lo"], rel=1e-3)
     assert (ev / "trajectories.png").stat().st_size > 0
 
 
@@ -179,3 +188,61 @@ def test_auto_precision_run_records_the_probe_and_is_keyed_by_its_decision(world
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         explicit = compose("train", overrides=[*args, "train.precision=bf16"])
     assert registry.artifact_for("train", explicit).path == run  # the same artifact as bf16 by hand
+
+
+def test_interval_covers_a_known_mean_at_its_level_and_is_seeded():
+    """Block bootstrap over iid normal errors: the 90 % interval covers the true mean ~90 % of the time."""
+    from e2e_scale.training import intervals
+
+    rng = np.random.default_rng(1)
+    sims, n, covered = 300, 120, 0
+    for k in range(sims):
+        fde = rng.normal(2.0, 0.5, n)
+        dist = np.stack([fde, fde], axis=1)  # (N, T=2): FDE is the last column
+        boot = intervals.resampling(np.array(["s"] * n), np.arange(n) * 5.0, 0.0, 400, 0.90, seed=k)
+        lo, hi = intervals.percentile(intervals.replicate_metrics(dist, boot, 2.0)["fde"], boot.level)
+        covered += lo <= 2.0 <= hi
+    assert 0.85 <= covered / sims <= 0.95  # binomial sd of the share: 1.7 %
+    a = intervals.resampling(np.array(["a"] * 6 + ["b"] * 6), np.arange(12) * 10.0, 30.0, 50, 0.95, 3)
+    b = intervals.resampling(np.array(["a"] * 6 + ["b"] * 6), np.arange(12) * 10.0, 30.0, 50, 0.95, 3)
+    c = intervals.resampling(np.array(["a"] * 6 + ["b"] * 6), np.arange(12) * 10.0, 30.0, 50, 0.95, 4)
+    assert np.array_equal(a.counts, b.counts) and not np.array_equal(a.counts, c.counts)
+    # 30 s blocks of each session: frames 0-20 s of a, 30-50 s of a, 60-110 s of b in 30 s blocks
+    assert list(a.codes) == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3] and a.counts.shape == (50, 4)
+    assert np.allclose(a.counts.sum(axis=1), 4)  # each replicate draws as many blocks as there are
+
+
+def test_block_resampling_is_wider_than_frames_on_correlated_errors_and_rungs_stay_paired():
+    from e2e_scale.training import intervals
+
+    rng = np.random.default_rng(0)
+    sessions = np.repeat([f"s{i}" for i in range(8)], 60)
+    t = np.tile(np.arange(60) * 5.0, 8)
+    level = rng.normal(0.0, 1.0, 8)[np.repeat(np.arange(8), 60)]  # each session's own offset
+    fde = np.abs(2.0 + level + rng.normal(0, 0.1, sessions.size))
+    dist = np.stack([fde, fde], axis=1)
+    width = {}
+    for block in (0.0, 300.0):
+        boot = intervals.resampling(sessions, t, block, 500, 0.95, 0)
+        lo, hi = intervals.percentile(intervals.replicate_metrics(dist, boot, 2.0)["fde"], 0.95)
+        width[block] = hi - lo
+    assert width[300.0] > 3 * width[0.0]  # frames of one session are not independent evidence
+    # two rungs on the same samples draw the same blocks: their difference is far tighter than either
+    boot = intervals.resampling(sessions, t, 300.0, 500, 0.95, 0)
+    r1 = intervals.replicate_metrics(dist, boot, 2.0)["fde"]
+    r2 = intervals.replicate_metrics(dist - 0.1, boot, 2.0)["fde"]
+    assert np.allclose(r1 - r2, 0.1)
+    table = pd.DataFrame({"action": ["lane_keep"] * (sessions.size - 1) + ["turn"]})
+    reps = intervals.grouped_replicates(dist, table, boot, 2.0, metrics.SCENARIOS)
+    assert set(reps) == {"all", "lane_keeping", "turning"}
+    assert np.isnan(reps["turning"]["fde"]).any()  # replicates that drew no block with the one turn
+    pred = np.stack([dist, np.zeros_like(dist)], axis=-1)  # displacement from the origin = dist
+    g = metrics.grouped_metrics(pred, np.zeros_like(pred), table)
+    g = intervals.attach_intervals(g, reps, 0.95)
+    assert g["all"]["fde_lo"] < g["all"]["fde"] < g["all"]["fde_hi"]
+    row = next(
+        r
+        for r in metrics.long_rows({"test": g}, {"hours": 1.0})
+        if r["scenario"] == "all" and r["metric"] == "fde"
+    )
+    assert (row["lo"], row["hi"]) == (g["all"]["fde_lo"], g["all"]["fde_hi"])

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -209,3 +210,60 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
     assert set(sel["fit_hours"]) == {"1-32"} and set(sel["val_hours"]) == {"64-128"}
     pts = pd.read_csv(path / "tables" / "points.csv")
     assert set(pts["test_hours"].astype(str)) == {"256"}  # 512 h was never evaluated: not invented
+
+
+def test_study_fit_uses_achieved_hours_and_resamples_the_evaluate_replicates(tmp_path):
+    """A rung that holds 6.5 h instead of its nominal 8 h is fitted at 6.5 h; evaluate's bootstrap
+    replicates of each value give every rung an interval and widen the fits' intervals."""
+    from hydra import compose, initialize_config_dir
+
+    from e2e_scale.config import CONFIG_DIR
+    from e2e_scale.stages.fit_laws import evaluation_grid
+    from e2e_scale.store import Artifact, BuildResult, publish
+
+    overrides = [f"paths.root={tmp_path}", "ladder.min_hours=1", "ladder.max_hours=64", "dataset=16h"]
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(config_name="fit-laws", overrides=overrides)
+    achieved = {8.0: 6.5}
+    z = np.random.default_rng(0).normal(size=200)  # the same draw for every rung: paired, as evaluate's
+    for art in evaluation_grid(cfg):
+        hours = float(art.name.split("-")[1].rstrip("h"))
+        held = achieved.get(hours, hours)
+        value = 0.8 + 2.0 * held**-0.35  # an exact M2 curve at the hours the rung holds
+
+        def write(tmp, hours=hours, held=held, value=value):
+            meta = {"hours": hours, "achieved_hours": held, "backbone": "rn18", "cameras": 1, "seed": 0}
+            rows = [
+                {**meta, "split": "test", "scenario": "all", "metric": m, "value": value * k}
+                for m, k in (("fde", 1.0), ("ade", 0.5), ("mr", 0.2))
+            ]
+            pd.DataFrame(rows).to_csv(tmp / "metrics.csv", index=False)
+            reps = pd.DataFrame(
+                [
+                    {**r, "replicate": b, "value": r["value"] * (1 + 0.03 * z[b])}
+                    for r in rows
+                    for b in range(z.size)
+                ]
+            )
+            reps.to_parquet(tmp / "replicates.parquet", index=False)
+            return BuildResult()
+
+        publish(Artifact("evaluate", art.name, art.key, art.root), "", write)
+    assert main(["fit-laws", *overrides, "fit_laws.bootstrap.replicates=50"]) == 0
+    (path,) = (tmp_path / "fit-laws").glob("demo-study-*")
+    rungs = pd.read_csv(path / "tables" / "rungs.csv")
+    fde = rungs[(rungs.metric == "fde") & (rungs.scenario == "all")].set_index("rung_hours")
+    assert fde.loc[8.0, "achieved_hours"] == 6.5 and fde.loc[4.0, "achieved_hours"] == 4.0
+    assert (fde["lo"] < fde["value"]).all() and (fde["value"] < fde["hi"]).all()
+    assert set(fde["interval"]) == {"evaluate's bootstrap over test samples"}
+    half = (fde["hi"] - fde["lo"]) / 2 / fde["value"]  # ±1.96 * 3 % of the value
+    assert half.between(0.04, 0.08).all()
+    comp = pd.read_csv(path / "tables" / "comparison.csv")
+    m2 = comp[(comp.estimator == "M2") & (comp.scenario == "all")].iloc[0]
+    # exact at the achieved hours; at the nominal 8 h the same values would leave a log residual
+    assert m2["rmsle"] < 1e-4 and m2["c"] == pytest.approx(-0.35, abs=1e-3)
+    t2 = pd.read_csv(path / "tables" / "table2.csv").iloc[0]
+    assert t2["c_lo"] < t2["c"] < t2["c_hi"]  # the values' noise reaches the law's parameters
+    report = (path / "report.md").read_text()
+    assert "achieved" in report and "evaluate's own bootstrap" in report
+    assert (path / "replicates.parquet").is_file()
