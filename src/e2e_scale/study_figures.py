@@ -40,16 +40,48 @@ def _group(backbone: Any, cameras: Any) -> str:
     return f"{backbone}-{int(cameras)}cam"
 
 
+def _yerr(y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """(2, n) error bar lengths of ``y`` from its interval ends (None: no finite interval)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    if not (np.isfinite(lo) & np.isfinite(hi)).any():
+        return None
+    lo, hi = np.where(np.isfinite(lo), lo, y), np.where(np.isfinite(hi), hi, y)
+    return np.vstack([np.clip(y - lo, 0, None), np.clip(hi - y, 0, None)])
+
+
+def _rung_interval(
+    g_df: pd.DataFrame, mean: pd.Series, intervals: pd.DataFrame | None, group: str, scenario: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ends of each rung's mean in ``mean`` (indexed by nominal hours): fit-laws' rungs table
+    (seeds and test samples resampled) where given, else the run's own ``lo``/``hi`` for one seed."""
+    nan = np.full(len(mean), np.nan)
+    if intervals is not None and len(intervals):
+        t = intervals[(intervals["group"] == group) & (intervals["scenario"] == scenario)]
+        if "metric" in t and "metric" in g_df and g_df["metric"].nunique() == 1:
+            t = t[t["metric"] == g_df["metric"].iloc[0]]
+        t = t.groupby("rung_hours")[["lo", "hi"]].mean()
+        if len(t):
+            return t["lo"].reindex(mean.index).to_numpy(float), t["hi"].reindex(mean.index).to_numpy(float)
+    if {"lo", "hi"} <= set(g_df.columns) and g_df.groupby("hours")["seed"].nunique().max() == 1:
+        by = g_df.groupby("hours")[["lo", "hi"]].mean()
+        return by["lo"].reindex(mean.index).to_numpy(float), by["hi"].reindex(mean.index).to_numpy(float)
+    return nan, nan
+
+
 def scaling_by_action(
     points: pd.DataFrame,
     laws: dict[tuple[str, str], tuple[str, Law]],
     path: Path,
     metric_label: str = "FDE [m]",
     dpi: int = 110,
+    intervals: pd.DataFrame | None = None,
 ) -> Path | None:
     """One panel per action type: the metric against hours per backbone/cameras group (mean over seeds,
-    seeds as small dots) with the group's fitted law (``laws[(group, scenario)] = (estimator, law)``),
-    extended a factor of four beyond the largest rung: the paper's Figure 1 on this study's numbers."""
+    seeds as small dots, each rung's interval as an error bar) with the group's fitted law
+    (``laws[(group, scenario)] = (estimator, law)``), extended a factor of four beyond the largest rung:
+    the paper's Figure 1 on this study's numbers. Points sit at the hours each rung holds
+    (``achieved_hours`` where the table has it), where the laws are fitted; ``intervals`` is fit-laws'
+    rungs table (group, scenario, rung_hours, lo, hi), else a single seed's own ``lo``/``hi``."""
     if points.empty:
         return None
     scenarios = [s for s in SCENARIO_ORDER if s in set(points["scenario"])]
@@ -66,12 +98,39 @@ def scaling_by_action(
         for (b, c), g_df in sub.groupby(["backbone", "cameras"]):
             g = _group(b, c)
             mean = g_df.groupby("hours")["value"].mean()
+            x = mean.index.to_numpy(float)
+            if "achieved_hours" in g_df:
+                x = (
+                    g_df.groupby("hours")["achieved_hours"]
+                    .mean()
+                    .reindex(mean.index)
+                    .fillna(mean.index.to_series())
+                )
+                x = x.to_numpy(float)
             if g_df["seed"].nunique() > 1:
-                ax.plot(g_df["hours"], g_df["value"], ".", color=colour[g], ms=3, alpha=0.5)
-            ax.plot(mean.index, mean.to_numpy(), "o", color=colour[g], ms=5, label=f"{g} observed")
+                ax.plot(
+                    g_df["hours"].map(dict(zip(mean.index, x, strict=True))),
+                    g_df["value"],
+                    ".",
+                    color=colour[g],
+                    ms=3,
+                    alpha=0.5,
+                )
+            y = mean.to_numpy(float)
+            lo, hi = _rung_interval(g_df, mean, intervals, g, sc)
+            ax.errorbar(
+                x,
+                y,
+                yerr=_yerr(y, lo, hi),
+                fmt="o",
+                color=colour[g],
+                ms=5,
+                capsize=3,
+                label=f"{g} observed (interval)",
+            )
             if (g, sc) in laws:
                 name, law = laws[(g, sc)]
-                xs = np.geomspace(float(mean.index.min()), float(mean.index.max()) * 4.0, 200)
+                xs = np.geomspace(float(x.min()), float(x.max()) * 4.0, 200)
                 ax.plot(xs, law(xs), "-", color=colour[g], label=f"{g} {name} fit")
         ax.set_title(SCENARIO_LABELS.get(sc, sc), fontsize=9)
         _hours_axis(ax)
@@ -89,8 +148,9 @@ def closed_vs_open_loop(
     baseline: pd.DataFrame | None = None,
     dpi: int = 110,
 ) -> Path | None:
-    """Two panels against training hours: open-loop FDE (mean over seeds; the constant-velocity baseline
-    dashed) and closed-loop MDBF with its Poisson interval as error bars; a run without failure has no
+    """Two panels against training hours: open-loop FDE (mean over seeds, with the run's bootstrap interval
+    for one seed or the seeds' standard deviation for several; the constant-velocity baseline dashed) and
+    closed-loop MDBF with its Poisson interval as error bars; a run without failure has no
     estimate, only a lower bound, drawn as an upward triangle at that bound with an arrow.
 
     ``fde``: hours, value, backbone, cameras, seed (one metric, scenario and split); ``mdbf``: hours,
@@ -106,7 +166,11 @@ def closed_vs_open_loop(
     colour = {g: f"C{i}" for i, g in enumerate(groups)}
     for (b, c), g_df in fde.groupby(["backbone", "cameras"]):
         mean = g_df.groupby("hours")["value"].agg(["mean", "std", "count"])
-        err = np.where(mean["count"] > 1, mean["std"].fillna(0.0), 0.0)
+        err: Any = np.where(mean["count"] > 1, mean["std"].fillna(0.0), 0.0)
+        if {"lo", "hi"} <= set(g_df.columns) and (mean["count"] == 1).all():
+            ends = g_df.groupby("hours")[["lo", "hi"]].mean()
+            bars = _yerr(mean["mean"].to_numpy(float), ends["lo"].to_numpy(float), ends["hi"].to_numpy(float))
+            err = err if bars is None else bars
         g = _group(b, c)
         ax_o.errorbar(mean.index, mean["mean"], yerr=err, fmt="o-", color=colour[g], ms=4, capsize=3, label=g)
     if baseline is not None and not baseline.empty:

@@ -12,7 +12,7 @@ import pandas as pd
 from e2e_scale import __version__, study_figures
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
 from e2e_scale.report.fit import skipped
-from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_sd, num, sample_runs
+from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_ci, num, sample_runs
 from e2e_scale.stages import registry
 from e2e_scale.store import git_revision, host_record
 from e2e_scale.study import Study, fitted_law
@@ -32,8 +32,16 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
     if metrics.empty:
         d.p("No evaluated run yet.")
         return
+    level = float(s.cfg.evaluate.interval.level)
+    rung_iv = s.fit_tables().get("rungs", pd.DataFrame())
+    if len(rung_iv) and str(s.cfg.fit_laws.split) != split:
+        rung_iv = pd.DataFrame()
     d.p(
-        "Mean over seeds (± standard deviation where a rung has several). The constant-velocity baseline "
+        f"Each value with its {level:.0%} bootstrap interval over the {split} samples (evaluate resamples "
+        f"blocks of {float(s.cfg.evaluate.interval.block_s):g} s of one session: nearby frames are not "
+        "independent evidence); where a rung has several seeds, the mean over seeds with fit-laws' interval "
+        "over seeds and samples and the seeds' standard deviation. `achieved (h)` is what the rung holds, "
+        "the hours the laws are fitted at. The constant-velocity baseline "
         "drives straight ahead at the current speed on the same samples; every rung should beat it, or the "
         "curve measures an unfinished optimisation rather than data."
         + (
@@ -47,12 +55,22 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
     for (h, b, c), g in allm.groupby(["hours", "backbone", "cameras"]):
         row: dict[str, Any] = {
             "rung (h)": hours(h),
+            "achieved (h)": num(g["achieved_hours"].mean(), 4) if "achieved_hours" in g else "–",
             "backbone": b,
             "cameras": int(c),
             "seeds": g["seed"].nunique(),
         }
         for metric, label in (("fde", "FDE [m]"), ("ade", "ADE [m]"), ("mr", "MR@2m")):
-            row[label] = mean_sd(g.loc[g["metric"] == metric, "value"])
+            iv = None
+            if len(rung_iv):
+                t = rung_iv[
+                    (rung_iv["group"] == f"{b}-{int(c)}cam")
+                    & (rung_iv["metric"] == metric)
+                    & (rung_iv["scenario"] == "all")
+                    & np.isclose(rung_iv["rung_hours"], h)
+                ]
+                iv = (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+            row[label] = mean_ci(g[g["metric"] == metric], iv)
         if len(base):
             gb = base[(base["scenario"] == "all") & (base["hours"] == h) & (base["backbone"] == b)]
             gb = gb[gb["cameras"] == c]
@@ -69,17 +87,23 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
     d.table(pd.DataFrame(rows))
     d.h(3, "FDE per action type")
     fde = metrics[(metrics["metric"] == "fde") & metrics["scenario"].isin(SCENARIO_ORDER)]
-    wide = fde.groupby(["hours", "backbone", "cameras", "scenario"])["value"].mean().unstack("scenario")
-    table = pd.DataFrame(
-        {
-            "rung (h)": [hours(i[0]) for i in wide.index],
-            "backbone": [i[1] for i in wide.index],
-            "cameras": [int(i[2]) for i in wide.index],
-        }
-    )
-    for sc in [x for x in SCENARIO_ORDER if x in wide.columns]:
-        table[f"{SCENARIO_LABELS.get(sc, sc)} FDE [m]"] = [num(v) for v in wide[sc]]
-    d.table(table)
+    present = [x for x in SCENARIO_ORDER if x in set(fde["scenario"])]
+    by_rung = []
+    for (h, b, c), g in fde.groupby(["hours", "backbone", "cameras"]):
+        row = {"rung (h)": hours(h), "backbone": b, "cameras": int(c)}
+        for sc in present:
+            iv = None
+            if len(rung_iv):
+                t = rung_iv[
+                    (rung_iv["group"] == f"{b}-{int(c)}cam")
+                    & (rung_iv["metric"] == "fde")
+                    & (rung_iv["scenario"] == sc)
+                    & np.isclose(rung_iv["rung_hours"], h)
+                ]
+                iv = (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+            row[f"{SCENARIO_LABELS.get(sc, sc)} FDE [m]"] = mean_ci(g[g["scenario"] == sc], iv)
+        by_rung.append(row)
+    d.table(pd.DataFrame(by_rung))
     for r in sample_runs(s.evaluated(), n_sample_runs):
         w.copy_figure(
             r.evaluate,
@@ -111,13 +135,16 @@ def scaling_section(w: Writer, s: Study, split: str) -> None:
         points = points[points["split"] == split]
     laws = _laws(table2) if not table2.empty else {}
     unit = METRIC_LABELS.get(metric, metric.upper()) + (" [m]" if metric in ("fde", "ade") else "")
+    rung_table = s.fit_tables().get("rungs", pd.DataFrame())
     path = study_figures.scaling_by_action(
-        points, laws, w.fig_path("study-scaling_by_action.png"), unit, w.dpi
+        points, laws, w.fig_path("study-scaling_by_action.png"), unit, w.dpi, rung_table
     )
+    level = float(s.cfg.fit_laws.bootstrap.level)
     w.own_figure(
         path,
         f"{unit} against training hours per action type and backbone, with the law fit-laws chose for each "
-        "(Table 2), extended ×4 beyond the largest rung",
+        f"(Table 2), extended ×4 beyond the largest rung; error bars: each rung's {level:.0%} interval "
+        "(test samples and seeds resampled), points at the hours each rung holds",
     )
     if path is None:
         d.p("No fitted points.")

@@ -108,6 +108,24 @@ def mean_sd(values: pd.Series, digits: int = 3) -> str:
     return f"{num(v.mean(), digits)} ± {num(v.std(ddof=1), digits)}"
 
 
+def mean_ci(rows: pd.DataFrame, interval: tuple[float, float] | None = None, digits: int = 3) -> str:
+    """``value [lo, hi]``: one run's value with its bootstrap interval (``lo``/``hi`` columns), or the mean
+    over seeds with ``interval`` (fit-laws' seeds-and-samples interval) and the seeds' ± sd."""
+    v = rows["value"].dropna().to_numpy(float)
+    if not len(v):
+        return "–"
+    if (
+        len(v) == 1
+        and {"lo", "hi"} <= set(rows.columns)
+        and np.isfinite(rows[["lo", "hi"]].to_numpy(float)).all()
+    ):
+        return f"{num(v[0], digits)} [{num(rows['lo'].iloc[0], digits)}, {num(rows['hi'].iloc[0], digits)}]"
+    if interval is not None and all(np.isfinite(interval)):
+        sd = f" ± {num(v.std(ddof=1), digits)} sd" if len(v) > 1 else ""
+        return f"{num(v.mean(), digits)} [{num(interval[0], digits)}, {num(interval[1], digits)}]{sd}"
+    return mean_sd(rows["value"], digits)
+
+
 def hours(h: float) -> str:
     return f"{h:g}"
 
