@@ -24,6 +24,21 @@ def _open_loop(s: Study, split: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     return m[m["split"] == split], b[b["split"] == split] if len(b) else b
 
 
+def _rung_ci(
+    rungs: pd.DataFrame, group: str, metric: str, scenario: str, h: float
+) -> tuple[float, float] | None:
+    """fit-laws' interval of one rung's value (its rungs table), None where it has none."""
+    if rungs.empty:
+        return None
+    t = rungs[
+        (rungs["group"] == group)
+        & (rungs["metric"] == metric)
+        & (rungs["scenario"] == scenario)
+        & np.isclose(rungs["rung_hours"], h)
+    ]
+    return (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+
+
 def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> None:
     d = w.doc
     d.h(2, "3. Open-loop results per rung")
@@ -61,15 +76,7 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
             "seeds": g["seed"].nunique(),
         }
         for metric, label in (("fde", "FDE [m]"), ("ade", "ADE [m]"), ("mr", "MR@2m")):
-            iv = None
-            if len(rung_iv):
-                t = rung_iv[
-                    (rung_iv["group"] == f"{b}-{int(c)}cam")
-                    & (rung_iv["metric"] == metric)
-                    & (rung_iv["scenario"] == "all")
-                    & np.isclose(rung_iv["rung_hours"], h)
-                ]
-                iv = (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+            iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", metric, "all", h)
             row[label] = mean_ci(g[g["metric"] == metric], iv)
         if len(base):
             gb = base[(base["scenario"] == "all") & (base["hours"] == h) & (base["backbone"] == b)]
@@ -92,15 +99,7 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
     for (h, b, c), g in fde.groupby(["hours", "backbone", "cameras"]):
         row = {"rung (h)": hours(h), "backbone": b, "cameras": int(c)}
         for sc in present:
-            iv = None
-            if len(rung_iv):
-                t = rung_iv[
-                    (rung_iv["group"] == f"{b}-{int(c)}cam")
-                    & (rung_iv["metric"] == "fde")
-                    & (rung_iv["scenario"] == sc)
-                    & np.isclose(rung_iv["rung_hours"], h)
-                ]
-                iv = (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+            iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", sc, h)
             row[f"{SCENARIO_LABELS.get(sc, sc)} FDE [m]"] = mean_ci(g[g["scenario"] == sc], iv)
         by_rung.append(row)
     d.table(pd.DataFrame(by_rung))
