@@ -212,7 +212,7 @@ def test_without_input_it_fits_the_evaluate_artifacts_of_the_composed_config(tmp
     assert set(pts["test_hours"].astype(str)) == {"256"}  # 512 h was never evaluated: not invented
 
 
-def test_study_fit_uses_achieved_hours_and_resamples_the_evaluate_replicates(tmp_path):
+def test_study_fit_uses_achieved_hours_and_resamples_the_evaluate_replicates(tmp_path, monkeypatch):
     """A rung that holds 6.5 h instead of its nominal 8 h is fitted at 6.5 h; evaluate's bootstrap
     replicates of each value give every rung an interval and widen the fits' intervals."""
     from hydra import compose, initialize_config_dir
@@ -249,8 +249,23 @@ def test_study_fit_uses_achieved_hours_and_resamples_the_evaluate_replicates(tmp
             return BuildResult()
 
         publish(Artifact("evaluate", art.name, art.key, art.root), "", write)
+    from matplotlib.axes import Axes
+
+    bars: list[np.ndarray] = []  # every error bar drawn: each figure's observed points carry their interval
+    original = Axes.errorbar
+
+    def spy(self, x, y, *args, **kw):
+        if kw.get("yerr") is not None:
+            bars.append(np.asarray(kw["yerr"]))
+        return original(self, x, y, *args, **kw)
+
+    monkeypatch.setattr(Axes, "errorbar", spy)
     assert main(["fit-laws", *overrides, "fit_laws.bootstrap.replicates=50"]) == 0
     (path,) = (tmp_path / "fit-laws").glob("demo-study-*")
+    figures = sorted(p.name for p in (path / "figures").glob("*.png"))
+    assert {"table2_rn18-1cam.png", "table3_rn18-1cam.png", "comparison_rn18-1cam.png"} <= set(figures)
+    # one bar set per curve panel: table2 (1 curve), table3 (3 metrics), comparison and points (1 each)
+    assert len(bars) >= 6 and all(b.shape == (2, 7) and (b > 0).all() for b in bars)
     rungs = pd.read_csv(path / "tables" / "rungs.csv")
     fde = rungs[(rungs.metric == "fde") & (rungs.scenario == "all")].set_index("rung_hours")
     assert fde.loc[8.0, "achieved_hours"] == 6.5 and fde.loc[4.0, "achieved_hours"] == 4.0

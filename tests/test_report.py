@@ -110,6 +110,44 @@ def test_closed_vs_open_loop_figure_draws_intervals_and_lower_bounds(tmp_path):
     assert study_figures.closed_vs_open_loop(fde, mdbf.iloc[:0], tmp_path / "g.png") is None
 
 
+def test_scaling_figure_draws_each_rungs_interval_at_its_achieved_hours(tmp_path, monkeypatch):
+    from matplotlib.axes import Axes
+
+    calls: list[tuple] = []
+    original = Axes.errorbar
+
+    def spy(self, x, y, *args, **kw):
+        calls.append((np.asarray(x, float), np.asarray(y, float), kw.get("yerr")))
+        return original(self, x, y, *args, **kw)
+
+    monkeypatch.setattr(Axes, "errorbar", spy)
+    points = pd.DataFrame(
+        {
+            "hours": [1.0, 2.0, 4.0],
+            "achieved_hours": [1.0, 2.0, 3.5],  # the 4 h rung holds 3.5 h
+            "value": [3.0, 2.0, 1.5],
+            "lo": [2.5, 1.8, 1.2],
+            "hi": [3.6, 2.3, 1.9],
+            "scenario": "all",
+            "backbone": "rn18",
+            "cameras": 1,
+            "seed": 0,
+            "metric": "fde",
+        }
+    )
+    path = study_figures.scaling_by_action(points, {}, tmp_path / "s.png")
+    assert path is not None and path.stat().st_size > 5_000
+    ((x, _y, yerr),) = calls
+    assert list(x) == [1.0, 2.0, 3.5] and np.allclose(yerr, [[0.5, 0.2, 0.3], [0.6, 0.3, 0.4]])
+    # with fit-laws' rungs table (seeds and samples resampled) its interval wins
+    table = pd.DataFrame(
+        {"group": "rn18-1cam", "metric": "fde", "scenario": "all", "rung_hours": [1.0, 2.0, 4.0]}
+    ).assign(lo=[2.0, 1.0, 1.0], hi=[4.0, 3.0, 2.0])
+    calls.clear()
+    study_figures.scaling_by_action(points, {}, tmp_path / "t.png", intervals=table)
+    assert np.allclose(calls[0][2], [[1.0, 1.0, 0.5], [1.0, 1.0, 0.5]])
+
+
 # ---- on the tiny study -------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tiny_study(tmp_path_factory):
