@@ -148,6 +148,29 @@ def test_scaling_figure_draws_each_rungs_interval_at_its_achieved_hours(tmp_path
     assert np.allclose(calls[0][2], [[1.0, 1.0, 0.5], [1.0, 1.0, 0.5]])
 
 
+def test_rises_are_judged_against_the_interval_and_the_training_figures():
+    from e2e_scale.report.results import diagnose_rises
+
+    nan = float("nan")
+    ladder = pd.DataFrame(
+        {  # a demo ladder measured on this machine: 2 h and 8 h rise, 8 h trained as many steps as 4 h
+            "hours": [1.0, 2.0, 4.0, 8.0],
+            "value": [1.237, 1.368, 1.120, 1.850],
+            "lo": [1.004, 1.082, 0.892, 1.536],
+            "hi": [1.502, 1.704, 1.374, 2.178],
+            "seeds": 1,
+            "steps": [360, 546, 724, 724],
+            "last_loss": [0.18, 0.23, 0.14, 0.46],
+        }
+    )
+    two, eight = diagnose_rises(ladder)
+    assert two.startswith("1 h → 2 h") and "noise" in two and "not sample noise" not in two
+    assert "not sample noise" in eight and "optimisation" in eight and "724 steps" in eight
+    seedless = ladder.assign(steps=nan, last_loss=nan)
+    assert "run `seeds=[0,1,2]`" in diagnose_rises(seedless)[1]
+    assert diagnose_rises(ladder.assign(value=[4.0, 3.0, 2.0, 1.0])) == []
+
+
 # ---- on the tiny study -------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tiny_study(tmp_path_factory):

@@ -24,6 +24,45 @@ def _open_loop(s: Study, split: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     return m[m["split"] == split], b[b["split"] == split] if len(b) else b
 
 
+def diagnose_rises(ladder: pd.DataFrame, unit: str = "m") -> list[str]:
+    """One line per rung whose metric rises over the previous rung's, and why as far as the study shows.
+
+    ``ladder``: one group's rungs in ascending hours with ``hours``, ``value``, ``lo``, ``hi`` (the value's
+    interval; NaN: none), ``seeds``, ``steps`` and ``last_loss`` (the train run's; NaN: unknown). A rise
+    that the larger rung's interval covers is within the test samples' noise; one beyond it is not, and a
+    larger rung that trained no more steps to a higher final loss points at optimisation.
+    """
+    out = []
+    rows = ladder.sort_values("hours").reset_index(drop=True)
+    for j in range(1, len(rows)):
+        a, b = rows.iloc[j - 1], rows.iloc[j]
+        if not b["value"] > a["value"]:
+            continue
+        head = (
+            f"{a['hours']:g} h → {b['hours']:g} h: {a['value']:.3f} → {b['value']:.3f} {unit} "
+            f"(+{b['value'] - a['value']:.3f})"
+        )
+        if not np.isfinite(b["lo"]):
+            out.append(f"{head}: no interval to judge it by")
+            continue
+        if b["lo"] <= a["value"]:
+            out.append(f"{head}: inside the larger rung's interval [{b['lo']:.3f}, {b['hi']:.3f}]: noise")
+            continue
+        why = f"{head}: beyond the larger rung's interval [{b['lo']:.3f}, {b['hi']:.3f}], not sample noise"
+        steps_a, steps_b, loss_a, loss_b = a["steps"], b["steps"], a["last_loss"], b["last_loss"]
+        if np.isfinite(steps_b) and np.isfinite(loss_b) and steps_b <= steps_a and loss_b > loss_a:
+            why += (
+                f"; optimisation: it trained {steps_b:.0f} steps (the smaller rung {steps_a:.0f}) to a final "
+                f"training loss of {loss_b:.3f} (the smaller rung {loss_a:.3f}), i.e. it is under-trained"
+            )
+        elif int(b["seeds"]) <= 1:
+            why += "; one seed: a seed's luck or the data (run `seeds=[0,1,2]` to tell them apart)"
+        else:
+            why += f"; {int(b['seeds'])} seeds agree: the data of this rung"
+        out.append(why)
+    return out
+
+
 def _rung_ci(
     rungs: pd.DataFrame, group: str, metric: str, scenario: str, h: float
 ) -> tuple[float, float] | None:
@@ -37,6 +76,46 @@ def _rung_ci(
         & np.isclose(rungs["rung_hours"], h)
     ]
     return (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+
+
+def _rises_section(w: Writer, s: Study, allm: pd.DataFrame, rung_iv: pd.DataFrame) -> None:
+    """Every rise of FDE over the ladder, judged against its interval and the train runs' own figures."""
+    fde = allm[allm["metric"] == "fde"]
+    train = {}  # evaluate run name -> its train run's (total steps, last-step loss)
+    for r in s.evaluated():
+        summ = registry.reader_of(r.train).summary if r.train.complete else {}
+        train[r.evaluate.name] = (
+            float(summ.get("total_steps", np.nan)),
+            float(summ.get("last_loss", np.nan)),
+        )
+    lines = []
+    for (b, c), g in fde.groupby(["backbone", "cameras"]):
+        rows = []
+        for h, gh in g.groupby("hours"):
+            iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", "all", h)
+            if iv is None and len(gh) == 1 and {"lo", "hi"} <= set(gh.columns):
+                iv = (float(gh["lo"].iloc[0]), float(gh["hi"].iloc[0]))
+            runs = [train.get(name, (np.nan, np.nan)) for name in gh.get("run", pd.Series(dtype=str))]
+            rows.append(
+                {
+                    "hours": float(h),
+                    "value": float(gh["value"].mean()),
+                    "lo": iv[0] if iv else np.nan,
+                    "hi": iv[1] if iv else np.nan,
+                    "seeds": gh["seed"].nunique(),
+                    "steps": float(np.nanmean([x[0] for x in runs])) if runs else np.nan,
+                    "last_loss": float(np.nanmean([x[1] for x in runs])) if runs else np.nan,
+                }
+            )
+        lines += [f"{b}-{int(c)}cam, {x}" for x in diagnose_rises(pd.DataFrame(rows))]
+    if lines:
+        w.doc.p(
+            "**FDE rises over the ladder** (judged against the larger rung's interval; the training figures "
+            "are each train run's total steps and last-step loss):"
+        )
+        w.doc.bullets(lines)
+    else:
+        w.doc.p("FDE falls at every rise of the ladder.")
 
 
 def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> None:
@@ -92,6 +171,7 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
             row["CV FDE [m]"] = "n/a"
         rows.append(row)
     d.table(pd.DataFrame(rows))
+    _rises_section(w, s, allm, rung_iv)
     d.h(3, "FDE per action type")
     fde = metrics[(metrics["metric"] == "fde") & metrics["scenario"].isin(SCENARIO_ORDER)]
     present = [x for x in SCENARIO_ORDER if x in set(fde["scenario"])]
