@@ -30,14 +30,15 @@ SECTIONS = (
     "## 2. Training schedules (Figure 3)",
     "### FDE per rung vs constant-velocity baseline",
     "## 4. Scaling curves per action type and backbone (Figure 1)",
-    "### 5.1 Estimator selection",
-    "### 5.3 Table 1",
-    "### 5.4 Table 2",
-    "### 5.5 Table 3",
-    "### 5.6 Extrapolation",
-    "### 5.7 Number of points",
-    "### 5.8 Model size",
-    "### 5.9 Cameras",
+    "### 5.1 The rungs fitted",
+    "### 5.2 Estimator selection",
+    "### 5.4 Table 1",
+    "### 5.5 Table 2",
+    "### 5.6 Table 3",
+    "### 5.7 Extrapolation",
+    "### 5.8 Number of points",
+    "### 5.9 Model size",
+    "### 5.10 Cameras",
     "## 6. Closed loop: MDBF against training hours",
     "## 7. Hardware and wall time",
 )
@@ -74,7 +75,7 @@ def test_fit_tables_come_back_from_csv_with_infinite_hours_and_empty_text():
     assert np.isnan(back["pred_hours"].iloc[2]) and back["note"].tolist() == ["a", "", "b"]
     assert back["n"].tolist() == [1, 2, 3]
     assert sorted(FIT_ORDER) == sorted(name for name, _ in FIT_SECTIONS)  # every section of fit-laws, once
-    assert FIT_ORDER[:2] == ("selection", "comparison")
+    assert FIT_ORDER[:3] == ("rungs", "selection", "comparison")
     # warnings and interval notes only where fit-laws' summary lists them ("warnings" today is a count)
     assert summary_lines({"warnings": 2}, WARNINGS_KEY) == [] and summary_lines({}, NOTES_KEY) == []
     assert summary_lines({NOTES_KEY: ["rn18-1cam/all: 18 of 20 refits"]}, NOTES_KEY) == [

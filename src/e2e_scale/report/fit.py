@@ -16,8 +16,9 @@ from e2e_scale.report.writer import Writer
 from e2e_scale.stages import registry
 from e2e_scale.study import Study
 
-#: shown first: the estimator comparison (all four laws on the full ladder) is the selection's picture
-_FIRST = ("selection", "comparison")
+#: shown first: the points fitted with their intervals, then the selection and the estimator comparison
+#: (all four laws on the full ladder), which is the selection's picture
+_FIRST = ("rungs", "selection", "comparison")
 #: fit-laws' sections in the order the report shows them
 FIT_ORDER = (*_FIRST, *(name for name, _ in FIT_SECTIONS if name not in _FIRST))
 #: keys of fit-laws' manifest summary that hold its warnings and its interval notes as lists of lines;
@@ -78,7 +79,9 @@ def fit_sections(w: Writer, s: Study) -> None:
         f"fit-laws artifact `{fit.path}`, fitted on {source}. Primary metric {str(f.metric).upper()} "
         f"on the {f.split} split; intervals: "
         + (
-            f"{float(b.level):.0%} percentile bootstrap, {b.replicates} replicates ({b.method} resampling)."
+            f"{float(b.level):.0%} percentile bootstrap, {b.replicates} replicates ({b.method} resampling), "
+            "each rung's value drawn from evaluate's bootstrap of it over the test samples (and the seeds "
+            "resampled where there are several), the laws fitted at the hours each rung holds."
             if int(b.replicates) > 0
             else "none (fit_laws.bootstrap.replicates=0)."
         )
