@@ -122,7 +122,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         rows_rep.append(intervals.replicate_rows(split, reps))
         excluded[split]["blocks"] = int(boot.counts.shape[1])
         rows_pred.append(
-            s.table[["session_id", "state_index", "action"]].assign(
+            s.table[["session_id", "state_index", "timestamp_s", "action"]].assign(
                 split=split, ade=err.mean(axis=1), fde=err[:, -1]
             )
         )
