@@ -220,6 +220,10 @@ class EvaluateReader(Reader):
         path = self.path / "replicates.parquet"
         return pd.read_parquet(path) if path.is_file() else pd.DataFrame()
 
+    def errors(self) -> pd.DataFrame:
+        """Per-sample errors: session_id, state_index, timestamp_s, action, split, ade, fde [m]."""
+        return pd.read_parquet(self.path / "errors.parquet")
+
     def document(self) -> dict:
         """metrics.json: the run's hours, backbone, cameras, seed, per-split results and the baseline."""
         return json.loads((self.path / "metrics.json").read_text())

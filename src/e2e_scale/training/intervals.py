@@ -91,20 +91,24 @@ def replicate_metrics(
     the subset is NaN (small subsets, e.g. one lane change in one block).
     """
     dist = np.asarray(dist, float)
-    keep = np.ones(len(dist), bool) if mask is None else np.asarray(mask, bool)
+    per = {"ade": dist.mean(axis=1), "fde": dist[:, -1], "mr": (dist[:, -1] > threshold_m).astype(float)}
+    return replicate_means(per, boot, mask)
+
+
+def replicate_means(
+    per_sample: Mapping[str, np.ndarray], boot: Resampling, mask: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """(B,) replicate means of each per-sample array in ``per_sample`` over the samples in ``mask``."""
+    n = len(boot.codes)
+    keep = np.ones(n, bool) if mask is None else np.asarray(mask, bool)
     codes = boot.codes[keep]
     G = boot.counts.shape[1]
-    per = {
-        "ade": dist[keep].mean(axis=1),
-        "fde": dist[keep, -1],
-        "mr": (dist[keep, -1] > threshold_m).astype(float),
-    }
-    n_g = np.bincount(codes, minlength=G).astype(float)
-    den = boot.counts @ n_g
+    den = boot.counts @ np.bincount(codes, minlength=G).astype(float)
     out = {}
     with np.errstate(invalid="ignore", divide="ignore"):
-        for k, v in per.items():
-            out[k] = np.where(den > 0, boot.counts @ np.bincount(codes, weights=v, minlength=G) / den, np.nan)
+        for k, v in per_sample.items():
+            sums = np.bincount(codes, weights=np.asarray(v, float)[keep], minlength=G)
+            out[k] = np.where(den > 0, boot.counts @ sums / den, np.nan)
     return out
 
 
