@@ -92,9 +92,10 @@ def _rises_section(w: Writer, s: Study, allm: pd.DataFrame, rung_iv: pd.DataFram
     for (b, c), g in fde.groupby(["backbone", "cameras"]):
         rows = []
         for h, gh in g.groupby("hours"):
-            iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", "all", h)
-            if iv is None and len(gh) == 1 and {"lo", "hi"} <= set(gh.columns):
-                iv = (float(gh["lo"].iloc[0]), float(gh["hi"].iloc[0]))
+            if len(gh) == 1 and {"lo", "hi"} <= set(gh.columns):  # one run: its own interval, as the table
+                iv: tuple[float, float] | None = (float(gh["lo"].iloc[0]), float(gh["hi"].iloc[0]))
+            else:
+                iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", "all", h)
             runs = [train.get(name, (np.nan, np.nan)) for name in gh.get("run", pd.Series(dtype=str))]
             rows.append(
                 {
