@@ -273,6 +273,11 @@ def test_study_fit_uses_achieved_hours_and_resamples_the_evaluate_replicates(tmp
     assert set(fde["interval"]) == {"evaluate's bootstrap over test samples"}
     half = (fde["hi"] - fde["lo"]) / 2 / fde["value"]  # ±1.96 * 3 % of the value
     assert half.between(0.04, 0.08).all()
+    # the same draw moves every rung (paired): the change between rungs is known far better than either
+    later = fde.iloc[1:]
+    assert (later["change_lo"] < later["change"]).all() and (later["change"] < later["change_hi"]).all()
+    assert (later["change_hi"] < 0).all()  # every fall is beyond the noise
+    assert ((later["change_hi"] - later["change_lo"]) < 0.5 * (later["hi"] - later["lo"])).all()
     comp = pd.read_csv(path / "tables" / "comparison.csv")
     m2 = comp[(comp.estimator == "M2") & (comp.scenario == "all")].iloc[0]
     # exact at the achieved hours; at the nominal 8 h the same values would leave a log residual

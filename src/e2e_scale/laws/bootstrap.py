@@ -96,17 +96,18 @@ def rung_values(
 
 def rung_intervals(
     per_seed: np.ndarray, level: float, B: int, rng: np.random.Generator, draws: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(n,) lower and upper ends of each rung's value interval, from exactly the resampling the fits use
-    (:func:`rung_values`); NaN where the value has no spread (one seed and no draws)."""
+    (:func:`rung_values`), NaN where the value has no spread (one seed and no draws), and the (B, n)
+    replicate values themselves (None when B = 0), from which paired rung differences follow."""
     if B <= 0:
         nan = np.full(per_seed.shape[1], np.nan)
-        return nan, nan
+        return nan, nan, None
     Y = rung_values(per_seed, B, rng, draws)
     a = (1.0 - level) / 2.0
     lo, hi = np.quantile(Y, [a, 1.0 - a], axis=0, method="inverted_cdf")
     flat = np.ptp(Y, axis=0) == 0
-    return np.where(flat, np.nan, lo), np.where(flat, np.nan, hi)
+    return np.where(flat, np.nan, lo), np.where(flat, np.nan, hi), Y
 
 
 def resample(

@@ -98,6 +98,7 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 "value [interval]": _ci_cells(df, "value", "lo", "hi"),
                 "seeds": df["seeds"],
                 "rise beyond interval": df["rise_outside_interval"].map(lambda v: "⚠" if v else ""),
+                "change from previous [paired interval]": _ci_cells(df, "change", "change_lo", "change_hi"),
                 "interval": df["interval"],
             }
         )

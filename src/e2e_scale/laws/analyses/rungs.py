@@ -3,7 +3,9 @@
 The laws are fitted at the hours each rung really holds (``achieved_hours``, which make-splits records and
 evaluate carries); the ladder names rungs by their nominal size. The interval of each value is the one the
 fits' bootstrap resamples (evaluate's bootstrap over the test samples, and the seeds where there are
-several), so a reader can see which rises of a curve are inside its noise.
+several), so a reader can see which rises of a curve are inside its noise. ``change_lo``/``change_hi`` is
+the interval of the change from the previous rung, from the same replicates taken in pairs: evaluate draws
+the same test blocks for every rung, so the common luck of the test set cancels in the difference.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from e2e_scale.laws.analyses.runner import Runner, group_label
+from e2e_scale.laws.bootstrap import interval
 from e2e_scale.laws.data import scenario_sort_key
 
 METRIC_ORDER = ("fde", "ade", "mr")
@@ -26,8 +29,11 @@ def rungs(r: Runner, rows: list[dict]) -> None:
         source = r.interval_source(c)
         lo = c.value_lo if c.value_lo is not None else np.full(c.n, np.nan)
         hi = c.value_hi if c.value_hi is not None else np.full(c.n, np.nan)
+        reps = r.rung_reps.get(key)
+        spread = reps is not None and np.isfinite(lo).any()
         for j in range(c.n):
             prev = c.values[j - 1] if j else np.nan
+            d_lo, d_hi = interval(reps[:, j] - reps[:, j - 1], r.level) if j and spread else (np.nan, np.nan)
             rows.append(
                 {
                     "group": group_label(c.backbone, c.cameras),
@@ -43,6 +49,9 @@ def rungs(r: Runner, rows: list[dict]) -> None:
                     "rise_outside_interval": bool(
                         j and c.values[j] > prev and np.isfinite(lo[j]) and lo[j] > prev
                     ),
+                    "change": float(c.values[j] - prev) if j else np.nan,
+                    "change_lo": float(d_lo),
+                    "change_hi": float(d_hi),
                     "interval": source,
                 }
             )

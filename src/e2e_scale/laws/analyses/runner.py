@@ -58,6 +58,8 @@ class Runner:
         self.out = Analysis()
         self.progress = progress
         self.bar: tqdm | None = None
+        #: (B, n) replicate values of each curve's rungs (None: no bootstrap), for paired differences
+        self.rung_reps: dict[tuple, np.ndarray | None] = {}
         self.curves = {k: self._with_intervals(k, c) for k, c in curves.items()}
         if settings.ladder_hours is not None:
             self.ladder = np.asarray(settings.ladder_hours, float)
@@ -71,7 +73,7 @@ class Runner:
 
         spec = self.s.bootstrap
         rng = np.random.default_rng([spec.seed, zlib.crc32(("rungs/" + "/".join(map(str, key))).encode())])
-        lo, hi = rung_intervals(c.per_seed, self.level, spec.replicates, rng, c.draws)
+        lo, hi, self.rung_reps[key] = rung_intervals(c.per_seed, self.level, spec.replicates, rng, c.draws)
         if c.draws is None and len(c.seeds) == 1 and c.lo is not None and c.hi is not None:
             lo, hi = c.lo[0], c.hi[0]
         return replace(c, value_lo=lo, value_hi=hi)
