@@ -246,3 +246,11 @@ def test_block_resampling_is_wider_than_frames_on_correlated_errors_and_rungs_st
         if r["scenario"] == "all" and r["metric"] == "fde"
     )
     assert (row["lo"], row["hi"]) == (g["all"]["fde_lo"], g["all"]["fde_hi"])
+
+
+def test_bad_interval_setting_is_one_line_before_any_work(tmp_path, capsys):
+    args = ["profile=test", f"paths.root={tmp_path}", "dataset=0.0625h", "evaluate.interval.level=1.5"]
+    assert main(["evaluate", *args]) == 1
+    err = capsys.readouterr().err
+    assert "evaluate.interval: level must be in (0, 1)" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "evaluate").exists()  # nothing built, nothing half-written

@@ -62,6 +62,15 @@ def trajectory_figure(
     plt.close(fig)
 
 
+def check_interval(iv: DictConfig) -> None:
+    """One line for an interval setting the bootstrap cannot run with."""
+    if not 0 < float(iv.level) < 1 or int(iv.replicates) < 1 or float(iv.block_s) < 0:
+        raise UserError(
+            "evaluate.interval: level must be in (0, 1), replicates >= 1 and block_s >= 0 "
+            f"(got {iv.level}, {iv.replicates}, {iv.block_s})"
+        )
+
+
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
     from e2e_scale.training import intervals, loop, metrics, samples
     from e2e_scale.training.checkpoint import load_trained
@@ -72,11 +81,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     unknown = [s for s in e.splits if s not in ("val", "test")]
     if unknown or not e.splits:
         raise UserError(f"evaluate.splits={list(e.splits)}: choose from val, test")
-    if not 0 < float(e.interval.level) < 1 or int(e.interval.replicates) < 1 or float(e.interval.block_s) < 0:
-        raise UserError(
-            "evaluate.interval: level must be in (0, 1), replicates >= 1 and block_s >= 0 "
-            f"(got {e.interval.level}, {e.interval.replicates}, {e.interval.block_s})"
-        )
+    check_interval(e.interval)
     overrides = task_overrides()
     rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     model, meta = load_trained(trained, rt.device)
@@ -204,6 +209,7 @@ def run(cfg: DictConfig) -> Path:
     from e2e_scale.training.runtime import check_train_config
 
     check_train_config(cfg)
+    check_interval(cfg.evaluate.interval)
     return run_on(cfg, "evaluate", "train", build)
 
 
