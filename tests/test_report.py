@@ -30,14 +30,15 @@ SECTIONS = (
     "## 2. Training schedules (Figure 3)",
     "### FDE per rung vs constant-velocity baseline",
     "## 4. Scaling curves per action type and backbone (Figure 1)",
-    "### 5.1 Estimator selection",
-    "### 5.3 Table 1",
-    "### 5.4 Table 2",
-    "### 5.5 Table 3",
-    "### 5.6 Extrapolation",
-    "### 5.7 Number of points",
-    "### 5.8 Model size",
-    "### 5.9 Cameras",
+    "### 5.1 The rungs fitted",
+    "### 5.2 Estimator selection",
+    "### 5.4 Table 1",
+    "### 5.5 Table 2",
+    "### 5.6 Table 3",
+    "### 5.7 Extrapolation",
+    "### 5.8 Number of points",
+    "### 5.9 Model size",
+    "### 5.10 Cameras",
     "## 6. Closed loop: MDBF against training hours",
     "## 7. Hardware and wall time",
 )
@@ -74,7 +75,7 @@ def test_fit_tables_come_back_from_csv_with_infinite_hours_and_empty_text():
     assert np.isnan(back["pred_hours"].iloc[2]) and back["note"].tolist() == ["a", "", "b"]
     assert back["n"].tolist() == [1, 2, 3]
     assert sorted(FIT_ORDER) == sorted(name for name, _ in FIT_SECTIONS)  # every section of fit-laws, once
-    assert FIT_ORDER[:2] == ("selection", "comparison")
+    assert FIT_ORDER[:3] == ("rungs", "selection", "comparison")
     # warnings and interval notes only where fit-laws' summary lists them ("warnings" today is a count)
     assert summary_lines({"warnings": 2}, WARNINGS_KEY) == [] and summary_lines({}, NOTES_KEY) == []
     assert summary_lines({NOTES_KEY: ["rn18-1cam/all: 18 of 20 refits"]}, NOTES_KEY) == [
@@ -108,6 +109,67 @@ def test_closed_vs_open_loop_figure_draws_intervals_and_lower_bounds(tmp_path):
     path = study_figures.closed_vs_open_loop(fde, mdbf, tmp_path / "f.png", fde.assign(value=6.0))
     assert path.stat().st_size > 10_000
     assert study_figures.closed_vs_open_loop(fde, mdbf.iloc[:0], tmp_path / "g.png") is None
+
+
+def test_scaling_figure_draws_each_rungs_interval_at_its_achieved_hours(tmp_path, monkeypatch):
+    from matplotlib.axes import Axes
+
+    calls: list[tuple] = []
+    original = Axes.errorbar
+
+    def spy(self, x, y, *args, **kw):
+        calls.append((np.asarray(x, float), np.asarray(y, float), kw.get("yerr")))
+        return original(self, x, y, *args, **kw)
+
+    monkeypatch.setattr(Axes, "errorbar", spy)
+    points = pd.DataFrame(
+        {
+            "hours": [1.0, 2.0, 4.0],
+            "achieved_hours": [1.0, 2.0, 3.5],  # the 4 h rung holds 3.5 h
+            "value": [3.0, 2.0, 1.5],
+            "lo": [2.5, 1.8, 1.2],
+            "hi": [3.6, 2.3, 1.9],
+            "scenario": "all",
+            "backbone": "rn18",
+            "cameras": 1,
+            "seed": 0,
+            "metric": "fde",
+        }
+    )
+    path = study_figures.scaling_by_action(points, {}, tmp_path / "s.png")
+    assert path is not None and path.stat().st_size > 5_000
+    ((x, _y, yerr),) = calls
+    assert list(x) == [1.0, 2.0, 3.5] and np.allclose(yerr, [[0.5, 0.2, 0.3], [0.6, 0.3, 0.4]])
+    # with fit-laws' rungs table (seeds and samples resampled) its interval wins
+    table = pd.DataFrame(
+        {"group": "rn18-1cam", "metric": "fde", "scenario": "all", "rung_hours": [1.0, 2.0, 4.0]}
+    ).assign(lo=[2.0, 1.0, 1.0], hi=[4.0, 3.0, 2.0])
+    calls.clear()
+    study_figures.scaling_by_action(points, {}, tmp_path / "t.png", intervals=table)
+    assert np.allclose(calls[0][2], [[1.0, 1.0, 0.5], [1.0, 1.0, 0.5]])
+
+
+def test_rises_are_judged_against_the_interval_and_the_training_figures():
+    from e2e_scale.report.results import diagnose_rises
+
+    nan = float("nan")
+    ladder = pd.DataFrame(
+        {  # a demo ladder measured on this machine: 2 h and 8 h rise, 8 h trained as many steps as 4 h
+            "hours": [1.0, 2.0, 4.0, 8.0],
+            "value": [1.237, 1.368, 1.120, 1.850],
+            "lo": [1.004, 1.082, 0.892, 1.536],
+            "hi": [1.502, 1.704, 1.374, 2.178],
+            "seeds": 1,
+            "steps": [360, 546, 724, 724],
+            "last_loss": [0.18, 0.23, 0.14, 0.46],
+        }
+    )
+    two, eight = diagnose_rises(ladder)
+    assert two.startswith("1 h → 2 h") and "noise" in two and "not sample noise" not in two
+    assert "not sample noise" in eight and "optimisation" in eight and "724 steps" in eight
+    seedless = ladder.assign(steps=nan, last_loss=nan)
+    assert "run `seeds=[0,1,2]`" in diagnose_rises(seedless)[1]
+    assert diagnose_rises(ladder.assign(value=[4.0, 3.0, 2.0, 1.0])) == []
 
 
 # ---- on the tiny study -------------------------------------------------------------------------------------

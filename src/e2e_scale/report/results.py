@@ -12,7 +12,7 @@ import pandas as pd
 from e2e_scale import __version__, study_figures
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
 from e2e_scale.report.fit import skipped
-from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_sd, num, sample_runs
+from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_ci, num, sample_runs
 from e2e_scale.stages import registry
 from e2e_scale.store import git_revision, host_record
 from e2e_scale.study import Study, fitted_law
@@ -24,6 +24,101 @@ def _open_loop(s: Study, split: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     return m[m["split"] == split], b[b["split"] == split] if len(b) else b
 
 
+def diagnose_rises(ladder: pd.DataFrame, unit: str = "m") -> list[str]:
+    """One line per rung whose metric rises over the previous rung's, and why as far as the study shows.
+
+    ``ladder``: one group's rungs in ascending hours with ``hours``, ``value``, ``lo``, ``hi`` (the value's
+    interval; NaN: none), ``seeds``, ``steps`` and ``last_loss`` (the train run's; NaN: unknown). A rise
+    that the larger rung's interval covers is within the test samples' noise; one beyond it is not, and a
+    larger rung that trained no more steps to a higher final loss points at optimisation.
+    """
+    out = []
+    rows = ladder.sort_values("hours").reset_index(drop=True)
+    for j in range(1, len(rows)):
+        a, b = rows.iloc[j - 1], rows.iloc[j]
+        if not b["value"] > a["value"]:
+            continue
+        head = (
+            f"{a['hours']:g} h → {b['hours']:g} h: {a['value']:.3f} → {b['value']:.3f} {unit} "
+            f"(+{b['value'] - a['value']:.3f})"
+        )
+        if not np.isfinite(b["lo"]):
+            out.append(f"{head}: no interval to judge it by")
+            continue
+        if b["lo"] <= a["value"]:
+            out.append(f"{head}: inside the larger rung's interval [{b['lo']:.3f}, {b['hi']:.3f}]: noise")
+            continue
+        why = f"{head}: beyond the larger rung's interval [{b['lo']:.3f}, {b['hi']:.3f}], not sample noise"
+        steps_a, steps_b, loss_a, loss_b = a["steps"], b["steps"], a["last_loss"], b["last_loss"]
+        if np.isfinite(steps_b) and np.isfinite(loss_b) and steps_b <= steps_a and loss_b > loss_a:
+            why += (
+                f"; optimisation: it trained {steps_b:.0f} steps (the smaller rung {steps_a:.0f}) to a final "
+                f"training loss of {loss_b:.3f} (the smaller rung {loss_a:.3f}), i.e. it is under-trained"
+            )
+        elif int(b["seeds"]) <= 1:
+            why += "; one seed: a seed's luck or the data (run `seeds=[0,1,2]` to tell them apart)"
+        else:
+            why += f"; {int(b['seeds'])} seeds agree: the data of this rung"
+        out.append(why)
+    return out
+
+
+def _rung_ci(
+    rungs: pd.DataFrame, group: str, metric: str, scenario: str, h: float
+) -> tuple[float, float] | None:
+    """fit-laws' interval of one rung's value (its rungs table), None where it has none."""
+    if rungs.empty:
+        return None
+    t = rungs[
+        (rungs["group"] == group)
+        & (rungs["metric"] == metric)
+        & (rungs["scenario"] == scenario)
+        & np.isclose(rungs["rung_hours"], h)
+    ]
+    return (float(t["lo"].iloc[0]), float(t["hi"].iloc[0])) if len(t) else None
+
+
+def _rises_section(w: Writer, s: Study, allm: pd.DataFrame, rung_iv: pd.DataFrame) -> None:
+    """Every rise of FDE over the ladder, judged against its interval and the train runs' own figures."""
+    fde = allm[allm["metric"] == "fde"]
+    train = {}  # evaluate run name -> its train run's (total steps, last-step loss)
+    for r in s.evaluated():
+        summ = registry.reader_of(r.train).summary if r.train.complete else {}
+        train[r.evaluate.name] = (
+            float(summ.get("total_steps", np.nan)),
+            float(summ.get("last_loss", np.nan)),
+        )
+    lines = []
+    for (b, c), g in fde.groupby(["backbone", "cameras"]):
+        rows = []
+        for h, gh in g.groupby("hours"):
+            if len(gh) == 1 and {"lo", "hi"} <= set(gh.columns):  # one run: its own interval, as the table
+                iv: tuple[float, float] | None = (float(gh["lo"].iloc[0]), float(gh["hi"].iloc[0]))
+            else:
+                iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", "all", h)
+            runs = [train.get(name, (np.nan, np.nan)) for name in gh.get("run", pd.Series(dtype=str))]
+            rows.append(
+                {
+                    "hours": float(h),
+                    "value": float(gh["value"].mean()),
+                    "lo": iv[0] if iv else np.nan,
+                    "hi": iv[1] if iv else np.nan,
+                    "seeds": gh["seed"].nunique(),
+                    "steps": float(np.nanmean([x[0] for x in runs])) if runs else np.nan,
+                    "last_loss": float(np.nanmean([x[1] for x in runs])) if runs else np.nan,
+                }
+            )
+        lines += [f"{b}-{int(c)}cam, {x}" for x in diagnose_rises(pd.DataFrame(rows))]
+    if lines:
+        w.doc.p(
+            "**FDE rises over the ladder** (judged against the larger rung's interval; the training figures "
+            "are each train run's total steps and last-step loss):"
+        )
+        w.doc.bullets(lines)
+    else:
+        w.doc.p("FDE falls at every rise of the ladder.")
+
+
 def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> None:
     d = w.doc
     d.h(2, "3. Open-loop results per rung")
@@ -32,8 +127,16 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
     if metrics.empty:
         d.p("No evaluated run yet.")
         return
+    level = float(s.cfg.evaluate.interval.level)
+    rung_iv = s.fit_tables().get("rungs", pd.DataFrame())
+    if len(rung_iv) and str(s.cfg.fit_laws.split) != split:
+        rung_iv = pd.DataFrame()
     d.p(
-        "Mean over seeds (± standard deviation where a rung has several). The constant-velocity baseline "
+        f"Each value with its {level:.0%} bootstrap interval over the {split} samples (evaluate resamples "
+        f"blocks of {float(s.cfg.evaluate.interval.block_s):g} s of one session: nearby frames are not "
+        "independent evidence); where a rung has several seeds, the mean over seeds with fit-laws' interval "
+        "over seeds and samples and the seeds' standard deviation. `achieved (h)` is what the rung holds, "
+        "the hours the laws are fitted at. The constant-velocity baseline "
         "drives straight ahead at the current speed on the same samples; every rung should beat it, or the "
         "curve measures an unfinished optimisation rather than data."
         + (
@@ -47,12 +150,14 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
     for (h, b, c), g in allm.groupby(["hours", "backbone", "cameras"]):
         row: dict[str, Any] = {
             "rung (h)": hours(h),
+            "achieved (h)": num(g["achieved_hours"].mean(), 4) if "achieved_hours" in g else "–",
             "backbone": b,
             "cameras": int(c),
             "seeds": g["seed"].nunique(),
         }
         for metric, label in (("fde", "FDE [m]"), ("ade", "ADE [m]"), ("mr", "MR@2m")):
-            row[label] = mean_sd(g.loc[g["metric"] == metric, "value"])
+            iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", metric, "all", h)
+            row[label] = mean_ci(g[g["metric"] == metric], iv)
         if len(base):
             gb = base[(base["scenario"] == "all") & (base["hours"] == h) & (base["backbone"] == b)]
             gb = gb[gb["cameras"] == c]
@@ -67,19 +172,18 @@ def open_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> No
             row["CV FDE [m]"] = "n/a"
         rows.append(row)
     d.table(pd.DataFrame(rows))
+    _rises_section(w, s, allm, rung_iv)
     d.h(3, "FDE per action type")
     fde = metrics[(metrics["metric"] == "fde") & metrics["scenario"].isin(SCENARIO_ORDER)]
-    wide = fde.groupby(["hours", "backbone", "cameras", "scenario"])["value"].mean().unstack("scenario")
-    table = pd.DataFrame(
-        {
-            "rung (h)": [hours(i[0]) for i in wide.index],
-            "backbone": [i[1] for i in wide.index],
-            "cameras": [int(i[2]) for i in wide.index],
-        }
-    )
-    for sc in [x for x in SCENARIO_ORDER if x in wide.columns]:
-        table[f"{SCENARIO_LABELS.get(sc, sc)} FDE [m]"] = [num(v) for v in wide[sc]]
-    d.table(table)
+    present = [x for x in SCENARIO_ORDER if x in set(fde["scenario"])]
+    by_rung = []
+    for (h, b, c), g in fde.groupby(["hours", "backbone", "cameras"]):
+        row = {"rung (h)": hours(h), "backbone": b, "cameras": int(c)}
+        for sc in present:
+            iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", sc, h)
+            row[f"{SCENARIO_LABELS.get(sc, sc)} FDE [m]"] = mean_ci(g[g["scenario"] == sc], iv)
+        by_rung.append(row)
+    d.table(pd.DataFrame(by_rung))
     for r in sample_runs(s.evaluated(), n_sample_runs):
         w.copy_figure(
             r.evaluate,
@@ -111,13 +215,16 @@ def scaling_section(w: Writer, s: Study, split: str) -> None:
         points = points[points["split"] == split]
     laws = _laws(table2) if not table2.empty else {}
     unit = METRIC_LABELS.get(metric, metric.upper()) + (" [m]" if metric in ("fde", "ade") else "")
+    rung_table = s.fit_tables().get("rungs", pd.DataFrame())
     path = study_figures.scaling_by_action(
-        points, laws, w.fig_path("study-scaling_by_action.png"), unit, w.dpi
+        points, laws, w.fig_path("study-scaling_by_action.png"), unit, w.dpi, rung_table
     )
+    level = float(s.cfg.fit_laws.bootstrap.level)
     w.own_figure(
         path,
         f"{unit} against training hours per action type and backbone, with the law fit-laws chose for each "
-        "(Table 2), extended ×4 beyond the largest rung",
+        f"(Table 2), extended ×4 beyond the largest rung; error bars: each rung's {level:.0%} interval "
+        "(test samples and seeds resampled), points at the hours each rung holds",
     )
     if path is None:
         d.p("No fitted points.")
