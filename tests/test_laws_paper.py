@@ -1,7 +1,7 @@
 """Checks that start from the paper's printed numbers and arrive at other numbers the paper prints.
 
 Every constant below is copied from the paper (Naumann et al., CVPRW 2025): Table 1 (targets, hours),
-Table 3 (M2 on normalised FDE), appendix Table 5 (M2 on 5-8 points, extrapolation loss), §4.1 (m = 2,
+Table 3 (M2 on normalised FDE), appendix Table 5 (M2 on 5-8 points, extrapolation loss), §5.1 (m = 2,
 ℓ = 13) and the appendix's 24 h on 8 A100 for the 8192-h run. Nothing here is fitted to our own output.
 """
 
@@ -31,7 +31,7 @@ TABLE5 = {
 }
 #: Table 3: M2 on FDE divided by its maximum, all ten rungs
 TABLE3_FDE = {"beta": 1.358, "c": -0.396, "eps_inf": 0.543}
-#: §5.2.1: extra hours over 8192 h for a 1 / 3 / 5 % lower FDE ("approximately", "around", "273,000")
+#: §6.2.1: extra hours over 8192 h for a 1 / 3 / 5 % lower FDE ("approximately", "around", "273,000")
 EXTRA_HOURS = {1.0: 4000.0, 3.0: 29000.0, 5.0: 273000.0}
 
 
@@ -76,7 +76,7 @@ def test_points_step_reports_the_papers_8_point_loss():
 
 
 def test_extrapolation_hours_from_table3():
-    """§5.2.1's extra hours from Table 3's FDE law, improvements relative to its value at 8192 h.
+    """§6.2.1's extra hours from Table 3's FDE law, improvements relative to its value at 8192 h.
 
     The printed parameters give 4,222 h, 29,802 h and 289,252 h; the paper prints ~4,000, ~29,000 and
     273,000 h (its unrounded parameters are not published; 3 decimals move the 5 % figure by several %).

@@ -1,4 +1,4 @@
-"""Scaling laws M1-M4 (§4.2 of the paper): fit, predict, invert; the paper's protocol and analyses.
+"""Scaling laws M1-M4 (§5.2 of the paper): fit, predict, invert; the paper's protocol and analyses.
 
 Notebook use::
 

@@ -1,4 +1,4 @@
-"""The four scaling-law estimators M1-M4 of §4.2: forms, parameterisation, Jacobians and inversion.
+"""The four scaling-law estimators M1-M4 of §5.2: forms, parameterisation, Jacobians and inversion.
 
 Every estimator is fitted in an *optimiser space* ``theta`` where positive parameters appear through their
 logs (``ln beta``, ``ln gamma``, ``ln(eps0 - eps_inf)``, ``ln alpha``) and the others carry box bounds, so a

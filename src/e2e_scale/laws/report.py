@@ -24,7 +24,7 @@ SECTIONS = (
     ("rungs", "0. The rungs fitted: each value with its interval, at the hours the rung holds"),
     (
         "selection",
-        "1. Estimator selection (fit on the first rungs, score on the next; paper §4.2, appendix D)",
+        "1. Estimator selection (fit on the first rungs, score on the next; paper §5.2, appendix D)",
     ),
     ("table1", "2. Table 1: hours predicted to reach the FDE of later rungs (↓ optimistic, ↑ pessimistic)"),
     ("table2", "3. Table 2: chosen estimators on all rungs, FDE per action type divided by its maximum"),

@@ -3,7 +3,7 @@
 Shapes come from the paper's Table 2 (lane keeping and lane change M2, turning M3, on FDE divided by its
 maximum) and Table 3 (all actions: FDE, ADE and MR@2m with M2). Each is scaled so that RN18 with one
 camera lands on the FDE the paper reports at 8192 h (Table 1's targets). RN50 is RN18's law evaluated at
-``k x``, with ``k`` chosen so RN50 reaches RN18's 8192-h FDE at the hours §5.2.2 reports (about 3,000 h
+``k x``, with ``k`` chosen so RN50 reaches RN18's 8192-h FDE at the hours §6.2.2 reports (about 3,000 h
 overall, 2,970 lane keeping, 1,815 lane change, 2,597 turning). Three cameras (RN18, up to 1024 h, as the
 paper trained them) leave lane keeping unchanged and improve lane change and turning by 4.5 %.
 """
@@ -27,7 +27,7 @@ SHAPES: dict[tuple[str, str], tuple[str, dict[str, float]]] = {
 }
 #: RN18 1-camera FDE at 8192 h (Table 1) [m]
 FDE_8192 = {"all": 0.912, "lane_keeping": 0.880, "lane_change": 1.543, "turning": 1.731}
-#: hours RN50 needs for RN18's 8192-h FDE (§5.2.2) [h]
+#: hours RN50 needs for RN18's 8192-h FDE (§6.2.2) [h]
 RN50_HOURS = {"all": 3000.0, "lane_keeping": 2970.0, "lane_change": 1815.0, "turning": 2597.0}
 #: ADE [m] and MR@2m [fraction] at 8192 h relative to FDE (a typical ratio for 4-s horizons)
 METRIC_SCALE = {"fde": 1.0, "ade": 0.42, "mr": 0.18}

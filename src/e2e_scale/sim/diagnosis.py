@@ -364,7 +364,7 @@ def offset_response(
 
     A driver that returns to the lane plans y(3 s) ≈ -offset (gain -1 per metre); one trained only on
     centred driving may plan the same path whatever its offset (gain 0): no lateral feedback, the
-    covariate shift of behaviour cloning the paper names (§5.3).
+    covariate shift of behaviour cloning the paper names (§6.3).
     """
     from e2e_scale.sim.loop import Observation, route_commands
     from e2e_scale.training.samples import waypoint_times

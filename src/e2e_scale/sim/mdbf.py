@@ -1,4 +1,4 @@
-"""Mean distance between failures with a Poisson confidence interval (paper §5.3's closed-loop metric).
+"""Mean distance between failures with a Poisson confidence interval (paper §6.3's closed-loop metric).
 
 Failures along the driven distance are modelled as a Poisson process: with k failures in D km the exact
 (Garwood) interval of the rate gives the interval of MDBF = D / k. With no failure the estimate is not

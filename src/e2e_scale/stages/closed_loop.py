@@ -1,4 +1,4 @@
-"""`e2e-scale closed-loop dataset=<rung>`: drive a trained run in a simulator loop and report MDBF (§5.3).
+"""`e2e-scale closed-loop dataset=<rung>`: drive a trained run in a simulator loop and report MDBF (§6.3).
 
 Loads the ``train`` artifact of the same config (as ``evaluate`` does) and drives it at
 ``closed_loop.rate_hz`` with a pure-pursuit / PID controller through

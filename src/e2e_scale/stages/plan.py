@@ -1,4 +1,4 @@
-"""`e2e-scale plan`: what a ladder costs to train under three epoch schedules (paper §4.1, Figure 3).
+"""`e2e-scale plan`: what a ladder costs to train under three epoch schedules (paper §5.1, Figure 3).
 
 For a ladder (``plan.min_hours`` .. ``plan.max_hours``, the paper's 16-8192 h by default) and a measured
 throughput (``plan.samples_per_s`` per GPU), the sample-steps, GPU-hours and wall-clock hours of every

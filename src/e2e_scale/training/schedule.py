@@ -1,4 +1,4 @@
-"""Training schedules (paper §4.1, appendix "Hyperparameters"): epochs per rung, LR scaling, cosine.
+"""Training schedules (paper §5.1, appendix "Hyperparameters"): epochs per rung, LR scaling, cosine.
 
 The linearly decreasing schedule trains a rung of ``2^k`` hours for ``m (1 + ℓ - k)`` epochs, ``ℓ`` the
 exponent of the ladder's largest rung; ``k`` may be negative (the demo ladder starts at 0.125 h) and need

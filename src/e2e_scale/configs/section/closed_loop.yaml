@@ -1,5 +1,5 @@
 # @package _global_
-# `e2e-scale closed-loop`: drive the trained model in a simulator loop and report MDBF (paper §5.3).
+# `e2e-scale closed-loop`: drive the trained model in a simulator loop and report MDBF (paper §6.3).
 closed_loop:
   scenarios: [motorway, rural] # closed_loop/sim=world: motorway, rural (lane keeping on the rings), urban (grid, turns)
   region: 0                    # region of the synthetic world whose maps are driven [index]

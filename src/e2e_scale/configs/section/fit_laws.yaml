@@ -1,5 +1,5 @@
 # @package _global_
-# `e2e-scale fit-laws`: scaling laws M1-M4 and the paper's analyses (§4.2, §5.2, appendices C-E).
+# `e2e-scale fit-laws`: scaling laws M1-M4 and the paper's analyses (§5.2, §6.2, appendices C-E).
 fit_laws:
   input: null                  # CSV of metrics (hours,value[,metric,scenario,backbone,cameras,seed]); null: evaluate artifacts
   backbones: null              # evaluate runs to fit without input: backbones [names]; null: this config's

@@ -1,5 +1,5 @@
 # @package _global_
-# `e2e-scale train`: Adam, cosine to 0, linearly decreasing epochs (paper §4.1, appendix "Hyperparameters").
+# `e2e-scale train`: Adam, cosine to 0, linearly decreasing epochs (paper §5.1, appendix "Hyperparameters").
 train:
   seed: 0                      # seed of the weights' init, the batch order and augmentation
   base_epochs: 2.0             # m of the schedule: a 2^k h rung trains m*(1+l-k) epochs, l = log2(ladder.max_hours)

@@ -1,4 +1,4 @@
-"""The paper's protocol (§4.2) and every analysis of §5.2 and appendices C-E, on curves in memory.
+"""The paper's protocol (§5.2) and every analysis of §6.2 and appendices C-E, on curves in memory.
 
 One module per step: :mod:`.selection` (fit the first 6 rungs, score the next 2), :mod:`.holdout`
 (Table 1), :mod:`.table2`, :mod:`.metrics` (Table 3), :mod:`.extrapolation`, :mod:`.points` (appendix

@@ -1,4 +1,4 @@
-"""Step 7b, cameras (§5.2.3): FDE with one vs three cameras at one rung, seeds bootstrapped."""
+"""Step 7b, cameras (§6.2.3): FDE with one vs three cameras at one rung, seeds bootstrapped."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Step 5, extrapolation beyond the data (§5.2.1): extra hours for 1/3/5 % lower FDE than at the top rung."""
+"""Step 5, extrapolation beyond the data (§6.2.1): extra hours for 1/3/5 % lower FDE than at the top rung."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Step 4, Table 3: ADE, FDE and MR@2m each divided by its maximum and fitted with M2 (§5.2.1)."""
+"""Step 4, Table 3: ADE, FDE and MR@2m each divided by its maximum and fitted with M2 (§6.2.1)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Step 7a, model size (§5.2.2): hours the larger backbone's law needs for the baseline's top-rung FDE."""
+"""Step 7a, model size (§6.2.2): hours the larger backbone's law needs for the baseline's top-rung FDE."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The protocol (§4.2) and every analysis of §5.2 and appendices C-E, in the paper's order, per group.
+"""The protocol (§5.2) and every analysis of §6.2 and appendices C-E, in the paper's order, per group.
 
 Per (backbone, cameras) group, on the primary metric (FDE): selection, Table 1, Table 2, extrapolation,
 number of points and the estimator comparison per action type, then Table 3; model size and cameras across

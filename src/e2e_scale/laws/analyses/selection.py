@@ -1,4 +1,4 @@
-"""Step 1, estimator selection (§4.2, appendix D): fit on the first rungs, score on the next ones.
+"""Step 1, estimator selection (§5.2, appendix D): fit on the first rungs, score on the next ones.
 
 The rule is the paper's: the lowest validation MSE wins; Occam's razor (fewer parameters) decides only
 between estimators that *tie* with it, i.e. whose validation MSE is within ``tie_tolerance`` (relative) of
