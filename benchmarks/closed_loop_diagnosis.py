@@ -82,7 +82,7 @@ def main() -> None:
     from e2e_scale.stages.registry import artifact_for
     from e2e_scale.training.checkpoint import load_trained
     from e2e_scale.training.inputs import train_image_size
-    from e2e_scale.world.camera import camera_rig
+    from e2e_scale.world.camera import rig_from_config
 
     with open("/proc/loadavg") as f:
         load = f.read().split()[:3]
@@ -115,7 +115,6 @@ def main() -> None:
     )
     print(f"oracle controller sweep ({time.perf_counter() - t0:.1f} s):")
     print(sweep.round(3).to_string(index=False))
-    cam = cfg0.camera
     for rung in rungs:
         cfg = _cfg(args.root, args.profile, rung, args.override)
         train = artifact_for("train", cfg)
@@ -123,15 +122,7 @@ def main() -> None:
             print(f"\n{rung}: not trained (build it with `{train.build_command}`)")
             continue
         model, meta = load_trained(train.path)
-        rig = camera_rig(
-            list(cfg.cameras.views),
-            int(cam.width),
-            int(cam.height),
-            float(cam.hfov_deg),
-            float(cam.side_yaw_deg),
-            float(cam.mount_height_m),
-            float(cam.mount_forward_m),
-        )
+        rig = rig_from_config(cfg.camera, cfg.cameras.views)
         size = train_image_size(cfg)
         renderer = Renderer(rig, tuple(size) if size else None)
         policy = ModelPolicy(model)

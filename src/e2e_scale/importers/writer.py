@@ -206,22 +206,5 @@ def merged_stats(results: list[TaskResult]) -> dict[str, int]:
 
 
 def fingerprint(source: Path) -> str:
-    """Names, sizes and modification times of every file under ``source``: a changed file changes the key.
-
-    (validate keys a native log folder the same way; an import keys the dataset folder it reads.)
-    """
-    from e2e_scale.store import content_key
-
-    entries: list[tuple[str, int, int]] = []
-    stack = [(source, "")]
-    while stack:
-        folder, rel = stack.pop()
-        with os.scandir(folder) as it:
-            for entry in it:
-                name = f"{rel}{entry.name}"
-                if entry.is_dir(follow_symlinks=False):
-                    stack.append((Path(entry.path), f"{name}/"))
-                else:
-                    st = entry.stat()
-                    entries.append((name, st.st_size, st.st_mtime_ns))
-    return content_key({"files": sorted(entries)})
+    """The dataset folder's fingerprint (names, sizes, modification times): ``logs.io.folder_fingerprint``."""
+    return io.folder_fingerprint(source)

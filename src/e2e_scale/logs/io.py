@@ -150,3 +150,28 @@ def load_vector_map(path: Path):
     from e2e_scale.logs.mapcodec import decode_vector_map
 
     return decode_vector_map(Path(path).read_bytes(), incl_road_lanes=True)
+
+
+def folder_fingerprint(source: Path) -> str:
+    """Names, sizes and modification times of every file under ``source``: a changed file changes the key.
+
+    One ``os.scandir`` listing and one stat per file, so a folder of 100,000 frame files costs seconds, not a
+    read of every byte (validate keys a native log folder this way; an import keys the dataset it reads).
+    """
+    import os
+
+    from e2e_scale.store import content_key
+
+    entries: list[tuple[str, int, int]] = []
+    stack = [(Path(source), "")]
+    while stack:
+        folder, rel = stack.pop()
+        with os.scandir(folder) as it:
+            for entry in it:
+                name = f"{rel}{entry.name}"
+                if entry.is_dir(follow_symlinks=False):
+                    stack.append((Path(entry.path), f"{name}/"))
+                else:
+                    st = entry.stat()
+                    entries.append((name, st.st_size, st.st_mtime_ns))
+    return content_key({"files": sorted(entries)})

@@ -156,18 +156,9 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     model, meta = load_trained(trained, rt.device)
     check_checkpoint(model, cfg, run)
-    from e2e_scale.world.camera import camera_rig
+    from e2e_scale.world.camera import rig_from_config
 
-    cam = cfg.camera
-    rig = camera_rig(
-        list(cfg.cameras.views),
-        int(cam.width),
-        int(cam.height),
-        float(cam.hfov_deg),
-        float(cam.side_yaw_deg),
-        float(cam.mount_height_m),
-        float(cam.mount_forward_m),
-    )
+    rig = rig_from_config(cfg.camera, cfg.cameras.views)
     size = train_image_size(cfg)
     renderer = Renderer(rig, tuple(size) if size else None)
     vehicle, gains, settings = settings_from_config(cfg, record=True)

@@ -108,7 +108,7 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
 
     A task drives a run of one region's sessions on one map and scene; a session's weight is its length.
     """
-    from e2e_scale.world.camera import camera_rig
+    from e2e_scale.world.camera import rig_from_config
     from e2e_scale.world.sessions import plan_sessions
     from e2e_scale.world.synth import RegionTask
 
@@ -126,24 +126,9 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
         surface_mix=dict(w.surface_mix),
         year=w.year,
     )
-    cameras = camera_rig(
-        list(cam.names),
-        cam.width,
-        cam.height,
-        cam.hfov_deg,
-        cam.side_yaw_deg,
-        cam.mount_height_m,
-        cam.mount_forward_m,
-    )
-    sheet_camera = camera_rig(
-        ["front"],
-        cfg.generate.contact_sheet_width,
-        round(cfg.generate.contact_sheet_width * 270 / 734),
-        cam.hfov_deg,
-        cam.side_yaw_deg,
-        cam.mount_height_m,
-        cam.mount_forward_m,
-    )[0]
+    cameras = rig_from_config(cam, cam.names)
+    sheet_width = cfg.generate.contact_sheet_width
+    sheet_camera = rig_from_config(cam, ["front"], sheet_width, round(sheet_width * 270 / 734))[0]
     rng = np.random.default_rng([w.seed, 3])
     n_sheet = min(cfg.generate.contact_sheet_frames, len(plans))
     sheet_ids = frozenset(plans[i].session_id for i in rng.choice(len(plans), n_sheet, replace=False))

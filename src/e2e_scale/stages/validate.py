@@ -27,7 +27,7 @@ from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
 from e2e_scale.stages.contract import Input, Reader, Stage, section
-from e2e_scale.store import Artifact, BuildResult, content_key
+from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
 
@@ -71,19 +71,7 @@ def source_fingerprint(source: Path) -> str:
 
 
 def _walk_fingerprint(source: Path) -> str:
-    entries: list[tuple[str, int, int]] = []
-    stack = [(source, "")]
-    while stack:
-        folder, rel = stack.pop()
-        with os.scandir(folder) as it:
-            for entry in it:
-                name = f"{rel}{entry.name}"
-                if entry.is_dir(follow_symlinks=False):
-                    stack.append((Path(entry.path), f"{name}/"))
-                else:
-                    st = entry.stat()
-                    entries.append((name, st.st_size, st.st_mtime_ns))
-    return content_key({"files": sorted(entries)})
+    return io.folder_fingerprint(source)
 
 
 def _cell(value: object) -> str:

@@ -77,6 +77,21 @@ def camera_rig(
 # Camera geometry
 
 
+def rig_from_config(
+    cam, names: Sequence[str], width: int | None = None, height: int | None = None
+) -> list[Camera]:
+    """The rig of the ``camera`` config section for ``names``, at its size or one given."""
+    return camera_rig(
+        list(names),
+        int(cam.width if width is None else width),
+        int(cam.height if height is None else height),
+        float(cam.hfov_deg),
+        float(cam.side_yaw_deg),
+        float(cam.mount_height_m),
+        float(cam.mount_forward_m),
+    )
+
+
 @lru_cache(maxsize=256)
 def _ego_from_cam(camera: Camera) -> np.ndarray:
     """Rotation taking camera-frame (OpenCV) vectors to the ego frame."""
