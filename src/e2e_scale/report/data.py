@@ -170,17 +170,31 @@ def _labels(w: Writer, s: Study) -> None:
     label = s.data["label"]
     lb = summary(label)
     d.h(3, "1.3 Action labels")
+    states = (
+        f"{lb['states_labelled']} of {lb['states']} ego states labelled at {lb.get('state_rate_hz')} Hz "
+        f"(the action mix below counts states), "
+        if "states" in lb
+        else ""
+    )
     d.p(
-        f"{lb.get('frames_labelled')} of {lb.get('frames')} frames labelled; turn-angle agreement "
-        f"{pct(lb['turn_angle_agreement']) if lb.get('turn_angle_agreement') is not None else '–'} "
-        f"over {lb.get('turns_checked')} voted turns."
+        f"{states}{lb.get('frames_labelled')} of {lb.get('frames')} camera frames labelled; turn-angle "
+        f"agreement {pct(lb['turn_angle_agreement']) if lb.get('turn_angle_agreement') is not None else '–'} "
+        f"over {lb.get('turns_checked')} voted turns; {lb.get('imputed_lateral_links', 0)} lateral links "
+        f"imputed, {lb.get('dropped_references', 0)} references to lanes outside a map dropped."
     )
     counts = lb.get("action_counts", {})
     mix = lb.get("action_mix", {})
     if counts:
         d.table(
             pd.DataFrame(
-                [{"action": a, "frames": n, "share": pct(mix.get(a, np.nan))} for a, n in counts.items()]
+                [
+                    {
+                        "action": a,
+                        "states" if "states" in lb else "frames": n,
+                        "share": pct(mix.get(a, np.nan)),
+                    }
+                    for a, n in counts.items()
+                ]
             )
         )
     w.copy_figures(
