@@ -344,3 +344,34 @@ def hardware_section(w: Writer, s: Study) -> None:
         }
     )
     d.table(pd.DataFrame(rows))
+    speed_choices(w, s)
+
+
+def speed_choices(w: Writer, s: Study) -> None:
+    """What ``train.precision=auto`` chose for each run on the machine that trained it, and why."""
+    rows = []
+    for r in s.runs:
+        train = r.artifacts.get("train")
+        if train is None or not train.complete:
+            continue
+        probe = registry.reader_of(train).summary.get("precision_probe") or {}
+        if not probe:
+            continue
+        machine = probe.get("machine") or {}
+        rows.append(
+            {
+                "run": r.label,
+                "requested": probe.get("requested"),
+                "used": probe.get("resolved"),
+                "why": probe.get("reason"),
+                "CPU": f"{machine.get('cpu_model', '?')}, {machine.get('cpu_capability', '?')}, "
+                f"AMX {'yes' if machine.get('amx') else 'no'}, {machine.get('threads', '?')} thread(s)",
+            }
+        )
+    if rows:
+        w.doc.p(
+            "Speed choices: `train.precision=auto` times the run's own training step in fp32 and bf16 on the "
+            "machine that trains it and keeps bf16 only where it is clearly faster; the resolved value is "
+            "part of the run's key."
+        )
+        w.doc.table(pd.DataFrame(rows))
