@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.stages.contract import Build, Stage
-from e2e_scale.stages.registry import artifact_for, batch, current_overrides
+from e2e_scale.stages.registry import artifact_for, batch, current_overrides, reader_of
 from e2e_scale.store import BuildResult, publish
 
 log = logging.getLogger("e2e_scale")
@@ -21,6 +21,13 @@ log = logging.getLogger("e2e_scale")
 def task_overrides() -> list[str]:
     """The user's command-line overrides, so error messages can repeat them."""
     return current_overrides()
+
+
+def refuse_pose_only(stage: str, cfg: DictConfig) -> None:
+    """A stage that needs camera frames refuses a pose-only log (once validated) in one line naming them."""
+    validated = artifact_for("validate", cfg, task_overrides())
+    if validated.complete:
+        reader_of(validated).camera_source(stage, list(cfg.cameras.views))
 
 
 def run_stage(cfg: DictConfig, stage: str, build: Build) -> Path:

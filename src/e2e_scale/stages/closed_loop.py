@@ -30,7 +30,7 @@ from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.sim import backends
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_on, task_overrides
+from e2e_scale.stages._runner import refuse_pose_only, run_on, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
@@ -407,9 +407,7 @@ class ClosedLoop(Stage):
 
     def check(self, cfg: DictConfig) -> None:
         """A pose-only log (validated already) trains no model to drive: one line naming the cameras."""
-        validated = registry.artifact_for("validate", cfg, task_overrides())
-        if validated.complete:
-            registry.reader_of(validated).camera_source(self.name, list(cfg.cameras.views))
+        refuse_pose_only(self.name, cfg)
 
     def run(self, cfg: DictConfig) -> Path:
         self.check(cfg)

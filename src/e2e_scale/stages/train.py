@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import task_overrides
+from e2e_scale.stages._runner import refuse_pose_only, task_overrides
 from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import MANIFEST, Artifact, BuildResult, publish
@@ -315,10 +315,7 @@ class Train(Stage):
         from e2e_scale.training.runtime import check_train_config
 
         check_train_config(cfg)
-        # a pose-only log (validated already) has no frames to train on: one line naming the cameras
-        validated = registry.artifact_for("validate", cfg, task_overrides())
-        if validated.complete:
-            registry.reader_of(validated).camera_source(self.name, list(cfg.cameras.views))
+        refuse_pose_only(self.name, cfg)
 
     def run(self, cfg: DictConfig) -> Path:
         import torch.distributed as dist
