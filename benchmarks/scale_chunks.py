@@ -57,21 +57,22 @@ def replicate(world: Path, copies: int, out: Path) -> None:
 def child(folder: Path, chunk_rows: int) -> None:
     from omegaconf import OmegaConf
 
+    from e2e_scale.geo import sessions as split_sessions
     from e2e_scale.logs import io
-    from e2e_scale.stages import make_splits, split
+    from e2e_scale.stages import make_splits
 
     io.CHUNK_ROWS = chunk_rows
     sessions = io.read_table(folder, "sessions.parquet")
     stats = pd.concat(
         [
-            split.fix_stats(c)
+            split_sessions.fix_stats(c)
             for c in io.session_chunks(folder, "ego_states.parquet", ["session_id", "lat", "lon"])
         ]
     )
     stats = stats.groupby(level=0, sort=False).sum()
     code = pd.Index(sessions["session_id"])
     s = OmegaConf.create({"resolution": 11, "max_gap_m": 5.0, "workers": 1, "map_stride": 20})
-    per = split.session_pass(folder, sessions, code, stats, s)
+    per = split_sessions.session_pass(folder, sessions, code, stats, s)
     st = make_splits.train_states(folder, sessions, code, per_state=False)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
     print(f"RESULT {len(per.incidences.session)} {len(st.state_index)} {peak:.3f}")

@@ -100,12 +100,12 @@ def _log_folder(folder: Path, reverse: bool = False) -> tuple[pd.DataFrame, pd.D
 def _split_pass(folder: Path, sessions: pd.DataFrame):
     from omegaconf import OmegaConf
 
-    from e2e_scale.stages import split
+    from e2e_scale.geo import sessions as split_sessions
 
     stats = (
         pd.concat(
             [
-                split.fix_stats(c)
+                split_sessions.fix_stats(c)
                 for c in io.session_chunks(folder, "ego_states.parquet", ["session_id", "lat", "lon"])
             ]
         )
@@ -113,7 +113,7 @@ def _split_pass(folder: Path, sessions: pd.DataFrame):
         .sum()
     )
     s = OmegaConf.create({"resolution": 11, "max_gap_m": 5.0, "workers": 1, "map_stride": 7})
-    return split.session_pass(folder, sessions, pd.Index(sessions["session_id"]), stats, s)
+    return split_sessions.session_pass(folder, sessions, pd.Index(sessions["session_id"]), stats, s)
 
 
 def _train_states(folder: Path, sessions: pd.DataFrame, per_state: bool):

@@ -247,7 +247,7 @@ def test_ladder_sizes_and_dataset_names():
 
 
 def test_bad_sessions_are_listed_with_their_reason():
-    from e2e_scale.stages.split import screen_sessions
+    from e2e_scale.geo.sessions import screen_sessions
 
     sessions = pd.DataFrame({"session_id": ["ok", "nan", "out", "empty", "quar"]})
     ego = pd.DataFrame(
