@@ -9,8 +9,6 @@ cameras has no ``frames.parquet``, ``frames/`` or ``cameras.parquet``; a log wit
 
 from __future__ import annotations
 
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +18,7 @@ import pyarrow as pa
 
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import Converted, Format, Session, Unit
-from e2e_scale.logs import io, schema
+from e2e_scale.logs import framestore, io, schema
 
 
 @dataclass
@@ -69,18 +67,6 @@ def _ego_frame(s: Session) -> pd.DataFrame:
     )
 
 
-def _place(src: Path, dest: Path, link: bool) -> None:
-    """A source frame into the log folder: a hard link where the file systems allow, else a copy."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    if link:
-        try:
-            os.link(src, dest)
-            return
-        except OSError:
-            pass
-    shutil.copyfile(src, dest)
-
-
 def session_row(s: Session) -> dict:
     """sessions.parquet's row of a converted session (duration and distance from its states)."""
     t = s.track
@@ -108,6 +94,7 @@ def run_task(task: ImportTask) -> TaskResult:
     source = Path(task.source)
     sessions, egos, frames, cameras, maps = [], [], [], [], []
     stats: dict[str, int] = {}
+    frame_out = framestore.frame_writer(out, link=task.link_frames)
     for unit in task.units:
         conv: Converted = task.fmt.convert(source, unit)
         for k, v in conv.stats.items():
@@ -132,16 +119,11 @@ def run_task(task: ImportTask) -> TaskResult:
             sessions.append(session_row(s))
             egos.append(_ego_frame(s))
             for f in s.frames:
-                rel = io.frame_path(s.session_id, f.camera, f.state_index)
-                _place(Path(f.source), out / rel, task.link_frames)
+                row = frame_out.place(s.session_id, f.camera, f.state_index, Path(f.source))
                 frames.append(
-                    {
-                        "session_id": s.session_id,
-                        "state_index": f.state_index,
-                        "camera": f.camera,
-                        "path": rel,
-                    }
+                    {"session_id": s.session_id, "state_index": f.state_index, "camera": f.camera, **row}
                 )
+    frame_out.close()
     ego = pd.concat(egos, ignore_index=True) if egos else _frame([], schema.EGO_STATES)
     cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
     return TaskResult(

@@ -13,27 +13,17 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
 from e2e_scale.errors import UserError
+from e2e_scale.logs.framestore import decode_jpeg, open_frames
 
 log = logging.getLogger(__name__)
 
 CACHE_ARRAY = "frames.npy"
 CACHE_INDEX = "index.parquet"
-
-
-def decode(path: Path, size: tuple[int, int] | None) -> np.ndarray:
-    """One JPEG as (H, W, 3) RGB uint8, resized to ``size`` = (width, height) when given (INTER_AREA)."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UserError(f"cannot decode frame {path}; re-run `e2e-scale validate` on the log folder")
-    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-        img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def frame_paths(frames: pd.DataFrame, keys: pd.DataFrame, cameras: Sequence[str]) -> np.ndarray:
@@ -54,12 +44,13 @@ class JpegFrames:
 
     def __init__(self, source: Path, paths: np.ndarray, size: tuple[int, int] | None) -> None:
         self.source, self.paths, self.size = Path(source), paths, size
+        self.store = open_frames(self.source)
 
     def __len__(self) -> int:
         return len(self.paths)
 
     def __getitem__(self, i: int) -> np.ndarray:
-        return np.stack([decode(self.source / p, self.size) for p in self.paths[i]])
+        return np.stack([decode_jpeg(self.store.read(p), self.size, where=p) for p in self.paths[i]])
 
 
 class CachedFrames:
@@ -102,13 +93,14 @@ def build_cache(
     keys = keys.sort_values(["session_id", "state_index"], kind="stable").reset_index(drop=True)
     paths = frame_paths(frames, keys, cameras)
     w, h = size
+    store = open_frames(Path(source))
     arr = np.lib.format.open_memmap(
         out / CACHE_ARRAY, mode="w+", dtype=np.uint8, shape=(len(keys), len(cameras), h, w, 3)
     )
 
     def one(i: int) -> None:
         for j, p in enumerate(paths[i]):
-            arr[i, j] = decode(Path(source) / p, size)
+            arr[i, j] = decode_jpeg(store.read(p), size, where=p)
 
     with ThreadPoolExecutor(max(1, workers)) as pool:  # cv2 releases the GIL while decoding
         list(

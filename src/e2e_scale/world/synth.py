@@ -12,7 +12,7 @@ import pandas as pd
 
 from e2e_scale.geo.frames import local_to_wgs84
 from e2e_scale.geo.odd_classes import daylight_class, solar_elevation_deg
-from e2e_scale.logs import io
+from e2e_scale.logs import framestore, io
 from e2e_scale.world.camera import Camera, project_points
 from e2e_scale.world.driving import Drive, Perturbation, plan_route, route_length_for, simulate_drive
 from e2e_scale.world.geography import REGIONS
@@ -147,6 +147,7 @@ def generate_region(task: RegionTask) -> RegionResult:
     sheet: list[tuple[str, np.ndarray]] = []
     plot_sessions = []
     encode = [int(cv2.IMWRITE_JPEG_QUALITY), int(task.jpeg_quality)]
+    frame_out = framestore.frame_writer(task.out_dir)
     for plan in task.sessions:
         rng = np.random.default_rng([task.seed, 2, plan.index])
         district = net.districts[pick_district(net, plan)]
@@ -212,33 +213,23 @@ def generate_region(task: RegionTask) -> RegionResult:
         frame_times = plan.start_time_utc + (drive.timestamp_s[frame_states] * 1e6).astype("timedelta64[us]")
         daylight = daylight_class(solar_elevation_deg(frame_times, lat[frame_states], lon[frame_states]))
         poses = np.stack([drive.x, drive.y, drive.heading], axis=1)
-        paths, cams, states = [], [], []
+        rows: list[dict[str, object]] = []
         for camera in task.cameras:
-            folder = task.out_dir / io.FRAMES_DIR / plan.session_id / camera.name
-            folder.mkdir(parents=True, exist_ok=True)
             for state, light in zip(frame_states, daylight, strict=True):
                 image = render(scene, camera, poses[state], str(light), plan.road_surface)
                 ok, buf = cv2.imencode(".jpg", image, encode)
                 if not ok:
                     raise RuntimeError(f"JPEG encoding failed for {plan.session_id} {camera.name} {state}")
-                rel = io.frame_path(plan.session_id, camera.name, int(state))
-                (task.out_dir / rel).write_bytes(buf.tobytes())
-                paths.append(rel)
-                cams.append(camera.name)
-                states.append(int(state))
-        frame_parts.append(
-            pd.DataFrame(
-                {
-                    "session_id": plan.session_id,
-                    "state_index": np.array(states, dtype=np.int32),
-                    "camera": cams,
-                    "path": paths,
-                }
-            )
-        )
+                row = frame_out.write(plan.session_id, camera.name, int(state), buf.tobytes())
+                rows.append({"camera": camera.name, "state_index": int(state), **row})
+        part = pd.DataFrame(rows, columns=["camera", "state_index", "path"])
+        part.insert(0, "session_id", plan.session_id)
+        part["state_index"] = part["state_index"].astype(np.int32)
+        frame_parts.append(part[["session_id", "state_index", "camera", *part.columns[3:]]])
         if plan.session_id in task.sheet_sessions and task.sheet_camera is not None and n > 40:
             sheet.append(_sheet_frame(task, scene, drive, plan, region.name, road_type, lat, lon, rng))
         plot_sessions.append(np.stack([drive.x, drive.y], axis=1)[::20])
+    frame_out.close()
     return RegionResult(
         region_index=task.region_index,
         map_row={
