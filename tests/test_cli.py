@@ -48,3 +48,34 @@ def test_unknown_group_option_is_one_line_listing_the_choices(capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "unknown dataset=7h" in err and "0.125h" in err and err.index("16h") < err.index("512h")
+
+
+def test_unknown_key_is_one_line_naming_the_node_and_its_keys(capsys):
+    assert main(["status", "split.resolutoin=8"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "unknown key split.resolutoin" in err and "'split' has no 'resolutoin'" in err
+    assert "resolution" in err
+
+
+def test_every_key_of_every_stage_config_passes_the_key_check():
+    """The check never refuses a key a stage's composed config has (free-form nodes included)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from e2e_scale.cli import unknown_config_key
+    from e2e_scale.config import CONFIG_DIR
+
+    def leaves(node, prefix=""):
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            yield from leaves(v, f"{key}.") if isinstance(v, dict) and v else [key]
+
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        for spec in registry.stages().values():
+            if spec.config_dir is not None:
+                continue
+            cfg = compose(spec.config_name, overrides=["profile=demo"] if spec.name == "pipeline" else [])
+            keys = list(leaves(OmegaConf.to_container(cfg, resolve=False)))
+            assert keys
+            assert unknown_config_key([f"{k}=1" for k in keys]) is None, spec.name

@@ -52,6 +52,37 @@ def unknown_group_option(args: list[str]) -> str | None:
     return None
 
 
+def unknown_config_key(args: list[str]) -> str | None:
+    """One line for ``a.b=value`` naming a key the schema lacks (Hydra's says it in six, with a hint to +)."""
+    import dataclasses
+
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import DictConfig, OmegaConf
+
+    from e2e_scale.config import CONFIG_DIR, Config
+
+    root = OmegaConf.structured(Config)
+    store = ConfigStore.instance()
+    for arg in args:
+        key, sep, _ = arg.partition("=")
+        if not sep or not key or key.startswith(("+", "~", "-", "hydra")) or "@" in key:
+            continue  # appends, deletions, flags and Hydra's own keys: Hydra checks them
+        if (CONFIG_DIR / key).is_dir() or key in store.repo:
+            continue  # a config group (backbone=rn50): unknown_group_option checks it
+        node: object = root
+        parts = key.split(".")
+        for depth, part in enumerate(parts):
+            if not (isinstance(node, DictConfig) and dataclasses.is_dataclass(OmegaConf.get_type(node))):
+                break  # a free-form node (format, a dict): its keys are the option's own
+            if part not in node:
+                parent = ".".join(parts[:depth])
+                keys = ", ".join(sorted(str(k) for k in node))
+                where = f"'{parent}'" if parent else "the config"
+                return f"unknown key {key}: {where} has no '{part}'; its keys: {keys}"
+            node = node._get_node(part)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help", "help"):
@@ -66,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     if spec is None:
         sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")
         return 2
-    unknown = unknown_group_option(rest)
+    unknown = unknown_group_option(rest) or unknown_config_key(rest)
     if unknown:
         sys.stderr.write(f"e2e-scale {stage}: {unknown}\n")
         return 2
