@@ -310,9 +310,7 @@ class Config:
     stage: str = "status"
     run_name: str = "demo"
     source: str | None = None
-    format: Any = (
-        None  # the importer's node (format=native|gnss|commonroad|av2|nuscenes, e2e_scale/importers/)
-    )
+    format: Any = None  # the importer's node (format=native|gnss|commonroad|av2, e2e_scale/importers/)
     seeds: list[int] | None = None
     study_run: int | None = None
     shards: int | None = None
