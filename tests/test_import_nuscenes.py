@@ -1,0 +1,254 @@
+"""`format=nuscenes`: a tiny nuScenes dataset in the devkit's layout (tests/_nuscenes_fixture.py), read with
+nuscenes-devkit: the conversions on their own, the imported log folder, bad input, and the chain
+import -> validate -> split -> label -> make-splits -> train on its three front cameras.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import _nuscenes_fixture as nf
+from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
+from e2e_scale.geo.frames import haversine_m, wgs84_to_local
+from e2e_scale.logs import io
+
+pytest.importorskip(
+    "nuscenes.map_expansion.map_api", reason="format=nuscenes needs nuscenes-devkit (make setup installs it)"
+)
+
+from e2e_scale.importers import nuscenes as nu
+
+SCENES = 4
+ARGS = ["format=nuscenes", "importer.workers=1"]
+
+
+@pytest.fixture(scope="module")
+def nusc_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return nf.write_dataset(tmp_path_factory.mktemp("nuscenes") / "nuscenes", scenes=SCENES)
+
+
+@pytest.fixture(scope="module")
+def imported(nusc_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    out = tmp_path_factory.mktemp("root")
+    mp = pytest.MonkeyPatch()
+    try:
+        assert run(mp, "import", *ARGS, f"source={nusc_root}", f"paths.root={out}") == 0
+    finally:
+        mp.undo()
+    return out, artifact(out, "import")
+
+
+# ------------------------------------------------------------------------------ conversions on their own
+
+
+def test_poses_to_latlon_follow_the_devkit_and_round_trip() -> None:
+    from nuscenes.scripts.export_poses import derive_latlon
+    from pyquaternion import Quaternion
+
+    x, y = np.array([310.0, 1200.0, 2900.0]), np.array([500.0, 40.0, 2100.0])
+    lat, lon = nu.global_to_wgs84("boston-seaport", x, y)
+    poses = [{"timestamp": 0, "translation": [a, b, 0.0]} for a, b in zip(x, y, strict=True)]
+    ref = derive_latlon("boston-seaport", poses)  # the devkit's own (scalar) conversion
+    assert np.allclose(lat, [r["latitude"] for r in ref], atol=1e-10)
+    assert np.allclose(lon, [r["longitude"] for r in ref], atol=1e-10)
+    lat0, lon0 = nu.reference_coordinate("boston-seaport")
+    assert (lat0, lon0) == pytest.approx((42.336849169438615, -71.05785369873047))
+    # back on the tangent plane at the origin (what validate checks): the devkit's sphere is 0.11 % larger
+    bx, by = wgs84_to_local(lat, lon, lat0, lon0)
+    assert np.allclose(bx, x, rtol=2e-3, atol=0.5) and np.allclose(by, y, rtol=2e-3, atol=0.5)
+    assert np.allclose(haversine_m(lat0, lon0, lat, lon), np.hypot(x, y) * 6_371_008.8 / 6_378_137.0)
+    wxyz = np.array([list(Quaternion(axis=[0, 0, 1], angle=a)) for a in (0.3, -2.0, 3.0)])
+    assert np.allclose(nu.quaternion_yaw(wxyz), [Quaternion(q).yaw_pitch_roll[0] for q in wxyz])
+
+
+def test_twelve_hz_images_go_to_their_nearest_ten_hz_state() -> None:
+    states = np.arange(0, 2_000_001, 100_000)  # 10 Hz over 2 s [us]
+    images = 7_000 + np.round(np.arange(25) * 1e6 / 12).astype(np.int64)  # 12 Hz, 7 ms late
+    which = nu.assign_frames(images, states, 0.05)
+    assert (which >= 0).all() and len(set(which.tolist())) == len(states)  # none shared, none missing
+    assert np.abs(images[which] - states).max() <= 1e6 / 24 + 7_000  # half a camera period (+ the lag)
+    expect = np.array([np.abs(images - s).argmin() for s in states])
+    assert (which == expect).all()
+    gap = nu.assign_frames(images[images > 1_000_000], states, 0.05)  # no image in the first second
+    assert (gap[states < 950_000] == -1).all() and (gap[states >= 1_100_000] >= 0).all()
+    assert (nu.assign_frames(np.array([], np.int64), states, 0.05) == -1).all()
+
+
+def test_calibration_becomes_the_rigs_yaw_and_intrinsics() -> None:
+    from scipy.spatial.transform import Rotation
+
+    yaw, lateral, _ = nf.CAMERAS["CAM_FRONT_LEFT"]
+    m = Rotation.from_euler("ZY", [yaw, 0.1]).as_matrix() @ nf.CAM_AXES  # pitched down 0.1 rad
+    calib = {"camera_intrinsic": nf.K, "rotation": nf._wxyz(m), "translation": [1.7, lateral, 1.51]}
+    row = nu.camera_row("left", "CAM_FRONT_LEFT", calib, 1600, 900)
+    assert row["yaw_rad"] == pytest.approx(np.radians(55.0)) and row["pitch_rad"] == pytest.approx(0.1)
+    assert row["roll_rad"] == pytest.approx(0.0, abs=1e-9)
+    assert (row["fx"], row["cx"], row["cy"], row["width"], row["y_m"]) == (50.6, 32.0, 18.0, 1600, 0.5)
+
+
+# ------------------------------------------------------------------------------------ the imported folder
+
+
+def test_scenes_become_sessions_with_maps_and_cameras(imported: tuple[Path, Path]) -> None:
+    _out, log_dir = imported
+    assert_contract_schema(log_dir)
+    sessions = pd.read_parquet(log_dir / "sessions.parquet")
+    assert sessions["session_id"].tolist() == [f"scene-{k:04d}" for k in range(1, SCENES + 1)]
+    s = sessions.iloc[0]
+    assert s["map_id"] == "nuscenes:scene-0001" and s["region"] == "boston-seaport" and s["country"] == "US"
+    assert s["start_time_utc"] == pd.Timestamp(nf.T0_US, unit="us", tz="UTC")  # real Unix time
+    ego = pd.read_parquet(log_dir / "ego_states.parquet")
+    one = ego[ego["session_id"] == "scene-0001"]
+    assert len(one) == 201 and np.allclose(np.diff(one["timestamp_s"]), 0.1)  # 20 Hz lidar poses -> 10 Hz
+    assert np.allclose(one["x"], nf.START_X + nf.SPEED * one["timestamp_s"]) and np.allclose(one["y"], 500.0)
+    assert np.allclose(one["speed_mps"], nf.SPEED, atol=1e-6) and np.allclose(one["heading"], 0.0)
+    steps = haversine_m(
+        *(one[c].to_numpy()[:-1] for c in ("lat", "lon")), *(one[c].to_numpy()[1:] for c in ("lat", "lon"))
+    )
+    assert np.allclose(steps, nf.SPEED / 10 * 6_371_008.8 / 6_378_137.0, rtol=1e-4)
+    cams = pd.read_parquet(log_dir / "cameras.parquet").set_index("camera")
+    assert sorted(cams.index) == ["front", "left", "right"] and set(cams["source_camera"]) == set(nf.CAMERAS)
+    assert cams["yaw_rad"].to_dict() == pytest.approx(
+        {"front": 0.0, "left": np.radians(55.0), "right": np.radians(-55.0)}
+    )
+    frames = pd.read_parquet(log_dir / "frames.parquet")
+    assert (
+        len(frames) == 3 * 201 * SCENES
+        and not frames.duplicated(["session_id", "state_index", "camera"]).any()
+    )
+    assert all((log_dir / p).is_file() for p in frames["path"])
+    summary = manifest(log_dir)["summary"]
+    assert summary["dropped_or_repaired"] == {
+        "images_nearest_no_state": 3 * 40 * SCENES,  # 241 images at 12 Hz against 201 states
+        "lane_refs_outside_map": 1,
+        "oncoming_neighbours_dropped": 2,
+    }
+    assert summary["dataset_version"].startswith(
+        "nuScenes v1.0-mini (4 scenes); map expansion boston-seaport v1.3"
+    )
+    assert "CC BY-NC-SA" in summary["license"]
+
+
+def test_map_crop_keeps_connectivity_and_derives_neighbours(imported: tuple[Path, Path]) -> None:
+    _out, log_dir = imported
+    lanes = {lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:scene-0001")).lanes}
+    assert set(lanes) == {"lane-0a", "conn-0c", "lane-0b", "conn-0t", "lane-0r", "lane-0o"}  # no far lanes
+    assert lanes["lane-0a"].next_lanes == {"conn-0c", "conn-0t"}
+    assert lanes["conn-0t"].next_lanes == {"lane-0r"} and lanes["lane-0r"].prev_lanes == {"conn-0t"}
+    assert lanes["lane-0b"].next_lanes == {"conn-far"}  # outside the crop: kept as stated, counted
+    assert not lanes["lane-0a"].adj_lanes_right and not lanes["lane-0o"].adj_lanes_right  # oncoming
+    turn = lanes["conn-0t"].center.points[:, :2]  # the arcline path: a quarter circle of radius 10 m
+    assert np.allclose(np.hypot(turn[:, 0] - 400.0, turn[:, 1] - 490.0), 10.0, atol=0.05)  # mm-stored
+    assert np.allclose(turn[-1], [410.0, 490.0], atol=0.05) and len(turn) > 15
+    assert np.hypot(*np.diff(turn, axis=0).T).max() <= 1.0
+    parallel = {
+        lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:scene-0002")).lanes
+    }
+    assert not parallel["lane-1a"].adj_lanes_left and not parallel["lane-1p"].adj_lanes_right
+    shared = {lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:scene-0003")).lanes}
+    assert shared["lane-2a"].adj_lanes_left == {"lane-2n"} and shared["lane-2n"].adj_lanes_right == {
+        "lane-2a"
+    }
+    maps = pd.read_parquet(log_dir / "maps.parquet").set_index("map_id")
+    assert maps.loc["nuscenes:scene-0001", "origin_lat"] == pytest.approx(42.336849169438615)
+
+
+def test_location_without_map_expansion(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    src = nf.write_dataset(tmp_path / "nuscenes", scenes=1, singapore=True)
+    base = ["import", *ARGS, f"source={src}", f"paths.root={tmp_path}"]
+    assert run(monkeypatch, *base) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (
+        len(err) == 1
+        and "singapore-onenorth.json is missing" in err[0]
+        and "format.maps=where_present" in err[0]
+    )
+    assert run(monkeypatch, *base, "format.maps=where_present") == 0
+    log_dir = artifact(tmp_path, "import")
+    assert_contract_schema(log_dir)
+    sessions = pd.read_parquet(log_dir / "sessions.parquet").set_index("session_id")
+    assert sessions.loc["scene-0001", "map_id"] == "nuscenes:scene-0001"
+    assert pd.isna(sessions.loc["scene-0002", "map_id"]) and sessions.loc["scene-0002", "country"] == "SG"
+    ego = pd.read_parquet(log_dir / "ego_states.parquet").query("session_id == 'scene-0002'")
+    assert ego["x"].iloc[0] == 0.0 and ego["y"].iloc[0] == 0.0  # the session frame at its first state
+    assert np.allclose(ego["x"], nf.SPEED * ego["timestamp_s"], rtol=2e-3)
+    assert manifest(log_dir)["summary"]["dropped_or_repaired"]["sessions_without_map_expansion"] == 1
+
+
+@pytest.mark.parametrize(
+    ("damage", "expect"),
+    [
+        ("not_a_root", "is not a nuScenes root"),
+        ("other_version", "set format.version=v1.0-trainval"),
+        ("missing_table", "sample_data.json is missing"),
+    ],
+)
+def test_bad_folders_are_one_line(
+    damage: str, expect: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    src = tmp_path / "nuscenes"
+    if damage == "not_a_root":
+        (src / "CAM_FRONT").mkdir(parents=True)
+    else:
+        nf.write_dataset(src, scenes=1, seconds=2.0)
+        if damage == "other_version":
+            shutil.move(src / nf.VERSION, src / "v1.0-trainval")
+        else:
+            (src / nf.VERSION / "sample_data.json").unlink()
+    assert run(monkeypatch, "import", *ARGS, f"source={src}", f"paths.root={tmp_path}") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expect in err[0], err
+    assert not (tmp_path / "import").exists() or not any((tmp_path / "import").glob("*/COMPLETE"))
+
+
+def test_missing_camera_blob_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    src = nf.write_dataset(tmp_path / "nuscenes", scenes=1, seconds=2.0)
+    sd = json.loads((src / nf.VERSION / "sample_data.json").read_text())
+    gone = next(r["filename"] for r in sd if "CAM_FRONT_LEFT" in r["filename"])
+    (src / gone).unlink()
+    assert run(monkeypatch, "import", *ARGS, f"source={src}", f"paths.root={tmp_path}") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and Path(gone).name in err[0] and "format.cameras=false" in err[0]
+    assert (
+        run(monkeypatch, "import", *ARGS, f"source={src}", f"paths.root={tmp_path}", "format.cameras=false")
+        == 0
+    )
+    assert not (artifact(tmp_path, "import") / "frames.parquet").exists()
+
+
+# ------------------------------------------------------------------------------------------- the chain
+
+
+@NEEDS_ISSUE14
+def test_nuscenes_import_validate_split_label_train(
+    imported: tuple[Path, Path], nusc_root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out, _log = imported
+    # four 20 s scenes on four roads: four clusters, one each for val and test; a ladder of 18 s and 36 s
+    fmt = [
+        *ARGS,
+        f"source={nusc_root}",
+        "split.ratios.train=0.5",
+        "split.ratios.val=0.25",
+        "split.ratios.test=0.25",
+    ]
+    fmt += ["ladder.min_hours=0.005", "ladder.max_hours=0.01"]
+    done = downstream(monkeypatch, out, fmt)
+    assert (pd.read_parquet(done["validate"] / "sessions.parquet")["status"] == "ok").all()
+    labels = pd.read_parquet(done["label"] / "labels.parquet")
+    assert (labels["status"] == "labelled").mean() > 0.8  # the lanes of the crops hold every scene
+    common = [f"paths.root={out}", "profile=test", *fmt]
+    assert run(monkeypatch, "make-splits", *common) == 0
+    train = ["cameras=three", "dataset.name=0.005h", "dataset.hours=0.005", "model.planner_width=64"]
+    train += ["train.batch_size=4", "train.max_steps=1", "train.progress=false"]
+    assert run(monkeypatch, "train", *common, *train) == 0
+    run_dir = artifact(out, "train")
+    doc = manifest(run_dir)
+    assert doc["summary"]["total_steps"] == 1 and doc["summary"]["cameras"] == 3
+    assert doc["counts"]["samples"] > 0 and doc["counts"]["excluded_missing_camera"] == 0
