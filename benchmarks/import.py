@@ -2,15 +2,18 @@
 
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
-length) without cameras. A unit is converted once untimed first (the process's set-up: importing trajdata,
-torch and the dataset's package), then every unit is converted as an import task does it (maps written,
-tables built) and the tables written as the artifact's finish does. Speeds are per CPU-second of this
+length) without cameras, nuScenes scenes of 20 s (their real length) each with its map crop (tests/
+_nuscenes_fixture.py). A unit is converted once untimed first (the process's set-up: importing trajdata,
+torch and the dataset's package, loading the nuScenes tables and map expansion), then every unit is
+converted as an import task does it (maps written, tables built) and the tables written as the artifact's
+finish does. Speeds are per CPU-second of this
 process (one core; robust to other load), wall time beside. Each importer runs at two sizes, so the cost per
 state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
-With frames (AV2's three ring cameras): frames placed per second, hard-linked (the default) and copied.
+With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second, hard-linked
+(the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
-    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2] [--scales 1,4]
+    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2,nuscenes] [--scales 1,4]
 """
 
 from __future__ import annotations
@@ -75,11 +78,23 @@ def av2_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object,
     return Av2Format(cameras=cameras), folder
 
 
+def nuscenes_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object, Path]:
+    """4 x scale nuScenes scenes of 20 s (20 Hz lidar poses, 12 Hz cameras) on the fixture's Boston map."""
+    import _nuscenes_fixture as nf
+    from e2e_scale.importers.nuscenes import NuScenesFormat
+
+    nf.write_dataset(folder, scenes=4 * scale)
+    return NuScenesFormat(cameras=cameras), folder
+
+
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
     "av2": av2_source,
+    "nuscenes": nuscenes_source,
 }
+#: the formats with cameras: frames placed per second, hard-linked and copied
+WITH_FRAMES = {"av2": ("av2 + 3 cameras", av2_source), "nuscenes": ("nuscenes + 3 cameras", nuscenes_source)}
 
 
 MAP_CPU = [0.0]  # CPU seconds spent serialising maps (trajdata's protobuf), measured apart
@@ -121,7 +136,7 @@ def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--formats", default="gnss,commonroad,av2")
+    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes")
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -148,18 +163,21 @@ def main() -> None:
                     f"{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}  >= {TARGET:,.0f}: "
                     f"{ok}"
                 )
-        if "av2" in args.formats.split(","):
+        for name in args.formats.split(","):
+            if name not in WITH_FRAMES:
+                continue
+            label, make = WITH_FRAMES[name]
             for link in (True, False):
                 try:
-                    fmt, source = av2_source(Path(tmp) / f"av2-frames-{link}" / "src", 1, cameras=True)
+                    fmt, source = make(Path(tmp) / f"{name}-frames-{link}" / "src", 1, cameras=True)
                     fmt.check()
                 except Exception as err:
-                    print(f"av2 with frames: skipped: {err}")
+                    print(f"{name} with frames: skipped: {err}")
                     break
-                r = timed_import(fmt, source, Path(tmp) / f"av2-frames-{link}" / "out", link=link)
+                r = timed_import(fmt, source, Path(tmp) / f"{name}-frames-{link}" / "out", link=link)
                 how = "hard-linked" if link else "copied"
                 print(
-                    f"{'av2 + 3 cameras':<22}{1:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
+                    f"{label:<22}{1:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
                     f"{r['wall']:>8.2f}  {r['frames'] / r['wall']:,.0f} frames/s wall ({how}, "
                     f"{r['frames']} frames)"
                 )

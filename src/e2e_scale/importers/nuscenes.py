@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 
 INSTALL = "pip install -e '.[nuscenes]' && pip install --no-deps nuscenes-devkit"
 #: the tables NuScenes() loads (``NuScenes.table_names``), each ``<version>/<table>.json``
-TABLES = (
+TABLES = [
     "category",
     "attribute",
     "visibility",
@@ -52,7 +52,7 @@ TABLES = (
     "sample_data",
     "sample_annotation",
     "map",
-)
+]
 POSE_CHANNELS = ("LIDAR_TOP", "CAM_FRONT")  # the pose series: the first channel a scene has
 #: nuScenes' front cameras that match the paper's rig -> the log format's names
 CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "right"}
