@@ -13,7 +13,7 @@ With frames (AV2's three ring cameras, nuScenes' three front cameras): frames pl
 (the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
-    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2,nuscenes] [--scales 1,4]
+    .venv/bin/python benchmarks/import.py [--formats gnss,av2,nuscenes,nuscenes-dense,...] [--scales 1,4]
 """
 
 from __future__ import annotations
@@ -87,12 +87,26 @@ def nuscenes_source(folder: Path, scale: int, cameras: bool = False) -> tuple[ob
     return NuScenesFormat(cameras=cameras), folder
 
 
+def nuscenes_dense_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """As ``nuscenes_source`` with 16 more lane/connector/lane triples beside each road: about 45 lanes a
+    crop, a real scene's density (the fixture's own crops hold 4-6)."""
+    import _nuscenes_fixture as nf
+    from e2e_scale.importers.nuscenes import NuScenesFormat
+
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16)
+    return NuScenesFormat(cameras=False), folder
+
+
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
     "av2": av2_source,
     "nuscenes": nuscenes_source,
+    "nuscenes-dense": nuscenes_dense_source,
 }
+#: formats whose process keeps what scenes share (nuScenes' lane geometry per location): timed a second
+#: time ("warm"), as when scenes of one city cross the same streets (the first pass: none shared)
+WARM_PASS = {"nuscenes", "nuscenes-dense"}
 #: the formats with cameras: frames placed per second, hard-linked and copied
 WITH_FRAMES = {"av2": ("av2 + 3 cameras", av2_source), "nuscenes": ("nuscenes + 3 cameras", nuscenes_source)}
 
@@ -136,7 +150,7 @@ def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes")
+    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes,nuscenes-dense")
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -155,14 +169,16 @@ def main() -> None:
                 except Exception as err:  # an optional package missing: say so, go on
                     print(f"{name:<22}{scale:>6}  skipped: {err}")
                     break
-                r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / "out")
-                rate = r["states"] / r["cpu"]
-                ok = "ok" if rate >= TARGET else "BELOW"
-                print(
-                    f"{name:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}{r['wall']:>8.2f}"
-                    f"{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}  >= {TARGET:,.0f}: "
-                    f"{ok}"
-                )
+                passes = [name] + ([f"{name} warm"] if name in WARM_PASS else [])
+                for k, label in enumerate(passes):
+                    r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / f"out{k}")
+                    rate = r["states"] / r["cpu"]
+                    ok = "ok" if rate >= TARGET else "BELOW"
+                    print(
+                        f"{label:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
+                        f"{r['wall']:>8.2f}{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}"
+                        f"  >= {TARGET:,.0f}: {ok}"
+                    )
         for name in args.formats.split(","):
             if name not in WITH_FRAMES:
                 continue

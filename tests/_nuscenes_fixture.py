@@ -161,11 +161,17 @@ def road_y(k: int) -> float:
     return ROAD_Y + ROAD_GAP * k
 
 
-def write_map(path: Path, roads: int) -> None:
-    """Boston's map expansion: ``roads`` roads east, 300 m apart, each lane a / connector c / lane b."""
+def write_map(path: Path, roads: int, extra_lanes: int = 0) -> None:
+    """Boston's map expansion: ``roads`` roads east, 300 m apart, each lane a / connector c / lane b, and
+    ``extra_lanes`` more of those triples north of each road (a real crop's density, for the benchmark)."""
     m = _Map()
     for k in range(roads):
         y = road_y(k)
+        for j in range(extra_lanes):
+            ye, e = y + 7.0 + 3.5 * j, f"extra-{k}-{j}"
+            m.straight(f"{e}a", (300, ye), (400, ye), outgoing=[f"{e}c"])
+            m.straight(f"{e}c", (400, ye), (410, ye), connector=True, incoming=[f"{e}a"], outgoing=[f"{e}b"])
+            m.straight(f"{e}b", (410, ye), (600, ye), incoming=[f"{e}c"])
         a, c, b = f"lane-{k}a", f"conn-{k}c", f"lane-{k}b"
         a_out = [c, "conn-0t"] if k == 0 else [c]
         m.straight(a, (300, y), (400, y), outgoing=a_out)
@@ -189,9 +195,11 @@ def _times(hz: float, offset_us: int, seconds: float) -> np.ndarray:
     return T0_US + offset_us + np.round(np.arange(0, seconds + 1e-9, 1 / hz) * 1e6).astype(np.int64)
 
 
-def write_dataset(root: Path, scenes: int = 4, singapore: bool = False, seconds: float = SECONDS) -> Path:
+def write_dataset(
+    root: Path, scenes: int = 4, singapore: bool = False, seconds: float = SECONDS, extra_lanes: int = 0
+) -> Path:
     """The dataset under ``root`` (the dataroot): ``scenes`` Boston scenes, plus one in singapore-onenorth
-    (no map expansion) with ``singapore``."""
+    (no map expansion) with ``singapore``; ``extra_lanes``: see :func:`write_map`."""
     t: dict[str, list] = {
         k: []
         for k in (
@@ -258,7 +266,7 @@ def write_dataset(root: Path, scenes: int = 4, singapore: bool = False, seconds:
                 }
             )
     if scenes:
-        write_map(root / "maps" / "expansion" / "boston-seaport.json", scenes)
+        write_map(root / "maps" / "expansion" / "boston-seaport.json", scenes, extra_lanes)
     for n, (location, k) in enumerate(places):
         _scene(root, t, f"scene-{n + 1:04d}", location, k, n, jpg, seconds)
     table_dir = root / VERSION

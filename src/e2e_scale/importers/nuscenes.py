@@ -87,7 +87,7 @@ class NuScenesFormat(Format):
     max_frame_offset_s: float = 0.05  # an image further than this from a state's time is not its frame [s]
     maps: str = "required"  # required | where_present (no map where the expansion is missing) | none
     map_margin_m: float = 50.0  # a scene's map: lanes within this distance of its poses' bounding box [m]
-    lane_resolution_m: float = 0.5  # arcline paths discretised at this spacing (trajdata's choice) [m]
+    lane_resolution_m: float = 1.0  # arcline paths discretised at this spacing (<= 1 cm off a 10 m arc) [m]
     road_type: str = UNKNOWN  # road type of every state (nuScenes says none; its scenes are urban) [class]
 
     def check(self) -> None:
@@ -366,8 +366,7 @@ class LocationMap:
             self.polygons.append(pts)
             boxes.append([*pts.min(axis=0), *pts.max(axis=0)])
         self.boxes = np.array(boxes, dtype=float).reshape(-1, 4)
-        self.tokens = {rec["token"] for rec, _ in self.records}
-        self._centres: dict[str, np.ndarray] = {}
+        self._geometry: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # lane-divider nodes -> (lane, side) that reference them: lanes sharing a divider are neighbours
         self.divider: dict[str, list[tuple[str, str]]] = {}
         for rec in m.lane:
@@ -375,17 +374,23 @@ class LocationMap:
                 for seg in rec.get(f"{side}_lane_divider_segments") or []:
                     self.divider.setdefault(seg["node_token"], []).append((rec["token"], side))
 
-    def centre(self, token: str, resolution_m: float) -> np.ndarray:
-        """The centre line [m] of a lane or connector from its arcline paths (repeated points removed)."""
-        if token not in self._centres:
+    def geometry(self, i: int, resolution_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centre line, left and right edge [m] of record ``i`` (a lane or connector), from its arcline
+        paths, computed once per process: neighbouring scenes crop the same lanes."""
+        key = (i, resolution_m)
+        if key not in self._geometry:
             from nuscenes.map_expansion.arcline_path_utils import discretize_lane
 
+            token = self.records[i][0]["token"]
             poses = discretize_lane(self.nmap.arcline_path_3.get(token, []), resolution_meters=resolution_m)
             pts = np.array(poses, dtype=float).reshape(-1, 3)[:, :2]
             if len(pts) > 1:
                 pts = pts[np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])]
-            self._centres[token] = pts
-        return self._centres[token]
+            if len(pts) < 2:
+                self._geometry[key] = (pts, pts, pts)
+            else:
+                self._geometry[key] = (pts, *offset_edges(pts, lane_width(self.polygons[i], pts)))
+        return self._geometry[key]
 
 
 def _location_map(source: Path, location: str) -> LocationMap:
@@ -413,7 +418,7 @@ def lane_width(polygon: np.ndarray, center: np.ndarray) -> float:
     return w if lo <= w <= hi else default
 
 
-def scene_lanes(lm: LocationMap, track, margin_m: float, conv: Converted, resolution_m: float = 0.5):
+def scene_lanes(lm: LocationMap, track, margin_m: float, conv: Converted, resolution_m: float = 1.0):
     """The car lanes and lane connectors whose polygons come within ``margin_m`` of the scene's poses,
     with the connectivity layer's links (to lanes outside the crop too) and divider-derived neighbours."""
     m = lm.nmap
@@ -429,12 +434,11 @@ def scene_lanes(lm: LocationMap, track, margin_m: float, conv: Converted, resolu
             bikes.add(token)
             conv.count("lanes_not_for_cars")
             continue
-        center = lm.centre(token, resolution_m)
+        center, left, right = lm.geometry(int(i), resolution_m)
         if len(center) < 2:
             conv.count("lanes_without_arcline_path")
             continue
         links = m.connectivity.get(token, {})
-        left, right = offset_edges(center, lane_width(lm.polygons[i], center))
         lane = Lane(
             token,
             center,
