@@ -200,8 +200,9 @@ def test_bad_input_is_one_line_and_publishes_nothing(
     assert "no *.csv or *.parquet" in capsys.readouterr().err
     assert run(monkeypatch, "import", "format=gnss", f"paths.root={root}") == 1
     assert "source=" in capsys.readouterr().err
-    assert run(monkeypatch, "import", "format=nuscenes", f"source={src}") == 2  # not a format (yet)
-    assert "unknown format=nuscenes; choose one of: av2, commonroad, gnss, native" in capsys.readouterr().err
+    assert run(monkeypatch, "import", "format=waymo", f"source={src}") == 2  # not a format (yet)
+    err = capsys.readouterr().err
+    assert "unknown format=waymo; choose one of: av2, commonroad, gnss, native" in err and "nuscenes" in err
     assert run(monkeypatch, "import", "format=gnss", f"source={src}", "format.time_base=gps") == 1
     assert "format.time_base" in capsys.readouterr().err
     pd.DataFrame({"time_s": [1.7e12, 1.7e12 + 1000], "lat": LAT0, "lon": LON0}).to_csv(

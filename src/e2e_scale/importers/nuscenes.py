@@ -38,21 +38,8 @@ log = logging.getLogger(__name__)
 
 INSTALL = "pip install -e '.[nuscenes]' && pip install --no-deps nuscenes-devkit"
 #: the tables NuScenes() loads (``NuScenes.table_names``), each ``<version>/<table>.json``
-TABLES = [
-    "category",
-    "attribute",
-    "visibility",
-    "instance",
-    "sensor",
-    "calibrated_sensor",
-    "ego_pose",
-    "log",
-    "scene",
-    "sample",
-    "sample_data",
-    "sample_annotation",
-    "map",
-]
+_DATA_TABLES = ("sensor", "calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data", "map")
+TABLES = ("category", "attribute", "visibility", "instance", "sample_annotation", *_DATA_TABLES)
 POSE_CHANNELS = ("LIDAR_TOP", "CAM_FRONT")  # the pose series: the first channel a scene has
 #: nuScenes' front cameras that match the paper's rig -> the log format's names
 CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "right"}
