@@ -252,3 +252,22 @@ def test_nuscenes_import_validate_split_label_train(
     doc = manifest(run_dir)
     assert doc["summary"]["total_steps"] == 1 and doc["summary"]["cameras"] == 3
     assert doc["counts"]["samples"] > 0 and doc["counts"]["excluded_missing_camera"] == 0
+
+
+def test_sharded_nuscenes_import_equals_the_whole_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = nf.write_dataset(tmp_path / "nuscenes", scenes=3, seconds=3.0)
+    base = ["import", *ARGS, f"source={src}"]
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'whole'}") == 0
+    for i in range(2):
+        assert run(monkeypatch, *base, f"paths.root={tmp_path / 'parts'}", "shards=2", f"shard={i}") == 0
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'parts'}", "shards=2") == 0
+    whole, merged = artifact(tmp_path / "whole", "import"), artifact(tmp_path / "parts", "import")
+    assert whole.name == merged.name
+    for table in ("sessions", "ego_states", "frames", "maps", "cameras"):
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(whole / f"{table}.parquet"), pd.read_parquet(merged / f"{table}.parquet")
+        )
+    assert len(list((merged / "maps").iterdir())) == 3
+    assert all((merged / p).is_file() for p in pd.read_parquet(merged / "frames.parquet")["path"])
