@@ -17,7 +17,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	# commonroad-io pins protobuf 3.20 against trajdata's 3.19.4; its XML reader works with 3.19 (docs/importers.md)
 	$(BIN)/pip install -q --no-deps 'commonroad-io==2026.1'
-	# nuscenes-devkit 1.2 pins numpy<2, shapely 2.0 and opencv 4.x, yet runs on this stack; its deps: extra [nuscenes]
+	# nuscenes-devkit 1.2 pins numpy<2 and shapely 2.0 (pip would downgrade numpy, shapely, opencv); runs on ours
 	$(BIN)/pip install -q --no-deps 'nuscenes-devkit==1.2.0'
 	touch $(STAMP)
 
