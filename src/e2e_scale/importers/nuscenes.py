@@ -240,7 +240,7 @@ def _read_json(path: Path) -> list[dict]:
 
 
 def _database(source: Path, version: str):
-    """The devkit's database of ``source``/``version``, loaded once per process (trainval takes ~30 s)."""
+    """The devkit's database of ``source``/``version``, loaded once per process (trainval: many seconds)."""
     key = (str(source), version)
     if key not in _DATABASES:
         from nuscenes.nuscenes import NuScenes
