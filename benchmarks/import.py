@@ -2,15 +2,18 @@
 
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
-length) without cameras. A unit is converted once untimed first (the process's set-up: importing trajdata,
-torch and the dataset's package), then every unit is converted as an import task does it (maps written,
-tables built) and the tables written as the artifact's finish does. Speeds are per CPU-second of this
+length) without cameras, nuScenes scenes of 20 s (their real length) each with its map crop (tests/
+_nuscenes_fixture.py). A unit is converted once untimed first (the process's set-up: importing trajdata,
+torch and the dataset's package, loading the nuScenes tables and map expansion), then every unit is
+converted as an import task does it (maps written, tables built) and the tables written as the artifact's
+finish does. Speeds are per CPU-second of this
 process (one core; robust to other load), wall time beside. Each importer runs at two sizes, so the cost per
 state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
-With frames (AV2's three ring cameras): frames placed per second, hard-linked (the default) and copied.
+With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second, hard-linked
+(the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
-    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2] [--scales 1,4]
+    .venv/bin/python benchmarks/import.py [--formats gnss,av2,nuscenes,nuscenes-dense,...] [--scales 1,4]
 """
 
 from __future__ import annotations
@@ -75,11 +78,37 @@ def av2_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object,
     return Av2Format(cameras=cameras), folder
 
 
+def nuscenes_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object, Path]:
+    """4 x scale nuScenes scenes of 20 s (20 Hz lidar poses, 12 Hz cameras) on the fixture's Boston map."""
+    import _nuscenes_fixture as nf
+    from e2e_scale.importers.nuscenes import NuScenesFormat
+
+    nf.write_dataset(folder, scenes=4 * scale)
+    return NuScenesFormat(cameras=cameras), folder
+
+
+def nuscenes_dense_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """As ``nuscenes_source`` with 16 more lane/connector/lane triples beside each road: about 45 lanes a
+    crop, a real scene's density (the fixture's own crops hold 4-6)."""
+    import _nuscenes_fixture as nf
+    from e2e_scale.importers.nuscenes import NuScenesFormat
+
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16)
+    return NuScenesFormat(cameras=False), folder
+
+
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
     "av2": av2_source,
+    "nuscenes": nuscenes_source,
+    "nuscenes-dense": nuscenes_dense_source,
 }
+#: formats whose process keeps what scenes share (nuScenes' lane geometry per location): timed a second
+#: time ("warm"), as when scenes of one city cross the same streets (the first pass: none shared)
+WARM_PASS = {"nuscenes", "nuscenes-dense"}
+#: the formats with cameras: frames placed per second, hard-linked and copied
+WITH_FRAMES = {"av2": ("av2 + 3 cameras", av2_source), "nuscenes": ("nuscenes + 3 cameras", nuscenes_source)}
 
 
 MAP_CPU = [0.0]  # CPU seconds spent serialising maps (trajdata's protobuf), measured apart
@@ -121,7 +150,7 @@ def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--formats", default="gnss,commonroad,av2")
+    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes,nuscenes-dense")
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -140,26 +169,31 @@ def main() -> None:
                 except Exception as err:  # an optional package missing: say so, go on
                     print(f"{name:<22}{scale:>6}  skipped: {err}")
                     break
-                r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / "out")
-                rate = r["states"] / r["cpu"]
-                ok = "ok" if rate >= TARGET else "BELOW"
-                print(
-                    f"{name:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}{r['wall']:>8.2f}"
-                    f"{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}  >= {TARGET:,.0f}: "
-                    f"{ok}"
-                )
-        if "av2" in args.formats.split(","):
+                passes = [name] + ([f"{name} warm"] if name in WARM_PASS else [])
+                for k, label in enumerate(passes):
+                    r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / f"out{k}")
+                    rate = r["states"] / r["cpu"]
+                    ok = "ok" if rate >= TARGET else "BELOW"
+                    print(
+                        f"{label:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
+                        f"{r['wall']:>8.2f}{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}"
+                        f"  >= {TARGET:,.0f}: {ok}"
+                    )
+        for name in args.formats.split(","):
+            if name not in WITH_FRAMES:
+                continue
+            label, make = WITH_FRAMES[name]
             for link in (True, False):
                 try:
-                    fmt, source = av2_source(Path(tmp) / f"av2-frames-{link}" / "src", 1, cameras=True)
+                    fmt, source = make(Path(tmp) / f"{name}-frames-{link}" / "src", 1, cameras=True)
                     fmt.check()
                 except Exception as err:
-                    print(f"av2 with frames: skipped: {err}")
+                    print(f"{name} with frames: skipped: {err}")
                     break
-                r = timed_import(fmt, source, Path(tmp) / f"av2-frames-{link}" / "out", link=link)
+                r = timed_import(fmt, source, Path(tmp) / f"{name}-frames-{link}" / "out", link=link)
                 how = "hard-linked" if link else "copied"
                 print(
-                    f"{'av2 + 3 cameras':<22}{1:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
+                    f"{label:<22}{1:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
                     f"{r['wall']:>8.2f}  {r['frames'] / r['wall']:,.0f} frames/s wall ({how}, "
                     f"{r['frames']} frames)"
                 )
