@@ -87,6 +87,20 @@ class ImporterConfig:
 
 
 @dataclass
+class FramesConfig:
+    """How camera frames are stored (``frames=files|shards``, logs/framestore.py)."""
+
+    layout: str = "files"
+    shard_mb: float = 1024.0
+
+
+@dataclass
+class ConvertFramesConfig:
+    to: str | None = None
+    workers: int = 2
+
+
+@dataclass
 class ValidateConfig:
     max_speed_mps: float = 90.0
     max_jump_slack_m: float = 5.0
@@ -322,6 +336,8 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     generate: GenerateConfig = field(default_factory=GenerateConfig)
     importer: ImporterConfig = field(default_factory=ImporterConfig)
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    convert_frames: ConvertFramesConfig = field(default_factory=ConvertFramesConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
     ladder: LadderConfig = field(default_factory=LadderConfig)

@@ -7,6 +7,8 @@ defaults:
   - section/generate
   - section/importer
   - format: native          # native | gnss | commonroad | av2: how source= is read (src/e2e_scale/importers/)
+  - frames: files           # files | shards: how camera frames are stored (configs/frames/, docs/data-format.md)
+  - section/convert_frames
   - section/validate
   - section/split
   - section/ladder

@@ -30,6 +30,8 @@ class ImportTask:
     units: list[Unit]
     out: str
     link_frames: bool = True
+    frames_layout: str = "files"  # files | shards (logs/framestore.py)
+    shard_bytes: int = framestore.DEFAULT_SHARD_BYTES  # target size of a frame shard [bytes]
 
 
 @dataclass
@@ -83,9 +85,22 @@ def session_row(s: Session) -> dict:
 
 
 def _frame(rows: list[dict], table: pa.Schema) -> pd.DataFrame:
-    """Rows as a DataFrame with the contract's columns (an empty one keeps them too)."""
+    """Rows as a DataFrame with the contract's columns first and the extra ones a writer added (a frame
+    shard's index) after them; an empty one keeps the contract's columns too."""
     names = table.names
-    return pd.DataFrame(rows, columns=names) if rows else pd.DataFrame({c: [] for c in names})
+    if not rows:
+        return pd.DataFrame({c: [] for c in names})
+    extra = [c for c in rows[0] if c not in names]
+    return pd.DataFrame(rows, columns=[*names, *extra])
+
+
+def _by_sample(frames: list) -> list[int]:
+    """Positions of a session's frames with each state's cameras together (a shard keeps a sample's
+    members adjacent), otherwise in the converter's order."""
+    first: dict[int, int] = {}
+    for i, f in enumerate(frames):
+        first.setdefault(int(f.state_index), i)
+    return sorted(range(len(frames)), key=lambda i: (first[int(frames[i].state_index)], i))
 
 
 def run_task(task: ImportTask) -> TaskResult:
@@ -94,7 +109,9 @@ def run_task(task: ImportTask) -> TaskResult:
     source = Path(task.source)
     sessions, egos, frames, cameras, maps = [], [], [], [], []
     stats: dict[str, int] = {}
-    frame_out = framestore.frame_writer(out, link=task.link_frames)
+    frame_out = framestore.frame_writer(
+        out, link=task.link_frames, layout=task.frames_layout, shard_bytes=task.shard_bytes
+    )
     for unit in task.units:
         conv: Converted = task.fmt.convert(source, unit)
         for k, v in conv.stats.items():
@@ -118,11 +135,12 @@ def run_task(task: ImportTask) -> TaskResult:
                 continue
             sessions.append(session_row(s))
             egos.append(_ego_frame(s))
-            for f in s.frames:
+            rows: list[dict] = [{}] * len(s.frames)
+            for i in _by_sample(s.frames):  # written sample by sample, listed in the converter's order
+                f = s.frames[i]
                 row = frame_out.place(s.session_id, f.camera, f.state_index, Path(f.source))
-                frames.append(
-                    {"session_id": s.session_id, "state_index": f.state_index, "camera": f.camera, **row}
-                )
+                rows[i] = {"session_id": s.session_id, "state_index": f.state_index, "camera": f.camera, **row}
+            frames += rows
     frame_out.close()
     ego = pd.concat(egos, ignore_index=True) if egos else _frame([], schema.EGO_STATES)
     cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
@@ -171,6 +189,7 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
         io.write_table(first, out / schema.CAMERAS_FILE, schema.CAMERAS_TABLE)
         calibration.to_parquet(out / "calibration.parquet", index=False)
         io.write_table(frames, out / schema.FRAMES_FILE, schema.FRAMES)
+        framestore.write_shard_index(out, frames)
     maps = _concat([r.maps for r in results]).drop_duplicates("map_id", keep="first")
     if len(maps):
         io.write_table(maps, out / schema.MAPS_FILE, schema.MAPS)

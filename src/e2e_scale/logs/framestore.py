@@ -1,22 +1,46 @@
 """Where a log folder's camera frames live, behind one reader and one writer.
 
-Every stage that reads or writes JPEG bytes goes through this module, so a storage layout (today one file
-per frame, ``frames/<session>/<camera>/<state>.jpg``) is one class here and not a path join in each stage.
-A reader is addressed by the ``path`` column of ``frames.parquet``; the extra columns a writer returns for
-each frame (none for one file per frame) go into that table's row.
+Every stage that reads or writes JPEG bytes goes through this module, so a storage layout is one class here
+and not a path join in each stage. Two layouts (docs/data-format.md):
+
+* ``files``: one JPEG file per frame, ``frames/<session>/<camera>/<state:06d>.jpg`` (small logs);
+* ``shards``: tar shards ``frames/<first session>-<first state:06d>.tar`` of about ``shard_bytes`` each, the
+  layout WebDataset-style loaders read (members ``<session>/<state:06d>.<camera>.jpg``, a sample's cameras
+  adjacent, a sample never split over two shards), indexed by ``frames.parquet``'s ``shard``, ``offset``
+  and ``size`` columns so one frame is one ``pread``.
+
+A reader is addressed by the ``path`` column of ``frames.parquet`` (the member name in a shard); the extra
+columns a writer returns for each frame go into that table's row. :func:`open_frames` tells the layout from
+``frames.parquet`` itself.
 """
 
 from __future__ import annotations
 
+import io as _bytes_io
+import json
 import os
 import shutil
+import tarfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
+import pandas as pd
 
 from e2e_scale.logs import io
+from e2e_scale.logs.schema import FRAMES_FILE as FRAMES_TABLE
+
+LAYOUTS = ("files", "shards")
+#: the columns a shard writer adds to frames.parquet: shard file (relative to the log folder), the member's
+#: data offset in it and its length [bytes]
+SHARD_COLUMNS = ("shard", "offset", "size")
+#: a shard closes at the first sample boundary past this size [bytes]
+DEFAULT_SHARD_BYTES = 1 << 30
+#: the WebDataset (wids) shard list of a sharded log, beside its shards
+SHARD_INDEX = "shardindex.json"
+_BLOCK = tarfile.BLOCKSIZE
 
 
 class FrameReader(Protocol):
@@ -77,14 +101,233 @@ class FileFrameWriter:
         """Files are written as they come; nothing is buffered."""
 
 
+def member_name(session_id: str, camera: str, state_index: int) -> str:
+    """A frame's member name in a shard: WebDataset's sample key ``<session>/<state>``, extension
+    ``<camera>.jpg``, so a loader groups one state's cameras into one sample."""
+    return f"{session_id}/{int(state_index):06d}.{camera}.jpg"
+
+
+class ShardFrameWriter:
+    """Writes one task's frames into tar shards of its own (``frames/<first session>-<first state>.tar``).
+
+    A shard is written under a temporary name and renamed when it is finished (past ``shard_bytes`` at a
+    sample boundary, or at :meth:`close`), so no reader ever sees half a shard. Frames of one sample
+    (session, state) must come together: that keeps a sample in one shard and its members adjacent.
+    """
+
+    def __init__(self, log_dir: Path, shard_bytes: int = DEFAULT_SHARD_BYTES) -> None:
+        if shard_bytes <= 0:
+            raise ValueError(f"shard_bytes={shard_bytes}: need > 0")
+        self.log_dir, self.shard_bytes = Path(log_dir), int(shard_bytes)
+        self._tar: tarfile.TarFile | None = None
+        self._rel = ""
+        self._tmp: Path | None = None
+        self._key: tuple[str, int] | None = None
+        self._done: set[tuple[str, int]] = set()  # samples of the open shard already written
+
+    def _open(self, session_id: str, state_index: int) -> None:
+        self._rel = f"{io.FRAMES_DIR}/{session_id}-{state_index:06d}.tar"
+        final = self.log_dir / self._rel
+        final.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+        self._tar = tarfile.open(self._tmp, "w", format=tarfile.PAX_FORMAT)
+        self._done = set()
+
+    def _finish(self) -> None:
+        if self._tar is None or self._tmp is None:
+            return
+        self._tar.close()
+        os.replace(self._tmp, self.log_dir / self._rel)
+        self._tar, self._tmp = None, None
+
+    def write(self, session_id: str, camera: str, state_index: int, data: bytes) -> dict[str, object]:
+        key = (str(session_id), int(state_index))
+        if key != self._key:
+            if key in self._done:
+                raise ValueError(f"frames of sample {key} came apart: write one state's cameras together")
+            if self._key is not None:
+                self._done.add(self._key)
+            if self._tar is not None and self._tar.offset >= self.shard_bytes:
+                self._finish()
+            if self._tar is None:
+                self._open(*key)
+            self._key = key
+        assert self._tar is not None
+        name = member_name(session_id, camera, state_index)
+        info = tarfile.TarInfo(name)
+        info.size, info.mode, info.mtime = len(data), 0o444, 0  # no wall time: the same frames, same bytes
+        self._tar.addfile(info, _bytes_io.BytesIO(data))
+        offset = self._tar.offset - -(-len(data) // _BLOCK) * _BLOCK  # the data's start, after its header
+        return {"path": name, "shard": self._rel, "offset": int(offset), "size": len(data)}
+
+    def place(self, session_id: str, camera: str, state_index: int, source: Path) -> dict[str, object]:
+        return self.write(session_id, camera, state_index, Path(source).read_bytes())
+
+    def close(self) -> None:
+        """Finish the open shard (end-of-archive blocks) and rename it into place."""
+        self._finish()
+        self._key, self._done = None, set()
+
+
+class ShardFrames:
+    """Frames from a log folder's tar shards: one ``pread`` at the offset ``frames.parquet`` records.
+
+    The index (path -> shard, offset, size) is read from ``frames.parquet`` on first use and the shard
+    files are opened lazily, in each process: pickling sends neither open files nor, when not yet loaded,
+    the index, so a DataLoader worker opens its own. ``pread`` keeps it safe in a thread pool.
+    """
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self._index: dict[str, tuple[int, int, int]] | None = None
+        self._shards: list[str] = []
+        self._fds: dict[int, int] = {}
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_fds": {}}
+
+    def __del__(self) -> None:
+        for fd in getattr(self, "_fds", {}).values():
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def _load(self) -> dict[str, tuple[int, int, int]]:
+        table = io.read_table(self.log_dir, FRAMES_TABLE, columns=["path", *SHARD_COLUMNS])
+        shard = pd.Categorical(table["shard"])
+        self._shards = [str(c) for c in shard.categories]
+        self._index = dict(
+            zip(
+                table["path"].astype(str),
+                zip(
+                    shard.codes.tolist(),
+                    table["offset"].astype("int64").tolist(),
+                    table["size"].astype("int64").tolist(),
+                    strict=True,
+                ),
+                strict=True,
+            )
+        )
+        return self._index
+
+    def locate(self, path: str) -> tuple[str, int, int]:
+        """(shard relative to the log folder, data offset, size) of a frame."""
+        index = self._index if self._index is not None else self._load()
+        code, offset, size = index[path]
+        return self._shards[code], offset, size
+
+    def read(self, path: str) -> bytes:
+        from e2e_scale.errors import UserError
+
+        try:
+            code, offset, size = (self._index if self._index is not None else self._load())[path]
+        except KeyError:
+            raise UserError(
+                f"frame {path} is not in {self.log_dir / FRAMES_TABLE}; rebuild the samples or re-run "
+                "`e2e-scale validate`"
+            ) from None
+        fd = self._fds.get(code)
+        if fd is None:
+            shard = self.log_dir / self._shards[code]
+            try:
+                fd = self._fds[code] = os.open(shard, os.O_RDONLY)
+            except FileNotFoundError:
+                raise UserError(
+                    f"frame shard {shard} is missing; re-run `e2e-scale validate` on {self.log_dir}"
+                ) from None
+        data = os.pread(fd, size, offset)
+        if len(data) != size:
+            raise UserError(f"frame {path}: shard {self._shards[code]} is truncated; re-run validate")
+        return data
+
+
+def layout_of(log_dir: Path) -> str:
+    """``shards`` when ``frames.parquet`` carries the shard index columns, else ``files``."""
+    import pyarrow.parquet as pq
+
+    files = io.table_files(log_dir, FRAMES_TABLE)
+    if not files or not files[0].is_file():
+        return "files"
+    names = set(pq.read_schema(files[0]).names)
+    return "shards" if set(SHARD_COLUMNS) <= names else "files"
+
+
 def open_frames(log_dir: Path) -> FrameReader:
-    """The reader of a log folder's frames."""
-    return FileFrames(log_dir)
+    """The reader of a log folder's frames, in the layout its ``frames.parquet`` records."""
+    return ShardFrames(log_dir) if layout_of(log_dir) == "shards" else FileFrames(log_dir)
 
 
-def frame_writer(log_dir: Path, link: bool = True) -> FrameWriter:
+def check_layout(layout: str, where: str = "frames.layout") -> str:
+    from e2e_scale.errors import UserError
+
+    if layout not in LAYOUTS:
+        raise UserError(f"{where}={layout}: choose {' or '.join(LAYOUTS)}")
+    return layout
+
+
+def shard_bytes_of(shard_mb: float) -> int:
+    """``frames.shard_mb`` [MB] as bytes; one line when it is not positive."""
+    from e2e_scale.errors import UserError
+
+    if not shard_mb > 0:
+        raise UserError(f"frames.shard_mb={shard_mb}: need > 0 MB per shard")
+    return max(1, round(float(shard_mb) * 1e6))
+
+
+def key_of(layout: str, shard_mb: float) -> dict[str, object] | None:
+    """What a frames setting adds to a writing stage's key: nothing for the default one-file-per-frame
+    layout (its artifacts keep their keys), the layout and shard size otherwise."""
+    if check_layout(layout) == "files":
+        return None
+    return {"layout": layout, "shard_mb": float(shard_mb)}
+
+
+def frame_writer(
+    log_dir: Path, link: bool = True, layout: str = "files", shard_bytes: int = DEFAULT_SHARD_BYTES
+) -> FrameWriter:
     """A writer of frames into ``log_dir`` (one per task: writers of parallel tasks never share a file)."""
+    if check_layout(layout) == "shards":
+        return ShardFrameWriter(log_dir, shard_bytes)
     return FileFrameWriter(log_dir, link=link)
+
+
+def write_shard_index(log_dir: Path, frames: pd.DataFrame) -> None:
+    """``frames/shardindex.json``: the shards and their sample counts in the format of WebDataset's
+    indexed reader (``wids.ShardListDataset``), so such a loader reads a sharded log as it is."""
+    if "shard" not in frames or frames.empty:
+        return
+    samples = frames.drop_duplicates(["shard", "session_id", "state_index"])
+    counts = samples.groupby("shard", sort=False).size()
+    shardlist = [
+        {"url": str(Path(s).relative_to(io.FRAMES_DIR)), "nsamples": int(n)} for s, n in counts.items()
+    ]
+    doc = {"__kind__": "wids-shard-index-v1", "wids_version": 1, "shardlist": shardlist}
+    path = Path(log_dir) / io.FRAMES_DIR / SHARD_INDEX
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=1))
+
+
+def shard_members(path: Path) -> dict[str, tuple[int, int]]:
+    """member name -> (data offset, size) from a shard's tar headers (validate compares the index with it).
+
+    Raises ``tarfile.ReadError`` when the file is not a tar archive.
+    """
+    out: dict[str, tuple[int, int]] = {}
+    with tarfile.open(path, "r:") as tar:
+        for m in tar:
+            if m.isfile():
+                out[m.name] = (int(m.offset_data), int(m.size))
+    return out
+
+
+def sample_order(frames: pd.DataFrame, cameras: Iterable[str] | None = None) -> np.ndarray:
+    """Row positions of ``frames`` with each (session, state)'s cameras together, sessions in their order
+    of appearance, states ascending: the order a shard writer needs."""
+    sess = pd.Categorical(frames["session_id"], categories=list(dict.fromkeys(frames["session_id"])))
+    cams = list(cameras) if cameras is not None else list(dict.fromkeys(frames["camera"]))
+    cam = pd.Categorical(frames["camera"], categories=cams).codes
+    return np.lexsort((cam, frames["state_index"].to_numpy(), sess.codes))
 
 
 def decode_jpeg(data: bytes, size: tuple[int, int] | None = None, where: str = "") -> np.ndarray:

@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.fields import pick
-from e2e_scale.logs import io, schema
+from e2e_scale.logs import framestore, io, schema
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.stages.contract import Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
@@ -155,6 +155,8 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
                 else {plan.session_id: p for plan, p in recovery if plan.region_index == r}
             ),
             recovery_stride=cfg.generate.recovery_stride,
+            frames_layout=framestore.check_layout(cfg.frames.layout),
+            shard_bytes=framestore.shard_bytes_of(cfg.frames.shard_mb),
         )
 
     log.info(
@@ -271,6 +273,7 @@ def write_world(
     io.write_table(sessions, out / "sessions.parquet", schema.SESSIONS)
     write_ego_parts(out, list(sessions["session_id"]))
     io.write_table(frames, out / "frames.parquet", schema.FRAMES)
+    framestore.write_shard_index(out, frames)
     io.write_table(
         pd.DataFrame([asdict(c) for c in cameras]).rename(columns={"name": "camera"}),
         out / "cameras.parquet",
@@ -343,6 +346,9 @@ class Generate(Stage):
         gen = section(cfg.generate)
         if gen.get("recovery"):  # recovery clips change the world; without them the key stays what it was
             subset["recovery"] = {k: v for k, v in gen.items() if k.startswith("recovery")}
+        frames = framestore.key_of(cfg.frames.layout, cfg.frames.shard_mb)
+        if frames is not None:  # sharded frames; the default layout keeps the keys it had
+            subset["frames"] = frames
         return cfg.run_name, subset
 
     def enabled(self, cfg: DictConfig) -> bool:

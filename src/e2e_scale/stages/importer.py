@@ -16,6 +16,7 @@ from typing import Any
 from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
+from e2e_scale.logs import framestore
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
@@ -74,7 +75,15 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
     return Plan(
         units=Units(weights=[u.weight for u in units], keys=[u.key for u in units], sizes=[1] * len(units)),
         tasks=lambda spans, out: [
-            ImportTask(fmt, str(source), [units[i] for i in span], str(out), bool(s.link_frames))
+            ImportTask(
+                fmt,
+                str(source),
+                [units[i] for i in span],
+                str(out),
+                bool(s.link_frames),
+                framestore.check_layout(cfg.frames.layout),
+                framestore.shard_bytes_of(cfg.frames.shard_mb),
+            )
             for span in spans
         ],
         work=run_task,
@@ -116,11 +125,11 @@ class Import(Stage):
             raise UserError("import: format=native (the default) imports nothing; choose format=<name>")
         source = dataset_folder(cfg)
         fmt = importers.format_of(cfg)
-        return f"{fmt.name}-{source.name}", {
-            "format": fmt.settings(),
-            "source": str(source),
-            "fingerprint": source_fingerprint(source),
-        }
+        subset = {"format": fmt.settings(), "source": str(source), "fingerprint": source_fingerprint(source)}
+        frames = framestore.key_of(cfg.frames.layout, cfg.frames.shard_mb)
+        if frames is not None:  # sharded frames; the default layout keeps the keys it had
+            subset["frames"] = frames
+        return f"{fmt.name}-{source.name}", subset
 
     def enabled(self, cfg: DictConfig) -> bool:
         from e2e_scale import importers

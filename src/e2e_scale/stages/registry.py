@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 STAGE_MODULES: list[str] = [
     "e2e_scale.stages.generate",
     "e2e_scale.stages.importer",
+    "e2e_scale.stages.convert_frames",
     "e2e_scale.stages.validate",
     "e2e_scale.stages.split",
     "e2e_scale.stages.label",

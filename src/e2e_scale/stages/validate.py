@@ -40,9 +40,12 @@ REPORT_DEFECTS_PER_CHECK = 200
 
 
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
-    """The folder to check: the import of ``source`` (``format=`` other than native), ``source`` itself,
-    else this config's finished generate artifact."""
-    if importers.imports(cfg):
+    """The folder to check: the frames-converted folder (``convert_frames.to`` set), the import of
+    ``source`` (``format=`` other than native), ``source`` itself, else this config's finished generate
+    artifact."""
+    if converts_frames(cfg):
+        source = registry.read("convert-frames", cfg, overrides).log_folder
+    elif importers.imports(cfg):
         source = registry.read("import", cfg, overrides).log_folder
     elif cfg.source:
         source = Path(cfg.source).resolve()  # as the identity keys it
@@ -57,6 +60,11 @@ def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
             "format of docs/data-format.md (or run e2e-scale generate)"
         )
     return source
+
+
+def converts_frames(cfg: DictConfig) -> bool:
+    """Whether the study reads its log folder with the frames converted (``convert_frames.to``)."""
+    return bool(cfg.convert_frames.to)
 
 
 def source_fingerprint(source: Path) -> str:
@@ -331,11 +339,18 @@ class Validate(Stage):
     inputs = (
         Input("generate", when=lambda cfg: not cfg.source),
         Input("import", when=importers.imports),  # format=<name> source=<dataset>: the imported log folder
+        Input("convert-frames", when=converts_frames),  # convert_frames.to=shards|files: that folder instead
     )
     reader = ValidateReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         checks_cfg = section(cfg.validate, exclude=("workers",))  # workers do not change the verdicts
+        name, subset = self._identity(cfg, checks_cfg)
+        if converts_frames(cfg):  # the converted folder's key enters through the input
+            return f"{name}-{cfg.convert_frames.to}", subset
+        return name, subset
+
+    def _identity(self, cfg: DictConfig, checks_cfg: dict) -> tuple[str, Any]:
         if importers.imports(cfg):  # the import artifact's key enters through the input
             return f"import-{importers.format_name(cfg)}-{Path(cfg.source).resolve().name}", checks_cfg
         if cfg.source:

@@ -48,6 +48,8 @@ class RegionTask:
     sheet_sessions: frozenset[str] = frozenset()
     recovery: dict[str, Perturbation] | None = None  # recovery clips by session id; None: recovery off
     recovery_stride: int = 5  # a frame every n-th state in recovery clips [states]
+    frames_layout: str = "files"  # files | shards (logs/framestore.py)
+    shard_bytes: int = framestore.DEFAULT_SHARD_BYTES  # target size of a frame shard [bytes]
 
 
 @dataclass
@@ -147,7 +149,7 @@ def generate_region(task: RegionTask) -> RegionResult:
     sheet: list[tuple[str, np.ndarray]] = []
     plot_sessions = []
     encode = [int(cv2.IMWRITE_JPEG_QUALITY), int(task.jpeg_quality)]
-    frame_out = framestore.frame_writer(task.out_dir)
+    frame_out = framestore.frame_writer(task.out_dir, layout=task.frames_layout, shard_bytes=task.shard_bytes)
     for plan in task.sessions:
         rng = np.random.default_rng([task.seed, 2, plan.index])
         district = net.districts[pick_district(net, plan)]
@@ -214,18 +216,20 @@ def generate_region(task: RegionTask) -> RegionResult:
         daylight = daylight_class(solar_elevation_deg(frame_times, lat[frame_states], lon[frame_states]))
         poses = np.stack([drive.x, drive.y, drive.heading], axis=1)
         rows: list[dict[str, object]] = []
-        for camera in task.cameras:
-            for state, light in zip(frame_states, daylight, strict=True):
+        # state by state (a sample's cameras together, as a shard keeps them); the table camera by camera
+        for state, light in zip(frame_states, daylight, strict=True):
+            for k, camera in enumerate(task.cameras):
                 image = render(scene, camera, poses[state], str(light), plan.road_surface)
                 ok, buf = cv2.imencode(".jpg", image, encode)
                 if not ok:
                     raise RuntimeError(f"JPEG encoding failed for {plan.session_id} {camera.name} {state}")
                 row = frame_out.write(plan.session_id, camera.name, int(state), buf.tobytes())
-                rows.append({"camera": camera.name, "state_index": int(state), **row})
-        part = pd.DataFrame(rows, columns=["camera", "state_index", "path"])
+                rows.append({"_cam": k, "camera": camera.name, "state_index": int(state), **row})
+        part = pd.DataFrame(rows, columns=None if rows else ["_cam", "camera", "state_index", "path"])
+        part = part.sort_values(["_cam", "state_index"], kind="stable").drop(columns="_cam")
         part.insert(0, "session_id", plan.session_id)
         part["state_index"] = part["state_index"].astype(np.int32)
-        frame_parts.append(part[["session_id", "state_index", "camera", *part.columns[3:]]])
+        frame_parts.append(part[["session_id", "state_index", "camera", *part.columns[3:]]].reset_index(drop=True))
         if plan.session_id in task.sheet_sessions and task.sheet_camera is not None and n > 40:
             sheet.append(_sheet_frame(task, scene, drive, plan, region.name, road_type, lat, lon, rng))
         plot_sessions.append(np.stack([drive.x, drive.y], axis=1)[::20])
