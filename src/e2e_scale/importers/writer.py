@@ -139,7 +139,12 @@ def run_task(task: ImportTask) -> TaskResult:
             for i in _by_sample(s.frames):  # written sample by sample, listed in the converter's order
                 f = s.frames[i]
                 row = frame_out.place(s.session_id, f.camera, f.state_index, Path(f.source))
-                rows[i] = {"session_id": s.session_id, "state_index": f.state_index, "camera": f.camera, **row}
+                rows[i] = {
+                    "session_id": s.session_id,
+                    "state_index": f.state_index,
+                    "camera": f.camera,
+                    **row,
+                }
             frames += rows
     frame_out.close()
     ego = pd.concat(egos, ignore_index=True) if egos else _frame([], schema.EGO_STATES)

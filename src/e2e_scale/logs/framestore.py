@@ -16,6 +16,7 @@ columns a writer returns for each frame go into that table's row. :func:`open_fr
 
 from __future__ import annotations
 
+import contextlib
 import io as _bytes_io
 import json
 import os
@@ -130,7 +131,7 @@ class ShardFrameWriter:
         final = self.log_dir / self._rel
         final.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-        self._tar = tarfile.open(self._tmp, "w", format=tarfile.PAX_FORMAT)
+        self._tar = tarfile.open(self._tmp, "w", format=tarfile.PAX_FORMAT)  # noqa: SIM115 (closed at _finish)
         self._done = set()
 
     def _finish(self) -> None:
@@ -188,10 +189,8 @@ class ShardFrames:
 
     def __del__(self) -> None:
         for fd in getattr(self, "_fds", {}).values():
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
     def _load(self) -> dict[str, tuple[int, int, int]]:
         table = io.read_table(self.log_dir, FRAMES_TABLE, columns=["path", *SHARD_COLUMNS])
@@ -311,13 +310,18 @@ def write_shard_index(log_dir: Path, frames: pd.DataFrame) -> None:
 def shard_members(path: Path) -> dict[str, tuple[int, int]]:
     """member name -> (data offset, size) from a shard's tar headers (validate compares the index with it).
 
-    Raises ``tarfile.ReadError`` when the file is not a tar archive.
+    A truncated shard gives the members whose headers survive (their data may still be cut: compare the
+    offsets with the file's length). Raises ``tarfile.ReadError`` when the file is not a tar archive.
     """
     out: dict[str, tuple[int, int]] = {}
-    with tarfile.open(path, "r:") as tar:
-        for m in tar:
-            if m.isfile():
-                out[m.name] = (int(m.offset_data), int(m.size))
+    try:
+        with tarfile.open(path, "r:") as tar:
+            for m in tar:
+                if m.isfile():
+                    out[m.name] = (int(m.offset_data), int(m.size))
+    except tarfile.ReadError:
+        if not out:
+            raise
     return out
 
 

@@ -1,4 +1,4 @@
-"""`e2e-scale convert-frames convert_frames.to=shards|files`: the log folder with its frames in another layout.
+"""`e2e-scale convert-frames convert_frames.to=shards|files`: a log folder, its frames in another layout.
 
 The source is the log folder validate would read (the import of ``format=``/``source=``, a native
 ``source=`` folder, else this config's generate artifact); the artifact is a log folder whose tables, maps
@@ -34,6 +34,7 @@ from e2e_scale.store import COMPLETE_MARKER, MANIFEST, RESOLVED_CONFIG, BuildRes
 log = logging.getLogger(__name__)
 
 #: files of the source folder not carried over: its frames (rewritten) and, for an artifact, its store files
+NO_TARGET = "convert-frames: set convert_frames.to=shards (or files): the layout to convert to"
 NOT_LINKED = frozenset({io.FRAMES_DIR, schema.FRAMES_FILE, COMPLETE_MARKER, MANIFEST, RESOLVED_CONFIG})
 
 
@@ -107,18 +108,27 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
     """The source's sessions as units (in ``frames.parquet`` order), weighted by their frame count."""
     c = cfg.convert_frames
     if not converts(cfg):
-        raise UserError("convert-frames: set convert_frames.to=shards (or files): the layout to convert to")
+        raise UserError(NO_TARGET)
     to = framestore.check_layout(str(c.to), "convert_frames.to")
     if c.workers < 1:
         raise UserError(f"convert_frames.workers={c.workers}: need >= 1 process")
     if not (source / schema.FRAMES_FILE).exists():
-        raise UserError(f"convert-frames: {source} has no {schema.FRAMES_FILE} (a pose-only log has no frames)")
+        raise UserError(
+            f"convert-frames: {source} has no {schema.FRAMES_FILE} (a pose-only log has no frames)"
+        )
     shard_bytes = framestore.shard_bytes_of(cfg.frames.shard_mb)
     counts = io.read_table(source, schema.FRAMES_FILE, columns=["session_id"])["session_id"].astype(str)
     per_session = counts.value_counts(sort=False).reindex(list(dict.fromkeys(counts)))
     sessions = list(per_session.index)
     was = framestore.layout_of(source)
-    log.info("convert-frames: %d frames of %d sessions in %s, %s -> %s", len(counts), len(sessions), source, was, to)
+    log.info(
+        "convert-frames: %d frames of %d sessions in %s, %s -> %s",
+        len(counts),
+        len(sessions),
+        source,
+        was,
+        to,
+    )
 
     def finish(results: list[pd.DataFrame], out: Path) -> BuildResult:
         linked = link_log_folder(source, out)
@@ -177,7 +187,9 @@ class ConvertFrames(Stage):
             return f"import-{importers.format_name(cfg)}-{Path(cfg.source).resolve().name}-{to}", subset
         if cfg.source:
             source = Path(cfg.source).resolve()
-            fingerprint = registry.memoised(("fingerprint", str(source)), lambda: io.folder_fingerprint(source))
+            fingerprint = registry.memoised(
+                ("fingerprint", str(source)), lambda: io.folder_fingerprint(source)
+            )
             return f"{source.name}-{to}", {**subset, "source": str(source), "fingerprint": fingerprint}
         return f"generate-{cfg.run_name}-{to}", subset
 
@@ -187,7 +199,9 @@ class ConvertFrames(Stage):
     def run(self, cfg: DictConfig) -> Path:
         """Convert the log folder (or one part of it with ``shard=``, or merge the parts with ``shards=``)."""
         if not converts(cfg):
-            raise UserError("convert-frames: set convert_frames.to=shards (or files): the layout to convert to")
+            raise UserError(
+                "convert-frames: set convert_frames.to=shards (or files): the layout to convert to"
+            )
         source = source_folder(cfg, task_overrides())
         path = run_sharded(cfg, self.name, lambda c, _art: plan(c, source))
         if cfg.shard is None:

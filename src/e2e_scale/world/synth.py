@@ -229,7 +229,9 @@ def generate_region(task: RegionTask) -> RegionResult:
         part = part.sort_values(["_cam", "state_index"], kind="stable").drop(columns="_cam")
         part.insert(0, "session_id", plan.session_id)
         part["state_index"] = part["state_index"].astype(np.int32)
-        frame_parts.append(part[["session_id", "state_index", "camera", *part.columns[3:]]].reset_index(drop=True))
+        frame_parts.append(
+            part[["session_id", "state_index", "camera", *part.columns[3:]]].reset_index(drop=True)
+        )
         if plan.session_id in task.sheet_sessions and task.sheet_camera is not None and n > 40:
             sheet.append(_sheet_frame(task, scene, drive, plan, region.name, road_type, lat, lon, rng))
         plot_sessions.append(np.stack([drive.x, drive.y], axis=1)[::20])

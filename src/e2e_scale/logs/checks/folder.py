@@ -22,7 +22,7 @@ import pandas as pd
 import pyarrow as pa
 
 from e2e_scale.fields import pick
-from e2e_scale.logs import schema
+from e2e_scale.logs import framestore, schema
 from e2e_scale.logs.checks.cameras import check_cameras
 from e2e_scale.logs.checks.defects import STRUCTURAL_CHECKS, Defect, defect
 from e2e_scale.logs.checks.ego import check_ego
@@ -229,6 +229,8 @@ def scan_folder(log_dir: Path) -> FolderScan:
             continue
         head += check_columns(name, dataset.schema, required)
         usable = usable_columns(dataset.schema, required, wanted[name])
+        if name == FRAMES_FILE:  # a sharded log's index (logs/framestore.py): checked by shard and member
+            usable += [c for c in framestore.SHARD_COLUMNS if c in dataset.schema.names]
         if _TABLE_KEYS[name] not in usable:
             continue
         if name in cols:

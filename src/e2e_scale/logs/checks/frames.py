@@ -1,5 +1,5 @@
-"""Checks of frames.parquet: every frame row refers to a listed session, state and camera, and its file is a
-decodable image of its camera's size.
+"""Checks of frames.parquet: every frame row refers to a listed session, state and camera, and its file (or
+its member of a tar shard, in the sharded layout) is a decodable image of its camera's size.
 
 Frames are probed in a thread pool because ``cv2.imdecode`` and file reads release the GIL.
 """
@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from e2e_scale.logs import framestore
 from e2e_scale.logs.checks.defects import Defect, Rows, fmt
 from e2e_scale.logs.schema import FRAMES_FILE
 
@@ -72,6 +73,17 @@ def check_frame_index(
     return out
 
 
+def _decoded_shape(data: bytes) -> tuple[int, int] | None:
+    """(height, width) of an encoded image, None when it does not decode."""
+    import cv2
+
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+    except cv2.error:
+        img = None
+    return None if img is None else (int(img.shape[0]), int(img.shape[1]))
+
+
 def _probe_batch(
     root: str, rels: Sequence[str], decode: bool
 ) -> list[tuple[str, tuple[int, int] | None, str]]:
@@ -126,6 +138,8 @@ def check_frame_files(
     out: list[Defect] = []
     if frames.empty or "path" not in frames:
         return out
+    if set(framestore.SHARD_COLUMNS) <= set(frames.columns):
+        return check_shard_frames(frames, log_dir, decode, camera_sizes, workers, file)
     rows = Rows(frames, file, session_id=frames["session_id"])
     paths = frames["path"].astype(object).to_numpy()
     cams = frames["camera"].astype(object).to_numpy() if "camera" in frames else np.full(len(frames), None)
@@ -162,3 +176,119 @@ def check_frame_files(
                 checks.append(check)
                 messages.append(message)
     return out + rows.at(np.array(at, dtype=np.int64), checks, messages)
+
+
+def _probe_shard(
+    root: Path, shard: str, members: Sequence[str], offsets: np.ndarray, sizes: np.ndarray, decode: bool
+) -> tuple[str, list[tuple[str, tuple[int, int] | None, str]]]:
+    """('ok' | 'missing' | 'unreadable: why', one (status, (height, width) or None, detail) per member)."""
+    import tarfile
+
+    full = root / shard
+    if not full.is_file():
+        return "missing", []
+    try:
+        index = framestore.shard_members(full)
+        length = full.stat().st_size
+    except (tarfile.TarError, OSError) as err:
+        return f"unreadable: {err}", []
+    res: list[tuple[str, tuple[int, int] | None, str]] = []
+    with open(full, "rb") as fh:
+        for name, offset, size in zip(members, offsets.tolist(), sizes.tolist(), strict=True):
+            where = index.get(name)
+            if where is None:
+                res.append(("missing", None, f"{name} is not a member of shard {shard}"))
+            elif where != (offset, size):
+                res.append(
+                    (
+                        "index",
+                        None,
+                        f"{name} in shard {shard}: frames.parquet says offset {offset} size {size}, the "
+                        f"shard holds it at offset {where[0]} with {where[1]} bytes",
+                    )
+                )
+            elif offset + size > length:
+                res.append(("undecodable", None, f"{name} runs past the end of shard {shard} (truncated)"))
+            elif not decode:
+                res.append(("ok", None, ""))
+            else:
+                fh.seek(offset)
+                shape = _decoded_shape(fh.read(size))
+                detail = f"{name} in shard {shard}: {size} bytes do not decode as an image"
+                res.append(("ok", shape, "") if shape is not None else ("undecodable", None, detail))
+    return "ok", res
+
+
+def check_shard_frames(
+    frames: pd.DataFrame,
+    log_dir: Path,
+    decode: bool,
+    camera_sizes: Mapping[str, tuple[int, int]] | None = None,
+    workers: int | None = None,
+    file: str = FRAMES_FILE,
+) -> list[Defect]:
+    """The sharded layout: every frame's shard exists and is a tar archive, its member is there at the
+    offset and size of ``frames.parquet``, and (``decode``) decodes at its camera's size.
+
+    A missing or unreadable shard is one defect per session and shard (at the session's first row in it,
+    naming the count), not one per member; the other defects name the shard and the member.
+    """
+    rows = Rows(frames, file, session_id=frames["session_id"])
+    shard = frames["shard"].astype(object).to_numpy()
+    paths = frames["path"].astype(object).to_numpy()
+    offsets = pd.to_numeric(frames["offset"], errors="coerce").fillna(-1).to_numpy(np.int64)
+    sizes = pd.to_numeric(frames["size"], errors="coerce").fillna(-1).to_numpy(np.int64)
+    cams = frames["camera"].astype(object).to_numpy() if "camera" in frames else np.full(len(frames), None)
+    safe = np.fromiter((_safe_rel(p) for p in shard), dtype=bool, count=len(shard))
+    out = rows.defects(
+        ~safe,
+        "bad_frame_path",
+        lambda i: f"shard {shard[i]!r} must be relative to the log folder and stay inside it",
+    )
+    groups = pd.Series(np.flatnonzero(safe)).groupby(shard[safe], sort=False).agg(list)
+    sid = frames["session_id"].astype(object).to_numpy()
+    at: list[int] = []
+    checks: list[str] = []
+    messages: list[str] = []
+
+    def probe(item: tuple[str, list[int]]):
+        name, idx = item
+        i = np.asarray(idx)
+        return name, i, _probe_shard(Path(log_dir), name, paths[i], offsets[i], sizes[i], decode)
+
+    with ThreadPoolExecutor(max_workers=workers or min(16, os.cpu_count() or 1)) as pool:
+        for name, i, (status, res) in pool.map(probe, groups.items()):
+            if status != "ok":
+                code = "missing_shard" if status == "missing" else "unreadable_shard"
+                why = "does not exist" if status == "missing" else f"is not a tar archive ({status[12:]})"
+                for s in dict.fromkeys(sid[i]):
+                    mine = i[sid[i] == s]
+                    at.append(int(mine[0]))
+                    checks.append(code)
+                    messages.append(f"shard {name} {why}: {len(mine)} frame(s) of session {s} are in it")
+                continue
+            for k, (st, shape, detail) in zip(i, res, strict=True):
+                if st == "ok":
+                    if shape is None or camera_sizes is None or cams[k] not in camera_sizes:
+                        continue
+                    w, h = camera_sizes[cams[k]]
+                    if shape == (h, w):
+                        continue
+                    st = "size"
+                    detail = (
+                        f"{paths[k]} in shard {name} is {shape[1]}x{shape[0]}, camera '{cams[k]}' is {w}x{h}"
+                    )
+                at.append(int(k))
+                checks.append(
+                    {
+                        "missing": "missing_frame",
+                        "index": "shard_index_mismatch",
+                        "undecodable": "undecodable_frame",
+                        "size": "frame_size_mismatch",
+                    }[st]
+                )
+                messages.append(detail)
+    order = np.argsort(np.asarray(at, dtype=np.int64), kind="stable")
+    return out + rows.at(
+        np.asarray(at, dtype=np.int64)[order], [checks[j] for j in order], [messages[j] for j in order]
+    )
