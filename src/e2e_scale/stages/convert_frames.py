@@ -38,6 +38,10 @@ NO_TARGET = "convert-frames: set convert_frames.to=shards (or files): the layout
 NOT_LINKED = frozenset({io.FRAMES_DIR, schema.FRAMES_FILE, COMPLETE_MARKER, MANIFEST, RESOLVED_CONFIG})
 
 
+#: frames one task converts at most: its result (their frames.parquet rows) stays bounded
+TASK_FRAMES = 500_000
+
+
 def converts(cfg: DictConfig) -> bool:
     """Whether the study reads its log folder converted (``convert_frames.to`` set)."""
     return bool(cfg.convert_frames.to)
@@ -149,7 +153,9 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
         return BuildResult(counts={"frames": len(frames), "shards": summary["shards"]}, summary=summary)
 
     return Plan(
-        units=Units(weights=per_session.to_list(), keys=sessions, sizes=[1] * len(sessions)),
+        units=Units(
+            weights=per_session.to_list(), keys=["frames"] * len(sessions), sizes=[1] * len(sessions)
+        ),
         tasks=lambda spans, out: [
             ConvertTask(str(source), [sessions[i] for i in span], str(out), to, shard_bytes) for span in spans
         ],
@@ -158,6 +164,7 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
         workers=int(c.workers),
         desc="convert frames",
         unit="session",
+        max_task_weight=TASK_FRAMES,
     )
 
 
