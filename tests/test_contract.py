@@ -89,6 +89,7 @@ def test_the_derived_order_is_the_papers(tmp_path):
     assert names == [
         "generate",
         "import",
+        "convert-frames",
         "validate",
         "split",
         "label",
@@ -101,7 +102,12 @@ def test_the_derived_order_is_the_papers(tmp_path):
         "report",
     ]
     cfg = compose(["profile=test", f"paths.root={tmp_path}"], "pipeline")
-    assert [s.name for s in dag.data_stages(cfg)] == [n for n in names[:7] if n != "import"]  # no source=
+    assert (
+        [s.name for s in dag.data_stages(cfg)]
+        == [  # no source=, no convert_frames.to
+            n for n in names[:8] if n not in ("import", "convert-frames")
+        ]
+    )
     real = compose(["profile=test", f"paths.root={tmp_path}", f"source={tmp_path}"], "pipeline")
     assert "generate" not in [s.name for s in dag.data_stages(real)]
 

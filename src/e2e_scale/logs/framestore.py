@@ -26,7 +26,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Protocol
 
-import cv2
 import numpy as np
 import pandas as pd
 
@@ -336,6 +335,8 @@ def sample_order(frames: pd.DataFrame, cameras: Iterable[str] | None = None) -> 
 
 def decode_jpeg(data: bytes, size: tuple[int, int] | None = None, where: str = "") -> np.ndarray:
     """Encoded bytes as (H, W, 3) RGB uint8, resized to ``size`` = (width, height) when given (INTER_AREA)."""
+    import cv2  # here, not at import: `e2e-scale --help` loads no image library
+
     from e2e_scale.errors import UserError
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
