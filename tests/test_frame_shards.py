@@ -245,3 +245,26 @@ def test_sharded_world_trains_and_evaluates_to_the_same_metrics(tmp_path):
     assert framestore.layout_of(registry.read("validate", cfg).source) == "shards"
     assert metrics["files"]["test"]["all"]["n"] > 0
     assert metrics["shards"] == metrics["files"]
+
+
+def test_av2_import_in_shards_by_two_jobs_has_the_files_imports_frames(tmp_path, monkeypatch):
+    pytest.importorskip("av2", reason="format=av2 needs the av2 package: pip install -e '.[av2]'")
+    from _import_helpers import artifact, run
+    from test_import_av2 import LOG_A, LOG_B, write_log
+
+    src = tmp_path / "sensor"
+    write_log(src / "val", LOG_A, cameras=True)
+    write_log(src / "val", LOG_B, cameras=True)
+    base = ["import", "format=av2", f"source={src}", "importer.workers=1"]
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'files'}") == 0
+    sharded = [*base, f"paths.root={tmp_path / 'shards'}", "frames=shards", SHARD_MB, "shards=2"]
+    for i in range(2):  # two jobs, each task writing shards of its own
+        assert run(monkeypatch, *sharded, f"shard={i}") == 0
+    assert run(monkeypatch, *sharded) == 0
+    files, shards = artifact(tmp_path / "files", "import"), artifact(tmp_path / "shards", "import")
+    assert framestore.layout_of(shards) == "shards" and files.name != shards.name  # a key of its own
+    table = pd.read_parquet(shards / schema.FRAMES_FILE)
+    firsts = table.groupby("session_id")["shard"].first()  # each job's task opens a shard of its own
+    assert len(firsts) == 2 and all(sh.startswith(f"frames/{s}-") for s, sh in firsts.items())
+    assert not list((shards / io.FRAMES_DIR).glob(".*"))  # no temporary shard left
+    assert _frames_bytes(shards) == _frames_bytes(files)
