@@ -178,6 +178,8 @@ def test_validate_reports_a_broken_shard_by_shard_and_member(world, tmp_path):
     last = table[table["shard"] == cut].iloc[-1]
     with open(broken / cut, "r+b") as fh:
         fh.truncate(int(last["offset"]) + 10)
+    table.loc[table.index[-1], "path"] = "elsewhere.jpg"  # not the member name readers look up
+    table.to_parquet(broken / schema.FRAMES_FILE, index=False)
     assert main(["validate", *args, f"source={broken}"]) in (0, 1)  # 1: no session left usable
     (folder,) = (root / "validate").glob("broken-*")
     d = pd.read_parquet(folder / "defects.parquet")
@@ -187,9 +189,11 @@ def test_validate_reports_a_broken_shard_by_shard_and_member(world, tmp_path):
     assert any(f"{first} is not a member of shard {lacking}" in m for m in by["missing_frame"])
     assert any(m.startswith(f"{row['path']} in shard {corrupt}") for m in by["undecodable_frame"])
     assert any(f"{last['path']} runs past the end of shard {cut}" in m for m in by["undecodable_frame"])
+    assert any("must be its member name" in m for m in by["bad_frame_path"])
     assert set(d["file"]) == {schema.FRAMES_FILE} and d["row"].notna().all()
     verdicts = pd.read_parquet(folder / "sessions.parquet").set_index("session_id")["status"]
     bad = set(table.loc[table["shard"].isin([gone, lacking, corrupt, cut]), "session_id"])
+    bad.add(table["session_id"].iloc[-1])
     assert {s for s, v in verdicts.items() if v == "quarantined"} == bad
 
 

@@ -22,6 +22,7 @@ import json
 import os
 import shutil
 import tarfile
+import threading
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Protocol
@@ -172,54 +173,62 @@ class ShardFrameWriter:
 class ShardFrames:
     """Frames from a log folder's tar shards: one ``pread`` at the offset ``frames.parquet`` records.
 
-    The index (path -> shard, offset, size) is read from ``frames.parquet`` on first use and the shard
-    files are opened lazily, in each process: pickling sends neither open files nor, when not yet loaded,
-    the index, so a DataLoader worker opens its own. ``pread`` keeps it safe in a thread pool.
+    The index is read from ``frames.parquet`` on first use as sorted int64 keys (session, state, camera)
+    with the shard, offset and size of each: ~24 bytes per frame (a dict of paths would take ~300), found
+    by binary search from the member name. Shard files are opened lazily in each process: pickling sends
+    no open file, so a DataLoader worker opens its own; ``pread`` keeps reads safe in a thread pool.
     """
 
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = Path(log_dir)
-        self._index: dict[str, tuple[int, int, int]] | None = None
-        self._shards: list[str] = []
+        self._index: _ShardIndex | None = None
         self._fds: dict[int, int] = {}
+        self._lock = threading.Lock()  # the frame cache reads from a thread pool: one load, one fd a shard
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_fds": {}}
+        return {**self.__dict__, "_fds": {}, "_lock": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _lock=threading.Lock())
 
     def __del__(self) -> None:
         for fd in getattr(self, "_fds", {}).values():
             with contextlib.suppress(OSError):
                 os.close(fd)
 
-    def _load(self) -> dict[str, tuple[int, int, int]]:
-        table = io.read_table(self.log_dir, FRAMES_TABLE, columns=["path", *SHARD_COLUMNS])
-        shard = pd.Categorical(table["shard"])
-        self._shards = [str(c) for c in shard.categories]
-        self._index = dict(
-            zip(
-                table["path"].astype(str),
-                zip(
-                    shard.codes.tolist(),
-                    table["offset"].astype("int64").tolist(),
-                    table["size"].astype("int64").tolist(),
-                    strict=True,
-                ),
-                strict=True,
-            )
-        )
-        return self._index
+    def _load(self) -> _ShardIndex:
+        with self._lock:
+            if self._index is None:
+                self._index = _ShardIndex.read(self.log_dir)
+            return self._index
 
     def locate(self, path: str) -> tuple[str, int, int]:
-        """(shard relative to the log folder, data offset, size) of a frame."""
+        """(shard relative to the log folder, data offset, size) of a frame; KeyError when not indexed."""
         index = self._index if self._index is not None else self._load()
-        code, offset, size = index[path]
-        return self._shards[code], offset, size
+        code, offset, size = index.find(path)
+        return index.shards[code], offset, size
+
+    def _open(self, code: int) -> int:
+        from e2e_scale.errors import UserError
+
+        with self._lock:
+            if code not in self._fds:
+                assert self._index is not None
+                shard = self.log_dir / self._index.shards[code]
+                try:
+                    self._fds[code] = os.open(shard, os.O_RDONLY)
+                except FileNotFoundError:
+                    raise UserError(
+                        f"frame shard {shard} is missing; re-run `e2e-scale validate` on {self.log_dir}"
+                    ) from None
+            return self._fds[code]
 
     def read(self, path: str) -> bytes:
         from e2e_scale.errors import UserError
 
+        index = self._index if self._index is not None else self._load()
         try:
-            code, offset, size = (self._index if self._index is not None else self._load())[path]
+            code, offset, size = index.find(path)
         except KeyError:
             raise UserError(
                 f"frame {path} is not in {self.log_dir / FRAMES_TABLE}; rebuild the samples or re-run "
@@ -227,17 +236,52 @@ class ShardFrames:
             ) from None
         fd = self._fds.get(code)
         if fd is None:
-            shard = self.log_dir / self._shards[code]
-            try:
-                fd = self._fds[code] = os.open(shard, os.O_RDONLY)
-            except FileNotFoundError:
-                raise UserError(
-                    f"frame shard {shard} is missing; re-run `e2e-scale validate` on {self.log_dir}"
-                ) from None
-        data = os.pread(fd, size, offset)
+            fd = self._open(code)
+        data = os.pread(fd, size, offset)  # no shared file position: safe from threads
         if len(data) != size:
-            raise UserError(f"frame {path}: shard {self._shards[code]} is truncated; re-run validate")
+            raise UserError(f"frame {path}: shard {index.shards[code]} is truncated; re-run validate")
         return data
+
+
+class _ShardIndex:
+    """Sorted (session, state, camera) keys of a sharded log's frames and where each frame lies."""
+
+    def __init__(self, table: pd.DataFrame) -> None:
+        sess = pd.Categorical(table["session_id"].astype(str))
+        cam = pd.Categorical(table["camera"].astype(str))
+        shard = pd.Categorical(table["shard"].astype(str))
+        self.sessions = {str(c): i for i, c in enumerate(sess.categories)}
+        self.cameras = {str(c): i for i, c in enumerate(cam.categories)}
+        self.shards = [str(c) for c in shard.categories]
+        keys = self._key(sess.codes, table["state_index"].to_numpy(np.int64), cam.codes)
+        order = np.argsort(keys, kind="stable")
+        self.keys = keys[order]
+        self.shard = shard.codes.astype(np.int32)[order]
+        self.offset = table["offset"].to_numpy(np.int64)[order]
+        self.size = table["size"].to_numpy(np.int64)[order]
+
+    @staticmethod
+    def _key(session: np.ndarray | int, state: np.ndarray | int, camera: np.ndarray | int) -> np.ndarray:
+        """session in the high 32 bits, the state in 24 and the camera in 8 (states < 16.7 M a session)."""
+        return (np.int64(session) << 32) | (np.int64(state) << 8) | np.int64(camera)
+
+    @classmethod
+    def read(cls, log_dir: Path) -> _ShardIndex:
+        columns = ["session_id", "state_index", "camera", *SHARD_COLUMNS]
+        return cls(io.read_table(log_dir, FRAMES_TABLE, columns=columns))
+
+    def find(self, path: str) -> tuple[int, int, int]:
+        """(shard code, offset, size) of member ``<session>/<state:06d>.<camera>.jpg``; KeyError if absent."""
+        try:
+            session, base = path.rsplit("/", 1)
+            state, camera, _ext = base.split(".", 2)
+            key = int(self._key(self.sessions[session], int(state), self.cameras[camera]))
+        except (ValueError, KeyError):
+            raise KeyError(path) from None
+        i = int(np.searchsorted(self.keys, key))
+        if i >= len(self.keys) or self.keys[i] != key:
+            raise KeyError(path)
+        return int(self.shard[i]), int(self.offset[i]), int(self.size[i])
 
 
 def layout_of(log_dir: Path) -> str:

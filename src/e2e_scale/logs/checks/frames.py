@@ -245,6 +245,17 @@ def check_shard_frames(
         "bad_frame_path",
         lambda i: f"shard {shard[i]!r} must be relative to the log folder and stay inside it",
     )
+    if {"camera", "state_index"} <= set(frames.columns):  # readers find a member by its name's key
+        st = pd.to_numeric(frames["state_index"], errors="coerce").to_numpy()
+        want = [
+            framestore.member_name(s, c, t) if np.isfinite(t) else None
+            for s, c, t in zip(frames["session_id"].astype(object), cams, st, strict=True)
+        ]
+        out += rows.defects(
+            np.fromiter((p != w for p, w in zip(paths, want, strict=True)), bool, len(paths)),
+            "bad_frame_path",
+            lambda i: f"path {paths[i]!r} of a frame in a shard must be its member name {want[i]!r}",
+        )
     groups = pd.Series(np.flatnonzero(safe)).groupby(shard[safe], sort=False).agg(list)
     sid = frames["session_id"].astype(object).to_numpy()
     at: list[int] = []
