@@ -75,12 +75,25 @@ def to_shards(log_dir: Path, out: Path, shard_bytes: int) -> tuple[pd.DataFrame,
     return table, seconds
 
 
+def open_seconds(log_dir: Path, first: str, repeats: int) -> float:
+    """CPU seconds to open a reader and read its first frame (the shards' index load), best of repeats:
+    what each DataLoader worker pays once."""
+    best = float("inf")
+    for _ in range(repeats):
+        c0 = time.process_time()
+        framestore.open_frames(log_dir).read(first)
+        best = min(best, time.process_time() - c0)
+    return best
+
+
 def read_rate(log_dir: Path, paths: np.ndarray, decode: bool, repeats: int) -> tuple[float, float]:
     """(frames per CPU second, frames per wall second) of one thread reading ``paths`` (in that order)
-    through ``open_frames``, best of ``repeats``; the CPU rate is the per-core figure on a shared machine."""
+    through an opened ``open_frames`` reader, best of ``repeats``; the CPU rate is the per-core figure on
+    a shared machine (the wall rate counts the time other processes held the cores)."""
     cpu = wall = 0.0
+    reader = framestore.open_frames(log_dir)
+    reader.read(paths[0])  # the index load is measured by open_seconds
     for _ in range(repeats):
-        reader = framestore.open_frames(log_dir)  # a fresh reader: its index load is part of the cost
         c0, w0 = time.process_time(), time.perf_counter()
         for p in paths:
             data = reader.read(p)
@@ -145,6 +158,12 @@ def main() -> None:
             b, bw = read_rate(out, shard_paths, decode, args.repeats)
             label = "bytes + JPEG decode" if decode else "bytes only"
             print(f"| {label} | {a:,.0f} | {b:,.0f} | {b / a:.2f}x | {aw:,.0f}, {bw:,.0f} |")
+        fo = open_seconds(log_dir, file_paths[0], args.repeats)
+        so = open_seconds(out, shard_paths[0], args.repeats)
+        print(
+            f"\nopening a reader + its first frame (once per worker): files {fo * 1e3:.2f} ms, shards "
+            f"{so * 1e3:.2f} ms (index of {n_frames:,} frames: {so / n_frames * 1e9:,.0f} ns a frame)"
+        )
 
         per_frame_files, per_frame_alloc = f_size / n_frames, f_alloc / n_frames
         per_frame_shards = s_size / n_frames
