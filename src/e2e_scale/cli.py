@@ -52,6 +52,21 @@ def unknown_group_option(args: list[str]) -> str | None:
     return None
 
 
+def format_aliases(args: list[str]) -> list[str]:
+    """``format=trajdata:<dataset>`` (the issue's spelling) as ``format=trajdata format.dataset=<dataset>``:
+    Hydra maps ``group=option`` to a config node and cannot take a colon, so it is rewritten before Hydra
+    composes (the key is then the same whichever spelling was typed)."""
+    out = []
+    for arg in args:
+        key, sep, value = arg.partition("=")
+        name, colon, dataset = value.partition(":")
+        if sep and key.lstrip("+") == "format" and colon and name == "trajdata" and dataset:
+            out += [f"{key}={name}", f"format.dataset={dataset}"]
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help", "help"):
@@ -61,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     if args[0] == "--version":
         sys.stdout.write(f"e2e-scale {__version__}\n")
         return 0
-    stage, rest = args[0], args[1:]
+    stage, rest = args[0], format_aliases(args[1:])
     spec = registry.stages().get(stage)
     if spec is None:
         sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")

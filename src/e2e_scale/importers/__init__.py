@@ -19,6 +19,7 @@ from e2e_scale.importers.av2 import Av2Format
 from e2e_scale.importers.commonroad import CommonRoadFormat
 from e2e_scale.importers.gnss import GnssFormat
 from e2e_scale.importers.native import NativeFormat
+from e2e_scale.importers.trajdata import TrajdataFormat
 
 GROUP = "format"
 NATIVE = "native"
@@ -33,6 +34,7 @@ register(NATIVE, NativeFormat)
 register("gnss", GnssFormat)
 register("commonroad", CommonRoadFormat)
 register("av2", Av2Format)
+register("trajdata", TrajdataFormat)  # format=trajdata format.dataset=<name> (or format=trajdata:<name>)
 
 
 def format_name(cfg: DictConfig) -> str:

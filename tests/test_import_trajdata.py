@@ -1,0 +1,317 @@
+"""`format=trajdata`: an INTERACTION (multi-agent) folder in the vendor's layout, read by trajdata.
+
+The fixture is the layout trajdata's INTERACTION reader expects: ``maps/DR_<location>.osm`` (the Lanelet2
+project's real Karlsruhe map from ../shared, re-projected with lanelet2's own writer to INTERACTION's
+anonymised origin at 0°N 0°E, so the file is what INTERACTION ships: lat/lon that are a metric frame) and
+``train/`` / ``val/`` CSVs of 4 s cases at 10 Hz (``case_id,track_id,frame_id,timestamp_ms,agent_type,x,y,
+vx,vy,psi_rad,length,width``) with anonymised clocks (every case starts at 100 ms). Each case has three
+cars driving lanelet routes of the map, a car seen for 0.7 s (too short) and a pedestrian (not a vehicle).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
+from e2e_scale.geo.frames import wgs84_to_local
+from e2e_scale.logs import io
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_MAP = REPO.parent / "shared" / "data" / "lanelet2" / "mapping_example.osm"
+LOCATION = "DEU_Roundabout_OF"  # a location trajdata's INTERACTION reader knows (its map names are fixed)
+DT = 0.1  # INTERACTION's 10 Hz
+FRAMES = 40  # a train/val case: 4 s
+ORIGIN = (49.005, 8.418)  # the place the map shows (Karlsruhe), given as format.origin_lat/lon
+KARLSRUHE = (49.0, 8.42)  # the projection origin used to re-project the shared map
+
+
+def _routes(lanelet_map, n: int, length_m: float) -> list[np.ndarray]:
+    """``n`` centre-line routes of at least ``length_m`` through successors of the map's routing graph."""
+    import lanelet2
+
+    rules = lanelet2.traffic_rules.create(
+        lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
+    )
+    graph = lanelet2.routing.RoutingGraph(lanelet_map, rules)
+    routes = []
+    for ll in sorted(lanelet_map.laneletLayer, key=lambda lanelet: lanelet.id):
+        pts, cur, seen = [], ll, set()
+        while cur is not None and cur.id not in seen:
+            seen.add(cur.id)
+            pts += [(p.x, p.y) for p in cur.centerline][1 if pts else 0 :]
+            path = np.asarray(pts)
+            if len(path) > 1 and np.hypot(*np.diff(path, axis=0).T).sum() >= length_m:
+                routes.append(path)
+                break
+            nxt = sorted(graph.following(cur), key=lambda lanelet: lanelet.id)
+            cur = nxt[0] if nxt else None
+        if len(routes) == n:
+            return routes
+    raise AssertionError(f"the map has fewer than {n} routes of {length_m} m")
+
+
+def _drive(path: np.ndarray, speed: float, frames: int) -> pd.DataFrame:
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    at = np.arange(frames) * DT * speed
+    x, y = np.interp(at, s, path[:, 0]), np.interp(at, s, path[:, 1])
+    vx, vy = np.gradient(x, DT), np.gradient(y, DT)
+    return pd.DataFrame({"x": x, "y": y, "vx": vx, "vy": vy, "psi_rad": np.arctan2(vy, vx)})
+
+
+def write_interaction(folder: Path, cases: dict[str, int] | None = None) -> Path:
+    """INTERACTION-DR-multi in its layout: the map and ``cases`` 4 s cases per split (3 train, 1 val)."""
+    import lanelet2
+    from lanelet2.io import Origin
+    from lanelet2.projection import UtmProjector
+
+    cases = cases or {"train": 3, "val": 1}
+    lanelet_map = lanelet2.io.load(str(SHARED_MAP), UtmProjector(Origin(*KARLSRUHE)))
+    (folder / "maps").mkdir(parents=True, exist_ok=True)
+    lanelet2.io.write(
+        str(folder / "maps" / f"DR_{LOCATION}.osm"), lanelet_map, UtmProjector(Origin(0.0, 0.0))
+    )
+    routes = _routes(lanelet_map, 3 * sum(cases.values()), length_m=45.0)
+    k = 0
+    for split, n in cases.items():
+        rows = []
+        for case in range(1, n + 1):
+            for track in range(1, 6):
+                if track <= 3:
+                    drive, kind, frames = _drive(routes[k], 8.0 + track, FRAMES), "car", FRAMES
+                    k += 1
+                elif track == 4:  # seen for 0.7 s only
+                    drive, kind, frames = _drive(routes[k - 1], 5.0, 8), "car", 8
+                else:
+                    drive, kind, frames = (
+                        _drive(routes[k - 2] + 3.0, 1.4, FRAMES),
+                        "pedestrian/bicycle",
+                        FRAMES,
+                    )
+                drive.insert(0, "agent_type", kind)
+                drive.insert(0, "timestamp_ms", (np.arange(frames) + 1) * 100)
+                drive.insert(0, "frame_id", np.arange(frames) + 1)
+                drive.insert(0, "track_id", track)
+                drive.insert(0, "case_id", float(case))  # INTERACTION writes case ids as floats
+                drive["length"], drive["width"] = (4.5, 1.8) if kind == "car" else (0.5, 0.5)
+                rows.append(drive)
+        (folder / split).mkdir(exist_ok=True)
+        pd.concat(rows).to_csv(folder / split / f"DR_{LOCATION}_{split}.csv", index=False)
+    return folder
+
+
+ARGS = ["format=trajdata", "format.dataset=interaction_multi"]
+GEO = [f"format.origin_lat={ORIGIN[0]}", f"format.origin_lon={ORIGIN[1]}"]
+
+
+@pytest.fixture(scope="module")
+def interaction_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip(
+        "lanelet2", reason="trajdata's INTERACTION reader needs lanelet2 (pip install -e '.[trajdata]')"
+    )
+    if not SHARED_MAP.exists():
+        pytest.skip(f"../shared is absent ({SHARED_MAP}): the fixture's map is the shared Lanelet2 map")
+    return write_interaction(tmp_path_factory.mktemp("interaction") / "INTERACTION-Dataset-DR-multi-v1_2")
+
+
+@pytest.fixture(scope="module")
+def imported(interaction_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("root")
+    cache = tmp_path_factory.mktemp("trajdata-cache")
+    mp = pytest.MonkeyPatch()
+    try:
+        args = [
+            "import",
+            *ARGS,
+            *GEO,
+            f"source={interaction_dir}",
+            f"paths.root={root}",
+            "importer.workers=1",
+        ]
+        assert run(mp, *args, f"format.cache_dir={cache}") == 0
+    finally:
+        mp.undo()
+    return root, artifact(root, "import")
+
+
+def test_trajdata_map_is_trajdatas_vector_map_tidied(
+    imported: tuple[Path, Path], interaction_dir: Path
+) -> None:
+    _root, log_dir = imported
+    assert_contract_schema(log_dir)
+    maps = pd.read_parquet(log_dir / "maps.parquet")
+    assert maps["map_id"].tolist() == [f"interaction_multi:{LOCATION}"]
+    assert (maps["origin_lat"].iloc[0], maps["origin_lon"].iloc[0]) == ORIGIN
+    assert maps["region"].iloc[0] == LOCATION  # no region set: trajdata's location name
+    vm = io.load_vector_map(io.map_file(log_dir, maps["map_id"].iloc[0]))
+    lanes = {lane.id: lane for lane in vm.lanes}
+    assert len(lanes) == 371  # every lanelet of the shared map, as trajdata's reader caches them
+    for lane in lanes.values():  # no successor starts away from its lane's end (two-way lanelets' reversal)
+        for nxt in lane.next_lanes & lanes.keys():
+            gap = np.hypot(*(lane.center.points[-1, :2] - lanes[nxt].center.points[0, :2]))
+            assert gap <= 2.0, (lane.id, nxt, gap)
+    stats = manifest(log_dir)["summary"]["dropped_or_repaired"]
+    assert stats["links_to_reversed_lanes_dropped"] > 0
+    assert stats["agents_pedestrian_not_imported"] == 4 and stats["agents_too_short"] == 4
+
+
+def test_trajdata_vehicles_become_pose_only_sessions(
+    imported: tuple[Path, Path], interaction_dir: Path
+) -> None:
+    _root, log_dir = imported
+    summary = manifest(log_dir)["summary"]
+    assert summary["format"] == "trajdata" and "cache_dir" not in summary["settings"]
+    assert summary["dataset_version"].startswith("interaction_multi as trajdata 1.4")
+    for absent in ("frames.parquet", "frames", "cameras.parquet"):
+        assert not (log_dir / absent).exists()
+    sessions = pd.read_parquet(log_dir / "sessions.parquet").set_index("session_id")
+    assert len(sessions) == 12  # 4 cases x 3 cars; the 0.7 s car and the pedestrians are left out
+    assert f"DR_{LOCATION}_train_0-0_1" in sessions.index and f"DR_{LOCATION}_val_0-0_3" in sessions.index
+    assert sessions["start_time_utc"].isna().all()  # INTERACTION's clock is anonymised
+    assert (sessions["map_id"] == f"interaction_multi:{LOCATION}").all()
+    ego = pd.read_parquet(log_dir / "ego_states.parquet")
+    assert len(ego) == 12 * FRAMES
+    for sid, g in ego.groupby("session_id"):
+        assert np.allclose(np.diff(g["timestamp_s"]), 0.1)
+        scene, agent = sid.split("-")
+        split, case = scene.split("_")[-2:]
+        track = int(agent.split("_")[1])
+        csv = pd.read_csv(interaction_dir / split / f"DR_{LOCATION}_{split}.csv")
+        row = csv[(csv["case_id"] == int(case) + 1) & (csv["track_id"] == track)]
+        assert np.allclose(g["x"], row["x"]) and np.allclose(
+            g["y"], row["y"]
+        )  # 10 Hz in, the same states out
+        assert np.allclose(g["speed_mps"], np.hypot(row["vx"], row["vy"]))
+        assert np.median(g["speed_mps"]) == pytest.approx(8.0 + track, abs=0.01)
+        x, y = wgs84_to_local(g["lat"], g["lon"], *ORIGIN)
+        assert np.allclose(x, g["x"], atol=1e-3) and np.allclose(y, g["y"], atol=1e-3)
+        step = np.hypot(np.diff(g["x"]), np.diff(g["y"]))
+        assert np.median(step) == pytest.approx((8.0 + track) * 0.1, abs=0.002)
+        assert np.allclose(np.angle(np.exp(1j * (g["heading"].to_numpy() - row["psi_rad"].to_numpy()))), 0.0)
+
+
+def test_trajdata_colon_spelling_is_the_same_import(
+    imported: tuple[Path, Path], interaction_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root, log_dir = imported
+    args = [
+        "import",
+        "format=trajdata:interaction_multi",
+        *GEO,
+        f"source={interaction_dir}",
+        f"paths.root={root}",
+    ]
+    assert run(monkeypatch, *args) == 0  # a no-op: the same key as format=trajdata format.dataset=...
+    assert artifact(root, "import") == log_dir
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (
+            ["format.dataset=interaction_mult"],
+            "choose one of: interaction_multi, interaction_single, eupeds_eth",
+        ),
+        (["format.origin_lat=null", "format.origin_lon=null"], "format.origin_lat="),
+        (["format.agent_types=[CAR]"], "trajdata's types: UNKNOWN, VEHICLE, PEDESTRIAN"),
+    ],
+)
+def test_trajdata_bad_settings_are_one_line(
+    interaction_dir: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    extra: list[str],
+    needle: str,
+) -> None:
+    args = [
+        "import",
+        *ARGS,
+        *GEO,
+        f"source={interaction_dir}",
+        f"paths.root={tmp_path}",
+        "importer.workers=1",
+    ]
+    assert run(monkeypatch, *args, *extra) == 1
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "import").exists() or not any((tmp_path / "import").iterdir())
+
+
+def test_trajdata_wrong_layout_names_what_is_missing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("lanelet2")
+    src = tmp_path / "not-interaction"
+    (src / "maps").mkdir(parents=True)
+    (src / "tracks.txt").write_text("0 1 2 3\n")
+    args = [
+        "import",
+        *ARGS,
+        *GEO,
+        f"source={src}",
+        f"paths.root={tmp_path}",
+        f"format.cache_dir={tmp_path}/c",
+    ]
+    assert run(monkeypatch, *args) == 1
+    err = capsys.readouterr().err.strip()
+    assert "no **/*.csv under" in err and "train|val/DR_<location>_<split>.csv" in err
+    assert len(err.splitlines()) == 1 and not list((tmp_path / "c").rglob("*.dill"))
+
+
+def test_drop_reversed_links_keeps_real_successors() -> None:
+    from e2e_scale.importers.maps import Lane
+    from e2e_scale.importers.trajdata import drop_reversed_links
+
+    def lane(i: str, pts: list[tuple[float, float]], nxt: set[str]) -> Lane:
+        c = np.asarray(pts, float)
+        offset = np.array([0.0, 1.75])
+        return Lane(i, c, c + offset, c - offset, next=nxt)
+
+    lanes = [
+        lane("a", [(0, 0), (10, 0)], {"b", "c", "outside"}),
+        lane("b", [(10, 0), (20, 0)], set()),  # starts where a ends: a real successor
+        lane("c", [(14, 0.5), (10.2, 0.3)], set()),  # ends where a ends: drawn the other way
+    ]
+    assert drop_reversed_links(lanes) == 1
+    assert lanes[0].next == {"b", "outside"}  # references outside the map stay (the reader drops them)
+
+
+def test_agent_arrays_orders_by_agent_and_time() -> None:
+    from e2e_scale.importers.trajdata import agent_arrays
+
+    idx = pd.MultiIndex.from_tuples([("b", 1), ("a", 1), ("b", 0), ("a", 0)], names=["agent_id", "scene_ts"])
+    df = pd.DataFrame(
+        {"x": [3.0, 1.0, 2.0, 0.0], "y": 0.0, "vx": [3.0, 4.0, 3.0, 4.0], "vy": 4.0, "heading": 0.5},
+        index=idx,
+    )
+    got = agent_arrays(df, {"a", "b", "missing"})
+    assert set(got) == {"a", "b"}
+    ts, x, _y, heading, speed = got["b"]
+    assert ts.tolist() == [0, 1] and x.tolist() == [2.0, 3.0] and heading.tolist() == [0.5, 0.5]
+    assert np.allclose(got["a"][4], [np.hypot(4, 4)] * 2) and np.allclose(speed, 5.0)
+
+
+@NEEDS_ISSUE14
+def test_trajdata_import_validate_split_label(
+    imported: tuple[Path, Path], interaction_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root, _log = imported
+    out = downstream(monkeypatch, root, [*ARGS, *GEO, f"source={interaction_dir}"])
+    assert (pd.read_parquet(out["validate"] / "sessions.parquet")["status"] == "ok").all()
+    assert manifest(out["label"])["summary"]
+
+
+def test_cli_rewrites_the_colon_spelling() -> None:
+    from e2e_scale.cli import format_aliases
+
+    assert format_aliases(["format=trajdata:nusc_mini", "source=/d"]) == [
+        "format=trajdata",
+        "format.dataset=nusc_mini",
+        "source=/d",
+    ]
+    untouched = ["format=av2", "format.dataset=x", "source=/a:b", "format=trajdata", "paths.root=/r:s"]
+    assert format_aliases(untouched) == untouched
