@@ -300,8 +300,8 @@ class TrajdataFormat(Format):
             return float(lat), float(lon)
         if self.origin_lat is None or self.origin_lon is None:
             raise UserError(
-                f"import format=trajdata: {self.dataset} ({location or 'all locations'}) is in a local metric "
-                "frame with no geo-reference; set format.origin_lat= and format.origin_lon= (or "
+                f"import format=trajdata: {self.dataset} ({location or 'all locations'}) is in a local "
+                "metric frame with no geo-reference; set format.origin_lat= and format.origin_lon= (or "
                 f"+format.origins.{location or '<location>'}=[lat,lon]) to where it was recorded: split "
                 "geofences with these positions"
             )
