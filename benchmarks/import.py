@@ -2,15 +2,17 @@
 
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
-length) without cameras. A unit is converted once untimed first (the process's set-up: importing trajdata,
+length) without cameras, INTERACTION cases read by trajdata. A unit is converted once untimed first (the process's set-up: importing trajdata,
 torch and the dataset's package), then every unit is converted as an import task does it (maps written,
-tables built) and the tables written as the artifact's finish does. Speeds are per CPU-second of this
+tables built) and the tables written as the artifact's finish does; listing the units is timed too
+(column "listing": its share of the CPU s; for trajdata that is its reader parsing the raw files into its
+cache, a real part of an import). Speeds are per CPU-second of this
 process (one core; robust to other load), wall time beside. Each importer runs at two sizes, so the cost per
 state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
 With frames (AV2's three ring cameras): frames placed per second, hard-linked (the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
-    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2] [--scales 1,4]
+    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2,trajdata] [--scales 1,4]
 """
 
 from __future__ import annotations
@@ -75,10 +77,25 @@ def av2_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object,
     return Av2Format(cameras=cameras), folder
 
 
+def trajdata_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """INTERACTION-DR-multi as trajdata reads it: the test's map (the shared Karlsruhe Lanelet2 map, 371
+    lanelets) and 10 x scale 4 s cases of three cars (and a short car and a pedestrian, left out)."""
+    import test_import_trajdata as td
+    from e2e_scale.importers.trajdata import TrajdataFormat
+
+    import trajdata  # noqa: F401  (the process's set-up: trajdata and torch imported before timing)
+
+    td.write_interaction(folder, {"train": 8 * scale, "val": 2 * scale})
+    fmt = TrajdataFormat(dataset="interaction_multi", origin_lat=td.ORIGIN[0], origin_lon=td.ORIGIN[1])
+    fmt.cache_dir = str(folder.parent / "trajdata-cache")
+    return fmt, folder
+
+
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
     "av2": av2_source,
+    "trajdata": trajdata_source,
 }
 
 
@@ -99,8 +116,11 @@ writer_io.save_vector_map = _timed_save(writer_io.save_vector_map)
 
 def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, float]:
     """Convert every unit (after one untimed warm-up) and write the tables: states, frames, CPU s, wall s,
-    and the CPU s of those that went into serialising maps."""
+    the CPU s of those that went into serialising maps, and the CPU s of listing the units (for trajdata:
+    its reader parsing the raw files into its cache), which the CPU s include."""
+    u0 = time.process_time()
     units = fmt.units(source)
+    units_cpu = time.process_time() - u0
     warm = out.parent / f"{out.name}-warm"
     run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
     shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
@@ -113,7 +133,8 @@ def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, f
         "units": len(units),
         "states": counts["ego_states"],
         "frames": counts["frames"],
-        "cpu": time.process_time() - c0,
+        "cpu": time.process_time() - c0 + units_cpu,
+        "units_cpu": units_cpu,
         "wall": time.perf_counter() - w0,
         "map_cpu": MAP_CPU[0],
     }
@@ -121,7 +142,7 @@ def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--formats", default="gnss,commonroad,av2")
+    parser.add_argument("--formats", default="gnss,commonroad,av2,trajdata")
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -129,7 +150,7 @@ def main() -> None:
     scales = [int(s) for s in args.scales.split(",")]
     print(
         f"{'importer':<22}{'scale':>6}{'units':>7}{'states':>10}{'CPU s':>8}{'wall s':>8}"
-        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}  target"
+        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}{'listing':>9}  target"
     )
     with tempfile.TemporaryDirectory(prefix="e2e-import-bench-") as tmp:
         for name in args.formats.split(","):
@@ -145,7 +166,8 @@ def main() -> None:
                 ok = "ok" if rate >= TARGET else "BELOW"
                 print(
                     f"{name:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}{r['wall']:>8.2f}"
-                    f"{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}  >= {TARGET:,.0f}: "
+                    f"{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}"
+                    f"{r['units_cpu'] / r['cpu']:>9.0%}  >= {TARGET:,.0f}: "
                     f"{ok}"
                 )
         if "av2" in args.formats.split(","):

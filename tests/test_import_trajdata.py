@@ -283,12 +283,16 @@ def test_drop_reversed_links_keeps_real_successors() -> None:
 def test_agent_arrays_orders_by_agent_and_time() -> None:
     from e2e_scale.importers.trajdata import agent_arrays
 
-    idx = pd.MultiIndex.from_tuples([("b", 1), ("a", 1), ("b", 0), ("a", 0)], names=["agent_id", "scene_ts"])
-    df = pd.DataFrame(
-        {"x": [3.0, 1.0, 2.0, 0.0], "y": 0.0, "vx": [3.0, 4.0, 3.0, 4.0], "vy": 4.0, "heading": 0.5},
-        index=idx,
-    )
-    got = agent_arrays(df, {"a", "b", "missing"})
+    cols = {
+        "agent_id": np.array(["b", "a", "b", "a"], dtype=object),
+        "scene_ts": np.array([1, 1, 0, 0]),
+        "x": np.array([3.0, 1.0, 2.0, 0.0]),
+        "y": np.zeros(4),
+        "vx": np.array([3.0, 4.0, 3.0, 4.0]),
+        "vy": np.full(4, 4.0),
+        "heading": np.full(4, 0.5),
+    }
+    got = agent_arrays(cols, {"a", "b", "missing"})
     assert set(got) == {"a", "b"}
     ts, x, _y, heading, speed = got["b"]
     assert ts.tolist() == [0, 1] and x.tolist() == [2.0, 3.0] and heading.tolist() == [0.5, 0.5]
@@ -315,3 +319,45 @@ def test_cli_rewrites_the_colon_spelling() -> None:
     ]
     untouched = ["format=av2", "format.dataset=x", "source=/a:b", "format=trajdata", "paths.root=/r:s"]
     assert format_aliases(untouched) == untouched
+
+
+def test_fast_cache_reads_agree_with_trajdatas_own(imported: tuple[Path, Path], tmp_path_factory) -> None:
+    """The scene states read from trajdata's cache file equal DataFrameCache's; the map decoded with the
+    project's codec equals trajdata's MapAPI.get_map (the importer uses the faster reads)."""
+    from trajdata.caching import EnvCache
+    from trajdata.caching.df_cache import DataFrameCache
+    from trajdata.maps.map_api import MapAPI
+
+    from e2e_scale.importers.trajdata import RASTER_PX_PER_M, agent_arrays, scene_columns
+    from e2e_scale.logs.mapcodec import decode_vector_map
+
+    caches = [
+        p.parent
+        for p in Path(tmp_path_factory.getbasetemp()).glob("trajdata-cache*/**/e2e_scale_scenes.json")
+    ]
+    assert caches, "the imported fixture's trajdata cache"
+    cache = caches[0]
+    scene = EnvCache.load(next(cache.glob("interaction_multi/*_train_1/scene_metadata_dt0.10.dill")))
+    df = DataFrameCache(cache, scene).scene_data_df.reset_index()
+    slow = agent_arrays({c: df[c].to_numpy() for c in df.columns}, {a.name for a in scene.agents})
+    fast = agent_arrays(scene_columns(cache, scene), {a.name for a in scene.agents})
+    assert slow.keys() == fast.keys() and len(fast) == 5
+    for name in fast:
+        for a, b in zip(slow[name], fast[name], strict=True):
+            assert np.array_equal(a, b)
+    ours = decode_vector_map(
+        DataFrameCache.get_map_paths(cache, "interaction_multi", LOCATION, RASTER_PX_PER_M)[1].read_bytes(),
+        incl_road_lanes=True,
+    )
+    theirs = MapAPI(cache).get_map(f"interaction_multi:{LOCATION}")
+    assert len(ours.lanes) == len(theirs.lanes) == 371
+    for a, b in zip(
+        sorted(ours.lanes, key=lambda x: x.id), sorted(theirs.lanes, key=lambda x: x.id), strict=True
+    ):
+        assert a.id == b.id and np.array_equal(a.center.points, b.center.points)
+        assert np.array_equal(a.left_edge.points, b.left_edge.points)
+        assert (a.next_lanes, a.prev_lanes, a.adj_lanes_left) == (
+            b.next_lanes,
+            b.prev_lanes,
+            b.adj_lanes_left,
+        )

@@ -18,8 +18,10 @@ AV2's timestamps are not real dates (the sensor clock is shifted), so ``start_ti
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -93,8 +95,7 @@ class Av2Format(Format):
         return f"Argoverse 2 sensor dataset ({where}); read with av2 {version('av2')}"
 
     def convert(self, source: Path, unit: Unit) -> Converted:
-        from av2.geometry.utm import CITY_ORIGIN_LATLONG_DICT, CityName, convert_city_coords_to_wgs84
-        from av2.utils.io import read_city_SE3_ego
+        from av2.geometry.utm import CITY_ORIGIN_LATLONG_DICT, CityName
 
         log_dir = source / unit.path
         conv = Converted()
@@ -103,15 +104,12 @@ class Av2Format(Format):
             city_name = CityName(city)
         except ValueError:
             raise UserError(f"import format=av2: {map_json}: unknown city {city!r}") from None
-        poses = read_city_SE3_ego(log_dir)
-        stamps = np.array(sorted(poses), dtype=np.int64)
+        stamps, xy, yaw = city_poses(log_dir)
         if len(stamps) < 2:
             raise UserError(f"import format=av2: {log_dir / POSES_FILE} has fewer than two poses")
-        xy = np.array([poses[t].translation[:2] for t in stamps])
-        yaw = np.array([np.arctan2(poses[t].rotation[1, 0], poses[t].rotation[0, 0]) for t in stamps])
         t = (stamps - stamps[0]) / 1e9
         track = resample_track(t, xy[:, 0], xy[:, 1], yaw, None, self.rate_hz)
-        latlon = convert_city_coords_to_wgs84(np.column_stack([track.x, track.y]), city_name)
+        latlon = city_to_wgs84(np.column_stack([track.x, track.y]), city_name)
         map_id = f"av2:{unit.id}"
         lanes = lane_segments(map_json, conv)
         if not lanes:
@@ -138,6 +136,52 @@ class Av2Format(Format):
             )
         conv.sessions.append(session)
         return conv
+
+
+def city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Timestamps [ns] in time order, x/y [m] and yaw [rad] of ``city_SE3_egovehicle.feather``.
+
+    What ``av2.utils.io.read_city_SE3_ego`` reads (the feather's columns, av2's ``quat_to_mat`` on every
+    row; a repeated timestamp keeps its last pose, as that function's dict does), as arrays: building one
+    ``SE3`` object per pose and a DataFrame were most of a log's cost (``tests/test_import_av2.py`` checks
+    they agree).
+    """
+    import pyarrow.feather as feather
+    from av2.geometry.geometry import quat_to_mat
+
+    table = feather.read_table(log_dir / POSES_FILE, memory_map=True)
+
+    def cols(*names: str) -> np.ndarray:
+        return np.column_stack([table.column(n).to_numpy() for n in names])
+
+    stamps = table.column("timestamp_ns").to_numpy()
+    rotation = quat_to_mat(cols("qw", "qx", "qy", "qz"))
+    translation = cols("tx_m", "ty_m", "tz_m")
+    _, last = np.unique(stamps[::-1], return_index=True)  # sorted unique stamps, last occurrence of each
+    rows = len(stamps) - 1 - last
+    yaw = np.arctan2(rotation[rows, 1, 0], rotation[rows, 0, 0])
+    return stamps[rows].astype(np.int64), translation[rows, :2], yaw
+
+
+def city_to_wgs84(points_city: np.ndarray, city_name) -> np.ndarray:
+    """(lat, lon) of city-frame points: ``av2.geometry.utm.convert_city_coords_to_wgs84``'s projection
+    (its city origins, UTM zones and ``Proj``) applied to the whole array at once instead of point by point."""
+    origin_utm, projector = _city_projection(city_name)
+    utm = points_city.astype(float) + np.array(origin_utm, dtype=float)  # convert_city_coords_to_utm
+    lon, lat = projector(utm[:, 0], utm[:, 1], inverse=True)
+    return np.column_stack([lat, lon])
+
+
+@functools.cache
+def _city_projection(city_name) -> tuple[tuple[float, float], Any]:
+    """The city origin's UTM easting/northing (av2's ``convert_gps_to_utm``) and the city's UTM ``Proj``,
+    built once per city and process (building a ``Proj`` costs more than projecting a log)."""
+    from av2.geometry.utm import CITY_ORIGIN_LATLONG_DICT, UTM_ZONE_MAP, convert_gps_to_utm
+    from pyproj import Proj
+
+    lat, lon = CITY_ORIGIN_LATLONG_DICT[city_name]
+    origin = convert_gps_to_utm(latitude=lat, longitude=lon, city_name=city_name)
+    return origin, Proj(proj="utm", zone=UTM_ZONE_MAP[city_name], ellps="WGS84", datum="WGS84", units="m")
 
 
 def log_map(log_dir: Path) -> tuple[Path, str]:

@@ -59,8 +59,10 @@ def _interp(t: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
     from scipy.interpolate import PchipInterpolator
 
     if len(t) < 3:
+        if values.ndim == 2:
+            return np.column_stack([np.interp(grid, t, v) for v in values.T])
         return np.interp(grid, t, values)
-    return PchipInterpolator(t, values)(grid)
+    return PchipInterpolator(t, values, axis=0)(grid)
 
 
 def _motion_heading(vx: np.ndarray, vy: np.ndarray, speed: np.ndarray) -> np.ndarray:
@@ -97,7 +99,8 @@ def resample_track(
     rel = t - t0
     n = int(np.floor(rel[-1] * rate_hz + 1e-6)) + 1
     grid = np.arange(n) / rate_hz
-    gx, gy = _interp(rel, np.asarray(x, float), grid), _interp(rel, np.asarray(y, float), grid)
+    # x and y in one interpolator (PCHIP treats columns independently: the same values as two calls)
+    gx, gy = _interp(rel, np.column_stack([np.asarray(x, float), np.asarray(y, float)]), grid).T
     dt = 1.0 / rate_hz
     vx = np.gradient(gx, dt) if n > 1 else np.zeros(n)
     vy = np.gradient(gy, dt) if n > 1 else np.zeros(n)

@@ -311,11 +311,17 @@ class TrajdataFormat(Format):
         return self.region if self.region != UNKNOWN else (location or UNKNOWN)
 
     def _convert_map(self, cache: Path, env: str, location: str) -> Converted:
-        from trajdata.maps.map_api import MapAPI
+        from trajdata.caching.df_cache import DataFrameCache
+
+        from e2e_scale.logs.mapcodec import decode_vector_map
 
         conv = Converted()
         map_id = f"{env}:{location}"
-        vec = MapAPI(cache).get_map(map_id)
+        # the vector map trajdata's MapAPI.get_map reads (its cached VectorizedMap protobuf), decoded with
+        # the project's numpy codec of that wire format: MapAPI's pure-Python protobuf 3.19 parse was half
+        # of a small import (tests/test_mapcodec.py and tests/test_import_trajdata.py compare the two)
+        pb = DataFrameCache.get_map_paths(cache, env, location, RASTER_PX_PER_M)[1]
+        vec = decode_vector_map(pb.read_bytes(), incl_road_lanes=True)
         lanes = trajdata_lanes(vec, conv)
         if not lanes:
             conv.count("maps_without_lanes")
@@ -330,7 +336,6 @@ class TrajdataFormat(Format):
 
     def _convert_scene(self, cache: Path, unit: Unit) -> Converted:
         from trajdata.caching import EnvCache
-        from trajdata.caching.df_cache import DataFrameCache
 
         from e2e_scale.geo.frames import local_to_wgs84
 
@@ -350,8 +355,7 @@ class TrajdataFormat(Format):
                     conv.count(f"agents_{a.type.name.lower()}_not_imported")
         if not chosen:
             return conv
-        df = DataFrameCache(cache, scene).scene_data_df
-        tracks = agent_arrays(df, {a.name for a in chosen})
+        tracks = agent_arrays(scene_columns(cache, scene), {a.name for a in chosen})
         map_id = f"{scene.env_name}:{scene.location}" if has_map(cache, scene) else None
         lat0, lon0 = self.origin(scene.location)
         for agent in chosen:
@@ -390,19 +394,46 @@ def has_map(cache: Path, scene) -> bool:
     return DataFrameCache.get_map_paths(cache, scene.env_name, scene.location, RASTER_PX_PER_M)[1].exists()
 
 
-def agent_arrays(df, names: set[str]) -> dict[str, tuple[np.ndarray, ...]]:
-    """Per agent of ``names``: timesteps, x, y, heading [rad] and speed [m/s] from trajdata's scene table
-    (index agent_id, scene_ts; heading as ``heading`` or ``sin_heading``/``cos_heading``)."""
-    ids = df.index.get_level_values("agent_id").to_numpy().astype(str)
-    ts = df.index.get_level_values("scene_ts").to_numpy().astype(float)
+AGENT_COLUMNS = ("agent_id", "scene_ts", "x", "y", "vx", "vy")
+
+
+def scene_columns(cache: Path, scene) -> dict[str, np.ndarray]:
+    """The scene's agent states from trajdata's scene cache, as arrays (agent_id, scene_ts, x, y, vx, vy,
+    heading or sin_heading/cos_heading).
+
+    The cache's own agent file (``SceneCache.scene_cache_dir`` / ``DataFrameCache._agent_data_file``) read
+    with pyarrow: ``DataFrameCache`` builds an indexed DataFrame and a row dictionary per scene, 30 times the
+    cost of the states we take from it (``tests/test_import_trajdata.py`` checks both give the same). A
+    scene cached at another rate than its own goes through ``DataFrameCache`` (it interpolates).
+    """
+    import pyarrow.feather as feather
+    from trajdata.caching.df_cache import DataFrameCache
+    from trajdata.caching.scene_cache import SceneCache
+
+    path = SceneCache.scene_cache_dir(cache, scene.env_name, scene.name) / DataFrameCache._agent_data_file(
+        scene.dt
+    )
+    if path.exists():
+        table = feather.read_table(path, memory_map=True)
+        return {name: table.column(name).to_numpy() for name in table.column_names}
+    df = DataFrameCache(cache, scene).scene_data_df.reset_index()
+    return {name: df[name].to_numpy() for name in df.columns}
+
+
+def agent_arrays(cols: dict[str, np.ndarray], names: set[str]) -> dict[str, tuple[np.ndarray, ...]]:
+    """Per agent of ``names``: timesteps, x, y, heading [rad] and speed [m/s] from a scene's columns
+    (:func:`scene_columns`; heading as ``heading`` or ``sin_heading``/``cos_heading``), in time order."""
+    ids = np.asarray(cols["agent_id"]).astype(str)
+    ts = np.asarray(cols["scene_ts"]).astype(float)
     order = np.lexsort((ts, ids))
     ids, ts = ids[order], ts[order]
-    x, y = df["x"].to_numpy(float)[order], df["y"].to_numpy(float)[order]
-    speed = np.hypot(df["vx"].to_numpy(float)[order], df["vy"].to_numpy(float)[order])
-    if "heading" in df.columns:
-        heading = df["heading"].to_numpy(float)[order]
-    else:
-        heading = np.arctan2(df["sin_heading"].to_numpy(float), df["cos_heading"].to_numpy(float))[order]
+
+    def col(name: str) -> np.ndarray:
+        return np.asarray(cols[name], dtype=float)[order]
+
+    x, y = col("x"), col("y")
+    speed = np.hypot(col("vx"), col("vy"))
+    heading = col("heading") if "heading" in cols else np.arctan2(col("sin_heading"), col("cos_heading"))
     uniq, start = np.unique(ids, return_index=True)
     bounds = dict(
         zip(uniq.tolist(), zip(start.tolist(), [*start[1:].tolist(), len(ids)], strict=True), strict=True)

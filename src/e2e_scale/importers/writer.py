@@ -47,24 +47,34 @@ class TaskResult:
     stats: dict[str, int] = field(default_factory=dict)
 
 
-def _ego_frame(s: Session) -> pd.DataFrame:
-    t = s.track
-    n = len(t)
+def ego_table(sessions: list[Session]) -> pd.DataFrame:
+    """ego_states.parquet's rows of the sessions, in order: one DataFrame for all of them (a DataFrame
+    and three string columns per session cost more than the states of a short session)."""
+    if not sessions:
+        return _frame([], schema.EGO_STATES)
+    lengths = [len(s.track) for s in sessions]
+
+    def per_state(values: list) -> np.ndarray:
+        return np.repeat(np.array(values, dtype=object), lengths)
+
+    def joined(get) -> np.ndarray:
+        return np.concatenate([np.asarray(get(s)) for s in sessions])
+
     return pd.DataFrame(
         {
-            "session_id": np.full(n, s.session_id, dtype=object),
-            "state_index": np.arange(n, dtype=np.int32),
-            "timestamp_s": t.timestamp_s,
-            "lat": s.lat,
-            "lon": s.lon,
-            "x": t.x,
-            "y": t.y,
-            "heading": t.heading,
-            "speed_mps": t.speed_mps,
-            "accel_mps2": t.accel_mps2,
-            "jerk_mps3": t.jerk_mps3,
-            "road_type": np.full(n, s.road_type, dtype=object),
-            "map_id": np.full(n, s.map_id, dtype=object),
+            "session_id": per_state([s.session_id for s in sessions]),
+            "state_index": np.concatenate([np.arange(n, dtype=np.int32) for n in lengths]),
+            "timestamp_s": joined(lambda s: s.track.timestamp_s),
+            "lat": joined(lambda s: s.lat),
+            "lon": joined(lambda s: s.lon),
+            "x": joined(lambda s: s.track.x),
+            "y": joined(lambda s: s.track.y),
+            "heading": joined(lambda s: s.track.heading),
+            "speed_mps": joined(lambda s: s.track.speed_mps),
+            "accel_mps2": joined(lambda s: s.track.accel_mps2),
+            "jerk_mps3": joined(lambda s: s.track.jerk_mps3),
+            "road_type": per_state([s.road_type for s in sessions]),
+            "map_id": per_state([s.map_id for s in sessions]),
         }
     )
 
@@ -106,7 +116,7 @@ def run_task(task: ImportTask) -> TaskResult:
     """Convert the task's units; maps and frames go under ``task.out``, tables come back."""
     out = Path(task.out)
     source = Path(task.source)
-    sessions, egos, frames, cameras, maps = [], [], [], [], []
+    sessions, kept, frames, cameras, maps = [], [], [], [], []
     stats: dict[str, int] = {}
     for unit in task.units:
         conv: Converted = task.fmt.convert(source, unit)
@@ -130,7 +140,7 @@ def run_task(task: ImportTask) -> TaskResult:
                 stats["sessions_too_short"] = stats.get("sessions_too_short", 0) + 1
                 continue
             sessions.append(session_row(s))
-            egos.append(_ego_frame(s))
+            kept.append(s)
             for f in s.frames:
                 rel = io.frame_path(s.session_id, f.camera, f.state_index)
                 _place(Path(f.source), out / rel, task.link_frames)
@@ -142,7 +152,7 @@ def run_task(task: ImportTask) -> TaskResult:
                         "path": rel,
                     }
                 )
-    ego = pd.concat(egos, ignore_index=True) if egos else _frame([], schema.EGO_STATES)
+    ego = ego_table(kept)
     cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
     return TaskResult(
         units=[u.id for u in task.units],

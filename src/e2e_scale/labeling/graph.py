@@ -32,12 +32,14 @@ def densify(points: np.ndarray, spacing: float = MAX_VERTEX_SPACING_M) -> np.nda
     pts, seg = pts[keep], seg[keep[1:]]
     if len(pts) < 2 or seg.max() <= spacing:
         return pts
-    out = [pts[:1]]
-    for a, b, length in zip(pts[:-1], pts[1:], seg, strict=True):
-        n = int(np.ceil(length / spacing))
-        t = np.arange(1, n + 1)[:, None] / n
-        out.append(a + (b - a) * t)
-    return np.concatenate(out)
+    # every segment cut into n = ceil(length / spacing) equal steps, all segments at once (importers densify
+    # every lane of every map: a loop per segment was most of a small map's cost)
+    n = np.ceil(seg / spacing).astype(np.int64)
+    which = np.repeat(np.arange(len(seg)), n)
+    k = np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n) + 1  # 1..n within each segment
+    t = (k / n[which])[:, None]
+    a, b = pts[:-1][which], pts[1:][which]
+    return np.concatenate([pts[:1], a + (b - a) * t])
 
 
 def headings(points: np.ndarray) -> np.ndarray:
