@@ -2,8 +2,8 @@
 
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
-length) without cameras, INTERACTION cases read by trajdata. A unit is converted once untimed first (the process's set-up: importing trajdata,
-torch and the dataset's package), then every unit is converted as an import task does it (maps written,
+length) without cameras, INTERACTION cases read by trajdata. A unit is converted once untimed first (the
+process's set-up: importing trajdata, torch and the dataset's package), then every unit is converted as an import task does it (maps written,
 tables built) and the tables written as the artifact's finish does; listing the units is timed too
 (column "listing": its share of the CPU s; for trajdata that is its reader parsing the raw files into its
 cache, a real part of an import). Speeds are per CPU-second of this
@@ -80,10 +80,10 @@ def av2_source(folder: Path, scale: int, cameras: bool = False) -> tuple[object,
 def trajdata_source(folder: Path, scale: int) -> tuple[object, Path]:
     """INTERACTION-DR-multi as trajdata reads it: the test's map (the shared Karlsruhe Lanelet2 map, 371
     lanelets) and 10 x scale 4 s cases of three cars (and a short car and a pedestrian, left out)."""
+    import trajdata  # noqa: F401  (the process's set-up: trajdata and torch imported before timing)
+
     import test_import_trajdata as td
     from e2e_scale.importers.trajdata import TrajdataFormat
-
-    import trajdata  # noqa: F401  (the process's set-up: trajdata and torch imported before timing)
 
     td.write_interaction(folder, {"train": 8 * scale, "val": 2 * scale})
     fmt = TrajdataFormat(dataset="interaction_multi", origin_lat=td.ORIGIN[0], origin_lon=td.ORIGIN[1])

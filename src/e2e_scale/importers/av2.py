@@ -165,7 +165,7 @@ def city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def city_to_wgs84(points_city: np.ndarray, city_name) -> np.ndarray:
     """(lat, lon) of city-frame points: ``av2.geometry.utm.convert_city_coords_to_wgs84``'s projection
-    (its city origins, UTM zones and ``Proj``) applied to the whole array at once instead of point by point."""
+    (its city origins, UTM zones and ``Proj``) applied to the whole array at once, not point by point."""
     origin_utm, projector = _city_projection(city_name)
     utm = points_city.astype(float) + np.array(origin_utm, dtype=float)  # convert_city_coords_to_utm
     lon, lat = projector(utm[:, 0], utm[:, 1], inverse=True)
