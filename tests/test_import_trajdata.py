@@ -30,7 +30,7 @@ KARLSRUHE = (49.0, 8.42)  # the projection origin used to re-project the shared 
 
 
 def _routes(lanelet_map, n: int, length_m: float) -> list[np.ndarray]:
-    """``n`` centre-line routes of at least ``length_m`` through successors of the map's routing graph."""
+    """Up to ``n`` centre-line routes of at least ``length_m`` through successors of the routing graph."""
     import lanelet2
 
     rules = lanelet2.traffic_rules.create(
@@ -50,8 +50,9 @@ def _routes(lanelet_map, n: int, length_m: float) -> list[np.ndarray]:
             nxt = sorted(graph.following(cur), key=lambda lanelet: lanelet.id)
             cur = nxt[0] if nxt else None
         if len(routes) == n:
-            return routes
-    raise AssertionError(f"the map has fewer than {n} routes of {length_m} m")
+            break
+    assert routes, f"the map has no route of {length_m} m"
+    return routes
 
 
 def _drive(path: np.ndarray, speed: float, frames: int) -> pd.DataFrame:
@@ -81,16 +82,13 @@ def write_interaction(folder: Path, cases: dict[str, int] | None = None) -> Path
         for case in range(1, n + 1):
             for track in range(1, 6):
                 if track <= 3:
-                    drive, kind, frames = _drive(routes[k], 8.0 + track, FRAMES), "car", FRAMES
+                    route = routes[k % len(routes)]  # the benchmark's larger fixtures reuse routes
+                    drive, kind, frames = _drive(route, 8.0 + track, FRAMES), "car", FRAMES
                     k += 1
                 elif track == 4:  # seen for 0.7 s only
-                    drive, kind, frames = _drive(routes[k - 1], 5.0, 8), "car", 8
-                else:
-                    drive, kind, frames = (
-                        _drive(routes[k - 2] + 3.0, 1.4, FRAMES),
-                        "pedestrian/bicycle",
-                        FRAMES,
-                    )
+                    drive, kind, frames = _drive(route, 5.0, 8), "car", 8
+                else:  # beside the last car's route
+                    drive, kind, frames = _drive(route + 3.0, 1.4, FRAMES), "pedestrian/bicycle", FRAMES
                 drive.insert(0, "agent_type", kind)
                 drive.insert(0, "timestamp_ms", (np.arange(frames) + 1) * 100)
                 drive.insert(0, "frame_id", np.arange(frames) + 1)
