@@ -3,12 +3,14 @@
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
 length) without cameras, INTERACTION cases read by trajdata. A unit is converted once untimed first (the
-process's set-up: importing trajdata, torch and the dataset's package), then every unit is converted as an import task does it (maps written,
-tables built) and the tables written as the artifact's finish does; listing the units is timed too
+process's set-up: importing trajdata, torch and the dataset's package), then every unit is converted as
+an import task does it (maps written, tables built) and the tables written as the artifact's finish does;
+listing the units is timed too
 (column "listing": its share of the CPU s; for trajdata that is its reader parsing the raw files into its
-cache, a real part of an import). Speeds are per CPU-second of this
-process (one core; robust to other load), wall time beside. Each importer runs at two sizes, so the cost per
-state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
+cache, a real part of an import, done once). Speeds are per CPU-second of this process (one core; robust
+to other load), the fastest of --repeat (3) conversions, wall time beside. Each importer runs at two sizes,
+so the cost per state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that
+times the hours).
 With frames (AV2's three ring cameras): frames placed per second, hard-linked (the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
@@ -114,29 +116,36 @@ def _timed_save(save: Callable) -> Callable:
 writer_io.save_vector_map = _timed_save(writer_io.save_vector_map)
 
 
-def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, float]:
+def timed_import(fmt, source: Path, out: Path, link: bool = True, repeat: int = 1) -> dict[str, float]:
     """Convert every unit (after one untimed warm-up) and write the tables: states, frames, CPU s, wall s,
     the CPU s of those that went into serialising maps, and the CPU s of listing the units (for trajdata:
-    its reader parsing the raw files into its cache), which the CPU s include."""
+    its reader parsing the raw files into its cache, done once), which the CPU s include. The conversion
+    runs ``repeat`` times and the fastest counts (on a shared machine the others carry its load)."""
     u0 = time.process_time()
     units = fmt.units(source)
     units_cpu = time.process_time() - u0
     warm = out.parent / f"{out.name}-warm"
     run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
     shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
-    out.mkdir(parents=True)
-    MAP_CPU[0] = 0.0
-    c0, w0 = time.process_time(), time.perf_counter()
-    result = run_task(ImportTask(fmt, str(source), units, str(out), link))
-    counts = write_log([result], out, source)
+    best: dict[str, float] = {}
+    for _ in range(repeat):
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        MAP_CPU[0] = 0.0
+        c0, w0 = time.process_time(), time.perf_counter()
+        result = run_task(ImportTask(fmt, str(source), units, str(out), link))
+        counts = write_log([result], out, source)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        if not best or cpu < best["conversion_cpu"]:
+            best = {"conversion_cpu": cpu, "wall": wall, "map_cpu": MAP_CPU[0]}
     return {
         "units": len(units),
         "states": counts["ego_states"],
         "frames": counts["frames"],
-        "cpu": time.process_time() - c0 + units_cpu,
+        "cpu": best["conversion_cpu"] + units_cpu,
         "units_cpu": units_cpu,
-        "wall": time.perf_counter() - w0,
-        "map_cpu": MAP_CPU[0],
+        "wall": best["wall"],
+        "map_cpu": best["map_cpu"],
     }
 
 
@@ -144,6 +153,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--formats", default="gnss,commonroad,av2,trajdata")
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
+    parser.add_argument("--repeat", type=int, default=3, help="conversions per size; the fastest counts")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     print(facts_line(machine_facts()))
@@ -161,7 +171,7 @@ def main() -> None:
                 except Exception as err:  # an optional package missing: say so, go on
                     print(f"{name:<22}{scale:>6}  skipped: {err}")
                     break
-                r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / "out")
+                r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / "out", repeat=args.repeat)
                 rate = r["states"] / r["cpu"]
                 ok = "ok" if rate >= TARGET else "BELOW"
                 print(

@@ -108,7 +108,7 @@ def av2_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return fixture.write_log(tmp_path_factory.mktemp("av2") / "val", "fast-0000", cameras=False)
 
 
-def test_av2_poses_equal_read_city_SE3_ego(av2_log: Path) -> None:
+def test_av2_poses_equal_read_city_se3_ego(av2_log: Path) -> None:
     from av2.utils.io import read_city_SE3_ego
 
     from e2e_scale.importers.av2 import city_poses

@@ -359,3 +359,59 @@ def test_fast_cache_reads_agree_with_trajdatas_own(imported: tuple[Path, Path], 
             b.prev_lanes,
             b.adj_lanes_left,
         )
+
+
+EUPEDS_DT = 0.4  # ETH/UCY's annotation rate: 2.5 Hz
+
+
+def write_eupeds(folder: Path) -> Path:
+    """ETH/UCY in trajdata's layout: the eight ``<scene>.txt`` files (tab-separated frame, track, x, y; a
+    frame every 10 video frames), two pedestrians walking straight for 8 s in each scene's train part and
+    two more in its val part (trajdata cuts each file at a fixed frame)."""
+    from trajdata.dataset_specific.eth_ucy_peds.eupeds_dataset import TRAINVAL_FRAME_SPLITS
+
+    from e2e_scale.importers.trajdata import EUPEDS_SCENES
+
+    folder.mkdir(parents=True, exist_ok=True)
+    steps = np.arange(21)  # 8 s at 2.5 Hz
+    for k, scene in enumerate(EUPEDS_SCENES):
+        rows = []
+        walks = [(1, 0, 1.2, 0.3), (2, 0, 0.9, 2.0), (3, TRAINVAL_FRAME_SPLITS[scene], 1.0, -1.0)]
+        walks.append((4, TRAINVAL_FRAME_SPLITS[scene] + 5, 1.1, 1.0))
+        for track, start, speed, angle in walks:
+            d = speed * EUPEDS_DT * steps
+            x, y = 2.0 * track + d * np.cos(angle), k + d * np.sin(angle)
+            rows += [(10 * (start + s + 7), track, xx, yy) for s, xx, yy in zip(steps, x, y, strict=True)]
+        text = "\n".join(f"{f:.1f}\t{t:.1f}\t{x:.4f}\t{y:.4f}" for f, t, x, y in sorted(rows))
+        (folder / f"{scene}.txt").write_text(text + "\n")
+    return folder
+
+
+def test_trajdata_eth_pedestrians_at_2_5_hz_are_resampled_to_10_hz(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = write_eupeds(tmp_path / "eth_ucy_peds")
+    args = [
+        "import",
+        "format=trajdata:eupeds_eth",
+        "format.parts=[train]",
+        "format.agent_types=[PEDESTRIAN]",  # ETH/UCY has pedestrians only: no driving data
+        "format.origin_lat=47.37",
+        "format.origin_lon=8.54",
+        f"format.cache_dir={tmp_path / 'cache'}",
+        f"source={src}",
+        f"paths.root={tmp_path / 'root'}",
+        "importer.workers=1",
+    ]
+    assert run(monkeypatch, *args) == 0
+    log_dir = artifact(tmp_path / "root", "import")
+    assert not (log_dir / "maps.parquet").exists()  # ETH/UCY has no maps
+    sessions = pd.read_parquet(log_dir / "sessions.parquet")
+    assert sorted(sessions["session_id"]) == ["biwi_eth_train-1", "biwi_eth_train-2"]
+    assert sessions["map_id"].isna().all() and (sessions["region"] == "zurich").all()
+    ego = pd.read_parquet(log_dir / "ego_states.parquet")
+    for sid, speed in (("biwi_eth_train-1", 1.2), ("biwi_eth_train-2", 0.9)):
+        g = ego[ego["session_id"] == sid]
+        assert len(g) == 81 and np.allclose(np.diff(g["timestamp_s"]), 0.1)  # 8 s: 21 fixes -> 81 states
+        step = np.hypot(np.diff(g["x"]), np.diff(g["y"]))
+        assert np.allclose(step, speed * 0.1, atol=1e-3)  # straight at constant speed, interpolated
