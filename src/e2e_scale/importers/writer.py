@@ -116,7 +116,7 @@ def run_task(task: ImportTask) -> TaskResult:
     """Convert the task's units; maps and frames go under ``task.out``, tables come back."""
     out = Path(task.out)
     source = Path(task.source)
-    sessions, kept, frames, cameras, maps = [], [], [], [], []
+    sessions, egos, frames, cameras, maps = [], [], [], [], []
     stats: dict[str, int] = {}
     for unit in task.units:
         conv: Converted = task.fmt.convert(source, unit)
@@ -140,7 +140,7 @@ def run_task(task: ImportTask) -> TaskResult:
                 stats["sessions_too_short"] = stats.get("sessions_too_short", 0) + 1
                 continue
             sessions.append(session_row(s))
-            kept.append(s)
+            egos.append(s)  # the sessions whose states go in one table below
             for f in s.frames:
                 rel = io.frame_path(s.session_id, f.camera, f.state_index)
                 _place(Path(f.source), out / rel, task.link_frames)
@@ -152,7 +152,7 @@ def run_task(task: ImportTask) -> TaskResult:
                         "path": rel,
                     }
                 )
-    ego = ego_table(kept)
+    ego = ego_table(egos)
     cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
     return TaskResult(
         units=[u.id for u in task.units],
