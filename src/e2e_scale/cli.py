@@ -29,6 +29,21 @@ def _natural_key(name: str) -> tuple[float, str]:
         return float("inf"), name
 
 
+def format_aliases(args: list[str]) -> list[str]:
+    """``format=trajdata:<dataset>`` (the issue's spelling) as ``format=trajdata format.dataset=<dataset>``:
+    Hydra maps ``group=option`` to a config node and cannot take a colon, so it is rewritten before Hydra
+    composes (the key is then the same whichever spelling was typed)."""
+    out = []
+    for arg in args:
+        key, sep, value = arg.partition("=")
+        name, colon, dataset = value.partition(":")
+        if sep and key.lstrip("+") == "format" and colon and name == "trajdata" and dataset:
+            out += [f"{key}={name}", f"format.dataset={dataset}"]
+        else:
+            out.append(arg)
+    return out
+
+
 def unknown_group_option(args: list[str]) -> str | None:
     """One line for ``group=option`` naming a config file that does not exist (Hydra's says it in many)."""
     from hydra.core.config_store import ConfigStore
@@ -50,21 +65,6 @@ def unknown_group_option(args: list[str]) -> str | None:
                 options = ", ".join(sorted(names, key=_natural_key))
                 return f"unknown {group}={option}; choose one of: {options}"
     return None
-
-
-def format_aliases(args: list[str]) -> list[str]:
-    """``format=trajdata:<dataset>`` (the issue's spelling) as ``format=trajdata format.dataset=<dataset>``:
-    Hydra maps ``group=option`` to a config node and cannot take a colon, so it is rewritten before Hydra
-    composes (the key is then the same whichever spelling was typed)."""
-    out = []
-    for arg in args:
-        key, sep, value = arg.partition("=")
-        name, colon, dataset = value.partition(":")
-        if sep and key.lstrip("+") == "format" and colon and name == "trajdata" and dataset:
-            out += [f"{key}={name}", f"format.dataset={dataset}"]
-        else:
-            out.append(arg)
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
