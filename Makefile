@@ -15,10 +15,10 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.14.1 torchvision==0.29.1
 	$(BIN)/pip install -q -e '.[dev]'
-	# commonroad-io pins protobuf 3.20 against trajdata's 3.19.4; its XML reader works with 3.19 (docs/importers.md)
-	$(BIN)/pip install -q --no-deps 'commonroad-io==2026.1'
 	# format=trajdata: the INTERACTION reader's lanelet2 (docs/importers.md)
 	$(BIN)/pip install -q -e '.[trajdata]'
+	# commonroad-io pins protobuf 3.20 against trajdata's 3.19.4; its XML reader works with 3.19 (docs/importers.md)
+	$(BIN)/pip install -q --no-deps 'commonroad-io==2026.1'
 	touch $(STAMP)
 
 setup: $(STAMP)  ## create .venv and install the project

@@ -15,11 +15,11 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.errors import UserError
+from e2e_scale.importers import trajdata as trajdata_format
 from e2e_scale.importers.av2 import Av2Format
 from e2e_scale.importers.commonroad import CommonRoadFormat
 from e2e_scale.importers.gnss import GnssFormat
 from e2e_scale.importers.native import NativeFormat
-from e2e_scale.importers.trajdata import TrajdataFormat
 
 GROUP = "format"
 NATIVE = "native"
@@ -31,10 +31,10 @@ def register(name: str, node: type) -> None:
 
 
 register(NATIVE, NativeFormat)
+register("trajdata", trajdata_format.TrajdataFormat)  # format=trajdata:<name> works too (cli.py)
 register("gnss", GnssFormat)
 register("commonroad", CommonRoadFormat)
 register("av2", Av2Format)
-register("trajdata", TrajdataFormat)  # format=trajdata format.dataset=<name> (or format=trajdata:<name>)
 
 
 def format_name(cfg: DictConfig) -> str:
