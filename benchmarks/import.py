@@ -3,17 +3,20 @@
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
 length) without cameras, nuScenes scenes of 20 s (their real length) each with its map crop (tests/
-_nuscenes_fixture.py). A unit is converted once untimed first (the process's set-up: importing trajdata,
-torch and the dataset's package, loading the nuScenes tables and map expansion), then every unit is
-converted as an import task does it (maps written, tables built) and the tables written as the artifact's
-finish does. Speeds are per CPU-second of this
-process (one core; robust to other load), wall time beside. Each importer runs at two sizes, so the cost per
-state shows whether it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
-With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second, hard-linked
-(the default) and copied.
+_nuscenes_fixture.py), INTERACTION cases read by trajdata. A unit is converted once untimed first (the
+process's set-up: importing trajdata, torch and the dataset's package, loading the nuScenes tables and map
+expansion), then every unit is converted as an import task does it (maps written, tables built) and the
+tables written as the artifact's finish does; listing the units is timed too (column "listing": its share
+of the CPU s; for trajdata that is its reader parsing the raw files into its cache, a real part of an
+import, done once). Speeds are per CPU-second of this process (one core; robust to other load), the
+fastest of --repeat (3) conversions, wall time beside; nuScenes' first conversion ("cold": no lane
+geometry shared yet) is shown apart. Each importer runs at two sizes, so the cost per state shows whether
+it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
+With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second,
+hard-linked (the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
-    .venv/bin/python benchmarks/import.py [--formats gnss,av2,nuscenes,nuscenes-dense,...] [--scales 1,4]
+    .venv/bin/python benchmarks/import.py [--formats gnss,av2,nuscenes,nuscenes-dense,trajdata] [--scales 1,4]
 """
 
 from __future__ import annotations
@@ -97,12 +100,27 @@ def nuscenes_dense_source(folder: Path, scale: int) -> tuple[object, Path]:
     return NuScenesFormat(cameras=False), folder
 
 
+def trajdata_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """INTERACTION-DR-multi as trajdata reads it: the test's map (the shared Karlsruhe Lanelet2 map, 371
+    lanelets) and 10 x scale 4 s cases of three cars (and a short car and a pedestrian, left out)."""
+    import trajdata  # noqa: F401  (the process's set-up: trajdata and torch imported before timing)
+
+    import test_import_trajdata as td
+    from e2e_scale.importers.trajdata import TrajdataFormat
+
+    td.write_interaction(folder, {"train": 8 * scale, "val": 2 * scale})
+    fmt = TrajdataFormat(dataset="interaction_multi", origin_lat=td.ORIGIN[0], origin_lon=td.ORIGIN[1])
+    fmt.cache_dir = str(folder.parent / "trajdata-cache")
+    return fmt, folder
+
+
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
     "av2": av2_source,
     "nuscenes": nuscenes_source,
     "nuscenes-dense": nuscenes_dense_source,
+    "trajdata": trajdata_source,
 }
 #: formats whose process keeps what scenes share (nuScenes' lane geometry per location): timed a second
 #: time ("warm"), as when scenes of one city cross the same streets (the first pass: none shared)
@@ -126,39 +144,51 @@ def _timed_save(save: Callable) -> Callable:
 writer_io.save_vector_map = _timed_save(writer_io.save_vector_map)
 
 
-def timed_import(fmt, source: Path, out: Path, link: bool = True) -> dict[str, float]:
+def timed_import(fmt, source: Path, out: Path, link: bool = True, repeat: int = 1) -> dict[str, float]:
     """Convert every unit (after one untimed warm-up) and write the tables: states, frames, CPU s, wall s,
-    and the CPU s of those that went into serialising maps."""
+    the CPU s of those that went into serialising maps, and the CPU s of listing the units (for trajdata:
+    its reader parsing the raw files into its cache, done once), which the CPU s include. The conversion
+    runs ``repeat`` times and the fastest counts (on a shared machine the others carry its load)."""
+    u0 = time.process_time()
     units = fmt.units(source)
+    units_cpu = time.process_time() - u0
     warm = out.parent / f"{out.name}-warm"
     run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
     shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
-    out.mkdir(parents=True)
-    MAP_CPU[0] = 0.0
-    c0, w0 = time.process_time(), time.perf_counter()
-    result = run_task(ImportTask(fmt, str(source), units, str(out), link))
-    counts = write_log([result], out, source)
+    best: dict[str, float] = {}
+    for _ in range(repeat):
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        MAP_CPU[0] = 0.0
+        c0, w0 = time.process_time(), time.perf_counter()
+        result = run_task(ImportTask(fmt, str(source), units, str(out), link))
+        counts = write_log([result], out, source)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        if not best or cpu < best["conversion_cpu"]:
+            best = {"conversion_cpu": cpu, "wall": wall, "map_cpu": MAP_CPU[0]}
     return {
         "units": len(units),
         "states": counts["ego_states"],
         "frames": counts["frames"],
-        "cpu": time.process_time() - c0,
-        "wall": time.perf_counter() - w0,
-        "map_cpu": MAP_CPU[0],
+        "cpu": best["conversion_cpu"] + units_cpu,
+        "units_cpu": units_cpu,
+        "wall": best["wall"],
+        "map_cpu": best["map_cpu"],
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes,nuscenes-dense")
+    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes,nuscenes-dense,trajdata")
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
+    parser.add_argument("--repeat", type=int, default=3, help="conversions per size; the fastest counts")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     print(facts_line(machine_facts()))
     scales = [int(s) for s in args.scales.split(",")]
     print(
         f"{'importer':<22}{'scale':>6}{'units':>7}{'states':>10}{'CPU s':>8}{'wall s':>8}"
-        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}  target"
+        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}{'listing':>9}  target"
     )
     with tempfile.TemporaryDirectory(prefix="e2e-import-bench-") as tmp:
         for name in args.formats.split(","):
@@ -169,15 +199,16 @@ def main() -> None:
                 except Exception as err:  # an optional package missing: say so, go on
                     print(f"{name:<22}{scale:>6}  skipped: {err}")
                     break
-                passes = [name] + ([f"{name} warm"] if name in WARM_PASS else [])
-                for k, label in enumerate(passes):
-                    r = timed_import(fmt, source, Path(tmp) / f"{name}-{scale}" / f"out{k}")
+                passes = ([(f"{name} cold", 1)] if name in WARM_PASS else []) + [(name, args.repeat)]
+                for k, (label, repeat) in enumerate(passes):
+                    out = Path(tmp) / f"{name}-{scale}" / f"out{k}"
+                    r = timed_import(fmt, source, out, repeat=repeat)
                     rate = r["states"] / r["cpu"]
                     ok = "ok" if rate >= TARGET else "BELOW"
                     print(
                         f"{label:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
                         f"{r['wall']:>8.2f}{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}"
-                        f"  >= {TARGET:,.0f}: {ok}"
+                        f"{r['units_cpu'] / r['cpu']:>9.0%}  >= {TARGET:,.0f}: {ok}"
                     )
         for name in args.formats.split(","):
             if name not in WITH_FRAMES:

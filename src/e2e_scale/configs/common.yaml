@@ -6,7 +6,7 @@ defaults:
   - section/camera
   - section/generate
   - section/importer
-  - format: native          # native | gnss | commonroad | av2: how source= is read (src/e2e_scale/importers/)
+  - format: native          # native | gnss | commonroad | av2 | nuscenes | trajdata: how source= is read (src/e2e_scale/importers/)
   - frames: files           # files | shards: how camera frames are stored (configs/frames/, docs/data-format.md)
   - section/convert_frames
   - section/validate

@@ -115,7 +115,7 @@ class ImportReader(Reader):
 
 class Import(Stage):
     name = "import"
-    help = "convert a public dataset (format=gnss|commonroad|av2 source=<dir>) into the log format"
+    help = "a public dataset (format=av2|nuscenes|commonroad|trajdata|gnss source=<dir>) in the log format"
     reader = ImportReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
