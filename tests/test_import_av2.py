@@ -274,12 +274,23 @@ def test_av2_folder_without_logs_is_one_line(tmp_path: Path, monkeypatch: pytest
 
 
 @NEEDS_ISSUE14
-def test_av2_import_validate_split_label(
+def test_av2_import_validate_split_label_train(
     imported: tuple[Path, Path], av2_root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     out, _log = imported
-    done = downstream(monkeypatch, out, ["format=av2", f"source={av2_root}"])
+    fmt = ["format=av2", f"source={av2_root}"]
+    done = downstream(monkeypatch, out, fmt)
     assert (pd.read_parquet(done["validate"] / "sessions.parquet")["status"] == "ok").all()
+    # and on to train on the three ring cameras (a 20 s log: a ladder of 18 s)
+    common = [f"paths.root={out}", "profile=test", *fmt, "ladder.min_hours=0.005", "ladder.max_hours=0.005"]
+    assert run(monkeypatch, "make-splits", *common) == 0
+    train = ["cameras=three", "dataset.name=0.005h", "dataset.hours=0.005", "model.planner_width=64"]
+    train += ["train.batch_size=4", "train.max_steps=1", "train.progress=false"]
+    train += ["train.image_width=96", "train.image_height=36"]  # the ring's portrait front, landscape sides
+    assert run(monkeypatch, "train", *common, *train) == 0
+    doc = manifest(artifact(out, "train"))
+    assert doc["summary"]["total_steps"] == 1 and doc["summary"]["cameras"] == 3
+    assert doc["counts"]["samples"] > 0 and doc["counts"]["excluded_missing_camera"] == 0
 
 
 def test_sharded_av2_import_with_frames_equals_the_whole_one(
