@@ -112,13 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     if spec is None:
         sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")
         return 2
-    unknown = unknown_group_option(rest) or unknown_config_key(rest)
+    argv = spec.prepare_argv(rest)  # a stage's short forms (fit-laws' input=) become their config keys
+    unknown = unknown_group_option(rest) or unknown_config_key(argv)
     if unknown:
         sys.stderr.write(f"e2e-scale {stage}: {unknown}\n")
         return 2
     from e2e_scale.stages._runner import hydra_app
 
-    sys.argv = [f"e2e-scale {stage}", *spec.prepare_argv(rest)]
+    sys.argv = [f"e2e-scale {stage}", *argv]
     try:
         hydra_app(spec)()
     except SystemExit as exc:
