@@ -218,7 +218,8 @@ class TrainConfig:
     image_width: int | None = None
     image_height: int | None = None
     frame_cache: str = "auto"
-    frame_cache_max_gb: float = 8.0
+    frame_cache_budget_gb: str = "auto"  # a size [GB] or auto (training.frames.decide_cache)
+    decode: str = "auto"  # auto | cpu | gpu (training.decode.resolve_decode)
     cache_workers: int = 2
     checkpoint_every: int = 200
     log_every: int = 1

@@ -105,6 +105,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
             s, frame_source.open_frames(cfg, s.table, overrides), list(cfg.model.distance_bins_m)
         )
         pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
+        frames_info = getattr(ds.frames, "info", None)  # where the frames came from (the last split's)
         thr = float(e.miss_threshold_m)
         results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, thr)
         cv = metrics.constant_velocity(s.table["speed_mps"].to_numpy(), samples.waypoint_times())
@@ -200,6 +201,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
             for end in ("lo", "hi")
         },
         "interval_level": float(iv.level),
+        **({"frames": frames_info} if frames_info else {}),
         **{f"{sp}_cv_{k}": round(v["all"][k], 5) for sp, v in baseline.items() for k in ("ade", "fde", "mr")},
     }
     return BuildResult(counts={f"{sp}_samples": v["samples"] for sp, v in excluded.items()}, summary=summary)

@@ -2,7 +2,9 @@
 
 Keyed by the log folder (through validate), the training resolution and the cameras; ``train`` and
 ``evaluate`` build it themselves when ``train.frame_cache`` asks for it (``auto``: when it fits
-``train.frame_cache_max_gb``), so running this stage by hand is only a way to build it ahead of time.
+``train.frame_cache_budget_gb``, see ``training.frames.decide_cache``), so running this stage by hand is
+only a way to build it ahead of time. Without the cache, frames are decoded on the fly: by cv2 in the
+data-loading workers, or (``train.decode``, ``auto`` on CUDA) batched on the device (``training.decode``).
 """
 
 from __future__ import annotations
@@ -50,17 +52,32 @@ def frame_size(cfg: DictConfig, source: Path) -> tuple[int, int]:
     return sizes.pop()
 
 
-def wanted(cfg: DictConfig, n_states: int, size: tuple[int, int]) -> bool:
-    """Whether train/evaluate read frames from the cache (``train.frame_cache``: auto | true | false)."""
+def decision(cfg: DictConfig, n_states: int, size: tuple[int, int], built: bool) -> dict:
+    """Where train/evaluate get frames (the cache or JPEGs decoded on cpu/gpu), with the figures that
+    decided it: recorded in the run's manifest."""
     from e2e_scale.training import frames as frame_io
+    from e2e_scale.training.decode import resolve_decode
+    from e2e_scale.training.precision import device_kind
 
-    mode = str(cfg.train.frame_cache).lower()
-    if mode not in ("auto", "true", "false"):
-        raise UserError(f"train.frame_cache={cfg.train.frame_cache}: choose auto, true or false")
-    if mode != "auto":
-        return mode == "true"
-    gb = frame_io.cache_bytes(n_states, len(cfg.cameras.views), size) / 1e9
-    return gb <= float(cfg.train.frame_cache_max_gb)
+    t = cfg.train
+    n_bytes = frame_io.cache_bytes(n_states, len(cfg.cameras.views), size)
+    free = frame_io.free_disk_bytes(Path(str(cfg.paths.root)))
+    doc = frame_io.decide_cache(
+        str(t.frame_cache), t.frame_cache_budget_gb, n_bytes, free, frame_io.ram_bytes(), built
+    )
+    decode = resolve_decode(str(t.decode), device_kind(str(t.device)))
+    doc["source"] = "cache" if doc["use_cache"] else f"jpeg, decoded on {decode}"
+    doc["decode"] = None if doc["use_cache"] else decode
+    log.info(
+        "frames: %s (%s; cache %.3g GB, budget %.3g GB, free disk %.3g GB, RAM %.3g GB)",
+        doc["source"],
+        doc["reason"],
+        doc["cache_gb"],
+        doc["budget_gb"],
+        doc["free_disk_gb"],
+        doc["ram_gb"],
+    )
+    return doc
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, source: Path) -> BuildResult:
@@ -85,16 +102,25 @@ def ensure(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
 
 
 def open_frames(cfg: DictConfig, keys: pd.DataFrame, overrides: Sequence[str] = ()):
-    """Frames for the samples ``keys``: from the cache when wanted, else decoded from the JPEGs."""
+    """Frames for the samples ``keys``: from the cache where it fits, else the JPEGs (decoded in the
+    workers, or read as bytes for the device to decode); ``.info`` holds the decision and its figures."""
     from e2e_scale.training import frames as frame_io
+    from e2e_scale.training.decode import EncodedFrames
 
     source = log_source(cfg, overrides)
     size = frame_size(cfg, source)
     frames = io.read_table(source, "frames.parquet")
     n_states = frames.drop_duplicates(["session_id", "state_index"]).shape[0]
-    if wanted(cfg, n_states, size):
-        return frame_io.CachedFrames(ensure(cfg, overrides), keys)
-    return frame_io.JpegFrames(source, frame_io.frame_paths(frames, keys, list(cfg.cameras.views)), size)
+    built = artifact_for("frame-cache", cfg, overrides).complete
+    info = decision(cfg, n_states, size, built)
+    if info["use_cache"]:
+        out = frame_io.CachedFrames(ensure(cfg, overrides), keys)
+    else:
+        paths = frame_io.frame_paths(frames, keys, list(cfg.cameras.views))
+        kind = EncodedFrames if info["decode"] == "gpu" else frame_io.JpegFrames
+        out = kind(source, paths, size)
+    out.info = info
+    return out
 
 
 class FrameCacheReader(Reader):

@@ -201,6 +201,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
         "lr": settings.lr,
         "precision": settings.precision,
         **({"precision_probe": probe} if (probe := resolve_precision(cfg)[1]) else {}),
+        **({"frames": frames} if (frames := getattr(dataset.frames, "info", None)) else {}),
         "world_size": rt.world,
         "resumed_from_step": result.resumed_from,
         "samples_per_s": round(result.samples_per_s, 2),
@@ -267,7 +268,8 @@ TRAIN_RUNTIME_KEYS = (
     "step_delay_s",
     "progress",
     "frame_cache",
-    "frame_cache_max_gb",
+    "frame_cache_budget_gb",
+    "decode",
     "cache_workers",
 )
 

@@ -15,11 +15,13 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from e2e_scale.model.encoding import encode_actions
+from e2e_scale.training.decode import EncodedImages
 from e2e_scale.training.samples import SampleSet
 
 
 class TrajectoryDataset(Dataset):
-    """Item i: dict(images uint8 (C, 3, H, W), action, kin (3,), target (T, 2), index)."""
+    """Item i: dict(images uint8 (C, 3, H, W), action, kin (3,), target (T, 2), index); images stay
+    :class:`EncodedImages` when the frames are read encoded (decoded per batch on the device)."""
 
     def __init__(self, samples: SampleSet, frames: Sequence, distance_bins_m: Sequence[float]) -> None:
         t = samples.table
@@ -37,7 +39,9 @@ class TrajectoryDataset(Dataset):
         return len(self.target)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        img = torch.from_numpy(np.ascontiguousarray(self.frames[i])).permute(0, 3, 1, 2)
+        img = self.frames[i]
+        if not isinstance(img, EncodedImages):
+            img = torch.from_numpy(np.ascontiguousarray(img)).permute(0, 3, 1, 2)
         return {
             "images": img,
             "action": torch.from_numpy(self.action[i]),

@@ -4,11 +4,14 @@ Decoding JPEGs costs ~0.8 ms per 734x270 frame and core, while raw uint8 frames 
 well over 10,000/s, so the frame cache (``frames.npy``: (states, cameras, H, W, 3) uint8, one row per
 frame state listed in ``index.parquet``) keeps data loading off the critical path. It is its own
 artifact, keyed by the log folder, the resolution and the cameras, and shared by every rung and evaluation.
+It is used only where it fits (:func:`decide_cache`); elsewhere frames are decoded on the fly.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import shutil
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -81,6 +84,82 @@ class CachedFrames:
 
 def cache_bytes(n_states: int, n_cameras: int, size: tuple[int, int]) -> int:
     return n_states * n_cameras * size[0] * size[1] * 3
+
+
+#: ``train.frame_cache_budget_gb=auto``: the cache may take this share of the free disk at the artifact
+#: root (the rest is left to the study's other artifacts and checkpoints) ...
+DISK_SHARE = 0.5
+#: ... and of the machine's RAM, so that the page cache can hold the whole memory map beside the training
+#: processes: a map larger than that is read from disk in random order every epoch, slower than decoding.
+RAM_SHARE = 0.5
+
+
+def decide_cache(
+    mode: str, budget_gb: str | float, n_bytes: int, free_disk: int, ram: int, built: bool = False
+) -> dict:
+    """Whether train/evaluate read frames from the cache, with the figures that decided it (pure).
+
+    ``mode`` (``train.frame_cache``): ``false`` never, ``true`` always (refused when an unbuilt cache
+    cannot be written: ``n_bytes`` > ``free_disk``), ``auto`` when the cache *fits*: ``n_bytes`` <= the
+    budget and, unless it is already ``built``, <= the free disk. The budget is ``budget_gb`` x 1e9 bytes,
+    or with ``auto`` min(DISK_SHARE x free disk (the disk figure counts only while unbuilt), RAM_SHARE x
+    RAM), i.e. the cache leaves half the disk free and the page cache can hold it.
+    """
+    mode, budget = str(mode).lower(), str(budget_gb).lower()
+    if mode not in ("auto", "true", "false"):
+        raise UserError(f"train.frame_cache={mode}: choose auto, true or false")
+    figures = {
+        "cache_gb": round(n_bytes / 1e9, 3),
+        "free_disk_gb": round(free_disk / 1e9, 3),
+        "ram_gb": round(ram / 1e9, 3),
+        "built": bool(built),
+    }
+    if budget == "auto":
+        limit = RAM_SHARE * ram if built else min(DISK_SHARE * free_disk, RAM_SHARE * ram)
+        rule = f"auto: {RAM_SHARE:g} x RAM" + ("" if built else f", {DISK_SHARE:g} x free disk")
+    else:
+        try:
+            limit = float(budget) * 1e9
+        except ValueError:
+            raise UserError(f"train.frame_cache_budget_gb={budget_gb}: a size in GB or auto") from None
+        rule = "train.frame_cache_budget_gb"
+        if limit < 0:
+            raise UserError(f"train.frame_cache_budget_gb={budget_gb} must be >= 0 (or auto)")
+    on_disk = built or n_bytes <= free_disk
+    figures["budget_gb"] = round(limit / 1e9, 3)
+    if mode == "true" and not on_disk:
+        raise UserError(
+            f"train.frame_cache=true: the frame cache needs {n_bytes / 1e9:.1f} GB but the artifact root "
+            f"has {free_disk / 1e9:.1f} GB free; free disk or use train.frame_cache=auto"
+        )
+    if mode != "auto":
+        use, why = mode == "true", f"train.frame_cache={mode}"
+    else:
+        use = n_bytes <= limit and on_disk
+        verb = "fits" if use else "exceeds"
+        why = f"{n_bytes / 1e9:.3g} GB {verb} the budget {limit / 1e9:.3g} GB ({rule})"
+    return {"use_cache": use, "mode": mode, "reason": why, **figures}
+
+
+def free_disk_bytes(path: Path) -> int:
+    """Free bytes of the file system that holds ``path`` (its nearest existing parent)."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return int(shutil.disk_usage(p).free)
+
+
+def ram_bytes() -> int:
+    """The machine's RAM, or the cgroup's memory limit where it is lower (the page cache counts to it)."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(limit_file).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            total = min(total, int(text))
+    return int(total)
 
 
 def build_cache(

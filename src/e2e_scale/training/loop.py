@@ -31,6 +31,7 @@ from tqdm import tqdm
 from e2e_scale.errors import UserError
 from e2e_scale.training.checkpoint import load_resume
 from e2e_scale.training.data import ResumableBatchSampler, TrajectoryDataset
+from e2e_scale.training.decode import batch_decoder, collate
 from e2e_scale.training.schedule import cosine_factor
 
 log = logging.getLogger(__name__)
@@ -298,7 +299,9 @@ def fit(
         pin_memory=device.type == "cuda",
         prefetch_factor=s.prefetch if s.workers else None,
         persistent_workers=False,
+        collate_fn=collate,
     )
+    decode = batch_decoder(dataset, device)  # encoded frames: decoded here, on the device, per batch
     train_step = make_step(net, opt, sched, s, device, rank, world)
     net.train()
     bar = tqdm(
@@ -314,6 +317,7 @@ def fit(
             if s.step_delay_s > 0:
                 time.sleep(s.step_delay_s)
             t0 = time.time()
+            batch = decode(batch) if decode else batch
             lr = opt.param_groups[0]["lr"]
             try:
                 value = train_step(batch, step)
@@ -387,9 +391,18 @@ def predict(
     """(N, T, 2) predicted waypoints of every sample, in dataset order."""
     device = torch.device(device)
     model.to(device).eval()
-    loader = DataLoader(dataset, batch_size=batch, shuffle=False, num_workers=workers)
+    loader = DataLoader(
+        dataset,
+        batch_size=batch,
+        shuffle=False,
+        num_workers=workers,
+        collate_fn=collate,
+        pin_memory=device.type == "cuda",
+    )
+    decode = batch_decoder(dataset, device)
     out = []
     for b in tqdm(loader, desc="predict", unit="batch", leave=False):
+        b = decode(b) if decode else b
         images = b["images"].to(device).float().div_(255.0)
         out.append(model(images, b["action"].to(device), b["kin"].to(device)).float().cpu().numpy())
     return np.concatenate(out) if out else np.zeros((0, dataset.target.shape[1], 2), np.float32)

@@ -10,8 +10,9 @@ train:
   precision: fp32              # fp32 (the paper's) | bf16 (autocast) | auto (the faster of the two on this machine, probed once and cached under <paths.root>/.probes; CUDA: bf16 if supported) [-]
   image_width: null            # training image width [px]; null: the frames' own
   image_height: null           # training image height [px]; null: the frames' own
-  frame_cache: auto            # auto | true | false: decode frames once into a resized uint8 cache artifact
-  frame_cache_max_gb: 8.0      # auto builds the cache only up to this size [GB]
+  frame_cache: auto            # auto | true | false: decode frames once into a resized uint8 cache artifact; auto: where it fits the budget
+  frame_cache_budget_gb: auto  # the cache's budget [GB]; auto: min(half the free disk at paths.root, half the RAM), so the page cache holds it
+  decode: auto                 # auto | cpu | gpu: where JPEGs are decoded without the cache; cpu: cv2 in the workers, gpu: batched on the device (auto: gpu on CUDA)
   cache_workers: 2             # threads decoding JPEGs into the cache [threads]
   checkpoint_every: 200        # checkpoint interval (and at the end) [steps]
   log_every: 1                 # step-log interval [steps]
