@@ -11,7 +11,11 @@ Before (issue #16.5), (a) was a hand-written step that was not the loop's: plain
 LR schedule, float images from ``torch.rand`` instead of the loop's uint8 -> float conversion, one constant
 batch. The loop then measured faster than its "baseline" (1.21x from the frame cache).
 
-Target: (b)/(a) >= 0.95 for RN18 at the demo resolution with 1 and 3 cameras (data loading hidden).
+Target: (b)/(a) >= 0.95 for RN18 at 734x270 with 3 cameras (data loading hidden), on CPU and on a GPU;
+each 3-camera line says whether it is met. ``--decode gpu`` (the default on CUDA) makes (b) jpeg the GPU
+path of ``train.decode=gpu``: workers read bytes only, the loop decodes each batch on the device
+(``training/decode.py``). Each (b) line gives the CPU seconds it took (this process and its workers), and
+``decode`` the CPU cost of decoding one sample's frames with cv2 against the step's time per sample.
 Frames come from ``--source`` (a log folder) or are synthesised as JPEGs at ``--width``x``--height``.
 The header names the machine (CPU model, torch's kernel level, AMX, threads), so figures from two machines
 are never compared blind.
@@ -19,6 +23,7 @@ are never compared blind.
     .venv/bin/python benchmarks/train_throughput.py --source /tmp/demo2/generate/demo-6782fc46b5
     .venv/bin/python benchmarks/train_throughput.py --width 734 --height 270 --steps 3 --modes a
     .venv/bin/python benchmarks/train_throughput.py --cameras 1 --threads 2   # issue #16.5's figures
+    .venv/bin/python benchmarks/train_throughput.py --width 734 --height 270 --cameras 3 --decode gpu
 """
 
 from __future__ import annotations
@@ -35,8 +40,10 @@ import pandas as pd
 import torch
 from torch.utils.data import DataLoader
 
+from e2e_scale.logs.framestore import decode_jpeg, open_frames
 from e2e_scale.logs.io import frame_path
 from e2e_scale.model.network import ModelSpec, TrajectoryModel
+from e2e_scale.training import decode as decode_io
 from e2e_scale.training import frames as frame_io
 from e2e_scale.training import loop
 from e2e_scale.training.data import ResumableBatchSampler, TrajectoryDataset
@@ -140,6 +147,24 @@ def full_loop(spec, ds, batch, steps, warmup, device, precision, workers, work):
     return rates(batch, t[warmup - 1 :])  # step-log stamps after each step: the loading is inside
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process and its finished children (the DataLoader's workers)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def decode_cost(source: Path, paths: np.ndarray, size: tuple[int, int], n: int = 20) -> float:
+    """CPU seconds to read and decode one sample's frames with cv2 (the workers' job), median of n."""
+    store = open_frames(source)
+    times = []
+    for row in paths[:n]:
+        t0 = time.process_time()
+        for p in row:
+            decode_jpeg(store.read(p), size, where=p)
+        times.append(time.process_time() - t0)
+    return float(np.median(times))
+
+
 def sync(device):
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -162,13 +187,19 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0, help="DataLoader workers of the JPEG loop")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--decode", default="auto", help="(b) jpeg: cpu (cv2 in workers) | gpu | auto")
+    ap.add_argument("--target", type=float, default=0.95, help="(b)/(a) to reach with 3 cameras")
     args = ap.parse_args()
     device = torch.device(args.device)
+    where = decode_io.resolve_decode(args.decode, device)
     if args.threads:
         torch.set_num_threads(args.threads)
     size = (args.width, args.height)
     n_states = args.batch * (args.steps + args.warmup)
-    print(f"batch {args.batch}, {size[0]}x{size[1]}, {args.backbone}, precision {args.precision}")
+    print(
+        f"batch {args.batch}, {size[0]}x{size[1]}, {args.backbone}, precision {args.precision}, "
+        f"JPEGs decoded on {where} ({args.workers} worker(s))"
+    )
     print(facts_line(machine_facts(torch.get_num_threads(), str(device))))
     with open("/proc/loadavg") as fh:
         print("load before:", fh.read().strip())
@@ -200,11 +231,15 @@ def main() -> None:
                 a = model_only(spec, mem, args.batch, args.steps, args.warmup, device, args.precision)
                 line += f"  (a) loop step in memory {a[0]:7.1f} (median step {a[1]:7.1f}) samples/s"
             if ds is not None:
+                cpu0 = cpu_seconds()
                 b = full_loop(
                     spec, ds, args.batch, args.steps, args.warmup, device, args.precision, 0, tmp / f"w{c}"
                 )
+                cpu_cache = cpu_seconds() - cpu0
                 paths = frame_io.frame_paths(frames, s.table, CAMS[:c])
-                dsj = TrajectoryDataset(s, frame_io.JpegFrames(source, paths, size), spec.distance_bins_m)
+                kind = decode_io.EncodedFrames if where == "gpu" else frame_io.JpegFrames
+                dsj = TrajectoryDataset(s, kind(source, paths, size), spec.distance_bins_m)
+                cpu0 = cpu_seconds()
                 bj = full_loop(
                     spec,
                     dsj,
@@ -216,16 +251,26 @@ def main() -> None:
                     args.workers,
                     tmp / f"j{c}",
                 )
+                cpu_jpeg = cpu_seconds() - cpu0
                 if a is not None:  # again after (b): the ratio uses the mean, so drifting load cancels
                     a2 = model_only(spec, ds, args.batch, args.steps, args.warmup, device, args.precision)
                     line += f" then {a2[0]:7.1f} ({a2[1]:7.1f})"
                     a = (0.5 * (a[0] + a2[0]), 0.5 * (a[1] + a2[1]))
                     line += f" / mean {a[0]:7.1f} ({a[1]:7.1f})"
-                for label, r in ((" (b) cache", b), (f" (b) jpeg w={args.workers}", bj)):
+                runs = ((" (b) cache", b, cpu_cache), (f" (b) jpeg {where} w={args.workers}", bj, cpu_jpeg))
+                for label, r, cpu in runs:
                     line += f"\n   {label} {r[0]:7.1f} (median step {r[1]:7.1f}) samples/s"
                     if a:
                         line += f" = {r[0] / a[0]:.3f} x (a) (median steps: {r[1] / a[1]:.3f} x)"
+                        if c == 3:
+                            met = "met" if r[0] / a[0] >= args.target else "MISSED"
+                            line += f" [target {args.target:g}: {met}]"
+                    line += f", {cpu:.1f} CPU s"
                 line += f"\n    [cache of {n} states built in {build_s:.1f} s]"
+                dec = decode_cost(source, paths, size)
+                line += f"\n    decode: {dec * 1e3:.2f} ms CPU per sample ({c} frame(s), cv2, one thread)"
+                if a:
+                    line += f" = {dec * a[0] * 100:.1f} % of (a)'s {1e3 / a[0]:.1f} ms per sample"
             print(line, flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {peak:.0f} MiB", end="")

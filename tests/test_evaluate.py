@@ -123,6 +123,8 @@ def test_train_then_evaluate_writes_metrics_with_hours(world, capsys):
     assert list(steps.step) == list(range(5)) and steps.lr.iloc[0] == pytest.approx(0.001 * 8 / 1024)
     assert not list((root / "train").glob(".work-*"))  # checkpoints folded into the published run
     assert list((root / "frame-cache").glob("test-front-*/frames.npy"))
+    frames = manifest["summary"]["frames"]  # the cache fits the budget; the figures that decided it
+    assert frames["source"] == "cache" and frames["cache_gb"] <= frames["budget_gb"] and frames["ram_gb"] > 0
     assert main(["evaluate", *args]) == 0
     (ev,) = (root / "evaluate").glob("test-0.0625h-rn18-front-s0-*")
     doc = json.loads((ev / "metrics.json").read_text())

@@ -348,13 +348,27 @@ def hardware_section(w: Writer, s: Study) -> None:
 
 
 def speed_choices(w: Writer, s: Study) -> None:
-    """What ``train.precision=auto`` chose for each run on the machine that trained it, and why."""
-    rows = []
+    """What ``train.precision=auto`` chose for each run on the machine that trained it, and why; where
+    its frames came from (the frame cache's budget, JPEGs decoded on cpu or gpu)."""
+    rows, frame_rows = [], []
     for r in s.runs:
         train = r.artifacts.get("train")
         if train is None or not train.complete:
             continue
-        probe = registry.reader_of(train).summary.get("precision_probe") or {}
+        summary = registry.reader_of(train).summary
+        if fr := summary.get("frames"):
+            frame_rows.append(
+                {
+                    "run": r.label,
+                    "frames": fr.get("source"),
+                    "why": fr.get("reason"),
+                    "cache [GB]": fr.get("cache_gb"),
+                    "budget [GB]": fr.get("budget_gb"),
+                    "free disk [GB]": fr.get("free_disk_gb"),
+                    "RAM [GB]": fr.get("ram_gb"),
+                }
+            )
+        probe = summary.get("precision_probe") or {}
         if not probe:
             continue
         machine = probe.get("machine") or {}
@@ -375,3 +389,10 @@ def speed_choices(w: Writer, s: Study) -> None:
             "part of the run's key."
         )
         w.doc.table(pd.DataFrame(rows))
+    if frame_rows:
+        w.doc.p(
+            "Frames: the decoded frame cache where it fits `train.frame_cache_budget_gb` (auto: half the free "
+            "disk at the artifact root and half the RAM, so the page cache holds it), else JPEGs decoded on "
+            "the fly (`train.decode`: cv2 in the workers, or batched on the GPU)."
+        )
+        w.doc.table(pd.DataFrame(frame_rows))
