@@ -226,6 +226,7 @@ def test_report_has_every_section_in_order_and_every_figure(tiny_study):
     assert "| CV FDE [m]" in md and "beats CV" in md
     assert "MDBF [km]" in md and "run(s) not driven yet; the first: `e2e-scale closed-loop" in md
     assert "Profile **test**" in md and "synthetic world" in md and "cores" in md
+    assert "Frames: the decoded frame cache where it fits" in md and re.search(r"\| cache +\| ", md)
     (art,) = (root / "report").glob("test-study-*")
     manifest = json.loads((art / "manifest.json").read_text())
     assert manifest["host"]["cores"] and manifest["counts"]["figures"] == len(images)
