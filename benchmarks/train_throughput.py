@@ -165,6 +165,38 @@ def decode_cost(source: Path, paths: np.ndarray, size: tuple[int, int], n: int =
     return float(np.median(times))
 
 
+def reduced_decode(source: Path, paths: np.ndarray, size: tuple[int, int], n: int = 30) -> list[str]:
+    """What decoding at 1/2, 1/4, 1/8 scale (libjpeg's DCT scaling, cv2.IMREAD_REDUCED_COLOR_k) would save
+    where the frames are at least k times the training size, and how far its pixels are from a full
+    decode resized with INTER_AREA (the frame cache's and the workers' pixels)."""
+    store = open_frames(source)
+    data = [store.read(p) for p in paths[:n].ravel()]
+    full = [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR) for d in data]
+    h, w = full[0].shape[:2]
+
+    def timed(flag: int) -> tuple[float, list[np.ndarray]]:
+        t0 = time.process_time()
+        out = [cv2.resize(cv2.imdecode(np.frombuffer(d, np.uint8), flag), size, interpolation=cv2.INTER_AREA)
+               for d in data]  # fmt: skip
+        return (time.process_time() - t0) / len(data), out
+
+    t_full, ref = timed(cv2.IMREAD_COLOR)
+    lines = [f"full decode + INTER_AREA {w}x{h} -> {size[0]}x{size[1]}: {t_full * 1e3:.2f} ms CPU per frame"]
+    flags = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+    for k, flag in flags.items():
+        if w < k * size[0] or h < k * size[1]:
+            continue
+        t_k, got = timed(flag)
+        diff = np.abs(np.stack(got).astype(int) - np.stack(ref).astype(int))
+        lines.append(
+            f"reduced 1/{k} decode + INTER_AREA: {t_k * 1e3:.2f} ms ({t_full / t_k:.2f}x faster), pixels vs "
+            f"full: max {diff.max()}, mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.0f} levels"
+        )
+    if len(lines) == 1:
+        lines.append("reduced decode does not apply: the frames are less than 2x the training size")
+    return lines
+
+
 def sync(device):
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -173,8 +205,10 @@ def sync(device):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--source", type=Path, help="log folder with frames.parquet (default: synthesised JPEGs)")
-    ap.add_argument("--width", type=int, default=128)
-    ap.add_argument("--height", type=int, default=48)
+    ap.add_argument("--width", type=int, default=128, help="training width [px]")
+    ap.add_argument("--height", type=int, default=48, help="training height [px]")
+    ap.add_argument("--frame-width", type=int, default=None, help="synthesised JPEGs' width [px]")
+    ap.add_argument("--frame-height", type=int, default=None, help="synthesised JPEGs' height [px]")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--warmup", type=int, default=3)
@@ -182,7 +216,9 @@ def main() -> None:
     ap.add_argument("--backbone", default="rn18")
     ap.add_argument("--precision", default="fp32")
     ap.add_argument(
-        "--modes", default="ab", help="a: loop step on batches in memory, b: full loop (cache, jpeg)"
+        "--modes",
+        default="ab",
+        help="a: loop step on batches in memory, b: full loop (cache, jpeg), d: decode cost only",
     )
     ap.add_argument("--workers", type=int, default=0, help="DataLoader workers of the JPEG loop")
     ap.add_argument("--threads", type=int, default=None)
@@ -209,9 +245,14 @@ def main() -> None:
             source, frames = args.source, pd.read_parquet(args.source / "frames.parquet")
         else:
             source, frames = tmp / "logs", None
-            if "b" in args.modes:
-                frames = synth_source(source, n_states, *size)
-        for c in args.cameras:
+            if "b" in args.modes or "d" in args.modes:
+                frame_size = (args.frame_width or size[0], args.frame_height or size[1])
+                frames = synth_source(source, n_states, *frame_size)
+        if "d" in args.modes:
+            keys = frames.drop_duplicates(["session_id", "state_index"])
+            for line in reduced_decode(source, frame_io.frame_paths(frames, keys, CAMS[:1]), size):
+                print("decode:", line, flush=True)
+        for c in args.cameras if set(args.modes) & {"a", "b"} else ():
             spec = ModelSpec(backbone=args.backbone, cameras=CAMS[:c])
             line = f"{c} camera(s):"
             ds = None
