@@ -16,6 +16,8 @@ each 3-camera line says whether it is met. ``--decode gpu`` (the default on CUDA
 path of ``train.decode=gpu``: workers read bytes only, the loop decodes each batch on the device
 (``training/decode.py``). Each (b) line gives the CPU seconds it took (this process and its workers), and
 ``decode`` the CPU cost of decoding one sample's frames with cv2 against the step's time per sample.
+On a shared, loaded machine wall-clock rates swing with the other work; the CPU seconds of (a)'s steps over
+those of the whole loop (same steps, workers included) is the ratio a CPU-bound loop would reach.
 Frames come from ``--source`` (a log folder) or are synthesised as JPEGs at ``--width``x``--height``.
 The header names the machine (CPU model, torch's kernel level, AMX, threads), so figures from two machines
 are never compared blind.
@@ -104,8 +106,8 @@ def memory_batches(ds: TrajectoryDataset, batch: int, n: int) -> list[dict]:
 def model_only(
     spec: ModelSpec, ds: TrajectoryDataset, batch: int, steps: int, warmup: int, device, precision
 ):
-    """(a): samples/s of the loop's own step function on batches already in memory, after warm-up:
-    (over the timed steps, from the median step)."""
+    """(a): samples/s of the loop's own step function on batches already in memory, after warm-up
+    (over the timed steps, from the median step), and the CPU seconds of all its steps (warm-up too)."""
     batches = memory_batches(ds, batch, warmup + steps)
     torch.manual_seed(0)
     model = TrajectoryModel(spec).to(device).train()
@@ -113,6 +115,7 @@ def model_only(
     opt, sched = loop.make_optimizer(model, settings.lr, settings.total_steps)
     step = loop.make_step(model, opt, sched, settings, device)
     stamps = []
+    cpu0 = cpu_seconds()
     for i, b in enumerate(batches):
         if i >= warmup - 1:
             sync(device)
@@ -120,7 +123,7 @@ def model_only(
         step(b, i)
     sync(device)
     stamps.append(time.perf_counter())
-    return rates(batch, np.array(stamps[-(steps + 1) :]))
+    return (*rates(batch, np.array(stamps[-(steps + 1) :])), cpu_seconds() - cpu0)
 
 
 def rates(batch: int, stamps: np.ndarray) -> tuple[float, float]:
@@ -270,7 +273,7 @@ def main() -> None:
             if "a" in args.modes:
                 mem = ds if ds is not None else memory_dataset(spec, n_states, size)
                 a = model_only(spec, mem, args.batch, args.steps, args.warmup, device, args.precision)
-                line += f"  (a) loop step in memory {a[0]:7.1f} (median step {a[1]:7.1f}) samples/s"
+                line += f"  (a) loop step in memory {a[0]:.4g} (median step {a[1]:.4g}) samples/s"
             if ds is not None:
                 cpu0 = cpu_seconds()
                 b = full_loop(
@@ -295,18 +298,20 @@ def main() -> None:
                 cpu_jpeg = cpu_seconds() - cpu0
                 if a is not None:  # again after (b): the ratio uses the mean, so drifting load cancels
                     a2 = model_only(spec, ds, args.batch, args.steps, args.warmup, device, args.precision)
-                    line += f" then {a2[0]:7.1f} ({a2[1]:7.1f})"
-                    a = (0.5 * (a[0] + a2[0]), 0.5 * (a[1] + a2[1]))
-                    line += f" / mean {a[0]:7.1f} ({a[1]:7.1f})"
+                    line += f" then {a2[0]:.4g} ({a2[1]:.4g})"
+                    a = tuple(0.5 * (x + y) for x, y in zip(a, a2, strict=True))
+                    line += f" / mean {a[0]:.4g} ({a[1]:.4g}), {a[2]:.1f} CPU s"
                 runs = ((" (b) cache", b, cpu_cache), (f" (b) jpeg {where} w={args.workers}", bj, cpu_jpeg))
                 for label, r, cpu in runs:
-                    line += f"\n   {label} {r[0]:7.1f} (median step {r[1]:7.1f}) samples/s"
+                    line += f"\n   {label} {r[0]:.4g} (median step {r[1]:.4g}) samples/s"
                     if a:
                         line += f" = {r[0] / a[0]:.3f} x (a) (median steps: {r[1] / a[1]:.3f} x)"
                         if c == 3:
                             met = "met" if r[0] / a[0] >= args.target else "MISSED"
                             line += f" [target {args.target:g}: {met}]"
                     line += f", {cpu:.1f} CPU s"
+                    if a:  # what the loader costs where the model keeps every core busy: load-proof
+                        line += f" (CPU s of (a) / (b): {a[2] / cpu:.3f})"
                 line += f"\n    [cache of {n} states built in {build_s:.1f} s]"
                 dec = decode_cost(source, paths, size)
                 line += f"\n    decode: {dec * 1e3:.2f} ms CPU per sample ({c} frame(s), cv2, one thread)"
