@@ -391,8 +391,8 @@ def speed_choices(w: Writer, s: Study) -> None:
         w.doc.table(pd.DataFrame(rows))
     if frame_rows:
         w.doc.p(
-            "Frames: the decoded frame cache where it fits `train.frame_cache_budget_gb` (auto: half the free "
-            "disk at the artifact root and half the RAM, so the page cache holds it), else JPEGs decoded on "
-            "the fly (`train.decode`: cv2 in the workers, or batched on the GPU)."
+            "Frames: the decoded frame cache where it fits `train.frame_cache_budget_gb` (auto: half the "
+            "free disk at the artifact root and half the RAM, so the page cache holds it), else JPEGs "
+            "decoded on the fly (`train.decode`: cv2 in the workers, or batched on the GPU)."
         )
         w.doc.table(pd.DataFrame(frame_rows))
