@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -15,8 +16,8 @@ from e2e_scale.geo.odd_classes import daylight_class, solar_elevation_deg
 from e2e_scale.logs import framestore, io
 from e2e_scale.world.camera import Camera, project_points
 from e2e_scale.world.driving import Drive, Perturbation, plan_route, route_length_for, simulate_drive
-from e2e_scale.world.geography import REGIONS
-from e2e_scale.world.network import Network, to_vector_map
+from e2e_scale.world.geography import REGIONS, Region
+from e2e_scale.world.network import District, Network, to_vector_map
 from e2e_scale.world.raster import render
 from e2e_scale.world.region import build_region_network
 from e2e_scale.world.scene import Scene
@@ -119,9 +120,20 @@ def _recovery_columns(p: Perturbation | None) -> dict:
     }
 
 
-def generate_region(task: RegionTask) -> RegionResult:
-    """Build the region's map, drive its sessions, render and write their frames."""
-    cv2.setNumThreads(1)
+@dataclass
+class RegionWorld:
+    """A region's lane graph, its map and the scene the cameras see: built once per task."""
+
+    region: Region
+    net: Network
+    map_id: str
+    vec_map: Any  # trajdata VectorMap
+    road_types: dict[str, str]
+    scene: Scene
+
+
+def build_region_world(task: RegionTask) -> RegionWorld:
+    """The region's network, map and scene, as generate builds them (deterministic in the task's seed)."""
     region = REGIONS[task.region_index]
     net = build_region_network(
         region,
@@ -132,9 +144,76 @@ def generate_region(task: RegionTask) -> RegionResult:
     )
     map_id = map_id_for(region.name)
     vec_map = to_vector_map(net, map_id)
-    io.save_vector_map(vec_map, io.map_file(task.out_dir, map_id))
     road_types = {lid: lane.road_type for lid, lane in net.lanes.items()}
     scene = Scene.from_vector_map(vec_map, road_types, seed=task.seed + task.region_index)
+    return RegionWorld(region, net, map_id, vec_map, road_types, scene)
+
+
+def drive_session(
+    task: RegionTask, world: RegionWorld, plan: SessionPlan
+) -> tuple[Drive, District, Perturbation | None, np.random.Generator]:
+    """(drive, district, recovery perturbation, the session's generator after driving) of one session:
+    a pure function of the task's settings and the plan, so a later stage can drive it again."""
+    rng = np.random.default_rng([task.seed, 2, plan.index])
+    district = world.net.districts[pick_district(world.net, plan)]
+    route = plan_route(
+        world.net,
+        district,
+        route_length_for(plan.duration_s, world.net, district),
+        task.turn_probability,
+        task.lane_changes_per_km,
+        rng,
+    )
+    perturbation = (task.recovery or {}).get(plan.session_id)
+    drive = simulate_drive(
+        world.net,
+        route,
+        plan.duration_s,
+        task.rate_hz,
+        task.lateral_noise_m,
+        task.speed_noise,
+        rng,
+        perturbation,
+    )
+    return drive, district, perturbation, rng
+
+
+def render_frames(
+    task: RegionTask,
+    world: RegionWorld,
+    plan: SessionPlan,
+    drive: Drive,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    frame_states: np.ndarray,
+    frame_out: framestore.FrameWriter,
+) -> pd.DataFrame:
+    """Render and write every camera's frame of ``frame_states``: the session's ``frames.parquet`` rows."""
+    encode = [int(cv2.IMWRITE_JPEG_QUALITY), int(task.jpeg_quality)]
+    frame_times = plan.start_time_utc + (drive.timestamp_s[frame_states] * 1e6).astype("timedelta64[us]")
+    daylight = daylight_class(solar_elevation_deg(frame_times, lat[frame_states], lon[frame_states]))
+    poses = np.stack([drive.x, drive.y, drive.heading], axis=1)
+    rows: list[dict[str, object]] = []
+    for camera in task.cameras:
+        for state, light in zip(frame_states, daylight, strict=True):
+            image = render(world.scene, camera, poses[state], str(light), plan.road_surface)
+            ok, buf = cv2.imencode(".jpg", image, encode)
+            if not ok:
+                raise RuntimeError(f"JPEG encoding failed for {plan.session_id} {camera.name} {state}")
+            row = frame_out.write(plan.session_id, camera.name, int(state), buf.tobytes())
+            rows.append({"camera": camera.name, "state_index": int(state), **row})
+    part = pd.DataFrame(rows, columns=["camera", "state_index", "path"])
+    part.insert(0, "session_id", plan.session_id)
+    part["state_index"] = part["state_index"].astype(np.int32)
+    return part[["session_id", "state_index", "camera", *part.columns[3:]]]
+
+
+def generate_region(task: RegionTask) -> RegionResult:
+    """Build the region's map, drive its sessions, render and write their frames."""
+    cv2.setNumThreads(1)
+    world = build_region_world(task)
+    region, net, map_id, road_types = world.region, world.net, world.map_id, world.road_types
+    io.save_vector_map(world.vec_map, io.map_file(task.out_dir, map_id))
     lane_attributes = pd.DataFrame(
         {
             "map_id": map_id,
@@ -146,30 +225,9 @@ def generate_region(task: RegionTask) -> RegionResult:
     session_rows, ego_parts, frame_parts, maneuver_rows = [], [], [], []
     sheet: list[tuple[str, np.ndarray]] = []
     plot_sessions = []
-    encode = [int(cv2.IMWRITE_JPEG_QUALITY), int(task.jpeg_quality)]
     frame_out = framestore.frame_writer(task.out_dir)
     for plan in task.sessions:
-        rng = np.random.default_rng([task.seed, 2, plan.index])
-        district = net.districts[pick_district(net, plan)]
-        route = plan_route(
-            net,
-            district,
-            route_length_for(plan.duration_s, net, district),
-            task.turn_probability,
-            task.lane_changes_per_km,
-            rng,
-        )
-        perturbation = (task.recovery or {}).get(plan.session_id)
-        drive = simulate_drive(
-            net,
-            route,
-            plan.duration_s,
-            task.rate_hz,
-            task.lateral_noise_m,
-            task.speed_noise,
-            rng,
-            perturbation,
-        )
+        drive, district, perturbation, rng = drive_session(task, world, plan)
         n = len(drive.timestamp_s)
         lat, lon = local_to_wgs84(drive.x, drive.y, region.lat, region.lon)
         road_type = np.array([road_types[lid] for lid in drive.lane_id], dtype=object)
@@ -210,24 +268,9 @@ def generate_region(task: RegionTask) -> RegionResult:
         for m in drive.maneuvers:
             maneuver_rows.append({"session_id": plan.session_id, **m})
         frame_states = np.arange(0, n, task.recovery_stride if perturbation else task.stride)
-        frame_times = plan.start_time_utc + (drive.timestamp_s[frame_states] * 1e6).astype("timedelta64[us]")
-        daylight = daylight_class(solar_elevation_deg(frame_times, lat[frame_states], lon[frame_states]))
-        poses = np.stack([drive.x, drive.y, drive.heading], axis=1)
-        rows: list[dict[str, object]] = []
-        for camera in task.cameras:
-            for state, light in zip(frame_states, daylight, strict=True):
-                image = render(scene, camera, poses[state], str(light), plan.road_surface)
-                ok, buf = cv2.imencode(".jpg", image, encode)
-                if not ok:
-                    raise RuntimeError(f"JPEG encoding failed for {plan.session_id} {camera.name} {state}")
-                row = frame_out.write(plan.session_id, camera.name, int(state), buf.tobytes())
-                rows.append({"camera": camera.name, "state_index": int(state), **row})
-        part = pd.DataFrame(rows, columns=["camera", "state_index", "path"])
-        part.insert(0, "session_id", plan.session_id)
-        part["state_index"] = part["state_index"].astype(np.int32)
-        frame_parts.append(part[["session_id", "state_index", "camera", *part.columns[3:]]])
+        frame_parts.append(render_frames(task, world, plan, drive, lat, lon, frame_states, frame_out))
         if plan.session_id in task.sheet_sessions and task.sheet_camera is not None and n > 40:
-            sheet.append(_sheet_frame(task, scene, drive, plan, region.name, road_type, lat, lon, rng))
+            sheet.append(_sheet_frame(task, world.scene, drive, plan, region.name, road_type, lat, lon, rng))
         plot_sessions.append(np.stack([drive.x, drive.y], axis=1)[::20])
     frame_out.close()
     return RegionResult(
