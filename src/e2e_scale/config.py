@@ -245,6 +245,13 @@ class IntervalConfig:
 
 
 @dataclass
+class HeldOutFramesConfig:
+    stride: int | None = 10
+    splits: list[str] = field(default_factory=lambda: ["val", "test"])
+    workers: int = 2
+
+
+@dataclass
 class EvaluateConfig:
     splits: list[str] = field(default_factory=lambda: ["val", "test"])
     batch_size: int = 128
@@ -332,6 +339,7 @@ class Config:
     cameras: CamerasConfig = field(default_factory=CamerasConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    held_out_frames: HeldOutFramesConfig = field(default_factory=HeldOutFramesConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)

@@ -14,6 +14,7 @@ defaults:
   - section/fit_laws
   - section/model
   - section/train
+  - section/held_out_frames
   - section/evaluate
   - section/plan
   - section/closed_loop

@@ -91,19 +91,31 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     source = registry.read("validate", cfg, overrides).camera_source("evaluate", list(cfg.cameras.views))
     frame_source = registry.get("frame-cache")
     sessions, ego, frames = samples.read_log_tables(source)
+    dense = registry.read("held-out-frames", cfg, overrides) if _dense(cfg) else None
+    dense_frames = dense.frames() if dense is not None else None
+    frames_of: dict[str, str] = {}  # where each split's frames came from
     results, baseline, excluded, rows_pred, rows_rep = {}, {}, {}, [], []
     iv = e.interval
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
     for split in e.splits:
         ids = ladder.held_out(split)["session_id"].tolist()
-        s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), session_ids=ids)
+        # the held-out sessions' dense frames where the world rendered them (held-out-frames), else the log's
+        on_dense = dense is not None and split in dense.splits
+        split_frames = dense_frames if on_dense else frames
+        s = samples.build_samples(
+            ego, sessions, split_frames, labels, list(cfg.cameras.views), session_ids=ids
+        )
         excluded[split] = {"samples": len(s), **s.excluded}
+        frames_of[split] = "held-out-frames" if on_dense else "log"
         if not len(s):
             raise UserError(f"evaluate: no {split} sample after filtering ({s.excluded}); check the labels")
-        ds = TrajectoryDataset(
-            s, frame_source.open_frames(cfg, s.table, overrides), list(cfg.model.distance_bins_m)
+        inputs = (
+            dense.open_frames(cfg, dense_frames, s.table)
+            if on_dense
+            else frame_source.open_frames(cfg, s.table, overrides)
         )
+        ds = TrajectoryDataset(s, inputs, list(cfg.model.distance_bins_m))
         pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
         thr = float(e.miss_threshold_m)
         results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, thr)
@@ -174,6 +186,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         "splits": results,
         "baseline": baseline,  # constant velocity: straight ahead at the current speed, same samples
         "excluded": excluded,
+        "frames": frames_of,  # held-out-frames (dense, rendered after the split) or the log's own
     }
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     run_meta = {
@@ -203,6 +216,11 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         **{f"{sp}_cv_{k}": round(v["all"][k], 5) for sp, v in baseline.items() for k in ("ade", "fde", "mr")},
     }
     return BuildResult(counts={f"{sp}_samples": v["samples"] for sp, v in excluded.items()}, summary=summary)
+
+
+def _dense(cfg: DictConfig) -> bool:
+    """Whether val/test samples come from held-out-frames' dense rendering (a synthetic world)."""
+    return registry.get("held-out-frames").enabled(cfg)
 
 
 def run(cfg: DictConfig) -> Path:
@@ -239,11 +257,11 @@ class Evaluate(Stage):
     name = "evaluate"
     help = "ADE, FDE and MR@2m per action type and ODD class on val and test"
     scope = RUN
-    inputs = (Input("train"),)
+    inputs = (Input("train"), Input("held-out-frames", when=_dense))
     reader = EvaluateReader
-    schema_version = (
-        2  # 2: bootstrap intervals (lo, hi) and replicates per metric; achieved hours (#17.2, #13)
-    )
+    # 2: bootstrap intervals (lo, hi) and replicates per metric; achieved hours (#17.2, #13)
+    # 3: val/test samples on the held-out sessions' dense frames (held-out-frames, #17.2)
+    schema_version = 3
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         return registry.artifact_for("train", cfg).name, section(cfg.evaluate)

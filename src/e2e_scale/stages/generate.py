@@ -10,19 +10,18 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
-from e2e_scale.fields import pick
 from e2e_scale.logs import io, schema
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.stages.contract import Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
+from e2e_scale.world.replay import recovery_clips  # noqa: F401 (generate.recovery_clips, as before)
 
 if TYPE_CHECKING:
     from e2e_scale.world.synth import RegionResult, RegionTask
@@ -63,33 +62,6 @@ def _check_config(cfg: DictConfig) -> None:
         raise UserError("camera.stride must be >= 1 (keep every n-th ego state as a frame)")
 
 
-def recovery_clips(cfg: DictConfig, plans: list) -> list | None:
-    """The recovery clips' plans and perturbations (``generate.recovery``), or None when off."""
-    from e2e_scale.world.driving import plan_recovery_clips
-
-    g, w = cfg.generate, cfg.world
-    if not g.recovery:
-        return None
-    if not 0 < g.recovery_share < 1 or g.recovery_clip_s <= g.recovery_settle_s or g.recovery_stride < 1:
-        raise UserError(
-            "generate.recovery: need 0 < recovery_share < 1, recovery_clip_s > recovery_settle_s and "
-            "recovery_stride >= 1"
-        )
-    states_per_clip = int(g.recovery_clip_s * w.state_rate_hz)
-    normal = sum(int(np.ceil(p.duration_s * w.state_rate_hz / cfg.camera.stride)) for p in plans)
-    return plan_recovery_clips(
-        plans,
-        int(np.ceil(states_per_clip / g.recovery_stride)),
-        normal,
-        float(g.recovery_share),
-        float(g.recovery_clip_s),
-        float(g.recovery_offset_m),
-        float(g.recovery_heading_deg),
-        float(g.recovery_settle_s),
-        int(w.seed),
-    )
-
-
 def recovery_summary(sessions: pd.DataFrame, frames: pd.DataFrame) -> dict:
     """How much of the world is recovery clips: sessions, hours and frame states."""
     rec = sessions.loc[sessions["recovery"].astype(bool), "session_id"]
@@ -108,54 +80,12 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
 
     A task drives a run of one region's sessions on one map and scene; a session's weight is its length.
     """
-    from e2e_scale.world.camera import rig_from_config
-    from e2e_scale.world.sessions import plan_sessions
-    from e2e_scale.world.synth import RegionTask
+    from e2e_scale.world.replay import plan_world, region_task
 
     _check_config(cfg)
-    w, cam = cfg.world, cfg.camera
-    plans, hubs = plan_sessions(
-        seed=w.seed,
-        hours=w.hours,
-        n_regions=w.regions,
-        hub_regions=w.hub_regions,
-        hub_share=w.hub_share,
-        session_minutes=(w.session_min_minutes, w.session_max_minutes),
-        road_type_mix=dict(w.road_type_mix),
-        daylight_mix=dict(w.daylight_mix),
-        surface_mix=dict(w.surface_mix),
-        year=w.year,
-    )
-    cameras = rig_from_config(cam, cam.names)
-    sheet_width = cfg.generate.contact_sheet_width
-    sheet_camera = rig_from_config(cam, ["front"], sheet_width, round(sheet_width * 270 / 734))[0]
-    rng = np.random.default_rng([w.seed, 3])
-    n_sheet = min(cfg.generate.contact_sheet_frames, len(plans))
-    sheet_ids = frozenset(plans[i].session_id for i in rng.choice(len(plans), n_sheet, replace=False))
-    recovery = recovery_clips(cfg, plans)
-    plans = plans + [plan for plan, _p in recovery] if recovery is not None else plans
+    world = plan_world(cfg)
+    plans, hubs, cameras, recovery = world.plans, world.hubs, world.cameras, world.recovery
     ordered = [p for r in sorted({p.region_index for p in plans}) for p in plans if p.region_index == r]
-
-    def region_task(r: int, sessions: list, out: Path) -> RegionTask:
-        return RegionTask(
-            region_index=r,
-            is_hub=r in hubs,
-            sessions=sessions,
-            out_dir=out,
-            cameras=cameras,
-            rate_hz=w.state_rate_hz,
-            **pick(w, "seed", "turn_probability", "lane_changes_per_km", "lateral_noise_m", "speed_noise"),
-            **pick(w, "ring_scale", "hub_grid_nodes"),
-            **pick(cam, "stride", "jpeg_quality"),
-            sheet_camera=sheet_camera,
-            sheet_sessions=sheet_ids,
-            recovery=(
-                None
-                if recovery is None
-                else {plan.session_id: p for plan, p in recovery if plan.region_index == r}
-            ),
-            recovery_stride=cfg.generate.recovery_stride,
-        )
 
     log.info(
         "world of %.2f h in %d sessions over %d regions",
@@ -170,7 +100,8 @@ def plan(cfg: DictConfig, artifact: Artifact) -> Plan:
             sizes=[1] * len(ordered),
         ),
         tasks=lambda spans, out: [
-            region_task(ordered[s.start].region_index, [ordered[i] for i in s], out) for s in spans
+            region_task(cfg, world, ordered[s.start].region_index, [ordered[i] for i in s], out)
+            for s in spans
         ],
         work=generate_spilled,
         finish=lambda results, out: write_world(cfg, out, by_region(results), cameras, hubs, recovery),

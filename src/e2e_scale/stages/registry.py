@@ -33,6 +33,7 @@ STAGE_MODULES: list[str] = [
     "e2e_scale.stages.split",
     "e2e_scale.stages.label",
     "e2e_scale.stages.make_splits",
+    "e2e_scale.stages.held_out_frames",
     "e2e_scale.stages.plan",
     "e2e_scale.stages.frame_cache",
     "e2e_scale.stages.train",

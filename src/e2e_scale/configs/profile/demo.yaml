@@ -9,6 +9,8 @@ split:
     train: 0.90
     val: 0.05
     test: 0.05
+held_out_frames:
+  stride: 5                    # val/test sessions rendered every 0.5 s (training keeps a frame every 5 s): ~10x the test samples [states]
 ladder:
   min_hours: 0.0625            # smallest training split [h]: 3.75 min, ~45 frames
   max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~9 h train share

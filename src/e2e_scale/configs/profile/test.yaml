@@ -24,6 +24,9 @@ split:
     train: 0.8
     val: 0.1
     test: 0.1
+held_out_frames:
+  stride: 20                   # val/test sessions rendered every 2 s (training: every 10 s) [states]
+  workers: 1                   # rendering processes [processes]
 ladder:
   min_hours: 0.0625            # smallest training split [h]: 3.75 min
   max_hours: 0.25              # largest training split [h]: 3 rungs within the ~0.4 h train share
