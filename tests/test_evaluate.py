@@ -40,9 +40,13 @@ def test_ade_fde_mr_on_hand_made_predictions():
     assert fde_all[0]["value"] == pytest.approx(2.0) and fde_all[0]["hours"] == 16.0
 
 
-def _fixture_labels(source: Path) -> pd.DataFrame:
-    """Labels of the contract's columns from the generator's true maneuvers (every 7th frame unlabelled)."""
-    frames = pd.read_parquet(source / "frames.parquet").drop_duplicates(["session_id", "state_index"])
+def _fixture_labels(source: Path, dense: Path) -> pd.DataFrame:
+    """Labels of the contract's columns from the generator's true maneuvers (every 7th frame unlabelled), for
+    the log's frame states and the held-out sessions' dense ones (label labels every 10 Hz state)."""
+    frames = pd.concat(
+        [pd.read_parquet(source / "frames.parquet"), pd.read_parquet(dense / "frames.parquet")]
+    )
+    frames = frames.drop_duplicates(["session_id", "state_index"])
     man = pd.read_parquet(source / "ground_truth" / "maneuvers.parquet")
     rows = []
     for i, (sid, st) in enumerate(zip(frames.session_id, frames.state_index, strict=True)):
@@ -73,7 +77,7 @@ def _fixture_labels(source: Path) -> pd.DataFrame:
 def world(tmp_path_factory):
     root = tmp_path_factory.mktemp("world")
     common = ["profile=test", f"paths.root={root}"]
-    for stage in ("generate", "validate", "split", "make-splits"):
+    for stage in ("generate", "validate", "split", "make-splits", "held-out-frames"):
         assert main([stage, *common]) == 0, stage
     mp = pytest.MonkeyPatch()
     mp.setattr(registry.get("label"), "identity", lambda cfg: (cfg.run_name, {"fixture": 1}))
@@ -85,7 +89,7 @@ def world(tmp_path_factory):
             "source"
         ]
     )
-    labels = _fixture_labels(source)
+    labels = _fixture_labels(source, registry.artifact_for("held-out-frames", cfg).path)
 
     def write(tmp: Path) -> BuildResult:
         labels.to_parquet(tmp / "labels.parquet", index=False)
@@ -132,6 +136,14 @@ def test_train_then_evaluate_writes_metrics_with_hours(world, capsys):
         assert a["n"] > 0 and 0 < a["ade"] < a["fde"] + 1e-9 and 0 <= a["mr"] <= 1
         assert set(doc["splits"][split]["by_odd"]) == {"road_type", "daylight", "surface"}
         assert doc["excluded"][split]["unlabelled"] > 0
+        # val/test samples come from the held-out sessions' dense frames: several per frame of the log
+        assert doc["frames"][split] == "held-out-frames"
+        log_states = pd.read_parquet(next((root / "generate").glob("test-*")) / "frames.parquet")
+        held = pd.read_parquet(next((root / "make-splits").glob("test-*")) / f"{split}.parquet")
+        n_log = log_states[log_states.session_id.isin(held.session_id)].drop_duplicates(
+            ["session_id", "state_index"]
+        )
+        assert a["n"] > 2 * len(n_log)
     csv = pd.read_csv(ev / "metrics.csv")
     assert {"hours", "value", "metric", "scenario", "backbone", "cameras", "seed"} <= set(csv.columns)
     # every value carries its bootstrap interval, and the run the hours the rung really holds

@@ -35,7 +35,7 @@ def test_steps_cover_the_grid_in_order(tmp_path):
     )
     steps = study_steps(cfg, [])
     stages = [s.stage for s in steps]
-    assert stages[:6] == ["generate", "validate", "split", "label", "make-splits", "plan"]
+    assert stages[:7] == ["generate", "validate", "split", "label", "make-splits", "plan", "held-out-frames"]
     runs = 3 * 2 * 2  # rungs x backbones x seeds
     assert stages.count("train") == stages.count("evaluate") == stages.count("closed-loop") == runs
     last_eval = max(i for i, s in enumerate(stages) if s == "evaluate")

@@ -246,8 +246,7 @@ class IntervalConfig:
 
 @dataclass
 class HeldOutFramesConfig:
-    stride: int | None = 10
-    splits: list[str] = field(default_factory=lambda: ["val", "test"])
+    stride: dict[str, int | None] = field(default_factory=lambda: {"val": 10, "test": 10})
     workers: int = 2
 
 

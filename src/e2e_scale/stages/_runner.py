@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import resource
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +22,12 @@ log = logging.getLogger("e2e_scale")
 def task_overrides() -> list[str]:
     """The user's command-line overrides, so error messages can repeat them."""
     return current_overrides()
+
+
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children [s]: a step's cost however loaded the machine."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def refuse_pose_only(stage: str, cfg: DictConfig) -> None:

@@ -1,20 +1,20 @@
 """`e2e-scale held-out-frames`: the val and test sessions of the synthetic world rendered densely.
 
 Evaluation is cheap and its intervals are wide on the few frames generate renders (every `camera.stride`-th
-state, the training rate), so the held-out sessions are rendered again at `held_out_frames.stride`: a frame
-every 0.5 s on the demo instead of 5 s. The split decides which sessions are held out only after generate
-(geofencing needs the whole log), so this stage comes after split: it re-drives those sessions from the
-world's config (``world.replay``; each drive is checked against the logged ego states), renders them with
-generate's renderer through the frame store, and writes their ``frames.parquet``. ``evaluate`` builds its
-val/test samples from these frames (label labels every 10 Hz state); training samples never see them.
-Imported or real logs have no world to render: the stage is off there (``source=``) and evaluate uses the
-log's own frames, as it does with ``held_out_frames.stride=null``.
+state, the training rate), so the held-out sessions are rendered again at `held_out_frames.stride` (per
+split; on the demo a test frame every 0.5 s and a val frame every 1 s instead of every 5 s). The split
+decides which sessions are held out only after generate (geofencing needs the whole log), so this stage
+comes after split: it re-drives those sessions from the world's config (``world.replay``; each drive is
+checked against the logged ego states), renders them with generate's renderer through the frame store, and
+writes their ``frames.parquet``. ``evaluate`` builds its val/test samples from these frames (label labels
+every 10 Hz state); training samples never see them. Imported or real logs have no world to render: the
+stage is off there (``source=``) and evaluate uses the log's own frames, as it does for a split whose
+``held_out_frames.stride`` is null.
 """
 
 from __future__ import annotations
 
 import logging
-import resource
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ from omegaconf import DictConfig
 from e2e_scale.errors import UserError
 from e2e_scale.logs import io, schema
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages._runner import cpu_seconds, run_stage, task_overrides
 from e2e_scale.stages._shards import run_tasks
 from e2e_scale.stages.contract import Input, Reader, Stage
 from e2e_scale.store import Artifact, BuildResult
@@ -34,37 +34,53 @@ log = logging.getLogger(__name__)
 FRAMES = "frames.parquet"
 
 
-def check_config(cfg: DictConfig) -> None:
-    """One line for a setting the stage cannot run with."""
-    h = cfg.held_out_frames
-    if h.stride is not None and int(h.stride) < 1:
-        raise UserError(f"held_out_frames.stride={h.stride}: must be >= 1 [states], or null to switch it off")
-    unknown = [s for s in h.splits if s not in ("val", "test")]
-    if unknown or not h.splits:
-        raise UserError(f"held_out_frames.splits={list(h.splits)}: choose from val, test")
+def strides(cfg: DictConfig) -> dict[str, int]:
+    """Every n-th state each held-out split is rendered at, for the splits rendered densely (null: none);
+    one line for a setting the stage cannot run with."""
+    given = dict(cfg.held_out_frames.stride or {})
+    unknown = [s for s in given if s not in ("val", "test")]
+    bad = {s: v for s, v in given.items() if v is not None and int(v) < 1}
+    if unknown or bad:
+        raise UserError(
+            f"held_out_frames.stride={given}: splits val and test only, each >= 1 [states] or null "
+            "(evaluate on the log's own frames)"
+        )
+    return {s: int(v) for s, v in sorted(given.items()) if v is not None}
 
 
-def cpu_seconds() -> float:
-    """CPU time of this process and its finished children [s] (what a stage's build costs on any load)."""
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+def rendered_cameras(cfg: DictConfig) -> list[str]:
+    """The rig's cameras some run of the study feeds its model: this config's camera set and every set of
+    ``fit_laws.camera_sets`` (the grid's), in the rig's order; the others are not worth rendering."""
+    from omegaconf import OmegaConf
+
+    from e2e_scale.config import CONFIG_DIR
+
+    wanted = set(cfg.cameras.views)
+    for option in cfg.fit_laws.camera_sets or []:  # null: this config's camera set only
+        path = CONFIG_DIR / "cameras" / f"{option}.yaml"
+        if not path.is_file():
+            raise UserError(f"fit_laws.camera_sets: unknown camera set '{option}' (configs/cameras/)")
+        wanted |= set(OmegaConf.load(path).views)
+    return [c for c in cfg.camera.names if c in wanted]
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     from e2e_scale.world import replay
 
-    check_config(cfg)
+    every = strides(cfg)
     cpu0 = cpu_seconds()
     h = cfg.held_out_frames
     overrides = task_overrides()
     split = registry.read("split", cfg, overrides).sessions()
     source = registry.read("validate", cfg, overrides).usable_source()
-    held = split[split["split"].isin(list(h.splits))]
+    held = split[split["split"].isin(list(every))]
     ids = held["session_id"].tolist()
     ego = io.read_table(
         source, "ego_states.parquet", columns=["session_id", "state_index", "x", "y"], sessions=ids
     )
-    tasks = replay.replay_tasks(cfg, ids, ego, out, int(h.stride))
+    cameras = rendered_cameras(cfg)
+    by_session = dict(zip(held["session_id"], held["split"].map(every), strict=True))
+    tasks = [replay.with_cameras(t, cameras) for t in replay.replay_tasks(cfg, by_session, ego, out)]
     sizes = [len(t.task.sessions) for t in tasks]
     weights = [sum(p.duration_s for p in t.task.sessions) for t in tasks]
     parts = run_tasks(replay.render_sessions, tasks, sizes, weights, int(h.workers), "render held-out")
@@ -73,7 +89,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     io.write_table(frames, out / FRAMES, schema.FRAMES)
     logged = io.read_table(source, FRAMES, sessions=ids)
     per_split = {}
-    for name in h.splits:
+    rate = float(cfg.world.state_rate_hz)
+    for name in every:
         sids = set(held.loc[held["split"] == name, "session_id"])
         mine = frames[frames["session_id"].isin(sids)].drop_duplicates(["session_id", "state_index"])
         theirs = logged[logged["session_id"].isin(sids)].drop_duplicates(["session_id", "state_index"])
@@ -82,22 +99,21 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
             "clusters": int(held.loc[held["split"] == name, "cluster"].nunique()),
             "frame_states": len(mine),
             "log_frame_states": len(theirs),
+            "stride": every[name],
+            "frame_every_s": every[name] / rate,
         }
-    rate = float(cfg.world.state_rate_hz)
     summary = {
-        "stride": int(h.stride),
-        "frame_every_s": int(h.stride) / rate,
         "log_frame_every_s": int(cfg.camera.stride) / rate,
-        "cameras": list(cfg.camera.names),
+        "cameras": cameras,
         "splits": per_split,
         "cpu_s": round(cpu_seconds() - cpu0, 1),
     }
     log.info(
-        "held-out frames every %.2f s (the log's: %.2f s): %s",
-        summary["frame_every_s"],
+        "held-out frames (the log's every %.2f s): %s",
         summary["log_frame_every_s"],
         ", ".join(
-            f"{k} {v['frame_states']} states ({v['log_frame_states']} in the log)"
+            f"{k} every {v['frame_every_s']:g} s: {v['frame_states']} states "
+            f"({v['log_frame_states']} in the log)"
             for k, v in per_split.items()
         ),
     )
@@ -129,7 +145,7 @@ class HeldOutFramesReader(Reader):
 
 def applies(cfg: DictConfig) -> bool:
     """Whether the study renders its held-out sessions densely: a synthetic world with a stride set."""
-    return not cfg.source and cfg.held_out_frames.stride is not None
+    return not cfg.source and bool(strides(cfg))
 
 
 class HeldOutFrames(Stage):
@@ -139,8 +155,8 @@ class HeldOutFrames(Stage):
     reader = HeldOutFramesReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
-        h = cfg.held_out_frames
-        return cfg.run_name, {"stride": h.stride, "splits": sorted(h.splits)}
+        subset = {"stride": strides(cfg), "cameras": rendered_cameras(cfg)}
+        return cfg.run_name, subset
 
     def enabled(self, cfg: DictConfig) -> bool:
         return applies(cfg)
@@ -149,14 +165,13 @@ class HeldOutFrames(Stage):
         return super().upstream(cfg) if applies(cfg) else []
 
     def check(self, cfg: DictConfig) -> None:
-        check_config(cfg)
+        strides(cfg)
 
     def run(self, cfg: DictConfig) -> Path:
-        check_config(cfg)
         if not applies(cfg):
             raise UserError(
                 "held-out-frames renders the synthetic world's held-out sessions: it does not apply with "
-                "source= (real logs) or held_out_frames.stride=null; evaluate uses the log's own frames there"
+                "source= (real logs) or no held_out_frames.stride set; evaluate uses the log's frames there"
             )
         path = run_stage(cfg, self.name, build)
         log.info("held-out-frames: %s", path)

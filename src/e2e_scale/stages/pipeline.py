@@ -13,6 +13,7 @@ command that resumes it.
 from __future__ import annotations
 
 import logging
+import os
 import time
 
 import pandas as pd
@@ -21,7 +22,7 @@ from omegaconf import DictConfig
 from e2e_scale.errors import UserError
 from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import task_overrides
+from e2e_scale.stages._runner import cpu_seconds, task_overrides
 from e2e_scale.stages.contract import Stage
 from e2e_scale.stages.dag import study_steps
 from e2e_scale.stages.registry import build_command
@@ -38,23 +39,37 @@ def run(cfg: DictConfig) -> list[dict]:
     for i, step in enumerate(steps, 1):
         try:
             if not cfg.force and step.artifact().complete:
-                rows.append({"step": i, "what": step.label, "status": "up to date", "seconds": 0.0})
+                rows.append(
+                    {"step": i, "what": step.label, "status": "up to date", "seconds": 0.0, "cpu_s": 0.0}
+                )
                 continue
             log.info("[%d/%d] %s", i, len(steps), step.label)
-            t0 = time.time()
+            t0, c0 = time.time(), cpu_seconds()
             path = registry.get(step.stage).run(step.cfg)
         except UserError as err:
             raise UserError(f"{step.label} failed: {err} | after fixing it, resume with: {resume}") from None
-        seconds = time.time() - t0
-        log.info("[%d/%d] %s: done in %.1f s -> %s", i, len(steps), step.label, seconds, path)
-        rows.append({"step": i, "what": step.label, "status": "built", "seconds": round(seconds, 1)})
+        seconds, cpu = time.time() - t0, cpu_seconds() - c0
+        log.info(
+            "[%d/%d] %s: done in %.1f s (%.1f CPU s) -> %s", i, len(steps), step.label, seconds, cpu, path
+        )
+        rows.append(
+            {
+                "step": i,
+                "what": step.label,
+                "status": "built",
+                "seconds": round(seconds, 1),
+                "cpu_s": round(cpu, 1),
+            }
+        )
     built = [r for r in rows if r["status"] == "built"]
     log.info(
-        "pipeline: %d steps, %d built, %d up to date, %.1f s\n%s",
+        "pipeline: %d steps, %d built, %d up to date, %.1f s, %.1f CPU s, load average %s\n%s",
         len(rows),
         len(built),
         len(rows) - len(built),
         time.time() - started,
+        sum(r["cpu_s"] for r in rows),
+        " ".join(f"{x:.2f}" for x in os.getloadavg()),
         markdown_table(pd.DataFrame(rows)) if built else "(nothing to do: every step is finished)",
     )
     return rows

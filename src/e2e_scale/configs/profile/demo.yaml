@@ -10,7 +10,9 @@ split:
     val: 0.05
     test: 0.05
 held_out_frames:
-  stride: 5                    # val/test sessions rendered every 0.5 s (training keeps a frame every 5 s): ~10x the test samples [states]
+  stride:                      # held-out sessions rendered densely after the split (training keeps a frame every 5 s) [states]
+    val: 20                    # a val frame every 2 s: ~900 samples (fit-laws fits test; val is shown beside it) [states]
+    test: 5                    # a test frame every 0.5 s: ~3,500 samples, what fit-laws fits [states]
 ladder:
   min_hours: 0.0625            # smallest training split [h]: 3.75 min, ~45 frames
   max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~9 h train share

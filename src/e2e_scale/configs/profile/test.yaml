@@ -25,7 +25,9 @@ split:
     val: 0.1
     test: 0.1
 held_out_frames:
-  stride: 20                   # val/test sessions rendered every 2 s (training: every 10 s) [states]
+  stride:                      # held-out sessions rendered every 2 s (training: every 10 s) [states]
+    val: 20                    # [states]
+    test: 20                   # [states]
   workers: 1                   # rendering processes [processes]
 ladder:
   min_hours: 0.0625            # smallest training split [h]: 3.75 min

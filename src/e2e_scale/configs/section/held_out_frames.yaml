@@ -1,6 +1,7 @@
 # @package _global_
 # `e2e-scale held-out-frames`: the synthetic world's val/test sessions rendered densely for evaluate.
 held_out_frames:
-  stride: 10                   # a frame every n-th 10 Hz state of a held-out session (training keeps camera.stride); null: evaluate on the log's own frames [states]
-  splits: [val, test]          # held-out splits rendered densely
+  stride:                      # a frame every n-th 10 Hz state of each held-out split's sessions (training keeps camera.stride); null: evaluate that split on the log's own frames [states]
+    val: 10                    # every 1 s [states]
+    test: 10                   # every 1 s [states]
   workers: 2                   # rendering processes [processes]
