@@ -98,6 +98,7 @@ def test_off_for_real_logs_and_a_stride_of_null(tmp_path):
     assert "held-out-frames" not in [s.stage for s in study_steps(real, [])]
     off = _compose("pipeline", [*base, "held_out_frames.stride.val=null", "held_out_frames.stride.test=null"])
     assert "held-out-frames" not in registry.get("evaluate").upstream(off)
+    assert not registry.get("held-out-frames").enabled(_compose("pipeline", ["profile=paper"]))  # 10 Hz log
     steps = [s.stage for s in study_steps(_compose("pipeline", base), [])]
     assert steps.index("split") < steps.index("held-out-frames") < steps.index("evaluate")
 

@@ -35,8 +35,8 @@ FRAMES = "frames.parquet"
 
 
 def strides(cfg: DictConfig) -> dict[str, int]:
-    """Every n-th state each held-out split is rendered at, for the splits rendered densely (null: none);
-    one line for a setting the stage cannot run with."""
+    """Every n-th state each held-out split is rendered at, for the splits rendered densely (null, or not
+    denser than ``camera.stride``: none); one line for a setting the stage cannot run with."""
     given = dict(cfg.held_out_frames.stride or {})
     unknown = [s for s in given if s not in ("val", "test")]
     bad = {s: v for s, v in given.items() if v is not None and int(v) < 1}
@@ -45,7 +45,9 @@ def strides(cfg: DictConfig) -> dict[str, int]:
             f"held_out_frames.stride={given}: splits val and test only, each >= 1 [states] or null "
             "(evaluate on the log's own frames)"
         )
-    return {s: int(v) for s, v in sorted(given.items()) if v is not None}
+    # a split is rendered only where that is denser than the log's own frames (the paper profile's log has
+    # every state already)
+    return {s: int(v) for s, v in sorted(given.items()) if v is not None and int(v) < int(cfg.camera.stride)}
 
 
 def rendered_cameras(cfg: DictConfig) -> list[str]:

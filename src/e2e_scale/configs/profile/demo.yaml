@@ -3,19 +3,19 @@
 # A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 8 rungs from 1/16 h to 8 h.
 run_name: demo                 # artifact folder prefix
 world:
-  hours: 10.0                  # total driving time [h]: the 8 h top rung plus 10 % held out
+  hours: 10.0                  # total driving time [h]: the 8 h top rung within the 8.5 h train share, 15 % held out
 split:
-  ratios:                      # share of hours per split [fraction]: a larger test split than the paper's 2 %, so 0.5 h (~360 frames) measure each rung
-    train: 0.90
+  ratios:                      # share of hours per split [fraction]: a test split of 1 h (8 sessions) measures each rung; twice the sessions narrow its interval ~1.4x, denser frames than 2 s nothing (scripts/held_out_widths.py)
+    train: 0.85
     val: 0.05
-    test: 0.05
+    test: 0.10
 held_out_frames:
   stride:                      # held-out sessions rendered densely after the split (training keeps a frame every 5 s) [states]
     val: 20                    # a val frame every 2 s: ~900 samples (fit-laws fits test; val is shown beside it) [states]
-    test: 5                    # a test frame every 0.5 s: ~3,500 samples, what fit-laws fits [states]
+    test: 10                   # a test frame every 1 s: ~3,500 samples of 8 sessions, what fit-laws fits [states]
 ladder:
   min_hours: 0.0625            # smallest training split [h]: 3.75 min, ~45 frames
-  max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~9 h train share
+  max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~8.5 h train share
   segment_minutes: 1.0         # segment length [min]: sessions are 3-9 min here
 model:
   prior: constant_velocity     # the head predicts offsets from straight-ahead-at-current-speed, so 45 frames do not have to teach kinematics [-]
