@@ -302,6 +302,7 @@ class PipelineConfig:
     plan: bool = True
     closed_loop: bool = True
     report: bool = True
+    budget_s: float | None = None
 
 
 @dataclass

@@ -30,9 +30,41 @@ from e2e_scale.stages.registry import build_command
 log = logging.getLogger(__name__)
 
 
+def size_to_budget(cfg: DictConfig, budget_s: float) -> list[str]:
+    """Probe the machine, shrink ``cfg`` in place where the study would run over ``budget_s``
+    (training/budget.py), record the decision under ``<paths.root>/.sizing/``; the overrides applied."""
+    import json
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from e2e_scale.training import budget, hardware
+
+    sizing = budget.size_for(cfg, budget_s)
+    for key, value in sizing.overrides.items():
+        OmegaConf.update(cfg, key, value)
+    doc = {**asdict(sizing), "cpu_model": hardware.cpu_model(), "load": list(os.getloadavg())}
+    folder = Path(str(cfg.paths.root)) / ".sizing"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "pipeline.json").write_text(json.dumps(doc, indent=2, default=str))
+    log.info(
+        "budget %.0f s: predicted %.0f s on this machine (%s); %s; after: %.0f s%s",
+        budget_s,
+        sizing.total_s,
+        ", ".join(f"{k} {v:.3g}" for k, v in sizing.probe.items() if isinstance(v, float)),
+        "; ".join(sizing.steps) or "nothing shrunk",
+        sizing.after_s,
+        "" if sizing.holds else " (still over budget at every floor)",
+    )
+    return [f"{k}={v}" for k, v in sizing.overrides.items()]
+
+
 def run(cfg: DictConfig) -> list[dict]:
     """Run every step that is not finished; one row per step (stage, what, status, seconds, path)."""
     overrides = task_overrides()
+    if cfg.pipeline.budget_s is not None:
+        overrides = overrides + size_to_budget(cfg, float(cfg.pipeline.budget_s))
     resume = build_command("pipeline", overrides)
     steps = study_steps(cfg, overrides)
     rows, started = [], time.time()

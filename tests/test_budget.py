@@ -1,0 +1,55 @@
+"""The demo's sizing rule: predicted stage times from two probes, and what it shrinks in which order."""
+
+from __future__ import annotations
+
+import pytest
+
+from e2e_scale.training import budget
+
+SETTINGS = {
+    "closed_loop.length_km": 1.0,
+    "train.base_epochs": 2.0,
+    "train.min_steps": 200,
+    "world.hours": 10.0,
+    "ladder.max_hours": 8.0,
+}
+REF = budget.Reference("ref", 100.0, 1.0, {"generate": 100.0, "train": 400.0, "closed-loop": 200.0})
+
+
+def test_prediction_scales_model_and_scalar_stages_by_their_own_probe():
+    # issue #17's slower machine: ~2.2x slower training (77 vs 173 samples/s), ~3x slower scalar code
+    p = budget.predict(REF, train_samples_per_s=50.0, scalar_cpu_s=3.0)
+    assert p == pytest.approx({"generate": 300.0, "train": 800.0, "closed-loop": 500.0})
+    assert budget.predict(REF, 100.0, 1.0) == REF.stage_s  # the reference machine predicts itself
+
+
+def test_within_budget_nothing_changes():
+    s = budget.shrink(REF.stage_s, 700.0, SETTINGS)
+    assert s.overrides == {} and s.holds and s.after_s == pytest.approx(700.0)
+
+
+def test_a_little_over_shortens_the_closed_loop_only_and_exactly():
+    s = budget.shrink(REF.stage_s, 600.0, SETTINGS)  # 100 s over, closed-loop 200 s
+    assert s.overrides == {"closed_loop.length_km": 0.5} and s.after_s == pytest.approx(600.0) and s.holds
+
+
+def test_then_steps_down_to_half_then_a_smaller_world_and_says_when_it_cannot_hold():
+    p = budget.predict(REF, 50.0, 3.0)  # 1600 s predicted
+    s = budget.shrink(p, 1000.0, SETTINGS)
+    # closed-loop to its floor (0.25 km: 500 -> 125 s, 225 s still over), then steps x (1 - 225/800)
+    assert s.overrides["closed_loop.length_km"] == budget.MIN_KM
+    assert s.overrides["train.base_epochs"] == pytest.approx(2.0 * (1 - 225 / 800), abs=1e-3)
+    assert "world.hours" not in s.overrides and s.after_s == pytest.approx(1000.0) and s.holds
+    tight = budget.shrink(p, 500.0, SETTINGS)
+    assert tight.overrides["train.base_epochs"] == 2.0 * budget.MIN_STEP_SHARE
+    assert tight.overrides["world.hours"] == 5.0 and tight.overrides["ladder.max_hours"] == 4.0
+    # 125 (closed loop) + 800 * 0.5 * 0.5 (steps halved, top rung dropped) + 300 * 0.5 (scalar halved)
+    assert tight.after_s == pytest.approx(125 + 200 + 150)
+    assert tight.holds
+    hopeless = budget.shrink(p, 100.0, SETTINGS)
+    assert not hopeless.holds and len(hopeless.steps) == 3  # over at every floor: said, not hidden
+
+
+def test_scalar_probe_measures_cpu_time():
+    t = budget.scalar_probe(repeat=1)
+    assert 0 < t < 30
