@@ -53,3 +53,21 @@ def test_then_steps_down_to_half_then_a_smaller_world_and_says_when_it_cannot_ho
 def test_scalar_probe_measures_cpu_time():
     t = budget.scalar_probe(repeat=1)
     assert 0 < t < 30
+
+
+def test_pipeline_applies_the_sizing_to_the_study_and_records_it(tmp_path, monkeypatch):
+    import json
+
+    from e2e_scale import study
+    from e2e_scale.stages import pipeline
+    from e2e_scale.stages.dag import study_steps
+
+    cfg = study.compose(["profile=test", f"paths.root={tmp_path}"], "pipeline")
+    p = budget.predict(REF, 50.0, 3.0)
+    monkeypatch.setattr(budget, "size_for", lambda c, b: budget.shrink(p, b, SETTINGS))
+    applied = pipeline.size_to_budget(cfg, 1000.0)
+    assert "closed_loop.length_km=0.25" in applied
+    closed = [s for s in study_steps(cfg, applied) if s.stage == "closed-loop"]
+    assert closed and all(float(s.cfg.closed_loop.length_km) == 0.25 for s in closed)  # every run of the grid
+    doc = json.loads((tmp_path / ".sizing" / "pipeline.json").read_text())
+    assert doc["budget_s"] == 1000.0 and doc["holds"] and doc["overrides"]["closed_loop.length_km"] == 0.25

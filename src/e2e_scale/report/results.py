@@ -345,6 +345,25 @@ def hardware_section(w: Writer, s: Study) -> None:
     )
     d.table(pd.DataFrame(rows))
     speed_choices(w, s)
+    sizing_note(w, s)
+
+
+def sizing_note(w: Writer, s: Study) -> None:
+    """What ``pipeline.budget_s`` predicted on this machine and shrank (``<paths.root>/.sizing/``)."""
+    import json
+    from pathlib import Path
+
+    path = Path(str(s.cfg.paths.root)) / ".sizing" / "pipeline.json"
+    if not path.is_file():
+        return
+    doc = json.loads(path.read_text())
+    shrunk = "; ".join(doc.get("steps") or []) or "nothing (the prediction is within the budget)"
+    w.doc.p(
+        f"Sized to a budget: `pipeline.budget_s={doc['budget_s']:g}` predicted "
+        f"{sum(doc['predicted_s'].values()):.0f} s on {doc.get('cpu_model', '?')} from its probes "
+        f"({', '.join(f'{k} {v}' for k, v in doc.get('probe', {}).items())}) and shrank the study: {shrunk} "
+        f"(predicted after: {doc['after_s']:.0f} s{'' if doc.get('holds', True) else ', still over'})."
+    )
 
 
 def speed_choices(w: Writer, s: Study) -> None:
