@@ -39,7 +39,8 @@ class Reference:
 
 
 #: README: the demo on a quiet 2-core "Intel(R) Xeon(R) Processor" with AMX (fp32 chosen): 13 min 18 s,
-#: plus held-out-frames and the dense evaluation of issue #17.2 (estimated from their CPU seconds)
+#: plus held-out-frames (45.7 CPU s measured under load: ~25 s on 2 quiet cores) and evaluate on ~4,500
+#: dense val/test samples a rung instead of 719 (1.75 s a rung there, so ~11 s): projected, not measured
 REFERENCE = Reference(
     cpu_model="Intel(R) Xeon(R) Processor",
     train_samples_per_s=172.9,
@@ -49,9 +50,9 @@ REFERENCE = Reference(
         "validate": 6.0,
         "label": 19.0,
         "split+make-splits+plan+fit-laws+report": 31.0,
-        "held-out-frames": 20.0,
+        "held-out-frames": 25.0,
         "train": 469.0,
-        "evaluate": 60.0,
+        "evaluate": 88.0,
         "closed-loop": 203.0,
     },
 )
