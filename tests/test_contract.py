@@ -94,6 +94,7 @@ def test_the_derived_order_is_the_papers(tmp_path):
         "label",
         "make-splits",
         "plan",
+        "held-out-frames",
         "train",
         "evaluate",
         "fit-laws",
@@ -101,7 +102,7 @@ def test_the_derived_order_is_the_papers(tmp_path):
         "report",
     ]
     cfg = compose(["profile=test", f"paths.root={tmp_path}"], "pipeline")
-    assert [s.name for s in dag.data_stages(cfg)] == [n for n in names[:7] if n != "import"]  # no source=
+    assert [s.name for s in dag.data_stages(cfg)] == [n for n in names[:8] if n != "import"]  # no source=
     real = compose(["profile=test", f"paths.root={tmp_path}", f"source={tmp_path}"], "pipeline")
     assert "generate" not in [s.name for s in dag.data_stages(real)]
 
@@ -118,7 +119,7 @@ def test_a_toy_stage_joins_the_order_status_and_the_help(toy_stage, tmp_path, ca
     from e2e_scale.cli import main
 
     assert main(["--help"]) == 0
-    assert "cluster-sizes   a toy stage" in capsys.readouterr().out
+    assert re.search(r"\n  cluster-sizes +a toy stage", capsys.readouterr().out)
 
 
 def test_a_cycle_of_inputs_is_one_line(toy_stage, monkeypatch):

@@ -21,7 +21,6 @@ from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
 from e2e_scale.stages.contract import Reader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
-from e2e_scale.world.replay import recovery_clips  # noqa: F401 (generate.recovery_clips, as before)
 
 if TYPE_CHECKING:
     from e2e_scale.world.synth import RegionResult, RegionTask
@@ -60,6 +59,13 @@ def _check_config(cfg: DictConfig) -> None:
         raise UserError(f"camera.names: choose from {list(schema.CAMERAS)} (got {list(cfg.camera.names)})")
     if cfg.camera.stride < 1:
         raise UserError("camera.stride must be >= 1 (keep every n-th ego state as a frame)")
+
+
+def recovery_clips(cfg: DictConfig, plans: list) -> list | None:
+    """The recovery clips' plans and perturbations (``generate.recovery``), or None when off."""
+    from e2e_scale.world.replay import recovery_clips as clips
+
+    return clips(cfg, plans)
 
 
 def recovery_summary(sessions: pd.DataFrame, frames: pd.DataFrame) -> dict:
