@@ -6,7 +6,7 @@
     study_run=0,1,2,...,33
 
     .venv/bin/python scripts/sweep_grid.py --data-stages profile=demo
-    generate validate split label make-splits plan
+    generate validate split label make-splits plan held-out-frames
 
 The grid is the one fit-laws looks for (stages.grid.study_grid): every rung of the composed ladder x
 fit_laws.backbones x fit_laws.camera_sets x seeds, less the rungs fit_laws.max_hours_by_cameras leaves out,
