@@ -260,6 +260,12 @@ class IntervalConfig:
 
 
 @dataclass
+class HeldOutFramesConfig:
+    stride: dict[str, int | None] = field(default_factory=lambda: {"val": 10, "test": 10})
+    workers: int = 2
+
+
+@dataclass
 class EvaluateConfig:
     splits: list[str] = field(default_factory=lambda: ["val", "test"])
     batch_size: int = 128
@@ -311,6 +317,7 @@ class PipelineConfig:
     plan: bool = True
     closed_loop: bool = True
     report: bool = True
+    budget_s: float | None = None
 
 
 @dataclass
@@ -349,6 +356,7 @@ class Config:
     cameras: CamerasConfig = field(default_factory=CamerasConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    held_out_frames: HeldOutFramesConfig = field(default_factory=HeldOutFramesConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
