@@ -35,12 +35,18 @@ LABELS_SCHEMA = pa.schema(
 LABEL_COLUMNS = list(LABELS_SCHEMA.names)  # what a reader may rely on
 # written too: whether the state has a camera frame (a table without it has one row per frame: all true)
 WRITTEN_SCHEMA = LABELS_SCHEMA.append(pa.field("frame", pa.bool_()))
+#: rows per row group of labels.parquet (pyarrow's default for one write of a table)
+ROW_GROUP_ROWS = 1024 * 1024
+
+
+def labels_table(df: pd.DataFrame) -> pa.Table:
+    """The contract's columns with their types (extra columns are not part of the contract)."""
+    return pa.Table.from_pandas(df[WRITTEN_SCHEMA.names], preserve_index=False).cast(WRITTEN_SCHEMA)
 
 
 def write_labels(df: pd.DataFrame, path: Path) -> None:
-    """Write the contract's columns with their types (extra columns are not part of the contract)."""
-    table = pa.Table.from_pandas(df[WRITTEN_SCHEMA.names], preserve_index=False).cast(WRITTEN_SCHEMA)
-    pq.write_table(table, path)
+    """Write the contract's columns with their types in one table."""
+    pq.write_table(labels_table(df), path, row_group_size=ROW_GROUP_ROWS)
 
 
 def load_labels(path: Path | str) -> pd.DataFrame:

@@ -157,6 +157,42 @@ def histogram(values: np.ndarray, width: float, unit: str) -> pd.DataFrame:
     )
 
 
+class StreamHistogram:
+    """:func:`histogram` of values that arrive in chunks, bin for bin the same (``np.arange`` edges are
+    ``i * width`` whatever their count, so a chunk's bins are a prefix of the whole table's)."""
+
+    def __init__(self, width: float) -> None:
+        self.width = width
+        self.counts = np.zeros(0, np.int64)
+        self.n = 0
+        self.max = -np.inf
+
+    def add(self, values: np.ndarray) -> None:
+        values = np.asarray(values, float)
+        values = values[np.isfinite(values)]
+        if not len(values):
+            return
+        top = values.max()
+        edges = np.arange(0.0, np.floor(top / self.width) * self.width + 2 * self.width, self.width)
+        idx = np.searchsorted(edges, values, side="right") - 1
+        idx = idx[idx >= 0]  # below the first edge: outside every bin, as np.histogram counts it
+        counts = np.bincount(idx, minlength=len(self.counts))
+        counts[: len(self.counts)] += self.counts
+        self.counts, self.n, self.max = counts, self.n + len(values), max(self.max, top)
+
+    def table(self, unit: str) -> pd.DataFrame:
+        if not self.n:
+            return histogram(np.zeros(0), self.width, unit)
+        w = self.width
+        edges = np.arange(0.0, np.floor(self.max / w) * w + 2 * w, w)
+        bins = len(edges) - 1
+        counts = np.zeros(bins, np.int64)
+        counts[: min(bins, len(self.counts))] = self.counts[:bins]
+        counts[-1] += self.counts[bins:].sum()  # a value on the last edge: np.histogram's closed last bin
+        lo, hi = f"bin_lo_{unit}", f"bin_hi_{unit}"
+        return pd.DataFrame({lo: edges[:-1], hi: edges[1:], "count": counts, "share": counts / self.n})
+
+
 def action_mix(labels: pd.DataFrame, column: str = "action") -> dict[str, float]:
     """Share of labelled frames per action (``column``: ``action_any_fork`` for every fork a turn)."""
     done = labels[labels["status"] == "labelled"]

@@ -7,13 +7,16 @@ results and the config's label section.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from e2e_scale.labeling import quality
-from e2e_scale.labeling.io import LABELS_FILE, write_labels
+from e2e_scale.labeling.io import LABELS_FILE, ROW_GROUP_ROWS, labels_table, write_labels
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP
 from e2e_scale.labeling.run import NO_MAP_REASON, add_counts, new_counts, unlabelled
 
@@ -29,21 +32,105 @@ REPORT = "report.md"
 TOPOLOGY_COLUMNS = ["map_id", "lanes", "imputed_lateral", "dropped_references", "oncoming"]
 
 
+class LabelStats:
+    """The label table's figures (counts, action mixes, reasons, histograms) from its chunks, in table
+    order: the summary of the whole table without holding it."""
+
+    def __init__(self) -> None:
+        self.states = self.labelled = self.frames = self.frames_labelled = 0
+        self.without_map = 0
+        self.sessions_without_map: set[str] = set()
+        self.actions = dict.fromkeys(ACTIONS, 0)
+        self.actions_any_fork = dict.fromkeys(ACTIONS, 0)
+        self.reasons: dict[str, int] = {}  # in order of first appearance, as value_counts sees them
+        self.speed = quality.StreamHistogram(10.0)
+        self.distance = quality.StreamHistogram(2.0)
+
+    def add(self, labels: pd.DataFrame) -> None:
+        done = labels[labels["status"] == "labelled"]
+        frames = labels["frame"].to_numpy(bool)
+        self.states += len(labels)
+        self.labelled += len(done)
+        self.frames += int(frames.sum())
+        self.frames_labelled += int((labels["status"].to_numpy()[frames] == "labelled").sum())
+        no_map = labels["reason"] == NO_MAP_REASON
+        self.without_map += int(no_map.sum())
+        self.sessions_without_map.update(labels.loc[no_map, "session_id"].unique())
+        for counts, column in ((self.actions, "action"), (self.actions_any_fork, "action_any_fork")):
+            for a, n in done[column].value_counts(sort=False).items():
+                counts[a] = counts.get(a, 0) + int(n)
+        for r, n in labels.loc[labels["status"] == "unlabelled", "reason"].value_counts(sort=False).items():
+            self.reasons[r] = self.reasons.get(r, 0) + int(n)
+        self.speed.add(done["speed_mps"].to_numpy(float) * 3.6)
+        self.distance.add(done["action_distance_m"].to_numpy(float))
+
+    def mix(self, counts: dict[str, int]) -> dict[str, float]:
+        """:func:`quality.action_mix` of the whole table."""
+        n = max(self.labelled, 1)
+        return {a: round(float(counts.get(a, 0) / n), 4) for a in ACTIONS}
+
+    def reason_counts(self) -> pd.Series:
+        """``value_counts`` of the unlabelled rows' reasons (the same order)."""
+        return pd.Series(self.reasons, dtype="int64").sort_values(ascending=False, kind="stable")
+
+
+def write_labels_stream(chunks: Iterable[pd.DataFrame], path: Path) -> LabelStats:
+    """``labels.parquet`` from its chunks in table order, in row groups of :data:`ROW_GROUP_ROWS` (as one
+    ``write_labels`` of the whole table writes them); the figures of the table on the way."""
+    stats = LabelStats()
+    writer: pq.ParquetWriter | None = None
+    buffer: list[pa.Table] = []
+    buffered = 0
+
+    def flush(final: bool) -> None:
+        nonlocal buffer, buffered
+        table = pa.concat_tables(buffer) if buffer else None
+        while table is not None and (table.num_rows >= ROW_GROUP_ROWS or (final and table.num_rows)):
+            writer.write_table(table.slice(0, ROW_GROUP_ROWS), row_group_size=ROW_GROUP_ROWS)
+            table = table.slice(ROW_GROUP_ROWS)
+        buffer = [table] if table is not None and table.num_rows else []
+        buffered = sum(t.num_rows for t in buffer)
+
+    try:
+        for df in chunks:
+            if not len(df):
+                continue
+            df = df.assign(frame=df["frame"].astype(bool))
+            stats.add(df)
+            table = labels_table(df)
+            if writer is None:
+                writer = pq.ParquetWriter(path, table.schema)
+            buffer.append(table.replace_schema_metadata(writer.schema.metadata))
+            buffered += table.num_rows
+            if buffered >= ROW_GROUP_ROWS:
+                flush(False)
+        if writer is None:  # no state at all: the empty table, as write_labels writes it
+            empty = unlabelled("", np.zeros(0, int), "")
+            empty["frame"] = empty["frame"].astype(bool)
+            write_labels(empty, path)
+        else:
+            flush(True)
+    finally:
+        if writer is not None:
+            writer.close()
+    return stats
+
+
 def write_artifact(
     lab,
     out: Path,
     source: Path,
-    tables: list[pd.DataFrame],
+    labels: Iterable[pd.DataFrame],
     results: list[tuple],
     n_sessions: int,
 ) -> tuple[dict, dict]:
     """Write the label artifact's files from every task's result, in unit order (however the units were
-    cut); ``lab`` is the config's label section. Returns (counts, summary) for the manifest."""
+    cut); ``labels`` is the label table in chunks, in (session, state) order; ``lab`` is the config's
+    label section. Returns (counts, summary) for the manifest."""
     voted_all, turn_q, problems, topo, checks = [], [], [], [], []
     counts = new_counts()
     seen_maps: set[str] = set()
-    for map_id, (t, v, q, pr, c, tp, ch) in results:
-        tables += t
+    for map_id, (_t, v, q, pr, c, tp, ch) in results:
         voted_all += v
         turn_q += q
         checks += ch
@@ -53,10 +140,7 @@ def write_artifact(
                 topo.append(tp)
             seen_maps.add(map_id)
         add_counts(counts, c)
-    labels = pd.concat(tables, ignore_index=True) if tables else unlabelled("", np.zeros(0, int), "")
-    labels = labels.sort_values(["session_id", "state_index"], kind="stable").reset_index(drop=True)
-    labels["frame"] = labels["frame"].astype(bool)
-    write_labels(labels, out / LABELS_FILE)
+    stats = write_labels_stream(labels, out / LABELS_FILE)
     act_cols = [
         "session_id",
         "action",
@@ -81,10 +165,7 @@ def write_artifact(
     topology.to_parquet(out / MAP_TOPOLOGY, index=False)
     heading = pd.DataFrame(checks, columns=quality.HEADING_COLUMNS)
     heading.to_parquet(out / HEADING_CHECK, index=False)
-    done = labels[labels["status"] == "labelled"]
-    frames = labels[labels["frame"]]
-    speed = quality.histogram(done["speed_mps"].to_numpy(float) * 3.6, 10.0, "kph")
-    dist = quality.histogram(done["action_distance_m"].to_numpy(float), 2.0, "m")
+    speed, dist = stats.speed.table("kph"), stats.distance.table("m")
     speed.to_parquet(out / SPEED, index=False)
     dist.to_parquet(out / DISTANCE, index=False)
     quality.bar_figure(
@@ -111,26 +192,26 @@ def write_artifact(
         "Turn angle alignment: local against global",
         out / "turn_alignment.png",
     )
-    reasons = labels.loc[labels["status"] == "unlabelled", "reason"].value_counts()
+    reasons = stats.reason_counts()
     agreement = float(tq["match"].astype(bool).mean()) if len(tq) else None
     events = int(heading["heading_events"].sum()) if len(heading) else 0
     summary = {
         "source": str(source),
         "state_rate_hz": float(lab.state_rate_hz),
-        "states": len(labels),
-        "states_labelled": len(done),
-        "frames": len(frames),
-        "frames_labelled": int((frames["status"] == "labelled").sum()),
-        "frames_unlabelled": int((frames["status"] != "labelled").sum()),
-        "states_without_map": int((labels["reason"] == NO_MAP_REASON).sum()),
-        "sessions_without_map": int(labels.loc[labels["reason"] == NO_MAP_REASON, "session_id"].nunique()),
-        "action_mix": quality.action_mix(labels),
-        "action_counts": {a: int((done["action"] == a).sum()) for a in ACTIONS},
+        "states": stats.states,
+        "states_labelled": stats.labelled,
+        "frames": stats.frames,
+        "frames_labelled": stats.frames_labelled,
+        "frames_unlabelled": stats.frames - stats.frames_labelled,
+        "states_without_map": stats.without_map,
+        "sessions_without_map": len(stats.sessions_without_map),
+        "action_mix": stats.mix(stats.actions),
+        "action_counts": {a: stats.actions.get(a, 0) for a in ACTIONS},
         "voted_actions": {a: int((voted["action"] == a).sum()) for a in ACTIONS if a != LANE_KEEP},
         # the paper's definition, every fork a turn: what label.min_turn_deg changes
         "min_turn_deg": float(lab.min_turn_deg),
-        "action_mix_any_fork": quality.action_mix(labels, "action_any_fork"),
-        "action_counts_any_fork": {a: int((done["action_any_fork"] == a).sum()) for a in ACTIONS},
+        "action_mix_any_fork": stats.mix(stats.actions_any_fork),
+        "action_counts_any_fork": {a: stats.actions_any_fork.get(a, 0) for a in ACTIONS},
         "voted_actions_any_fork": {a: int(n) for a, n in counts["voted_any_fork"].items()},
         "undecided_turns": counts["undecided_turns"],
         "turn_angle_agreement": None if agreement is None else round(agreement, 4),
@@ -147,9 +228,9 @@ def write_artifact(
     }
     (out / REPORT).write_text(render_report(summary, tq, problems, topology, heading))
     counts_out = {
-        "states": len(labels),
-        "states_labelled": len(done),
-        "frames": len(frames),
+        "states": stats.states,
+        "states_labelled": stats.labelled,
+        "frames": stats.frames,
         "frames_labelled": summary["frames_labelled"],
         "actions": len(voted),
         "sessions": n_sessions,

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +136,81 @@ def session_chunks(
         yield table.slice(0, cut).to_pandas()
     if carry is not None and carry.num_rows:
         yield carry.to_pandas()
+
+
+@dataclass(frozen=True)
+class RowGroups:
+    """Which Parquet row groups of a table hold each session's rows: what lets a task read its own sessions
+    without scanning the table (generate writes a row group per session; any layout works)."""
+
+    files: tuple[str, ...]  # the table's files, relative to the log folder, in read order
+    groups: dict[str, tuple[tuple[int, int], ...]]  # session -> ((file index, row group), ...) in order
+    others: tuple[tuple[int, int], ...] = ()  # row groups holding a row of no listed session (or null id)
+
+    def subset(self, sessions: Iterable[str]) -> RowGroups:
+        """The index of ``sessions`` only: what one task carries."""
+        return RowGroups(self.files, {s: self.groups[s] for s in sessions if s in self.groups})
+
+    def of(self, sessions: Iterable[str], others: bool = False) -> dict[int, tuple[int, ...]]:
+        """File index -> the row groups (ascending) that hold a row of ``sessions`` (and, with
+        ``others``, of the sessions the index was not told of)."""
+        picked = {g for s in sessions for g in self.groups.get(s, ())}
+        if others:
+            picked |= set(self.others)
+        out: dict[int, list[int]] = {}
+        for f, rg in sorted(picked):
+            out.setdefault(f, []).append(rg)
+        return {f: tuple(v) for f, v in out.items()}
+
+
+def row_groups(log_dir: Path, name: str, listed: Collection[str] | None = None) -> RowGroups:
+    """The :class:`RowGroups` of a per-session table, reading only ``session_id`` (one row group at a
+    time); with ``listed``, the row groups holding other (or null) ids are ``others``."""
+    files = table_files(log_dir, name)
+    known = None if listed is None else set(listed)
+    groups: dict[str, list[tuple[int, int]]] = {}
+    others: list[tuple[int, int]] = []
+    for f, path in enumerate(files):
+        pf = pq.ParquetFile(path)
+        for rg in range(pf.num_row_groups):
+            col = pf.read_row_group(rg, columns=["session_id"]).column(0)
+            if pa.types.is_dictionary(col.type):
+                col = col.cast(col.type.value_type)
+            ids = pc.unique(col.cast(pa.string())).to_pylist()
+            for s in ids:
+                if s is not None:
+                    groups.setdefault(s, []).append((f, rg))
+            if any(s is None or (known is not None and s not in known) for s in ids):
+                others.append((f, rg))
+    rel = tuple(str(p.relative_to(log_dir)) if p != Path(log_dir) / name else name for p in files)
+    return RowGroups(rel, {s: tuple(v) for s, v in groups.items()}, tuple(others))
+
+
+def read_sessions(
+    log_dir: Path,
+    name: str,
+    columns: list[str],
+    sessions: Collection[str],
+    index: RowGroups | None = None,
+) -> pd.DataFrame:
+    """The rows of ``sessions`` in file order, reading only the row groups that hold them (``index``:
+    :func:`row_groups`, built once by the caller): the same frame as :func:`read_table` with ``sessions``,
+    at the memory and I/O of the selection, however many tasks read the table."""
+    index = index or row_groups(log_dir, name)
+    keep = pa.array(sorted(set(sessions)), pa.string())
+    tables = []
+    for f, groups in index.of(sessions).items():
+        table = pq.ParquetFile(Path(log_dir) / index.files[f]).read_row_groups(list(groups), columns=columns)
+        ids = table.column("session_id")
+        if pa.types.is_dictionary(ids.type):
+            ids = ids.cast(ids.type.value_type)
+        tables.append(table.filter(pc.fill_null(pc.is_in(ids.cast(pa.string()), value_set=keep), False)))
+    if not tables:
+        schema = pq.ParquetFile(Path(log_dir) / index.files[0]).schema_arrow if index.files else None
+        if schema is None:
+            return pd.DataFrame(columns=columns)
+        return schema.empty_table().select(columns).to_pandas()
+    return pa.concat_tables(tables).to_pandas()
 
 
 def save_vector_map(vec_map, path: Path) -> None:

@@ -12,14 +12,21 @@ a map, off the map or too close to the session's end, of unreadable maps or maps
 from __future__ import annotations
 
 import logging
+import shutil
+from collections import OrderedDict
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.ipc
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.errors import UserError
+from e2e_scale.labeling.io import WRITTEN_SCHEMA
 
 if TYPE_CHECKING:
     from e2e_scale.labeling.params import LabelParams
@@ -33,6 +40,10 @@ from e2e_scale.store import Artifact, BuildResult
 log = logging.getLogger(__name__)
 
 FRAMES_TABLE = "frames.parquet"
+#: ego states one task labels at most (~10 h at 10 Hz): a worker's memory does not grow with the hours
+TASK_STATES = 360_000
+#: part files the merge keeps open at once
+OPEN_PARTS = 64
 EGO_COLUMNS = ["session_id", "state_index", "timestamp_s", "x", "y", "heading", "speed_mps", "map_id"]
 
 
@@ -53,10 +64,117 @@ def check_config(cfg: DictConfig) -> None:
         raise UserError("label: need state_rate_hz > 0 and heading_check_window_m >= 2")
 
 
-def _label_map_task(args: tuple) -> tuple:
+#: where a task's label tables go until finish streams them into labels.parquet (then removed)
+LABEL_PARTS = "label-parts"
+#: columns of a task's label tables: the written contract plus what the statistics need
+PART_COLUMNS = ["action_any_fork", "speed_mps"]
+
+
+@dataclass(frozen=True)
+class MapTask:
+    """A run of one map's sessions: what a worker needs to read its own ego states and frames."""
+
+    source: Path
+    map_id: str
+    sessions: tuple[str, ...]
+    ego_index: io.RowGroups
+    frame_index: io.RowGroups | None
+    params: Any  # LabelParams
+    tolerance_deg: float
+    rate_hz: float
+    cache: Path | None
+    heading_check: tuple[float, float, float]
+    out: Path  # the build folder; the tables go to out / part
+    part: str  # the task's part file, relative to out
+
+
+def session_frames(source: Path, sessions: Sequence[str], index: io.RowGroups | None) -> dict:
+    """Each session's frame states, unique and sorted (a pose-only log: none)."""
+    if index is None:
+        return {}
+    fr = io.read_sessions(source, FRAMES_TABLE, ["session_id", "state_index"], sessions, index)
+    fr = fr.drop_duplicates().sort_values(["session_id", "state_index"], kind="stable")
+    return {sid: g["state_index"].to_numpy(np.int64) for sid, g in fr.groupby("session_id", sort=False)}
+
+
+def _label_map_task(task: MapTask) -> tuple:
+    """Label one task's sessions; the state tables go to a part file (one record batch per table), so the
+    parent holds only their places, whatever the hours."""
     from e2e_scale.labeling.run import label_map
 
-    return args[1], label_map(*args)  # (map id, its result): finish keeps one copy of each map's problems
+    ego = io.read_sessions(task.source, "ego_states.parquet", EGO_COLUMNS, task.sessions, task.ego_index)
+    ego = ego[(_map_keys(ego["map_id"]) == task.map_id).to_numpy()]
+    frames = session_frames(task.source, task.sessions, task.frame_index)
+    tables, *rest = label_map(
+        task.source,
+        task.map_id,
+        ego,
+        frames,
+        task.params,
+        task.tolerance_deg,
+        task.rate_hz,
+        task.cache,
+        task.heading_check,
+    )
+    places = write_part(tables, task.out / task.part)
+    return task.map_id, ([(sid, task.part, i) for sid, i in places], *rest)
+
+
+def part_frame(df: pd.DataFrame) -> pd.DataFrame:
+    """A label table with the part files' columns (speed NaN where a table has none)."""
+    df = df.assign(frame=df["frame"].astype(bool))
+    if "speed_mps" not in df:
+        df = df.assign(speed_mps=np.nan)
+    return df[[*WRITTEN_SCHEMA.names, *PART_COLUMNS]]
+
+
+def write_part(tables: list[pd.DataFrame], path: Path) -> list[tuple[str, int]]:
+    """Tables as the record batches of one Arrow IPC file; (session, batch) of each, in order."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    places: list[tuple[str, int]] = []
+    writer = None
+    with pa.OSFile(str(path), "wb") as sink:
+        for t in tables:
+            frame = part_frame(t)
+            if not len(frame):
+                continue
+            batch = pa.RecordBatch.from_pandas(frame, preserve_index=False)
+            if writer is None:
+                schema = batch.schema
+                writer = pa.ipc.new_file(sink, schema)
+            writer.write_batch(batch.cast(schema))
+            places.append((str(frame["session_id"].iloc[0]), len(places)))
+        if writer is not None:
+            writer.close()
+    return places
+
+
+def merged_labels(
+    out: Path, results: list[tuple], extra: dict[str, list[pd.DataFrame]]
+) -> Iterator[pd.DataFrame]:
+    """The label table session by session in (session, state) order: the tables of ``extra`` (quarantined
+    sessions, sessions without ego states) and of the tasks' part files, each session's pieces in the
+    order a whole-table concat had them, sorted stably by state (as the whole table's stable sort)."""
+    pieces: dict[str, list[tuple[str, int]]] = {}
+    for _map, (places, *_rest) in results:
+        for sid, part, i in places:
+            pieces.setdefault(sid, []).append((part, i))
+    readers: OrderedDict[str, pa.ipc.RecordBatchFileReader] = OrderedDict()
+
+    def batch(part: str, i: int) -> pd.DataFrame:
+        if part not in readers:
+            if len(readers) >= OPEN_PARTS:
+                readers.popitem(last=False)
+            readers[part] = pa.ipc.open_file(pa.OSFile(str(out / part)))
+        readers.move_to_end(part)
+        return readers[part].get_batch(i).to_pandas()
+
+    for sid in sorted(set(pieces) | set(extra)):
+        frames = [part_frame(t) for t in extra.get(sid, [])] + [batch(p, i) for p, i in pieces.get(sid, [])]
+        df = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True)
+        order = np.argsort(df["state_index"].to_numpy(), kind="stable")
+        yield df.iloc[order].reset_index(drop=True)
+    readers.clear()
 
 
 def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -> Plan:
@@ -64,6 +182,8 @@ def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -
     sessions without a map are one more "map" (key ``""``), labelled ``unlabelled: no map``.
 
     A task labels a run of one map's sessions with one lane graph; its weight is the session's ego states.
+    Tasks hold at most :data:`TASK_STATES` ego states and read only their sessions' row groups; their
+    tables go to part files that ``finish`` streams into ``labels.parquet``.
     """
     from e2e_scale.labeling.run import unlabelled
 
@@ -76,53 +196,63 @@ def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -
         float(lab.heading_check_small_deg),
     )
     verdicts = validated.sessions()
-    if (source / FRAMES_TABLE).exists():
-        frames_tab = io.read_table(source, FRAMES_TABLE, columns=["session_id", "state_index"])
-    else:  # a pose-only log (contract v2): states only
-        frames_tab = pd.DataFrame(
-            {"session_id": pd.Series(dtype=str), "state_index": pd.Series(dtype="int64")}
-        )
-    frames_tab = frames_tab.drop_duplicates().sort_values(["session_id", "state_index"], kind="stable")
     ok = set(verdicts.loc[verdicts["status"] == "ok", "session_id"])
     why = dict(zip(verdicts["session_id"], verdicts["reason"], strict=True))
-    frames = {
-        sid: g["state_index"].to_numpy(np.int64) for sid, g in frames_tab.groupby("session_id", sort=False)
-    }
-    ids = io.read_table(source, "ego_states.parquet", columns=["session_id", "map_id"])
-    ids = ids[ids["session_id"].isin(ok)]
-    missing = sorted(set(frames) & ok - set(ids["session_id"].unique()))
-    ids = ids.assign(map_id=_map_keys(ids["map_id"]))
-    pairs = ids.groupby(["map_id", "session_id"], sort=False, observed=True).size().reset_index(name="n")
+    has_frames = (source / FRAMES_TABLE).exists()  # a pose-only log (contract v2): states only
+    frame_index = io.row_groups(source, FRAMES_TABLE) if has_frames else None
+    framed = set(frame_index.groups) if frame_index is not None else set()
+    ego_index = io.row_groups(source, "ego_states.parquet")
+    pairs, seen = [], set()
+    for batch in io.scan_table(source, "ego_states.parquet", ["session_id", "map_id"]):
+        ids = batch.to_pandas()
+        ids = ids[ids["session_id"].isin(ok)]
+        seen.update(ids["session_id"].unique())
+        ids = ids.assign(map_id=_map_keys(ids["map_id"]))
+        pairs.append(ids.groupby(["map_id", "session_id"], sort=False, observed=True).size())
+    missing = sorted(framed & ok - seen)
+    pairs = (
+        pd.concat(pairs).groupby(level=[0, 1], sort=False).sum().reset_index(name="n")
+        if pairs
+        else pd.DataFrame({"map_id": [], "session_id": [], "n": []})
+    )
     pairs = pairs.sort_values("map_id", kind="stable").reset_index(drop=True)
     maps, sessions = pairs["map_id"].astype(str).tolist(), pairs["session_id"].astype(str).tolist()
 
-    def tasks(spans: list[range], _out: Path) -> list[tuple]:
-        wanted = sorted({sessions[i] for span in spans for i in span})
-        if not wanted:
-            return []
-        ego = pd.read_parquet(
-            source / "ego_states.parquet", columns=EGO_COLUMNS, filters=[("session_id", "in", wanted)]
-        )
-        key = _map_keys(ego["map_id"])
-        out = []
-        for span in spans:
-            sids = [sessions[i] for i in span]
-            g = ego[(key == maps[span.start]) & ego["session_id"].isin(sids)]
-            fr = {s: frames[s] for s in sids if s in frames}
-            tol, rate = float(lab.turn_angle_tolerance_deg), float(lab.state_rate_hz)
-            out.append((source, maps[span.start], g, fr, p, tol, rate, cache, heading_check))
-        return out
+    def tasks(spans: list[range], out: Path) -> list[MapTask]:
+        return [
+            MapTask(
+                source=source,
+                map_id=maps[span.start],
+                sessions=tuple(sessions[i] for i in span),
+                ego_index=ego_index.subset(sessions[i] for i in span),
+                frame_index=None if frame_index is None else frame_index.subset(sessions[i] for i in span),
+                params=p,
+                tolerance_deg=float(lab.turn_angle_tolerance_deg),
+                rate_hz=float(lab.state_rate_hz),
+                cache=cache,
+                heading_check=heading_check,
+                out=out,
+                part=f"{LABEL_PARTS}/{span.start:08d}.arrow",
+            )
+            for span in spans
+        ]
 
     def finish(results: list[tuple], out: Path) -> BuildResult:
         from e2e_scale.labeling.report import write_artifact
 
-        tables = [
-            unlabelled(sid, st, f"session quarantined by validate: {why.get(sid) or 'not in its verdicts'}")
+        others = sorted((framed - ok) | set(missing))
+        frames = session_frames(source, others, frame_index)
+        quarantined = "session quarantined by validate: {}"
+        extra = {
+            sid: [unlabelled(sid, st, quarantined.format(why.get(sid) or "not in its verdicts"))]
             for sid, st in frames.items()
             if sid not in ok
-        ]
-        tables += [unlabelled(sid, frames[sid], "session has no ego states") for sid in missing]
-        counts, summary = write_artifact(lab, out, source, tables, results, len(set(sessions) | set(frames)))
+        }
+        extra.update({sid: [unlabelled(sid, frames[sid], "session has no ego states")] for sid in missing})
+        counts, summary = write_artifact(
+            lab, out, source, merged_labels(out, results, extra), results, len(set(sessions) | framed)
+        )
+        shutil.rmtree(out / LABEL_PARTS, ignore_errors=True)
         return BuildResult(counts=counts, summary=summary)
 
     return Plan(
@@ -132,6 +262,7 @@ def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -
         finish=finish,
         workers=int(lab.workers),
         desc="label sessions",
+        max_task_weight=TASK_STATES,
     )
 
 

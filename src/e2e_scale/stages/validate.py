@@ -37,6 +37,9 @@ NOTES = "notes.parquet"
 SESSIONS = "sessions.parquet"
 #: defects listed per check in report.md; defects.parquet always holds all of them
 REPORT_DEFECTS_PER_CHECK = 200
+#: a task checks at most this weight of sessions (~10 h of driving, see plan's weights), reading only
+#: their row groups: a worker's memory does not grow with the hours of the log
+TASK_WEIGHT = 10 * 3600 * 1e-4
 
 
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
@@ -243,6 +246,7 @@ def plan(cfg: DictConfig, artifact: Artifact, source: Path) -> Plan:
         workers=workers,
         desc="validate maps+sessions",
         unit="item",
+        max_task_weight=TASK_WEIGHT,
     )
 
 

@@ -13,6 +13,7 @@ from a map crop) is reported apart from the defects and costs nothing.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ import pandas as pd
 import pyarrow as pa
 
 from e2e_scale.fields import pick
-from e2e_scale.logs import schema
+from e2e_scale.logs import io, schema
 from e2e_scale.logs.checks.cameras import check_cameras
 from e2e_scale.logs.checks.defects import STRUCTURAL_CHECKS, Defect, defect
 from e2e_scale.logs.checks.ego import check_ego
@@ -105,6 +106,8 @@ class FolderScan:
     notes: list[Defect] = field(default_factory=list)  # pose-only, no maps
     map_origins: dict[str, tuple[float, float]] = field(default_factory=dict)  # map -> (lat, lon)
     pose_only: bool = False
+    # table -> which row groups hold each session (ego states, frames); absent: a part scans the table
+    row_groups: dict[str, io.RowGroups] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,8 @@ class PartTask:
     limits: EgoLimits = field(default_factory=EgoLimits)
     lane_limits: LaneLimits = field(default_factory=LaneLimits)
     map_origins: dict[str, tuple[float, float]] = field(default_factory=dict)
+    # table -> (file -> the row groups this part reads); absent: the part scans the whole table
+    groups: dict[str, dict[str, tuple[int, ...]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -275,8 +280,15 @@ def scan_folder(log_dir: Path) -> FolderScan:
             durations = {
                 str(s): float(d) for s, d in zip(sessions["session_id"], dur, strict=True) if pd.notna(s)
             }
+    indexes: dict[str, io.RowGroups] = {}
+    for name in (EGO_STATES_FILE, FRAMES_FILE):
+        if cols[name] is not None:
+            # unreadable: no index; the part that reads the table reports it
+            with contextlib.suppress(pa.ArrowException, OSError, ValueError):
+                indexes[name] = io.row_groups(log_dir, name, listed=session_ids)
     return FolderScan(
         log_dir=log_dir,
+        row_groups=indexes,
         head=head,
         camera_defects=camera_defects,
         session_ids=session_ids,
@@ -320,6 +332,10 @@ def part_task(
         limits=limits or EgoLimits(),
         lane_limits=lane_limits or LaneLimits(),
         map_origins=dict(scan.map_origins),
+        groups={
+            name: {index.files[f]: rgs for f, rgs in index.of(sessions, orphans).items()}
+            for name, index in scan.row_groups.items()
+        },
     )
 
 
@@ -344,6 +360,7 @@ def check_part(task: PartTask) -> PartReport:
                 task.orphans,
                 task.listed,
                 categorical=("session_id", "map_id", "road_type"),
+                groups=task.groups.get(EGO_STATES_FILE),
             )
         except (pa.ArrowException, OSError) as err:
             rep.unreadable[EGO_STATES_FILE] = defect(
@@ -352,7 +369,13 @@ def check_part(task: PartTask) -> PartReport:
     if task.frame_columns is not None:
         try:
             frames = read_session_rows(
-                task.log_dir, FRAMES_FILE, task.frame_columns, task.sessions, task.orphans, task.listed
+                task.log_dir,
+                FRAMES_FILE,
+                task.frame_columns,
+                task.sessions,
+                task.orphans,
+                task.listed,
+                groups=task.groups.get(FRAMES_FILE),
             )
         except (pa.ArrowException, OSError) as err:
             rep.unreadable[FRAMES_FILE] = defect(

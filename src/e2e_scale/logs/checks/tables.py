@@ -99,11 +99,14 @@ def read_session_rows(
     orphans: bool,
     listed: Iterable[str],
     categorical: Sequence[str] = (),
+    groups: dict[str, tuple[int, ...]] | None = None,
 ) -> pd.DataFrame:
     """The rows of ``sessions`` (and, with ``orphans``, of sessions not ``listed``) with ``_file``/``_row``.
 
     Streams the table batch by batch, so a part holds only its own rows; ``_file``/``_row`` are the rows'
-    places in the whole table, so defects point at the same row whichever part found them.
+    places in the whole table, so defects point at the same row whichever part found them. ``groups``
+    (file relative to ``log_dir`` -> row groups, from :func:`e2e_scale.logs.io.row_groups`) reads only
+    those row groups: a part's I/O is then its own rows, not the table, however many parts there are.
     """
     dataset = pads.dataset(Path(log_dir) / name, format="parquet", partitioning="hive")
     want = pa.array(sorted(set(sessions)), type=pa.string())
@@ -111,30 +114,50 @@ def read_session_rows(
     tables, names, counts = [], [], []
     for frag in dataset.get_fragments():
         rel = name if (Path(log_dir) / name).is_file() else os.path.relpath(frag.path, log_dir)
-        offset = 0
-        for batch in frag.to_batches(schema=dataset.schema, columns=list(columns), use_threads=False):
-            sid = batch.column("session_id")
-            if pa.types.is_dictionary(sid.type):
-                sid = sid.cast(sid.type.value_type)
-            mask = pc.is_in(sid.cast(pa.string()), value_set=want)
-            if orphans:
-                mask = pc.or_(mask, pc.invert(pc.is_in(sid.cast(pa.string()), value_set=known)))
-            mask = pc.fill_null(mask, False)
-            picked = pc.indices_nonzero(mask)
-            if len(picked):
-                tables.append(
-                    pa.Table.from_batches([batch.take(picked)]).append_column(
-                        "_row", pc.add(picked.cast(pa.int64()), offset)
+        for piece, offset in _pieces(frag, None if groups is None else groups.get(rel, ())):
+            for batch in piece.to_batches(schema=dataset.schema, columns=list(columns), use_threads=False):
+                picked = _picked(batch, want, known, orphans)
+                if len(picked):
+                    tables.append(
+                        pa.Table.from_batches([batch.take(picked)]).append_column(
+                            "_row", pc.add(picked.cast(pa.int64()), offset)
+                        )
                     )
-                )
-                names.append(rel)
-                counts.append(len(picked))
-            offset += batch.num_rows
+                    names.append(rel)
+                    counts.append(len(picked))
+                offset += batch.num_rows
     if tables:
         table = pa.concat_tables(tables)
     else:
         fields = [dataset.schema.field(c) for c in columns]
         table = pa.schema([*fields, pa.field("_row", pa.int64())]).empty_table()
+    return _with_file(table, categorical, names, counts, name)
+
+
+def _pieces(frag: pads.ParquetFileFragment, wanted: tuple[int, ...] | None) -> list:
+    """(fragment piece, its first row's position in the file): the whole file, or the row groups wanted."""
+    if wanted is None:
+        return [(frag, 0)]
+    meta = frag.metadata
+    starts = np.cumsum([0] + [meta.row_group(i).num_rows for i in range(meta.num_row_groups)])
+    return [(frag.subset(row_group_ids=[rg]), int(starts[rg])) for rg in wanted]
+
+
+def _picked(batch: pa.RecordBatch, want: pa.Array, known: pa.Array, orphans: bool) -> pa.Array:
+    """Positions of the batch's rows of ``want`` (and, with ``orphans``, of ids not ``known``)."""
+    sid = batch.column("session_id")
+    if pa.types.is_dictionary(sid.type):
+        sid = sid.cast(sid.type.value_type)
+    mask = pc.is_in(sid.cast(pa.string()), value_set=want)
+    if orphans:
+        mask = pc.or_(mask, pc.invert(pc.is_in(sid.cast(pa.string()), value_set=known)))
+    return pc.indices_nonzero(pc.fill_null(mask, False))
+
+
+def _with_file(
+    table: pa.Table, categorical: Sequence[str], names: list[str], counts: list[int], name: str
+) -> pd.DataFrame:
+    """The rows as a frame with ``_file`` (the part file of each row) before ``_row``."""
     for c in categorical:
         if c in table.column_names and not pa.types.is_dictionary(table.schema.field(c).type):
             table = table.set_column(
