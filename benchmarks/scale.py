@@ -142,11 +142,17 @@ def child_samples(rung: str, overrides: list[str]) -> None:
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         cfg = compose(config_name="train", overrides=[*overrides, f"dataset={rung}"])
     segments = registry.read("make-splits", cfg).rung(str(cfg.dataset.name))
-    labels = registry.read("label", cfg).labels()
+    labelled = registry.read("label", cfg)
     source = registry.read("validate", cfg).usable_source()
-    sessions, ego, frames = samples.read_log_tables(source, segments["session_id"].unique())
-    s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), segments)
-    log.info("rung %s: %d samples; left out %s", rung, len(s), s.excluded)
+    with tempfile.TemporaryDirectory(prefix="scale-samples-") as spill:
+        s = samples.build_chunked(
+            source,
+            lambda ids: labelled.labels(ids, frames_only=True),
+            list(cfg.cameras.views),
+            segments,
+            spill=Path(spill),
+        )
+        log.info("rung %s: %d samples; left out %s", rung, len(s), s.excluded)
 
 
 def write_json(path: Path, machine: str, overrides: list[str], rows: list[dict]) -> None:

@@ -95,8 +95,18 @@ def _artifact_tables(root: Path, stage: str) -> tuple[dict[str, pd.DataFrame], d
     return tables, summary, {"counts": manifest["counts"], "schema": schema, "folder": folder}
 
 
+@pytest.fixture(scope="module")
+def world(tmp_path_factory) -> dict:
+    """The test world through label and make-splits, in the default tasks and chunks."""
+    root = tmp_path_factory.mktemp("chunked")
+    args = ["profile=test", f"paths.root={root}"]
+    for stage in ("generate", "validate", "label", "split", "make-splits"):
+        assert main([stage, *args]) == 0, stage
+    return {"root": root, "args": args, **{s: _artifact_tables(root, s) for s in ("validate", "label")}}
+
+
 @pytest.mark.slow
-def test_validate_and_label_in_tiny_tasks_write_the_same_artifacts(tmp_path: Path, monkeypatch) -> None:
+def test_validate_and_label_in_tiny_tasks_write_the_same_artifacts(world, monkeypatch) -> None:
     """The test world validated and labelled in its default tasks, then again with tasks of one session
     (validate) and of 500 ego states (label: a session cut into several tasks, each its own part file)
     and labels.parquet written in 1,000-row groups: every table, summary and count is the same."""
@@ -104,10 +114,7 @@ def test_validate_and_label_in_tiny_tasks_write_the_same_artifacts(tmp_path: Pat
     from e2e_scale.labeling import report
     from e2e_scale.stages import label, validate
 
-    args = ["profile=test", f"paths.root={tmp_path}"]
-    for stage in ("generate", "validate", "label"):
-        assert main([stage, *args]) == 0, stage
-    before = {s: _artifact_tables(tmp_path, s) for s in ("validate", "label")}
+    args, root = world["args"], world["root"]
     monkeypatch.setattr(validate, "TASK_WEIGHT", 1e-6)
     monkeypatch.setattr(label, "TASK_STATES", 500)
     monkeypatch.setattr(label, "OPEN_PARTS", 2)
@@ -115,8 +122,8 @@ def test_validate_and_label_in_tiny_tasks_write_the_same_artifacts(tmp_path: Pat
     monkeypatch.setattr(report, "ROW_GROUP_ROWS", 1000)
     for stage in ("validate", "label"):
         assert main([stage, *args, "force=true"]) == 0, stage
-        tables, summary, meta = _artifact_tables(tmp_path, stage)
-        tables0, summary0, meta0 = before[stage]
+        tables, summary, meta = _artifact_tables(root, stage)
+        tables0, summary0, meta0 = world[stage]
         assert tables.keys() == tables0.keys() and summary == summary0 and meta["counts"] == meta0["counts"]
         for name in tables:
             pd.testing.assert_frame_equal(tables[name], tables0[name], check_exact=True, obj=name)
@@ -124,3 +131,69 @@ def test_validate_and_label_in_tiny_tasks_write_the_same_artifacts(tmp_path: Pat
     folder = meta["folder"]
     assert not (folder / label.LABEL_PARTS).exists()
     assert pq.ParquetFile(folder / label_io.LABELS_FILE).metadata.num_row_groups > 1
+
+
+def _same_samples(a, b) -> None:
+    pd.testing.assert_frame_equal(a.table, b.table, check_exact=True)
+    assert np.array_equal(np.asarray(a.waypoints), np.asarray(b.waypoints)) and a.excluded == b.excluded
+
+
+def test_samples_built_per_session_chunk_equal_the_whole_build(tmp_path: Path) -> None:
+    """The hand-made two-session log (a frame without a camera, unlabelled frames, frames without
+    future): chunks of one session, waypoints in memory or memory-mapped, give the whole build's set."""
+    from e2e_scale.training import samples
+    from test_train import _labels, _tiny_log
+
+    ego, sessions, frames = _tiny_log()
+    labels = _labels(frames, {("a", 10), ("a", 20)}).assign(frame=True)
+    for name, df in (("ego_states", ego), ("sessions", sessions), ("frames", frames)):
+        df.to_parquet(tmp_path / f"{name}.parquet", index=False)
+    segs = pd.DataFrame({"session_id": ["a", "b"], "start_state": [0, 0], "end_state": [80, 20]})
+
+    def by_session(ids):
+        return labels[labels["session_id"].isin(ids)]
+
+    for cams, sel in ((["front"], {"segments": segs}), (["front", "left"], {"session_ids": ["a", "b"]})):
+        whole = samples.build_samples(ego, sessions, frames, labels, cams, **sel)
+        assert len(whole) and whole.excluded["no_future"] > 0
+        for spill in (None, tmp_path / "spill"):
+            cut = samples.build_chunked(tmp_path, by_session, cams, **sel, spill=spill, chunk_rows=1)
+            _same_samples(whole, cut)
+            assert isinstance(cut.waypoints, np.memmap) == (spill is not None)
+
+
+@pytest.mark.slow
+def test_samples_of_a_rung_and_of_held_out_sessions_do_not_depend_on_the_chunks(world, tmp_path) -> None:
+    """Train's rung samples and evaluate's val samples of the test world, built from the whole tables
+    (as before #16) and per chunk of 500 ego states, reading only the frame rows of each chunk's labels."""
+    from hydra import compose, initialize_config_dir
+
+    from e2e_scale.config import CONFIG_DIR
+    from e2e_scale.stages import registry
+    from e2e_scale.training import samples
+
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=world["args"])
+    ladder = registry.read("make-splits", cfg)
+    labelled = registry.read("label", cfg)
+    source = registry.read("validate", cfg).usable_source()
+    cams = list(cfg.cameras.views)
+    sessions = io.read_table(source, "sessions.parquet")
+    ego = io.read_table(source, "ego_states.parquet", columns=samples.EGO_COLUMNS)
+    frames = io.read_table(source, "frames.parquet")
+    labels = labelled.labels()
+    for sel in (
+        {"segments": ladder.rung(ladder.rungs[-1])},
+        {"session_ids": list(ladder.held_out("val")["session_id"])},
+    ):
+        whole = samples.build_samples(ego, sessions, frames, labels, cams, **sel)
+        assert len(whole) > 0
+        cut = samples.build_chunked(
+            source,
+            lambda ids: labelled.labels(ids, frames_only=True),
+            cams,
+            **sel,
+            spill=tmp_path,
+            chunk_rows=500,
+        )
+        _same_samples(whole, cut)

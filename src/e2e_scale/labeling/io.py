@@ -6,6 +6,7 @@ One row per labelled ego state: the states at ``label.state_rate_hz`` and every 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -49,14 +50,26 @@ def write_labels(df: pd.DataFrame, path: Path) -> None:
     pq.write_table(labels_table(df), path, row_group_size=ROW_GROUP_ROWS)
 
 
-def load_labels(path: Path | str) -> pd.DataFrame:
-    """``labels.parquet`` (or the label artifact folder holding it), checked against the contract."""
+def load_labels(
+    path: Path | str, sessions: Sequence[str] | None = None, frames_only: bool = False
+) -> pd.DataFrame:
+    """``labels.parquet`` (or the label artifact folder holding it), checked against the contract; only
+    the rows of ``sessions`` and (``frames_only``) of camera frames' states when given, filtered while
+    reading (the table is sorted by session, so row groups of other sessions are skipped): what sample
+    building needs, at the memory of its selection."""
     path = Path(path)
     if path.is_dir():
         path = path / LABELS_FILE
     if not path.is_file():
         raise UserError(f"{path}: no label table; build it with `e2e-scale label`")
-    df = pd.read_parquet(path)
+    filters = []
+    if sessions is not None:
+        filters.append(("session_id", "in", sorted(set(sessions)) or [""]))
+    if frames_only and "frame" in pq.read_schema(path).names:
+        filters.append(("frame", "==", True))
+    df = pd.read_parquet(path, filters=filters or None)
+    if sessions is not None and not len(set(sessions)):
+        df = df.iloc[:0]
     missing = [c for c in LABEL_COLUMNS if c not in df.columns]
     if missing:
         raise UserError(f"{path}: missing column(s) {missing}; rebuild it with `e2e-scale label force=true`")

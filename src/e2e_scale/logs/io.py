@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Collection, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -146,10 +146,26 @@ class RowGroups:
     files: tuple[str, ...]  # the table's files, relative to the log folder, in read order
     groups: dict[str, tuple[tuple[int, int], ...]]  # session -> ((file index, row group), ...) in order
     others: tuple[tuple[int, int], ...] = ()  # row groups holding a row of no listed session (or null id)
+    rows: dict[str, int] = field(default_factory=dict)  # session -> its rows in the table
+
+    def chunks(self, sessions: Sequence[str], chunk_rows: int | None = None) -> list[list[str]]:
+        """``sessions`` (in their order) cut into runs of about ``chunk_rows`` rows (default
+        :data:`CHUNK_ROWS`) of this table, whole sessions each: what one chunk of work reads."""
+        limit = chunk_rows or CHUNK_ROWS
+        out: list[list[str]] = []
+        size = limit
+        for s in sessions:
+            if size >= limit:
+                out.append([])
+                size = 0
+            out[-1].append(s)
+            size += self.rows.get(s, 0)
+        return out
 
     def subset(self, sessions: Iterable[str]) -> RowGroups:
         """The index of ``sessions`` only: what one task carries."""
-        return RowGroups(self.files, {s: self.groups[s] for s in sessions if s in self.groups})
+        keep = [s for s in sessions if s in self.groups]
+        return RowGroups(self.files, {s: self.groups[s] for s in keep}, rows={s: self.rows[s] for s in keep})
 
     def of(self, sessions: Iterable[str], others: bool = False) -> dict[int, tuple[int, ...]]:
         """File index -> the row groups (ascending) that hold a row of ``sessions`` (and, with
@@ -169,6 +185,7 @@ def row_groups(log_dir: Path, name: str, listed: Collection[str] | None = None) 
     files = table_files(log_dir, name)
     known = None if listed is None else set(listed)
     groups: dict[str, list[tuple[int, int]]] = {}
+    rows: dict[str, int] = {}
     others: list[tuple[int, int]] = []
     for f, path in enumerate(files):
         pf = pq.ParquetFile(path)
@@ -176,14 +193,16 @@ def row_groups(log_dir: Path, name: str, listed: Collection[str] | None = None) 
             col = pf.read_row_group(rg, columns=["session_id"]).column(0)
             if pa.types.is_dictionary(col.type):
                 col = col.cast(col.type.value_type)
-            ids = pc.unique(col.cast(pa.string())).to_pylist()
-            for s in ids:
+            counts = pc.value_counts(col.cast(pa.string()))
+            ids = counts.field("values").to_pylist()
+            for s, n in zip(ids, counts.field("counts").to_pylist(), strict=True):
                 if s is not None:
                     groups.setdefault(s, []).append((f, rg))
+                    rows[s] = rows.get(s, 0) + n
             if any(s is None or (known is not None and s not in known) for s in ids):
                 others.append((f, rg))
     rel = tuple(str(p.relative_to(log_dir)) if p != Path(log_dir) / name else name for p in files)
-    return RowGroups(rel, {s: tuple(v) for s, v in groups.items()}, tuple(others))
+    return RowGroups(rel, {s: tuple(v) for s, v in groups.items()}, tuple(others), rows)
 
 
 def read_sessions(

@@ -87,17 +87,18 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     model, meta = load_trained(trained, rt.device)
     # the same config resolves the ladder and labels the train run was keyed by (and so trained on)
     ladder = registry.read("make-splits", cfg, overrides)
-    labels = registry.read("label", cfg, overrides).labels()
+    labelled = registry.read("label", cfg, overrides)
     source = registry.read("validate", cfg, overrides).camera_source("evaluate", list(cfg.cameras.views))
     frame_source = registry.get("frame-cache")
-    sessions, ego, frames = samples.read_log_tables(source)
     results, baseline, excluded, rows_pred, rows_rep = {}, {}, {}, [], []
     iv = e.interval
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
     for split in e.splits:
         ids = ladder.held_out(split)["session_id"].tolist()
-        s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), session_ids=ids)
+        s = samples.build_chunked(  # a chunk of sessions at a time: memory does not grow with the log
+            source, lambda c: labelled.labels(c, frames_only=True), list(cfg.cameras.views), session_ids=ids
+        )
         excluded[split] = {"samples": len(s), **s.excluded}
         if not len(s):
             raise UserError(f"evaluate: no {split} sample after filtering ({s.excluded}); check the labels")

@@ -276,10 +276,11 @@ def _map_keys(map_id: pd.Series) -> pd.Series:
 class LabelReader(Reader):
     """The finished labels: one row per frame (action type, distance ahead, angle, status and reason)."""
 
-    def labels(self) -> pd.DataFrame:
+    def labels(self, sessions: Sequence[str] | None = None, frames_only: bool = False) -> pd.DataFrame:
+        """The label table; only ``sessions`` and (``frames_only``) camera frames' states when given."""
         from e2e_scale.labeling.io import LABELS_FILE, load_labels
 
-        return load_labels(self.path / LABELS_FILE)
+        return load_labels(self.path / LABELS_FILE, sessions, frames_only)
 
 
 class Label(Stage):

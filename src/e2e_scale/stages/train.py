@@ -59,16 +59,24 @@ def sample_ids(table: pd.DataFrame):
     return lambda rows: [f"{sid[i]}:{int(idx[i])}" for i in rows]
 
 
-def prepare(cfg: DictConfig, overrides: Sequence[str]) -> tuple[samples.SampleSet, TrajectoryDataset]:
-    """The rung's training samples and their Dataset (frames from the cache when it pays)."""
+def prepare(
+    cfg: DictConfig, overrides: Sequence[str], spill: Path | None = None
+) -> tuple[samples.SampleSet, TrajectoryDataset]:
+    """The rung's training samples and their Dataset (frames from the cache when it pays), built a chunk
+    of sessions at a time; with ``spill`` (a folder of this process) the waypoints are memory-mapped."""
     from e2e_scale.training import samples
     from e2e_scale.training.data import TrajectoryDataset
 
     segments = registry.read("make-splits", cfg, overrides).rung(str(cfg.dataset.name))
-    labels = registry.read("label", cfg, overrides).labels()
+    labelled = registry.read("label", cfg, overrides)
     source = registry.read("validate", cfg, overrides).camera_source("train", list(cfg.cameras.views))
-    sessions, ego, frames = samples.read_log_tables(source, segments["session_id"].unique())
-    s = samples.build_samples(ego, sessions, frames, labels, list(cfg.cameras.views), segments)
+    s = samples.build_chunked(
+        source,
+        lambda ids: labelled.labels(ids, frames_only=True),
+        list(cfg.cameras.views),
+        segments,
+        spill=spill,
+    )
     log.info("rung %s: %d samples; left out %s", cfg.dataset.name, len(s), s.excluded)
     if not len(s):
         raise UserError(
@@ -227,7 +235,7 @@ def run(cfg: DictConfig) -> Path:
         shutil.rmtree(work, ignore_errors=True)
     if rt.world > 1:
         dist.barrier()
-    prepared = prepare(cfg, overrides)
+    prepared = prepare(cfg, overrides, spill=work / f"samples-rank{rt.rank}")
     if rt.rank == 0:
         resolved = OmegaConf.to_yaml(cfg, resolve=True)
         path = publish(

@@ -31,7 +31,7 @@ class TrajectoryDataset(Dataset):
             distance_bins_m,
         )
         self.kin = np.array(t[["speed_mps", "accel_mps2", "jerk_mps3"]].to_numpy(np.float32), copy=True)
-        self.target = samples.waypoints.astype(np.float32)
+        self.target = np.asarray(samples.waypoints, dtype=np.float32)  # a memmap stays one (no copy)
 
     def __len__(self) -> int:
         return len(self.target)

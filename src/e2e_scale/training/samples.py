@@ -8,7 +8,7 @@ of the frame state (x forward, y left). Every frame left out is counted by reaso
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +32,8 @@ LABEL_COLUMNS = (
     "match_score",
 )
 EGO_COLUMNS = schema.column_names(schema.EGO_STATES, without=("map_id",))
+FRAME_COLUMNS = ["session_id", "state_index", "camera"]  # what sample building reads of frames.parquet
+SPILL_FILE = "waypoints.f32"  # build_chunked's memory-mapped waypoints (N, T, 2) float32
 
 
 def waypoint_times(horizon_s: float = HORIZON_S, rate_hz: float = WAYPOINT_HZ) -> np.ndarray:
@@ -150,6 +152,78 @@ def build_samples(
     else:
         table = pd.DataFrame(columns=[*LABEL_COLUMNS, "timestamp_s", "speed_mps", "accel_mps2", "jerk_mps3"])
         waypoints = np.zeros((0, len(times), 2), np.float32)
+    return SampleSet(table.reset_index(drop=True), waypoints, excluded)
+
+
+def build_chunked(
+    source: Path,
+    labels: Callable[[Sequence[str]], pd.DataFrame],
+    cameras: Sequence[str],
+    segments: pd.DataFrame | None = None,
+    session_ids: Sequence[str] | None = None,
+    spill: Path | None = None,
+    chunk_rows: int | None = None,
+) -> SampleSet:
+    """:func:`build_samples` of a log folder, a chunk of whole sessions at a time (about ``chunk_rows``
+    ego states, :data:`e2e_scale.logs.io.CHUNK_ROWS` by default): only a chunk's ego states, frames and
+    label rows (``labels(sessions)``: the frame rows of those sessions) are in memory, and the result is
+    the same sample set, row for row (samples come in session order, and no sample needs another
+    session). With ``spill`` the waypoints go to ``spill/waypoints.f32`` chunk by chunk and come back
+    memory-mapped: the set's largest array is then paged from disk, not held."""
+    from e2e_scale.logs import io
+
+    sessions = io.read_table(source, "sessions.parquet")
+    chosen = segments["session_id"].unique() if segments is not None else session_ids
+    ego_index = io.row_groups(source, "ego_states.parquet")
+    frame_index = io.row_groups(source, "frames.parquet")
+    wanted = sorted(set(chosen or []) & set(frame_index.groups))  # no frame: no sample, nothing excluded
+    excluded = {"missing_camera": 0, "no_label_row": 0, "unlabelled": 0, "no_future": 0}
+    tables, wps, n = [], [], 0
+    empty = None
+    sink = None
+    if spill is not None:
+        spill.mkdir(parents=True, exist_ok=True)
+        sink = (spill / SPILL_FILE).open("wb")
+    try:
+        for ids in ego_index.chunks(wanted, chunk_rows):
+            part = build_samples(
+                io.read_sessions(source, "ego_states.parquet", EGO_COLUMNS, ids, ego_index),
+                sessions,
+                io.read_sessions(source, "frames.parquet", FRAME_COLUMNS, ids, frame_index),
+                labels(ids),
+                cameras,
+                None if segments is None else segments[segments["session_id"].isin(ids)],
+                None if segments is not None else ids,
+            )
+            for k, v in part.excluded.items():
+                excluded[k] += v
+            if not len(part):
+                empty = part
+                continue
+            tables.append(part.table)
+            n += len(part)
+            if sink is not None:
+                sink.write(np.ascontiguousarray(part.waypoints, np.float32).tobytes())
+            else:
+                wps.append(part.waypoints)
+    finally:
+        if sink is not None:
+            sink.close()
+    times = waypoint_times()
+    if not tables:
+        base = empty or build_samples(
+            pd.DataFrame(columns=EGO_COLUMNS),
+            sessions,
+            pd.DataFrame(columns=FRAME_COLUMNS),
+            pd.DataFrame(columns=list(LABEL_COLUMNS)),
+            cameras,
+        )
+        return SampleSet(base.table, base.waypoints, excluded)
+    table = tables[0] if len(tables) == 1 else pd.concat(tables, ignore_index=True)
+    if sink is not None:
+        waypoints = np.memmap(spill / SPILL_FILE, np.float32, "c", shape=(n, len(times), 2))
+    else:
+        waypoints = np.concatenate(wps)
     return SampleSet(table.reset_index(drop=True), waypoints, excluded)
 
 
