@@ -140,7 +140,12 @@ def test_split_and_ladder_inputs_do_not_depend_on_the_chunks(tmp_path, monkeypat
     pd.testing.assert_frame_equal(whole.map_fixes, cut.map_fixes, check_exact=True)
     for per_state in (False, True):
         a, b = lad[per_state], _train_states(tmp_path, sessions, per_state)
-        assert np.array_equal(a.state_index, b.state_index) and np.array_equal(a.pool_odd_h, b.pool_odd_h)
+        assert np.array_equal(a.pool_odd_h, b.pool_odd_h) and len(a.state_index) == len(b.state_index)
+        bounds = [np.r_[x.units.start, x.units.end - 1] if x.units is not None else None for x in (a, b)]
+        assert np.array_equal(  # per-session units keep state_index at their ends only
+            a.state_index[bounds[0] if bounds[0] is not None else np.arange(len(a.state_index))],
+            b.state_index[bounds[0] if bounds[0] is not None else np.arange(len(b.state_index))],
+        )
         if per_state:
             assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("sess", "weights", "codes"))
         elif not reverse:  # in code order: per-session units, no per-state arrays

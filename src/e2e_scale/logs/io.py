@@ -16,9 +16,10 @@ import pyarrow.parquet as pq
 log = logging.getLogger(__name__)
 
 MAPS_DIR = "maps"
-#: rows read at a time when a table is scanned in chunks of whole sessions: ~150 MB of ego states in
-#: pandas, so a stage's peak memory does not grow with the hours of the log
-CHUNK_ROWS = 1_000_000
+#: rows read at a time when a table is scanned in chunks of whole sessions: ~40 MB of ego states in
+#: pandas (~7 h at 10 Hz), so a stage's peak memory does not grow with the hours of the log, and a
+#: 10 h log is already read in chunks of this size
+CHUNK_ROWS = 250_000
 FRAMES_DIR = "frames"
 GROUND_TRUTH_DIR = "ground_truth"
 LANE_ATTRIBUTES_FILE = "lane_attributes.parquet"
@@ -72,7 +73,10 @@ def scan_table(
     """A table's rows in file order, ``batch_rows`` (default :data:`CHUNK_ROWS`) at a time, reading only
     ``columns``."""
     for path in table_files(log_dir, name):
-        yield from pq.ParquetFile(path).iter_batches(batch_size=batch_rows or CHUNK_ROWS, columns=columns)
+        # pre_buffer=False: a pre-buffering reader keeps every row group it read until the scan ends
+        # (pyarrow 26), ~20-50 bytes per state: the memory would grow with the table after all
+        pf = pq.ParquetFile(path, pre_buffer=False)
+        yield from pf.iter_batches(batch_size=batch_rows or CHUNK_ROWS, columns=columns)
 
 
 def sessions_contiguous(log_dir: Path, name: str) -> bool:

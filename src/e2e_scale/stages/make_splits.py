@@ -205,10 +205,30 @@ def build(
 
 
 @dataclass
+class BoundaryStates:
+    """``state_index`` at the first and last state of each whole-session unit only: all a cluster rung
+    looks up (its segments are whole units), 8 bytes a session instead of 4 a state."""
+
+    positions: np.ndarray  # (2 * units,) sorted global state positions
+    values: np.ndarray  # (2 * units,) int32 state_index there
+    states: int  # states in all
+
+    def __len__(self) -> int:
+        return self.states
+
+    def __getitem__(self, pos: np.ndarray) -> np.ndarray:
+        pos = np.asarray(pos, np.int64)
+        at = np.searchsorted(self.positions, pos).clip(0, max(len(self.positions) - 1, 0))
+        if len(pos) and not np.array_equal(self.positions[at], pos):
+            raise IndexError("a position inside a unit: cluster rungs hold whole units")
+        return self.values[at]
+
+
+@dataclass
 class TrainStates:
     """The train sessions' ego states as the ladder needs them, in (session code, state_index) order."""
 
-    state_index: np.ndarray  # (states,) int32
+    state_index: np.ndarray | BoundaryStates  # (states,) int32; per-session mode: units' ends only
     pool_odd_h: np.ndarray  # (ODD columns,) hours of every category over all states
     units: ladder.Units | None = None  # one unit per session (read in chunks, no per-state arrays)
     sess: np.ndarray | None = None  # (states,) session code: per-state mode only
@@ -228,7 +248,13 @@ def train_states(source: Path, sessions: pd.DataFrame, code: pd.Index, per_state
 
     ncol = len(odd.LAYOUT.columns)
     pool = np.zeros(ncol)  # seconds
-    kept: dict[str, list[np.ndarray]] = {"sess": [], "weights": [], "codes": [], "state_index": []}
+    kept: dict[str, list[np.ndarray]] = {
+        "sess": [],
+        "weights": [],
+        "codes": [],
+        "state_index": [],
+        "positions": [],
+    }
     units: list[ladder.Units] = []
     offset, last_code = 0, -1
     for ego in io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code):
@@ -241,8 +267,8 @@ def train_states(source: Path, sessions: pd.DataFrame, code: pd.Index, per_state
         last_code = int(sess[-1])
         weights = odd.state_weights(sess, ego["timestamp_s"].to_numpy(float))
         codes = odd.state_category_codes(sessions, ego)
-        kept["state_index"].append(ego["state_index"].to_numpy(np.int32))
         if per_state:
+            kept["state_index"].append(ego["state_index"].to_numpy(np.int32))
             kept["sess"].append(sess)
             kept["weights"].append(weights)
             kept["codes"].append(codes)
@@ -254,13 +280,22 @@ def train_states(source: Path, sessions: pd.DataFrame, code: pd.Index, per_state
                 pool[k] = np.cumsum(np.r_[pool[k], w[col == k]])[-1]
         u = ladder.make_units(sess, weights, codes, None)
         units.append(ladder.Units(u.session, u.start + offset, u.end + offset, u.hours, u.odd))
+        idx = ego["state_index"].to_numpy(np.int32)
+        ends = np.unique(np.r_[u.start, u.end - 1])
+        kept["state_index"].append(idx[ends])
+        kept["positions"].append(ends + offset)
         offset += len(sess)
     if not per_state:
         merged = ladder.Units(
             *(np.concatenate([getattr(u, f) for u in units]) for f in ("session", "start", "end", "hours")),
             np.concatenate([u.odd for u in units]) if units else np.zeros((0, ncol)),
         )
-        return TrainStates(np.concatenate(kept["state_index"]), pool / 3600.0, units=merged)
+        bounds = BoundaryStates(
+            np.concatenate(kept["positions"]) if units else np.zeros(0, np.int64),
+            np.concatenate(kept["state_index"]) if units else np.zeros(0, np.int32),
+            offset,
+        )
+        return TrainStates(bounds, pool / 3600.0, units=merged)
     sess = np.concatenate(kept["sess"])
     order = np.argsort(sess, kind="stable")  # chunks hold whole sessions, each sorted by state_index
     sess, weights = sess[order], np.concatenate(kept["weights"])[order]
