@@ -159,7 +159,20 @@ def session_cell_parts(
     # consecutive repeats first (10 Hz fixes stay ~20 states in a cell); the hash-based unique in merge_parts
     keep = np.ones(len(cells), dtype=bool)
     keep[1:] = (cells[1:] != cells[:-1]) | (g[1:] != g[:-1])
-    return CellParts(g[keep], cells[keep], fill_g, fill_c, points, fills)
+    # unique pairs of this part already (its sessions are whole, so no other part holds them): what the
+    # merge keeps of many chunks is then the incidences, not every run start of every state (same order)
+    runs = pd.DataFrame({"session": g[keep], "cell": cells[keep].astype(np.uint64)}).drop_duplicates()
+    fill = pd.DataFrame({"session": fill_g, "cell": np.asarray(fill_c).astype(np.uint64)})
+    seen = pd.MultiIndex.from_frame(runs)
+    fill = fill[~pd.MultiIndex.from_frame(fill).isin(seen)].drop_duplicates()
+    return CellParts(
+        runs["session"].to_numpy(),
+        runs["cell"].to_numpy(np.uint64),
+        fill["session"].to_numpy(),
+        fill["cell"].to_numpy(np.uint64),
+        points,
+        fills,
+    )
 
 
 def merge_parts(parts: list[CellParts]) -> Incidences:
