@@ -76,8 +76,11 @@ def growth_exponent(sizes: list[float], values: list[float]) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def measure(hours: float, root: Path, extra: list[str], rung: str, stages: list[str]) -> list[dict]:
-    """Every stage of one size, in order; stops at the first failing stage (its log tail printed)."""
+def measure(
+    hours: float, root: Path, extra: list[str], rung: str, stages: list[str], on_row=lambda rows: None
+) -> list[dict]:
+    """Every stage of one size, in order; stops at the first failing stage (its log tail printed).
+    ``on_row(rows)`` after every stage (the JSON is written then: a stage that finished counts)."""
     overrides = [*POSE_DENSE, f"world.hours={hours:g}", f"paths.root={root}", *extra]
     rows = []
     for stage in stages:
@@ -86,6 +89,7 @@ def measure(hours: float, root: Path, extra: list[str], rung: str, stages: list[
         root.mkdir(parents=True, exist_ok=True)
         r = run_child(cmd, log_path)
         rows.append({"hours": hours, "stage": stage, **r})
+        on_row(rows)
         log.info(
             "%6g h %-11s wall %7.1f s  cpu %7.1f s  peak RSS %5.2f GB  (load %.2f -> %.2f)%s",
             hours,
@@ -215,7 +219,17 @@ def main() -> None:
             extra.append("force=true")
         else:
             shutil.rmtree(folder, ignore_errors=True)
-        rows += measure(h, folder, extra, args.rung, stages)
+        done = list(rows)
+        rows += measure(
+            h,
+            folder,
+            extra,
+            args.rung,
+            stages,
+            lambda size_rows, done=done: write_json(
+                Path(args.out), machine, list(args.overrides), done + size_rows
+            ),
+        )
         if not (args.keep or args.reuse):
             shutil.rmtree(folder, ignore_errors=True)
         write_json(
