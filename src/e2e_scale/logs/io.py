@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +16,10 @@ import pyarrow.parquet as pq
 log = logging.getLogger(__name__)
 
 MAPS_DIR = "maps"
-#: rows read at a time when a table is scanned in chunks of whole sessions: ~150 MB of ego states in
-#: pandas, so a stage's peak memory does not grow with the hours of the log
-CHUNK_ROWS = 1_000_000
+#: rows read at a time when a table is scanned in chunks of whole sessions: ~40 MB of ego states in
+#: pandas (~7 h at 10 Hz), so a stage's peak memory does not grow with the hours of the log, and a
+#: 10 h log is already read in chunks of this size
+CHUNK_ROWS = 250_000
 FRAMES_DIR = "frames"
 GROUND_TRUTH_DIR = "ground_truth"
 LANE_ATTRIBUTES_FILE = "lane_attributes.parquet"
@@ -71,7 +73,10 @@ def scan_table(
     """A table's rows in file order, ``batch_rows`` (default :data:`CHUNK_ROWS`) at a time, reading only
     ``columns``."""
     for path in table_files(log_dir, name):
-        yield from pq.ParquetFile(path).iter_batches(batch_size=batch_rows or CHUNK_ROWS, columns=columns)
+        # pre_buffer=False: a pre-buffering reader keeps every row group it read until the scan ends
+        # (pyarrow 26), ~20-50 bytes per state: the memory would grow with the table after all
+        pf = pq.ParquetFile(path, pre_buffer=False)
+        yield from pf.iter_batches(batch_size=batch_rows or CHUNK_ROWS, columns=columns)
 
 
 def sessions_contiguous(log_dir: Path, name: str) -> bool:
@@ -135,6 +140,100 @@ def session_chunks(
         yield table.slice(0, cut).to_pandas()
     if carry is not None and carry.num_rows:
         yield carry.to_pandas()
+
+
+@dataclass(frozen=True)
+class RowGroups:
+    """Which Parquet row groups of a table hold each session's rows: what lets a task read its own sessions
+    without scanning the table (generate writes a row group per session; any layout works)."""
+
+    files: tuple[str, ...]  # the table's files, relative to the log folder, in read order
+    groups: dict[str, tuple[tuple[int, int], ...]]  # session -> ((file index, row group), ...) in order
+    others: tuple[tuple[int, int], ...] = ()  # row groups holding a row of no listed session (or null id)
+    rows: dict[str, int] = field(default_factory=dict)  # session -> its rows in the table
+
+    def chunks(self, sessions: Sequence[str], chunk_rows: int | None = None) -> list[list[str]]:
+        """``sessions`` (in their order) cut into runs of about ``chunk_rows`` rows (default
+        :data:`CHUNK_ROWS`) of this table, whole sessions each: what one chunk of work reads."""
+        limit = chunk_rows or CHUNK_ROWS
+        out: list[list[str]] = []
+        size = limit
+        for s in sessions:
+            if size >= limit:
+                out.append([])
+                size = 0
+            out[-1].append(s)
+            size += self.rows.get(s, 0)
+        return out
+
+    def subset(self, sessions: Iterable[str]) -> RowGroups:
+        """The index of ``sessions`` only: what one task carries."""
+        keep = [s for s in sessions if s in self.groups]
+        return RowGroups(self.files, {s: self.groups[s] for s in keep}, rows={s: self.rows[s] for s in keep})
+
+    def of(self, sessions: Iterable[str], others: bool = False) -> dict[int, tuple[int, ...]]:
+        """File index -> the row groups (ascending) that hold a row of ``sessions`` (and, with
+        ``others``, of the sessions the index was not told of)."""
+        picked = {g for s in sessions for g in self.groups.get(s, ())}
+        if others:
+            picked |= set(self.others)
+        out: dict[int, list[int]] = {}
+        for f, rg in sorted(picked):
+            out.setdefault(f, []).append(rg)
+        return {f: tuple(v) for f, v in out.items()}
+
+
+def row_groups(log_dir: Path, name: str, listed: Collection[str] | None = None) -> RowGroups:
+    """The :class:`RowGroups` of a per-session table, reading only ``session_id`` (one row group at a
+    time); with ``listed``, the row groups holding other (or null) ids are ``others``."""
+    files = table_files(log_dir, name)
+    known = None if listed is None else set(listed)
+    groups: dict[str, list[tuple[int, int]]] = {}
+    rows: dict[str, int] = {}
+    others: list[tuple[int, int]] = []
+    for f, path in enumerate(files):
+        pf = pq.ParquetFile(path)
+        for rg in range(pf.num_row_groups):
+            col = pf.read_row_group(rg, columns=["session_id"]).column(0)
+            if pa.types.is_dictionary(col.type):
+                col = col.cast(col.type.value_type)
+            counts = pc.value_counts(col.cast(pa.string()))
+            ids = counts.field("values").to_pylist()
+            for s, n in zip(ids, counts.field("counts").to_pylist(), strict=True):
+                if s is not None:
+                    groups.setdefault(s, []).append((f, rg))
+                    rows[s] = rows.get(s, 0) + n
+            if any(s is None or (known is not None and s not in known) for s in ids):
+                others.append((f, rg))
+    rel = tuple(str(p.relative_to(log_dir)) if p != Path(log_dir) / name else name for p in files)
+    return RowGroups(rel, {s: tuple(v) for s, v in groups.items()}, tuple(others), rows)
+
+
+def read_sessions(
+    log_dir: Path,
+    name: str,
+    columns: list[str],
+    sessions: Collection[str],
+    index: RowGroups | None = None,
+) -> pd.DataFrame:
+    """The rows of ``sessions`` in file order, reading only the row groups that hold them (``index``:
+    :func:`row_groups`, built once by the caller): the same frame as :func:`read_table` with ``sessions``,
+    at the memory and I/O of the selection, however many tasks read the table."""
+    index = index or row_groups(log_dir, name)
+    keep = pa.array(sorted(set(sessions)), pa.string())
+    tables = []
+    for f, groups in index.of(sessions).items():
+        table = pq.ParquetFile(Path(log_dir) / index.files[f]).read_row_groups(list(groups), columns=columns)
+        ids = table.column("session_id")
+        if pa.types.is_dictionary(ids.type):
+            ids = ids.cast(ids.type.value_type)
+        tables.append(table.filter(pc.fill_null(pc.is_in(ids.cast(pa.string()), value_set=keep), False)))
+    if not tables:
+        schema = pq.ParquetFile(Path(log_dir) / index.files[0]).schema_arrow if index.files else None
+        if schema is None:
+            return pd.DataFrame(columns=columns)
+        return schema.empty_table().select(columns).to_pandas()
+    return pa.concat_tables(tables).to_pandas()
 
 
 def save_vector_map(vec_map, path: Path) -> None:

@@ -87,10 +87,9 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     model, meta = load_trained(trained, rt.device)
     # the same config resolves the ladder and labels the train run was keyed by (and so trained on)
     ladder = registry.read("make-splits", cfg, overrides)
-    labels = registry.read("label", cfg, overrides).labels()
+    labelled = registry.read("label", cfg, overrides)
     source = registry.read("validate", cfg, overrides).camera_source("evaluate", list(cfg.cameras.views))
     frame_source = registry.get("frame-cache")
-    sessions, ego, frames = samples.read_log_tables(source)
     dense = registry.read("held-out-frames", cfg, overrides) if _dense(cfg) else None
     dense_frames = dense.frames() if dense is not None else None
     frames_of: dict[str, str] = {}  # where each split's frames came from
@@ -102,10 +101,18 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         ids = ladder.held_out(split)["session_id"].tolist()
         # the held-out sessions' dense frames where the world rendered them (held-out-frames), else the log's
         on_dense = dense is not None and split in dense.splits
-        split_frames = dense_frames if on_dense else frames
-        s = samples.build_samples(
-            ego, sessions, split_frames, labels, list(cfg.cameras.views), session_ids=ids
-        )
+        if on_dense:  # only the split's sessions are read: the held-out share of the log
+            sessions, ego, _log_frames = samples.read_log_tables(source, ids)
+            s = samples.build_samples(
+                ego, sessions, dense_frames, labelled.labels(ids), list(cfg.cameras.views), session_ids=ids
+            )
+        else:
+            s = samples.build_chunked(  # a chunk of sessions at a time: memory does not grow with the log
+                source,
+                lambda c: labelled.labels(c, frames_only=True),
+                list(cfg.cameras.views),
+                session_ids=ids,
+            )
         excluded[split] = {"samples": len(s), **s.excluded}
         frames_of[split] = "held-out-frames" if on_dense else "log"
         if not len(s):
