@@ -232,6 +232,9 @@ def test_sharded_world_trains_and_evaluates_to_the_same_metrics(tmp_path):
         "train.progress=false",
         "evaluate.figure_samples=2",
         "train.frame_cache=false",  # every batch decoded through the layout's reader
+        # val/test on the log's own frames (not held-out-frames' dense ones): evaluate reads the layout too
+        "held_out_frames.stride.val=null",
+        "held_out_frames.stride.test=null",
     ]
     base = ["profile=test", f"paths.root={tmp_path}"]
     metrics = {}
