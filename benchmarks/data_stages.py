@@ -31,6 +31,7 @@ from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import generate, label, registry, validate
 from e2e_scale.stages._shards import Plan, run_span
 from e2e_scale.stages.registry import artifact_for
+from e2e_scale.training.hardware import facts_line, machine_facts
 
 
 def composed(stage: str, overrides: list[str]):
@@ -89,6 +90,7 @@ def main() -> None:
     ap.add_argument("--scratch", default=None, help="where outputs go (a temporary folder by default)")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. world.hours=18")
     args = ap.parse_args()
+    print(f"machine: {facts_line(machine_facts(threads=1))}; load average (1 min) {os.getloadavg()[0]:.1f}")
     overrides = ["profile=demo", f"paths.root={args.root}", *args.overrides]
     scratch = Path(tempfile.mkdtemp(prefix="data-stages-", dir=args.scratch))
     shares = {"generate": args.generate_share, "validate": 1.0, "label": args.label_share}

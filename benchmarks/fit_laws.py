@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
 import tempfile
 import time
@@ -23,6 +24,7 @@ from e2e_scale.laws.bootstrap import BootstrapSpec
 from e2e_scale.laws.data import build_curves, validate_points
 from e2e_scale.laws.report import write_report
 from e2e_scale.laws.synthetic import paper_like_points
+from e2e_scale.training.hardware import facts_line, machine_facts
 
 TARGET_S = 60.0
 CURVES = {  # one 10-point curve per estimator, from the paper's parameters (M4: saturating both ends)
@@ -56,6 +58,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1, help="seeds per curve")
     ap.add_argument("--repeats", type=int, default=20, help="repeats of each single fit")
     args = ap.parse_args()
+    print(f"machine: {facts_line(machine_facts(threads=1))}; load average (1 min) {os.getloadavg()[0]:.1f}")
     logging.basicConfig(level=logging.ERROR)
 
     fits = single_fits(args.repeats)

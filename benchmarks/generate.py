@@ -21,6 +21,7 @@ import numpy as np
 from trajdata.maps.vec_map import VectorMap
 from trajdata.maps.vec_map_elements import MapElementType, RoadLane
 
+from e2e_scale.training.hardware import facts_line, machine_facts
 from e2e_scale.world.camera import Camera, camera_rig
 from e2e_scale.world.driving import plan_route, route_length_for, simulate_drive
 from e2e_scale.world.geography import REGIONS
@@ -287,6 +288,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--poses", type=int, default=400, help="poses per resolution (x3 cameras = frames)")
     args = parser.parse_args()
+    print(f"machine: {facts_line(machine_facts(threads=1))}; load average (1 min) {os.getloadavg()[0]:.1f}")
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
     vec_map, types = build_network()

@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from e2e_scale.training.hardware import facts_line, machine_facts
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -63,6 +65,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--overrides", default="", help="more overrides of the study, space-separated")
     args = ap.parse_args()
+    print(f"machine: {facts_line(machine_facts(threads=1))}; load average (1 min) {os.getloadavg()[0]:.1f}")
     cli = [sys.executable, "-m", "e2e_scale.cli"]
     extra = args.overrides.split() if args.overrides else []
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import resource
 import time
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from e2e_scale.geo import allocation, cells, clusters
 from e2e_scale.geo.odd import LAYOUT, resolve_targets
+from e2e_scale.training.hardware import facts_line, machine_facts
 
 PAPER_TARGETS = {
     "road_type": {"motorway": 0.36, "urban": 0.52, "residential": 0.08, "rural": 0.04},
@@ -130,6 +132,7 @@ def main() -> None:
     ap.add_argument("--districts", type=int, default=2_000)
     ap.add_argument("--points", type=int, default=16_000_000)
     args = ap.parse_args()
+    print(f"machine: {facts_line(machine_facts(threads=1))}; load average (1 min) {os.getloadavg()[0]:.1f}")
     bench_conversion(args.points)
     bench_components(args.sessions, args.incidences, args.districts)
     bench_networkx(1_000_000, args.districts)
