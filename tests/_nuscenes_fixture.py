@@ -8,7 +8,8 @@ east on their own road of the Boston map, 300 m apart, so a split puts them in s
 
 The map holds the awkward parts real expansions have: on road 0 a turn-only lane connector with a single
 successor, an oncoming lane sharing a divider with the driven lane, and a lane whose successor is a
-connector 1.5 km away (outside any scene's crop); on road 1 two parallel lanes that share no divider nodes
+connector that the expansion's layers lack (a dangling
+connectivity link); on road 1 two parallel lanes that share no divider nodes
 (no lateral link); on the other roads a same-direction neighbour sharing the divider. ``singapore=True``
 adds a scene in singapore-onenorth whose map expansion is missing. Used by tests/test_import_nuscenes.py and
 benchmarks/import.py.
@@ -176,7 +177,7 @@ def write_map(path: Path, roads: int, extra_lanes: int = 0) -> None:
         a_out = [c, "conn-0t"] if k == 0 else [c]
         m.straight(a, (300, y), (400, y), outgoing=a_out)
         m.straight(c, (400, y), (410, y), connector=True, incoming=[a], outgoing=[b])
-        b_out = ["conn-far"] if k == 0 else []  # conn-far lies 1.5 km east: outside every crop
+        b_out = ["conn-far"] if k == 0 else []  # a connector no layer holds: a dangling link
         m.straight(b, (410, y), (600, y), incoming=[c], outgoing=b_out)
         if k == 0:  # turn-only connector, one successor; the oncoming lane shares a's right divider
             m.right_turn("conn-0t", (400, y), 10.0, incoming=[a], outgoing=["lane-0r"])
@@ -186,7 +187,6 @@ def write_map(path: Path, roads: int, extra_lanes: int = 0) -> None:
             m.straight("lane-1p", (300, y + 3.5), (400, y + 3.5))
         else:  # a same-direction neighbour: its right divider is a's left one
             m.straight(f"lane-{k}n", (300, y + 3.5), (400, y + 3.5), right=m.divider(a, "left"))
-    m.straight("conn-far", (2100, road_y(0)), (2110, road_y(0)), connector=True, incoming=["lane-0b"])
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(m.json()))
 

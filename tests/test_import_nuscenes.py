@@ -101,7 +101,8 @@ def test_scenes_become_sessions_with_maps_and_cameras(imported: tuple[Path, Path
     sessions = pd.read_parquet(log_dir / "sessions.parquet")
     assert sessions["session_id"].tolist() == [f"scene-{k:04d}" for k in range(1, SCENES + 1)]
     s = sessions.iloc[0]
-    assert s["map_id"] == "nuscenes:scene-0001" and s["region"] == "boston-seaport" and s["country"] == "US"
+    assert (sessions["map_id"] == "nuscenes:boston-seaport").all()  # one map per location, not per scene
+    assert s["region"] == "boston-seaport" and s["country"] == "US"
     assert s["start_time_utc"] == pd.Timestamp(nf.T0_US, unit="us", tz="UTC")  # real Unix time
     ego = pd.read_parquet(log_dir / "ego_states.parquet")
     one = ego[ego["session_id"] == "scene-0001"]
@@ -126,7 +127,7 @@ def test_scenes_become_sessions_with_maps_and_cameras(imported: tuple[Path, Path
     summary = manifest(log_dir)["summary"]
     assert summary["dropped_or_repaired"] == {
         "images_nearest_no_state": 3 * 40 * SCENES,  # 241 images at 12 Hz against 201 states
-        "lane_refs_outside_map": 1,
+        "lane_refs_outside_map": 1,  # counted once for the location's map, not per scene
         "oncoming_neighbours_dropped": 2,
     }
     assert summary["dataset_version"].startswith(
@@ -135,28 +136,27 @@ def test_scenes_become_sessions_with_maps_and_cameras(imported: tuple[Path, Path
     assert "CC BY-NC-SA" in summary["license"]
 
 
-def test_map_crop_keeps_connectivity_and_derives_neighbours(imported: tuple[Path, Path]) -> None:
+def test_location_map_keeps_connectivity_and_derives_neighbours(imported: tuple[Path, Path]) -> None:
     _out, log_dir = imported
-    lanes = {lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:scene-0001")).lanes}
-    assert set(lanes) == {"lane-0a", "conn-0c", "lane-0b", "conn-0t", "lane-0r", "lane-0o"}  # no far lanes
+    assert sorted(p.name for p in (log_dir / "maps").iterdir()) == [
+        io.map_file(log_dir, "nuscenes:boston-seaport").name
+    ]
+    lanes = {lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:boston-seaport")).lanes}
+    roads = {f"lane-{k}{s}" for k in range(SCENES) for s in "ab"} | {f"conn-{k}c" for k in range(SCENES)}
+    assert set(lanes) == roads | {"conn-0t", "lane-0r", "lane-0o", "lane-1p", "lane-2n", "lane-3n"}
     assert lanes["lane-0a"].next_lanes == {"conn-0c", "conn-0t"}
     assert lanes["conn-0t"].next_lanes == {"lane-0r"} and lanes["lane-0r"].prev_lanes == {"conn-0t"}
-    assert lanes["lane-0b"].next_lanes == {"conn-far"}  # outside the crop: kept as stated, counted
+    assert lanes["lane-0b"].next_lanes == {"conn-far"}  # a lane the expansion lacks: kept as stated, counted
     assert not lanes["lane-0a"].adj_lanes_right and not lanes["lane-0o"].adj_lanes_right  # oncoming
     turn = lanes["conn-0t"].center.points[:, :2]  # the arcline path: a quarter circle of radius 10 m
     assert np.allclose(np.hypot(turn[:, 0] - 400.0, turn[:, 1] - 490.0), 10.0, atol=0.05)  # mm-stored
     assert np.allclose(turn[-1], [410.0, 490.0], atol=0.05) and len(turn) > 15
     assert np.hypot(*np.diff(turn, axis=0).T).max() <= 1.0
-    parallel = {
-        lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:scene-0002")).lanes
-    }
-    assert not parallel["lane-1a"].adj_lanes_left and not parallel["lane-1p"].adj_lanes_right
-    shared = {lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:scene-0003")).lanes}
-    assert shared["lane-2a"].adj_lanes_left == {"lane-2n"} and shared["lane-2n"].adj_lanes_right == {
-        "lane-2a"
-    }
+    assert not lanes["lane-1a"].adj_lanes_left and not lanes["lane-1p"].adj_lanes_right  # parallel, unlinked
+    assert lanes["lane-2a"].adj_lanes_left == {"lane-2n"} and lanes["lane-2n"].adj_lanes_right == {"lane-2a"}
     maps = pd.read_parquet(log_dir / "maps.parquet").set_index("map_id")
-    assert maps.loc["nuscenes:scene-0001", "origin_lat"] == pytest.approx(42.336849169438615)
+    assert maps.index.tolist() == ["nuscenes:boston-seaport"]
+    assert maps.loc["nuscenes:boston-seaport", "origin_lat"] == pytest.approx(42.336849169438615)
 
 
 def test_location_without_map_expansion(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
@@ -173,7 +173,7 @@ def test_location_without_map_expansion(tmp_path: Path, monkeypatch: pytest.Monk
     log_dir = artifact(tmp_path, "import")
     assert_contract_schema(log_dir)
     sessions = pd.read_parquet(log_dir / "sessions.parquet").set_index("session_id")
-    assert sessions.loc["scene-0001", "map_id"] == "nuscenes:scene-0001"
+    assert sessions.loc["scene-0001", "map_id"] == "nuscenes:boston-seaport"
     assert pd.isna(sessions.loc["scene-0002", "map_id"]) and sessions.loc["scene-0002", "country"] == "SG"
     ego = pd.read_parquet(log_dir / "ego_states.parquet").query("session_id == 'scene-0002'")
     assert ego["x"].iloc[0] == 0.0 and ego["y"].iloc[0] == 0.0  # the session frame at its first state
@@ -242,7 +242,7 @@ def test_nuscenes_import_validate_split_label_train(
     done = downstream(monkeypatch, out, fmt)
     assert (pd.read_parquet(done["validate"] / "sessions.parquet")["status"] == "ok").all()
     labels = pd.read_parquet(done["label"] / "labels.parquet")
-    assert (labels["status"] == "labelled").mean() > 0.8  # the lanes of the crops hold every scene
+    assert (labels["status"] == "labelled").mean() > 0.8  # the location's map holds every scene's lanes
     common = [f"paths.root={out}", "profile=test", *fmt]
     assert run(monkeypatch, "make-splits", *common) == 0
     train = ["cameras=three", "dataset.name=0.005h", "dataset.hours=0.005", "model.planner_width=64"]
@@ -269,5 +269,6 @@ def test_sharded_nuscenes_import_equals_the_whole_one(
         pd.testing.assert_frame_equal(
             pd.read_parquet(whole / f"{table}.parquet"), pd.read_parquet(merged / f"{table}.parquet")
         )
-    assert len(list((merged / "maps").iterdir())) == 3
+    assert len(list((merged / "maps").iterdir())) == 1  # both parts wrote the location's map: one file
+    assert manifest(whole)["summary"]["dropped_or_repaired"] == manifest(merged)["summary"]["dropped_or_repaired"]
     assert all((merged / p).is_file() for p in pd.read_parquet(merged / "frames.parquet")["path"])

@@ -70,6 +70,9 @@ class MapOut:
     origin_lon: float
     region: str = UNKNOWN
     country: str = ""
+    #: what building the map dropped or repaired: counted once per map id in the artifact, however many
+    #: units or tasks carry it (a location's map shared by its scenes)
+    stats: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass

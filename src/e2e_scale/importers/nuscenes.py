@@ -7,11 +7,11 @@ Each scene (``scene.json``; 20 s in the real dataset) is a unit and becomes one 
   location's global frame (metres east/north of the map's south-western corner), resampled to 10 Hz;
 * lat/lon: the devkit's own conversion (``nuscenes.scripts.export_poses``: the location's reference
   coordinate ``REFERENCE_COORDINATES`` and a great-circle destination on its 6,378,137 m sphere);
-* map: the map expansion (``maps/expansion/<location>.json``, ``NuScenesMap``) cropped to the scene's
-  poses plus ``format.map_margin_m``: car lanes and lane connectors with centre lines discretised from
-  their arcline paths (``arcline_path_utils.discretize_lane``), successors and predecessors from the
-  connectivity layer, left/right neighbours where two lanes share lane-divider nodes (the expansion
-  states no lateral links); ``nuscenes:<scene>`` in the global frame of its location;
+* map: one per location, ``nuscenes:<location>`` in its global frame, from the map expansion
+  (``maps/expansion/<location>.json``, ``NuScenesMap``): every car lane and lane connector with its centre
+  line discretised from its arcline paths (``arcline_path_utils.discretize_lane``), successors and
+  predecessors from the connectivity layer, left/right neighbours where two lanes share lane-divider
+  nodes (the expansion states no lateral links); built once per process, written once per task;
 * cameras: ``CAM_FRONT``, ``CAM_FRONT_LEFT``, ``CAM_FRONT_RIGHT`` as ``front``, ``left``, ``right`` with
   intrinsics and extrinsics from ``calibrated_sensor``; the image (12 Hz, key frame or sweep) nearest each
   kept state within ``format.max_frame_offset_s``.
@@ -31,8 +31,8 @@ import numpy as np
 
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit
-from e2e_scale.importers.maps import lane_graph_stats, tidy, vector_map
-from e2e_scale.importers.nuscenes_map import location_map, scene_lanes
+from e2e_scale.importers.maps import vector_map
+from e2e_scale.importers.nuscenes_map import location_lanes, location_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 
 log = logging.getLogger(__name__)
@@ -72,7 +72,6 @@ class NuScenesFormat(Format):
     frame_stride: int = 1  # a frame every n-th state [states]
     max_frame_offset_s: float = 0.05  # an image further than this from a state's time is not its frame [s]
     maps: str = "required"  # required | where_present (no map where the expansion is missing) | none
-    map_margin_m: float = 50.0  # a scene's map: lanes within this distance of its poses' bounding box [m]
     lane_resolution_m: float = 1.0  # arcline paths discretised at this spacing (<= 1 cm off a 10 m arc) [m]
     road_type: str = UNKNOWN  # road type of every state (nuScenes says none; its scenes are urban) [class]
 
@@ -82,8 +81,8 @@ class NuScenesFormat(Format):
             raise UserError("format (nuscenes): need rate_hz > 0, frame_stride >= 1, max_frame_offset_s > 0")
         if self.maps not in MAP_MODES:
             raise UserError(f"format.maps={self.maps}: choose one of {', '.join(MAP_MODES)}")
-        if self.map_margin_m < 0 or self.lane_resolution_m <= 0:
-            raise UserError("format (nuscenes): need map_margin_m >= 0 and lane_resolution_m > 0")
+        if self.lane_resolution_m <= 0:
+            raise UserError("format (nuscenes): need lane_resolution_m > 0")
 
     def table_root(self, source: Path) -> Path:
         """``<source>/<version>/`` with every table; one line naming what is missing otherwise."""
@@ -184,19 +183,12 @@ class NuScenesFormat(Format):
         )
         expansion = source / "maps" / "expansion" / f"{location}.json"
         if self.maps != "none" and expansion.is_file():
-            map_id = f"nuscenes:{unit.id}"
-            lm = location_map(source, location)
-            lanes = scene_lanes(lm, track, self.map_margin_m, conv, self.lane_resolution_m)
-            conv.stats.update({k: v for k, v in lane_graph_stats(lanes).items() if v})
-            for k, v in tidy(lanes).items():
-                conv.count(k, v)
-            if lanes:
-                lat0, lon0 = reference_coordinate(location)
-                vm = vector_map(map_id, lanes)
-                conv.maps.append(MapOut(map_id, vm, lat0, lon0, region=location, country=session.country))
-                session.map_id = map_id
+            out = location_map_out(source, location, self.lane_resolution_m)
+            if out is not None:
+                conv.maps.append(out)
+                session.map_id = out.map_id
             else:
-                conv.count("scenes_without_lanes_nearby")
+                conv.count("scenes_at_locations_without_car_lanes")
         elif self.maps == "required":
             raise UserError(f"import format=nuscenes: {expansion} is missing; download the map expansion")
         elif self.maps == "where_present":
@@ -252,6 +244,26 @@ def _database(source: Path, version: str):
         nusc.scene_by_name = {s["name"]: s for s in nusc.scene}
         _DATABASES[key] = nusc
     return _DATABASES[key]
+
+
+def location_map_out(source: Path, location: str, resolution_m: float) -> MapOut | None:
+    """The location's map (``nuscenes:<location>``), built once per process and resolution; None where
+    the location has no car lane. What building it dropped or repaired rides on the map (counted once per
+    map, however many tasks write it)."""
+    key = (str(source), location, resolution_m)
+    if key not in _MAP_OUTS:
+        lanes, stats = location_lanes(location_map(source, location), resolution_m)
+        out = None
+        if lanes:
+            map_id = f"nuscenes:{location}"
+            lat0, lon0 = reference_coordinate(location)
+            country = COUNTRY.get(location, "SG")
+            out = MapOut(map_id, vector_map(map_id, lanes), lat0, lon0, location, country, stats)
+        _MAP_OUTS[key] = out
+    return _MAP_OUTS[key]
+
+
+_MAP_OUTS: dict[tuple[str, str, float], MapOut | None] = {}
 
 
 def sample_data_chain(nusc, token: str) -> list[dict]:

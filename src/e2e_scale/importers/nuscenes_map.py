@@ -1,5 +1,11 @@
 """nuScenes' map expansion for ``format=nuscenes``: a location's lanes and lane connectors (the devkit's
-``NuScenesMap``), cropped to a scene, with connectivity and divider-derived neighbours."""
+``NuScenesMap``) as one map of the location, with connectivity and divider-derived neighbours.
+
+One map per location, built once per process and written once per import task: every scene of the
+location references it. A crop per scene discretised and serialised the same lanes again for each scene
+that crossed them (a real scene's crop holds ~45 lanes, ~200 states); the location's map is the same in
+every task, however the scenes were cut over tasks and jobs, so a sharded import equals the whole one.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import Converted
-from e2e_scale.importers.maps import Lane
+from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy
 
 #: a lane polygon's width (area / centre length) outside this range is not trusted [m]; the default then
 LANE_WIDTH_M = (2.0, 6.0, 3.5)
@@ -17,7 +22,7 @@ LANE_WIDTH_M = (2.0, 6.0, 3.5)
 
 class LocationMap:
     """A location's map expansion, loaded once per process: the devkit's ``NuScenesMap``, each lane's and
-    connector's bounding box (from its polygon) for cropping, and discretised centre lines as needed."""
+    connector's polygon (for its width), and the location's lanes once built (:func:`location_lanes`)."""
 
     def __init__(self, source: Path, location: str) -> None:
         from nuscenes.map_expansion.map_api import NuScenesMap
@@ -30,13 +35,12 @@ class LocationMap:
         m = self.nmap
         nodes = {n["token"]: (n["x"], n["y"]) for n in m.node}
         self.records = [(r, "lane") for r in m.lane] + [(r, "lane_connector") for r in m.lane_connector]
-        boxes, self.polygons = [], []
-        for rec, _ in self.records:
-            pts = np.array([nodes[t] for t in m.get("polygon", rec["polygon_token"])["exterior_node_tokens"]])
-            self.polygons.append(pts)
-            boxes.append([*pts.min(axis=0), *pts.max(axis=0)])
-        self.boxes = np.array(boxes, dtype=float).reshape(-1, 4)
-        self._geometry: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.polygons = [
+            np.array([nodes[t] for t in m.get("polygon", rec["polygon_token"])["exterior_node_tokens"]])
+            for rec, _ in self.records
+        ]
+        #: resolution [m] -> the location's lanes and what building them dropped or repaired
+        self.built: dict[float, tuple[list[Lane], dict[str, int]]] = {}
         # lane-divider nodes -> (lane, side) that reference them: lanes sharing a divider are neighbours
         self.divider: dict[str, list[tuple[str, str]]] = {}
         for rec in m.lane:
@@ -46,21 +50,17 @@ class LocationMap:
 
     def geometry(self, i: int, resolution_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centre line, left and right edge [m] of record ``i`` (a lane or connector), from its arcline
-        paths, computed once per process: neighbouring scenes crop the same lanes."""
-        key = (i, resolution_m)
-        if key not in self._geometry:
-            from nuscenes.map_expansion.arcline_path_utils import discretize_lane
+        paths (the devkit's ``discretize_lane``)."""
+        from nuscenes.map_expansion.arcline_path_utils import discretize_lane
 
-            token = self.records[i][0]["token"]
-            poses = discretize_lane(self.nmap.arcline_path_3.get(token, []), resolution_meters=resolution_m)
-            pts = np.array(poses, dtype=float).reshape(-1, 3)[:, :2]
-            if len(pts) > 1:
-                pts = pts[np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])]
-            if len(pts) < 2:
-                self._geometry[key] = (pts, pts, pts)
-            else:
-                self._geometry[key] = (pts, *offset_edges(pts, lane_width(self.polygons[i], pts)))
-        return self._geometry[key]
+        token = self.records[i][0]["token"]
+        poses = discretize_lane(self.nmap.arcline_path_3.get(token, []), resolution_meters=resolution_m)
+        pts = np.array(poses, dtype=float).reshape(-1, 3)[:, :2]
+        if len(pts) > 1:
+            pts = pts[np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])]
+        if len(pts) < 2:
+            return pts, pts, pts
+        return (pts, *offset_edges(pts, lane_width(self.polygons[i], pts)))
 
 
 def location_map(source: Path, location: str) -> LocationMap:
@@ -89,25 +89,29 @@ def lane_width(polygon: np.ndarray, center: np.ndarray) -> float:
     return w if lo <= w <= hi else default
 
 
-def scene_lanes(lm: LocationMap, track, margin_m: float, conv: Converted, resolution_m: float = 1.0):
-    """The car lanes and lane connectors whose polygons come within ``margin_m`` of the scene's poses,
-    with the connectivity layer's links (to lanes outside the crop too) and divider-derived neighbours."""
+def location_lanes(lm: LocationMap, resolution_m: float = 1.0) -> tuple[list[Lane], dict[str, int]]:
+    """The location's car lanes and lane connectors with the connectivity layer's links and divider-derived
+    neighbours, tidied (``maps.tidy``), and the counts of what was left out or repaired; built once per
+    process and resolution (the scenes of a location share them)."""
+    if resolution_m in lm.built:
+        return lm.built[resolution_m]
     m = lm.nmap
-    box = np.array([track.x.min() - margin_m, track.y.min() - margin_m, track.x.max(), track.y.max()])
-    box[2:] += margin_m
-    b = lm.boxes
-    inside = (b[:, 0] <= box[2]) & (b[:, 2] >= box[0]) & (b[:, 1] <= box[3]) & (b[:, 3] >= box[1])
+    stats: dict[str, int] = {}
+
+    def count(what: str, n: int = 1) -> None:
+        if n:
+            stats[what] = stats.get(what, 0) + int(n)
+
     lanes, bikes = [], set()
-    for i in np.flatnonzero(inside):
-        rec, layer = lm.records[i]
+    for i, (rec, layer) in enumerate(lm.records):
         token = rec["token"]
         if layer == "lane" and rec.get("lane_type", "CAR") != "CAR":
             bikes.add(token)
-            conv.count("lanes_not_for_cars")
+            count("lanes_not_for_cars")
             continue
-        center, left, right = lm.geometry(int(i), resolution_m)
+        center, left, right = lm.geometry(i, resolution_m)
         if len(center) < 2:
-            conv.count("lanes_without_arcline_path")
+            count("lanes_without_arcline_path")
             continue
         links = m.connectivity.get(token, {})
         lane = Lane(
@@ -124,7 +128,10 @@ def scene_lanes(lm: LocationMap, track, margin_m: float, conv: Converted, resolu
     for lane in lanes:  # bike lanes left out take their links with them
         for attr in ("next", "prev", "left_adj", "right_adj"):
             setattr(lane, attr, getattr(lane, attr) - bikes)
-    return lanes
+    for k, v in {**lane_graph_stats(lanes), **tidy(lanes)}.items():
+        count(k, v)
+    lm.built[resolution_m] = (lanes, dict(sorted(stats.items())))
+    return lm.built[resolution_m]
 
 
 def neighbours(lm: LocationMap, rec: dict) -> tuple[set[str], set[str]]:

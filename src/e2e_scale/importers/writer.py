@@ -45,6 +45,8 @@ class TaskResult:
     cameras: pd.DataFrame
     maps: pd.DataFrame
     stats: dict[str, int] = field(default_factory=dict)
+    #: map id -> what building that map dropped or repaired (counted once per map over all tasks)
+    map_stats: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def ego_table(sessions: list[Session]) -> pd.DataFrame:
@@ -119,6 +121,7 @@ def run_task(task: ImportTask) -> TaskResult:
     source = Path(task.source)
     sessions, egos, frames, cameras, maps = [], [], [], [], []
     stats: dict[str, int] = {}
+    map_stats: dict[str, dict[str, int]] = {}  # the maps this task wrote, once each (a location's map)
     frame_out = framestore.frame_writer(
         out, link=task.link_frames, layout=task.frames_layout, shard_bytes=task.shard_bytes
     )
@@ -127,7 +130,10 @@ def run_task(task: ImportTask) -> TaskResult:
         for k, v in conv.stats.items():
             stats[k] = stats.get(k, 0) + v
         for m in conv.maps:
-            io.save_vector_map(m.vector_map, io.map_file(out, m.map_id))
+            if m.map_id in map_stats:  # shared by the task's earlier units: written once
+                continue
+            map_stats[m.map_id] = dict(m.stats)
+            _save_map(m.vector_map, io.map_file(out, m.map_id))
             maps.append(
                 {
                     "map_id": m.map_id,
@@ -167,7 +173,18 @@ def run_task(task: ImportTask) -> TaskResult:
         cameras=cam,
         maps=_frame(maps, schema.MAPS),
         stats=stats,
+        map_stats=map_stats,
     )
+
+
+def _save_map(vec_map, path: Path) -> None:
+    """Write a map through a temporary name: worker processes of one job that share a map (a location's)
+    write the same bytes to the same path, and a reader never sees a half-written file."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    io.save_vector_map(vec_map, tmp)
+    os.replace(tmp, path)
 
 
 def _concat(frames: list[pd.DataFrame]) -> pd.DataFrame:
@@ -213,11 +230,15 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
 
 
 def merged_stats(results: list[TaskResult]) -> dict[str, int]:
-    """What every task dropped or repaired, summed by reason."""
+    """What every task dropped or repaired, summed by reason; a map's own counts once per map id."""
     stats: dict[str, int] = {}
+    seen: set[str] = set()
     for r in results:
-        for k, v in r.stats.items():
-            stats[k] = stats.get(k, 0) + v
+        per_map = [s for map_id, s in getattr(r, "map_stats", {}).items() if map_id not in seen]
+        seen.update(getattr(r, "map_stats", {}))
+        for part in (r.stats, *per_map):
+            for k, v in part.items():
+                stats[k] = stats.get(k, 0) + v
     return dict(sorted(stats.items()))
 
 
