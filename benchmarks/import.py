@@ -2,15 +2,15 @@
 
 Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
 larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
-length) without cameras, nuScenes scenes of 20 s (their real length) each with its map crop (tests/
-_nuscenes_fixture.py), INTERACTION cases read by trajdata. A unit is converted once untimed first (the
+length) without cameras, nuScenes scenes of 20 s (their real length) on the location's map (tests/
+_nuscenes_fixture.py: a road per scene, so the map grows with the scenes), INTERACTION cases read by trajdata. A unit is converted once untimed first (the
 process's set-up: importing trajdata, torch and the dataset's package, loading the nuScenes tables and map
 expansion), then every unit is converted as an import task does it (maps written, tables built) and the
 tables written as the artifact's finish does; listing the units is timed too (column "listing": its share
 of the CPU s; for trajdata that is its reader parsing the raw files into its cache, a real part of an
 import, done once). Speeds are per CPU-second of this process (one core; robust to other load), the
-fastest of --repeat (3) conversions, wall time beside; nuScenes' first conversion ("cold": no lane
-geometry shared yet) is shown apart. Each importer runs at two sizes, so the cost per state shows whether
+fastest of --repeat (3) conversions, wall time beside; nuScenes' first conversion ("cold": each
+location's map built in the timed conversion, as once per import process) is shown apart. Each importer runs at two sizes, so the cost per state shows whether
 it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
 With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second,
 hard-linked (the default) and copied.
@@ -91,8 +91,8 @@ def nuscenes_source(folder: Path, scale: int, cameras: bool = False) -> tuple[ob
 
 
 def nuscenes_dense_source(folder: Path, scale: int) -> tuple[object, Path]:
-    """As ``nuscenes_source`` with 16 more lane/connector/lane triples beside each road: about 45 lanes a
-    crop, a real scene's density (the fixture's own crops hold 4-6)."""
+    """As ``nuscenes_source`` with 16 more lane/connector/lane triples beside each road: about 45 lanes
+    within 50 m of a scene, a real scene's density (the fixture's own roads hold 4-6)."""
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
@@ -122,8 +122,8 @@ SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "nuscenes-dense": nuscenes_dense_source,
     "trajdata": trajdata_source,
 }
-#: formats whose process keeps what scenes share (nuScenes' lane geometry per location): timed a second
-#: time ("warm"), as when scenes of one city cross the same streets (the first pass: none shared)
+#: formats whose process keeps what scenes share (nuScenes' map of each location, built once per process):
+#: timed cold (the map built inside the timed conversion) and warm (built; written once per task still)
 WARM_PASS = {"nuscenes", "nuscenes-dense"}
 #: the formats with cameras: frames placed per second, hard-linked and copied
 WITH_FRAMES = {"av2": ("av2 + 3 cameras", av2_source), "nuscenes": ("nuscenes + 3 cameras", nuscenes_source)}
@@ -144,7 +144,19 @@ def _timed_save(save: Callable) -> Callable:
 writer_io.save_vector_map = _timed_save(writer_io.save_vector_map)
 
 
-def timed_import(fmt, source: Path, out: Path, link: bool = True, repeat: int = 1) -> dict[str, float]:
+def forget_shared() -> None:
+    """Drop what a process keeps across units (nuScenes' location maps, built once per process), keeping
+    the loaded tables and map expansions: the "cold" pass then times building each location's map."""
+    from e2e_scale.importers import nuscenes, nuscenes_map
+
+    nuscenes._MAP_OUTS.clear()
+    for lm in nuscenes_map._MAPS.values():
+        lm.built.clear()
+
+
+def timed_import(
+    fmt, source: Path, out: Path, link: bool = True, repeat: int = 1, cold: bool = False
+) -> dict[str, float]:
     """Convert every unit (after one untimed warm-up) and write the tables: states, frames, CPU s, wall s,
     the CPU s of those that went into serialising maps, and the CPU s of listing the units (for trajdata:
     its reader parsing the raw files into its cache, done once), which the CPU s include. The conversion
@@ -155,6 +167,8 @@ def timed_import(fmt, source: Path, out: Path, link: bool = True, repeat: int = 
     warm = out.parent / f"{out.name}-warm"
     run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
     shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
+    if cold:
+        forget_shared()
     best: dict[str, float] = {}
     for _ in range(repeat):
         shutil.rmtree(out, ignore_errors=True)
@@ -202,7 +216,7 @@ def main() -> None:
                 passes = ([(f"{name} cold", 1)] if name in WARM_PASS else []) + [(name, args.repeat)]
                 for k, (label, repeat) in enumerate(passes):
                     out = Path(tmp) / f"{name}-{scale}" / f"out{k}"
-                    r = timed_import(fmt, source, out, repeat=repeat)
+                    r = timed_import(fmt, source, out, repeat=repeat, cold=label.endswith("cold"))
                     rate = r["states"] / r["cpu"]
                     ok = "ok" if rate >= TARGET else "BELOW"
                     print(

@@ -141,7 +141,8 @@ def test_location_map_keeps_connectivity_and_derives_neighbours(imported: tuple[
     assert sorted(p.name for p in (log_dir / "maps").iterdir()) == [
         io.map_file(log_dir, "nuscenes:boston-seaport").name
     ]
-    lanes = {lane.id: lane for lane in io.load_vector_map(io.map_file(log_dir, "nuscenes:boston-seaport")).lanes}
+    vec_map = io.load_vector_map(io.map_file(log_dir, "nuscenes:boston-seaport"))
+    lanes = {lane.id: lane for lane in vec_map.lanes}
     roads = {f"lane-{k}{s}" for k in range(SCENES) for s in "ab"} | {f"conn-{k}c" for k in range(SCENES)}
     assert set(lanes) == roads | {"conn-0t", "lane-0r", "lane-0o", "lane-1p", "lane-2n", "lane-3n"}
     assert lanes["lane-0a"].next_lanes == {"conn-0c", "conn-0t"}
@@ -270,5 +271,6 @@ def test_sharded_nuscenes_import_equals_the_whole_one(
             pd.read_parquet(whole / f"{table}.parquet"), pd.read_parquet(merged / f"{table}.parquet")
         )
     assert len(list((merged / "maps").iterdir())) == 1  # both parts wrote the location's map: one file
-    assert manifest(whole)["summary"]["dropped_or_repaired"] == manifest(merged)["summary"]["dropped_or_repaired"]
+    stats = [manifest(art)["summary"]["dropped_or_repaired"] for art in (whole, merged)]
+    assert stats[0] == stats[1]  # the map's counts once, though both parts built it
     assert all((merged / p).is_file() for p in pd.read_parquet(merged / "frames.parquet")["path"])
