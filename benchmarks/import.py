@@ -1,22 +1,27 @@
 """Speed of `e2e-scale import` (issue #15): 10 Hz states written per second per core, for each importer.
 
-Each importer converts its test fixture (tests/test_import*.py writes them in the vendor's layout), made
-larger: GNSS traces of 30 min at 1 Hz, copies of the CommonRoad scenario, AV2 logs of 15 s (their real
-length) without cameras, nuScenes scenes of 20 s (their real length) on the location's map (tests/
-_nuscenes_fixture.py: a road per scene, so the map grows with the scenes), INTERACTION cases read by trajdata. A unit is converted once untimed first (the
-process's set-up: importing trajdata, torch and the dataset's package, loading the nuScenes tables and map
-expansion), then every unit is converted as an import task does it (maps written, tables built) and the
-tables written as the artifact's finish does; listing the units is timed too (column "listing": its share
-of the CPU s; for trajdata that is its reader parsing the raw files into its cache, a real part of an
-import, done once). Speeds are per CPU-second of this process (one core; robust to other load), the
+Each importer converts a fixture in its vendor's layout, made larger: GNSS traces of 30 min at 1 Hz;
+CommonRoad scenarios at NGSIM US-101's scale (tests/_commonroad_fixture.py: 100 cars of up to 40 s at
+10 Hz on one freeway network; "commonroad-small": copies of the test's 2-vehicle scenario, mostly fixed
+cost per file); AV2 logs of 15 s (their real length) without cameras; nuScenes scenes of 20 s (their
+real length) on the location's map (tests/_nuscenes_fixture.py: a road per scene, so the map grows with
+the scenes; "-dense": ~45 lanes within 50 m of a scene); INTERACTION cases read by trajdata. A unit is
+converted once untimed first (the process's set-up: importing trajdata, torch and the dataset's package,
+loading the nuScenes tables and map expansion), then every unit is converted as an import task does it
+(maps written, tables built) and the tables written as the artifact's finish does; listing the units is
+timed too (column "listing": its share of the CPU s; for trajdata's first read that is its reader
+parsing the raw files into its cache, done once per dataset; "trajdata cached" is an import after that).
+Column "reader": the share of commonroad-io's own CommonRoadFileReader.open, whose speed alone is
+printed under the row. Speeds are per CPU-second of this process (one core; robust to other load), the
 fastest of --repeat (3) conversions, wall time beside; nuScenes' first conversion ("cold": each
-location's map built in the timed conversion, as once per import process) is shown apart. Each importer runs at two sizes, so the cost per state shows whether
-it stays flat as the work grows (10 -> 100 -> 1,000 h is then that times the hours).
+location's map built in the timed conversion, as once per import process) is shown apart. Each importer
+runs at two sizes, so the cost per state shows whether it stays flat as the work grows (10 -> 100 ->
+1,000 h is then that times the hours).
 With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second,
 hard-linked (the default) and copied.
 Target: >= 20,000 states/s/core without frames.
 
-    .venv/bin/python benchmarks/import.py [--formats gnss,av2,nuscenes,nuscenes-dense,trajdata] [--scales 1,4]
+    .venv/bin/python benchmarks/import.py [--formats gnss,commonroad,av2,nuscenes,trajdata] [--scales 1,4]
 """
 
 from __future__ import annotations
@@ -60,7 +65,21 @@ def gnss_source(folder: Path, scale: int) -> tuple[object, Path]:
 
 
 def commonroad_source(folder: Path, scale: int) -> tuple[object, Path]:
-    """10 x scale copies of the test's CommonRoad scenario (2 vehicles, 7 lanelets)."""
+    """``scale`` copies of a scenario at NGSIM US-101's scale (tests/_commonroad_fixture.py: one freeway
+    network of 24 lanelets, 100 cars with trajectories of up to 40 s at 10 Hz, ~27,000 states): what
+    recorded traffic costs per state."""
+    import _commonroad_fixture as crf
+    from e2e_scale.importers.commonroad import CommonRoadFormat
+
+    crf.write_freeway(folder / "USA_US101-1_1_T-1.xml")
+    for k in range(2, scale + 1):
+        shutil.copy(folder / "USA_US101-1_1_T-1.xml", folder / f"USA_US101-{k}_1_T-1.xml")
+    return CommonRoadFormat(), folder
+
+
+def commonroad_small_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """10 x scale copies of the test's scenario (2 vehicles of 11 s and 8 s at 25 Hz, 7 lanelets): mostly
+    the fixed cost per file (reading the map, the file's header), not a real scenario's per-state cost."""
     import test_import_commonroad as cr
     from e2e_scale.importers.commonroad import CommonRoadFormat
 
@@ -117,6 +136,7 @@ def trajdata_source(folder: Path, scale: int) -> tuple[object, Path]:
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
+    "commonroad-small": commonroad_small_source,
     "av2": av2_source,
     "nuscenes": nuscenes_source,
     "nuscenes-dense": nuscenes_dense_source,
@@ -143,6 +163,36 @@ def _timed_save(save: Callable) -> Callable:
 
 writer_io.save_vector_map = _timed_save(writer_io.save_vector_map)
 
+READER = {"cpu": 0.0, "states": 0}  # commonroad-io's CommonRoadFileReader.open: CPU s, source states read
+
+
+def _patch_commonroad_reader() -> None:
+    """Time commonroad-io's own reader inside the conversion, and count the source states it built."""
+    try:
+        from commonroad.common.file_reader import CommonRoadFileReader
+    except ImportError:
+        return
+    original = CommonRoadFileReader.open
+
+    def timed_open(self, *args, **kwargs):
+        c0 = time.process_time()
+        out = original(self, *args, **kwargs)
+        READER["cpu"] += time.process_time() - c0
+        for o in out[0].dynamic_obstacles:
+            trajectory = getattr(o.prediction, "trajectory", None)
+            READER["states"] += 1 + (len(trajectory.state_list) if trajectory is not None else 0)
+        return out
+
+    CommonRoadFileReader.open = timed_open
+
+
+def forget_trajdata_cache_lookup() -> None:
+    """Forget which trajdata cache this process found: the next listing looks it up again (fingerprints
+    the folder, reads the scene list), as a second import of the same dataset does."""
+    from e2e_scale.importers import trajdata as td
+
+    td._CACHES.clear()
+
 
 def forget_shared() -> None:
     """Drop what a process keeps across units (nuScenes' location maps, built once per process), keeping
@@ -155,31 +205,41 @@ def forget_shared() -> None:
 
 
 def timed_import(
-    fmt, source: Path, out: Path, link: bool = True, repeat: int = 1, cold: bool = False
+    fmt, source: Path, out: Path, link: bool = True, repeat: int = 1, mode: str = ""
 ) -> dict[str, float]:
     """Convert every unit (after one untimed warm-up) and write the tables: states, frames, CPU s, wall s,
     the CPU s of those that went into serialising maps, and the CPU s of listing the units (for trajdata:
     its reader parsing the raw files into its cache, done once), which the CPU s include. The conversion
-    runs ``repeat`` times and the fastest counts (on a shared machine the others carry its load)."""
+    runs ``repeat`` times and the fastest counts (on a shared machine the others carry its load).
+    ``mode``: "cold" (nuScenes: forget the location maps after the warm-up), "cached" (trajdata: its
+    cache is on disk from a first read, found again by the listing)."""
+    if mode == "cached":
+        forget_trajdata_cache_lookup()
     u0 = time.process_time()
     units = fmt.units(source)
     units_cpu = time.process_time() - u0
     warm = out.parent / f"{out.name}-warm"
     run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
     shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
-    if cold:
+    if mode == "cold":
         forget_shared()
     best: dict[str, float] = {}
     for _ in range(repeat):
         shutil.rmtree(out, ignore_errors=True)
         out.mkdir(parents=True)
         MAP_CPU[0] = 0.0
+        READER.update(cpu=0.0, states=0)
         c0, w0 = time.process_time(), time.perf_counter()
         result = run_task(ImportTask(fmt, str(source), units, str(out), link))
         counts = write_log([result], out, source)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
         if not best or cpu < best["conversion_cpu"]:
-            best = {"conversion_cpu": cpu, "wall": wall, "map_cpu": MAP_CPU[0]}
+            best = {
+                "conversion_cpu": cpu,
+                "wall": wall,
+                "map_cpu": MAP_CPU[0],
+                **{f"reader_{k}": v for k, v in READER.items()},
+            }
     return {
         "units": len(units),
         "states": counts["ego_states"],
@@ -188,21 +248,35 @@ def timed_import(
         "units_cpu": units_cpu,
         "wall": best["wall"],
         "map_cpu": best["map_cpu"],
+        "reader_cpu": best["reader_cpu"],
+        "reader_states": best["reader_states"],
     }
+
+
+def passes(name: str, repeat: int) -> list[tuple[str, int, str]]:
+    """(row label, conversions, mode) of a format's timed passes."""
+    if name in WARM_PASS:
+        return [(f"{name} cold", 1, "cold"), (name, repeat, "")]
+    if name == "trajdata":  # its reader fills its cache on the first read; an import after that reads it
+        return [("trajdata 1st read", 1, ""), ("trajdata cached", repeat, "cached")]
+    return [(name, repeat, "")]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--formats", default="gnss,commonroad,av2,nuscenes,nuscenes-dense,trajdata")
+    parser.add_argument(
+        "--formats", default="gnss,commonroad,commonroad-small,av2,nuscenes,nuscenes-dense,trajdata"
+    )
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     parser.add_argument("--repeat", type=int, default=3, help="conversions per size; the fastest counts")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    _patch_commonroad_reader()
     print(facts_line(machine_facts()))
     scales = [int(s) for s in args.scales.split(",")]
     print(
         f"{'importer':<22}{'scale':>6}{'units':>7}{'states':>10}{'CPU s':>8}{'wall s':>8}"
-        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}{'listing':>9}  target"
+        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}{'listing':>9}{'reader':>8}  target"
     )
     with tempfile.TemporaryDirectory(prefix="e2e-import-bench-") as tmp:
         for name in args.formats.split(","):
@@ -213,17 +287,25 @@ def main() -> None:
                 except Exception as err:  # an optional package missing: say so, go on
                     print(f"{name:<22}{scale:>6}  skipped: {err}")
                     break
-                passes = ([(f"{name} cold", 1)] if name in WARM_PASS else []) + [(name, args.repeat)]
-                for k, (label, repeat) in enumerate(passes):
+                for k, (label, repeat, mode) in enumerate(passes(name, args.repeat)):
                     out = Path(tmp) / f"{name}-{scale}" / f"out{k}"
-                    r = timed_import(fmt, source, out, repeat=repeat, cold=label.endswith("cold"))
+                    r = timed_import(fmt, source, out, repeat=repeat, mode=mode)
                     rate = r["states"] / r["cpu"]
                     ok = "ok" if rate >= TARGET else "BELOW"
+                    reader = f"{r['reader_cpu'] / r['cpu']:>8.0%}" if r["reader_cpu"] else f"{'-':>8}"
                     print(
                         f"{label:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
                         f"{r['wall']:>8.2f}{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}"
-                        f"{r['units_cpu'] / r['cpu']:>9.0%}  >= {TARGET:,.0f}: {ok}"
+                        f"{r['units_cpu'] / r['cpu']:>9.0%}{reader}  >= {TARGET:,.0f}: {ok}"
                     )
+                    if r["reader_cpu"]:
+                        rest = r["cpu"] - r["reader_cpu"]
+                        print(
+                            f"{'':<22}  commonroad-io's reader (CommonRoadFileReader.open) alone: "
+                            f"{r['reader_states'] / r['reader_cpu']:,.0f} source states/s/core "
+                            f"({r['reader_states']} in {r['reader_cpu']:.2f} CPU s); the rest of the import "
+                            f"{r['states'] / max(rest, 1e-9):,.0f} states/s/core"
+                        )
         for name in args.formats.split(","):
             if name not in WITH_FRAMES:
                 continue

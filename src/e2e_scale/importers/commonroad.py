@@ -9,7 +9,10 @@ crosswalks, bicycle lanes) are left out; neighbours of the opposite direction ar
 
 from __future__ import annotations
 
+import gc
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -85,7 +88,8 @@ class CommonRoadFormat(Format):
 
         path = source / unit.path
         try:
-            scenario, _problems = CommonRoadFileReader(str(path)).open()
+            with gc_paused():  # a Python object per source state: the collector's passes cost more than them
+                scenario, _problems = CommonRoadFileReader(str(path)).open(lanelet_assignment=False)
         except Exception as err:  # a damaged or foreign file: name it
             raise UserError(f"import format=commonroad: cannot read {path}: {err}") from None
         conv = Converted()
@@ -115,7 +119,7 @@ class CommonRoadFormat(Format):
             if len(states) < 2 or t[-1] - t[0] < self.min_duration_s:
                 conv.count("obstacles_too_short")
                 continue
-            xy = np.array([np.asarray(s.position, dtype=float)[:2] for s in states])
+            xy = _positions(states)
             heading = _attribute(states, "orientation")
             speed = _attribute(states, "velocity")
             track = resample_track(
@@ -162,12 +166,44 @@ def _root_attributes(path: Path) -> dict[str, str]:
     return {}
 
 
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off while commonroad-io builds its objects (a scenario of 60,000
+    states is ~1.5 million objects: the collector's repeated passes over them took 40 % of the read; the
+    objects hold no cycles to collect); on again after, as it was."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _positions(states: list) -> np.ndarray:
+    """(N, 2) positions of the states: one array of the states' position arrays (exact positions, as
+    recorded trajectories have), else each taken apart (``np.asarray`` of what the state holds)."""
+    try:
+        out = np.array([s.position for s in states], dtype=float)
+        if out.ndim == 2 and out.shape[1] >= 2:
+            return out[:, :2]
+    except (TypeError, ValueError):
+        pass
+    return np.array([np.asarray(s.position, dtype=float)[:2] for s in states])
+
+
 def _attribute(states: list, name: str) -> np.ndarray | None:
     """A state attribute over the trajectory, or None where any state lacks it."""
     values = [getattr(s, name, None) for s in states]
     if any(v is None for v in values):
         return None
-    return np.array([float(np.asarray(v).ravel()[0]) for v in values])
+    try:  # plain floats (a recorded trajectory): one conversion
+        out = np.array(values, dtype=float)
+        if out.ndim == 1:
+            return out
+    except (TypeError, ValueError):
+        pass
+    return np.array([float(np.asarray(v).ravel()[0]) for v in values])  # intervals, arrays: the first
 
 
 def lanelet_lanes(network, conv: Converted) -> list[Lane]:
