@@ -11,10 +11,12 @@ loading the nuScenes tables and map expansion), then every unit is converted as 
 (maps written, tables built) and the tables written as the artifact's finish does; listing the units is
 timed too (column "listing": its share of the CPU s; for trajdata's first read that is its reader
 parsing the raw files into its cache, done once per dataset; "trajdata cached" is an import after that).
-Column "reader": the share of commonroad-io's own CommonRoadFileReader.open, whose speed alone is
-printed under the row. Speeds are per CPU-second of this process (one core; robust to other load), the
-fastest of --repeat (3) conversions, wall time beside; nuScenes' first conversion ("cold": each
-location's map built in the timed conversion, as once per import process) is shown apart. Each importer
+Column "tables": the share of writing the artifact's tables (a fixed ~10 ms per import: pandas to
+Arrow and Parquet per table, whatever its size). Column "reader": the share of commonroad-io's own
+CommonRoadFileReader.open, whose speed alone is printed under the row. Speeds are per CPU-second of
+this process (one core; robust to other load), the fastest of --repeat (3) conversions, wall time
+beside; nuScenes' first conversion ("cold": each location's map built in the timed conversion, as once
+per import process) is shown apart. Each importer
 runs at two sizes, so the cost per state shows whether it stays flat as the work grows (10 -> 100 ->
 1,000 h is then that times the hours).
 With frames (AV2's three ring cameras, nuScenes' three front cameras): frames placed per second,
@@ -231,10 +233,13 @@ def timed_import(
         READER.update(cpu=0.0, states=0)
         c0, w0 = time.process_time(), time.perf_counter()
         result = run_task(ImportTask(fmt, str(source), units, str(out), link))
+        c1 = time.process_time()
         counts = write_log([result], out, source)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        tables_cpu = time.process_time() - c1
         if not best or cpu < best["conversion_cpu"]:
             best = {
+                "tables_cpu": tables_cpu,
                 "conversion_cpu": cpu,
                 "wall": wall,
                 "map_cpu": MAP_CPU[0],
@@ -248,6 +253,7 @@ def timed_import(
         "units_cpu": units_cpu,
         "wall": best["wall"],
         "map_cpu": best["map_cpu"],
+        "tables_cpu": best["tables_cpu"],
         "reader_cpu": best["reader_cpu"],
         "reader_states": best["reader_states"],
     }
@@ -276,7 +282,8 @@ def main() -> None:
     scales = [int(s) for s in args.scales.split(",")]
     print(
         f"{'importer':<22}{'scale':>6}{'units':>7}{'states':>10}{'CPU s':>8}{'wall s':>8}"
-        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}{'listing':>9}{'reader':>8}  target"
+        f"{'states/s/core':>15}{'us/state':>10}{'map share':>10}{'listing':>9}{'tables':>8}{'reader':>8}"
+        "  target"
     )
     with tempfile.TemporaryDirectory(prefix="e2e-import-bench-") as tmp:
         for name in args.formats.split(","):
@@ -296,7 +303,8 @@ def main() -> None:
                     print(
                         f"{label:<22}{scale:>6}{r['units']:>7}{r['states']:>10}{r['cpu']:>8.2f}"
                         f"{r['wall']:>8.2f}{rate:>15,.0f}{1e6 / rate:>10.1f}{r['map_cpu'] / r['cpu']:>10.0%}"
-                        f"{r['units_cpu'] / r['cpu']:>9.0%}{reader}  >= {TARGET:,.0f}: {ok}"
+                        f"{r['units_cpu'] / r['cpu']:>9.0%}{r['tables_cpu'] / r['cpu']:>8.0%}{reader}"
+                        f"  >= {TARGET:,.0f}: {ok}"
                     )
                     if r["reader_cpu"]:
                         rest = r["cpu"] - r["reader_cpu"]

@@ -189,6 +189,8 @@ def _save_map(vec_map, path: Path) -> None:
 
 def _concat(frames: list[pd.DataFrame]) -> pd.DataFrame:
     kept = [f for f in frames if len(f)]
+    if len(kept) == 1 and isinstance(kept[0].index, pd.RangeIndex) and kept[0].index.start == 0:
+        return kept[0]  # one task's table (a one-process import): already what concat would give
     return pd.concat(kept, ignore_index=True) if kept else frames[0]
 
 
