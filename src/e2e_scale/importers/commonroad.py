@@ -168,9 +168,9 @@ def _root_attributes(path: Path) -> dict[str, str]:
 
 @contextmanager
 def gc_paused() -> Iterator[None]:
-    """Python's cyclic garbage collector off while commonroad-io builds its objects (a scenario of 60,000
-    states is ~1.5 million objects: the collector's repeated passes over them took 40 % of the read; the
-    objects hold no cycles to collect); on again after, as it was."""
+    """Python's cyclic garbage collector off while commonroad-io builds its objects: the XML tree's elements
+    and a state object per source state trigger repeated passes over everything alive (a 59,000-state
+    file: 4.1-4.6 CPU s with them, 2.4-2.6 without); on again after, as it was, to collect what is left."""
     was = gc.isenabled()
     gc.disable()
     try:
