@@ -5,12 +5,13 @@ CommonRoad scenarios at NGSIM US-101's scale (tests/_commonroad_fixture.py: 100 
 10 Hz on one freeway network; "commonroad-small": copies of the test's 2-vehicle scenario, mostly fixed
 cost per file); AV2 logs of 15 s (their real length) without cameras; nuScenes scenes of 20 s (their
 real length) on the location's map (tests/_nuscenes_fixture.py: a road per scene, so the map grows with
-the scenes; "-dense": ~45 lanes within 50 m of a scene); INTERACTION cases read by trajdata. A unit is
-converted once untimed first (the process's set-up: importing trajdata, torch and the dataset's package,
-loading the nuScenes tables and map expansion), then every unit is converted as an import task does it
-(maps written, tables built) and the tables written as the artifact's finish does; listing the units is
-timed too (column "listing": its share of the CPU s; for trajdata's first read that is its reader
-parsing the raw files into its cache, done once per dataset; "trajdata cached" is an import after that).
+the scenes; "-dense": ~45 lanes within 50 m of a scene; "-city": dense, four scenes a road);
+INTERACTION cases read by trajdata. A unit is converted once untimed first (the process's set-up:
+importing trajdata, torch and the dataset's package, loading the nuScenes tables and map expansion),
+then every unit is converted as an import task does it (maps written, tables built) and the tables
+written as the artifact's finish does; listing the units is timed too (column "listing": its share of
+the CPU s; for trajdata's first read that is its reader parsing the raw files into its cache, done once
+per dataset; "trajdata cached" is an import after that).
 Column "tables": the share of writing the artifact's tables (a fixed ~10 ms per import: pandas to
 Arrow and Parquet per table, whatever its size). Column "reader": the share of commonroad-io's own
 CommonRoadFileReader.open, whose speed alone is printed under the row. Speeds are per CPU-second of
@@ -135,6 +136,17 @@ def trajdata_source(folder: Path, scale: int) -> tuple[object, Path]:
     return fmt, folder
 
 
+def nuscenes_city_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """As ``nuscenes_dense_source`` with four scenes on each road (scene k on road k % scale): a city's
+    scenes crossing the same streets share its map (how many share in real nuScenes is not measured here;
+    the cost per state of the map is the location's lanes over its scenes' states)."""
+    import _nuscenes_fixture as nf
+    from e2e_scale.importers.nuscenes import NuScenesFormat
+
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, roads=scale)
+    return NuScenesFormat(cameras=False), folder
+
+
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
@@ -142,11 +154,12 @@ SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "av2": av2_source,
     "nuscenes": nuscenes_source,
     "nuscenes-dense": nuscenes_dense_source,
+    "nuscenes-city": nuscenes_city_source,
     "trajdata": trajdata_source,
 }
 #: formats whose process keeps what scenes share (nuScenes' map of each location, built once per process):
 #: timed cold (the map built inside the timed conversion) and warm (built; written once per task still)
-WARM_PASS = {"nuscenes", "nuscenes-dense"}
+WARM_PASS = {"nuscenes", "nuscenes-dense", "nuscenes-city"}
 #: the formats with cameras: frames placed per second, hard-linked and copied
 WITH_FRAMES = {"av2": ("av2 + 3 cameras", av2_source), "nuscenes": ("nuscenes + 3 cameras", nuscenes_source)}
 
@@ -213,7 +226,7 @@ def timed_import(
     the CPU s of those that went into serialising maps, and the CPU s of listing the units (for trajdata:
     its reader parsing the raw files into its cache, done once), which the CPU s include. The conversion
     runs ``repeat`` times and the fastest counts (on a shared machine the others carry its load).
-    ``mode``: "cold" (nuScenes: forget the location maps after the warm-up), "cached" (trajdata: its
+    ``mode``: "cold" (nuScenes: forget the location maps before each conversion), "cached" (trajdata: its
     cache is on disk from a first read, found again by the listing)."""
     if mode == "cached":
         forget_trajdata_cache_lookup()
@@ -223,12 +236,12 @@ def timed_import(
     warm = out.parent / f"{out.name}-warm"
     run_task(ImportTask(fmt, str(source), units[:1], str(warm), link))
     shutil.rmtree(warm, ignore_errors=True)  # gnss writes no file of its own
-    if mode == "cold":
-        forget_shared()
     best: dict[str, float] = {}
     for _ in range(repeat):
         shutil.rmtree(out, ignore_errors=True)
         out.mkdir(parents=True)
+        if mode == "cold":
+            forget_shared()
         MAP_CPU[0] = 0.0
         READER.update(cpu=0.0, states=0)
         c0, w0 = time.process_time(), time.perf_counter()
@@ -262,7 +275,7 @@ def timed_import(
 def passes(name: str, repeat: int) -> list[tuple[str, int, str]]:
     """(row label, conversions, mode) of a format's timed passes."""
     if name in WARM_PASS:
-        return [(f"{name} cold", 1, "cold"), (name, repeat, "")]
+        return [(f"{name} cold", repeat, "cold"), (name, repeat, "")]
     if name == "trajdata":  # its reader fills its cache on the first read; an import after that reads it
         return [("trajdata 1st read", 1, ""), ("trajdata cached", repeat, "cached")]
     return [(name, repeat, "")]
@@ -271,7 +284,8 @@ def passes(name: str, repeat: int) -> list[tuple[str, int, str]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--formats", default="gnss,commonroad,commonroad-small,av2,nuscenes,nuscenes-dense,trajdata"
+        "--formats",
+        default="gnss,commonroad,commonroad-small,av2,nuscenes,nuscenes-dense,nuscenes-city,trajdata",
     )
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     parser.add_argument("--repeat", type=int, default=3, help="conversions per size; the fastest counts")

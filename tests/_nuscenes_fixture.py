@@ -196,10 +196,17 @@ def _times(hz: float, offset_us: int, seconds: float) -> np.ndarray:
 
 
 def write_dataset(
-    root: Path, scenes: int = 4, singapore: bool = False, seconds: float = SECONDS, extra_lanes: int = 0
+    root: Path,
+    scenes: int = 4,
+    singapore: bool = False,
+    seconds: float = SECONDS,
+    extra_lanes: int = 0,
+    roads: int | None = None,
 ) -> Path:
     """The dataset under ``root`` (the dataroot): ``scenes`` Boston scenes, plus one in singapore-onenorth
-    (no map expansion) with ``singapore``; ``extra_lanes``: see :func:`write_map`."""
+    (no map expansion) with ``singapore``; ``extra_lanes``: see :func:`write_map`; ``roads``: scene k drives
+    road k % roads (default: a road per scene), as a city's scenes cross the same streets."""
+    roads = roads or scenes
     t: dict[str, list] = {
         k: []
         for k in (
@@ -222,7 +229,7 @@ def write_dataset(
     for ch, modality in channels.items():
         t["sensor"].append({"token": f"sensor-{ch}", "channel": ch, "modality": modality})
     jpg = cv2.imencode(".jpg", np.full((IMAGE[1], IMAGE[0], 3), 128, np.uint8))[1].tobytes()
-    places = [("boston-seaport", k) for k in range(scenes)] + (
+    places = [("boston-seaport", k % max(roads, 1)) for k in range(scenes)] + (
         [("singapore-onenorth", 0)] if singapore else []
     )
     for location in dict.fromkeys(p[0] for p in places):
@@ -266,7 +273,7 @@ def write_dataset(
                 }
             )
     if scenes:
-        write_map(root / "maps" / "expansion" / "boston-seaport.json", scenes, extra_lanes)
+        write_map(root / "maps" / "expansion" / "boston-seaport.json", roads, extra_lanes)
     for n, (location, k) in enumerate(places):
         _scene(root, t, f"scene-{n + 1:04d}", location, k, n, jpg, seconds)
     table_dir = root / VERSION
