@@ -211,12 +211,14 @@ def forget_trajdata_cache_lookup() -> None:
 
 def forget_shared() -> None:
     """Drop what a process keeps across units (nuScenes' location maps, built once per process), keeping
-    the loaded tables and map expansions: the "cold" pass then times building each location's map."""
+    the loaded tables and map expansions: the "cold" pass then times building each location's map. (With
+    an older importer on PYTHONPATH, its per-process lane geometry cache, for a before/after run.)"""
     from e2e_scale.importers import nuscenes, nuscenes_map
 
-    nuscenes._MAP_OUTS.clear()
+    getattr(nuscenes, "_MAP_OUTS", {}).clear()
     for lm in nuscenes_map._MAPS.values():
-        lm.built.clear()
+        for cache in ("built", "_geometry"):
+            getattr(lm, cache, {}).clear()
 
 
 def timed_import(
