@@ -3,8 +3,9 @@
 
 One map per location, built once per process and written once per import task: every scene of the
 location references it. A crop per scene discretised and serialised the same lanes again for each scene
-that crossed them (a real scene's crop holds ~45 lanes, ~200 states); the location's map is the same in
-every task, however the scenes were cut over tasks and jobs, so a sharded import equals the whole one.
+that crossed them (benchmarks/import.py's dense fixture: ~45 lanes a crop, 201 states a scene); the
+location's map is the same in every task, however the scenes were cut over tasks and jobs, so a sharded
+import equals the whole one.
 """
 
 from __future__ import annotations
