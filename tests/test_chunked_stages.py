@@ -197,3 +197,53 @@ def test_samples_of_a_rung_and_of_held_out_sessions_do_not_depend_on_the_chunks(
             chunk_rows=500,
         )
         _same_samples(whole, cut)
+
+
+def test_read_sessions_filters_batch_by_batch_to_the_same_frame(tmp_path: Path, monkeypatch) -> None:
+    """Row groups are decoded a few rows at a time and filtered at once (memory: the selection, not the
+    row groups it lies in): the frame equals a read of the whole row groups filtered afterwards."""
+    _, ego = _log_folder(tmp_path, reverse=True)
+    monkeypatch.setattr(io, "FILTER_BATCH_ROWS", 7)
+    index = io.row_groups(tmp_path, "ego_states.parquet")
+    some = ["s07", "s02", "s05"]
+    got = io.read_sessions(tmp_path, "ego_states.parquet", list(ego.columns), some, index)
+    pf = pq.ParquetFile(tmp_path / "ego_states.parquet")
+    whole = pf.read_row_groups(list(index.of(some)[0])).to_pandas()
+    want = whole[whole["session_id"].isin(some)].reset_index(drop=True)
+    assert 0 < len(got) < len(whole)
+    pd.testing.assert_frame_equal(got, want, check_exact=True)
+
+
+def test_load_labels_of_some_sessions_equals_the_filtered_read(tmp_path: Path, monkeypatch) -> None:
+    """load_labels skips row groups by their session statistics and filters the rest batch by batch: the
+    same frame (rows, order, dtypes) as pandas' filtered read of the whole table."""
+    from e2e_scale.labeling import io as label_io
+
+    n = 60
+    df = pd.DataFrame(
+        {
+            "session_id": np.repeat([f"s{i:02d}" for i in range(6)], n // 6),
+            "state_index": np.tile(np.arange(n // 6), 6).astype(np.int32),
+            "status": np.where(np.arange(n) % 7 == 0, "unlabelled", "labelled"),
+            "reason": "",
+            "action": "lane_keep",
+            "action_distance_m": np.arange(n, dtype=float),
+            "action_angle_deg": 0.0,
+            "lane_sequence_id": "l",
+            "match_score": 1.0,
+            "frame": np.arange(n) % 3 == 0,
+        }
+    )
+    monkeypatch.setattr(label_io, "ROW_GROUP_ROWS", 8)
+    monkeypatch.setattr(io, "FILTER_BATCH_ROWS", 3)
+    path = tmp_path / label_io.LABELS_FILE
+    label_io.write_labels(df, path)
+    assert pq.ParquetFile(path).num_row_groups > 5
+    for sessions, frames_only in ((["s04", "s01"], True), (["s03"], False), (None, True), (["nobody"], True)):
+        got = label_io.load_labels(path, sessions, frames_only)
+        filters = [] if sessions is None else [("session_id", "in", sorted(sessions))]
+        filters += [("frame", "==", True)] if frames_only else []
+        want = pd.read_parquet(path, filters=filters or None)
+        want["state_index"] = want["state_index"].astype(np.int32)
+        assert len(want) or sessions == ["nobody"]
+        pd.testing.assert_frame_equal(got, want, check_exact=True)

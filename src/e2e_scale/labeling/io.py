@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from e2e_scale.errors import UserError
@@ -55,21 +56,15 @@ def load_labels(
 ) -> pd.DataFrame:
     """``labels.parquet`` (or the label artifact folder holding it), checked against the contract; only
     the rows of ``sessions`` and (``frames_only``) of camera frames' states when given, filtered while
-    reading (the table is sorted by session, so row groups of other sessions are skipped): what sample
-    building needs, at the memory of its selection."""
+    reading (the table is sorted by session, so row groups of other sessions are skipped, and the others
+    are decoded a batch at a time and filtered at once): what sample building needs, at the memory of
+    its selection, not of the ~1 M-row groups it lies in."""
     path = Path(path)
     if path.is_dir():
         path = path / LABELS_FILE
     if not path.is_file():
         raise UserError(f"{path}: no label table; build it with `e2e-scale label`")
-    filters = []
-    if sessions is not None:
-        filters.append(("session_id", "in", sorted(set(sessions)) or [""]))
-    if frames_only and "frame" in pq.read_schema(path).names:
-        filters.append(("frame", "==", True))
-    df = pd.read_parquet(path, filters=filters or None)
-    if sessions is not None and not len(set(sessions)):
-        df = df.iloc[:0]
+    df = _read_rows(path, None if sessions is None else sorted(set(sessions)), frames_only)
     missing = [c for c in LABEL_COLUMNS if c not in df.columns]
     if missing:
         raise UserError(f"{path}: missing column(s) {missing}; rebuild it with `e2e-scale label force=true`")
@@ -81,3 +76,41 @@ def load_labels(
     if "frame" not in df.columns:
         df["frame"] = True
     return df
+
+
+def _picked_groups(pf: pq.ParquetFile, sessions: list[str] | None) -> list[int]:
+    """Row groups that may hold a row of ``sessions`` (sorted), from the ``session_id`` statistics (a
+    group without them is read)."""
+    import bisect
+
+    if sessions is None:
+        return list(range(pf.num_row_groups))
+    col = pf.schema_arrow.get_field_index("session_id")
+    picked = []
+    for rg in range(pf.num_row_groups):
+        stats = pf.metadata.row_group(rg).column(col).statistics
+        if stats is None or not stats.has_min_max:
+            picked.append(rg)
+            continue
+        i = bisect.bisect_left(sessions, stats.min)
+        if i < len(sessions) and sessions[i] <= stats.max:
+            picked.append(rg)
+    return picked
+
+
+def _read_rows(path: Path, sessions: list[str] | None, frames_only: bool) -> pd.DataFrame:
+    """The rows of ``sessions`` (all with None), of frame states only with ``frames_only``."""
+    from e2e_scale.logs.io import filtered_batches
+
+    pf = pq.ParquetFile(path, pre_buffer=False)
+    by_frame = frames_only and "frame" in pf.schema_arrow.names
+    keep = None if sessions is None else pa.array(sessions, pa.string())
+    tables = filtered_batches(
+        path,
+        _picked_groups(pf, sessions),
+        None,
+        keep,
+        (lambda t: pc.fill_null(t.column("frame"), False)) if by_frame else None,
+    )
+    table = pa.concat_tables(tables) if tables else pf.schema_arrow.empty_table()
+    return table.to_pandas()

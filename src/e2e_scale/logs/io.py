@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -209,6 +209,42 @@ def row_groups(log_dir: Path, name: str, listed: Collection[str] | None = None) 
     return RowGroups(rel, {s: tuple(v) for s, v in groups.items()}, tuple(others), rows)
 
 
+#: rows decoded at a time when row groups are read filtered: what one read holds before the filter
+FILTER_BATCH_ROWS = 65_536
+
+
+def session_mask(ids: pa.ChunkedArray | pa.Array, keep: pa.Array) -> pa.Array:
+    """Which rows' ``session_id`` is in ``keep`` (a null id is not; a dictionary column is decoded)."""
+    if pa.types.is_dictionary(ids.type):
+        ids = ids.cast(ids.type.value_type)
+    return pc.fill_null(pc.is_in(ids.cast(pa.string()), value_set=keep), False)
+
+
+def filtered_batches(
+    path: Path,
+    groups: Sequence[int],
+    columns: list[str] | None,
+    keep: pa.Array | None,
+    mask: Callable[[pa.Table], pa.Array] | None = None,
+) -> list[pa.Table]:
+    """The rows of row groups ``groups`` of one Parquet file whose ``session_id`` is in ``keep`` (all rows
+    with None) and, with ``mask``, where ``mask(batch)`` holds, in file order, decoded
+    :data:`FILTER_BATCH_ROWS` rows at a time and filtered at once: memory holds the selection plus one
+    batch, not the row groups it came from (a row group may hold ~1 M rows of sessions nobody asked for)."""
+    pf = pq.ParquetFile(path, pre_buffer=False)
+    out = []
+    for batch in pf.iter_batches(FILTER_BATCH_ROWS, row_groups=list(groups), columns=columns):
+        table = pa.Table.from_batches([batch])
+        rows = None if keep is None else session_mask(table.column("session_id"), keep)
+        if mask is not None:
+            extra = mask(table)
+            rows = extra if rows is None else pc.and_(rows, extra)
+        table = table if rows is None else table.filter(rows)
+        if table.num_rows:
+            out.append(table)
+    return out
+
+
 def read_sessions(
     log_dir: Path,
     name: str,
@@ -223,11 +259,7 @@ def read_sessions(
     keep = pa.array(sorted(set(sessions)), pa.string())
     tables = []
     for f, groups in index.of(sessions).items():
-        table = pq.ParquetFile(Path(log_dir) / index.files[f]).read_row_groups(list(groups), columns=columns)
-        ids = table.column("session_id")
-        if pa.types.is_dictionary(ids.type):
-            ids = ids.cast(ids.type.value_type)
-        tables.append(table.filter(pc.fill_null(pc.is_in(ids.cast(pa.string()), value_set=keep), False)))
+        tables += filtered_batches(Path(log_dir) / index.files[f], groups, columns, keep)
     if not tables:
         schema = pq.ParquetFile(Path(log_dir) / index.files[0]).schema_arrow if index.files else None
         if schema is None:
