@@ -60,7 +60,8 @@ def world_summary_chunked(
     rate_hz: float,
 ) -> dict:
     """:func:`world_summary` from ego states in chunks of whole sessions (in table order), so a world of
-    any size is summarised at a chunk's memory plus one byte per state (the action kind)."""
+    any size is summarised at a chunk's memory plus two bytes per state (the action kind and one
+    comparison with it)."""
     from collections import Counter
 
     road: Counter = Counter()
@@ -85,7 +86,9 @@ def world_summary_chunked(
         base = m["session_id"].map(pd.Series(first)).to_numpy()
         for start, k in zip(base + m["start_state"].to_numpy(), m["kind"].to_numpy(), strict=True):
             kind[max(0, start - horizon) : start + 1] = 1 if k.startswith("turn") else 2
-    actions = Counter({kinds[i]: int(c) for i, c in enumerate(np.bincount(kind, minlength=3)) if c})
+    # counted kind by kind: np.bincount would widen the per-state array to 8 bytes a state first
+    per_kind = [int(np.count_nonzero(kind == i)) for i in range(len(kinds))]
+    actions = Counter({kinds[i]: c for i, c in enumerate(per_kind) if c})
 
     def shares(counts: Counter, categories: Iterable[str]) -> dict[str, float]:
         total = max(1, int(sum(counts.values())))
