@@ -210,7 +210,7 @@ def main() -> None:
     log.info("load average before: %s", ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     rows: list[dict] = []
     for h in sizes:
-        stages = args.stages.split(",")
+        stages = [s for s in args.stages.split(",") if s]  # --stages '': the samples only
         if args.rung and (args.samples_at is None or float(args.samples_at) == h):
             stages.append(SAMPLES)
         folder = scratch / f"{h:g}h"

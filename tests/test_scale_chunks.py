@@ -259,3 +259,42 @@ def test_read_table_of_some_sessions_is_the_filtered_table(tmp_path):
     got = io.read_table(tmp_path, "ego_states.parquet", sessions=some)
     want = ego[ego["session_id"].isin(some)].reset_index(drop=True)
     pd.testing.assert_frame_equal(got, want, check_exact=True, check_dtype=False)
+
+
+def test_world_summary_from_chunks_is_the_whole_summary():
+    """generate summarises its world in chunks of whole sessions (bounded memory): the same figures,
+    action mix included, as the summary of the whole table."""
+    from e2e_scale.world.summary import world_summary, world_summary_chunked
+
+    rng = np.random.default_rng(0)
+    runs = [(f"s{i}", n) for i, n in enumerate((40, 25, 60, 33))]
+    ego = _states(runs).drop(columns="x")
+    ego["timestamp_s"] = ego["state_index"] / 10.0
+    ego["lat"], ego["lon"] = 48.0 + rng.normal(0, 0.01, len(ego)), 11.0 + rng.normal(0, 0.01, len(ego))
+    ego["road_type"] = rng.choice(["urban", "motorway"], len(ego))
+    sessions = pd.DataFrame(
+        {
+            "session_id": [s for s, _ in runs],
+            "region": ["a", "a", "b", "b"],
+            "country": ["x", "x", "y", "y"],
+            "start_time_utc": pd.to_datetime(
+                ["2024-06-01 12:00", "2024-06-01 20:40", "2024-01-05 03:00", None], utc=True
+            ),
+            "duration_s": [n / 10.0 for _, n in runs],
+            "distance_m": [100.0, 50.0, 300.0, 80.0],
+            "road_surface": ["dry", "wet", "snow", "dry"],
+        }
+    )
+    maneuvers = pd.DataFrame(
+        {
+            "session_id": ["s0", "s1", "s2", "s2", "s3"],
+            "kind": ["turn_left", "lane_change_left", "turn_right", "lane_change_right", "turn_left"],
+            "start_state": [35, 2, 10, 50, 20],
+            "at_fork": [True, False, True, False, False],
+        }
+    )
+    whole = world_summary(sessions, ego, pd.DataFrame(index=range(7)), maneuvers, 10.0)
+    chunks = [ego[ego["session_id"].isin(ids)] for ids in (["s0"], ["s1", "s2"], ["s3"])]
+    chunked = world_summary_chunked(sessions, chunks, 7, maneuvers, 10.0)
+    assert whole["action_mix"]["turn"] > 0 and whole["action_mix"]["lane_change"] > 0
+    assert chunked == whole
