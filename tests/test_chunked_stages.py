@@ -140,7 +140,8 @@ def _same_samples(a, b) -> None:
 
 def test_samples_built_per_session_chunk_equal_the_whole_build(tmp_path: Path) -> None:
     """The hand-made two-session log (a frame without a camera, unlabelled frames, frames without
-    future): chunks of one session, waypoints in memory or memory-mapped, give the whole build's set."""
+    future): chunks of one session, waypoints and table in memory or memory-mapped, give the whole
+    build's set."""
     from e2e_scale.training import samples
     from test_train import _labels, _tiny_log
 
@@ -160,6 +161,7 @@ def test_samples_built_per_session_chunk_equal_the_whole_build(tmp_path: Path) -
             cut = samples.build_chunked(tmp_path, by_session, cams, **sel, spill=spill, chunk_rows=1)
             _same_samples(whole, cut)
             assert isinstance(cut.waypoints, np.memmap) == (spill is not None)
+            assert (spill is not None) == (spill is not None and (spill / samples.TABLE_SPILL_FILE).is_file())
 
 
 @pytest.mark.slow

@@ -34,6 +34,7 @@ LABEL_COLUMNS = (
 EGO_COLUMNS = schema.column_names(schema.EGO_STATES, without=("map_id",))
 FRAME_COLUMNS = ["session_id", "state_index", "camera"]  # what sample building reads of frames.parquet
 SPILL_FILE = "waypoints.f32"  # build_chunked's memory-mapped waypoints (N, T, 2) float32
+TABLE_SPILL_FILE = "samples.arrow"  # build_chunked's sample table, an Arrow IPC file read memory-mapped
 
 
 def waypoint_times(horizon_s: float = HORIZON_S, rate_hz: float = WAYPOINT_HZ) -> np.ndarray:
@@ -168,8 +169,10 @@ def build_chunked(
     ego states, :data:`e2e_scale.logs.io.CHUNK_ROWS` by default): only a chunk's ego states, frames and
     label rows (``labels(sessions)``: the frame rows of those sessions) are in memory, and the result is
     the same sample set, row for row (samples come in session order, and no sample needs another
-    session). With ``spill`` the waypoints go to ``spill/waypoints.f32`` chunk by chunk and come back
-    memory-mapped: the set's largest array is then paged from disk, not held."""
+    session). With ``spill`` the waypoints go to ``spill/waypoints.f32`` and the table to
+    ``spill/samples.arrow`` (Arrow IPC) chunk by chunk, and both come back memory-mapped: the waypoints
+    and the table's text columns (its larger part) are then paged from disk, not held; only the
+    table's numeric columns are copied into memory."""
     from e2e_scale.logs import io
 
     sessions = io.read_table(source, "sessions.parquet")
@@ -181,6 +184,7 @@ def build_chunked(
     tables, wps, n = [], [], 0
     empty = None
     sink = None
+    table_sink = _TableSpill(spill / TABLE_SPILL_FILE) if spill is not None else None
     if spill is not None:
         spill.mkdir(parents=True, exist_ok=True)
         sink = (spill / SPILL_FILE).open("wb")
@@ -200,17 +204,20 @@ def build_chunked(
             if not len(part):
                 empty = part
                 continue
-            tables.append(part.table)
             n += len(part)
-            if sink is not None:
+            if sink is not None and table_sink is not None:
                 sink.write(np.ascontiguousarray(part.waypoints, np.float32).tobytes())
+                table_sink.write(part.table)
             else:
+                tables.append(part.table)
                 wps.append(part.waypoints)
     finally:
         if sink is not None:
             sink.close()
+        if table_sink is not None:
+            table_sink.close()
     times = waypoint_times()
-    if not tables:
+    if not n:
         base = empty or build_samples(
             pd.DataFrame(columns=EGO_COLUMNS),
             sessions,
@@ -219,12 +226,44 @@ def build_chunked(
             cameras,
         )
         return SampleSet(base.table, base.waypoints, excluded)
-    table = tables[0] if len(tables) == 1 else pd.concat(tables, ignore_index=True)
-    if sink is not None:
+    if spill is not None:
+        table = _TableSpill.read(spill / TABLE_SPILL_FILE)
         waypoints = np.memmap(spill / SPILL_FILE, np.float32, "c", shape=(n, len(times), 2))
     else:
+        table = tables[0] if len(tables) == 1 else pd.concat(tables, ignore_index=True)
         waypoints = np.concatenate(wps)
     return SampleSet(table.reset_index(drop=True), waypoints, excluded)
+
+
+class _TableSpill:
+    """Sample tables appended to one Arrow IPC file (the first chunk's column types for all) and read
+    back memory-mapped: the text columns stay views of the file (zero-copy), so the table's memory does
+    not grow with its rows the way a list of DataFrames does."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.writer = None
+        self.schema = None
+
+    def write(self, df: pd.DataFrame) -> None:
+        import pyarrow as pa
+
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        if self.writer is None:
+            self.schema = table.schema
+            self.writer = pa.ipc.new_file(str(self.path), self.schema)
+        self.writer.write_table(table.cast(self.schema))
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+    @staticmethod
+    def read(path: Path) -> pd.DataFrame:
+        import pyarrow as pa
+
+        return pa.ipc.open_file(pa.memory_map(str(path))).read_all().to_pandas()
 
 
 def read_log_tables(
