@@ -275,3 +275,30 @@ def test_av2_import_in_shards_by_two_jobs_has_the_files_imports_frames(tmp_path,
     assert len(firsts) == 2 and all(sh.startswith(f"frames/{s}-") for s, sh in firsts.items())
     assert not list((shards / io.FRAMES_DIR).glob(".*"))  # no temporary shard left
     assert _frames_bytes(shards) == _frames_bytes(files)
+
+
+def test_shard_index_is_memory_mapped_shared_and_follows_the_table(tmp_path):
+    """The index is cached as .npy files each process maps (one copy for a machine's processes): a
+    pickled reader carries no index arrays, a second reader maps the same files, and a rewritten
+    frames.parquet gets a new index."""
+    w = framestore.frame_writer(tmp_path, layout="shards", shard_bytes=8_000)
+    rows, data = _write_frames(w)
+    w.close()
+    io.write_table(rows, tmp_path / schema.FRAMES_FILE, schema.FRAMES)
+    reader = framestore.open_frames(tmp_path)
+    assert all(reader.read(p) == blob for p, blob in data.items())
+    index = reader._index
+    assert index.mapped and isinstance(index.keys, np.memmap)
+    folder = framestore._ShardIndex.cache_folder(tmp_path)
+    assert (folder / "keys.npy").is_file() and not list(folder.parent.glob(f".{folder.name}-*"))
+    blob = pickle.dumps(reader)
+    assert len(blob) < 2_000 and b"keys.npy" not in blob  # the arrays stay in the shared files
+    other = pickle.loads(blob)
+    assert other.read("b/000015.front.jpg") == data["b/000015.front.jpg"]
+    assert Path(other._index.keys.filename) == folder / "keys.npy"
+    io.write_table(rows.iloc[:4], tmp_path / schema.FRAMES_FILE, schema.FRAMES)  # a smaller table
+    assert framestore._ShardIndex.cache_folder(tmp_path) != folder
+    fresh = framestore.open_frames(tmp_path)
+    assert fresh.read(rows["path"].iloc[0]) == data[rows["path"].iloc[0]]
+    with pytest.raises(Exception, match="not in"):
+        fresh.read(rows["path"].iloc[-1])

@@ -17,11 +17,13 @@ columns a writer returns for each frame go into that table's row. :func:`open_fr
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io as _bytes_io
 import json
 import os
 import shutil
 import tarfile
+import tempfile
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -41,6 +43,9 @@ SHARD_COLUMNS = ("shard", "offset", "size")
 DEFAULT_SHARD_BYTES = 1 << 30
 #: the WebDataset (wids) shard list of a sharded log, beside its shards
 SHARD_INDEX = "shardindex.json"
+#: the folder (under the system's temp folder, TMPDIR) where a sharded log's frame index is kept as .npy
+#: files each process memory-maps: one copy in the page cache for all the processes of a machine
+INDEX_CACHE = "e2e-scale-shardindex"
 _BLOCK = tarfile.BLOCKSIZE
 
 
@@ -174,9 +179,12 @@ class ShardFrames:
     """Frames from a log folder's tar shards: one ``pread`` at the offset ``frames.parquet`` records.
 
     The index is read from ``frames.parquet`` on first use as sorted int64 keys (session, state, camera)
-    with the shard, offset and size of each: ~24 bytes per frame (a dict of paths would take ~300), found
-    by binary search from the member name. Shard files are opened lazily in each process: pickling sends
-    no open file, so a DataLoader worker opens its own; ``pread`` keeps reads safe in a thread pool.
+    with the shard, offset and size of each: ~28 bytes per frame (a dict of paths would take ~300), found
+    by binary search from the member name. It is kept as .npy files under :data:`INDEX_CACHE` (keyed by
+    the table's path, size and time) and memory-mapped, so the processes of a machine (DataLoader
+    workers, ranks) share one copy instead of loading it each; pickling sends a mapped index as its
+    folder, not its arrays. Shard files are opened lazily in each process: pickling sends no open file,
+    so a DataLoader worker opens its own; ``pread`` keeps reads safe in a thread pool.
     """
 
     def __init__(self, log_dir: Path) -> None:
@@ -186,7 +194,8 @@ class ShardFrames:
         self._lock = threading.Lock()  # the frame cache reads from a thread pool: one load, one fd a shard
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_fds": {}, "_lock": None}
+        mapped = self._index is not None and self._index.mapped
+        return {**self.__dict__, "_fds": {}, "_lock": None, "_index": None if mapped else self._index}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state, _lock=threading.Lock())
@@ -265,10 +274,61 @@ class _ShardIndex:
         """session in the high 32 bits, the state in 24 and the camera in 8 (states < 16.7 M a session)."""
         return (np.int64(session) << 32) | (np.int64(state) << 8) | np.int64(camera)
 
+    mapped = False  # True when the arrays are memory-mapped from the index cache
+    ARRAYS = ("keys", "shard", "offset", "size")
+
     @classmethod
     def read(cls, log_dir: Path) -> _ShardIndex:
+        """The log's index, memory-mapped from the cache (built and cached on first use); held in this
+        process only where the cache cannot be written."""
+        folder = cls.cache_folder(log_dir)
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            return cls.load(folder)
         columns = ["session_id", "state_index", "camera", *SHARD_COLUMNS]
-        return cls(io.read_table(log_dir, FRAMES_TABLE, columns=columns))
+        index = cls(io.read_table(log_dir, FRAMES_TABLE, columns=columns))
+        with contextlib.suppress(OSError):
+            index.save(folder)
+            return cls.load(folder)
+        return index
+
+    @staticmethod
+    def cache_folder(log_dir: Path) -> Path:
+        """The cache folder of a log's index: a new one whenever ``frames.parquet`` changes."""
+        stamp = [
+            f"{p.resolve()}|{st.st_size}|{st.st_mtime_ns}"
+            for p in io.table_files(log_dir, FRAMES_TABLE)
+            for st in [p.stat()]
+        ]
+        key = hashlib.sha1("\n".join(stamp).encode()).hexdigest()[:20]
+        return Path(tempfile.gettempdir()) / INDEX_CACHE / key
+
+    def save(self, folder: Path) -> None:
+        """Write the arrays and names into ``folder`` (a temporary sibling renamed: all or nothing)."""
+        tmp = folder.with_name(f".{folder.name}-{os.getpid()}-{threading.get_ident()}")
+        tmp.mkdir(parents=True, exist_ok=True)
+        try:
+            for name in self.ARRAYS:
+                np.save(tmp / f"{name}.npy", np.ascontiguousarray(getattr(self, name)))
+            names = {"sessions": list(self.sessions), "cameras": list(self.cameras), "shards": self.shards}
+            (tmp / "names.json").write_text(json.dumps(names))
+            with contextlib.suppress(OSError):  # another process may have written it first: theirs stays
+                os.replace(tmp, folder)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    @classmethod
+    def load(cls, folder: Path) -> _ShardIndex:
+        names = json.loads((folder / "names.json").read_text())
+        index = cls.__new__(cls)
+        index.sessions = {s: i for i, s in enumerate(names["sessions"])}
+        index.cameras = {c: i for i, c in enumerate(names["cameras"])}
+        index.shards = list(names["shards"])
+        for name in cls.ARRAYS:
+            setattr(index, name, np.load(folder / f"{name}.npy", mmap_mode="r"))
+        if not len({len(getattr(index, n)) for n in cls.ARRAYS}) == 1:
+            raise ValueError(f"{folder}: index arrays of different lengths")
+        index.mapped = True
+        return index
 
     def find(self, path: str) -> tuple[int, int, int]:
         """(shard code, offset, size) of member ``<session>/<state:06d>.<camera>.jpg``; KeyError if absent."""
