@@ -35,6 +35,7 @@ import numpy as np
 log = logging.getLogger("scale")
 
 STAGES = ("generate", "validate", "split", "label", "make-splits")
+STAGES_ORDER = {s: i for i, s in enumerate((*STAGES, "samples"))}
 SAMPLES = "samples"
 POSE_DENSE = ("profile=demo", "camera.stride=6000")
 
@@ -190,15 +191,31 @@ def main() -> None:
         metavar="JSON",
         help="print the table of earlier --out files (merged; a later file's stage and size wins) and exit",
     )
+    ap.add_argument(
+        "--merge-to",
+        default=None,
+        metavar="JSON",
+        help="with --tables: also write the merged rows there (src/e2e_scale/logs/scale_measured.json is "
+        "the table `e2e-scale plan` projects from by default)",
+    )
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every stage")
     args = ap.parse_args()
     if args.tables:
         merged: dict[tuple[float, str], dict] = {}
+        machines, overrides = [], []
         for path in args.tables:
             data = json.loads(Path(path).read_text())
             log.info("%s: %s", path, data["machine"])
-            merged.update({(r["hours"], r["stage"]): r for r in data["rows"]})
-        sys.stdout.write(report(list(merged.values())) + "\n")
+            machines.append(data["machine"])
+            overrides += [o for o in data["overrides"] if o not in overrides and o not in POSE_DENSE]
+            merged.update({(r["hours"], r["stage"]): r for r in data["rows"] if r["rc"] == 0})
+        rows = sorted(merged.values(), key=lambda r: (r["hours"], STAGES_ORDER.get(r["stage"], 99)))
+        sys.stdout.write(report(rows) + "\n")
+        if args.merge_to:
+            if len(set(machines)) > 1:
+                log.warning("merging tables of different machines: %s", sorted(set(machines)))
+            write_json(Path(args.merge_to), machines[-1], overrides, rows)
+            log.info("merged table written to %s", args.merge_to)
         return
 
     from e2e_scale.training.hardware import facts_line, machine_facts

@@ -58,6 +58,19 @@ def test_plan_stage_states_its_projection_and_source(tmp_path):
     assert "8,192 h on a 64-core node" in md and "measured by benchmarks/scale.py" in md
     proj = pd.read_csv(folder / "data_projection.csv")
     assert np.isclose(proj.loc[0, "cpu_hours"], 2.0 * 8192 / 3600)
-    assert main(["plan", f"paths.root={root}"]) == 0  # the documented measurement: another artifact
-    assert any("issue #16" in (f / "plan.md").read_text() for f in (root / "plan").iterdir())
+    assert main(["plan", f"paths.root={root}"]) == 0  # the shipped measurement: another artifact
+    assert any("shipped measurement" in (f / "plan.md").read_text() for f in (root / "plan").iterdir())
     assert main(["plan", f"paths.root={root}", f"plan.scale_table={tmp_path / 'none.json'}"]) == 1
+
+
+def test_shipped_measurement_is_the_bounded_memory_one():
+    """plan's default table: every data stage measured at 10 h and 1,000 h, peak RSS within issue #16's
+    1.5x over that range (the documented pre-bounded-memory figures grew ~0.7 in the exponent)."""
+    rows, source = scale_cost.measured_rows()
+    assert "shipped measurement" in source
+    for stage in ("generate", "validate", "split", "label", "make-splits", "samples"):
+        rss = rows[rows["stage"] == stage].set_index("hours")["peak_rss_gb"]
+        assert {10.0, 1000.0} <= set(rss.index), stage
+        assert rss[1000.0] <= 1.5 * rss[10.0], (stage, rss.to_dict())
+    proj = scale_cost.project(rows, 8192.0, 64).set_index("stage")
+    assert (proj["peak_rss_gb_per_process"] < 24).all()  # 8,192 h fits a 24 GB machine per process

@@ -45,6 +45,19 @@ DOCUMENTED = (
 DOCUMENTED_SOURCE = "issue #16's measurement (10/100/400 h, 2 cores, before bounded memory; CPU = 2 x wall)"
 
 
+#: ``benchmarks/scale.py`` tables of the bounded-memory data stages (10, 100 and 1,000 h, merged), shipped
+#: so ``e2e-scale plan`` projects from what the code does now; rebuild it with ``scripts/merge_scale.py``
+MEASURED_TABLE = Path(__file__).with_name("scale_measured.json")
+
+
+def measured_rows() -> tuple[pd.DataFrame, str]:
+    """The shipped measurement (:data:`MEASURED_TABLE`) as rows, and where they came from."""
+    rows, _ = read_scale_table(MEASURED_TABLE)
+    data = json.loads(MEASURED_TABLE.read_text())
+    sizes = ", ".join(f"{h:g}" for h in sorted(rows["hours"].unique()))
+    return rows, f"the shipped measurement {data.get('note', '')} ({sizes} h on {data.get('machine', '?')})"
+
+
 def documented_rows() -> pd.DataFrame:
     """:data:`DOCUMENTED` as measured rows (hours, stage, wall_s, cpu_s, peak_rss_gb)."""
     df = pd.DataFrame(DOCUMENTED, columns=["hours", "stage", "wall_s", "peak_rss_gb"])

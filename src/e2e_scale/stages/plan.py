@@ -7,7 +7,8 @@ rung and of the whole sweep under constant epochs, constant compute and the line
 
 It also projects the data stages (generate .. make-splits, sample building) to ``plan.project_hours``
 (8,192 h) on a node of ``plan.node_cores`` (64) cores: from a ``benchmarks/scale.py`` table
-(``plan.scale_table``) when given, else from issue #16's documented measurement (``logs.scale_cost``);
+(``plan.scale_table``) when given, else from the measurement shipped with the package
+(``logs/scale_measured.json``: the bounded-memory stages at 10, 100 and 1,000 h);
 ``data_projection.csv`` and a section of ``plan.md`` say which.
 """
 
@@ -81,7 +82,7 @@ def data_projection(cfg: DictConfig) -> tuple[pd.DataFrame, str]:
     if p.project_hours <= 0 or p.node_cores < 1:
         raise UserError("plan.project_hours must be > 0 and plan.node_cores >= 1")
     if p.scale_table is None:
-        rows, source = scale_cost.documented_rows(), scale_cost.DOCUMENTED_SOURCE
+        rows, source = scale_cost.measured_rows()
     else:
         path = Path(p.scale_table)
         if not path.is_file():

@@ -9,6 +9,6 @@ plan:
   base_epochs: 2.0             # m of the linearly decreasing schedule
   constant_epochs: null        # epochs of the constant-epochs schedule; null: the smallest rung's linear epochs
   constant_compute_samples: null   # sample-steps of the constant-compute schedule; null: the largest rung's
-  scale_table: null            # JSON of benchmarks/scale.py --out to project the data stages from [path]; null: issue #16's documented measurement
+  scale_table: null            # JSON of benchmarks/scale.py --out to project the data stages from [path]; null: the shipped 10/100/1,000 h measurement (logs/scale_measured.json)
   project_hours: 8192.0        # world size the data stages' cost is projected to [h]
   node_cores: 64               # cores of the node the projection runs the per-session stages on [cores]
