@@ -154,22 +154,50 @@ def test_rises_are_judged_against_the_interval_and_the_training_figures():
 
     nan = float("nan")
     ladder = pd.DataFrame(
-        {  # a demo ladder measured on this machine: 2 h and 8 h rise, 8 h trained as many steps as 4 h
+        {  # the demo ladder of 2026-12-16 (test FDE, train steps/epochs, mean loss of the last 10 % of steps)
             "hours": [1.0, 2.0, 4.0, 8.0],
-            "value": [1.237, 1.368, 1.120, 1.850],
-            "lo": [1.004, 1.082, 0.892, 1.536],
-            "hi": [1.502, 1.704, 1.374, 2.178],
+            "value": [1.942, 1.685, 1.309, 1.795],
+            "lo": [1.685, 1.448, 1.140, 1.656],
+            "hi": [2.217, 1.928, 1.503, 1.936],
             "seeds": 1,
-            "steps": [360, 546, 724, 724],
-            "last_loss": [0.18, 0.23, 0.14, 0.46],
+            "steps": [360, 546, 724, 716],
+            "epochs": [8.0, 6.0, 4.0, 2.0],
+            "tail_loss": [0.148, 0.143, 0.169, 0.308],
+            "tail_se": [0.0054, 0.0052, 0.0071, 0.0125],
+            "tail_steps": [36, 55, 72, 72],
         }
     )
-    two, eight = diagnose_rises(ladder)
-    assert two.startswith("1 h → 2 h") and "noise" in two and "not sample noise" not in two
-    assert "not sample noise" in eight and "optimisation" in eight and "724 steps" in eight
-    seedless = ladder.assign(steps=nan, last_loss=nan)
-    assert "run `seeds=[0,1,2]`" in diagnose_rises(seedless)[1]
+    (eight,) = diagnose_rises(ladder)
+    assert eight.startswith("4 h → 8 h") and "not sample noise" in eight
+    # a higher training loss after fewer passes is a suspect, never a verdict: only more steps tell
+    assert "optimisation is a suspect" in eight and "does not show under-training" in eight
+    assert "716 steps, 2 epochs" in eight and "0.308 ± 0.013" in eight and "last 72 steps" in eight
+    assert "train.base_epochs" in eight and "i.e. it is under-trained" not in eight
+    # the same loss as the smaller rung (within two standard errors of the difference): not under-training
+    level = ladder.assign(tail_loss=[0.148, 0.143, 0.169, 0.185])
+    assert "not under-training by its training loss" in diagnose_rises(level)[0]
+    # more steps than the smaller rung: the training figures make no claim
+    longer = ladder.assign(steps=[360, 546, 724, 1432])
+    assert "training loss" not in diagnose_rises(longer)[0].split("; one seed")[0].split("sample noise")[1]
+    seedless = ladder.assign(steps=nan, tail_loss=nan)
+    assert "run `seeds=[0,1,2]`" in diagnose_rises(seedless)[0]
+    assert "training loss" not in diagnose_rises(seedless)[0]
+    two = ladder.assign(value=[1.5, 1.6, 1.12, 1.095])  # a rise inside the 2 h rung's interval
+    (rise,) = diagnose_rises(two)
+    assert rise.startswith("1 h → 2 h") and "noise" in rise and "not sample noise" not in rise
     assert diagnose_rises(ladder.assign(value=[4.0, 3.0, 2.0, 1.0])) == []
+
+
+def test_tail_loss_is_the_mean_of_the_last_steps_not_the_last_batch():
+    from e2e_scale.report.results import tail_loss
+
+    rng = np.random.default_rng(0)
+    losses = np.r_[np.linspace(0.6, 0.2, 600), 0.2 + 0.02 * rng.standard_normal(100), [0.9]]
+    mean, se, n = tail_loss(losses)
+    assert n == 70  # a tenth of 701 steps
+    assert abs(mean - 0.21) < 0.015 and 0.001 < se < 0.02  # one odd last batch (0.9) barely moves it
+    assert tail_loss(losses[:50])[2] == 20  # at least 20 steps
+    assert tail_loss([0.3, 0.4])[2] == 2 and np.isnan(tail_loss([])[0])
 
 
 # ---- on the tiny study -------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
@@ -24,13 +25,71 @@ def _open_loop(s: Study, split: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     return m[m["split"] == split], b[b["split"] == split] if len(b) else b
 
 
+#: share of a run's last optimiser steps whose mean training loss the rise diagnosis compares [fraction]
+TAIL_SHARE = 0.1
+#: fewest steps that mean is taken over [steps]
+TAIL_MIN_STEPS = 20
+
+
+def tail_loss(
+    losses: Sequence[float], share: float = TAIL_SHARE, min_steps: int = TAIL_MIN_STEPS
+) -> tuple[float, float, int]:
+    """(mean, standard error, steps) of the training loss over a run's last ``share`` of steps.
+
+    One batch's loss is one draw of a few samples (the demo's last batch of an epoch holds 11): it says
+    little about where training ended. The mean over the last tenth of the steps, where the cosine schedule
+    has all but stopped moving the weights, does; its standard error from the batches' scatter says how far
+    two runs' means must differ to mean anything. NaNs where the log is empty.
+    """
+    x = np.asarray(losses, dtype=float)
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return float("nan"), float("nan"), 0
+    n = min(len(x), max(int(min_steps), round(share * len(x))))
+    tail = x[-n:]
+    se = float(tail.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+    return float(tail.mean()), se, n
+
+
+def _training_clause(a: pd.Series, b: pd.Series) -> str | None:
+    """What the two rungs' train runs say about a rise beyond noise, or None where they say nothing.
+
+    A larger rung that trained no more steps and ended at a clearly higher training loss is *consistent*
+    with under-training, but it passed over each sample fewer times, so it also fits its own (larger)
+    training set less closely however well it generalises: only a run with more steps on that rung shows
+    whether the test metric follows. The note says which, never more.
+    """
+    need = ("steps", "tail_loss", "tail_se")
+    if not all(k in b and k in a and np.isfinite(a[k]) and np.isfinite(b[k]) for k in need):
+        return None
+    if b["steps"] > a["steps"]:
+        return None
+    ep = lambda r: f", {r['epochs']:g} epochs" if "epochs" in r and np.isfinite(r["epochs"]) else ""  # noqa: E731
+    n = int(b.get("tail_steps", 0)) or None
+    over = f"its last {n} steps" if n else "its last steps"
+    figures = (
+        f"it trained {b['steps']:.0f} steps{ep(b)} to a mean training loss over {over} of "
+        f"{b['tail_loss']:.3f} ± {b['tail_se']:.3f} (the smaller rung {a['steps']:.0f} steps{ep(a)}, "
+        f"{a['tail_loss']:.3f} ± {a['tail_se']:.3f})"
+    )
+    gap = b["tail_loss"] - a["tail_loss"]
+    if gap > 2.0 * float(np.hypot(a["tail_se"], b["tail_se"])):
+        return (
+            f"optimisation is a suspect: {figures}; fewer passes over more data also leave a higher "
+            "training loss, so this does not show under-training: more steps on this rung "
+            "(`train.base_epochs`) tell it"
+        )
+    return f"not under-training by its training loss: {figures}"
+
+
 def diagnose_rises(ladder: pd.DataFrame, unit: str = "m") -> list[str]:
     """One line per rung whose metric rises over the previous rung's, and why as far as the study shows.
 
     ``ladder``: one group's rungs in ascending hours with ``hours``, ``value``, ``lo``, ``hi`` (the value's
-    interval; NaN: none), ``seeds``, ``steps`` and ``last_loss`` (the train run's; NaN: unknown). A rise
-    that the larger rung's interval covers is within the test samples' noise; one beyond it is not, and a
-    larger rung that trained no more steps to a higher final loss points at optimisation.
+    interval; NaN: none), ``seeds``, and the train runs' ``steps``, ``epochs`` and ``tail_loss`` /
+    ``tail_se`` / ``tail_steps`` (`tail_loss`; NaN: unknown). A rise that the larger rung's interval covers
+    is within the test samples' noise; one beyond it is not, and the training figures say whether
+    optimisation is a suspect (`_training_clause`).
     """
     out = []
     rows = ladder.sort_values("hours").reset_index(drop=True)
@@ -49,18 +108,23 @@ def diagnose_rises(ladder: pd.DataFrame, unit: str = "m") -> list[str]:
             out.append(f"{head}: inside the larger rung's interval [{b['lo']:.3f}, {b['hi']:.3f}]: noise")
             continue
         why = f"{head}: beyond the larger rung's interval [{b['lo']:.3f}, {b['hi']:.3f}], not sample noise"
-        steps_a, steps_b, loss_a, loss_b = a["steps"], b["steps"], a["last_loss"], b["last_loss"]
-        if np.isfinite(steps_b) and np.isfinite(loss_b) and steps_b <= steps_a and loss_b > loss_a:
-            why += (
-                f"; optimisation: it trained {steps_b:.0f} steps (the smaller rung {steps_a:.0f}) to a final "
-                f"training loss of {loss_b:.3f} (the smaller rung {loss_a:.3f}), i.e. it is under-trained"
-            )
-        elif int(b["seeds"]) <= 1:
+        clause = _training_clause(a, b)
+        if clause:
+            why += f"; {clause}"
+        if int(b["seeds"]) <= 1:
             why += "; one seed: a seed's luck or the data (run `seeds=[0,1,2]` to tell them apart)"
         else:
-            why += f"; {int(b['seeds'])} seeds agree: the data of this rung"
+            why += f"; {int(b['seeds'])} seeds agree: not a seed's luck"
         out.append(why)
     return out
+
+
+_NO_TRAIN = (np.nan, np.nan, np.nan, np.nan, 0)
+
+
+def _runs_mean(runs: list[tuple]):
+    """k -> the runs' mean of their k-th training figure (NaN where there is none)."""
+    return lambda k: float(np.nanmean([x[k] for x in runs])) if runs else np.nan
 
 
 def _rung_ci(
@@ -81,12 +145,20 @@ def _rung_ci(
 def _rises_section(w: Writer, s: Study, allm: pd.DataFrame, rung_iv: pd.DataFrame) -> None:
     """Every rise of FDE over the ladder, judged against its interval and the train runs' own figures."""
     fde = allm[allm["metric"] == "fde"]
-    train = {}  # evaluate run name -> its train run's (total steps, last-step loss)
+    train = {}  # evaluate run name -> its train run's (steps, epochs, tail mean, its s.e., tail steps)
     for r in s.evaluated():
-        summ = registry.reader_of(r.train).summary if r.train.complete else {}
+        if not r.train.complete:
+            continue
+        reader = registry.reader_of(r.train)
+        summ = reader.summary
+        try:
+            tail = tail_loss(reader.steps()["loss"])
+        except (OSError, KeyError, ValueError):  # a run without its step log: no training figures
+            tail = (np.nan, np.nan, 0)
         train[r.evaluate.name] = (
             float(summ.get("total_steps", np.nan)),
-            float(summ.get("last_loss", np.nan)),
+            float(summ.get("epochs", np.nan)),
+            *tail,
         )
     lines = []
     for (b, c), g in fde.groupby(["backbone", "cameras"]):
@@ -96,7 +168,8 @@ def _rises_section(w: Writer, s: Study, allm: pd.DataFrame, rung_iv: pd.DataFram
                 iv: tuple[float, float] | None = (float(gh["lo"].iloc[0]), float(gh["hi"].iloc[0]))
             else:
                 iv = _rung_ci(rung_iv, f"{b}-{int(c)}cam", "fde", "all", h)
-            runs = [train.get(name, (np.nan, np.nan)) for name in gh.get("run", pd.Series(dtype=str))]
+            runs = [train.get(name, _NO_TRAIN) for name in gh.get("run", pd.Series(dtype=str))]
+            mean = _runs_mean(runs)
             rows.append(
                 {
                     "hours": float(h),
@@ -104,15 +177,22 @@ def _rises_section(w: Writer, s: Study, allm: pd.DataFrame, rung_iv: pd.DataFram
                     "lo": iv[0] if iv else np.nan,
                     "hi": iv[1] if iv else np.nan,
                     "seeds": gh["seed"].nunique(),
-                    "steps": float(np.nanmean([x[0] for x in runs])) if runs else np.nan,
-                    "last_loss": float(np.nanmean([x[1] for x in runs])) if runs else np.nan,
+                    "steps": mean(0),
+                    "epochs": mean(1),
+                    "tail_loss": mean(2),
+                    # the seeds' mean: its s.e. is the root of the mean variance over the seeds
+                    "tail_se": float(np.sqrt(np.nanmean([x[3] ** 2 for x in runs]) / len(runs)))
+                    if runs
+                    else np.nan,
+                    "tail_steps": int(min(x[4] for x in runs)) if runs else 0,
                 }
             )
         lines += [f"{b}-{int(c)}cam, {x}" for x in diagnose_rises(pd.DataFrame(rows))]
     if lines:
         w.doc.p(
             "**FDE rises over the ladder** (judged against the larger rung's interval; the training figures "
-            "are each train run's total steps and last-step loss):"
+            "are each train run's total steps and its mean training loss over its last "
+            f"{TAIL_SHARE:.0%} of steps ± its standard error):"
         )
         w.doc.bullets(lines)
     else:

@@ -290,6 +290,10 @@ class TrainReader(Reader):
 
         return load_trained(self.path, device)
 
+    def steps(self) -> pd.DataFrame:
+        """The step log (step, epoch, loss, lr, samples/s, time), one row per logged optimiser step."""
+        return pd.read_csv(self.path / "steps.csv")
+
 
 class Train(Stage):
     name = "train"
