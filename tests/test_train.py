@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import subprocess
 import sys
@@ -52,6 +53,20 @@ def test_cosine_schedule_ends_at_zero():
     assert all(a > b for a, b in itertools.pairwise(lrs))
     assert opt.param_groups[0]["lr"] == 0.0
     assert opt.param_groups[0]["weight_decay"] == 0.0
+
+
+def test_warm_up_ramps_the_cosine_and_still_ends_at_zero():
+    model = torch.nn.Linear(2, 2)
+    opt, sched = loop.make_optimizer(model, 0.01, 10, warmup_steps=4)
+    lrs = []
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    cos = [0.01 * 0.5 * (1 + math.cos(math.pi * i / 10)) for i in range(10)]
+    assert lrs[:4] == pytest.approx([c * (i + 1) / 4 for i, c in enumerate(cos[:4])])  # ramp x cosine
+    assert lrs[4:] == pytest.approx(cos[4:])  # then the paper's cosine, to 0
+    assert opt.param_groups[0]["lr"] == 0.0
 
 
 def test_compute_plan_matches_the_papers_24_hours_on_8_a100():

@@ -243,6 +243,7 @@ class TrainConfig:
     device: str = "auto"
     max_steps: int | None = None
     min_steps: int = 0
+    warmup_steps: int = 0
     fault_at_step: int | None = None
     step_delay_s: float = 0.0
     progress: bool = True

@@ -296,6 +296,12 @@ PAPER: tuple[Setting, ...] = (
     ),
     Setting("step cap", ("train.max_steps",), None, "§5.1: the full schedule"),
     Setting(
+        "learning-rate warm-up [steps]",
+        ("train.warmup_steps",),
+        0,
+        "App. E (Hyperparameters): cosine annealing from η_max to 0, no warm-up",
+    ),
+    Setting(
         "precision", ("train.precision",), "fp32", "App. E (Hyperparameters): FP32; FP16/BF16 were unstable"
     ),
     Setting("effective batch [samples]", ("train.batch_size",), 1024, "App. E (Hyperparameters)"),

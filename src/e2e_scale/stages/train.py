@@ -104,6 +104,7 @@ def fit_settings(cfg: DictConfig, n_samples: int, sizes: Sequence[float], world:
         total_steps=total,
         lr=schedule.scaled_lr(int(t.batch_size), float(t.base_lr), int(t.base_batch)),
         seed=int(t.seed),
+        warmup_steps=int(t.warmup_steps),
         micro_batch=None if t.micro_batch is None else int(t.micro_batch),
         checkpoint_every=int(t.checkpoint_every),
         log_every=int(t.log_every),
@@ -314,6 +315,10 @@ class Train(Stage):
         train = section(cfg.train, exclude=TRAIN_RUNTIME_KEYS)
         # auto: the probed fp32/bf16 of this machine, never "auto" (the probe is cached under the root)
         train["precision"] = resolve_precision(cfg)[0]
+        if not train.get(
+            "warmup_steps"
+        ):  # the paper's (none): the key of runs from before the setting existed
+            train.pop("warmup_steps", None)
         subset = {
             "dataset": str(cfg.dataset.name),
             "backbone": str(cfg.backbone.name),

@@ -60,6 +60,7 @@ class FitSettings:
     total_steps: int
     lr: float
     seed: int = 0
+    warmup_steps: int = 0  # linear learning-rate ramp under the cosine [steps]; 0: the paper's (none)
     micro_batch: int | None = None  # forward/backward chunk per process [samples]; None: whole share
     checkpoint_every: int = 100  # [steps]
     log_every: int = 1  # [steps]
@@ -136,15 +137,16 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
-def make_optimizer(model: nn.Module, lr: float, total_steps: int):
-    """Adam without weight decay and a per-step cosine schedule that reaches 0 after ``total_steps``.
+def make_optimizer(model: nn.Module, lr: float, total_steps: int, warmup_steps: int = 0):
+    """Adam without weight decay and a per-step cosine schedule that reaches 0 after ``total_steps``
+    (ramped up over ``warmup_steps``, see ``cosine_factor``).
 
     The fused kernel: on a CPU the default per-tensor loop costs ~50 ms a step for ResNet-18 (a third of a
     demo step), the fused one ~9 ms."""
     params = list(model.parameters())
     fused = all(p.dtype == torch.float32 and p.device.type in ("cpu", "cuda") for p in params)
     opt = torch.optim.Adam(params, lr=lr, weight_decay=0.0, fused=fused or None)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: cosine_factor(s, total_steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: cosine_factor(s, total_steps, warmup_steps))
     return opt, sched
 
 
@@ -268,7 +270,7 @@ def fit(
     work_dir = Path(work_dir)
     ckpt_path = work_dir / CHECKPOINT
     model.to(device)
-    opt, sched = make_optimizer(model, s.lr, s.total_steps)
+    opt, sched = make_optimizer(model, s.lr, s.total_steps, s.warmup_steps)
     start = 0
     if ckpt_path.is_file():
         state = load_resume(ckpt_path, device)

@@ -32,12 +32,18 @@ def scaled_lr(effective_batch: int, base_lr: float = 1e-3, base_batch: int = 102
     return base_lr * effective_batch / base_batch
 
 
-def cosine_factor(step: int, total_steps: int) -> float:
-    """Cosine annealing from 1 at step 0 to exactly 0 at ``total_steps`` (η_min = 0)."""
+def cosine_factor(step: int, total_steps: int, warmup_steps: int = 0) -> float:
+    """Cosine annealing from 1 at step 0 to exactly 0 at ``total_steps`` (η_min = 0).
+
+    ``warmup_steps`` > 0 ramps the factor linearly up over the first steps (step i: (i + 1) / warmup of the
+    cosine): Adam's first updates move every weight by ~lr whatever its gradient, which from scratch can
+    park a small-batch run on a plateau. 0 (the paper's) leaves the cosine alone.
+    """
     if total_steps <= 0:
         return 0.0
     t = min(max(step, 0), total_steps) / total_steps
-    return 0.5 * (1.0 + math.cos(math.pi * t))
+    ramp = min(1.0, (max(step, 0) + 1) / warmup_steps) if warmup_steps > 0 else 1.0
+    return ramp * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
 def compute_plan(

@@ -21,6 +21,7 @@ train:
   threads: null                # torch threads per process [threads]; null: cores / processes - workers
   device: auto                 # auto (cuda if present) | cpu | cuda
   max_steps: null              # cap on the schedule's total steps [steps]; null: the full schedule
+  warmup_steps: 0              # linear learning-rate ramp from ~0 over the first steps, under the cosine (the paper: none) [steps]
   min_steps: 0                 # floor on a rung's optimiser steps (more epochs for small rungs) [steps]; 0: the paper's schedule
   fault_at_step: null          # testing only: SIGKILL the process when this step begins [step]
   step_delay_s: 0.0            # testing only: sleep before each step, to catch a run mid-way (sweep tests) [s]
