@@ -315,9 +315,8 @@ class Train(Stage):
         train = section(cfg.train, exclude=TRAIN_RUNTIME_KEYS)
         # auto: the probed fp32/bf16 of this machine, never "auto" (the probe is cached under the root)
         train["precision"] = resolve_precision(cfg)[0]
-        if not train.get(
-            "warmup_steps"
-        ):  # the paper's (none): the key of runs from before the setting existed
+        # no warm-up (the paper's): the key runs had before the setting existed
+        if not train.get("warmup_steps"):
             train.pop("warmup_steps", None)
         subset = {
             "dataset": str(cfg.dataset.name),
