@@ -111,3 +111,12 @@ def test_same_compares_numbers_as_settings():
         {"a": 1}, {"b": 1}
     )
     assert not protocol.same(True, 1.5) and not protocol.same("16", 16) and protocol.same(None, None)
+
+
+def test_a_profile_gives_its_reason_beside_a_departure():
+    rows = _rows(
+        ["profile=demo", "train.warmup_steps=100", "+report.protocol_why={train.warmup_steps: measured}"]
+    )
+    assert rows["train.warmup_steps"]["this run"] == "100" and rows["train.warmup_steps"]["why"] == "measured"
+    assert rows["train.batch_size"]["why"] == ""  # no reason given: an empty cell, never an invented one
+    assert "train.warmup_steps" not in _rows(["profile=paper"])  # the paper's: no warm-up, no row

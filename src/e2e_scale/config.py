@@ -326,6 +326,7 @@ class ReportConfig:
     html: bool = True
     sample_runs: int = 3
     dpi: int = 110
+    protocol_why: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass

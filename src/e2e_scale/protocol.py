@@ -24,7 +24,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 #: columns of :func:`differences`
-COLUMNS = ("setting", "paper", "this run", "paper section")
+COLUMNS = ("setting", "paper", "this run", "paper section", "why")
 _MISSING = object()
 
 
@@ -351,7 +351,9 @@ def differences(
     """One row per setting where ``cfg`` departs from ``reference``: setting (with its config keys), the
     paper's value, this run's and the paper's section. ``trained_on``: the devices the study's training
     runs used ("GPU", "CPU"); where one is not the paper's, a hardware row says so (hardware is no
-    setting a profile can change)."""
+    setting a profile can change). ``why``: the profile's reason per config key (``report.protocol_why``,
+    the measurement a departure rests on), shown beside the setting whose first key it names."""
+    why = dict(read(cfg, "report.protocol_why") or {}) if OmegaConf.select(cfg, "report") else {}
     rows = []
     for s in reference:
         if not s.applies(cfg):
@@ -365,6 +367,7 @@ def differences(
                     "paper": s.text(s.paper),
                     "this run": s.text(mine),
                     "paper section": s.section,
+                    "why": why.get(s.keys[0], ""),
                 }
             )
     devices = sorted(set(trained_on))
@@ -375,6 +378,7 @@ def differences(
                 "paper": PAPER_DEVICE,
                 "this run": ", ".join(devices),
                 "paper section": PAPER_DEVICE_SECTION,
+                "why": "",
             }
         )
     return pd.DataFrame(rows, columns=list(COLUMNS))
