@@ -244,6 +244,7 @@ class TrainConfig:
     max_steps: int | None = None
     min_steps: int = 0
     warmup_steps: int = 0
+    min_epochs: float = 0.0
     fault_at_step: int | None = None
     step_delay_s: float = 0.0
     progress: bool = True

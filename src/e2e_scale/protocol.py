@@ -295,6 +295,7 @@ PAPER: tuple[Setting, ...] = (
         text=_steps_floor_text,
     ),
     Setting("step cap", ("train.max_steps",), None, "§5.1: the full schedule"),
+    Setting("epoch floor per rung", ("train.min_epochs",), 0.0, "§5.1: m × (1 + ℓ − k) epochs, no floor"),
     Setting(
         "learning-rate warm-up [steps]",
         ("train.warmup_steps",),

@@ -48,10 +48,12 @@ def rung_hours(cfg: DictConfig, sizes: Sequence[float]) -> float:
 
 
 def epochs(cfg: DictConfig, sizes: Sequence[float]) -> float:
-    """The linearly decreasing schedule's epochs for this rung, from the composed ladder."""
+    """The linearly decreasing schedule's epochs for this rung, from the composed ladder, at least
+    ``train.min_epochs`` (0: the paper's schedule alone)."""
     from e2e_scale.training import schedule
 
-    return schedule.linear_epochs(rung_hours(cfg, sizes), max(sizes), float(cfg.train.base_epochs))
+    scheduled = schedule.linear_epochs(rung_hours(cfg, sizes), max(sizes), float(cfg.train.base_epochs))
+    return max(scheduled, float(cfg.train.min_epochs))
 
 
 def sample_ids(table: pd.DataFrame):
@@ -315,9 +317,10 @@ class Train(Stage):
         train = section(cfg.train, exclude=TRAIN_RUNTIME_KEYS)
         # auto: the probed fp32/bf16 of this machine, never "auto" (the probe is cached under the root)
         train["precision"] = resolve_precision(cfg)[0]
-        # no warm-up (the paper's): the key runs had before the setting existed
-        if not train.get("warmup_steps"):
-            train.pop("warmup_steps", None)
+        # no warm-up, no epoch floor (the paper's): the key runs had before the settings existed
+        for key in ("warmup_steps", "min_epochs"):
+            if not train.get(key):
+                train.pop(key, None)
         subset = {
             "dataset": str(cfg.dataset.name),
             "backbone": str(cfg.backbone.name),

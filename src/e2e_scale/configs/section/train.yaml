@@ -22,6 +22,7 @@ train:
   device: auto                 # auto (cuda if present) | cpu | cuda
   max_steps: null              # cap on the schedule's total steps [steps]; null: the full schedule
   warmup_steps: 0              # linear learning-rate ramp from ~0 over the first steps, under the cosine (the paper: none) [steps]
+  min_epochs: 0.0              # floor on a rung's epochs, after the schedule (the paper: none): the top rung's 2 epochs can stop a small-step run short [epochs]
   min_steps: 0                 # floor on a rung's optimiser steps (more epochs for small rungs) [steps]; 0: the paper's schedule
   fault_at_step: null          # testing only: SIGKILL the process when this step begins [step]
   step_delay_s: 0.0            # testing only: sleep before each step, to catch a run mid-way (sweep tests) [s]
