@@ -40,6 +40,9 @@ def test_then_steps_down_to_half_then_a_smaller_world_and_says_when_it_cannot_ho
     assert s.overrides["closed_loop.length_km"] == budget.MIN_KM
     assert s.overrides["train.base_epochs"] == pytest.approx(2.0 * (1 - 225 / 800), abs=1e-3)
     assert "world.hours" not in s.overrides and s.after_s == pytest.approx(1000.0) and s.holds
+    assert "train.min_epochs" not in s.overrides  # no epoch floor set: none invented
+    floored = budget.shrink(p, 1000.0, {**SETTINGS, "train.min_epochs": 4.0})  # the demo's floor shrinks too
+    assert floored.overrides["train.min_epochs"] == pytest.approx(4.0 * (1 - 225 / 800), abs=1e-3)
     tight = budget.shrink(p, 500.0, SETTINGS)
     assert tight.overrides["train.base_epochs"] == 2.0 * budget.MIN_STEP_SHARE
     assert tight.overrides["world.hours"] == 5.0 and tight.overrides["ladder.max_hours"] == 4.0

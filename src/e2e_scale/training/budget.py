@@ -113,9 +113,9 @@ def shrink(predicted: dict[str, float], budget_s: float, settings: dict[str, flo
     """The overrides that bring ``predicted`` within ``budget_s``, by the fixed order of the module's doc.
 
     ``settings``: the composed config's ``closed_loop.length_km``, ``train.base_epochs``,
-    ``train.min_steps``, ``world.hours`` and ``ladder.max_hours``. Closed-loop time is taken as
-    proportional to its kilometres, train's to its steps, and halving the world halves the scalar stages
-    and drops the top rung (:data:`TOP_RUNG_SHARE` of train).
+    ``train.min_steps``, ``train.min_epochs`` (optional), ``world.hours`` and ``ladder.max_hours``.
+    Closed-loop time is taken as proportional to its kilometres, train's to its steps, and halving the
+    world halves the scalar stages and drops the top rung (:data:`TOP_RUNG_SHARE` of train).
     """
     s = Sizing(budget_s=float(budget_s), predicted_s=dict(predicted))
     cost = dict(predicted)
@@ -135,6 +135,8 @@ def shrink(predicted: dict[str, float], budget_s: float, settings: dict[str, flo
         epochs, floor = float(settings["train.base_epochs"]), int(settings["train.min_steps"])
         s.overrides["train.base_epochs"] = round(epochs * keep, 3)
         s.overrides["train.min_steps"] = round(floor * keep)
+        if float(settings.get("train.min_epochs", 0.0)) > 0:  # the epoch floor shrinks with the schedule
+            s.overrides["train.min_epochs"] = round(float(settings["train.min_epochs"]) * keep, 3)
         s.steps.append(f"every rung's steps x{keep:.2f} (base_epochs {epochs:g}, min_steps {floor})")
     if over() > 0:
         hours, top = float(settings["world.hours"]), float(settings["ladder.max_hours"])
@@ -167,6 +169,7 @@ def size_for(cfg, budget_s: float) -> Sizing:
             "closed_loop.length_km": float(cfg.closed_loop.length_km),
             "train.base_epochs": float(cfg.train.base_epochs),
             "train.min_steps": int(cfg.train.min_steps),
+            "train.min_epochs": float(cfg.train.min_epochs),
             "world.hours": float(cfg.world.hours),
             "ladder.max_hours": float(cfg.ladder.max_hours),
         },
