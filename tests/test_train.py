@@ -274,3 +274,19 @@ def test_step_function_on_batches_in_memory_is_the_loops_step(tmp_path):
     assert losses == pytest.approx(logged, rel=1e-6)
     for (name, p), q in zip(fitted.state_dict().items(), stepped.state_dict().values(), strict=True):
         assert torch.equal(p, q), name
+
+
+def test_the_epoch_floor_lifts_only_the_rungs_the_schedule_leaves_below_it():
+    """The paper's m (1 + l - k) with m = 2 on the demo's ladder (top 8 h): 8 h 2 epochs, 4 h 4, 2 h 6;
+    `train.min_epochs=4` moves only the 8 h rung, and 0 (the paper's) none."""
+    from e2e_scale import study
+    from e2e_scale.stages.train import epochs
+
+    sizes = [0.0625 * 2**i for i in range(8)]
+    got = {
+        (floor, rung): epochs(study.compose([f"dataset={rung}", f"train.min_epochs={floor}"]), sizes)
+        for floor in (0.0, 4.0)
+        for rung in ("2h", "4h", "8h")
+    }
+    assert [got[0.0, r] for r in ("2h", "4h", "8h")] == [6.0, 4.0, 2.0]
+    assert [got[4.0, r] for r in ("2h", "4h", "8h")] == [6.0, 4.0, 4.0]
