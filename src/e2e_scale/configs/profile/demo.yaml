@@ -34,7 +34,7 @@ fit_laws:
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, 3x faster than 1000
 closed_loop:
-  length_km: 0.5               # distance each instance drives [km]: half of 1.0 pays for the 8 h rung's doubled steps (train.min_epochs); MDBF counts ~half the failures, so its intervals widen ~1.4x
+  length_km: 0.5               # distance each instance drives [km]: 1.0 -> 0.5 takes back part of the 8 h rung's doubled steps (train.min_epochs, +716 steps, ~+110 s): measured ~19 s a rung (18 CPU s) against ~23 s at 1.0, ~30 s of the 110 (the diagnosis does not scale with it); MDBF counts ~half the failures, intervals ~1.4x wider
   instances: 2                 # drives per scenario [count]
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
