@@ -72,6 +72,8 @@ def protocol_section(w: Writer, s: Study, devices: Iterable[str] = ()) -> None:
         f"`e2e_scale.protocol.PAPER` ({len(protocol.PAPER)} settings, each with the paper's section) and "
         "from the machines its runs trained on. Its curves measure this protocol, not the paper's."
     )
+    if not table["why"].astype(bool).any():  # no reasons given (report.protocol_why): no empty column
+        table = table.drop(columns="why")
     d.table(table)
 
 
