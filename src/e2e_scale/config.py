@@ -243,6 +243,8 @@ class TrainConfig:
     device: str = "auto"
     max_steps: int | None = None
     min_steps: int = 0
+    warmup_steps: int = 0
+    min_epochs: float = 0.0
     fault_at_step: int | None = None
     step_delay_s: float = 0.0
     progress: bool = True
@@ -325,6 +327,7 @@ class ReportConfig:
     html: bool = True
     sample_runs: int = 3
     dpi: int = 110
+    protocol_why: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass

@@ -24,7 +24,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 #: columns of :func:`differences`
-COLUMNS = ("setting", "paper", "this run", "paper section")
+COLUMNS = ("setting", "paper", "this run", "paper section", "why")
 _MISSING = object()
 
 
@@ -295,6 +295,13 @@ PAPER: tuple[Setting, ...] = (
         text=_steps_floor_text,
     ),
     Setting("step cap", ("train.max_steps",), None, "§5.1: the full schedule"),
+    Setting("epoch floor per rung", ("train.min_epochs",), 0.0, "§5.1: m × (1 + ℓ − k) epochs, no floor"),
+    Setting(
+        "learning-rate warm-up [steps]",
+        ("train.warmup_steps",),
+        0,
+        "App. E (Hyperparameters): cosine annealing from η_max to 0, no warm-up",
+    ),
     Setting(
         "precision", ("train.precision",), "fp32", "App. E (Hyperparameters): FP32; FP16/BF16 were unstable"
     ),
@@ -345,7 +352,9 @@ def differences(
     """One row per setting where ``cfg`` departs from ``reference``: setting (with its config keys), the
     paper's value, this run's and the paper's section. ``trained_on``: the devices the study's training
     runs used ("GPU", "CPU"); where one is not the paper's, a hardware row says so (hardware is no
-    setting a profile can change)."""
+    setting a profile can change). ``why``: the profile's reason per config key (``report.protocol_why``,
+    the measurement a departure rests on), shown beside the setting whose first key it names."""
+    why = dict(read(cfg, "report.protocol_why") or {}) if OmegaConf.select(cfg, "report") else {}
     rows = []
     for s in reference:
         if not s.applies(cfg):
@@ -359,6 +368,7 @@ def differences(
                     "paper": s.text(s.paper),
                     "this run": s.text(mine),
                     "paper section": s.section,
+                    "why": why.get(s.keys[0], ""),
                 }
             )
     devices = sorted(set(trained_on))
@@ -369,6 +379,7 @@ def differences(
                 "paper": PAPER_DEVICE,
                 "this run": ", ".join(devices),
                 "paper section": PAPER_DEVICE_SECTION,
+                "why": "",
             }
         )
     return pd.DataFrame(rows, columns=list(COLUMNS))

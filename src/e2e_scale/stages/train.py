@@ -48,10 +48,12 @@ def rung_hours(cfg: DictConfig, sizes: Sequence[float]) -> float:
 
 
 def epochs(cfg: DictConfig, sizes: Sequence[float]) -> float:
-    """The linearly decreasing schedule's epochs for this rung, from the composed ladder."""
+    """The linearly decreasing schedule's epochs for this rung, from the composed ladder, at least
+    ``train.min_epochs`` (0: the paper's schedule alone)."""
     from e2e_scale.training import schedule
 
-    return schedule.linear_epochs(rung_hours(cfg, sizes), max(sizes), float(cfg.train.base_epochs))
+    scheduled = schedule.linear_epochs(rung_hours(cfg, sizes), max(sizes), float(cfg.train.base_epochs))
+    return max(scheduled, float(cfg.train.min_epochs))
 
 
 def sample_ids(table: pd.DataFrame):
@@ -104,6 +106,7 @@ def fit_settings(cfg: DictConfig, n_samples: int, sizes: Sequence[float], world:
         total_steps=total,
         lr=schedule.scaled_lr(int(t.batch_size), float(t.base_lr), int(t.base_batch)),
         seed=int(t.seed),
+        warmup_steps=int(t.warmup_steps),
         micro_batch=None if t.micro_batch is None else int(t.micro_batch),
         checkpoint_every=int(t.checkpoint_every),
         log_every=int(t.log_every),
@@ -290,6 +293,10 @@ class TrainReader(Reader):
 
         return load_trained(self.path, device)
 
+    def steps(self) -> pd.DataFrame:
+        """The step log (step, epoch, loss, lr, samples/s, time), one row per logged optimiser step."""
+        return pd.read_csv(self.path / "steps.csv")
+
 
 class Train(Stage):
     name = "train"
@@ -310,6 +317,10 @@ class Train(Stage):
         train = section(cfg.train, exclude=TRAIN_RUNTIME_KEYS)
         # auto: the probed fp32/bf16 of this machine, never "auto" (the probe is cached under the root)
         train["precision"] = resolve_precision(cfg)[0]
+        # no warm-up, no epoch floor (the paper's): the key runs had before the settings existed
+        for key in ("warmup_steps", "min_epochs"):
+            if not train.get(key):
+                train.pop(key, None)
         subset = {
             "dataset": str(cfg.dataset.name),
             "backbone": str(cfg.backbone.name),
