@@ -28,15 +28,13 @@ train:
   base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16
   base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice (once left it under-trained: FDE 1.97 m at 4 h vs 1.46 m)
   min_steps: 200               # every rung gets at least this many steps [steps]: below it the curve measures optimisation, not data
-  min_epochs: 4.0              # floor on epochs [epochs]: only the 8 h rung (2 by the schedule) moves, 716 -> 1432 steps. Its seed 0 sat on a straight-path plateau (loss ~0.4) until the cosine had all but ended: test FDE 1.795 [1.66, 1.94] (4 h: 1.309), turning 4.69 m, curvature slope 0.008; 2x steps: 1.417 [1.22, 1.64], turning 1.20 m. Seed 1 at 716 steps: 1.359; lr 1.25e-4 / 5e-4 at 716: 1.769 / 2.064 (issue #17)
   checkpoint_every: 100        # checkpoint interval [steps]
 fit_laws:
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, 3x faster than 1000
 closed_loop:
-  length_km: 0.5               # distance each instance drives [km]: 1.0 -> 0.5 takes back part of the 8 h rung's doubled steps (train.min_epochs, +716 steps, ~+110 s): measured ~19 s a rung (18 CPU s) against ~23 s at 1.0, ~30 s of the 110 (the diagnosis does not scale with it); MDBF counts ~half the failures, intervals ~1.4x wider
+  length_km: 1.0               # distance each instance drives [km]: 0.5 saves only ~30 s of the 185 (the diagnosis does not shrink with it) and widens MDBF's intervals ~1.4x
   instances: 2                 # drives per scenario [count]
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
-    train.min_epochs: "the demo's 8 h rung trains 716 steps by the schedule; its seed 0 stalled on a straight-path plateau there (test FDE 1.80 m vs 1.31 m at 4 h), 1432 steps gave 1.42 m"
     train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
