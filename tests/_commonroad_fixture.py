@@ -28,11 +28,7 @@ def write_freeway(
     car enters at a random time of the first half and drives at 8-14 m/s, weaving slightly, until it leaves
     the area or the scenario ends. Returns the number of source states written."""
     from commonroad.common.common_scenario import Location, ScenarioID
-    from commonroad.common.file_writer import CommonRoadFileWriter
-    from commonroad.common.util import FileFormat
-    from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
     from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
-    from commonroad.planning.planning_problem import PlanningProblemSet
     from commonroad.prediction.prediction import TrajectoryPrediction
     from commonroad.scenario.lanelet import Lanelet, LaneletType
     from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
@@ -93,15 +89,25 @@ def write_freeway(
         prediction = TrajectoryPrediction(Trajectory(t0 + 1, rest), shape)
         sc.add_objects(DynamicObstacle(1000 + k, ObstacleType.CAR, shape, first, prediction))
         states += steps
+    write_xml(sc, path, "e2e-scale benchmarks", "NGSIM US-101 scale (synthetic)", {Tag.HIGHWAY})
+    return states
+
+
+def write_xml(scenario, path: Path, author: str, source: str, tags: set) -> None:
+    """``scenario`` as a CommonRoad XML file at ``path``, written by commonroad-io's own writer."""
+    from commonroad.common.file_writer import CommonRoadFileWriter
+    from commonroad.common.util import FileFormat
+    from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
+    from commonroad.planning.planning_problem import PlanningProblemSet
+
     writer = CommonRoadFileWriter(
-        sc,
+        scenario,
         PlanningProblemSet(),
-        author="e2e-scale benchmarks",
+        author=author,
         affiliation="e2e-scale",
-        source="NGSIM US-101 scale (synthetic)",
-        tags={Tag.HIGHWAY},
+        source=source,
+        tags=tags,
         file_format=FileFormat.XML,
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     writer.write_to_file(str(path), OverwriteExistingFile.ALWAYS)
-    return states

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from _commonroad_fixture import write_xml
 from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
 from e2e_scale.geo.frames import wgs84_to_local
 from e2e_scale.logs import io
@@ -49,11 +50,7 @@ def _drive(path: np.ndarray, speed: float, seconds: float | None = None) -> tupl
 
 def write_scenario(path: Path) -> None:
     from commonroad.common.common_scenario import Location, ScenarioID
-    from commonroad.common.file_writer import CommonRoadFileWriter
-    from commonroad.common.util import FileFormat
-    from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
     from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
-    from commonroad.planning.planning_problem import PlanningProblemSet
     from commonroad.prediction.prediction import TrajectoryPrediction
     from commonroad.scenario.lanelet import Lanelet, LaneletType
     from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
@@ -111,17 +108,7 @@ def write_scenario(path: Path) -> None:
         sc.add_objects(
             DynamicObstacle(oid, kind, shape, first, TrajectoryPrediction(Trajectory(1, rest), shape))
         )
-    writer = CommonRoadFileWriter(
-        sc,
-        PlanningProblemSet(),
-        author="e2e-scale tests",
-        affiliation="e2e-scale",
-        source="handcrafted",
-        tags={Tag.URBAN},
-        file_format=FileFormat.XML,
-    )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    writer.write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+    write_xml(sc, path, "e2e-scale tests", "handcrafted", {Tag.URBAN})
 
 
 @pytest.fixture(scope="module")
