@@ -172,7 +172,7 @@ def test_rises_are_judged_against_the_interval_and_the_training_figures():
     # a higher training loss after fewer passes is a suspect, never a verdict: only more steps tell
     assert "optimisation is a suspect" in eight and "does not show under-training" in eight
     assert "716 steps, 2 epochs" in eight and "0.308 ± 0.013" in eight and "last 72 steps" in eight
-    assert "train.base_epochs" in eight and "i.e. it is under-trained" not in eight
+    assert "train.min_epochs" in eight and "i.e. it is under-trained" not in eight
     # the same loss as the smaller rung (within two standard errors of the difference): not under-training
     level = ladder.assign(tail_loss=[0.148, 0.143, 0.169, 0.185])
     assert "not under-training by its training loss" in diagnose_rises(level)[0]

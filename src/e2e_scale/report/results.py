@@ -77,7 +77,7 @@ def _training_clause(a: pd.Series, b: pd.Series) -> str | None:
         return (
             f"optimisation is a suspect: {figures}; fewer passes over more data also leave a higher "
             "training loss, so this does not show under-training: more steps on this rung "
-            "(`train.base_epochs`) tell it"
+            "(`train.min_epochs`, an epoch floor that moves only the rungs below it) tell it"
         )
     return f"not under-training by its training loss: {figures}"
 
