@@ -46,16 +46,14 @@ DOCUMENTED_SOURCE = "issue #16's measurement (10/100/400 h, 2 cores, before boun
 
 
 #: ``benchmarks/scale.py`` tables of the bounded-memory data stages (10, 100 and 1,000 h, merged), shipped
-#: so ``e2e-scale plan`` projects from what the code does now; rebuild it with ``scripts/merge_scale.py``
+#: so ``e2e-scale plan`` projects from what the code does now; rebuild it with
+#: ``benchmarks/scale.py --tables A.json B.json ... --merge-to src/e2e_scale/logs/scale_measured.json``
 MEASURED_TABLE = Path(__file__).with_name("scale_measured.json")
 
 
 def measured_rows() -> tuple[pd.DataFrame, str]:
     """The shipped measurement (:data:`MEASURED_TABLE`) as rows, and where they came from."""
-    rows, _ = read_scale_table(MEASURED_TABLE)
-    data = json.loads(MEASURED_TABLE.read_text())
-    sizes = ", ".join(f"{h:g}" for h in sorted(rows["hours"].unique()))
-    return rows, f"the shipped measurement {data.get('note', '')} ({sizes} h on {data.get('machine', '?')})"
+    return read_scale_table(MEASURED_TABLE)
 
 
 def documented_rows() -> pd.DataFrame:
@@ -70,7 +68,10 @@ def read_scale_table(path: Path) -> tuple[pd.DataFrame, str]:
     rows = pd.DataFrame(data["rows"])
     rows = rows[rows["rc"] == 0]
     sizes = ", ".join(f"{h:g}" for h in sorted(rows["hours"].unique()))
-    return rows, f"measured by benchmarks/scale.py ({path}: {sizes} h on {data.get('machine', '?')})"
+    machine = data.get("machine", "?")
+    if "note" in data:  # the shipped table says what it is
+        return rows, f"the shipped measurement {data['note']} ({sizes} h on {machine})"
+    return rows, f"measured by benchmarks/scale.py ({path}: {sizes} h on {machine})"
 
 
 def power_law(hours: Sequence[float], values: Sequence[float]) -> tuple[float, float]:
