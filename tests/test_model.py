@@ -102,3 +102,27 @@ def test_constant_velocity_prior_starts_as_the_baseline_and_learns_offsets():
     np.testing.assert_allclose(out, constant_velocity(kin[:, 0].numpy(), waypoint_times()), atol=1e-5)
     with pytest.raises(UserError):
         TrajectoryModel(ModelSpec(prior="ballistic"))
+
+
+def test_memory_format_changes_the_layout_not_the_output():
+    """The loader's H x W x 3 frames reach the encoder in its own layout, whichever is set, and every
+    layout computes the same trajectory (to rounding)."""
+    torch.manual_seed(0)
+    spec = ModelSpec(planner_width=64)
+    model = TrajectoryModel(spec).eval()
+    hwc = torch.rand(2, 1, 24, 64, 3)
+    images = hwc.permute(0, 1, 4, 2, 3)  # what the loader hands the model: channels-last in stride only
+    args = (torch.zeros(2, spec.action_dim), torch.ones(2, 3))
+    seen = []
+    hook = model.perception.encoder.conv1.register_forward_pre_hook(lambda _m, inp: seen.append(inp[0]))
+    with torch.no_grad():
+        ref = model(images, *args)
+        assert seen[-1].is_contiguous()
+        model.set_memory_format("channels_last")
+        out = model(images, *args)
+        assert seen[-1].is_contiguous(memory_format=torch.channels_last)
+        assert model.perception.encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    hook.remove()
+    assert torch.allclose(ref, out, atol=1e-4)
+    with pytest.raises(UserError, match="memory_format"):
+        model.set_memory_format("nhwc")

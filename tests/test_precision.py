@@ -31,11 +31,25 @@ def fake_probe(monkeypatch, tmp_path_factory):
     per-user cache of the test's own."""
     monkeypatch.setenv("E2E_SCALE_PROBE_CACHE", str(tmp_path_factory.mktemp("user-cache")))
     calls = []
-    rates = {"fp32": 50.0, "bf16": 20.0}
+    rates = {"fp32": 50.0, "bf16": 20.0, "channels_last": 0.8, "load": 0.0}  # channels_last: x contiguous
 
     def probe(setup, device="cpu", seconds=precision.PROBE_SECONDS):
         calls.append(setup)
-        return {"samples_per_s": dict(rates), "load_before": [0.0] * 3, "load_after": [0.0] * 3}
+        variants = {
+            f"{p}/{fmt}": rates[p] * (rates["channels_last"] if fmt == "channels_last" else 1.0)
+            for p, fmt in precision.VARIANTS
+        }
+        layout = {
+            p: precision.decide_layout({fmt: variants[f"{p}/{fmt}"] for fmt in precision.LAYOUTS})
+            for p in precision.PRECISIONS
+        }
+        return {
+            "samples_per_s": {p: variants[f"{p}/{layout[p]}"] for p in precision.PRECISIONS},
+            "memory_format": layout,
+            "variants_samples_per_s": variants,
+            "load_before": [rates["load"]] * 3,
+            "load_after": [rates["load"]] * 3,
+        }
 
     monkeypatch.setattr(precision, "run_probe", probe)
     monkeypatch.setattr(precision, "_memo", {})
@@ -60,7 +74,8 @@ def test_auto_probes_once_per_machine_and_setup_and_caches_on_disk(tmp_path, fak
     cfg = _cfg(tmp_path, "train.precision=auto", "train.threads=2", *TINY_MODEL)
     resolved, info = precision.resolve_precision(cfg)
     assert resolved == "fp32" and len(calls) == 1
-    assert info["samples_per_s"] == rates and info["machine"]["cpu_model"] == hardware.cpu_model()
+    assert info["samples_per_s"] == {"fp32": 50.0, "bf16": 20.0}
+    assert info["machine"]["cpu_model"] == hardware.cpu_model() and info["memory_format"] == "contiguous"
     assert {"cpu_capability", "amx", "threads"} <= set(info["machine"]) and info["threads"] == 2
     (cached,) = (tmp_path / precision.PROBE_DIR).glob("precision-*.json")
     doc = json.loads(cached.read_text())
@@ -150,9 +165,17 @@ def test_real_probe_times_both_precisions_and_restores_threads():
     before, rng = torch.get_num_threads(), torch.get_rng_state()
     figures = precision.run_probe(setup, "cpu", seconds=0.3)
     assert set(figures["samples_per_s"]) == {"fp32", "bf16"} and min(figures["samples_per_s"].values()) > 0
+    assert set(figures["variants_samples_per_s"]) == {
+        "fp32/contiguous",
+        "fp32/channels_last",
+        "bf16/contiguous",
+        "bf16/channels_last",
+    }
     assert min(figures["steps"].values()) >= precision.PROBE_MIN_STEPS
-    for p, (lo, hi) in figures["samples_per_s_range"].items():
-        assert lo <= figures["samples_per_s"][p] <= hi
+    for p, fmt in figures["memory_format"].items():  # each precision's rate is that of its chosen layout
+        assert figures["samples_per_s"][p] == figures["variants_samples_per_s"][f"{p}/{fmt}"]
+    for v, (lo, hi) in figures["samples_per_s_range"].items():
+        assert lo <= figures["variants_samples_per_s"][v] <= hi
     assert torch.get_num_threads() == before and torch.equal(torch.get_rng_state(), rng)
 
 
@@ -176,3 +199,42 @@ def test_auto_on_cuda_is_bf16_where_the_device_supports_it(tmp_path, fake_probe,
     resolved, info = precision.resolve_precision(_cfg(tmp_path, "train.precision=auto", "train.device=cuda"))
     assert resolved == ("bf16" if supported else "fp32") and "bf16" in info["reason"]
     assert not calls  # no CPU probe on a GPU
+
+
+def test_layout_keeps_contiguous_unless_channels_last_is_clearly_faster():
+    # the AMX Xeon, the demo's step: 97 ms contiguous against 124 ms channels-last
+    assert precision.decide_layout({"contiguous": 16 / 0.097, "channels_last": 16 / 0.124}) == "contiguous"
+    assert precision.decide_layout({"contiguous": 100.0, "channels_last": 104.0}) == "contiguous"
+    assert precision.decide_layout({"contiguous": 100.0, "channels_last": 130.0}) == "channels_last"
+
+
+def test_memory_format_explicit_or_from_the_probe_and_never_in_the_key(tmp_path, fake_probe):
+    calls, rates = fake_probe
+    assert precision.resolve_memory_format(_cfg(tmp_path, "train.memory_format=channels_last")) == (
+        "channels_last",
+        {},
+    )
+    assert not calls
+    rates["channels_last"] = 1.3  # channels-last trains 1.3x faster here
+    layout, info = precision.resolve_memory_format(_cfg(tmp_path, "train.memory_format=auto"))
+    assert layout == "channels_last" and "channels_last 65.0" in info["reason"] and len(calls) == 1
+    # the precision probe and the layout are one probe
+    assert precision.resolve_precision(_cfg(tmp_path, "train.precision=auto", "train.memory_format=auto"))
+    assert len(calls) == 1
+    keys = {
+        registry.artifact_for(stage, _cfg(tmp_path, f"train.memory_format={fmt}")).key
+        for fmt in ("contiguous", "channels_last", "auto")
+        for stage in ("train",)
+    }
+    assert len(keys) == 1
+
+
+def test_a_probe_under_load_is_not_kept_for_other_roots(tmp_path, fake_probe):
+    calls, rates = fake_probe
+    rates["load"] = 50.0  # far more than the cores: the neighbours were measured too
+    precision.resolve_precision(_cfg(tmp_path / "a", "train.precision=auto"))
+    precision.resolve_precision(_cfg(tmp_path / "a", "train.precision=auto"))
+    assert len(calls) == 1  # the root keeps it
+    precision._memo.clear()
+    precision.resolve_precision(_cfg(tmp_path / "b", "train.precision=auto"))
+    assert len(calls) == 2  # a fresh root probes again

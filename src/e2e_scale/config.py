@@ -229,6 +229,7 @@ class TrainConfig:
     base_lr: float = 0.001
     base_batch: int = 1024
     precision: str = "fp32"  # fp32 | bf16 | auto (training.precision.resolve_precision)
+    memory_format: str = "contiguous"  # contiguous | channels_last | auto (resolve_memory_format)
     image_width: int | None = None
     image_height: int | None = None
     frame_cache: str = "auto"

@@ -21,6 +21,8 @@ BACKBONES = {"rn18": ("resnet18", 512), "rn50": ("resnet50", 2048)}
 CAMERA_SETS = {"front": ("front",), "three": ("front", "left", "right")}
 N_ACTION_TYPES = 3  # lane change left, lane change right, turn (all zero: lane keeping)
 PRIORS = ("none", "constant_velocity")
+# the encoder's memory layout: a speed choice only (the same maths, other rounding), probed per machine
+MEMORY_FORMATS = {"contiguous": torch.contiguous_format, "channels_last": torch.channels_last}
 
 
 @dataclass(frozen=True)
@@ -102,10 +104,16 @@ class Perception(nn.Module):
             self.attn_left = CrossAttention(spec.token_dim, spec.heads)
             self.attn_right = CrossAttention(spec.token_dim, spec.heads)
 
+    memory_format = torch.contiguous_format  # the layout the encoder runs in (set_memory_format)
+
     def features(self, images: torch.Tensor) -> torch.Tensor:
-        """images (B, C, 3, H, W) -> per-camera features (B, C, d)."""
+        """images (B, C, 3, H, W) -> per-camera features (B, C, d).
+
+        The batch is laid out as the encoder's weights are first: frames decoded as H x W x 3 and permuted
+        arrive channels-last in stride only, and a conv of mixed layouts ran the demo's step 1.4x slower."""
         b, c = images.shape[:2]
-        f = self.project(self.encoder(images.flatten(0, 1)))
+        x = images.flatten(0, 1).contiguous(memory_format=self.memory_format)
+        f = self.project(self.encoder(x))
         return f.view(b, c, -1)
 
     def fuse(self, feats: torch.Tensor) -> torch.Tensor:
@@ -170,6 +178,15 @@ class TrajectoryModel(nn.Module):
     def forward(self, images: torch.Tensor, action: torch.Tensor, kin: torch.Tensor) -> torch.Tensor:
         f_img = self.perception((images - self.mean) / self.std)
         return self.prediction(f_img, action, kin)
+
+    def set_memory_format(self, name: str) -> TrajectoryModel:
+        """Run the encoder (weights and input) ``contiguous`` or ``channels_last`` (``MEMORY_FORMATS``)."""
+        if name not in MEMORY_FORMATS:
+            raise UserError(f"train.memory_format={name}: choose from {', '.join(MEMORY_FORMATS)} or auto")
+        fmt = MEMORY_FORMATS[name]
+        self.perception.encoder.to(memory_format=fmt)
+        self.perception.memory_format = fmt
+        return self
 
 
 def count_parameters(module: nn.Module) -> int:

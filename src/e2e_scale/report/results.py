@@ -476,6 +476,7 @@ def speed_choices(w: Writer, s: Study) -> None:
                 "run": r.label,
                 "requested": probe.get("requested"),
                 "used": probe.get("resolved"),
+                "layout": summary.get("memory_format", "contiguous"),
                 "why": probe.get("reason"),
                 "CPU": f"{machine.get('cpu_model', '?')}, {machine.get('cpu_capability', '?')}, "
                 f"AMX {'yes' if machine.get('amx') else 'no'}, {machine.get('threads', '?')} thread(s)",
@@ -485,7 +486,8 @@ def speed_choices(w: Writer, s: Study) -> None:
         w.doc.p(
             "Speed choices: `train.precision=auto` times the run's own training step in fp32 and bf16 on the "
             "machine that trains it and keeps bf16 only where it is clearly faster; the resolved value is "
-            "part of the run's key."
+            "part of the run's key. `train.memory_format=auto` takes the encoder's layout (contiguous or "
+            "channels-last) from the same probe; it changes speed, not the model, and is not in the key."
         )
         w.doc.table(pd.DataFrame(rows))
     if frame_rows:

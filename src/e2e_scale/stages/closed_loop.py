@@ -149,12 +149,14 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     from e2e_scale.sim.loop import Renderer, run_loop
     from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
     from e2e_scale.training.checkpoint import load_trained
+    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.inputs import train_image_size
     from e2e_scale.training.runtime import setup_runtime
 
     run = artifact_for("train", cfg).name
     rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     model, meta = load_trained(trained, rt.device)
+    model.set_memory_format(resolve_memory_format(cfg)[0])  # the layout this machine runs fastest
     check_checkpoint(model, cfg, run)
     from e2e_scale.world.camera import rig_from_config
 

@@ -74,6 +74,7 @@ def check_interval(iv: DictConfig) -> None:
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
     from e2e_scale.training import intervals, loop, metrics, samples
     from e2e_scale.training.checkpoint import load_trained
+    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.data import TrajectoryDataset
     from e2e_scale.training.runtime import setup_runtime
 
@@ -85,6 +86,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     overrides = task_overrides()
     rt = setup_runtime(str(cfg.train.device), cfg.train.threads, int(cfg.train.workers))
     model, meta = load_trained(trained, rt.device)
+    model.set_memory_format(resolve_memory_format(cfg)[0])  # the layout this machine runs fastest
     # the same config resolves the ladder and labels the train run was keyed by (and so trained on)
     ladder = registry.read("make-splits", cfg, overrides)
     labelled = registry.read("label", cfg, overrides)

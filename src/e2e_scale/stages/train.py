@@ -164,14 +164,17 @@ def train_model(
 
     from e2e_scale.model.network import TrajectoryModel
     from e2e_scale.training import loop
+    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.runtime import model_spec
 
     spec = model_spec(cfg)
     torch.manual_seed(int(cfg.train.seed))
-    model = TrajectoryModel(spec)
+    layout = resolve_memory_format(cfg)[0]
+    model = TrajectoryModel(spec).set_memory_format(layout)
     settings = fit_settings(cfg, len(s), sizes, rt.world)
     log.info(
-        "training %s on %s: %d samples, %.4g epochs, %d steps of %d, lr %.3g, %s, %d thread(s), rank %d/%d",
+        "training %s on %s: %d samples, %.4g epochs, %d steps of %d, lr %.3g, %s, %s, %d thread(s), "
+        "rank %d/%d",
         cfg.backbone.name,
         cfg.dataset.name,
         len(s),
@@ -180,6 +183,7 @@ def train_model(
         settings.batch_size,
         settings.lr,
         rt.device,
+        layout,
         rt.threads,
         rt.rank,
         rt.world,
@@ -190,7 +194,7 @@ def train_model(
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime, sizes) -> BuildResult:
     from e2e_scale.model.network import parameter_counts
-    from e2e_scale.training.precision import resolve_precision
+    from e2e_scale.training.precision import resolve_memory_format, resolve_precision
 
     s, dataset = prepared
     work = work_dir(artifact)
@@ -212,6 +216,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, prepared, rt: Runtime,
         "lr": settings.lr,
         "precision": settings.precision,
         **({"precision_probe": probe} if (probe := resolve_precision(cfg)[1]) else {}),
+        "memory_format": resolve_memory_format(cfg)[0],
         **({"frames": frames} if (frames := getattr(dataset.frames, "info", None)) else {}),
         "world_size": rt.world,
         "resumed_from_step": result.resumed_from,
@@ -270,6 +275,7 @@ def run(cfg: DictConfig) -> Path:
 #: train settings that change how fast a run goes, not what it computes (kept out of its key)
 TRAIN_RUNTIME_KEYS = (
     "checkpoint_every",
+    "memory_format",
     "log_every",
     "workers",
     "prefetch",

@@ -8,6 +8,11 @@ both precisions after warm-up, one step of each in turn so that a load that come
 machine hits both alike, rates from the median step, and keeps fp32 (the paper's) unless bf16 is at least
 ``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it.
 
+``train.memory_format=auto`` reads the same probe, which times each precision with the encoder
+contiguous and channels-last (the loop's own batches, decoded H x W x 3): on the AMX Xeon the demo's step
+ran 97 ms contiguous, 124 ms channels-last and 138 ms in the mixed layout the loader used to hand the
+model, and which layout wins is the CPU's and oneDNN's to say.
+
 The decision enters the train artifact's key, so it is cached on disk under ``<paths.root>/.probes/``
 (and in a per-user cache, :func:`machine_cache`, so a fresh root does not probe again), keyed by the CPU
 model, its ISA flags, torch's version, the model, the input size, the batch and the threads: resolving a
@@ -42,8 +47,13 @@ PROBE_SECONDS = 2.0  # timed steps per precision, after warm-up, at least [s]
 PROBE_WARMUP = 2  # untimed steps per precision (allocator, oneDNN kernel selection) [steps]
 PROBE_MIN_STEPS = 5  # timed steps per precision, at least [steps]
 PROBE_MAX_STEPS = 40  # timed steps per precision, at most [steps]
+LAYOUT_MARGIN = 1.05  # channels_last must train this much faster than contiguous to be chosen [ratio]
+PROBE_VERSION = 2  # 2: the encoder's memory layout is probed too (a cached decision without it is stale)
+PRECISIONS = ("fp32", "bf16")
+LAYOUTS = ("contiguous", "channels_last")
+VARIANTS = tuple((p, fmt) for p in PRECISIONS for fmt in LAYOUTS)
 
-_memo: dict[str, tuple[str, dict]] = {}
+_memo: dict[str, dict] = {}
 
 
 def device_kind(device: str) -> str:
@@ -91,6 +101,12 @@ def decide(samples_per_s: dict[str, float], margin: float = BF16_MARGIN) -> str:
     return "bf16" if samples_per_s["bf16"] >= margin * samples_per_s["fp32"] else "fp32"
 
 
+def decide_layout(samples_per_s: dict[str, float], margin: float = LAYOUT_MARGIN) -> str:
+    """channels_last when it trains at least ``margin`` times as fast as contiguous (PyTorch's default)."""
+    fast = samples_per_s["channels_last"] >= margin * samples_per_s["contiguous"]
+    return "channels_last" if fast else "contiguous"
+
+
 def run_probe(setup: dict, device: str = "cpu", seconds: float = PROBE_SECONDS) -> dict:
     """Samples/s of the loop's step in fp32 and bf16 for ``setup`` (see :func:`probe_setup`), with the
     per-round figures and the load; torch's threads and RNG are left as they were."""
@@ -120,42 +136,48 @@ def run_probe(setup: dict, device: str = "cpu", seconds: float = PROBE_SECONDS) 
             torch.manual_seed(0)
             gen = torch.Generator().manual_seed(0)
             batch = {
+                # laid out as the loader's batches are: frames decoded H x W x 3, permuted to 3 x H x W
                 "images": torch.randint(
-                    0, 256, (b, len(spec.cameras), 3, h, w), dtype=torch.uint8, generator=gen
-                ),
+                    0, 256, (b, len(spec.cameras), h, w, 3), dtype=torch.uint8, generator=gen
+                ).permute(0, 1, 4, 2, 3),
                 "action": torch.zeros(b, spec.action_dim),
                 "kin": torch.rand(b, 3, generator=gen),
                 "target": torch.rand(b, spec.waypoints, 2, generator=gen),
             }
             steps = {}
-            for precision in ("fp32", "bf16"):
-                model = TrajectoryModel(spec).to(dev).train()
+            for precision, layout in VARIANTS:
+                model = TrajectoryModel(spec).to(dev).set_memory_format(layout).train()
                 opt, sched = loop.make_optimizer(model, 1e-5, 10**6)
                 settings = loop.FitSettings(batch_size=b, total_steps=10**6, lr=1e-5, precision=precision)
-                steps[precision] = loop.make_step(model, opt, sched, settings, dev)
+                steps[f"{precision}/{layout}"] = loop.make_step(model, opt, sched, settings, dev)
                 for i in range(PROBE_WARMUP):
-                    steps[precision](batch, i)
-            # one step of each in turn: a load that comes and goes on a shared machine hits both alike,
+                    steps[f"{precision}/{layout}"](batch, i)
+            # one step of each in turn: a load that comes and goes on a shared machine hits all alike,
             # and the median step ignores the steps it hit hardest
-            times: dict[str, list[float]] = {p: [] for p in steps}
+            times: dict[str, list[float]] = {v: [] for v in steps}
             while min(len(t) for t in times.values()) < PROBE_MIN_STEPS or (
                 min(sum(t) for t in times.values()) < seconds
                 and max(len(t) for t in times.values()) < PROBE_MAX_STEPS
             ):
-                for precision, step in steps.items():
+                for variant, step in steps.items():
                     t0 = time.perf_counter()
-                    step(batch, PROBE_WARMUP + len(times[precision]))
+                    step(batch, PROBE_WARMUP + len(times[variant]))
                     if dev.type == "cuda":
                         torch.cuda.synchronize(dev)
-                    times[precision].append(time.perf_counter() - t0)
+                    times[variant].append(time.perf_counter() - t0)
     finally:
         torch.set_num_threads(prev_threads)
-    median = {p: statistics.median(t) for p, t in times.items()}
+    median = {v: statistics.median(t) for v, t in times.items()}
+    rate = {v: round(b / median[v], 2) for v in times}  # from the median step
+    layout = {p: decide_layout({fmt: rate[f"{p}/{fmt}"] for fmt in LAYOUTS}) for p in PRECISIONS}
     return {
-        "samples_per_s": {p: round(b / median[p], 2) for p in times},  # from the median step
-        "samples_per_s_range": {p: [round(b / max(t), 2), round(b / min(t), 2)] for p, t in times.items()},
-        "steps": {p: len(t) for p, t in times.items()},
-        "seconds": {p: round(sum(t), 3) for p, t in times.items()},
+        # each precision at its faster layout (what the loop runs); every variant's figures below
+        "samples_per_s": {p: rate[f"{p}/{layout[p]}"] for p in PRECISIONS},
+        "memory_format": layout,
+        "variants_samples_per_s": rate,
+        "samples_per_s_range": {v: [round(b / max(t), 2), round(b / min(t), 2)] for v, t in times.items()},
+        "steps": {v: len(t) for v, t in times.items()},
+        "seconds": {v: round(sum(t), 3) for v, t in times.items()},
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],
     }
@@ -164,6 +186,7 @@ def run_probe(setup: dict, device: str = "cpu", seconds: float = PROBE_SECONDS) 
 def _cache_key(setup: dict, device: str) -> dict:
     flags = hardware.cpu_flags()
     return {
+        "probe_version": PROBE_VERSION,
         "cpu_model": hardware.cpu_model(),
         "flags": flags,
         "torch": hardware.torch_version(),
@@ -195,7 +218,8 @@ def _read(path: Path, key: dict) -> dict | None:
         doc = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return doc if doc.get("key") == key and doc.get("resolved") in ("fp32", "bf16") else None
+    ok = doc.get("key") == key and doc.get("resolved") in PRECISIONS and doc.get("memory_format") in LAYOUTS
+    return doc if ok else None
 
 
 def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
@@ -218,21 +242,27 @@ def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
     facts = hardware.machine_facts(setup["threads"], "cpu")
     rates = figures["samples_per_s"]
     resolved = decide(rates)
+    layout = figures["memory_format"][resolved]
+    variants = figures["variants_samples_per_s"]
+    other = "channels_last" if layout == "contiguous" else "contiguous"
+    # other work on the cores during the probe: its figures are then rougher (the median step helps)
+    loaded = max(figures["load_before"][:1] + figures["load_after"][:1]) > facts["cores"]
     doc = {
         "key": key,
         "requested": "auto",
         "resolved": resolved,
+        "memory_format": layout,
         "reason": (
             f"probe: bf16 {rates['bf16']:.1f} vs fp32 {rates['fp32']:.1f} samples/s "
-            f"({rates['bf16'] / rates['fp32']:.2f}x; bf16 needs >= {BF16_MARGIN:.2f}x)"
+            f"({rates['bf16'] / rates['fp32']:.2f}x; bf16 needs >= {BF16_MARGIN:.2f}x); {layout} "
+            f"{variants[f'{resolved}/{layout}']:.1f} vs {other} {variants[f'{resolved}/{other}']:.1f}"
         ),
         "bf16_speedup": round(rates["bf16"] / rates["fp32"], 3),
-        # other work on the cores during the probe: its figures are then rougher (the median step helps)
-        "loaded": bool(
-            max(figures.get("load_before", [0.0])[:1] + figures.get("load_after", [0.0])[:1]) > facts["cores"]
-        ),
+        "loaded": bool(loaded),
         "margin": BF16_MARGIN,
-        **figures,
+        "layout_margin": LAYOUT_MARGIN,
+        **{k: v for k, v in figures.items() if k != "memory_format"},
+        "memory_format_by_precision": figures["memory_format"],
         "machine": facts,
         "size": setup["size"],
         "batch": setup["batch"],
@@ -241,10 +271,12 @@ def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
         "cameras": len(setup["cameras"]),
         "probed_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
-    written = _write(paths, doc)
+    # a probe that shared the cores stays with this root: a later fresh root on a quiet machine probes again
+    written = _write(paths[:1] if loaded else paths, doc)
     log.info(
-        "train.precision=auto -> %s (%s)%s",
+        "train.precision=auto -> %s, memory format %s (%s)%s",
         resolved,
+        layout,
         doc["reason"],
         f"; cached in {', '.join(map(str, written))}" if written else "",
     )
@@ -295,8 +327,36 @@ def resolve_precision(cfg: DictConfig) -> tuple[str, dict]:
             "reason": f"CUDA device {'supports' if ok else 'does not support'} bf16",
             "machine": hardware.machine_facts(None, "cuda"),
         }
+    info = _cpu_probe(cfg)
+    return info["resolved"], info
+
+
+def resolve_memory_format(cfg: DictConfig) -> tuple[str, dict]:
+    """(contiguous | channels_last, what decided it) for ``train.memory_format``: an explicit value as it
+    is; ``auto`` on a CPU from the same probe as the precision (the faster layout at the precision the run
+    trains in), on CUDA contiguous (not probed there). A speed choice: it does not enter any key."""
+    requested = str(cfg.train.get("memory_format", "contiguous"))
+    if requested != "auto":
+        return requested, {}
+    if device_kind(str(cfg.train.device)) == "cuda":
+        return "contiguous", {"requested": "auto", "reason": "CUDA: not probed, PyTorch's default layout"}
+    info = _cpu_probe(cfg)
+    precision = resolve_precision(cfg)[0]
+    layout = info["memory_format_by_precision"][precision]
+    rates = info["variants_samples_per_s"]
+    return layout, {
+        "requested": "auto",
+        "resolved": layout,
+        "reason": ", ".join(f"{fmt} {rates[f'{precision}/{fmt}']:.1f}" for fmt in LAYOUTS)
+        + f" samples/s at {precision} (channels_last needs >= {LAYOUT_MARGIN:.2f}x)",
+        "cache": info["cache"],
+    }
+
+
+def _cpu_probe(cfg: DictConfig) -> dict:
+    """The CPU probe's document for this config's step (without its key), from the cache or measured."""
     setup = probe_setup(cfg)
-    key = _cache_key(setup, kind)
+    key = _cache_key(setup, "cpu")
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     folder = Path(str(cfg.paths.root)) / PROBE_DIR
     name = f"precision-{digest}.json"
@@ -308,6 +368,5 @@ def resolve_precision(cfg: DictConfig) -> tuple[str, dict]:
             doc = _probe_cpu(setup, key, paths)
         info = {k: v for k, v in doc.items() if k != "key"}
         info["cache"] = str(folder / name)
-        _memo[memo] = (doc["resolved"], info)
-    resolved, info = _memo[memo]
-    return resolved, dict(info)
+        _memo[memo] = info
+    return dict(_memo[memo])

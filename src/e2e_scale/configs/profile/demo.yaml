@@ -23,6 +23,7 @@ train:
   image_width: 64              # training image width [px]: a quarter of the rendered pixels, ~2x the samples/s
   image_height: 24             # training image height [px]
   precision: auto              # fp32 or bf16 by a few-second probe of this machine: bf16 is ~1.7x faster with AMX, 1.4-2.5x slower without [-]
+  memory_format: auto          # the encoder's layout by the same probe: contiguous ran the step 1.3x faster than channels-last on the AMX Xeon [-]
   batch_size: 16               # effective batch [samples]: small, so a small rung still gets many optimiser steps
   base_lr: 0.001               # learning rate at base_batch, scaled linearly with the batch (the paper's rule)
   base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16

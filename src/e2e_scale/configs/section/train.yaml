@@ -8,6 +8,7 @@ train:
   base_lr: 0.001               # learning rate at base_batch; lr = base_lr * batch_size / base_batch
   base_batch: 1024             # batch size base_lr refers to [samples]
   precision: fp32              # fp32 (the paper's) | bf16 (autocast) | auto (the faster of the two on this machine, probed once and cached under <paths.root>/.probes; CUDA: bf16 if supported) [-]
+  memory_format: contiguous    # contiguous | channels_last | auto (the faster on this machine, from the precision probe): the encoder's layout, a speed choice outside the key [-]
   image_width: null            # training image width [px]; null: the frames' own
   image_height: null           # training image height [px]; null: the frames' own
   frame_cache: auto            # auto | true | false: decode frames once into a resized uint8 cache artifact; auto: where it fits the budget
