@@ -149,8 +149,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     from e2e_scale.sim.loop import Renderer, run_loop
     from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
     from e2e_scale.training.checkpoint import load_trained
-    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.inputs import train_image_size
+    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.runtime import setup_runtime
 
     run = artifact_for("train", cfg).name

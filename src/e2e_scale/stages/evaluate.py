@@ -74,8 +74,8 @@ def check_interval(iv: DictConfig) -> None:
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
     from e2e_scale.training import intervals, loop, metrics, samples
     from e2e_scale.training.checkpoint import load_trained
-    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.data import TrajectoryDataset
+    from e2e_scale.training.precision import resolve_memory_format
     from e2e_scale.training.runtime import setup_runtime
 
     e = cfg.evaluate
