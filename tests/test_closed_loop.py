@@ -373,3 +373,25 @@ def test_a_toy_backend_is_one_module_and_one_config_node(tmp_path, monkeypatch):
     )
     assert artifact_for("closed-loop", other).key != key
     sys.modules.pop("toy_backend", None)
+
+
+def test_the_course_is_built_and_driven_by_the_oracle_once_per_process(tmp_path, monkeypatch):
+    """What does not depend on the model (scenarios, the oracle's drive and its controller sweep) is
+    shared by every rung the pipeline drives on the same course; another course is built anew."""
+    from e2e_scale.sim.diagnosis import DiagnosisSettings
+    from e2e_scale.stages import closed_loop
+
+    built = []
+    real = closed_loop.scenarios_from_config
+    monkeypatch.setattr(closed_loop, "scenarios_from_config", lambda *a: built.append(1) or real(*a))
+    monkeypatch.setattr(closed_loop, "_COURSE", {})
+    cfg = _cfg(tmp_path)
+    vehicle, gains, settings = closed_loop.settings_from_config(cfg, record=True)
+    first = closed_loop.course_for(cfg, vehicle, gains, settings)
+    d = DiagnosisSettings(lookahead_s=[1.0], speed_factors=[1.0], probe_poses=3)
+    sweep = first.oracle_sweep(d)
+    assert closed_loop.course_for(_cfg(tmp_path), vehicle, gains, settings) is first and len(built) == 1
+    assert first.oracle_sweep(d) is sweep and len(sweep) == 1 and not first.oracle.failures
+    other = closed_loop.course_for(_cfg(tmp_path, "closed_loop.length_km=0.2"), vehicle, gains, settings)
+    assert other is not first and len(built) == 2
+    assert other.oracle.distance_m.sum() < first.oracle.distance_m.sum()

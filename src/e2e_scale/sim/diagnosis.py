@@ -237,6 +237,16 @@ def controller_sweep(
     return pd.DataFrame(rows)
 
 
+def oracle_sweep(scenarios: Sequence, insts: Sequence, vehicle, gains, settings, d: DiagnosisSettings):
+    """The oracle's controller sweep of :func:`diagnose` (the same for every model on these scenarios)."""
+    from e2e_scale.sim.policies import OraclePolicy
+
+    quiet = type(settings)(**{**settings.__dict__, "record_steps": 0})
+    return controller_sweep(
+        scenarios, insts, OraclePolicy(), vehicle, gains, quiet, d.lookahead_s, d.speed_factors
+    )
+
+
 @dataclass
 class Diagnosis:
     """What ``diagnose`` measured: the tables the stage writes and the report shows."""
@@ -274,9 +284,11 @@ def diagnose(
     renderer,
     distance_bins_m: Sequence[float],
     d: DiagnosisSettings,
+    sweep: pd.DataFrame | None = None,
 ) -> Diagnosis:
     """Lateral error against curvature (model and oracle), the model's path curvature against the true
-    path's on the oracle's frames, where the failures left the road, and the oracle's controller sweep."""
+    path's on the oracle's frames, where the failures left the road, and the oracle's controller sweep
+    (``sweep``: one already run on these scenarios, as it does not depend on the model)."""
     from e2e_scale.sim.loop import run_loop
     from e2e_scale.sim.policies import OraclePolicy
 
@@ -307,9 +319,8 @@ def diagnose(
         "path": curvature_agreement(kp, kt),
         "lookahead": curvature_agreement(_curvature_within(pred, reach), _curvature_within(true, reach)),
     }
-    sweep = controller_sweep(
-        scenarios, insts, OraclePolicy(), vehicle, gains, quiet, d.lookahead_s, d.speed_factors
-    )
+    if sweep is None:
+        sweep = oracle_sweep(scenarios, insts, vehicle, gains, settings, d)
     response = pd.concat(
         [
             offset_response(

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +37,7 @@ from e2e_scale.store import Artifact, BuildResult
 
 if TYPE_CHECKING:
     from e2e_scale.sim.controller import ControllerGains
+    from e2e_scale.sim.diagnosis import DiagnosisSettings
     from e2e_scale.sim.loop import DynamicsFactory, LoopResult, LoopSettings
     from e2e_scale.sim.scenarios import Instance, Scenario
     from e2e_scale.sim.vehicle import VehicleParams
@@ -144,10 +145,55 @@ def scenario_metrics(
     return out
 
 
+@dataclass
+class Course:
+    """What a closed-loop run drives that does not depend on the model: the scenarios, their instances,
+    the dynamics, the oracle's drive and its controller sweep (~6 s a rung on the demo)."""
+
+    scenarios: list
+    instances: list
+    dynamics: Any
+    oracle: LoopResult
+    drive: tuple  # (vehicle, gains, settings) the oracle drove with
+    sweeps: dict = field(default_factory=dict)  # the oracle's controller sweep per diagnosis setting
+
+    def oracle_sweep(self, d: DiagnosisSettings) -> pd.DataFrame:
+        from e2e_scale.sim.diagnosis import oracle_sweep
+
+        key = repr(d)
+        if key not in self.sweeps:
+            self.sweeps[key] = oracle_sweep(self.scenarios, self.instances, *self.drive, d)
+        return self.sweeps[key]
+
+
+_COURSE: dict[str, Course] = {}  # the last course of this process: the pipeline drives every rung on it
+
+
+def course_for(
+    cfg: DictConfig, vehicle: VehicleParams, gains: ControllerGains, settings: LoopSettings
+) -> Course:
+    """The course of this config (its closed_loop section and camera), built and driven by the oracle
+    once per process."""
+    from e2e_scale.sim.loop import run_loop
+    from e2e_scale.sim.policies import OraclePolicy
+
+    key = json.dumps(
+        {"closed_loop": to_container(loop_config(cfg)), "camera": to_container(cfg.camera)},
+        sort_keys=True,
+        default=str,
+    )
+    if key not in _COURSE:
+        scs, insts, dynamics = scenarios_from_config(cfg, vehicle)
+        oracle = run_loop(scs, insts, OraclePolicy(), vehicle, gains, settings, dynamics=dynamics)
+        _COURSE.clear()
+        _COURSE[key] = Course(scs, insts, dynamics, oracle, (vehicle, gains, settings))
+    return _COURSE[key]
+
+
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
     from e2e_scale.sim import figures
     from e2e_scale.sim.loop import Renderer, run_loop
-    from e2e_scale.sim.policies import ModelPolicy, OraclePolicy
+    from e2e_scale.sim.policies import ModelPolicy
     from e2e_scale.training.checkpoint import load_trained
     from e2e_scale.training.inputs import train_image_size
     from e2e_scale.training.precision import resolve_memory_format
@@ -164,10 +210,10 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     size = train_image_size(cfg)
     renderer = Renderer(rig, tuple(size) if size else None)
     vehicle, gains, settings = settings_from_config(cfg, record=True)
-    scs, insts, dynamics = scenarios_from_config(cfg, vehicle)
     confidence = float(cfg.closed_loop.confidence)
     try:
-        oracle = run_loop(scs, insts, OraclePolicy(), vehicle, gains, settings, dynamics=dynamics)
+        course = course_for(cfg, vehicle, gains, settings)
+        scs, insts, dynamics, oracle = course.scenarios, course.instances, course.dynamics, course.oracle
         result = run_loop(
             scs,
             insts,
@@ -197,6 +243,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
                 renderer,
                 model.spec.distance_bins_m,
                 d_cfg,
+                course.oracle_sweep(d_cfg),
             )
     except UserError as err:
         raise UserError(f"closed-loop {run}: {err}") from None
