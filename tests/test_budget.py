@@ -68,9 +68,35 @@ def test_pipeline_applies_the_sizing_to_the_study_and_records_it(tmp_path, monke
     cfg = study.compose(["profile=test", f"paths.root={tmp_path}"], "pipeline")
     p = budget.predict(REF, 50.0, 3.0)
     monkeypatch.setattr(budget, "size_for", lambda c, b: budget.shrink(p, b, SETTINGS))
-    applied = pipeline.size_to_budget(cfg, 1000.0)
+    applied = pipeline.size_to_budget(cfg, 1000.0, ["profile=test"])
     assert "closed_loop.length_km=0.25" in applied
     closed = [s for s in study_steps(cfg, applied) if s.stage == "closed-loop"]
     assert closed and all(float(s.cfg.closed_loop.length_km) == 0.25 for s in closed)  # every run of the grid
     doc = json.loads((tmp_path / ".sizing" / "pipeline.json").read_text())
     assert doc["budget_s"] == 1000.0 and doc["holds"] and doc["overrides"]["closed_loop.length_km"] == 0.25
+
+
+def test_a_sized_root_keeps_its_decision_for_the_same_command(tmp_path, monkeypatch):
+    """A resumed pipeline must find the artifacts it built: the same budget and command reuse the root's
+    sizing without probing; another command is sized anew."""
+    from e2e_scale import study
+    from e2e_scale.stages import pipeline
+
+    calls = []
+    p = budget.predict(REF, 50.0, 3.0)
+
+    def size_for(c, b):
+        calls.append(b)
+        return budget.shrink(p, b, SETTINGS)
+
+    monkeypatch.setattr(budget, "size_for", size_for)
+    command = ["profile=test", f"paths.root={tmp_path}"]
+    first = pipeline.size_to_budget(study.compose(command, "pipeline"), 1000.0, command)
+    p = budget.predict(REF, 500.0, 0.3)  # a quiet machine now: it would shrink nothing
+    cfg = study.compose(command, "pipeline")
+    assert pipeline.size_to_budget(cfg, 1000.0, command) == first and len(calls) == 1
+    assert float(cfg.closed_loop.length_km) == 0.25
+    assert (
+        pipeline.size_to_budget(study.compose(command, "pipeline"), 1000.0, [*command, "seeds=[0,1]"]) == []
+    )
+    assert len(calls) == 2

@@ -30,9 +30,12 @@ from e2e_scale.stages.registry import build_command
 log = logging.getLogger(__name__)
 
 
-def size_to_budget(cfg: DictConfig, budget_s: float) -> list[str]:
-    """Probe the machine, shrink ``cfg`` in place where the study would run over ``budget_s``
-    (training/budget.py), record the decision under ``<paths.root>/.sizing/``; the overrides applied."""
+def size_to_budget(cfg: DictConfig, budget_s: float, overrides: list[str]) -> list[str]:
+    """Probe this machine, shrink ``cfg`` in place where the study would run over ``budget_s``
+    (training/budget.py), record the decision under ``<paths.root>/.sizing/``; the overrides applied.
+
+    A root that was sized for the same budget and command keeps its decision: a resumed or repeated
+    pipeline finds the artifacts it built, whatever the machine's load is this time."""
     import json
     from dataclasses import asdict
     from pathlib import Path
@@ -41,13 +44,35 @@ def size_to_budget(cfg: DictConfig, budget_s: float) -> list[str]:
 
     from e2e_scale.training import budget, hardware
 
+    path = Path(str(cfg.paths.root)) / ".sizing" / "pipeline.json"
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, ValueError):
+        previous = {}
+    if previous.get("budget_s") == budget_s and previous.get("command") == list(overrides):
+        for key, value in previous["overrides"].items():
+            OmegaConf.update(cfg, key, value)
+        log.info(
+            "budget %.0f s: this root's sizing of %s kept (%s)",
+            budget_s,
+            previous.get("sized_at", "before"),
+            "; ".join(previous.get("steps", [])) or "nothing shrunk",
+        )
+        return [f"{k}={v}" for k, v in previous["overrides"].items()]
     sizing = budget.size_for(cfg, budget_s)
     for key, value in sizing.overrides.items():
         OmegaConf.update(cfg, key, value)
-    doc = {**asdict(sizing), "cpu_model": hardware.cpu_model(), "load": list(os.getloadavg())}
-    folder = Path(str(cfg.paths.root)) / ".sizing"
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "pipeline.json").write_text(json.dumps(doc, indent=2, default=str))
+    doc = {
+        **asdict(sizing),
+        "command": list(overrides),
+        "cpu_model": hardware.cpu_model(),
+        "load": list(os.getloadavg()),
+        "sized_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(doc, indent=2, default=str))
+    os.replace(tmp, path)
     log.info(
         "budget %.0f s: predicted %.0f s on this machine (%s); %s; after: %.0f s%s",
         budget_s,
@@ -64,7 +89,7 @@ def run(cfg: DictConfig) -> list[dict]:
     """Run every step that is not finished; one row per step (stage, what, status, seconds, path)."""
     overrides = task_overrides()
     if cfg.pipeline.budget_s is not None:
-        overrides = overrides + size_to_budget(cfg, float(cfg.pipeline.budget_s))
+        overrides = overrides + size_to_budget(cfg, float(cfg.pipeline.budget_s), overrides)
     resume = build_command("pipeline", overrides)
     steps = study_steps(cfg, overrides)
     rows, started = [], time.time()
