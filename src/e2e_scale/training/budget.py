@@ -2,7 +2,7 @@
 
 Machines differ by ~3x in scalar code (h3, pandas, shapely: the data stages) and by ~2x in the model's
 training rate (AMX or not), so one fixed demo is 13 min on one 2-core machine and 33 on another. Before
-the study starts, ``pipeline.budget_s`` (opt-in) predicts each stage's time from two probes, train's
+the study starts, ``pipeline.budget_s`` (the demo: 900 s) predicts each stage's time from two probes, train's
 precision probe (samples/s of the actual model at the actual size) and :func:`scalar_probe` (CPU seconds
 of a fixed h3/pandas/numpy workload), against the same figures on the reference machine where the demo's
 stage times were measured, and, where the prediction exceeds the budget, shrinks the study by
@@ -38,22 +38,22 @@ class Reference:
     stage_s: dict[str, float]  # wall seconds of each stage of the demo there [s]
 
 
-#: README: the demo on a quiet 2-core "Intel(R) Xeon(R) Processor" with AMX (fp32 chosen): 13 min 18 s,
-#: plus held-out-frames (45.7 CPU s measured under load: ~25 s on 2 quiet cores) and evaluate on ~4,500
-#: dense val/test samples a rung instead of 719 (1.75 s a rung there, so ~11 s): projected, not measured
+#: the demo (train.min_epochs=4, the encoder contiguous) on the 2-core "Intel(R) Xeon(R) Processor" with AMX,
+#: fp32 chosen, 2026-12-16: the quiet stages of a 13 min 52 s run (828 s of steps) whose data stages shared
+#: the cores with a test run, those from the quiet run before it (README)
 REFERENCE = Reference(
     cpu_model="Intel(R) Xeon(R) Processor",
-    train_samples_per_s=172.9,
-    scalar_cpu_s=0.17,  # measured on the same machine under load (process time; best of 3)
+    train_samples_per_s=175.3,
+    scalar_cpu_s=0.157,  # measured on the same machine, quiet (process time; best of 3)
     stage_s={
-        "generate": 55.0,
-        "validate": 6.0,
+        "generate": 65.0,
+        "validate": 8.0,
         "label": 19.0,
-        "split+make-splits+plan+fit-laws+report": 31.0,
-        "held-out-frames": 25.0,
-        "train": 469.0,
-        "evaluate": 88.0,
-        "closed-loop": 203.0,
+        "split+make-splits+plan+fit-laws+report": 15.0,
+        "held-out-frames": 20.0,
+        "train": 445.0,
+        "evaluate": 50.0,
+        "closed-loop": 148.0,
     },
 )
 

@@ -29,13 +29,17 @@ train:
   base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16
   base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice (once left it under-trained: FDE 1.97 m at 4 h vs 1.46 m)
   min_steps: 200               # every rung gets at least this many steps [steps]: below it the curve measures optimisation, not data
-  checkpoint_every: 100        # checkpoint interval [steps]
+  min_epochs: 4.0              # epoch floor after the schedule: only the 8 h rung moves (2 -> 4 epochs, 716 -> 1,432 steps); at 716 it stalled on a straight-path plateau (README, "The demo's top rung") [epochs]
+  checkpoint_every: 500        # checkpoint interval [steps]: ~50 s of the demo's training; a checkpoint (model and Adam, 0.2 GB) costs ~0.6 s
 fit_laws:
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, 3x faster than 1000
+pipeline:
+  budget_s: 900                # size the study to 15 min from a few-second probe of this machine: nothing shrinks where it fits; a slower one drives fewer closed-loop km, then trains fewer steps (decision in the report) [s]
 closed_loop:
   length_km: 1.0               # distance each instance drives [km]: 0.5 saves only ~30 s of the 185 (the diagnosis does not shrink with it) and widens MDBF's intervals ~1.4x
   instances: 2                 # drives per scenario [count]
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
     train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
+    train.min_epochs: "at the paper's 2 epochs the 8 h rung's 716 steps stalled on a straight-path plateau (seed 0: FDE 1.80 m against 1.31 m at 4 h); 4 epochs train it out"
