@@ -479,7 +479,8 @@ def speed_choices(w: Writer, s: Study) -> None:
                 "layout": summary.get("memory_format", "contiguous"),
                 "why": probe.get("reason"),
                 "CPU": f"{machine.get('cpu_model', '?')}, {machine.get('cpu_capability', '?')}, "
-                f"AMX {'yes' if machine.get('amx') else 'no'}, {machine.get('threads', '?')} thread(s)",
+                f"AMX {'yes' if machine.get('amx') else 'no'}, {machine.get('threads', '?')} thread(s)"
+                + (f", oneDNN capped at {isa}" if (isa := machine.get("onednn_max_isa")) else ""),
             }
         )
     if rows:

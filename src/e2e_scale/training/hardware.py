@@ -91,11 +91,19 @@ def machine_facts(threads: int | None = None, device: str = "cpu") -> dict:
         "torch": torch.__version__,
         "device": str(device),
     }
+    if isa := onednn_isa_cap():
+        facts["onednn_max_isa"] = isa
     if str(device).startswith("cuda") and torch.cuda.is_available():
         dev = torch.device(device)
         facts["gpu"] = torch.cuda.get_device_name(dev)
         facts["gpu_bf16"] = bool(torch.cuda.is_bf16_supported())
     return facts
+
+
+def onednn_isa_cap() -> str | None:
+    """``ONEDNN_MAX_CPU_ISA`` (or its old name): the ISA oneDNN's kernels are capped at, e.g. AVX512_CORE,
+    which runs an AMX CPU's convolutions as one without AMX would; None when not set."""
+    return os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or None
 
 
 def facts_line(facts: dict) -> str:
@@ -106,6 +114,8 @@ def facts_line(facts: dict) -> str:
         f"AVX-512 bf16 {'yes' if facts['avx512_bf16'] else 'no'}, {facts['threads']} thread(s) of "
         f"{facts['cores']} core(s), torch {facts['torch']}, device {facts['device']}"
     )
+    if "onednn_max_isa" in facts:
+        line += f", oneDNN capped at {facts['onednn_max_isa']}"
     if "gpu" in facts:
         line += f" ({facts['gpu']}, bf16 {'yes' if facts['gpu_bf16'] else 'no'})"
     return line

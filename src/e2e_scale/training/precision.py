@@ -189,6 +189,7 @@ def _cache_key(setup: dict, device: str) -> dict:
         "probe_version": PROBE_VERSION,
         "cpu_model": hardware.cpu_model(),
         "flags": flags,
+        "onednn_max_isa": hardware.onednn_isa_cap(),  # a capped oneDNN is another machine to the probe
         "torch": hardware.torch_version(),
         "device": device,
         **setup,
