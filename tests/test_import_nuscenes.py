@@ -274,3 +274,35 @@ def test_sharded_nuscenes_import_equals_the_whole_one(
     stats = [manifest(art)["summary"]["dropped_or_repaired"] for art in (whole, merged)]
     assert stats[0] == stats[1]  # the map's counts once, though both parts built it
     assert all((merged / p).is_file() for p in pd.read_parquet(merged / "frames.parquet")["path"])
+
+
+def test_array_discretisation_equals_the_devkits() -> None:
+    """Every arcline shape, segments shorter than a step (the devkit enters one per step) and whole
+    lanes of several paths: the devkit's poses to rounding."""
+    from nuscenes.map_expansion.arcline_path_utils import discretize_lane
+
+    from e2e_scale.importers.nuscenes_map import discretize_lane as fast
+
+    rng = np.random.default_rng(0)
+    shapes = ("LSL", "LSR", "RSL", "RSR", "LRL", "RLR")
+    for k in range(300):
+        lane = []
+        for _ in range(int(rng.integers(1, 4))):
+            lengths = rng.choice([0.0, 0.3, 2.0, 7.5, 40.0], size=3) * rng.uniform(0.5, 1.5, size=3)
+            lengths[int(rng.integers(3))] += 1.0  # never a path of no length
+            lane.append(
+                {
+                    "start_pose": [*rng.uniform(-500, 500, 2), float(rng.uniform(-np.pi, np.pi))],
+                    "segment_length": [float(v) for v in lengths],
+                    "radius": float(rng.choice([5.0, 30.0, 999.0])),
+                    "shape": shapes[k % len(shapes)],
+                }
+            )
+        res = float(rng.choice([0.5, 1.0, 2.0]))
+        want = np.array(discretize_lane(lane, resolution_meters=res)).reshape(-1, 3)
+        got = fast(lane, res)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got[:, :2], want[:, :2], rtol=0, atol=1e-9)
+        dyaw = (got[:, 2] - want[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        assert np.abs(dyaw).max() < 1e-9
+    assert fast([], 1.0).shape == (0, 3)

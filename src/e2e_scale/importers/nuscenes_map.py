@@ -10,6 +10,7 @@ import equals the whole one.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -51,17 +52,58 @@ class LocationMap:
 
     def geometry(self, i: int, resolution_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centre line, left and right edge [m] of record ``i`` (a lane or connector), from its arcline
-        paths (the devkit's ``discretize_lane``)."""
-        from nuscenes.map_expansion.arcline_path_utils import discretize_lane
-
+        paths (the devkit's ``discretize_lane``, in arrays: :func:`discretize_lane`)."""
         token = self.records[i][0]["token"]
-        poses = discretize_lane(self.nmap.arcline_path_3.get(token, []), resolution_meters=resolution_m)
-        pts = np.array(poses, dtype=float).reshape(-1, 3)[:, :2]
+        pts = discretize_lane(self.nmap.arcline_path_3.get(token, []), resolution_m)[:, :2]
         if len(pts) > 1:
             pts = pts[np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])]
         if len(pts) < 2:
             return pts, pts, pts
         return (pts, *offset_edges(pts, lane_width(self.polygons[i], pts)))
+
+
+def discretize_lane(lane: list[dict], resolution_m: float) -> np.ndarray:
+    """(N, 3) poses (x, y, yaw) along a lane's arcline paths: the devkit's ``discretize_lane`` computed
+    over arrays, the same poses to rounding (tests/test_import_nuscenes.py), ~70 % of building a map.
+
+    It keeps the devkit's walk: a step enters at most one new segment, whose start is the devkit's own
+    ``pose_at_length`` at that step."""
+    from nuscenes.map_expansion.arcline_path_utils import (
+        _get_lie_algebra,
+        compute_segment_sign,
+        pose_at_length,
+    )
+
+    out = []
+    for path in lane:
+        lengths = path["segment_length"]
+        total = sum(lengths)
+        n = int(max(math.ceil(total / resolution_m) + 1.5, 2))
+        step = total / (n - 1)
+        along = np.arange(n) * step
+        first = int(np.argmax(along > lengths[0])) if (along > lengths[0]).any() else n
+        later = np.flatnonzero((along > lengths[0] + lengths[1]) & (np.arange(n) > first))
+        second = int(later[0]) if len(later) else n
+        algebra = _get_lie_algebra(compute_segment_sign(path), path["radius"])
+        poses = np.empty((n, 3))
+        for g, (lo, hi) in enumerate(((0, first), (first, second), (second, n))):
+            if lo >= hi:
+                continue
+            base = path["start_pose"] if lo == 0 else pose_at_length(path, float(along[lo]))
+            t = along[lo:hi] - (0.0 if lo == 0 else along[lo])
+            a0, a1, a2 = algebra[g]
+            theta = a2 * t
+            if abs(a2) < 1e-6:
+                tx, ty = a0 * t, a1 * t
+            else:
+                c, s = np.cos(theta), np.sin(theta)
+                tx, ty = (a1 * (c - 1.0) + a0 * s) / a2, (a0 * (1.0 - c) + a1 * s) / a2
+            cb, sb = math.cos(base[2]), math.sin(base[2])
+            poses[lo:hi, 0] = cb * tx - sb * ty + base[0]
+            poses[lo:hi, 1] = sb * tx + cb * ty + base[1]
+            poses[lo:hi, 2] = np.mod(base[2] + theta + math.pi, 2 * math.pi) - math.pi
+        out.append(poses)
+    return np.concatenate(out) if out else np.empty((0, 3))
 
 
 def location_map(source: Path, location: str) -> LocationMap:
