@@ -190,14 +190,25 @@ def test_auto_precision_run_records_the_probe_and_is_keyed_by_its_decision(world
     rates = {"fp32": 10.0, "bf16": 30.0}  # as on an AMX CPU: bf16 wins
     monkeypatch.setattr(precision, "_memo", {})
     monkeypatch.setenv("E2E_SCALE_PROBE_CACHE", "")  # the fake figures stay out of the per-user cache
-    monkeypatch.setattr(
-        precision, "run_probe", lambda setup, device="cpu", seconds=1.0: {"samples_per_s": rates}
-    )
+    figures = {
+        "samples_per_s": rates,
+        "memory_format": {"fp32": "contiguous", "bf16": "channels_last"},
+        "variants_samples_per_s": {
+            "fp32/contiguous": 10.0,
+            "fp32/channels_last": 9.0,
+            "bf16/contiguous": 25.0,
+            "bf16/channels_last": 30.0,
+        },
+        "load_before": [0.0] * 3,
+        "load_after": [0.0] * 3,
+    }
+    monkeypatch.setattr(precision, "run_probe", lambda setup, device="cpu", seconds=1.0: figures)
     args = [*common, *TINY, "train.max_steps=2", "train.seed=3"]
     assert main(["train", *args, "train.precision=auto"]) == 0
     (run,) = (root / "train").glob("test-0.0625h-rn18-front-s3-*")
     summary = json.loads((run / "manifest.json").read_text())["summary"]
     assert summary["precision"] == "bf16" and summary["precision_probe"]["samples_per_s"] == rates
+    assert summary["memory_format"] == "contiguous"  # the default: only memory_format=auto takes the probe's
     assert summary["precision_probe"]["machine"]["cpu_capability"]
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
         explicit = compose("train", overrides=[*args, "train.precision=bf16"])
