@@ -30,7 +30,7 @@ train:
   base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice (once left it under-trained: FDE 1.97 m at 4 h vs 1.46 m)
   min_steps: 200               # every rung gets at least this many steps [steps]: below it the curve measures optimisation, not data
   min_epochs: 4.0              # epoch floor after the schedule: only the 8 h rung moves (2 -> 4 epochs, 716 -> 1,432 steps); at 716 it stalled on a straight-path plateau (README, "The demo's top rung") [epochs]
-  checkpoint_every: 500        # checkpoint interval [steps]: ~50 s of the demo's training; a checkpoint (model and Adam, 0.2 GB) costs ~0.6 s
+  checkpoint_every: 500        # checkpoint interval [steps]: ~50 s of the demo's training; a checkpoint (model and Adam, 0.2 GB) costs 0.4-1.5 s
 fit_laws:
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, 3x faster than 1000
