@@ -438,10 +438,14 @@ def sizing_note(w: Writer, s: Study) -> None:
         return
     doc = json.loads(path.read_text())
     shrunk = "; ".join(doc.get("steps") or []) or "nothing (the prediction is within the budget)"
+    probes = ", ".join(
+        f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in doc.get("probe", {}).items()
+    )
     w.doc.p(
         f"Sized to a budget: `pipeline.budget_s={doc['budget_s']:g}` predicted "
         f"{sum(doc['predicted_s'].values()):.0f} s on {doc.get('cpu_model', '?')} from its probes "
-        f"({', '.join(f'{k} {v}' for k, v in doc.get('probe', {}).items())}) and shrank the study: {shrunk} "
+        f"({probes}) "
+        f"and shrank the study: {shrunk} "
         f"(predicted after: {doc['after_s']:.0f} s{'' if doc.get('holds', True) else ', still over'})."
     )
 
