@@ -229,10 +229,13 @@ def test_memory_format_explicit_or_from_the_probe_and_never_in_the_key(tmp_path,
     assert len(keys) == 1
 
 
-def test_a_probe_under_load_is_not_kept_for_other_roots(tmp_path, fake_probe):
+def test_a_probe_under_load_decides_nothing_and_is_not_kept_for_other_roots(tmp_path, fake_probe):
     calls, rates = fake_probe
-    rates["load"] = 50.0  # far more than the cores: the neighbours were measured too
-    precision.resolve_precision(_cfg(tmp_path / "a", "train.precision=auto"))
+    rates.update({"load": 50.0, "bf16": 100.0, "channels_last": 1.5})  # the neighbours were measured too
+    resolved, info = precision.resolve_precision(_cfg(tmp_path / "a", "train.precision=auto"))
+    assert resolved == "fp32" and info["loaded"] and "too noisy to decide" in info["reason"]
+    cfg = _cfg(tmp_path / "a", "train.precision=auto", "train.memory_format=auto")
+    assert precision.resolve_memory_format(cfg)[0] == "contiguous"
     precision.resolve_precision(_cfg(tmp_path / "a", "train.precision=auto"))
     assert len(calls) == 1  # the root keeps it
     precision._memo.clear()

@@ -6,7 +6,8 @@ own AMX machine measured bf16 slower at the demo's size). So ``auto`` times the 
 backward, Adam) of the actual model at the actual input size and batch, on the configured threads, in
 both precisions after warm-up, one step of each in turn so that a load that comes and goes on a shared
 machine hits both alike, rates from the median step, and keeps fp32 (the paper's) unless bf16 is at least
-``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it.
+``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it. A probe taken at a load above
+the cores measured the neighbours too, and decides nothing: fp32 and contiguous, the defaults.
 
 ``train.memory_format=auto`` reads the same probe, which times each precision with the encoder
 contiguous and channels-last (the loop's own batches, decoded H x W x 3): on the AMX Xeon the demo's step
@@ -242,19 +243,30 @@ def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
     figures = run_probe(setup, "cpu")
     facts = hardware.machine_facts(setup["threads"], "cpu")
     rates = figures["samples_per_s"]
+    by_precision = dict(figures["memory_format"])
     resolved = decide(rates)
-    layout = figures["memory_format"][resolved]
+    # other work on the cores during the probe measured the neighbours too: two busy loops beside it
+    # slowed its 2-thread step 15x and read bf16 as 1.21x faster, noise; it then decides nothing
+    load = max(figures["load_before"][:1] + figures["load_after"][:1])
+    loaded = load > facts["cores"]
+    if loaded:
+        resolved, by_precision = "fp32", dict.fromkeys(PRECISIONS, "contiguous")
+    layout = by_precision[resolved]
     variants = figures["variants_samples_per_s"]
     other = "channels_last" if layout == "contiguous" else "contiguous"
-    # other work on the cores during the probe: its figures are then rougher (the median step helps)
-    loaded = max(figures["load_before"][:1] + figures["load_after"][:1]) > facts["cores"]
+    undecided = (
+        f"probe taken at load {load:.2f} on {facts['cores']} core(s), too noisy to decide: kept fp32 and "
+        "contiguous (the defaults); measured "
+        if loaded
+        else "probe: "
+    )
     doc = {
         "key": key,
         "requested": "auto",
         "resolved": resolved,
         "memory_format": layout,
         "reason": (
-            f"probe: bf16 {rates['bf16']:.1f} vs fp32 {rates['fp32']:.1f} samples/s "
+            f"{undecided}bf16 {rates['bf16']:.1f} vs fp32 {rates['fp32']:.1f} samples/s "
             f"({rates['bf16'] / rates['fp32']:.2f}x; bf16 needs >= {BF16_MARGIN:.2f}x); {layout} "
             f"{variants[f'{resolved}/{layout}']:.1f} vs {other} {variants[f'{resolved}/{other}']:.1f}"
         ),
@@ -263,7 +275,7 @@ def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
         "margin": BF16_MARGIN,
         "layout_margin": LAYOUT_MARGIN,
         **{k: v for k, v in figures.items() if k != "memory_format"},
-        "memory_format_by_precision": figures["memory_format"],
+        "memory_format_by_precision": by_precision,
         "machine": facts,
         "size": setup["size"],
         "batch": setup["batch"],
