@@ -361,6 +361,31 @@ def test_fast_cache_reads_agree_with_trajdatas_own(imported: tuple[Path, Path], 
         )
 
 
+def test_c_pickled_scene_caches_are_dills_bytes(imported: tuple[Path, Path], tmp_path_factory) -> None:
+    """The cache's scene pickles, written by the C pickler while trajdata builds it, load with dill, and
+    the C pickler writes the bytes dill writes (in one process: a scene's frozensets follow the process's
+    string hashing); what the C pickler cannot take goes to dill; trajdata's module is restored."""
+    import dill
+    from trajdata.caching import EnvCache, env_cache
+
+    from e2e_scale.importers.trajdata_compat import _CPickledDill, fast_scene_pickles
+
+    files = sorted(Path(tmp_path_factory.getbasetemp()).glob("trajdata-cache*/**/scene_metadata_dt*.dill"))
+    assert files, "the imported fixture's scene pickles"
+    for f in files[:5]:
+        scene = EnvCache.load(f)  # dill reads what the swap wrote
+        assert _CPickledDill(dill).dumps(scene) == dill.dumps(scene)
+        back = dill.loads(_CPickledDill(dill).dumps(scene))
+        assert [(a.name, a.type, a.first_timestep, a.last_timestep) for a in back.agents] == [
+            (a.name, a.type, a.first_timestep, a.last_timestep) for a in scene.agents
+        ]
+    local = lambda x: x + 1  # noqa: E731 (what only dill pickles)
+    assert dill.loads(_CPickledDill(dill).dumps(local))(1) == 2
+    with fast_scene_pickles():
+        assert isinstance(env_cache.dill, _CPickledDill)
+    assert env_cache.dill is dill
+
+
 EUPEDS_DT = 0.4  # ETH/UCY's annotation rate: 2.5 Hz
 
 

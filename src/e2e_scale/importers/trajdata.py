@@ -34,6 +34,7 @@ from e2e_scale.errors import UserError
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track, split_at_gaps
+from e2e_scale.importers.trajdata_compat import fast_scene_pickles, numpy2_compat
 
 log = logging.getLogger(__name__)
 
@@ -95,12 +96,6 @@ MAX_GAP_STEPS = 1.5
 #: a successor whose start is further than this from a lane's end (and its end nearer) runs the other way [m]
 REVERSED_GAP_M = 2.0
 _CACHES: dict[tuple, Path] = {}  # this process's caches, so a source is fingerprinted once per command
-
-
-def _numpy2_compat() -> None:
-    """trajdata 1.4.0 still spells ``np.string_`` (numpy 2 removed the alias; ``np.bytes_`` is the type)."""
-    if "string_" not in np.__dict__:
-        np.string_ = np.bytes_  # type: ignore[attr-defined]
 
 
 @dataclass
@@ -217,22 +212,23 @@ class TrajdataFormat(Format):
     def _build_cache(self, source: Path, cache: Path) -> list[dict]:
         """trajdata's ``UnifiedDataset`` over ``source``: it caches every scene and map; the scenes' list."""
         self.check_layout(source)
-        _numpy2_compat()
+        numpy2_compat()
         from trajdata import UnifiedDataset
         from trajdata.caching import EnvCache
 
         desired = [f"{self.dataset}-{p}" for p in self.parts] or [self.dataset]
         log.info("trajdata: reading %s from %s into its cache %s", self.dataset, source, cache)
         try:
-            ds = UnifiedDataset(
-                desired_data=desired,
-                data_dirs={self.dataset: str(source)},
-                centric="scene",
-                cache_location=str(cache),
-                raster_map_params={"px_per_m": RASTER_PX_PER_M, "map_size_px": 2},
-                num_workers=0,
-                verbose=False,
-            )
+            with fast_scene_pickles():  # the same cache files, pickled by C (trajdata_compat)
+                ds = UnifiedDataset(
+                    desired_data=desired,
+                    data_dirs={self.dataset: str(source)},
+                    centric="scene",
+                    cache_location=str(cache),
+                    raster_map_params={"px_per_m": RASTER_PX_PER_M, "map_size_px": 2},
+                    num_workers=0,
+                    verbose=False,
+                )
         except UserError:
             raise
         except Exception as err:  # trajdata's readers raise what they meet: name the dataset and folder
