@@ -261,3 +261,49 @@ def test_gnss_import_validate_split_label(
     verdicts = pd.read_parquet(out["validate"] / "sessions.parquet")
     assert (verdicts["status"] == "ok").all()
     assert manifest(out["split"])["summary"]["sessions"] == 4  # split needs only lat/lon
+
+
+def _tree(root: Path, files: list[str]) -> None:
+    for rel in files:
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(b"x")
+
+
+@pytest.mark.parametrize(
+    ("fmt_path", "read", "camera", "never"),
+    [
+        (
+            "e2e_scale.importers.nuscenes.NuScenesFormat",
+            "v1.0-mini/scene.json",
+            "samples/CAM_FRONT/a.jpg",
+            "sweeps/LIDAR_TOP/a.pcd.bin",
+        ),
+        (
+            "e2e_scale.importers.av2.Av2Format",
+            "val/log1/city_SE3_egovehicle.feather",
+            "val/log1/sensors/cameras/ring_front_left/1.jpg",
+            "val/log1/sensors/lidar/1.feather",
+        ),
+    ],
+)
+def test_source_fingerprint_covers_what_the_format_reads(
+    tmp_path: Path, fmt_path: str, read: str, camera: str, never: str
+) -> None:
+    """A changed table changes the import's key; a changed image only with cameras on; a lidar sweep never."""
+    import importlib
+
+    from e2e_scale.importers.writer import fingerprint
+
+    module, cls = fmt_path.rsplit(".", 1)
+    fmt_class = getattr(importlib.import_module(module), cls)
+    formats = {"cameras": fmt_class(cameras=True), "pose-only": fmt_class(cameras=False)}
+    _tree(tmp_path, [read, camera, never])
+    before = {k: fingerprint(tmp_path, f) for k, f in formats.items()}
+
+    def changed(rel: str) -> dict:
+        (tmp_path / rel).write_bytes(b"changed, longer")
+        return {k: fingerprint(tmp_path, f) != before[k] for k, f in formats.items()}
+
+    assert changed(never) == {"cameras": False, "pose-only": False}
+    assert changed(camera) == {"cameras": True, "pose-only": False}
+    assert changed(read) == {"cameras": True, "pose-only": True}

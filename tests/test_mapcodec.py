@@ -118,3 +118,32 @@ def test_truncated_map_is_refused(cut):
     data = encode_vector_map(_odd_map())
     with pytest.raises(MapDecodeError):
         decode_vector_map(data[:-cut])
+
+
+def test_packed_varints_in_chunks_equal_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Encoding a map's coordinates chunk by chunk gives the bytes of one pass over them, across chunk
+    boundaries and at the int32 extremes (1 to 5 bytes a value)."""
+    from e2e_scale.logs import mapcodec
+
+    rng = np.random.default_rng(3)
+    spread = rng.integers(-(2**31), 2**31 - 1, 997) >> rng.integers(0, 31, 997)  # every byte length
+    values = np.concatenate([spread, [0, -1, 63, -64, 2**31 - 1, -(2**31)]])
+    values = values.astype(np.int32)
+    whole = mapcodec._packed_sint32_chunk(values)
+    monkeypatch.setattr(mapcodec, "_VARINT_CHUNK", 64)
+    chunked = mapcodec._packed_sint32(values)
+    assert np.array_equal(chunked[0], whole[0]) and np.array_equal(chunked[1], whole[1])
+    assert set(whole[1].tolist()) == {1, 2, 3, 4, 5}
+
+
+def test_coding_in_chunks_is_protobufs_bytes_and_map(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the packed coordinates coded a few values (regions) at a time, the bytes are still protobuf's
+    and the map read back is still ``VectorMap.from_proto``'s (the maps here span many chunks)."""
+    from e2e_scale.logs import mapcodec
+
+    monkeypatch.setattr(mapcodec, "_VARINT_CHUNK", 64)
+    for vm in _maps():
+        reference = vm.to_proto().SerializeToString()
+        assert encode_vector_map(vm) == reference
+        parsed = map_proto.VectorizedMap.FromString(reference)
+        _assert_same_map(VectorMap.from_proto(parsed, **ALL), decode_vector_map(reference, **ALL))

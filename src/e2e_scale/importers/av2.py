@@ -61,6 +61,17 @@ class Av2Format(Format):
     max_frame_offset_s: float = 0.05  # an image further than this from a state's time is not its frame [s]
     road_type: str = UNKNOWN  # road type of every state (AV2 says none; its logs are urban) [class]
 
+    def reads(self, folder: str) -> bool:
+        """A log's poses, map and calibration; of its ``sensors/``, the three ring cameras, with cameras on
+        (never the lidar sweeps)."""
+        parts = folder.split("/")
+        if "sensors" not in parts:
+            return True
+        below = parts[parts.index("sensors") + 1 :]
+        if not self.cameras or (below and below[0] != "cameras"):
+            return False
+        return len(below) < 2 or below[1] in CAMERAS
+
     def check(self) -> None:
         require_av2()
         if self.rate_hz <= 0 or self.frame_stride < 1 or self.max_frame_offset_s <= 0:

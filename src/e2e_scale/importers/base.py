@@ -111,6 +111,12 @@ class Format(ABC):
     def convert(self, source: Path, unit: Unit) -> Converted:
         """One unit in the log format (maps in their own frame, sessions in the map's or their own)."""
 
+    def reads(self, folder: str) -> bool:
+        """Whether the import may read anything under ``folder`` (a sub-folder of ``source=``, relative, '/'
+        separated). What it never reads stays out of the source's fingerprint: a pose-only import of a
+        dataset of millions of sensor files then stats its tables, not every image and sweep."""
+        return True
+
     def dataset_version(self, source: Path) -> str:
         """The dataset's own version where it states one (a release name, a file format version)."""
         return "unstated"

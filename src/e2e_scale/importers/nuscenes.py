@@ -84,6 +84,13 @@ class NuScenesFormat(Format):
         if self.lane_resolution_m <= 0:
             raise UserError("format (nuscenes): need lane_resolution_m > 0")
 
+    def reads(self, folder: str) -> bool:
+        """The tables and maps; of ``samples/`` and ``sweeps/``, the three front cameras, with cameras on."""
+        top, _, rest = folder.partition("/")
+        if top not in ("samples", "sweeps"):
+            return True
+        return self.cameras and (not rest or rest.split("/")[0] in CAMERAS)
+
     def table_root(self, source: Path) -> Path:
         """``<source>/<version>/`` with every table; one line naming what is missing otherwise."""
         root = source / self.version

@@ -244,6 +244,7 @@ def merged_stats(results: list[TaskResult]) -> dict[str, int]:
     return dict(sorted(stats.items()))
 
 
-def fingerprint(source: Path) -> str:
-    """The dataset folder's fingerprint (names, sizes, modification times): ``logs.io.folder_fingerprint``."""
-    return io.folder_fingerprint(source)
+def fingerprint(source: Path, fmt: Format) -> str:
+    """The fingerprint (names, sizes, modification times: ``logs.io.folder_fingerprint``) of the dataset
+    folder's files that ``fmt`` may read (``Format.reads``)."""
+    return io.folder_fingerprint(source, fmt.reads)

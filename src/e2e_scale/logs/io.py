@@ -283,11 +283,12 @@ def load_vector_map(path: Path):
     return decode_vector_map(Path(path).read_bytes(), incl_road_lanes=True)
 
 
-def folder_fingerprint(source: Path) -> str:
+def folder_fingerprint(source: Path, reads: Callable[[str], bool] | None = None) -> str:
     """Names, sizes and modification times of every file under ``source``: a changed file changes the key.
 
     One ``os.scandir`` listing and one stat per file, so a folder of 100,000 frame files costs seconds, not a
     read of every byte (validate keys a native log folder this way; an import keys the dataset it reads).
+    ``reads(folder)`` False leaves a sub-folder out (relative, '/'-separated): one an import never reads.
     """
     import os
 
@@ -301,7 +302,8 @@ def folder_fingerprint(source: Path) -> str:
             for entry in it:
                 name = f"{rel}{entry.name}"
                 if entry.is_dir(follow_symlinks=False):
-                    stack.append((Path(entry.path), f"{name}/"))
+                    if reads is None or reads(name):
+                        stack.append((Path(entry.path), f"{name}/"))
                 else:
                     st = entry.stat()
                     entries.append((name, st.st_size, st.st_mtime_ns))

@@ -47,8 +47,22 @@ def _field(number: int, payload: bytes) -> bytes:
     return _varint((number << 3) | _LEN) + _varint(len(payload)) + payload
 
 
+#: values zig-zag encoded at a time: a city's map holds millions, and whole-array temporaries of that size
+#: cost page faults on first touch (585 ns a value at 3 M, against ~30 in chunks that stay in cache)
+_VARINT_CHUNK = 1 << 15
+
+
 def _packed_sint32(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Zig-zag varint bytes of int32 values, and each value's byte length."""
+    """Zig-zag varint bytes of int32 values, and each value's byte length (1-5, uint8), in cache-sized
+    chunks."""
+    if len(values) <= _VARINT_CHUNK:
+        return _packed_sint32_chunk(values)
+    chunks = range(0, len(values), _VARINT_CHUNK)
+    parts = [_packed_sint32_chunk(values[i : i + _VARINT_CHUNK]) for i in chunks]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def _packed_sint32_chunk(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     v = values.astype(np.int64)
     z = ((v << 1) ^ (v >> 31)).astype(np.uint64) & np.uint64(0xFFFFFFFF)
     lengths = np.ones(len(z), dtype=np.int64)
@@ -63,7 +77,7 @@ def _packed_sint32(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         byte = (z[sel] >> np.uint64(7 * k)) & np.uint64(0x7F)
         more = (lengths[sel] > k + 1).astype(np.uint64) << np.uint64(7)
         out[starts[sel] + k] = (byte | more).astype(np.uint8)
-    return out, lengths
+    return out, lengths.astype(np.uint8)
 
 
 class _PolylineBatch:
@@ -87,9 +101,13 @@ class _PolylineBatch:
         columns = np.concatenate([c.T.ravel() for c in self.compressed]) if self.compressed else np.zeros(0)
         data, lengths = _packed_sint32(columns)
         value_counts = np.repeat([len(c) for c in self.compressed], 3)
-        value_ends = np.cumsum(value_counts)
-        byte_ends = np.concatenate([[0], np.cumsum(lengths)])[value_ends]
-        byte_starts = np.concatenate([[0], byte_ends[:-1]])
+        # bytes per (polyline, axis), summed over its values: no cumulative sum over every value
+        filled = value_counts > 0
+        array_bytes = np.zeros(len(value_counts), dtype=np.int64)
+        starts = (np.cumsum(value_counts) - value_counts)[filled]
+        array_bytes[filled] = np.add.reduceat(lengths, starts, dtype=np.int64)
+        byte_ends = np.cumsum(array_bytes)
+        byte_starts = byte_ends - array_bytes
         raw = data.tobytes()
         for i, heading in enumerate(self.headings):
             parts = []
@@ -222,30 +240,44 @@ class _PackedReader:
         return len(self.regions) - 1
 
     def decode(self) -> list[np.ndarray]:
+        """Every region's values, decoded a group of regions of ~``_VARINT_CHUNK`` bytes at a time."""
         if not self.regions:
             return []
         data = np.frombuffer(self.buf, dtype=np.uint8)
         spans = np.asarray(self.regions, dtype=np.int64)
-        lengths = spans[:, 1] - spans[:, 0]
-        index = np.repeat(spans[:, 0] - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
-        index += np.arange(int(lengths.sum()))
-        picked = data[index].astype(np.uint64)
-        last = picked < 0x80
-        byte_bounds = np.concatenate([[0], np.cumsum(lengths)])
-        ends_of_regions = byte_bounds[1:][lengths > 0] - 1
-        if not last[ends_of_regions].all():
-            raise MapDecodeError("truncated packed coordinates")
-        terminators = np.concatenate([[0], np.cumsum(last)])
-        counts = terminators[byte_bounds[1:]] - terminators[byte_bounds[:-1]]
-        value_of_byte = terminators[:-1]
-        first_of_value = np.concatenate([[0], np.flatnonzero(last)[:-1] + 1])
-        shift = (np.arange(len(picked)) - first_of_value[value_of_byte]) * 7
-        if len(picked) and shift.max() > 28:
-            raise MapDecodeError("packed coordinate wider than 32 bits")
-        chunks = (picked & np.uint64(0x7F)) << shift.astype(np.uint64)
-        values = np.add.reduceat(chunks, first_of_value) if len(chunks) else np.zeros(0, dtype=np.uint64)
-        signed = (values >> np.uint64(1)).astype(np.int64) ^ -(values & np.uint64(1)).astype(np.int64)
-        return np.split(signed, np.cumsum(counts)[:-1])
+        ends = np.cumsum(spans[:, 1] - spans[:, 0])
+        out: list[np.ndarray] = []
+        first = 0
+        while first < len(spans):
+            before = ends[first - 1] if first else 0
+            last = max(int(np.searchsorted(ends, before + _VARINT_CHUNK, side="right")), first + 1)
+            out += _decode_regions(data, spans[first:last])
+            first = last
+        return out
+
+
+def _decode_regions(data: np.ndarray, spans: np.ndarray) -> list[np.ndarray]:
+    """The zig-zag varint values of each (start, end) byte span of ``data``."""
+    lengths = spans[:, 1] - spans[:, 0]
+    index = np.repeat(spans[:, 0] - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+    index += np.arange(int(lengths.sum()))
+    picked = data[index].astype(np.uint64)
+    last = picked < 0x80
+    byte_bounds = np.concatenate([[0], np.cumsum(lengths)])
+    ends_of_regions = byte_bounds[1:][lengths > 0] - 1
+    if not last[ends_of_regions].all():
+        raise MapDecodeError("truncated packed coordinates")
+    terminators = np.concatenate([[0], np.cumsum(last)])
+    counts = terminators[byte_bounds[1:]] - terminators[byte_bounds[:-1]]
+    value_of_byte = terminators[:-1]
+    first_of_value = np.concatenate([[0], np.flatnonzero(last)[:-1] + 1])
+    shift = (np.arange(len(picked)) - first_of_value[value_of_byte]) * 7
+    if len(picked) and shift.max() > 28:
+        raise MapDecodeError("packed coordinate wider than 32 bits")
+    chunks = (picked & np.uint64(0x7F)) << shift.astype(np.uint64)
+    values = np.add.reduceat(chunks, first_of_value) if len(chunks) else np.zeros(0, dtype=np.uint64)
+    signed = (values >> np.uint64(1)).astype(np.int64) ^ -(values & np.uint64(1)).astype(np.int64)
+    return np.split(signed, np.cumsum(counts)[:-1])
 
 
 def _polyline(buf: bytes, span: tuple[int, int], packed: _PackedReader) -> dict:

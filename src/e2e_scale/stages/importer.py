@@ -9,9 +9,10 @@ work is cut per unit of the dataset (a trace file, a scenario, a log) with gener
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig
 
@@ -22,6 +23,9 @@ from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
 from e2e_scale.stages.contract import Reader, Stage
 from e2e_scale.store import BuildResult
+
+if TYPE_CHECKING:
+    from e2e_scale.importers.base import Format
 
 log = logging.getLogger(__name__)
 
@@ -38,11 +42,13 @@ def dataset_folder(cfg: DictConfig) -> Path:
     return source
 
 
-def source_fingerprint(source: Path) -> str:
-    """The dataset folder's listing key, walked once per command (a study resolves import many times)."""
+def source_fingerprint(source: Path, fmt: Format) -> str:
+    """The listing key of what ``fmt`` reads of the dataset folder, walked once per command and format
+    settings (a study resolves import many times)."""
     from e2e_scale.importers.writer import fingerprint
 
-    return registry.memoised(("import-fingerprint", str(source)), lambda: fingerprint(source))
+    memo = ("import-fingerprint", str(source), json.dumps(fmt.settings(), sort_keys=True, default=str))
+    return registry.memoised(memo, lambda: fingerprint(source, fmt))
 
 
 def plan(cfg: DictConfig, source: Path) -> Plan:
@@ -65,7 +71,7 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
             "settings": fmt.settings(),
             "dataset_version": fmt.dataset_version(source),
             "source": str(source),
-            "source_fingerprint": source_fingerprint(source),
+            "source_fingerprint": source_fingerprint(source, fmt),
             "license": fmt.license,
         }
         summary = {**provenance, **counts, "units": len(units), "dropped_or_repaired": stats}
@@ -125,7 +131,8 @@ class Import(Stage):
             raise UserError("import: format=native (the default) imports nothing; choose format=<name>")
         source = dataset_folder(cfg)
         fmt = importers.format_of(cfg)
-        subset = {"format": fmt.settings(), "source": str(source), "fingerprint": source_fingerprint(source)}
+        fingerprint = source_fingerprint(source, fmt)
+        subset = {"format": fmt.settings(), "source": str(source), "fingerprint": fingerprint}
         frames = framestore.key_of(cfg.frames.layout, cfg.frames.shard_mb)
         if frames is not None:  # sharded frames; the default layout keeps the keys it had
             subset["frames"] = frames

@@ -1,0 +1,113 @@
+"""Is import ever the slowest data stage? (issue #15's target) Each importer's fixture, imported and taken on
+through validate, split and label, every stage's states per CPU-second side by side.
+
+Each stage runs as a user runs it (``e2e-scale <stage> format=... source=...`` in this process, one
+worker, ``profile=test``'s split ratios so a small fixture splits), on the fixtures of
+``benchmarks/import.py`` at two sizes, after one untimed chain on the smallest (the process's imports).
+A CLI call has a fixed cost (composing the config, fingerprinting
+the source, the manifest: ~0.1-0.5 s, whatever the data), which at fixture size is most of every stage;
+so the figure compared is the **marginal** rate, the states added between the two sizes over the CPU s
+they added: what 10 -> 100 -> 1,000 h costs per state. CPU s are this process's and its children's
+(``stages._runner.cpu_seconds``: robust to other load, not to a slower core). The last columns: the
+slowest of validate, split and label, and import's speed over it (>= 1: import is not the slowest);
+"fast": the stage's added CPU s were within the noise of a call (0.15 s), too fast to rate at that size.
+
+    .venv/bin/python benchmarks/import_stages.py [--formats av2,nuscenes-dense,...] [--scales 4,16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(REPO / "tests"))
+
+from e2e_scale import cli  # noqa: E402
+from e2e_scale.stages._runner import cpu_seconds  # noqa: E402
+from e2e_scale.training.hardware import facts_line, machine_facts  # noqa: E402
+
+bench = importlib.import_module("import")  # benchmarks/import.py: the fixtures' writers
+STAGES = ("import", "validate", "split", "label")
+NOISE_S = 0.15  # a CLI call's CPU s vary by about this much between runs of the same size [s]
+ONE_WORKER = ["importer.workers=1", "validate.workers=1", "split.workers=1", "label.workers=1"]
+
+
+def format_args(name: str, fmt: object, source: Path) -> list[str]:
+    """The command line that imports ``source`` as the fixture's format object ``fmt`` says."""
+    args = [f"format={fmt.name}", f"source={source}"]
+    if getattr(fmt, "cameras", None) is False:  # the benchmark's pose-only imports
+        args.append("format.cameras=false")
+    if fmt.name == "trajdata":
+        args += [f"format.dataset={fmt.dataset}", f"format.cache_dir={fmt.cache_dir}"]
+        args += [f"format.origin_lat={fmt.origin_lat}", f"format.origin_lon={fmt.origin_lon}"]
+    return args
+
+
+def run_chain(name: str, scale: int, tmp: Path) -> tuple[int, dict[str, float]]:
+    """Ego states imported and the CPU s of each stage, for the fixture ``name`` at ``scale``."""
+    import pandas as pd
+
+    from _import_helpers import artifact
+
+    fmt, source = bench.SOURCES[name](tmp / f"{name}-{scale}" / "src", scale)
+    root = tmp / f"{name}-{scale}" / "root"
+    common = [*format_args(name, fmt, source), f"paths.root={root}", "profile=test", *ONE_WORKER]
+    cpu: dict[str, float] = {}
+    for stage in STAGES:
+        c0 = cpu_seconds()
+        try:
+            status = cli.main([stage, *common])
+        except SystemExit as exc:
+            status = exc.code
+        if status not in (0, None):
+            raise RuntimeError(f"e2e-scale {stage} {' '.join(common)} exited {status}")
+        cpu[stage] = cpu_seconds() - c0
+    log_dir = artifact(root, "import")  # the import artifact is a log folder
+    states = len(pd.read_parquet(log_dir / "ego_states.parquet", columns=["session_id"]))
+    return states, cpu
+
+
+def _rate(rate: float) -> str:
+    return "fast" if rate == float("inf") else f"{rate:,.0f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--formats", default="gnss,commonroad,av2,nuscenes,nuscenes-dense,nuscenes-city,trajdata"
+    )
+    parser.add_argument("--scales", default="4,16", help="two fixture sizes (multiples)")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    logging.getLogger("e2e_scale").setLevel(logging.WARNING)
+    small, large = (int(s) for s in args.scales.split(","))
+    print(facts_line(machine_facts()))
+    head = f"{'importer':<16}{'states':>16}" + "".join(f"{s + ' CPU s':>17}" for s in STAGES)
+    print(head + f"{'slowest other':>15}{'import / it':>13}")
+    with tempfile.TemporaryDirectory(prefix="e2e-import-stages-") as tmp:
+        for name in args.formats.split(","):
+            try:
+                run_chain(name, 1, Path(tmp) / "warm-up")  # untimed: the process's imports, first loads
+                (s0, c0), (s1, c1) = (run_chain(name, k, Path(tmp)) for k in (small, large))
+            except Exception as err:  # an optional package missing: say so, go on
+                print(f"{name:<16}  skipped: {type(err).__name__}: {err}")
+                continue
+            cells = "".join(f"{c0[s]:>8.2f} ->{c1[s]:>6.2f}" for s in STAGES)
+            print(f"{name:<16}{s0:>7} ->{s1:>7}{cells}")
+            added = {s: c1[s] - c0[s] for s in STAGES}
+            # a stage whose added CPU s is within the calls' noise is fast beyond measuring here: "fast"
+            rate = {s: (s1 - s0) / added[s] if added[s] > NOISE_S else float("inf") for s in STAGES}
+            slowest = min(("validate", "split", "label"), key=rate.get)
+            marginal = "".join(f"{_rate(rate[s]):>17}" for s in STAGES)
+            ratio = rate["import"] / rate[slowest] if rate[slowest] < float("inf") else float("nan")
+            print(f"{'  marginal/s':<16}{s1 - s0:>16}{marginal}{slowest:>15}{ratio:>12.1f}x")
+
+
+if __name__ == "__main__":
+    main()
