@@ -75,10 +75,15 @@ def cluster_histogram(hours: np.ndarray, path: Path) -> None:
     """Histogram of cluster sizes [h] on log bins, with the largest cluster marked."""
     fig, ax = plt.subplots(figsize=(5, 3.4))
     positive = hours[hours > 0]
-    bins = np.logspace(np.log10(positive.min()), np.log10(positive.max()) + 1e-9, 30) if len(positive) else 10
-    ax.hist(positive, bins=bins, color="0.4")
+    bins: np.ndarray | int = 10
+    if len(positive):
+        lo, hi = np.log10(positive.min()), np.log10(positive.max())
+        pad = 0.5 if hi - lo < 1e-6 else 1e-9  # clusters all of one size: a decade around it, not a 0-width range
+        bins = np.logspace(lo - pad, hi + pad, 30)
+    counts, _, _ = ax.hist(positive, bins=bins, color="0.4")
     ax.set_xscale("log")
-    ax.set_yscale("log")
+    if np.any(counts > 0):  # a log axis needs a positive count
+        ax.set_yscale("log")
     if len(positive):
         ax.axvline(positive.max(), color="tab:red", lw=1, label=f"largest: {positive.max():.3g} h")
         ax.legend(fontsize=8)
