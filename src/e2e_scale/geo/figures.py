@@ -78,7 +78,7 @@ def cluster_histogram(hours: np.ndarray, path: Path) -> None:
     bins: np.ndarray | int = 10
     if len(positive):
         lo, hi = np.log10(positive.min()), np.log10(positive.max())
-        pad = 0.5 if hi - lo < 1e-6 else 1e-9  # clusters all of one size: a decade around it, not a 0-width range
+        pad = 0.5 if hi - lo < 1e-6 else 1e-9  # clusters all of one size: a decade around it
         bins = np.logspace(lo - pad, hi + pad, 30)
     counts, _, _ = ax.hist(positive, bins=bins, color="0.4")
     ax.set_xscale("log")

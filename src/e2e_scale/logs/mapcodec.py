@@ -85,22 +85,35 @@ class _PolylineBatch:
 
     def __init__(self, origin: np.ndarray) -> None:
         self.origin = origin
-        self.compressed: list[np.ndarray] = []
+        self.points: list[np.ndarray] = []
         self.headings: list[np.ndarray | None] = []
         self.encoded: list[list[bytes]] = []
 
     def add(self, xyz: np.ndarray, heading: np.ndarray | None) -> int:
-        # The same arithmetic as trajdata.utils.map_utils.compress_values.
-        self.compressed.append((np.diff(xyz - self.origin, axis=0, prepend=0.0) * MM_PER_M).astype(np.int32))
+        self.points.append(xyz)
         self.headings.append(heading)
-        return len(self.compressed) - 1
+        return len(self.points) - 1
+
+    def _compressed(self) -> list[np.ndarray]:
+        """Each polyline's millimetre steps: trajdata.utils.map_utils.compress_values' arithmetic
+        (``np.diff(xyz - origin, prepend=0) * 1000`` to int32), on all polylines at once."""
+        counts = np.array([len(p) for p in self.points])
+        ends = np.cumsum(counts)
+        shifted = np.concatenate(self.points).astype(float, copy=False) - self.origin
+        steps = np.empty_like(shifted)
+        steps[1:] = shifted[1:] - shifted[:-1]
+        firsts = (ends - counts)[counts > 0]
+        steps[firsts] = shifted[firsts]  # a polyline's first step is from 0 (prepend=0.0)
+        mm = (steps * MM_PER_M).astype(np.int32)
+        return np.split(mm, ends[:-1])
 
     def encode(self) -> None:
-        if not self.compressed:
+        if not self.points:
             return
-        columns = np.concatenate([c.T.ravel() for c in self.compressed]) if self.compressed else np.zeros(0)
+        compressed = self._compressed()
+        columns = np.concatenate([c.T.ravel() for c in compressed])
         data, lengths = _packed_sint32(columns)
-        value_counts = np.repeat([len(c) for c in self.compressed], 3)
+        value_counts = np.repeat([len(c) for c in compressed], 3)
         # bytes per (polyline, axis), summed over its values: no cumulative sum over every value
         filled = value_counts > 0
         array_bytes = np.zeros(len(value_counts), dtype=np.int64)
