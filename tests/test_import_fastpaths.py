@@ -1,7 +1,8 @@
 """The importers' bulk code paths (issue #15's speed work) give exactly what the per-item code gave.
 
 Each fast path is compared, bit for bit, with the code it replaced: av2's own per-pose reader and per-point
-projection, the per-segment densify loop, two PCHIP interpolators, one ego DataFrame per session.
+projection, the per-segment densify loop, densify and np.gradient line by line, two PCHIP interpolators,
+one ego DataFrame per session.
 """
 
 from __future__ import annotations
@@ -42,6 +43,41 @@ def test_densify_equals_the_segment_loop() -> None:
             pts[2] = pts[1]  # a repeated vertex
         spacing = float(rng.choice([0.5, 1.0, 2.5]))
         assert np.array_equal(densify(pts, spacing), _densify_loop(pts, spacing))
+
+
+def test_whole_map_densify_and_gradients_equal_lane_by_lane() -> None:
+    """``densify_many`` and ``row_gradients`` (a map's lanes in one pass) give each line's ``densify`` and
+    ``np.gradient`` bit for bit: duplicate vertices, lines of 0-2 points, lines needing no new vertex."""
+    from e2e_scale.labeling.graph import densify_many, row_gradients
+
+    rng = np.random.default_rng(7)
+    lines = []
+    for _ in range(400):
+        p = np.cumsum(rng.normal(0, 1.5, (int(rng.integers(0, 12)), 2)), axis=0)
+        if len(p) > 4 and rng.random() < 0.3:
+            p[2] = p[1]  # a repeated vertex
+            p[4] = p[3] = p[2]
+        lines.append(p * (0.1 if rng.random() < 0.2 else 1.0))  # some with every segment under 1 m
+    lines += [np.zeros((3, 2)), np.array([[0.0, 0.0], [0.0, 0.0], [5.0, 0.0]]), np.zeros((1, 3))]
+    for one, many in zip(lines, densify_many(lines), strict=True):
+        assert np.array_equal(densify(one), many)
+    flat = [p[:, :2] for p in lines]
+    for one, grad in zip(flat, row_gradients(flat), strict=True):
+        if len(one) >= 2:
+            assert np.array_equal(np.gradient(one, axis=0), grad)
+    assert densify_many([]) == [] and row_gradients([]) == []
+
+
+def test_whole_map_lane_edges_equal_lane_by_lane() -> None:
+    """nuScenes' lane edges offset for the whole location at once equal ``offset_edges`` line by line."""
+    from e2e_scale.importers.nuscenes_map import offset_edges, offset_edges_many
+
+    rng = np.random.default_rng(11)
+    centers = [np.cumsum(rng.normal(0, 2.0, (int(rng.integers(2, 30)), 2)), axis=0) for _ in range(300)]
+    widths = list(rng.uniform(2.0, 6.0, len(centers)))
+    for c, w, (left, right) in zip(centers, widths, offset_edges_many(centers, widths), strict=True):
+        one_left, one_right = offset_edges(c, w)
+        assert np.array_equal(one_left, left) and np.array_equal(one_right, right)
 
 
 def test_resample_track_interpolates_x_and_y_as_two_pchips() -> None:

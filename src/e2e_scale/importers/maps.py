@@ -76,14 +76,17 @@ def vector_map(map_id: str, lanes: list[Lane]):
     from trajdata.maps.vec_map import VectorMap
     from trajdata.maps.vec_map_elements import MapElementType, Polyline, RoadLane
 
-    from e2e_scale.labeling.graph import densify
+    from e2e_scale.labeling.graph import densify_many, row_gradients
 
     elements: dict = defaultdict(dict)
     lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
-    for lane in lanes:
-        c = densify(lane.center)
-        left, right = densify(lane.left), densify(lane.right)
-        heading = np.arctan2(*np.gradient(c, axis=0).T[::-1]) if len(c) > 1 else np.zeros(len(c))
+    # every lane's lines densified and centre-line headings taken in one pass each (the same floats as lane
+    # by lane: a city's thousands of lanes paid ~15 small-array calls each)
+    centers = densify_many([lane.center for lane in lanes])
+    lefts, rights = densify_many([lane.left for lane in lanes]), densify_many([lane.right for lane in lanes])
+    gradients = row_gradients(centers)
+    for lane, c, left, right, d in zip(lanes, centers, lefts, rights, gradients, strict=True):
+        heading = np.arctan2(d[:, 1], d[:, 0]) if len(c) > 1 else np.zeros(len(c))
         elements[MapElementType.ROAD_LANE][lane.id] = RoadLane(
             lane.id,
             Polyline(np.column_stack([c, np.zeros(len(c)), heading])),

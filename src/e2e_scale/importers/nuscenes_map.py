@@ -50,16 +50,14 @@ class LocationMap:
                 for seg in rec.get(f"{side}_lane_divider_segments") or []:
                     self.divider.setdefault(seg["node_token"], []).append((rec["token"], side))
 
-    def geometry(self, i: int, resolution_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centre line, left and right edge [m] of record ``i`` (a lane or connector), from its arcline
-        paths (the devkit's ``discretize_lane``, in arrays: :func:`discretize_lane`)."""
+    def center(self, i: int, resolution_m: float) -> np.ndarray:
+        """Centre line [m] of record ``i`` (a lane or connector), from its arcline paths (the devkit's
+        ``discretize_lane``, in arrays: :func:`discretize_lane`); its edges: :func:`offset_edges_many`."""
         token = self.records[i][0]["token"]
         pts = discretize_lane(self.nmap.arcline_path_3.get(token, []), resolution_m)[:, :2]
         if len(pts) > 1:
             pts = pts[np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])]
-        if len(pts) < 2:
-            return pts, pts, pts
-        return (pts, *offset_edges(pts, lane_width(self.polygons[i], pts)))
+        return pts
 
 
 def discretize_lane(lane: list[dict], resolution_m: float) -> np.ndarray:
@@ -122,6 +120,23 @@ def offset_edges(center: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarr
     return center + width / 2 * normal, center - width / 2 * normal
 
 
+def offset_edges_many(centers: list[np.ndarray], widths: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[offset_edges(c, w) ...]`` for lines of two or more points, the same floats, in one numpy pass
+    (a city's thousands of lanes each paid a gradient and a normalisation of their own)."""
+    from e2e_scale.labeling.graph import row_gradients
+
+    if not centers:
+        return []
+    counts = np.array([len(c) for c in centers])
+    center, d = np.concatenate(centers), np.concatenate(row_gradients(centers))
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    half = np.repeat(np.asarray(widths, dtype=float) / 2, counts)[:, None]
+    cuts = np.cumsum(counts)[:-1]
+    return list(
+        zip(np.split(center + half * normal, cuts), np.split(center - half * normal, cuts), strict=True)
+    )
+
+
 def lane_width(polygon: np.ndarray, center: np.ndarray) -> float:
     """A lane's mean width: its polygon's area over its centre line's length (the default where odd)."""
     x, y = polygon[:, 0], polygon[:, 1]
@@ -145,17 +160,22 @@ def location_lanes(lm: LocationMap, resolution_m: float = 1.0) -> tuple[list[Lan
         if n:
             stats[what] = stats.get(what, 0) + int(n)
 
-    lanes, bikes = [], set()
+    lanes, bikes, built = [], set(), []
     for i, (rec, layer) in enumerate(lm.records):
-        token = rec["token"]
         if layer == "lane" and rec.get("lane_type", "CAR") != "CAR":
-            bikes.add(token)
+            bikes.add(rec["token"])
             count("lanes_not_for_cars")
             continue
-        center, left, right = lm.geometry(i, resolution_m)
+        center = lm.center(i, resolution_m)
         if len(center) < 2:
             count("lanes_without_arcline_path")
             continue
+        built.append((i, center))
+    widths = [lane_width(lm.polygons[i], center) for i, center in built]
+    edges = offset_edges_many([center for _, center in built], widths)
+    for (i, center), (left, right) in zip(built, edges, strict=True):
+        rec, layer = lm.records[i]
+        token = rec["token"]
         links = m.connectivity.get(token, {})
         lane = Lane(
             token,

@@ -42,6 +42,71 @@ def densify(points: np.ndarray, spacing: float = MAX_VERTEX_SPACING_M) -> np.nda
     return np.concatenate([pts[:1], a + (b - a) * t])
 
 
+def densify_many(polylines: list[np.ndarray], spacing: float = MAX_VERTEX_SPACING_M) -> list[np.ndarray]:
+    """``[densify(p, spacing) for p in polylines]``, the same points, in one numpy pass over all of them:
+    a map's thousands of lanes each paid ~10 small-array calls (tests/test_import_fastpaths.py)."""
+    pts = [np.asarray(p, dtype=float)[:, :2] for p in polylines]
+    if not pts:
+        return []
+    counts = np.array([len(p) for p in pts])
+    flat = np.concatenate(pts) if counts.sum() else np.zeros((0, 2))
+    owner = np.repeat(np.arange(len(pts)), counts)
+    seg = np.linalg.norm(np.diff(flat, axis=0), axis=1)  # between consecutive points (of one line or two)
+    inner = owner[1:] == owner[:-1]
+    keep = np.ones(len(flat), dtype=bool)
+    keep[1:] = ~inner | (seg > 1e-9)  # a line's first point, and every point not on its predecessor
+    seg_in = np.flatnonzero(inner & keep[1:])  # the kept segments: ending at a kept point of the same line
+    kept = np.bincount(owner[keep], minlength=len(pts))
+    seg_owner = owner[seg_in + 1]
+    longest = np.zeros(len(pts))
+    np.maximum.at(longest, seg_owner, seg[seg_in])
+    dense = (kept >= 2) & (longest > spacing) & (counts >= 2)
+    # every segment of a line that needs it cut into n = ceil(length / spacing) equal steps (as densify)
+    cut = dense[seg_owner]
+    lengths = seg[seg_in[cut]]
+    n = np.ceil(lengths / spacing).astype(np.int64)
+    which = np.repeat(np.arange(len(n)), n)
+    k = np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n) + 1  # 1..n within each segment
+    t = (k / n[which])[:, None]
+    ends_at = seg_in[cut] + 1  # index in ``flat`` of each cut segment's end point
+    starts_at = np.concatenate([[0], ends_at[:-1]])
+    # a segment's start is the previous kept point of its line: the previous cut segment's end, or the line's
+    # first point for its first segment
+    first_of_line = np.concatenate([[True], seg_owner[cut][1:] != seg_owner[cut][:-1]]) if len(n) else n > 0
+    line_first = np.cumsum(counts) - counts
+    starts_at = np.where(first_of_line, line_first[seg_owner[cut]], starts_at)
+    a, b = flat[starts_at][which], flat[ends_at][which]
+    steps = a + (b - a) * t
+    per_line = np.bincount(seg_owner[cut], weights=n, minlength=len(pts)).astype(np.int64)
+    pieces = np.split(steps, np.cumsum(per_line)[:-1])
+    kept_points = np.split(flat[keep], np.cumsum(kept)[:-1])
+    out = []
+    for i, p in enumerate(pts):
+        if counts[i] < 2:
+            out.append(p)
+        elif dense[i]:
+            out.append(np.concatenate([kept_points[i][:1], pieces[i]]))
+        else:
+            out.append(kept_points[i])
+    return out
+
+
+def row_gradients(polylines: list[np.ndarray]) -> list[np.ndarray]:
+    """``np.gradient(p, axis=0)`` of each polyline of two or more points (central differences inside,
+    one-sided at the ends; the same floats), computed over all of them at once."""
+    if not polylines:
+        return []
+    counts = np.array([len(p) for p in polylines])
+    flat = np.concatenate(polylines).astype(float, copy=False)
+    ends = np.cumsum(counts)
+    out = np.empty_like(flat)
+    out[1:-1] = (flat[2:] - flat[:-2]) / 2.0
+    firsts, lasts = (ends - counts)[counts >= 2], (ends - 1)[counts >= 2]
+    out[firsts] = (flat[firsts + 1] - flat[firsts]) / 1.0
+    out[lasts] = (flat[lasts] - flat[lasts - 1]) / 1.0
+    return np.split(out, ends[:-1])
+
+
 def headings(points: np.ndarray) -> np.ndarray:
     """Heading of a polyline at each vertex [rad]."""
     if len(points) < 2:
