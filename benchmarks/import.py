@@ -49,6 +49,7 @@ from e2e_scale.training.hardware import facts_line, machine_facts
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # the fixtures' writers
 TARGET = 20_000.0  # states/s/core without frames
+BOXES_PER_SAMPLE = 35  # nuScenes' annotated boxes per key frame (1.4 M in 40 k), which an import never reads
 writer_io = writer_module.io
 
 
@@ -108,7 +109,7 @@ def nuscenes_source(folder: Path, scale: int, cameras: bool = False) -> tuple[ob
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
-    nf.write_dataset(folder, scenes=4 * scale)
+    nf.write_dataset(folder, scenes=4 * scale, annotations=BOXES_PER_SAMPLE)
     return NuScenesFormat(cameras=cameras), folder
 
 
@@ -118,7 +119,7 @@ def nuscenes_dense_source(folder: Path, scale: int) -> tuple[object, Path]:
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
-    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16)
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, annotations=BOXES_PER_SAMPLE)
     return NuScenesFormat(cameras=False), folder
 
 
@@ -143,7 +144,7 @@ def nuscenes_city_source(folder: Path, scale: int) -> tuple[object, Path]:
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
-    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, roads=scale)
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, roads=scale, annotations=BOXES_PER_SAMPLE)
     return NuScenesFormat(cameras=False), folder
 
 
@@ -274,6 +275,28 @@ def timed_import(
     }
 
 
+def devkit_load(source: Path, version: str) -> str:
+    """The nuScenes devkit's table load (set-up, untimed above): ``NuScenes()`` against the import's
+    database without the annotation tables, CPU s of each (the faster of two loads)."""
+    from nuscenes.nuscenes import NuScenes
+
+    from e2e_scale.importers.nuscenes import pose_tables_class
+
+    def load(cls) -> float:
+        best = float("inf")
+        for _ in range(2):
+            c0 = time.process_time()
+            cls(version=version, dataroot=str(source), verbose=False)
+            best = min(best, time.process_time() - c0)
+        return best
+
+    full, ours = load(NuScenes), load(pose_tables_class())
+    return (
+        f"the devkit's tables (set-up, once per process): NuScenes() {full:.2f} CPU s, the import's "
+        f"(no annotation tables) {ours:.2f} CPU s: {full / ours:.1f}x"
+    )
+
+
 def passes(name: str, repeat: int) -> list[tuple[str, int, str]]:
     """(row label, conversions, mode) of a format's timed passes."""
     if name in WARM_PASS:
@@ -322,6 +345,8 @@ def main() -> None:
                         f"{r['units_cpu'] / r['cpu']:>9.0%}{r['tables_cpu'] / r['cpu']:>8.0%}{reader}"
                         f"  >= {TARGET:,.0f}: {ok}"
                     )
+                    if name.startswith("nuscenes") and k == 0:
+                        print(f"{'':<22}  {devkit_load(source, fmt.version)}")
                     if r["reader_cpu"]:
                         rest = r["cpu"] - r["reader_cpu"]
                         print(

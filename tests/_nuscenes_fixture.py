@@ -202,10 +202,13 @@ def write_dataset(
     seconds: float = SECONDS,
     extra_lanes: int = 0,
     roads: int | None = None,
+    annotations: int = 0,
 ) -> Path:
     """The dataset under ``root`` (the dataroot): ``scenes`` Boston scenes, plus one in singapore-onenorth
     (no map expansion) with ``singapore``; ``extra_lanes``: see :func:`write_map`; ``roads``: scene k drives
-    road k % roads (default: a road per scene), as a city's scenes cross the same streets."""
+    road k % roads (default: a road per scene), as a city's scenes cross the same streets; ``annotations``
+    objects tracked through each scene, a box in every sample (nuScenes: ~35 a key frame, 1.4 M boxes over
+    40 k key frames), which an import never reads."""
     roads = roads or scenes
     t: dict[str, list] = {
         k: []
@@ -274,13 +277,50 @@ def write_dataset(
             )
     if scenes:
         write_map(root / "maps" / "expansion" / "boston-seaport.json", roads, extra_lanes)
+    if annotations:
+        t["category"].append({"token": "category-car", "name": "vehicle.car", "description": "a car"})
     for n, (location, k) in enumerate(places):
         _scene(root, t, f"scene-{n + 1:04d}", location, k, n, jpg, seconds)
+        _annotations(t, f"scene-{n + 1:04d}", annotations, road_y(k))
     table_dir = root / VERSION
     table_dir.mkdir(parents=True, exist_ok=True)
     for name, rows in t.items():
         (table_dir / f"{name}.json").write_text(json.dumps(rows))
     return root
+
+
+def _annotations(t: dict, scene: str, objects: int, y: float) -> None:
+    """``objects`` cars beside the road, each an instance with a box in every sample of ``scene``."""
+    samples = [r["token"] for r in t["sample"] if r["scene_token"] == f"{scene}-token"]
+    for j in range(objects):
+        instance = f"{scene}-instance-{j:03d}"
+        toks = [f"{scene}-ann-{j:03d}-{i:03d}" for i in range(len(samples))]
+        t["instance"].append(
+            {
+                "token": instance,
+                "category_token": "category-car",
+                "nbr_annotations": len(toks),
+                "first_annotation_token": toks[0],
+                "last_annotation_token": toks[-1],
+            }
+        )
+        for i, tok in enumerate(toks):
+            t["sample_annotation"].append(
+                {
+                    "token": tok,
+                    "sample_token": samples[i],
+                    "instance_token": instance,
+                    "visibility_token": "4",
+                    "attribute_tokens": [],
+                    "translation": [START_X + 6.0 * j, y + 5.0, 0.9],
+                    "size": [1.9, 4.6, 1.7],
+                    "rotation": [1.0, 0.0, 0.0, 0.0],
+                    "prev": toks[i - 1] if i else "",
+                    "next": toks[i + 1] if i + 1 < len(toks) else "",
+                    "num_lidar_pts": 40,
+                    "num_radar_pts": 3,
+                }
+            )
 
 
 def _scene(root: Path, t: dict, name: str, location: str, road: int, n: int, jpg: bytes, seconds: float):

@@ -306,3 +306,30 @@ def test_array_discretisation_equals_the_devkits() -> None:
         dyaw = (got[:, 2] - want[:, 2] + np.pi) % (2 * np.pi) - np.pi
         assert np.abs(dyaw).max() < 1e-9
     assert fast([], 1.0).shape == (0, 3)
+
+
+def test_import_database_is_the_devkits_without_the_annotations(tmp_path: Path) -> None:
+    """The import's devkit database equals ``NuScenes()`` in every table it reads (records and the devkit's
+    reverse index) and holds the annotation tables empty; without their files the import still loads."""
+    from nuscenes.nuscenes import NuScenes
+
+    root = nf.write_dataset(tmp_path / "nusc", scenes=2, annotations=3)
+    full = NuScenes(version=nf.VERSION, dataroot=str(root), verbose=False)
+    ours = nu.pose_tables_class()(version=nf.VERSION, dataroot=str(root), verbose=False)
+    assert len(full.sample_annotation) == 3 * len(full.sample) and len(full.instance) == 6
+    assert ours.sample_annotation == [] and ours.instance == []
+    for table in full.table_names:
+        if table in nu.UNREAD_TABLES:
+            continue
+        theirs = getattr(full, table)
+        if table == "sample":  # the devkit's reverse index lists each sample's boxes
+            theirs = [{**r, "anns": []} for r in theirs]
+        elif table == "map":  # a MapMask object per record
+            theirs = [{k: v for k, v in r.items() if k != "mask"} for r in theirs]
+            assert [{k: v for k, v in r.items() if k != "mask"} for r in ours.map] == theirs
+            continue
+        assert getattr(ours, table) == theirs, table
+    for table in nu.UNREAD_TABLES:
+        (root / nf.VERSION / f"{table}.json").unlink()
+    nu.NuScenesFormat(cameras=False).table_root(root)  # no error: they are not needed
+    assert nu.pose_tables_class()(version=nf.VERSION, dataroot=str(root), verbose=False).instance == []

@@ -17,7 +17,8 @@ Each scene (``scene.json``; 20 s in the real dataset) is a unit and becomes one 
   kept state within ``format.max_frame_offset_s``.
 
 nuScenes timestamps are Unix microseconds (UTC), so ``start_time_utc`` is real (checked against the log's
-``date_captured``). The tables are loaded once per process (``NuScenes``), the map once per location.
+``date_captured``). The tables are loaded once per process (the devkit's ``NuScenes``, without the
+annotation tables: :data:`UNREAD_TABLES`), the map once per location.
 """
 
 from __future__ import annotations
@@ -38,9 +39,13 @@ from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 log = logging.getLogger(__name__)
 
 INSTALL = "pip install -e '.[nuscenes]' && pip install --no-deps nuscenes-devkit"
-#: the tables NuScenes() loads (``NuScenes.table_names``), each ``<version>/<table>.json``
+#: the tables NuScenes() loads (``NuScenes.table_names``), each ``<version>/<table>.json`` (the import's
+#: database loads :data:`UNREAD_TABLES` empty, so only the others need be there)
 _DATA_TABLES = ("sensor", "calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data", "map")
 TABLES = ("category", "attribute", "visibility", "instance", "sample_annotation", *_DATA_TABLES)
+#: the devkit's tables an import never reads, loaded empty: a row per annotated box (nuScenes publishes 1.4 M
+#: boxes in 40 k key frames), parsed, indexed and held in memory for nothing
+UNREAD_TABLES = frozenset({"sample_annotation", "instance"})
 POSE_CHANNELS = ("LIDAR_TOP", "CAM_FRONT")  # the pose series: the first channel a scene has
 #: nuScenes' front cameras that match the paper's rig -> the log format's names
 CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "right"}
@@ -107,7 +112,7 @@ class NuScenesFormat(Format):
                 f"{hint}"
             )
         for table in TABLES:
-            if not (root / f"{table}.json").is_file():
+            if table not in UNREAD_TABLES and not (root / f"{table}.json").is_file():
                 raise UserError(
                     f"import format=nuscenes: {root / (table + '.json')} is missing; the {self.version} "
                     "metadata is incomplete: extract the whole metadata archive"
@@ -236,14 +241,23 @@ def _read_json(path: Path) -> list[dict]:
         raise UserError(f"import format=nuscenes: {path}: not a nuScenes table ({err})") from None
 
 
+def pose_tables_class():
+    """The devkit's ``NuScenes`` with :data:`UNREAD_TABLES` empty: the same database for every table read."""
+    from nuscenes.nuscenes import NuScenes
+
+    class PoseTables(NuScenes):
+        def __load_table__(self, table_name: str) -> list:  # the devkit's own loader (a dunder: not mangled)
+            return [] if table_name in UNREAD_TABLES else super().__load_table__(table_name)
+
+    return PoseTables
+
+
 def _database(source: Path, version: str):
     """The devkit's database of ``source``/``version``, loaded once per process (trainval: many seconds)."""
     key = (str(source), version)
     if key not in _DATABASES:
-        from nuscenes.nuscenes import NuScenes
-
         try:
-            nusc = NuScenes(version=version, dataroot=str(source), verbose=False)
+            nusc = pose_tables_class()(version=version, dataroot=str(source), verbose=False)
         except (AssertionError, KeyError, ValueError, OSError) as err:
             raise UserError(
                 f"import format=nuscenes: {source / version}: the devkit cannot load it ({err!r})"
