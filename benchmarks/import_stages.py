@@ -50,6 +50,7 @@ VENDOR_READERS = {
     "commonroad": ("commonroad.common.file_reader", "CommonRoadFileReader", "open"),  # commonroad-io's XML
 }
 VENDOR_CPU = [0.0]  # CPU s inside the vendor's reader during the current stage
+_VENDOR_DEPTH = [0]  # readers calling readers (trajdata's nuScenes reader builds a NuScenes): timed once
 
 
 def time_vendor_readers() -> None:
@@ -62,11 +63,14 @@ def time_vendor_readers() -> None:
         original = getattr(cls, method)
 
         def timed(*args, _original=original, **kwargs):
+            _VENDOR_DEPTH[0] += 1
             c0 = time.process_time()
             try:
                 return _original(*args, **kwargs)
             finally:
-                VENDOR_CPU[0] += time.process_time() - c0
+                _VENDOR_DEPTH[0] -= 1
+                if _VENDOR_DEPTH[0] == 0:
+                    VENDOR_CPU[0] += time.process_time() - c0
 
         setattr(cls, method, timed)
 
@@ -110,9 +114,13 @@ def run_chain(name: str, scale: int, tmp: Path) -> tuple[int, dict[str, float]]:
 
 
 def best_chain(name: str, scale: int, tmp: Path, repeat: int) -> tuple[int, dict[str, float]]:
-    """``run_chain`` ``repeat`` times (each in its own folder): each stage's least CPU s."""
+    """``run_chain`` ``repeat`` times (each in its own folder): each stage's least CPU s (the reader's CPU
+    s: of the import with the least)."""
     runs = [run_chain(name, scale, tmp / f"run{k}") for k in range(repeat)]
-    return runs[0][0], {s: min(r[1][s] for r in runs) for s in runs[0][1]}
+    best = {s: min(r[1][s] for r in runs) for s in STAGES}
+    quickest_import = min(runs, key=lambda r: r[1]["import"])[1]
+    best["vendor"] = quickest_import["vendor"]  # the reader's share within that one import
+    return runs[0][0], best
 
 
 def fmt_name(fixture: str) -> str:

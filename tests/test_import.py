@@ -284,6 +284,12 @@ def _tree(root: Path, files: list[str]) -> None:
             "val/log1/sensors/cameras/ring_front_left/1.jpg",
             "val/log1/sensors/lidar/1.feather",
         ),
+        (  # a dataset folder named "sensors" above the logs is no log's sensors
+            "e2e_scale.importers.av2.Av2Format",
+            "sensors/val/log1/city_SE3_egovehicle.feather",
+            "sensors/val/log1/sensors/cameras/ring_front_center/1.jpg",
+            "sensors/val/log1/sensors/lidar/1.feather",
+        ),
     ],
 )
 def test_source_fingerprint_covers_what_the_format_reads(

@@ -67,10 +67,10 @@ class Av2Format(Format):
         parts = folder.split("/")
         if "sensors" not in parts:
             return True
-        below = parts[parts.index("sensors") + 1 :]
-        if not self.cameras or (below and below[0] != "cameras"):
-            return False
-        return len(below) < 2 or below[1] in CAMERAS
+        below = parts[len(parts) - parts[::-1].index("sensors") :]  # under the innermost "sensors"
+        if not below or below[0] not in ("cameras", "lidar"):
+            return True  # a folder of that name above the logs, or one whose contents decide
+        return below[0] == "cameras" and self.cameras and (len(below) < 2 or below[1] in CAMERAS)
 
     def check(self) -> None:
         require_av2()

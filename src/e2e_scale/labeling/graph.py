@@ -92,8 +92,8 @@ def densify_many(polylines: list[np.ndarray], spacing: float = MAX_VERTEX_SPACIN
 
 
 def row_gradients(polylines: list[np.ndarray]) -> list[np.ndarray]:
-    """``np.gradient(p, axis=0)`` of each polyline of two or more points (central differences inside,
-    one-sided at the ends; the same floats), computed over all of them at once."""
+    """``np.gradient(p, axis=0)`` of each float64 polyline of two or more points (central differences
+    inside, one-sided at the ends; the same floats), computed over all of them at once."""
     if not polylines:
         return []
     counts = np.array([len(p) for p in polylines])
