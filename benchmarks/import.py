@@ -275,25 +275,31 @@ def timed_import(
     }
 
 
+DEVKIT_LOAD = """
+import sys, time
+from nuscenes.nuscenes import NuScenes
+from e2e_scale.importers.nuscenes import pose_tables_class
+cls = NuScenes if sys.argv[1] == "full" else pose_tables_class()
+c0 = time.process_time()
+cls(version=sys.argv[3], dataroot=sys.argv[2], verbose=False)
+print(time.process_time() - c0)
+"""
+
+
 def devkit_load(source: Path, version: str) -> str:
-    """The nuScenes devkit's table load (set-up, untimed above): ``NuScenes()`` against the import's
-    database without the annotation tables, CPU s of each (the faster of two loads)."""
-    from nuscenes.nuscenes import NuScenes
+    """The nuScenes devkit's table load (set-up, untimed above), each in a fresh process as an import
+    loads it once per process: ``NuScenes()`` against the import's database without the annotation
+    tables, CPU s of the load alone."""
+    import subprocess
 
-    from e2e_scale.importers.nuscenes import pose_tables_class
+    def load(which: str) -> float:
+        cmd = [sys.executable, "-c", DEVKIT_LOAD, which, str(source), version]
+        return float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.split()[-1])
 
-    def load(cls) -> float:
-        best = float("inf")
-        for _ in range(2):
-            c0 = time.process_time()
-            cls(version=version, dataroot=str(source), verbose=False)
-            best = min(best, time.process_time() - c0)
-        return best
-
-    full, ours = load(NuScenes), load(pose_tables_class())
+    full, ours = load("full"), load("import")
     return (
-        f"the devkit's tables (set-up, once per process): NuScenes() {full:.2f} CPU s, the import's "
-        f"(no annotation tables) {ours:.2f} CPU s: {full / ours:.1f}x"
+        f"the devkit's tables (set-up, once per process, a fresh one each): NuScenes() {full:.2f} CPU s, "
+        f"the import's (no annotation tables) {ours:.2f} CPU s: {full / ours:.1f}x"
     )
 
 
