@@ -45,7 +45,7 @@ def test_densify_equals_the_segment_loop() -> None:
         assert np.array_equal(densify(pts, spacing), _densify_loop(pts, spacing))
 
 
-def test_whole_map_densify_and_gradients_equal_lane_by_lane() -> None:
+def test_whole_map_densify_and_gradients_equal_lane_by_lane(monkeypatch: pytest.MonkeyPatch) -> None:
     """``densify_many`` and ``row_gradients`` (a map's lanes in one pass) give each line's ``densify`` and
     ``np.gradient`` bit for bit: duplicate vertices, lines of 0-2 points, lines needing no new vertex."""
     from e2e_scale.labeling.graph import densify_many, row_gradients
@@ -59,25 +59,42 @@ def test_whole_map_densify_and_gradients_equal_lane_by_lane() -> None:
             p[4] = p[3] = p[2]
         lines.append(p * (0.1 if rng.random() < 0.2 else 1.0))  # some with every segment under 1 m
     lines += [np.zeros((3, 2)), np.array([[0.0, 0.0], [0.0, 0.0], [5.0, 0.0]]), np.zeros((1, 3))]
-    for one, many in zip(lines, densify_many(lines), strict=True):
-        assert np.array_equal(densify(one), many)
+    from e2e_scale.labeling import graph
+
     flat = [p[:, :2] for p in lines]
-    for one, grad in zip(flat, row_gradients(flat), strict=True):
-        if len(one) >= 2:
-            assert np.array_equal(np.gradient(one, axis=0), grad)
+    for limit in (graph.PASS_POINTS, 16):  # one pass, and passes of a few lines each
+        graph.PASS_POINTS = limit
+        try:
+            for one, many in zip(lines, densify_many(lines), strict=True):
+                assert np.array_equal(densify(one), many)
+            for one, grad in zip(flat, row_gradients(flat), strict=True):
+                if len(one) >= 2:
+                    assert np.array_equal(np.gradient(one, axis=0), grad)
+        finally:
+            graph.PASS_POINTS = 1 << 15
     assert densify_many([]) == [] and row_gradients([]) == []
+    assert graph.point_groups([5, 20, 3, 3, 0, 9], limit=10) == [
+        slice(0, 1),
+        slice(1, 2),
+        slice(2, 5),
+        slice(5, 6),
+    ]
 
 
-def test_whole_map_lane_edges_equal_lane_by_lane() -> None:
+def test_whole_map_lane_edges_equal_lane_by_lane(monkeypatch: pytest.MonkeyPatch) -> None:
     """nuScenes' lane edges offset for the whole location at once equal ``offset_edges`` line by line."""
     from e2e_scale.importers.nuscenes_map import offset_edges, offset_edges_many
 
     rng = np.random.default_rng(11)
     centers = [np.cumsum(rng.normal(0, 2.0, (int(rng.integers(2, 30)), 2)), axis=0) for _ in range(300)]
     widths = list(rng.uniform(2.0, 6.0, len(centers)))
-    for c, w, (left, right) in zip(centers, widths, offset_edges_many(centers, widths), strict=True):
-        one_left, one_right = offset_edges(c, w)
-        assert np.array_equal(one_left, left) and np.array_equal(one_right, right)
+    from e2e_scale.labeling import graph
+
+    for limit in (graph.PASS_POINTS, 40):
+        monkeypatch.setattr(graph, "PASS_POINTS", limit)
+        for c, w, (left, right) in zip(centers, widths, offset_edges_many(centers, widths), strict=True):
+            one_left, one_right = offset_edges(c, w)
+            assert np.array_equal(one_left, left) and np.array_equal(one_right, right)
 
 
 def test_resample_track_interpolates_x_and_y_as_two_pchips() -> None:

@@ -121,8 +121,14 @@ def offset_edges(center: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarr
 
 
 def offset_edges_many(centers: list[np.ndarray], widths: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[offset_edges(c, w) ...]`` for lines of two or more points, the same floats, in one numpy pass
-    (a city's thousands of lanes each paid a gradient and a normalisation of their own)."""
+    """``[offset_edges(c, w) ...]`` for lines of two or more points, the same floats, a few hundred lanes a
+    numpy pass (a city's thousands of lanes each paid a gradient and a normalisation of their own)."""
+    from e2e_scale.labeling.graph import in_passes
+
+    return in_passes(_offset_pass, list(centers), list(widths))
+
+
+def _offset_pass(centers: list[np.ndarray], widths: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
     from e2e_scale.labeling.graph import row_gradients
 
     if not centers:

@@ -81,7 +81,7 @@ def _packed_sint32_chunk(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _PolylineBatch:
-    """Polylines collected in emission order, their coordinate arrays encoded in one numpy pass."""
+    """Polylines collected in emission order, their coordinate arrays encoded in bulk, a chunk a pass."""
 
     def __init__(self, origin: np.ndarray) -> None:
         self.origin = origin
@@ -94,23 +94,20 @@ class _PolylineBatch:
         self.headings.append(heading)
         return len(self.points) - 1
 
-    def _compressed(self) -> list[np.ndarray]:
-        """Each polyline's millimetre steps: trajdata.utils.map_utils.compress_values' arithmetic
-        (``np.diff(xyz - origin, prepend=0) * 1000`` to int32), on all polylines at once."""
-        counts = np.array([len(p) for p in self.points])
-        ends = np.cumsum(counts)
-        shifted = np.concatenate(self.points).astype(float, copy=False) - self.origin
-        steps = np.empty_like(shifted)
-        steps[1:] = shifted[1:] - shifted[:-1]
-        firsts = (ends - counts)[counts > 0]
-        steps[firsts] = shifted[firsts]  # a polyline's first step is from 0 (prepend=0.0)
-        mm = (steps * MM_PER_M).astype(np.int32)
-        return np.split(mm, ends[:-1])
-
     def encode(self) -> None:
-        if not self.points:
-            return
-        compressed = self._compressed()
+        """Every polyline's message parts, ~``_VARINT_CHUNK`` points a pass: whole-map temporaries of a
+        city's millions of points cost more in first-touch page faults than the per-polyline numpy calls
+        they save (3.3 s against 0.3 s, measured on a 13,000-lane map)."""
+        ends = np.cumsum([len(p) for p in self.points])
+        first = 0
+        while first < len(self.points):
+            before = ends[first - 1] if first else 0
+            last = max(int(np.searchsorted(ends, before + _VARINT_CHUNK, side="right")), first + 1)
+            self._encode_pass(self.points[first:last], self.headings[first:last])
+            first = last
+
+    def _encode_pass(self, points: list[np.ndarray], headings: list[np.ndarray | None]) -> None:
+        compressed = self._compressed(points)
         columns = np.concatenate([c.T.ravel() for c in compressed])
         data, lengths = _packed_sint32(columns)
         value_counts = np.repeat([len(c) for c in compressed], 3)
@@ -122,7 +119,7 @@ class _PolylineBatch:
         byte_ends = np.cumsum(array_bytes)
         byte_starts = byte_ends - array_bytes
         raw = data.tobytes()
-        for i, heading in enumerate(self.headings):
+        for i, heading in enumerate(headings):
             parts = []
             for axis, number in enumerate((_PL_DX, _PL_DY, _PL_DZ)):
                 start, end = byte_starts[3 * i + axis], byte_ends[3 * i + axis]
@@ -131,6 +128,19 @@ class _PolylineBatch:
             if heading is not None and len(heading):
                 parts.append(_field(_PL_H, np.ascontiguousarray(heading, dtype="<f8").tobytes()))
             self.encoded.append(parts)
+
+    def _compressed(self, points: list[np.ndarray]) -> list[np.ndarray]:
+        """Each polyline's millimetre steps: trajdata.utils.map_utils.compress_values' arithmetic
+        (``np.diff(xyz - origin, prepend=0) * 1000`` to int32), over the polylines together."""
+        counts = np.array([len(p) for p in points])
+        ends = np.cumsum(counts)
+        shifted = np.concatenate(points).astype(float, copy=False) - self.origin
+        steps = np.empty_like(shifted)
+        steps[1:] = shifted[1:] - shifted[:-1]
+        firsts = (ends - counts)[counts > 0]
+        steps[firsts] = shifted[firsts]  # a polyline's first step is from 0 (prepend=0.0)
+        mm = (steps * MM_PER_M).astype(np.int32)
+        return np.split(mm, ends[:-1])
 
     def message(self, index: int) -> bytes:
         return b"".join(self.encoded[index])
