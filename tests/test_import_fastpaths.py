@@ -81,9 +81,16 @@ def test_whole_map_densify_and_gradients_equal_lane_by_lane(monkeypatch: pytest.
     ]
 
 
+def _offset_edges(center: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """The line-by-line lane edges offset_edges_many replaced (reference)."""
+    d = np.gradient(center, axis=0)
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    return center + width / 2 * normal, center - width / 2 * normal
+
+
 def test_whole_map_lane_edges_equal_lane_by_lane(monkeypatch: pytest.MonkeyPatch) -> None:
-    """nuScenes' lane edges offset for the whole location at once equal ``offset_edges`` line by line."""
-    from e2e_scale.importers.nuscenes_map import offset_edges, offset_edges_many
+    """nuScenes' lane edges offset for the whole location at once equal the old code's line by line."""
+    from e2e_scale.importers.nuscenes_map import offset_edges_many
 
     rng = np.random.default_rng(11)
     centers = [np.cumsum(rng.normal(0, 2.0, (int(rng.integers(2, 30)), 2)), axis=0) for _ in range(300)]
@@ -93,7 +100,7 @@ def test_whole_map_lane_edges_equal_lane_by_lane(monkeypatch: pytest.MonkeyPatch
     for limit in (graph.PASS_POINTS, 40):
         monkeypatch.setattr(graph, "PASS_POINTS", limit)
         for c, w, (left, right) in zip(centers, widths, offset_edges_many(centers, widths), strict=True):
-            one_left, one_right = offset_edges(c, w)
+            one_left, one_right = _offset_edges(c, w)
             assert np.array_equal(one_left, left) and np.array_equal(one_right, right)
 
 

@@ -112,17 +112,11 @@ def location_map(source: Path, location: str) -> LocationMap:
     return _MAPS[key]
 
 
-def offset_edges(center: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right edges at half ``width`` either side of a centre line (the expansion's lane polygons
-    have no left/right split, its connectors only a rough outline)."""
-    d = np.gradient(center, axis=0)
-    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-    return center + width / 2 * normal, center - width / 2 * normal
-
-
 def offset_edges_many(centers: list[np.ndarray], widths: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[offset_edges(c, w) ...]`` for lines of two or more points, the same floats, a few hundred lanes a
-    numpy pass (a city's thousands of lanes each paid a gradient and a normalisation of their own)."""
+    """Left and right edges at half its width either side of each centre line of two or more points (the
+    expansion's lane polygons have no left/right split, its connectors only a rough outline), a few
+    hundred lanes a numpy pass (one line at a time, a city's thousands of lanes each paid a gradient and a
+    normalisation of their own; tests/test_import_fastpaths.py keeps that code as the reference)."""
     from e2e_scale.labeling.graph import in_passes
 
     return in_passes(_offset_pass, list(centers), list(widths))
