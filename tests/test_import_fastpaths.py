@@ -73,7 +73,9 @@ def test_whole_map_densify_and_gradients_equal_lane_by_lane(monkeypatch: pytest.
         finally:
             graph.PASS_POINTS = 1 << 15
     assert densify_many([]) == [] and row_gradients([]) == []
-    assert graph.point_groups([5, 20, 3, 3, 0, 9], limit=10) == [
+    from e2e_scale.passes import point_groups
+
+    assert point_groups([5, 20, 3, 3, 0, 9], limit=10) == [
         slice(0, 1),
         slice(1, 2),
         slice(2, 5),

@@ -117,9 +117,10 @@ def offset_edges_many(centers: list[np.ndarray], widths: list[float]) -> list[tu
     expansion's lane polygons have no left/right split, its connectors only a rough outline), a few
     hundred lanes a numpy pass (one line at a time, a city's thousands of lanes each paid a gradient and a
     normalisation of their own; tests/test_import_fastpaths.py keeps that code as the reference)."""
-    from e2e_scale.labeling.graph import in_passes
+    from e2e_scale.labeling import graph
+    from e2e_scale.passes import in_passes
 
-    return in_passes(_offset_pass, list(centers), list(widths))
+    return in_passes(_offset_pass, list(centers), list(widths), limit=graph.PASS_POINTS)
 
 
 def _offset_pass(centers: list[np.ndarray], widths: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:

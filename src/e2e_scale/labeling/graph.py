@@ -10,13 +10,14 @@ running side by side are imputed (the paper's pipeline does so) and counted.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
 import shapely
 from scipy.spatial import cKDTree
+
+from e2e_scale.passes import in_passes
 
 MAX_VERTEX_SPACING_M = 1.0  # trajdata's look-ups use centre-line vertices only
 DEFAULT_HALF_WIDTH_M = 1.75  # lane half-width where a lane has no edges
@@ -43,39 +44,15 @@ def densify(points: np.ndarray, spacing: float = MAX_VERTEX_SPACING_M) -> np.nda
     return np.concatenate([pts[:1], a + (b - a) * t])
 
 
-#: points per pass of the whole-map functions below: a pass is a few numpy calls for hundreds of lanes, and
-#: its temporaries stay small enough to be reused (whole-map temporaries of a city's millions of points
-#: cost more in first-touch page faults than the per-lane calls they save: 3.3 s against 0.3 s measured)
+#: points per pass of the whole-map functions below (:mod:`e2e_scale.passes`: whole-map temporaries of a
+#: city's millions of points cost more in first-touch page faults than the per-lane calls they save)
 PASS_POINTS = 1 << 15
-
-
-def point_groups(counts: list[int], limit: int | None = None) -> list[slice]:
-    """Consecutive runs of items with at most ``limit`` (:data:`PASS_POINTS`) points in all (an item larger
-    than that alone)."""
-    limit = PASS_POINTS if limit is None else limit
-    groups, start, total = [], 0, 0
-    for i, n in enumerate(counts):
-        if total and total + n > limit:
-            groups.append(slice(start, i))
-            start, total = i, 0
-        total += n
-    if start < len(counts):
-        groups.append(slice(start, len(counts)))
-    return groups
-
-
-def in_passes(fn: Callable[..., list], *columns: list, limit: int | None = None) -> list:
-    """``fn(*columns)`` of item-wise lists, run over :func:`point_groups` of the first column's lengths."""
-    out: list = []
-    for group in point_groups([len(p) for p in columns[0]], limit):
-        out += fn(*(c[group] for c in columns))
-    return out
 
 
 def densify_many(polylines: list[np.ndarray], spacing: float = MAX_VERTEX_SPACING_M) -> list[np.ndarray]:
     """``[densify(p, spacing) for p in polylines]``, the same points, a few hundred lanes a numpy pass:
     a map's thousands of lanes each paid ~10 small-array calls (tests/test_import_fastpaths.py)."""
-    return in_passes(lambda group: _densify_pass(group, spacing), list(polylines))
+    return in_passes(lambda group: _densify_pass(group, spacing), list(polylines), limit=PASS_POINTS)
 
 
 def _densify_pass(polylines: list[np.ndarray], spacing: float) -> list[np.ndarray]:
@@ -128,7 +105,7 @@ def _densify_pass(polylines: list[np.ndarray], spacing: float) -> list[np.ndarra
 def row_gradients(polylines: list[np.ndarray]) -> list[np.ndarray]:
     """``np.gradient(p, axis=0)`` of each float64 polyline of two or more points (central differences
     inside, one-sided at the ends; the same floats), a few hundred lines a numpy pass."""
-    return in_passes(_gradient_pass, list(polylines))
+    return in_passes(_gradient_pass, list(polylines), limit=PASS_POINTS)
 
 
 def _gradient_pass(polylines: list[np.ndarray]) -> list[np.ndarray]:

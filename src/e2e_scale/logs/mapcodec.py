@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import struct
 from collections import defaultdict
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+
+from e2e_scale.passes import point_groups
 
 MM_PER_M = 1000.0
 
@@ -51,17 +52,6 @@ def _field(number: int, payload: bytes) -> bytes:
 #: values zig-zag encoded at a time: a city's map holds millions, and whole-array temporaries of that size
 #: cost page faults on first touch (585 ns a value at 3 M, against ~30 in chunks that stay in cache)
 _VARINT_CHUNK = 1 << 15
-
-
-def _runs(ends: np.ndarray) -> Iterator[tuple[int, int]]:
-    """(first, last) runs of items, whose sizes end at ``ends`` (cumulative), of ~``_VARINT_CHUNK`` in all
-    (an item larger than that alone)."""
-    first = 0
-    while first < len(ends):
-        before = ends[first - 1] if first else 0
-        last = max(int(np.searchsorted(ends, before + _VARINT_CHUNK, side="right")), first + 1)
-        yield first, last
-        first = last
 
 
 def _packed_sint32(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,8 +100,8 @@ class _PolylineBatch:
         """Every polyline's message parts, ~``_VARINT_CHUNK`` points a pass: whole-map temporaries of a
         city's millions of points cost more in first-touch page faults than the per-polyline numpy calls
         they save (3.3 s against 0.3 s, measured on a 13,000-lane map)."""
-        for first, last in _runs(np.cumsum([len(p) for p in self.points])):
-            self._encode_pass(self.points[first:last], self.headings[first:last])
+        for run in point_groups([len(p) for p in self.points], _VARINT_CHUNK):
+            self._encode_pass(self.points[run], self.headings[run])
 
     def _encode_pass(self, points: list[np.ndarray], headings: list[np.ndarray | None]) -> None:
         compressed = self._compressed(points)
@@ -276,8 +266,8 @@ class _PackedReader:
         data = np.frombuffer(self.buf, dtype=np.uint8)
         spans = np.asarray(self.regions, dtype=np.int64)
         out: list[np.ndarray] = []
-        for first, last in _runs(np.cumsum(spans[:, 1] - spans[:, 0])):
-            out += _decode_regions(data, spans[first:last])
+        for run in point_groups(spans[:, 1] - spans[:, 0], _VARINT_CHUNK):
+            out += _decode_regions(data, spans[run])
         return out
 
 
