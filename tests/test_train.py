@@ -237,7 +237,8 @@ def test_two_process_ddp_matches_one_process(tmp_path):
         str(tmp_path / "ddp"),
         "4",
     ]
-    subprocess.run(ddp, env=env, check=True, capture_output=True, timeout=120)
+    done = subprocess.run(ddp, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, f"torchrun exited {done.returncode}:\n{done.stderr[-4000:]}"
     # one process, same global batch of 4, in two chunks of 2: the same batch-norm statistics per chunk
     single = run_fit(tmp_path / "one", 4, micro=2)
     two = torch.load(tmp_path / "ddp" / "final-2.pt")
