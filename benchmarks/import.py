@@ -50,6 +50,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # the fixtures' writers
 TARGET = 20_000.0  # states/s/core without frames
 BOXES_PER_SAMPLE = 35  # nuScenes' annotated boxes per key frame (1.4 M in 40 k), which an import never reads
+#: the nuScenes fixtures' tables as large a scene as the real ones: the boxes, the whole rig's sample_data
+REAL_TABLES = {"annotations": BOXES_PER_SAMPLE, "full_rig": True}
 writer_io = writer_module.io
 
 
@@ -109,7 +111,7 @@ def nuscenes_source(folder: Path, scale: int, cameras: bool = False) -> tuple[ob
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
-    nf.write_dataset(folder, scenes=4 * scale, annotations=BOXES_PER_SAMPLE)
+    nf.write_dataset(folder, scenes=4 * scale, **REAL_TABLES)
     return NuScenesFormat(cameras=cameras), folder
 
 
@@ -119,7 +121,7 @@ def nuscenes_dense_source(folder: Path, scale: int) -> tuple[object, Path]:
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
-    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, annotations=BOXES_PER_SAMPLE)
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, **REAL_TABLES)
     return NuScenesFormat(cameras=False), folder
 
 
@@ -144,7 +146,7 @@ def nuscenes_city_source(folder: Path, scale: int) -> tuple[object, Path]:
     import _nuscenes_fixture as nf
     from e2e_scale.importers.nuscenes import NuScenesFormat
 
-    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, roads=scale, annotations=BOXES_PER_SAMPLE)
+    nf.write_dataset(folder, scenes=4 * scale, extra_lanes=16, roads=scale, **REAL_TABLES)
     return NuScenesFormat(cameras=False), folder
 
 
@@ -278,8 +280,8 @@ def timed_import(
 DEVKIT_LOAD = """
 import sys, time
 from nuscenes.nuscenes import NuScenes
-from e2e_scale.importers.nuscenes import pose_tables_class
-cls = NuScenes if sys.argv[1] == "full" else pose_tables_class()
+from e2e_scale.importers.nuscenes_tables import import_channels, pose_tables_class
+cls = NuScenes if sys.argv[1] == "full" else pose_tables_class(import_channels(cameras=False))
 c0 = time.process_time()
 cls(version=sys.argv[3], dataroot=sys.argv[2], verbose=False)
 print(time.process_time() - c0)
@@ -288,8 +290,8 @@ print(time.process_time() - c0)
 
 def devkit_load(source: Path, version: str) -> str:
     """The nuScenes devkit's table load (set-up, untimed above), each in a fresh process as an import
-    loads it once per process: ``NuScenes()`` against the import's database without the annotation
-    tables, CPU s of the load alone."""
+    loads it once per process: ``NuScenes()`` against the import's database (no annotation tables, a
+    pose-only import's channels), CPU s of the load alone."""
     import subprocess
 
     def load(which: str) -> float:
@@ -299,7 +301,7 @@ def devkit_load(source: Path, version: str) -> str:
     full, ours = load("full"), load("import")
     return (
         f"the devkit's tables (set-up, once per process, a fresh one each): NuScenes() {full:.2f} CPU s, "
-        f"the import's (no annotation tables) {ours:.2f} CPU s: {full / ours:.1f}x"
+        f"the import's (no annotation tables, pose channels) {ours:.2f} CPU s: {full / ours:.1f}x"
     )
 
 

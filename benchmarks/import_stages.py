@@ -16,7 +16,11 @@ below, for nuscenes, trajdata and commonroad, the share of import's CPU s inside
 first read, commonroad-io's ``CommonRoadFileReader.open``) and the marginal rate of the rest;
 "fast": the stage's added CPU s were within the noise of a call (0.15 s), too fast to rate at that size.
 
-    .venv/bin/python benchmarks/import_stages.py [--formats av2,nuscenes-dense,...] [--scales 4,16]
+    .venv/bin/python benchmarks/import_stages.py [--formats av2,nuscenes-dense,...] [--scales 4,16] [--fresh]
+
+``--fresh`` runs each stage in its own process instead, as a shell runs them: a long-lived process that
+wrote the fixtures and ran the stages before is not a user's (the nuScenes table load took 1.3-1.6 CPU s
+in it, 0.9 s in a fresh CLI process, at 64 scenes).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import subprocess
 import sys
 import tempfile
 import time
@@ -86,6 +91,24 @@ def format_args(name: str, fmt: object, source: Path) -> list[str]:
     return args
 
 
+FRESH = [False]  # --fresh: each stage in its own process, as a user's shell runs it
+
+
+def run_stage(stage: str, common: list[str]) -> None:
+    """``e2e-scale <stage> <common>``: in this process, or with ``--fresh`` in a new one (its CPU s count
+    as a child's; the dataset's reader is then not timed apart)."""
+    if FRESH[0]:
+        cmd = [sys.executable, "-m", "e2e_scale.cli", stage, *common]
+        status = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+    else:
+        try:
+            status = cli.main([stage, *common])
+        except SystemExit as exc:
+            status = exc.code
+    if status not in (0, None):
+        raise RuntimeError(f"e2e-scale {stage} {' '.join(common)} exited {status}")
+
+
 def run_chain(name: str, scale: int, tmp: Path) -> tuple[int, dict[str, float]]:
     """Ego states imported and the CPU s of each stage, for the fixture ``name`` at ``scale``."""
     import pandas as pd
@@ -99,12 +122,7 @@ def run_chain(name: str, scale: int, tmp: Path) -> tuple[int, dict[str, float]]:
     for stage in STAGES:
         VENDOR_CPU[0] = 0.0
         c0 = cpu_seconds()
-        try:
-            status = cli.main([stage, *common])
-        except SystemExit as exc:
-            status = exc.code
-        if status not in (0, None):
-            raise RuntimeError(f"e2e-scale {stage} {' '.join(common)} exited {status}")
+        run_stage(stage, common)
         cpu[stage] = cpu_seconds() - c0
         if stage == "import":
             cpu["vendor"] = VENDOR_CPU[0]
@@ -139,7 +157,11 @@ def main() -> None:
     )
     parser.add_argument("--scales", default="4,16", help="two fixture sizes (multiples)")
     parser.add_argument("--repeat", type=int, default=2, help="chains per size; each stage's least CPU s")
+    parser.add_argument(
+        "--fresh", action="store_true", help="each stage in its own process (its imports counted, ~2-3 s)"
+    )
     args = parser.parse_args()
+    FRESH[0] = args.fresh
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("e2e_scale").setLevel(logging.WARNING)
     small, large = (int(s) for s in args.scales.split(","))

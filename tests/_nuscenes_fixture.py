@@ -41,6 +41,12 @@ CAMERAS = {
     "CAM_FRONT_LEFT": (np.radians(55.0), 0.5, 4_000),
     "CAM_FRONT_RIGHT": (np.radians(-55.0), -0.5, 20_000),
 }
+#: the rest of nuScenes' rig (``full_rig=True``): channel -> (modality, rate [Hz]); rows only, no blobs
+RADARS = ("FRONT", "FRONT_LEFT", "FRONT_RIGHT", "BACK_LEFT", "BACK_RIGHT")
+REST_OF_RIG = {
+    **{c: ("camera", CAMERA_HZ) for c in ("CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")},
+    **{f"RADAR_{c}": ("radar", 13.0) for c in RADARS},
+}
 CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # OpenCV axes in ego axes
 
 
@@ -203,12 +209,15 @@ def write_dataset(
     extra_lanes: int = 0,
     roads: int | None = None,
     annotations: int = 0,
+    full_rig: bool = False,
 ) -> Path:
     """The dataset under ``root`` (the dataroot): ``scenes`` Boston scenes, plus one in singapore-onenorth
     (no map expansion) with ``singapore``; ``extra_lanes``: see :func:`write_map`; ``roads``: scene k drives
     road k % roads (default: a road per scene), as a city's scenes cross the same streets; ``annotations``
     objects tracked through each scene, a box in every sample (nuScenes: ~35 a key frame, 1.4 M boxes over
-    40 k key frames), which an import never reads."""
+    40 k key frames), which an import never reads; ``full_rig``: sample_data and ego poses of the rest of the
+    rig too (three rear cameras, five radars: a real scene's ~3,100 rows against 1,120), without their
+    blobs, which an import never opens."""
     roads = roads or scenes
     t: dict[str, list] = {
         k: []
@@ -228,7 +237,9 @@ def write_dataset(
             "map",
         )
     }
+    rest = REST_OF_RIG if full_rig else {}
     channels = {"LIDAR_TOP": "lidar", **{c: "camera" for c in CAMERAS}}
+    channels.update({c: modality for c, (modality, _) in rest.items()})
     for ch, modality in channels.items():
         t["sensor"].append({"token": f"sensor-{ch}", "channel": ch, "modality": modality})
     jpg = cv2.imencode(".jpg", np.full((IMAGE[1], IMAGE[0], 3), 128, np.uint8))[1].tobytes()
@@ -275,12 +286,22 @@ def write_dataset(
                     "camera_intrinsic": K,
                 }
             )
+        for ch, (modality, _hz) in rest.items():
+            t["calibrated_sensor"].append(
+                {
+                    "token": f"calib-{location}-{ch}",
+                    "sensor_token": f"sensor-{ch}",
+                    "translation": [0.0, 0.0, 1.5],
+                    "rotation": [1.0, 0.0, 0.0, 0.0],
+                    "camera_intrinsic": K if modality == "camera" else [],
+                }
+            )
     if scenes:
         write_map(root / "maps" / "expansion" / "boston-seaport.json", roads, extra_lanes)
     if annotations:
         t["category"].append({"token": "category-car", "name": "vehicle.car", "description": "a car"})
     for n, (location, k) in enumerate(places):
-        _scene(root, t, f"scene-{n + 1:04d}", location, k, n, jpg, seconds)
+        _scene(root, t, f"scene-{n + 1:04d}", location, k, n, jpg, seconds, rest)
         _annotations(t, f"scene-{n + 1:04d}", annotations, road_y(k))
     table_dir = root / VERSION
     table_dir.mkdir(parents=True, exist_ok=True)
@@ -323,8 +344,11 @@ def _annotations(t: dict, scene: str, objects: int, y: float) -> None:
             )
 
 
-def _scene(root: Path, t: dict, name: str, location: str, road: int, n: int, jpg: bytes, seconds: float):
-    """One scene: its samples (2 Hz), lidar sample_data with ego poses (20 Hz), camera images (12 Hz)."""
+def _scene(
+    root: Path, t: dict, name: str, location: str, road: int, n: int, jpg: bytes, seconds: float, rest: dict
+):
+    """One scene: its samples (2 Hz), lidar sample_data with ego poses (20 Hz), camera images (12 Hz), the
+    ``rest`` of the rig's rows (no blobs)."""
     shift = int(n * 60 * 1e6)  # scenes a minute apart
     lidar = _times(LIDAR_HZ, 0, seconds) + shift
     samples = lidar[:: int(LIDAR_HZ / SAMPLE_HZ)]
@@ -355,6 +379,7 @@ def _scene(root: Path, t: dict, name: str, location: str, road: int, n: int, jpg
     streams = {
         "LIDAR_TOP": lidar,
         **{c: _times(CAMERA_HZ, off, seconds) + shift for c, (_, _, off) in CAMERAS.items()},
+        **{c: _times(hz, 7_000, seconds) + shift for c, (_, hz) in rest.items()},
     }
     for ch, stamps in streams.items():
         key = {int(np.abs(stamps - s).argmin()): i for i, s in enumerate(samples)}  # nearest to each sample
@@ -370,11 +395,11 @@ def _scene(root: Path, t: dict, name: str, location: str, road: int, n: int, jpg
                     "translation": [x, y, 0.0],
                 }
             )
-            camera = ch != "LIDAR_TOP"
+            camera = ch.startswith("CAM_")
             folder = "samples" if is_key else "sweeps"
-            ext = "jpg" if camera else "pcd.bin"
+            ext = "jpg" if camera else "pcd.bin" if ch == "LIDAR_TOP" else "pcd"
             filename = f"{folder}/{ch}/{logfile}__{ch}__{int(ts)}.{ext}"
-            if camera:
+            if ch in CAMERAS:
                 (root / folder / ch).mkdir(parents=True, exist_ok=True)
                 (root / filename).write_bytes(jpg)
             sample = (

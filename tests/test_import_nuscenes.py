@@ -23,6 +23,7 @@ pytest.importorskip(
 )
 
 from e2e_scale.importers import nuscenes as nu
+from e2e_scale.importers import nuscenes_tables as nt
 
 SCENES = 4
 ARGS = ["format=nuscenes", "importer.workers=1"]
@@ -182,6 +183,21 @@ def test_location_without_map_expansion(tmp_path: Path, monkeypatch: pytest.Monk
     assert manifest(log_dir)["summary"]["dropped_or_repaired"]["sessions_without_map_expansion"] == 1
 
 
+def test_a_scene_without_lidar_takes_cam_front_poses(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A pose-only import reads the lidar's rows first; a scene without them gets CAM_FRONT's poses."""
+    src = nf.write_dataset(tmp_path / "nuscenes", scenes=2)
+    table = src / nf.VERSION / "sample_data.json"
+    rows = json.loads(table.read_text())
+    table.write_text(json.dumps([r for r in rows if not r["token"].startswith("scene-0002-LIDAR_TOP")]))
+    pose_only = [*ARGS, f"source={src}", f"paths.root={tmp_path}", "format.cameras=false"]
+    assert run(monkeypatch, "import", *pose_only) == 0
+    ego = pd.read_parquet(artifact(tmp_path, "import") / "ego_states.parquet")
+    for scene, (lo, hi) in {"scene-0001": (19.9, 20.0), "scene-0002": (19.8, 20.0)}.items():
+        track = ego.query("session_id == @scene")
+        assert lo <= track["timestamp_s"].iloc[-1] <= hi, scene  # 20 s of lidar, 19.9 s of 12 Hz camera
+        assert np.allclose(np.diff(track["x"]), nf.SPEED / 10.0, rtol=1e-6), scene
+
+
 @pytest.mark.parametrize(
     ("damage", "expect"),
     [
@@ -310,26 +326,76 @@ def test_array_discretisation_equals_the_devkits() -> None:
 
 def test_import_database_is_the_devkits_without_the_annotations(tmp_path: Path) -> None:
     """The import's devkit database equals ``NuScenes()`` in every table it reads (records and the devkit's
-    reverse index) and holds the annotation tables empty; without their files the import still loads."""
+    reverse index) and holds the annotation tables empty; given channels, it holds exactly the devkit's
+    rows of those channels' sample_data and their ego poses; without the annotation files it still loads."""
     from nuscenes.nuscenes import NuScenes
 
-    root = nf.write_dataset(tmp_path / "nusc", scenes=2, annotations=3)
+    root = nf.write_dataset(tmp_path / "nusc", scenes=2, annotations=3, full_rig=True)
     full = NuScenes(version=nf.VERSION, dataroot=str(root), verbose=False)
-    ours = nu.pose_tables_class()(version=nf.VERSION, dataroot=str(root), verbose=False)
     assert len(full.sample_annotation) == 3 * len(full.sample) and len(full.instance) == 6
-    assert ours.sample_annotation == [] and ours.instance == []
+    assert {r["channel"] for r in full.sample_data} >= {"RADAR_FRONT", "CAM_BACK", "LIDAR_TOP"}
+
+    def without_boxes(rows: list[dict]) -> list[dict]:  # the devkit's reverse index lists each sample's boxes
+        return [{**r, "anns": []} for r in rows]
+
+    everything = nt.pose_tables_class()(version=nf.VERSION, dataroot=str(root), verbose=False)
+    assert everything.sample_annotation == [] and everything.instance == []
     for table in full.table_names:
-        if table in nu.UNREAD_TABLES:
+        if table in nt.UNREAD_TABLES:
             continue
         theirs = getattr(full, table)
-        if table == "sample":  # the devkit's reverse index lists each sample's boxes
-            theirs = [{**r, "anns": []} for r in theirs]
+        if table == "sample":
+            theirs = without_boxes(theirs)
         elif table == "map":  # a MapMask object per record
             theirs = [{k: v for k, v in r.items() if k != "mask"} for r in theirs]
-            assert [{k: v for k, v in r.items() if k != "mask"} for r in ours.map] == theirs
+            assert [{k: v for k, v in r.items() if k != "mask"} for r in everything.map] == theirs
             continue
-        assert getattr(ours, table) == theirs, table
-    for table in nu.UNREAD_TABLES:
+        assert getattr(everything, table) == theirs, table
+
+    for cameras in (False, True):
+        channels = nt.import_channels(cameras)
+        ours = nt.pose_tables_class(channels)(version=nf.VERSION, dataroot=str(root), verbose=False)
+        rows = [r for r in full.sample_data if r["channel"] in channels]
+        assert {r["channel"] for r in rows} == {"LIDAR_TOP"} | (set(nt.CAMERAS) if cameras else set())
+        assert ours.sample_data == rows
+        assert ours.ego_pose == [full.get("ego_pose", r["ego_pose_token"]) for r in rows]
+        want = [{**r, "data": {c: t for c, t in r["data"].items() if c in channels}} for r in full.sample]
+        assert ours.sample == without_boxes(want)
+        for r in rows[::97]:  # the devkit's getters on the kept rows
+            assert ours.get("sample_data", r["token"]) == r
+            assert ours.get("ego_pose", r["ego_pose_token"]) == full.get("ego_pose", r["ego_pose_token"])
+    for table in nt.UNREAD_TABLES:
         (root / nf.VERSION / f"{table}.json").unlink()
     nu.NuScenesFormat(cameras=False).table_root(root)  # no error: they are not needed
-    assert nu.pose_tables_class()(version=nf.VERSION, dataroot=str(root), verbose=False).instance == []
+    assert nt.pose_tables_class()(version=nf.VERSION, dataroot=str(root), verbose=False).instance == []
+
+
+def test_rows_where_is_the_filtered_table_in_every_layout(tmp_path: Path, monkeypatch) -> None:
+    """``rows_where`` returns exactly the rows a whole parse keeps, in order: on compact JSON and on the
+    published tables' one-key-a-line layout without a whole parse; where a string holds a brace, by one."""
+    whole = nt.read_table
+    rows = [
+        {"token": f"t{i}", "calibrated_sensor_token": f"c{i % 5}", "filename": f"sweeps/x/{i}.pcd", "n": i}
+        for i in range(200)
+    ]
+    keep = {"c1", "c3"}
+    want = [r for r in rows if r["calibrated_sensor_token"] in keep]
+    odd = [dict(r) for r in rows]
+    odd[7]["filename"] = "sweeps/{odd}/7.pcd"  # a brace inside a string: the bytes do not say flat
+    odd[8]["filename"] = "sweeps/x}/8.pcd"
+    for name, table, text in (
+        ("compact", rows, json.dumps(rows)),
+        ("published", rows, json.dumps(rows, indent=0)),
+        ("odd", odd, json.dumps(odd, indent=0)),
+        ("empty", [], "[]"),
+    ):
+        path = tmp_path / f"{name}.json"
+        path.write_text(text)
+        monkeypatch.setattr(nt, "read_table", whole if name == "odd" else None)  # None: no whole parse
+        expected = [r for r in table if r["calibrated_sensor_token"] in keep]
+        assert nt.rows_where(path, "calibrated_sensor_token", keep) == expected, name
+    assert want and nt.rows_where(tmp_path / "compact.json", "token", {"t3", "t199"}) == [rows[3], rows[199]]
+    monkeypatch.setattr(nt, "read_table", whole)
+    (tmp_path / "none.json").write_text("")
+    with pytest.raises(ValueError):
+        nt.rows_where(tmp_path / "none.json", "token", {"t1"})

@@ -18,12 +18,12 @@ Each scene (``scene.json``; 20 s in the real dataset) is a unit and becomes one 
 
 nuScenes timestamps are Unix microseconds (UTC), so ``start_time_utc`` is real (checked against the log's
 ``date_captured``). The tables are loaded once per process (the devkit's ``NuScenes``, without the
-annotation tables: :data:`UNREAD_TABLES`), the map once per location.
+annotation tables, :data:`UNREAD_TABLES`, and without the sample_data of channels the import does not read),
+the map once per location.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -34,21 +34,20 @@ from e2e_scale.errors import UserError
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit
 from e2e_scale.importers.maps import vector_map
 from e2e_scale.importers.nuscenes_map import location_lanes, location_map
+from e2e_scale.importers.nuscenes_tables import (
+    CAMERAS,
+    POSE_CHANNELS,
+    TABLES,
+    UNREAD_TABLES,
+    database,
+    import_channels,
+    read_table,
+)
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 
 log = logging.getLogger(__name__)
 
 INSTALL = "pip install -e '.[nuscenes]' && pip install --no-deps nuscenes-devkit"
-#: the tables NuScenes() loads (``NuScenes.table_names``), each ``<version>/<table>.json`` (the import's
-#: database loads :data:`UNREAD_TABLES` empty, so only the others need be there)
-_DATA_TABLES = ("sensor", "calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data", "map")
-TABLES = ("category", "attribute", "visibility", "instance", "sample_annotation", *_DATA_TABLES)
-#: the devkit's tables an import never reads, loaded empty: a row per annotated box (nuScenes publishes 1.4 M
-#: boxes in 40 k key frames), parsed, indexed and held in memory for nothing
-UNREAD_TABLES = frozenset({"sample_annotation", "instance"})
-POSE_CHANNELS = ("LIDAR_TOP", "CAM_FRONT")  # the pose series: the first channel a scene has
-#: nuScenes' front cameras that match the paper's rig -> the log format's names
-CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "right"}
 COUNTRY = {"boston-seaport": "US"}  # the three others are in Singapore
 MAP_MODES = ("required", "where_present", "none")
 
@@ -159,12 +158,16 @@ class NuScenesFormat(Format):
         )
 
     def convert(self, source: Path, unit: Unit) -> Converted:
-        nusc = _database(source, self.version)
+        channels = import_channels(self.cameras)
+        nusc = database(source, self.version, channels)
         conv = Converted()
         scene = nusc.scene_by_name[unit.id]
+        first = nusc.get("sample", scene["first_sample_token"])
+        if POSE_CHANNELS[0] not in first["data"] and not channels >= set(POSE_CHANNELS):
+            nusc = database(source, self.version, channels | set(POSE_CHANNELS))  # a scene without lidar
+            first = nusc.get("sample", scene["first_sample_token"])
         log_rec = nusc.get("log", scene["log_token"])
         location = log_rec["location"]
-        first = nusc.get("sample", scene["first_sample_token"])
         channel = next((c for c in POSE_CHANNELS if c in first["data"]), None)
         if channel is None:
             raise UserError(
@@ -217,9 +220,6 @@ class NuScenesFormat(Format):
 # ---------------------------------------------------------------------------------------------- tables
 
 
-_DATABASES: dict[tuple[str, str], object] = {}
-
-
 def expansion_version(path: Path) -> str:
     """The ``version`` an expansion file states, read from its first and last 4 KB (the files are tens of
     MB; the key sits at one end)."""
@@ -235,36 +235,9 @@ def expansion_version(path: Path) -> str:
 
 def _read_json(path: Path) -> list[dict]:
     try:
-        with open(path) as fh:
-            return json.load(fh)
+        return read_table(path)
     except (OSError, ValueError) as err:
         raise UserError(f"import format=nuscenes: {path}: not a nuScenes table ({err})") from None
-
-
-def pose_tables_class():
-    """The devkit's ``NuScenes`` with :data:`UNREAD_TABLES` empty: the same database for every table read."""
-    from nuscenes.nuscenes import NuScenes
-
-    class PoseTables(NuScenes):
-        def __load_table__(self, table_name: str) -> list:  # the devkit's own loader (a dunder: not mangled)
-            return [] if table_name in UNREAD_TABLES else super().__load_table__(table_name)
-
-    return PoseTables
-
-
-def _database(source: Path, version: str):
-    """The devkit's database of ``source``/``version``, loaded once per process (trainval: many seconds)."""
-    key = (str(source), version)
-    if key not in _DATABASES:
-        try:
-            nusc = pose_tables_class()(version=version, dataroot=str(source), verbose=False)
-        except (AssertionError, KeyError, ValueError, OSError) as err:
-            raise UserError(
-                f"import format=nuscenes: {source / version}: the devkit cannot load it ({err!r})"
-            ) from None
-        nusc.scene_by_name = {s["name"]: s for s in nusc.scene}
-        _DATABASES[key] = nusc
-    return _DATABASES[key]
 
 
 def location_map_out(source: Path, location: str, resolution_m: float) -> MapOut | None:

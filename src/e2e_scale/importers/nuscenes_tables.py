@@ -1,0 +1,135 @@
+"""nuScenes' tables as an import loads them: the devkit's ``NuScenes`` database, without the rows no import
+reads.
+
+A real scene holds ~3,100 sample_data rows (six cameras, five radars, the lidar) and as many ego poses, of
+which a pose-only import reads the lidar's 400 (with cameras, the front three's 720 more); trainval's
+sample_data.json alone is 2.6 M rows. Parsing, indexing and holding the rest cost more than the import, so
+the two big tables are read through :func:`rows_where`: the rows whose key field is kept, found by a scan
+of the raw bytes, and only those parsed. The result is the devkit's database of those rows: its records, its
+reverse index, its getters.
+"""
+
+from __future__ import annotations
+
+import json
+import mmap
+import re
+from collections.abc import Collection
+from pathlib import Path
+
+import numpy as np
+
+from e2e_scale.errors import UserError
+
+#: the tables NuScenes() loads (``NuScenes.table_names``), each ``<version>/<table>.json`` (the import's
+#: database loads :data:`UNREAD_TABLES` empty, so only the others need be there)
+DATA_TABLES = ("sensor", "calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data", "map")
+TABLES = ("category", "attribute", "visibility", "instance", "sample_annotation", *DATA_TABLES)
+#: the devkit's tables an import never reads, loaded empty: a row per annotated box (nuScenes publishes 1.4 M
+#: boxes in 40 k key frames), parsed, indexed and held in memory for nothing
+UNREAD_TABLES = frozenset({"sample_annotation", "instance"})
+POSE_CHANNELS = ("LIDAR_TOP", "CAM_FRONT")  # the pose series: the first channel a scene has
+#: nuScenes' front cameras that match the paper's rig -> the log format's names
+CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "right"}
+
+
+def _loads(raw: bytes):
+    """JSON bytes to Python: orjson where installed (the same records, faster), else :mod:`json`."""
+    try:
+        import orjson
+    except ImportError:
+        return json.loads(raw)
+    return orjson.loads(raw)
+
+
+def read_table(path: Path) -> list[dict]:
+    """A whole table's rows."""
+    return _loads(path.read_bytes())
+
+
+def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:
+    """The rows of the table at ``path`` whose string ``field`` is in ``keep``, in the file's order: what
+    ``[r for r in read_table(path) if r[field] in keep]`` returns.
+
+    nuScenes' big tables are arrays of flat records (no nested object), each naming ``field`` once; where
+    the bytes say so (as many ``{`` as ``}`` as ``field`` keys), each kept record's braces are found around
+    its ``field`` and only the kept records are parsed, each checked to be an object with that value.
+    Anything else (a brace inside a string, a record without the field) parses the whole table instead.
+    """
+    key = re.compile(rb'"' + re.escape(field.encode()) + rb'"\s*:\s*"([^"\\]*)"')
+    wanted = {k.encode() for k in keep}
+    if path.stat().st_size:
+        with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as raw:
+            pieces, values, fields, match = [], [], 0, None
+            for match in key.finditer(raw):
+                fields += 1
+                if match.group(1) in wanted:
+                    at = match.start()
+                    pieces.append(raw[raw.rfind(b"{", 0, at) : raw.find(b"}", at) + 1])
+                    values.append(match.group(1).decode())
+            del match  # the mmap closes only once no view of it is left
+            byte = np.frombuffer(raw, np.uint8)  # mmap has no count() before Python 3.13
+            flat = np.count_nonzero(byte == ord("{")) == np.count_nonzero(byte == ord("}")) == fields
+            del byte
+        if flat:
+            try:
+                rows = _loads(b"[" + b",".join(pieces) + b"]")  # one parse: ~1 us less a row than one each
+            except ValueError:
+                rows = None
+            if (
+                isinstance(rows, list)
+                and len(rows) == len(values)
+                and all(isinstance(r, dict) and r.get(field) == v for r, v in zip(rows, values, strict=True))
+            ):
+                return rows
+    return [r for r in read_table(path) if r[field] in keep]
+
+
+def import_channels(cameras: bool) -> frozenset[str]:
+    """The channels an import reads first: the lidar's (the pose series) and, with cameras, the three front
+    cameras'. A scene without lidar takes its poses from ``CAM_FRONT``, read then (a second database)."""
+    return frozenset(POSE_CHANNELS[:1]) | (frozenset(CAMERAS) if cameras else frozenset())
+
+
+def pose_tables_class(channels: frozenset[str] | None = None):
+    """The devkit's ``NuScenes`` with :data:`UNREAD_TABLES` empty and, given ``channels``, only those
+    channels' sample_data and the ego poses they point at: the same records and reverse index for every row
+    an import reads."""
+    from nuscenes.nuscenes import NuScenes
+
+    class PoseTables(NuScenes):
+        def __load_table__(self, table_name: str) -> list:  # the devkit's own loader (a dunder: not mangled)
+            if table_name in UNREAD_TABLES:
+                return []
+            path = Path(self.table_root) / f"{table_name}.json"
+            if channels is None or table_name not in ("ego_pose", "sample_data"):
+                return read_table(path)
+            if table_name == "ego_pose":  # loaded before sample_data, which says which poses are read
+                sensors = {r["token"] for r in self.sensor if r["channel"] in channels}
+                calibs = {r["token"] for r in self.calibrated_sensor if r["sensor_token"] in sensors}
+                self._read_sample_data = rows_where(
+                    Path(self.table_root) / "sample_data.json", "calibrated_sensor_token", calibs
+                )
+                return rows_where(path, "token", {r["ego_pose_token"] for r in self._read_sample_data})
+            return self.__dict__.pop("_read_sample_data")
+
+    return PoseTables
+
+
+_DATABASES: dict[tuple[str, str, frozenset[str]], object] = {}
+
+
+def database(source: Path, version: str, channels: frozenset[str]):
+    """The devkit's database of ``source``/``version`` (``channels``' rows), loaded once per process
+    (trainval: many seconds)."""
+    key = (str(source), version, channels)
+    if key not in _DATABASES:
+        try:
+            nusc = pose_tables_class(channels)(version=version, dataroot=str(source), verbose=False)
+        except (AssertionError, KeyError, ValueError, OSError) as err:
+            raise UserError(
+                f"import format=nuscenes: {source / version}: the devkit cannot load it ({err!r})"
+            ) from None
+        nusc.scene_by_name = {s["name"]: s for s in nusc.scene}
+        _DATABASES[key] = nusc
+    return _DATABASES[key]
