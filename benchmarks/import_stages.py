@@ -18,9 +18,9 @@ first read, commonroad-io's ``CommonRoadFileReader.open``) and the marginal rate
 
     .venv/bin/python benchmarks/import_stages.py [--formats av2,nuscenes-dense,...] [--scales 4,16] [--fresh]
 
-``--fresh`` runs each stage in its own process instead, as a shell runs them: a long-lived process that
-wrote the fixtures and ran the stages before is not a user's (the nuScenes table load took 1.3-1.6 CPU s
-in it, 0.9 s in a fresh CLI process, at 64 scenes).
+``--fresh`` runs each stage in its own process instead, as a shell runs them (each call's imports add
+~2-3 s, which the marginal rate cancels): a long-lived process that wrote the fixtures and ran the stages
+before is not a user's, and on a machine with dear page faults the two differ.
 """
 
 from __future__ import annotations

@@ -393,7 +393,9 @@ def test_rows_where_is_the_filtered_table_in_every_layout(tmp_path: Path, monkey
         path.write_text(text)
         monkeypatch.setattr(nt, "read_table", whole if name == "odd" else None)  # None: no whole parse
         expected = [r for r in table if r["calibrated_sensor_token"] in keep]
-        assert nt.rows_where(path, "calibrated_sensor_token", keep) == expected, name
+        for block in (nt.TABLE_BLOCK_BYTES, 97, 1000):  # records across blocks, blocks within a record
+            monkeypatch.setattr(nt, "TABLE_BLOCK_BYTES", block)
+            assert nt.rows_where(path, "calibrated_sensor_token", keep) == expected, (name, block)
     assert want and nt.rows_where(tmp_path / "compact.json", "token", {"t3", "t199"}) == [rows[3], rows[199]]
     monkeypatch.setattr(nt, "read_table", whole)
     (tmp_path / "none.json").write_text("")
