@@ -398,6 +398,20 @@ def test_rows_where_is_the_filtered_table_in_every_layout(tmp_path: Path, monkey
             assert nt.rows_where(path, "calibrated_sensor_token", keep) == expected, (name, block)
     assert want and nt.rows_where(tmp_path / "compact.json", "token", {"t3", "t199"}) == [rows[3], rows[199]]
     monkeypatch.setattr(nt, "read_table", whole)
+    for text, keep_f in (  # what the scan must not take for flat records: each as the whole parse has it
+        ('[{"f":"Y","n":{"f":"Z"}}]', {"Z"}),  # a nested object
+        ('[{"f":"Y","f":"Y"},{"f":"Z","s":"{}"}]', {"Y"}),  # a key twice in one record
+        ('[{"q\\"f":"Y","f":"Y"},{"f":"Z","s":"{}"}]', {"Y"}),  # a key ending in an escaped quote
+        ('[{"f":"Y","v":NaN},{"f":"Z"}]', {"Y"}),  # json's NaN, which orjson refuses
+    ):
+        (tmp_path / "odd.json").write_text(text)
+        assert nt.rows_where(tmp_path / "odd.json", "f", keep_f) == [
+            r for r in json.loads(text) if r["f"] in keep_f
+        ], text
+    for text in ('[{"f":"Y"},{"f":"Z"}', '[{"f":"Y"}] x'):  # cut off, trailing bytes: not a table
+        (tmp_path / "odd.json").write_text(text)
+        with pytest.raises(ValueError):
+            nt.rows_where(tmp_path / "odd.json", "f", {"Y"})
     (tmp_path / "none.json").write_text("")
     with pytest.raises(ValueError):
         nt.rows_where(tmp_path / "none.json", "token", {"t1"})

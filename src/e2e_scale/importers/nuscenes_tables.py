@@ -36,12 +36,16 @@ TABLE_BLOCK_BYTES = 8 << 20
 
 
 def _loads(raw: bytes):
-    """JSON bytes to Python: orjson where installed (the same records, faster), else :mod:`json`."""
+    """JSON bytes to Python: orjson where installed (faster), else :mod:`json`; what orjson refuses and
+    json takes (NaN, integers beyond 64 bits) goes to json, so the records are json's."""
     try:
         import orjson
     except ImportError:
         return json.loads(raw)
-    return orjson.loads(raw)
+    try:
+        return orjson.loads(raw)
+    except orjson.JSONDecodeError:
+        return json.loads(raw)
 
 
 def read_table(path: Path) -> list[dict]:
@@ -53,32 +57,43 @@ def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:
     """The rows of the table at ``path`` whose string ``field`` is in ``keep``, in the file's order: what
     ``[r for r in read_table(path) if r[field] in keep]`` returns.
 
-    nuScenes' big tables are arrays of flat records (no nested object), each naming ``field`` once; where
-    the bytes say so (as many ``{`` as ``}`` as ``field`` keys), each kept record's braces are found around
-    its ``field`` and only the kept records are parsed, each checked to be an object with that value.
-    Anything else (a brace inside a string, a record without the field) parses the whole table instead.
+    nuScenes' big tables are arrays of flat records (no nested object), each naming ``field`` once. Where
+    the bytes say so, each kept record's braces are found around its ``field`` and only the kept records
+    are parsed; the bytes say so when the file is ``[`` ... ``]``, it holds as many ``{`` as ``}`` as
+    ``field`` keys, and each kept record is an array element (after ``[`` or ``,``) of its own (no two keys
+    in one record) that parses to an object with that value. Anything else (a brace inside a string, a
+    nested object, a record without the field or with it twice, a cut-off file) parses the whole table
+    instead. Not looked at: what lies between the records (a valid table holds only commas there).
     """
     key = re.compile(rb'"' + re.escape(field.encode()) + rb'"\s*:\s*"([^"\\]*)"')
     wanted = {k.encode() for k in keep}
-    pieces, values, fields, opens, closes, size = [], [], 0, 0, 0, 0
+    pieces, values, fields, opens, closes, flat = [], [], 0, 0, 0, True
     with open(path, "rb") as fh:
-        carry = b""
-        while True:  # in blocks ending at a record's "}": memory bounded by the block, not the table
+        carry, first = b"", True
+        while flat:  # in blocks ending at a record's "}": memory bounded by the block, not the table
             data = fh.read(TABLE_BLOCK_BYTES)
-            size += len(data)
             buf = carry + data
-            cut = buf.rfind(b"}") + 1 if data else len(buf)
+            if first:
+                flat, first = buf.lstrip()[:1] == b"[", False
+            cut = buf.rfind(b"}") + 1 if data else 0
+            last = -1
             for match in key.finditer(buf, 0, cut):
                 fields += 1
                 if match.group(1) in wanted:
                     at = match.start()
-                    pieces.append(buf[buf.rfind(b"{", 0, at) : buf.find(b"}", at) + 1])
+                    start = buf.rfind(b"{", 0, at)
+                    if start <= last or buf[max(0, start - 64) : start].rstrip()[-1:] not in (b"[", b","):
+                        flat = False  # two keys in one record, or not an array element
+                        break
+                    last = start
+                    pieces.append(buf[start : buf.find(b"}", at) + 1])
                     values.append(match.group(1).decode())
             opens, closes = opens + buf.count(b"{", 0, cut), closes + buf.count(b"}", 0, cut)
             carry = buf[cut:]
             if not data:
+                flat = flat and carry.strip() == (b"]" if closes else b"[]")  # the array's end
                 break
-    if size and opens == closes == fields:
+    if flat and opens == closes == fields:
         try:
             rows = _loads(b"[" + b",".join(pieces) + b"]")  # one parse: ~1 us less a row than one each
         except ValueError:
@@ -94,7 +109,8 @@ def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:
 
 def import_channels(cameras: bool) -> frozenset[str]:
     """The channels an import reads first: the lidar's (the pose series) and, with cameras, the three front
-    cameras'. A scene without lidar takes its poses from ``CAM_FRONT``, read then (a second database)."""
+    cameras'. A scene without lidar takes its poses from ``CAM_FRONT``: the first such scene in a process
+    loads a second database of the whole version with ``CAM_FRONT``'s rows too."""
     return frozenset(POSE_CHANNELS[:1]) | (frozenset(CAMERAS) if cameras else frozenset())
 
 
@@ -111,14 +127,23 @@ def pose_tables_class(channels: frozenset[str] | None = None):
             path = Path(self.table_root) / f"{table_name}.json"
             if channels is None or table_name not in ("ego_pose", "sample_data"):
                 return read_table(path)
-            if table_name == "ego_pose":  # loaded before sample_data, which says which poses are read
-                sensors = {r["token"] for r in self.sensor if r["channel"] in channels}
-                calibs = {r["token"] for r in self.calibrated_sensor if r["sensor_token"] in sensors}
-                self._read_sample_data = rows_where(
-                    Path(self.table_root) / "sample_data.json", "calibrated_sensor_token", calibs
-                )
-                return rows_where(path, "token", {r["ego_pose_token"] for r in self._read_sample_data})
-            return self.__dict__.pop("_read_sample_data")
+            if table_name == "ego_pose":  # the devkit loads it first; the sample_data kept say which poses
+                return rows_where(path, "token", {r["ego_pose_token"] for r in self.read_sample_data()})
+            return self.read_sample_data()
+
+        def read_sample_data(self) -> list[dict]:
+            """The sample_data rows of ``channels``, read once (whichever table the devkit loads first)."""
+            if "_kept_sample_data" not in self.__dict__:
+                root = Path(self.table_root)
+                sensors = {r["token"] for r in read_table(root / "sensor.json") if r["channel"] in channels}
+                calibs = {
+                    r["token"]
+                    for r in read_table(root / "calibrated_sensor.json")
+                    if r["sensor_token"] in sensors
+                }
+                table = root / "sample_data.json"
+                self._kept_sample_data = rows_where(table, "calibrated_sensor_token", calibs)
+            return self._kept_sample_data
 
     return PoseTables
 
@@ -133,7 +158,7 @@ def database(source: Path, version: str, channels: frozenset[str]):
     if key not in _DATABASES:
         try:
             nusc = pose_tables_class(channels)(version=version, dataroot=str(source), verbose=False)
-        except (AssertionError, KeyError, ValueError, OSError) as err:
+        except (AssertionError, KeyError, TypeError, ValueError, OSError) as err:
             raise UserError(
                 f"import format=nuscenes: {source / version}: the devkit cannot load it ({err!r})"
             ) from None
