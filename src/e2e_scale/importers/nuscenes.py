@@ -163,8 +163,9 @@ class NuScenesFormat(Format):
         conv = Converted()
         scene = nusc.scene_by_name[unit.id]
         first = nusc.get("sample", scene["first_sample_token"])
-        if POSE_CHANNELS[0] not in first["data"] and not channels >= set(POSE_CHANNELS):
-            nusc = database(source, self.version, channels | set(POSE_CHANNELS))  # a scene without lidar
+        lidar, camera = POSE_CHANNELS
+        if lidar not in first["data"] and camera not in channels:  # a scene without lidar: CAM_FRONT's poses
+            nusc = database(source, self.version, channels | {camera})
             first = nusc.get("sample", scene["first_sample_token"])
         log_rec = nusc.get("log", scene["log_token"])
         location = log_rec["location"]
