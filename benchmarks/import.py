@@ -305,6 +305,43 @@ def devkit_load(source: Path, version: str) -> str:
     )
 
 
+def table_scan_ceiling(source: Path, version: str, states: int) -> str:
+    """What nuScenes' tables alone cost a state: the bytes of the two big tables a state's scene brings,
+    the CPU s of reading them, of one regex pass over them, and of the import's scan (``rows_where``, a
+    pose-only import's channel): the states/s the import cannot pass, whatever else it costs."""
+    import re
+
+    from e2e_scale.importers import nuscenes_tables as nt
+
+    root = source / version
+    sd, ego = root / "sample_data.json", root / "ego_pose.json"
+    size = sd.stat().st_size + ego.stat().st_size
+    c0 = time.process_time()
+    raw = sd.read_bytes(), ego.read_bytes()
+    read = time.process_time() - c0
+    c0 = time.process_time()
+    for text, field in zip(raw, ("calibrated_sensor_token", "token"), strict=True):
+        re.findall(rb'"' + field.encode() + rb'"\s*:\s*"([^"\\]*)"', text)
+    regex = time.process_time() - c0
+    del raw
+    sensors = {r["token"] for r in nt.read_table(root / "sensor.json") if r["channel"] == "LIDAR_TOP"}
+    calibrated = nt.read_table(root / "calibrated_sensor.json")
+    calibs = {r["token"] for r in calibrated if r["sensor_token"] in sensors}
+    scans = []
+    for _ in range(2):  # the first in fresh memory (as an import runs it), then in memory freed by it
+        c0 = time.process_time()
+        kept = nt.rows_where(sd, "calibrated_sensor_token", calibs)
+        nt.rows_where(ego, "token", {r["ego_pose_token"] for r in kept})
+        scans.append(time.process_time() - c0)
+        del kept
+    return (
+        f"sample_data + ego_pose: {size / states / 1e3:.1f} KB a state; reading them {read / size * 1e9:.2f} "
+        f"ns/byte, one regex pass {regex / size * 1e9:.2f}, the import's scan {scans[0] / size * 1e9:.2f} "
+        f"(again: {scans[1] / size * 1e9:.2f}): at most {states / scans[0]:,.0f} "
+        f"({states / scans[1]:,.0f}) states/s/core, the tables alone"
+    )
+
+
 def passes(name: str, repeat: int) -> list[tuple[str, int, str]]:
     """(row label, conversions, mode) of a format's timed passes."""
     if name in WARM_PASS:
@@ -355,13 +392,15 @@ def main() -> None:
                     )
                     if name.startswith("nuscenes") and k == 0:
                         print(f"{'':<22}  {devkit_load(source, fmt.version)}")
+                        print(f"{'':<22}  {table_scan_ceiling(source, fmt.version, r['states'])}")
                     if r["reader_cpu"]:
                         rest = r["cpu"] - r["reader_cpu"]
                         print(
                             f"{'':<22}  commonroad-io's reader (CommonRoadFileReader.open) alone: "
                             f"{r['reader_states'] / r['reader_cpu']:,.0f} source states/s/core "
-                            f"({r['reader_states']} in {r['reader_cpu']:.2f} CPU s); the rest of the import "
-                            f"{r['states'] / max(rest, 1e-9):,.0f} states/s/core"
+                            f"({r['reader_states']} in {r['reader_cpu']:.2f} CPU s, "
+                            f"{r['reader_states'] / r['states']:.1f} a state imported); the rest of the "
+                            f"import {r['states'] / max(rest, 1e-9):,.0f} states/s/core"
                         )
         for name in args.formats.split(","):
             if name not in WITH_FRAMES:
