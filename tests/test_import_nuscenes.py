@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -402,12 +403,30 @@ def test_rows_where_is_the_filtered_table_in_every_layout(tmp_path: Path, monkey
         ('[{"f":"Y","n":{"f":"Z"}}]', {"Z"}),  # a nested object
         ('[{"f":"Y","f":"Y"},{"f":"Z","s":"{}"}]', {"Y"}),  # a key twice in one record
         ('[{"q\\"f":"Y","f":"Y"},{"f":"Z","s":"{}"}]', {"Y"}),  # a key ending in an escaped quote
-        ('[{"f":"Y","v":NaN},{"f":"Z"}]', {"Y"}),  # json's NaN, which orjson refuses
+        ('[{"f":"Y","v":NaN},{"f":"Z"}]', {"Y"}),  # json's NaN, which msgspec refuses
     ):
         (tmp_path / "odd.json").write_text(text)
         assert nt.rows_where(tmp_path / "odd.json", "f", keep_f) == [
             r for r in json.loads(text) if r["f"] in keep_f
         ], text
+    monkeypatch.setattr(nt, "read_table", None)  # a real parser's cases, without a whole parse
+    for text, keep_f in (
+        ('[{"f":"a\\u00e9\\"","n":1}, {"f":"Z"}]', {'a\u00e9"'}),  # escapes in the value
+        ('[{"n":{"f":"Y"},"f":"Z"}, {"f":"Y","l":[{"f":"Z"}]}]', {"Y"}),  # the key in nested objects
+        ('[{"f":"A","f":"Y"},{"f":"Z"}]', {"Y"}),  # a key twice: the last, as json's
+        (" \n[ ]\n", {"Y"}),
+    ):
+        (tmp_path / "odd.json").write_text(text)
+        assert nt.rows_where(tmp_path / "odd.json", "f", keep_f) == [
+            r for r in json.loads(text) if r["f"] in keep_f
+        ], text
+    monkeypatch.setattr(nt, "read_table", whole)
+    installed = sys.modules["msgspec"]
+    monkeypatch.setitem(sys.modules, "msgspec", None)  # not installed: json's whole parse, the same rows
+    for block in (97, 1000):
+        monkeypatch.setattr(nt, "TABLE_BLOCK_BYTES", block)
+        assert nt.rows_where(tmp_path / "published.json", "calibrated_sensor_token", keep) == want
+    monkeypatch.setitem(sys.modules, "msgspec", installed)
     for text in ('[{"f":"Y"},{"f":"Z"}', '[{"f":"Y"}] x'):  # cut off, trailing bytes: not a table
         (tmp_path / "odd.json").write_text(text)
         with pytest.raises(ValueError):

@@ -4,9 +4,9 @@ reads.
 A real scene holds ~3,100 sample_data rows (six cameras, five radars, the lidar) and as many ego poses, of
 which a pose-only import reads the lidar's 400 (with cameras, the front three's 720 more); trainval's
 sample_data.json alone is 2.6 M rows. Parsing, indexing and holding the rest cost more than the import, so
-the two big tables are read through :func:`rows_where`: the rows whose key field is kept, found by a scan
-of the raw bytes, and only those parsed. The result is the devkit's database of those rows: its records, its
-reverse index, its getters.
+the two big tables are read through :func:`rows_where`: the rows whose key field is kept, found by
+msgspec's parser in C, and only those made Python objects. The result is the devkit's database of those
+rows: its records, its reverse index, its getters.
 """
 
 from __future__ import annotations
@@ -33,18 +33,19 @@ CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "r
 #: rows_where reads a table in blocks of this size [bytes], so an import holds one block, not the table
 #: (trainval's sample_data.json is ~1 GB; at the fixture's 64 scenes, peak memory 412 -> 348 MB)
 TABLE_BLOCK_BYTES = 8 << 20
+_SPACE = re.compile(rb"[ \t\n\r]*")  # JSON's whitespace, at a block's start
 
 
 def _loads(raw: bytes):
-    """JSON bytes to Python: orjson where installed (faster), else :mod:`json`; what orjson refuses and
-    json takes (NaN, integers beyond 64 bits) goes to json, so the records are json's."""
+    """JSON bytes to Python: msgspec where installed (faster), else :mod:`json`; what msgspec refuses and
+    json takes (NaN) goes to json, so the records are json's."""
     try:
-        import orjson
+        import msgspec
     except ImportError:
         return json.loads(raw)
     try:
-        return orjson.loads(raw)
-    except orjson.JSONDecodeError:
+        return msgspec.json.decode(raw)
+    except msgspec.DecodeError:
         return json.loads(raw)
 
 
@@ -57,53 +58,55 @@ def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:
     """The rows of the table at ``path`` whose string ``field`` is in ``keep``, in the file's order: what
     ``[r for r in read_table(path) if r[field] in keep]`` returns.
 
-    nuScenes' big tables are arrays of flat records (no nested object), each naming ``field`` once. Where
-    the bytes say so, each kept record's braces are found around its ``field`` and only the kept records
-    are parsed; the bytes say so when the file is ``[`` ... ``]``, it holds as many ``{`` as ``}`` as
-    ``field`` keys, and each kept record is an array element (after ``[`` or ``,``) of its own (no two keys
-    in one record) that parses to an object with that value. Anything else (a brace inside a string, a
-    nested object, a record without the field or with it twice, a cut-off file) parses the whole table
-    instead. Not looked at: what lies between the records (a valid table holds only commas there).
+    msgspec's parser reads each block of the array twice, in C: once to each record's ``field`` alone, once
+    to each record's raw bytes; only the kept records become Python objects. A block ends after its last
+    ``}``: where that is not the end of an element (a brace in a string or a nested object), the block is
+    not valid JSON and the whole table is parsed instead. So is any table msgspec does not take as an array
+    of objects with a string ``field`` (a record without it, NaN, a cut-off file), and any table without
+    msgspec installed: the answer is always the whole parse's.
     """
-    key = re.compile(rb'"' + re.escape(field.encode()) + rb'"\s*:\s*"([^"\\]*)"')
-    wanted = {k.encode() for k in keep}
-    pieces, values, fields, opens, closes, flat = [], [], 0, 0, 0, True
+    try:
+        import msgspec
+    except ImportError:
+        return [r for r in read_table(path) if r[field] in keep]
+    key_of = msgspec.json.Decoder(list[msgspec.defstruct("Key", [(field, str)])])
+    raw_of = msgspec.json.Decoder(list[msgspec.Raw])
+    wanted = set(keep)
+    pieces: list = []
     with open(path, "rb") as fh:
-        carry, first = b"", True
-        while flat:  # in blocks ending at a record's "}": memory bounded by the block, not the table
+        carry, opened, first = b"", False, True
+        while True:
             data = fh.read(TABLE_BLOCK_BYTES)
             buf = carry + data
-            if first:
-                flat, first = buf.lstrip()[:1] == b"[", False
+            if not opened:  # the array's "["
+                body = buf.lstrip()
+                if body[:1] != b"[":
+                    if body or not data:
+                        break  # not an array (or an empty file): the whole parse says what it is
+                    carry = b""
+                    continue
+                buf, opened = body[1:], True
             cut = buf.rfind(b"}") + 1 if data else 0
-            last = -1
-            for match in key.finditer(buf, 0, cut):
-                fields += 1
-                if match.group(1) in wanted:
-                    at = match.start()
-                    start = buf.rfind(b"{", 0, at)
-                    if start <= last or buf[max(0, start - 64) : start].rstrip()[-1:] not in (b"[", b","):
-                        flat = False  # two keys in one record, or not an array element
+            start = _SPACE.match(buf).end() if cut else cut  # the block's first element (or its comma)
+            if start < cut:
+                if not first:  # the comma between the last block's element and this one's
+                    if buf[start : start + 1] != b",":
                         break
-                    last = start
-                    pieces.append(buf[start : buf.find(b"}", at) + 1])
-                    values.append(match.group(1).decode())
-            opens, closes = opens + buf.count(b"{", 0, cut), closes + buf.count(b"}", 0, cut)
+                    start += 1
+                elements = b"".join((b"[", memoryview(buf)[start:cut], b"]"))  # the block's one copy
+                try:
+                    keys, raws = key_of.decode(elements), raw_of.decode(elements)
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    break
+                kept = [raw for raw, key in zip(raws, keys, strict=True) if getattr(key, field) in wanted]
+                if kept:  # as bytes: a Raw holds its whole block
+                    pieces.append(b",".join(kept))
+                first = False
             carry = buf[cut:]
             if not data:
-                flat = flat and carry.strip() == (b"]" if closes else b"[]")  # the array's end
+                if carry.strip() == b"]":  # the array's end
+                    return _loads(b"[" + b",".join(pieces) + b"]")
                 break
-    if flat and opens == closes == fields:
-        try:
-            rows = _loads(b"[" + b",".join(pieces) + b"]")  # one parse: ~1 us less a row than one each
-        except ValueError:
-            rows = None
-        if (
-            isinstance(rows, list)
-            and len(rows) == len(values)
-            and all(isinstance(r, dict) and r.get(field) == v for r, v in zip(rows, values, strict=True))
-        ):
-            return rows
     return [r for r in read_table(path) if r[field] in keep]
 
 
