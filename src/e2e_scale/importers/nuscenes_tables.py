@@ -96,7 +96,7 @@ def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:
                 elements = b"".join((b"[", memoryview(buf)[start:cut], b"]"))  # the block's one copy
                 try:
                     keys, raws = key_of.decode(elements), raw_of.decode(elements)
-                except (msgspec.DecodeError, msgspec.ValidationError):
+                except msgspec.DecodeError:  # ValidationError too: a subclass
                     break
                 kept = [raw for raw, key in zip(raws, keys, strict=True) if getattr(key, field) in wanted]
                 if kept:  # as bytes: a Raw holds its whole block
