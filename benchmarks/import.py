@@ -83,6 +83,18 @@ def commonroad_source(folder: Path, scale: int) -> tuple[object, Path]:
     return CommonRoadFormat(), folder
 
 
+def commonroad_25hz_source(folder: Path, scale: int) -> tuple[object, Path]:
+    """As ``commonroad_source``, recorded at 25 Hz (highD's CommonRoad scenarios: dt = 0.04 s): 2.5 source
+    states read for each 10 Hz state imported, ~69,000 a file."""
+    import _commonroad_fixture as crf
+    from e2e_scale.importers.commonroad import CommonRoadFormat
+
+    crf.write_freeway(folder / "DEU_Freeway-1_1_T-1.xml", dt=0.04)
+    for k in range(2, scale + 1):
+        shutil.copy(folder / "DEU_Freeway-1_1_T-1.xml", folder / f"DEU_Freeway-{k}_1_T-1.xml")
+    return CommonRoadFormat(), folder
+
+
 def commonroad_small_source(folder: Path, scale: int) -> tuple[object, Path]:
     """10 x scale copies of the test's scenario (2 vehicles of 11 s and 8 s at 25 Hz, 7 lanelets): mostly
     the fixed cost per file (reading the map, the file's header), not a real scenario's per-state cost."""
@@ -153,6 +165,7 @@ def nuscenes_city_source(folder: Path, scale: int) -> tuple[object, Path]:
 SOURCES: dict[str, Callable[[Path, int], tuple[object, Path]]] = {
     "gnss": gnss_source,
     "commonroad": commonroad_source,
+    "commonroad-25hz": commonroad_25hz_source,
     "commonroad-small": commonroad_small_source,
     "av2": av2_source,
     "nuscenes": nuscenes_source,

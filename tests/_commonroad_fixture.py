@@ -22,11 +22,13 @@ def write_freeway(
     lanes: int = 6,
     length_m: float = 640.0,
     seed: int = 0,
+    dt: float = DT,
 ) -> int:
     """``vehicles`` cars on ``lanes`` lanes of a ``length_m`` freeway (US-101's study area: 640 m, five lanes
     and an auxiliary one), cut into 4 lanelets per lane with successors and same-direction neighbours; each
     car enters at a random time of the first half and drives at 8-14 m/s, weaving slightly, until it leaves
-    the area or the scenario ends. Returns the number of source states written."""
+    the area or the scenario ends, recorded every ``dt`` (highD's CommonRoad scenarios: 0.04 s). Returns the
+    number of source states written."""
     from commonroad.common.common_scenario import Location, ScenarioID
     from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
     from commonroad.prediction.prediction import TrajectoryPrediction
@@ -36,7 +38,7 @@ def write_freeway(
     from commonroad.scenario.state import CustomState, InitialState
     from commonroad.scenario.trajectory import Trajectory
 
-    sc = Scenario(dt=DT, scenario_id=ScenarioID(country_id="USA", map_name="US101", map_id=1))
+    sc = Scenario(dt=dt, scenario_id=ScenarioID(country_id="USA", map_name="US101", map_id=1))
     segments = 4
     seg = length_m / segments
 
@@ -63,13 +65,13 @@ def write_freeway(
     sc.lanelet_network.location = Location(gps_latitude=34.1355, gps_longitude=-118.3611)  # US-101, LA
     rng = np.random.default_rng(seed)
     shape = RectObstacleShape(width=1.8, length=4.5)
-    horizon = round(seconds / DT)
+    horizon = round(seconds / dt)
     states = 0
     for k in range(vehicles):
         lane, v, t0 = k % lanes, 8.0 + 6.0 * rng.random(), int(rng.integers(0, horizon // 2))
-        steps = int(min(horizon - t0, (length_m - 10.0) / v / DT))
-        x = 2.0 + v * DT * np.arange(steps)
-        y = -LANE_WIDTH * lane + 0.2 * np.sin(np.arange(steps) / 30.0 + k)
+        steps = int(min(horizon - t0, (length_m - 10.0) / v / dt))
+        x = 2.0 + v * dt * np.arange(steps)
+        y = -LANE_WIDTH * lane + 0.2 * np.sin(np.arange(steps) * dt / 3.0 + k)
         yaw = np.arctan2(np.gradient(y), np.gradient(x))
         first = InitialState(
             position=np.array([x[0], y[0]]),

@@ -20,6 +20,7 @@ import numpy as np
 
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit
+from e2e_scale.importers.commonroad_compat import fast_states
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 
@@ -88,7 +89,9 @@ class CommonRoadFormat(Format):
 
         path = source / unit.path
         try:
-            with gc_paused():  # a Python object per source state: the collector's passes cost more than them
+            # a Python object per source state: the collector's passes cost more than them; and the
+            # reader's factory replays its own choice of state class instead of trying all twelve
+            with gc_paused(), fast_states():
                 scenario, _problems = CommonRoadFileReader(str(path)).open(lanelet_assignment=False)
         except Exception as err:  # a damaged or foreign file: name it
             raise UserError(f"import format=commonroad: cannot read {path}: {err}") from None
