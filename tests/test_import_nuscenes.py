@@ -415,11 +415,14 @@ def test_rows_where_is_the_filtered_table_in_every_layout(tmp_path: Path, monkey
         ('[{"n":{"f":"Y"},"f":"Z"}, {"f":"Y","l":[{"f":"Z"}]}]', {"Y"}),  # the key in nested objects
         ('[{"f":"A","f":"Y"},{"f":"Z"}]', {"Y"}),  # a key twice: the last, as json's
         (" \n[ ]\n", {"Y"}),
+        (" " * 300 + '[{"f":"Y"}' + " " * 300 + ',{"f":"Z"}]', {"Y"}),  # whitespace over blocks of 97
     ):
         (tmp_path / "odd.json").write_text(text)
-        assert nt.rows_where(tmp_path / "odd.json", "f", keep_f) == [
-            r for r in json.loads(text) if r["f"] in keep_f
-        ], text
+        for block in (nt.TABLE_BLOCK_BYTES, 97):
+            monkeypatch.setattr(nt, "TABLE_BLOCK_BYTES", block)
+            assert nt.rows_where(tmp_path / "odd.json", "f", keep_f) == [
+                r for r in json.loads(text) if r["f"] in keep_f
+            ], (text, block)
     monkeypatch.setattr(nt, "read_table", whole)
     installed = sys.modules["msgspec"]
     monkeypatch.setitem(sys.modules, "msgspec", None)  # not installed: json's whole parse, the same rows

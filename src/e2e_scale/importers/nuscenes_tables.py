@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Collection
+from itertools import compress
+from operator import attrgetter
 from pathlib import Path
 
 from e2e_scale.errors import UserError
@@ -34,6 +36,7 @@ CAMERAS = {"CAM_FRONT": "front", "CAM_FRONT_LEFT": "left", "CAM_FRONT_RIGHT": "r
 #: (trainval's sample_data.json is ~1 GB; at the fixture's 64 scenes, peak memory 412 -> 348 MB)
 TABLE_BLOCK_BYTES = 8 << 20
 _SPACE = re.compile(rb"[ \t\n\r]*")  # JSON's whitespace, at a block's start
+_OPEN, _CLOSE, _COMMA = b"[],"  # the bytes an array's elements are framed and separated by
 
 
 def _loads(raw: bytes):
@@ -69,45 +72,66 @@ def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:
         import msgspec
     except ImportError:
         return [r for r in read_table(path) if r[field] in keep]
-    key_of = msgspec.json.Decoder(list[msgspec.defstruct("Key", [(field, str)])])
+    key_of = msgspec.json.Decoder(list[msgspec.defstruct("Key", [(field, str)], gc=False)])
     raw_of = msgspec.json.Decoder(list[msgspec.Raw])
-    wanted = set(keep)
-    pieces: list = []
+    key, wanted = attrgetter(field), frozenset(keep)
+    pieces: list[bytes] = []
+    # one buffer for every block, so no block costs fresh pages: buf[0] is where a block's elements get
+    # their "[", and the byte after the data their "]"; the rest of a block is moved to buf[1:]
+    buf = bytearray(TABLE_BLOCK_BYTES + 2)
+    filled, opened, first = 1, False, True
     with open(path, "rb") as fh:
-        carry, opened, first = b"", False, True
         while True:
-            data = fh.read(TABLE_BLOCK_BYTES)
-            buf = carry + data
+            if filled >= len(buf) - 1:  # the carried rest fills the buffer: an element longer than a block
+                buf.extend(bytes(TABLE_BLOCK_BYTES))
+            with memoryview(buf) as view:
+                n = fh.readinto(view[filled : len(buf) - 1])
+            filled += n
+            pos = 1
             if not opened:  # the array's "["
-                body = buf.lstrip()
-                if body[:1] != b"[":
-                    if body or not data:
-                        break  # not an array (or an empty file): the whole parse says what it is
-                    carry = b""
+                pos = _skip_space(buf, pos, filled)
+                if pos == filled:
+                    if not n:
+                        break  # an empty file: the whole parse says what it is
+                    filled = 1
                     continue
-                buf, opened = body[1:], True
-            cut = buf.rfind(b"}") + 1 if data else 0
-            start = _SPACE.match(buf).end() if cut else cut  # the block's first element (or its comma)
-            if start < cut:
+                if buf[pos] != _OPEN:
+                    break  # not an array
+                pos, opened = pos + 1, True
+            cut = buf.rfind(b"}", pos, filled) + 1 if n else 0
+            if cut > pos:
+                start = _skip_space(buf, pos, cut)  # the block's first element (or its comma)
                 if not first:  # the comma between the last block's element and this one's
-                    if buf[start : start + 1] != b",":
+                    if buf[start] != _COMMA:
                         break
                     start += 1
-                elements = b"".join((b"[", memoryview(buf)[start:cut], b"]"))  # the block's one copy
-                try:
-                    keys, raws = key_of.decode(elements), raw_of.decode(elements)
-                except msgspec.DecodeError:  # ValidationError too: a subclass
-                    break
-                kept = [raw for raw, key in zip(raws, keys, strict=True) if getattr(key, field) in wanted]
-                if kept:  # as bytes: a Raw holds its whole block
-                    pieces.append(b",".join(kept))
                 first = False
-            carry = buf[cut:]
-            if not data:
-                if carry.strip() == b"]":  # the array's end
+                after, buf[start - 1], buf[cut] = buf[cut], _OPEN, _CLOSE
+                with memoryview(buf) as view, view[start - 1 : cut + 1] as elements:
+                    try:
+                        keys, raws = key_of.decode(elements), raw_of.decode(elements)
+                    except msgspec.DecodeError:  # ValidationError too: a subclass
+                        break
+                    kept = b",".join(compress(raws, map(wanted.__contains__, map(key, keys))))
+                    del keys, raws  # they hold the buffer
+                if kept:
+                    pieces.append(kept)
+                buf[cut] = after
+            else:
+                cut = pos
+            rest = filled - cut
+            buf[1 : 1 + rest] = buf[cut:filled]
+            filled = 1 + rest
+            if not n:
+                if bytes(buf[1:filled]).strip() == b"]":  # the array's end
                     return _loads(b"[" + b",".join(pieces) + b"]")
                 break
     return [r for r in read_table(path) if r[field] in keep]
+
+
+def _skip_space(buf: bytearray, pos: int, end: int) -> int:
+    """The first position from ``pos`` (before ``end``) that is not JSON whitespace, else ``end``."""
+    return _SPACE.match(buf, pos, end).end()  # type: ignore[union-attr]  # "*": it always matches
 
 
 def import_channels(cameras: bool) -> frozenset[str]:
