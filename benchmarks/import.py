@@ -2,10 +2,11 @@
 
 Each importer converts a fixture in its vendor's layout, made larger: GNSS traces of 30 min at 1 Hz;
 CommonRoad scenarios at NGSIM US-101's scale (tests/_commonroad_fixture.py: 100 cars of up to 40 s at
-10 Hz on one freeway network; "commonroad-small": copies of the test's 2-vehicle scenario, mostly fixed
-cost per file); AV2 logs of 15 s (their real length) without cameras; nuScenes scenes of 20 s (their
-real length) on the location's map (tests/_nuscenes_fixture.py: a road per scene, so the map grows with
-the scenes; "-dense": ~45 lanes within 50 m of a scene; "-city": dense, four scenes a road);
+10 Hz on one freeway network; "commonroad-25hz": the same recorded at 25 Hz, as highD's scenarios are;
+"commonroad-small": copies of the test's 2-vehicle scenario, mostly fixed cost per file); AV2 logs of
+15 s (their real length) without cameras; nuScenes scenes of 20 s (their real length) on the location's map
+(tests/_nuscenes_fixture.py: a road per scene, so the map grows with the scenes; "-dense": ~45 lanes
+within 50 m of a scene; "-city": dense, four scenes a road);
 INTERACTION cases read by trajdata. A unit is converted once untimed first (the process's set-up:
 importing trajdata, torch and the dataset's package, loading the nuScenes tables and map expansion),
 then every unit is converted as an import task does it (maps written, tables built) and the tables
@@ -368,7 +369,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--formats",
-        default="gnss,commonroad,commonroad-small,av2,nuscenes,nuscenes-dense,nuscenes-city,trajdata",
+        default="gnss,commonroad,commonroad-25hz,commonroad-small,av2,nuscenes,nuscenes-dense,nuscenes-city,trajdata",
     )
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     parser.add_argument("--repeat", type=int, default=3, help="conversions per size; the fastest counts")

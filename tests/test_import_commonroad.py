@@ -5,6 +5,7 @@ neighbour link, a sidewalk, a successor outside the map (a crop), and a 25 Hz ti
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -140,7 +141,7 @@ def test_commonroad_lanelets_become_a_vector_map(imported: tuple[Path, Path]) ->
     _root, log_dir = imported
     assert_contract_schema(log_dir)
     maps = pd.read_parquet(log_dir / "maps.parquet")
-    assert maps["map_id"].tolist() == ["commonroad:USA_Fixture-1_1_T-1"]
+    assert len(maps) == 1 and re.fullmatch(r"commonroad:USA_Fixture-1@[0-9a-f]{12}", maps["map_id"].iloc[0])
     assert (maps["origin_lat"].iloc[0], maps["origin_lon"].iloc[0]) == ORIGIN
     vm = io.load_vector_map(io.map_file(log_dir, maps["map_id"].iloc[0]))
     lanes = {lane.id: lane for lane in vm.lanes}
@@ -171,7 +172,7 @@ def test_commonroad_vehicles_become_pose_only_sessions(imported: tuple[Path, Pat
     sessions = pd.read_parquet(log_dir / "sessions.parquet").set_index("session_id")
     assert sorted(sessions.index) == ["USA_Fixture-1_1_T-1-10", "USA_Fixture-1_1_T-1-11"]
     assert sessions["start_time_utc"].isna().all()  # CommonRoad states no date
-    assert (sessions["map_id"] == "commonroad:USA_Fixture-1_1_T-1").all()
+    assert (sessions["map_id"] == pd.read_parquet(log_dir / "maps.parquet")["map_id"].iloc[0]).all()
     ego = pd.read_parquet(log_dir / "ego_states.parquet")
     assert 250 <= len(ego) <= 320 and set(ego["road_type"]) == {"urban"}  # the scenario's tag
     for _sid, g in ego.groupby("session_id"):
@@ -205,3 +206,41 @@ def test_commonroad_import_validate_split_label(
     out = downstream(monkeypatch, root, ["format=commonroad", f"source={scenario_dir}"])
     assert (pd.read_parquet(out["validate"] / "sessions.parquet")["status"] == "ok").all()
     assert manifest(out["label"])["summary"]  # the turn of session -10 is labelled from the map
+
+
+def test_commonroad_files_of_one_network_share_one_map(
+    scenario_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A recording cut into several files repeats its network: one map, written and counted once, whether
+    the files are imported by one task or by several; a file whose network differs gets its own."""
+    text = (scenario_dir / "USA_Fixture-1_1_T-1.xml").read_text()
+    src = tmp_path / "recording"
+    src.mkdir()
+    for k in (1, 2, 3):
+        (src / f"USA_Fixture-1_1_T-{k}.xml").write_text(text)
+    moved = text.replace("<x>100.0</x>", "<x>100.5</x>", 1)  # one lanelet vertex elsewhere
+    assert moved != text
+    (src / "USA_Fixture-1_1_T-4.xml").write_text(moved)
+    base = ["import", "format=commonroad", f"source={src}", "importer.workers=1"]
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'whole'}") == 0
+    for i in range(3):  # three shards, each a task of its own
+        assert run(monkeypatch, *base, f"paths.root={tmp_path / 'parts'}", "shards=3", f"shard={i}") == 0
+    assert run(monkeypatch, *base, f"paths.root={tmp_path / 'parts'}", "shards=3") == 0
+    logs = {tasks: artifact(tmp_path / name, "import") for tasks, name in ((1, "whole"), (3, "parts"))}
+    for tasks, log_dir in logs.items():
+        maps = pd.read_parquet(log_dir / "maps.parquet")
+        sessions = pd.read_parquet(log_dir / "sessions.parquet").set_index("session_id")
+        assert len(maps) == 2, tasks
+        assert sorted(p.name for p in (log_dir / "maps").iterdir()) == sorted(
+            io.map_file(log_dir, m).name for m in maps["map_id"]
+        )
+        by_file = sessions["map_id"].groupby(sessions.index.str.rsplit("-", n=1).str[0]).unique()
+        assert by_file.map(len).eq(1).all()  # a file's sessions on one map
+        first = by_file[[f"USA_Fixture-1_1_T-{k}" for k in (1, 2, 3)]].map(tuple)
+        assert first.nunique() == 1 and first.iloc[0] != tuple(by_file["USA_Fixture-1_1_T-4"])
+        stats = manifest(log_dir)["summary"]["dropped_or_repaired"]
+        assert stats["oncoming_neighbours_dropped"] == 2 * 2  # once per map, not per file
+        assert stats["obstacles_not_vehicles"] == 4  # once per file
+    assert pd.read_parquet(logs[1] / "maps.parquet").equals(pd.read_parquet(logs[3] / "maps.parquet"))
+    for pb in (logs[1] / "maps").iterdir():  # every shard that met a network wrote the same bytes
+        assert pb.read_bytes() == (logs[3] / "maps" / pb.name).read_bytes()

@@ -1,15 +1,18 @@
 """``format=commonroad``: CommonRoad scenarios (XML, format 2020a) read with commonroad-io.
 
-Each scenario file is a unit: its lanelet network becomes one VectorMap (``commonroad:<benchmark id>``,
-map frame = the scenario's metric frame, origin at its ``location`` GPS position), and each dynamic
-obstacle of a vehicle type with a trajectory becomes a pose-only session on that map (x, y, orientation,
-velocity at the scenario's time step, resampled to 10 Hz). Lanelets vehicles do not use (sidewalks,
-crosswalks, bicycle lanes) are left out; neighbours of the opposite direction are not lane-change targets.
+Each scenario file is a unit: its lanelet network becomes a VectorMap (``commonroad:<map name>@<digest>``,
+one per distinct network, however many files repeat it; map frame = the scenario's metric frame, origin at
+its ``location`` GPS position), and each dynamic obstacle of a vehicle type with a trajectory becomes a
+pose-only session on that map (x, y, orientation, velocity at the scenario's time step, resampled to
+10 Hz). Lanelets vehicles do not use (sidewalks, crosswalks, bicycle lanes) are left out; neighbours of the
+opposite direction are not lane-change targets.
 """
 
 from __future__ import annotations
 
 import gc
+import hashlib
+import re
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -24,6 +27,7 @@ from e2e_scale.importers.commonroad_compat import fast_states
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 
+LINKS = ("next", "prev", "left_adj", "right_adj")  # a Lane's links to other lanes
 NOT_FOR_VEHICLES = {"sidewalk", "crosswalk", "bicycleLane"}
 #: scenario tags -> road type of its sessions (a scenario with none or several says nothing)
 TAG_ROAD_TYPES = {"highway": "motorway", "interstate": "motorway", "urban": "urban", "rural": "rural"}
@@ -98,16 +102,9 @@ class CommonRoadFormat(Format):
         conv = Converted()
         lat0, lon0 = self._origin(scenario, path)
         country = str(getattr(scenario.scenario_id, "country_id", "") or "")
-        map_id = f"commonroad:{unit.id}"  # the file name: unique, where benchmark ids may repeat
-        lanes = lanelet_lanes(scenario.lanelet_network, conv)
-        if not lanes:
-            raise UserError(f"import format=commonroad: {path} has no lanelet vehicles drive on")
-        conv.stats.update({k: v for k, v in lane_graph_stats(lanes).items() if v})
-        for k, v in tidy(lanes).items():
-            conv.count(k, v)
-        conv.maps.append(
-            MapOut(map_id, vector_map(map_id, lanes), lat0, lon0, region=self.region, country=country)
-        )
+        map_out = self._map(scenario, path, lat0, lon0, country)
+        map_id = map_out.map_id
+        conv.maps.append(map_out)
         road_types = {TAG_ROAD_TYPES[t.value] for t in scenario.tags or () if t.value in TAG_ROAD_TYPES}
         road_type = road_types.pop() if len(road_types) == 1 else UNKNOWN
         wanted = set(self.obstacle_types)
@@ -145,6 +142,28 @@ class CommonRoadFormat(Format):
             )
         return conv
 
+    def _map(self, scenario, path: Path, lat0: float, lon0: float, country: str) -> MapOut:
+        """The scenario's lanelet network as a map, one per distinct network: a recording cut into many
+        scenario files (CommonRoad's NGSIM and highD sets) repeats its network in every file, and the same
+        lanes, origin and counts give the same map, written and labelled once. Its id is the scenario's map
+        name and a digest of what the map is made of, so any file, task or shard names it alike."""
+        counts = Converted()  # the map's own counts: once per map in the artifact, as a location's map
+        lanes = lanelet_lanes(scenario.lanelet_network, counts)
+        if not lanes:
+            raise UserError(f"import format=commonroad: {path} has no lanelet vehicles drive on")
+        counts.stats.update({k: v for k, v in lane_graph_stats(lanes).items() if v})
+        for k, v in tidy(lanes).items():
+            counts.count(k, v)
+        digest = map_digest(lanes, (lat0, lon0, self.region, country, sorted(counts.stats.items())))
+        map_id = f"commonroad:{map_name(scenario.scenario_id)}@{digest}"
+        built = _MAPS.pop(map_id, None)  # the most recent last: files of one recording come in a row
+        if built is None:
+            built = MapOut(map_id, vector_map(map_id, lanes), lat0, lon0, self.region, country, counts.stats)
+        _MAPS[map_id] = built
+        while len(_MAPS) > MAPS_KEPT:
+            _MAPS.pop(next(iter(_MAPS)))
+        return built
+
     def _origin(self, scenario, path: Path) -> tuple[float, float]:
         loc = getattr(scenario.lanelet_network, "location", None)
         lat = getattr(loc, "gps_latitude", 999)
@@ -157,6 +176,34 @@ class CommonRoadFormat(Format):
                 "gpsLongitude); set format.origin_lat= and format.origin_lon= to the scenario's origin"
             )
         return float(self.origin_lat), float(self.origin_lon)
+
+
+#: the maps this process built last, by id (a digest of their lanes), so a recording's files build theirs
+#: once; a few, so memory stays bounded on a set where every file has its own network (a map evicted is
+#: built again under the same id, and each task writes a map id once: the cache only saves time)
+_MAPS: dict[str, MapOut] = {}
+MAPS_KEPT = 8  # maps kept built per process [count]
+DIGEST_HEX = 12  # hex digits of a map's digest in its id [count]
+
+
+def map_name(scenario_id) -> str:
+    """The map part of a CommonRoad benchmark id (``USA_US101-1`` of ``USA_US101-1_1_T-1``), safe in a file
+    name."""
+    country = getattr(scenario_id, "country_id", "") or "ZAM"  # CommonRoad's code for no real country
+    name = f"{country}_{getattr(scenario_id, 'map_name', '') or 'map'}-{getattr(scenario_id, 'map_id', 1)}"
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+
+
+def map_digest(lanes: list[Lane], context: tuple) -> str:
+    """A digest of everything a map is built from: every lane's id, lines and links, in order, and
+    ``context`` (its origin, region, country and counts)."""
+    h = hashlib.blake2b(repr(context).encode(), digest_size=16)
+    for lane in lanes:
+        h.update(repr((lane.id, *(sorted(getattr(lane, a)) for a in LINKS))).encode())
+        for line in (lane.center, lane.left, lane.right):
+            h.update(np.ascontiguousarray(line, dtype=float).tobytes())
+            h.update(str(line.shape).encode())
+    return h.hexdigest()[:DIGEST_HEX]
 
 
 def _safe(rel: Path) -> str:
@@ -243,6 +290,6 @@ def lanelet_lanes(network, conv: Converted) -> list[Lane]:
     kept = {lane.id for lane in lanes}
     skipped = {str(ll.lanelet_id) for ll in network.lanelets} - kept
     for lane in lanes:  # references to lanelets left out here (not to ones the file lacks) go with them
-        for attr in ("next", "prev", "left_adj", "right_adj"):
+        for attr in LINKS:
             setattr(lane, attr, getattr(lane, attr) - skipped)
     return lanes
