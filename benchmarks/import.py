@@ -98,13 +98,15 @@ def commonroad_25hz_source(folder: Path, scale: int) -> tuple[object, Path]:
 
 def commonroad_small_source(folder: Path, scale: int) -> tuple[object, Path]:
     """10 x scale copies of the test's scenario (2 vehicles of 11 s and 8 s at 25 Hz, 7 lanelets): mostly
-    the fixed cost per file (reading the map, the file's header), not a real scenario's per-state cost."""
+    the fixed cost per file (reading the map, the file's header), not a real scenario's per-state cost.
+    Named as CommonRoad names a recording's files (``USA_Fixture-<k>_1_T-1``), so they share a task."""
     import test_import_commonroad as cr
     from e2e_scale.importers.commonroad import CommonRoadFormat
 
-    cr.write_scenario(folder / "s_000.xml")
-    for k in range(1, 10 * scale):
-        shutil.copy(folder / "s_000.xml", folder / f"s_{k:03d}.xml")
+    first = folder / "USA_Fixture-1_1_T-1.xml"
+    cr.write_scenario(first)
+    for k in range(2, 10 * scale + 1):
+        shutil.copy(first, folder / f"USA_Fixture-{k}_1_T-1.xml")
     return CommonRoadFormat(), folder
 
 

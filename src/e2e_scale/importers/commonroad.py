@@ -27,6 +27,8 @@ from e2e_scale.importers.commonroad_compat import fast_states
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 
+#: a CommonRoad benchmark id's country and scene, before its map, configuration and prediction ids
+RECORDING = re.compile(r"^(?:C-)?([A-Z]{3}_[^-]+)-\d+_\d+")
 LINKS = ("next", "prev", "left_adj", "right_adj")  # a Lane's links to other lanes
 NOT_FOR_VEHICLES = {"sidewalk", "crosswalk", "bicycleLane"}
 #: scenario tags -> road type of its sessions (a scenario with none or several says nothing)
@@ -74,7 +76,7 @@ class CommonRoadFormat(Format):
                 id=_safe(p.relative_to(source).with_suffix("")),
                 path=str(p.relative_to(source)),
                 weight=float(p.stat().st_size),
-                key=str(p.relative_to(source)),
+                key=str(p.relative_to(source).parent / recording(p.stem)),
             )
             for p in files
         ]
@@ -186,6 +188,13 @@ MAPS_KEPT = 8  # maps kept built per process [count]
 DIGEST_HEX = 12  # hex digits of a map's digest in its id [count]
 
 
+def recording(stem: str) -> str:
+    """What a benchmark id's files of one recording share (``USA_US101`` of ``USA_US101-22_1_T-1``), so they
+    go in one task, which writes their map once; a name not in that form is its own."""
+    match = RECORDING.match(stem)
+    return match.group(1) if match else stem
+
+
 def map_name(scenario_id) -> str:
     """The map part of a CommonRoad benchmark id (``USA_US101-1`` of ``USA_US101-1_1_T-1``), safe in a file
     name."""
@@ -211,8 +220,13 @@ def _safe(rel: Path) -> str:
 
 
 def _root_attributes(path: Path) -> dict[str, str]:
-    for _event, elem in ET.iterparse(path, events=("start",)):
-        return dict(elem.attrib)
+    """The root element's attributes, from the first bytes (``iterparse`` would parse 64 KB for them)."""
+    parser = ET.XMLPullParser(events=("start",))
+    with open(path, "rb") as fh:
+        while chunk := fh.read(4096):
+            parser.feed(chunk)
+            for _event, elem in parser.read_events():
+                return dict(elem.attrib)
     return {}
 
 
