@@ -154,7 +154,9 @@ def test_commonroad_lanelets_become_a_vector_map(imported: tuple[Path, Path]) ->
     for lane in vm.lanes:
         steps = np.hypot(*np.diff(lane.center.points[:, :2], axis=0).T)
         assert steps.max() <= 1.0 + 1e-9
-    stats = manifest(log_dir)["summary"]["dropped_or_repaired"]
+    summary = manifest(log_dir)["summary"]
+    assert summary["dataset_version"] == "CommonRoad 2020a (handcrafted)"  # the root element's attributes
+    stats = summary["dropped_or_repaired"]
     assert stats == {
         "lane_refs_outside_map": 1,
         "lanelets_not_for_vehicles": 1,
