@@ -75,24 +75,24 @@ def commonroad_source(folder: Path, scale: int) -> tuple[object, Path]:
     """``scale`` copies of a scenario at NGSIM US-101's scale (tests/_commonroad_fixture.py: one freeway
     network of 24 lanelets, 100 cars with trajectories of up to 40 s at 10 Hz, ~27,000 states): what
     recorded traffic costs per state."""
-    import _commonroad_fixture as crf
-    from e2e_scale.importers.commonroad import CommonRoadFormat
-
-    crf.write_freeway(folder / "USA_US101-1_1_T-1.xml")
-    for k in range(2, scale + 1):
-        shutil.copy(folder / "USA_US101-1_1_T-1.xml", folder / f"USA_US101-{k}_1_T-1.xml")
-    return CommonRoadFormat(), folder
+    return _freeway_copies(folder, scale, "USA_US101", dt=0.1)
 
 
 def commonroad_25hz_source(folder: Path, scale: int) -> tuple[object, Path]:
     """As ``commonroad_source``, recorded at 25 Hz (highD's CommonRoad scenarios: dt = 0.04 s): 2.5 source
     states read for each 10 Hz state imported, ~69,000 a file."""
+    return _freeway_copies(folder, scale, "DEU_Freeway", dt=0.04)
+
+
+def _freeway_copies(folder: Path, scale: int, recording: str, dt: float) -> tuple[object, Path]:
+    """``scale`` copies of the freeway scenario at time step ``dt``, named as a recording's files are."""
     import _commonroad_fixture as crf
     from e2e_scale.importers.commonroad import CommonRoadFormat
 
-    crf.write_freeway(folder / "DEU_Freeway-1_1_T-1.xml", dt=0.04)
+    first = folder / f"{recording}-1_1_T-1.xml"
+    crf.write_freeway(first, dt=dt)
     for k in range(2, scale + 1):
-        shutil.copy(folder / "DEU_Freeway-1_1_T-1.xml", folder / f"DEU_Freeway-{k}_1_T-1.xml")
+        shutil.copy(first, folder / f"{recording}-{k}_1_T-1.xml")
     return CommonRoadFormat(), folder
 
 
@@ -369,10 +369,7 @@ def passes(name: str, repeat: int) -> list[tuple[str, int, str]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--formats",
-        default="gnss,commonroad,commonroad-25hz,commonroad-small,av2,nuscenes,nuscenes-dense,nuscenes-city,trajdata",
-    )
+    parser.add_argument("--formats", default=",".join(SOURCES))
     parser.add_argument("--scales", default="1,4", help="fixture sizes to compare (multiples)")
     parser.add_argument("--repeat", type=int, default=3, help="conversions per size; the fastest counts")
     args = parser.parse_args()

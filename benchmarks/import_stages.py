@@ -152,10 +152,7 @@ def _rate(rate: float) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--formats",
-        default="gnss,commonroad,commonroad-25hz,commonroad-small,av2,nuscenes,nuscenes-dense,nuscenes-city,trajdata",
-    )
+    parser.add_argument("--formats", default=",".join(bench.SOURCES))
     parser.add_argument("--scales", default="4,16", help="two fixture sizes (multiples)")
     parser.add_argument("--repeat", type=int, default=2, help="chains per size; each stage's least CPU s")
     parser.add_argument(

@@ -1,4 +1,4 @@
-"""commonroad-io's XML reader without its redundant work per ``<state>``: the same objects, ~3x sooner.
+"""commonroad-io's XML reader without its redundant work per ``<state>``: the same objects, 2.2-2.4x sooner.
 
 commonroad-io 2026.1's ``StateFactory.create_from_xml_node`` builds one of each of its twelve state classes
 for every ``<state>`` element of a trajectory, fills them in turn until one's attributes are exactly the
@@ -6,7 +6,7 @@ element's children, and derives each child's property name with a regex on the w
 trajectory's read (``benchmarks/import.py``). Which class it returns depends only on the element's child
 tags, so :func:`fast_states` asks the factory itself on the first element with a given tag sequence and,
 for every later one, fills only the class it returned, with the factory's own ``_fill_state``; property
-names are cached. tests/test_import_commonroad.py compares whole scenarios read with and without it.
+names are cached. tests/test_commonroad_compat.py compares every state read with and without it.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def _replaying(factory: type, original: Callable[..., Any]) -> Callable[..., Any
             return original(xml_node, lanelet_network, is_initial_state)  # cannot happen; exact regardless
         state = original(xml_node, lanelet_network, is_initial_state)
         # a tag twice could let the factory's earlier tries read what the chosen class does not
-        if len(set(tags)) == len(tags) and tags not in chosen:
+        if len(set(tags)) == len(tags):
             kind = type(state)
             if kind is custom:  # no specific class has exactly these attributes: filled from the tags
                 chosen[tags] = (custom, list(tags))
