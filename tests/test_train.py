@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import torch
 
-from _train_helpers import REPO, TINY, run_fit, tiny_dataset
+from _train_helpers import REPO, SGD_LR, SGD_SIZE, TINY, run_fit, tiny_dataset
 from e2e_scale.errors import UserError
 from e2e_scale.model.network import TrajectoryModel
 from e2e_scale.training import loop, samples, schedule
@@ -225,7 +225,14 @@ def test_nan_loss_stops_with_step_and_sample_ids(tmp_path):
 
 @pytest.mark.slow  # ~15 s: torchrun start-up of two gloo processes
 def test_two_process_ddp_matches_one_process(tmp_path):
+    """DDP over 2 processes (batch 2 each) against one process with micro-batches of 2 (the same batch-norm
+    statistics per chunk): the same reduced gradients at every step, and the same weights after 4 steps of
+    the whole loop (sampler, no_sync, all-reduce, schedule). Plain SGD, not Adam: Adam turns a near-zero
+    gradient that the two summation orders round differently into a full-size update of either sign, so its
+    weights differ by rounding on some CPUs and not on others; SGD's updates stay proportional to the
+    gradients, so a difference here is a difference in what the two paths compute."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
+    steps = 4
     ddp = [
         sys.executable,
         "-m",
@@ -233,17 +240,35 @@ def test_two_process_ddp_matches_one_process(tmp_path):
         "--standalone",
         "--nproc_per_node=2",
         str(HELPER),
-        "ddp",
+        "ddp-sgd",
         str(tmp_path / "ddp"),
-        "4",
+        str(steps),
     ]
     done = subprocess.run(ddp, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, f"torchrun exited {done.returncode}:\n{done.stderr[-4000:]}"
-    # one process, same global batch of 4, in two chunks of 2: the same batch-norm statistics per chunk
-    single = run_fit(tmp_path / "one", 4, micro=2)
+    torch.manual_seed(0)
+    initial = {name: p.detach().clone() for name, p in TrajectoryModel(TINY).named_parameters()}
+    single = run_fit(tmp_path / "one", steps, micro=2, lr=SGD_LR, sgd=True, size=SGD_SIZE)
     two = torch.load(tmp_path / "ddp" / "final-2.pt")
+    grads_two = torch.load(tmp_path / "ddp" / "grads.pt")
+    grads_one = torch.load(tmp_path / "one" / "grads.pt")
+    assert len(grads_one) == len(grads_two) == steps
+    for step, (one_step, two_step) in enumerate(zip(grads_one, grads_two, strict=True)):
+        for name, g in one_step.items():
+            scale = float(g.abs().max())
+            torch.testing.assert_close(
+                two_step[name], g, rtol=1e-4, atol=1e-4 * scale + 1e-12, msg=f"step {step}: {name}"
+            )
     for name, p in single.named_parameters():
-        torch.testing.assert_close(two[name], p.detach(), rtol=1e-4, atol=1e-5, msg=name)
+        # the updates themselves, each against its own size (weights far larger than 4 steps' change would
+        # hide a wrong update in any tolerance on the weights), plus the float32 resolution of the weights
+        update_one, update_two = p.detach() - initial[name], two[name] - initial[name]
+        scale = float(update_one.abs().max())
+        assert scale > 0, f"{name} did not move"
+        resolution = 4 * torch.finfo(torch.float32).eps * float(initial[name].abs().max())
+        torch.testing.assert_close(
+            update_two, update_one, rtol=1e-3, atol=1e-3 * scale + resolution, msg=name
+        )
 
 
 def test_tensorboard_gets_the_step_log_when_installed(tmp_path):
