@@ -1,9 +1,10 @@
 """Item-wise work over many small arrays (a map's lanes and polylines), done in passes of a bounded size.
 
 One numpy call per item is slow for a city's thousands of lanes; one call over all of them builds
-temporaries of millions of values, whose first touch costs page faults (on the development machine 43 us a
-4 KB page, more than the per-item calls they save). A pass over a run of items of ~32 k values in all is
-both few calls and small, reused memory (labeling/graph.py, logs/mapcodec.py).
+temporaries of millions of values, whose first touch costs page faults, which on a machine with dear page
+faults cost more than the per-item calls they save. A pass over a run of items of a bounded number of values
+in all (the caller's limit: ~32 k points for maps) is both few calls and small, reused memory
+(labeling/graph.py, logs/mapcodec.py).
 """
 
 from __future__ import annotations

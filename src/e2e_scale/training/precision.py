@@ -1,18 +1,17 @@
 """``train.precision=auto``: fp32 or bf16, whichever this machine trains faster, measured, not assumed.
 
-bf16 autocast was measured ~1.7x faster than fp32 on one CPU with AMX and 1.4-2.5x *slower* on one
-without (issue #17), and no flag read from ``/proc/cpuinfo`` is proven to predict which (this project's
-own AMX machine measured bf16 slower at the demo's size). So ``auto`` times the loop's own step (forward,
-backward, Adam) of the actual model at the actual input size and batch, on the configured threads, in
-both precisions after warm-up, one step of each in turn so that a load that comes and goes on a shared
-machine hits both alike, rates from the median step, and keeps fp32 (the paper's) unless bf16 is at least
-``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it. A probe taken at a load above
-the cores measured the neighbours too, and decides nothing: fp32 and contiguous, the defaults.
+Whether bf16 autocast beats fp32 on a CPU depends on the CPU, oneDNN and the model's size, and no flag read
+from ``/proc/cpuinfo`` predicts it (docs/benchmarks.md has machines where it goes either way). So ``auto``
+times the loop's own step (forward, backward, Adam) of the actual model at the actual input size and batch,
+on the configured threads, in both precisions after warm-up, one step of each in turn so that a load that
+comes and goes on a shared machine hits both alike, rates from the median step, and keeps fp32 (the
+paper's) unless bf16 is at least ``BF16_MARGIN`` faster. On CUDA it is bf16 where the device supports it. A
+probe taken at a load above the cores measures the neighbours too, and decides nothing: fp32 and
+contiguous, the defaults.
 
-``train.memory_format=auto`` reads the same probe, which times each precision with the encoder
-contiguous and channels-last (the loop's own batches, decoded H x W x 3): on the AMX Xeon the demo's step
-ran 97 ms contiguous, 124 ms channels-last and 138 ms in the mixed layout the loader used to hand the
-model, and which layout wins is the CPU's and oneDNN's to say.
+``train.memory_format=auto`` reads the same probe, which times each precision with the encoder contiguous
+and channels-last on the loop's own batches (decoded H x W x 3): which layout wins is the CPU's and
+oneDNN's to say.
 
 The decision enters the train artifact's key, so it is cached on disk under ``<paths.root>/.probes/``
 (and in a per-user cache, :func:`machine_cache`, so a fresh root does not probe again), keyed by the CPU
@@ -245,8 +244,8 @@ def _probe_cpu(setup: dict, key: dict, paths: list[Path]) -> dict:
     rates = figures["samples_per_s"]
     by_precision = dict(figures["memory_format"])
     resolved = decide(rates)
-    # other work on the cores during the probe measured the neighbours too: two busy loops beside it
-    # slowed its 2-thread step 15x and read bf16 as 1.21x faster, noise; it then decides nothing
+    # a load above the cores means the probe timed the neighbours too (threads waiting on each other):
+    # its ratios are noise, so it decides nothing and the defaults stand
     load = max(figures["load_before"][:1] + figures["load_after"][:1])
     loaded = load > facts["cores"]
     if loaded:

@@ -1,11 +1,11 @@
 # @package _global_
-# The laptop study: the whole pipeline on 2 CPU cores in about a quarter of an hour (`make demo`).
+# The laptop study: the whole pipeline on 2 CPU cores within pipeline.budget_s (`make demo`; times: docs/benchmarks.md).
 # A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 8 rungs from 1/16 h to 8 h.
 run_name: demo                 # artifact folder prefix
 world:
   hours: 10.0                  # total driving time [h]: the 8 h top rung within the 8.5 h train share, 15 % held out
 split:
-  ratios:                      # share of hours per split [fraction]: a test split of 1 h (8 sessions) measures each rung; twice the sessions narrow its interval ~1.4x, denser frames than 2 s nothing (scripts/held_out_widths.py)
+  ratios:                      # share of hours per split [fraction]: a 1 h test split measures each rung; more test sessions narrow its interval, denser frames than ~2 s do not (scripts/held_out_widths.py)
     train: 0.85
     val: 0.05
     test: 0.10
@@ -20,24 +20,24 @@ ladder:
 model:
   prior: constant_velocity     # the head predicts offsets from straight-ahead-at-current-speed, so 45 frames do not have to teach kinematics [-]
 train:
-  image_width: 64              # training image width [px]: a quarter of the rendered pixels, ~2x the samples/s
+  image_width: 64              # training image width [px]: a quarter of the rendered pixels, so more samples/s
   image_height: 24             # training image height [px]
-  precision: auto              # fp32 or bf16 by a few-second probe of this machine: bf16 is ~1.7x faster with AMX, 1.4-2.5x slower without [-]
-  memory_format: auto          # the encoder's layout by the same probe: contiguous ran the step 1.3x faster than channels-last on the AMX Xeon [-]
+  precision: auto              # fp32 or bf16 by a few-second probe of this machine: which is faster depends on the CPU [-]
+  memory_format: auto          # the encoder's layout (contiguous or channels-last) by the same probe: which is faster depends on the CPU [-]
   batch_size: 16               # effective batch [samples]: small, so a small rung still gets many optimiser steps
   base_lr: 0.001               # learning rate at base_batch, scaled linearly with the batch (the paper's rule)
   base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16
-  base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice (once left it under-trained: FDE 1.97 m at 4 h vs 1.46 m)
+  base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice; one pass leaves the ladder under-trained [epochs]
   min_steps: 200               # every rung gets at least this many steps [steps]: below it the curve measures optimisation, not data
-  min_epochs: 4.0              # epoch floor after the schedule: only the 8 h rung moves (2 -> 4 epochs, 716 -> 1,432 steps); at 716 it stalled on a straight-path plateau (README, "The demo's top rung") [epochs]
-  checkpoint_every: 500        # checkpoint interval [steps]: ~50 s of the demo's training; a checkpoint (model and Adam, 0.2 GB) costs 0.4-1.5 s
+  min_epochs: 4.0              # epoch floor after the schedule: only the 8 h rung moves (2 -> 4 epochs), whose scheduled steps are too few to leave a straight-path plateau reliably (docs/study.md) [epochs]
+  checkpoint_every: 500        # checkpoint interval [steps]: at most what a resumed run repeats; each checkpoint writes the model and Adam (0.2 GB)
 fit_laws:
   bootstrap:
-    replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, 3x faster than 1000
+    replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, in less time than the default 1000
 pipeline:
   budget_s: 900                # size the study to 15 min from a few-second probe of this machine: nothing shrinks where it fits; a slower one drives fewer closed-loop km, then trains fewer steps (decision in the report) [s]
 closed_loop:
-  length_km: 1.0               # distance each instance drives [km]: 0.5 saves only ~30 s of the 185 (the diagnosis does not shrink with it) and widens MDBF's intervals ~1.4x
+  length_km: 1.0               # distance each instance drives [km]: shorter drives save little (the diagnosis does not shrink with them) and widen MDBF's intervals
   instances: 2                 # drives per scenario [count]
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
