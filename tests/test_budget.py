@@ -100,3 +100,37 @@ def test_a_sized_root_keeps_its_decision_for_the_same_command(tmp_path, monkeypa
         pipeline.size_to_budget(study.compose(command, "pipeline"), 1000.0, [*command, "seeds=[0,1]"]) == []
     )
     assert len(calls) == 2
+
+
+def test_seeds_come_first_grown_where_they_fit_and_dropped_first_where_they_do_not():
+    """A second seed repeats train, evaluate and closed-loop (600 of REF's 700 s): 1300 s for two."""
+    two = {**SETTINGS, "seeds": [0], "budget_seeds": 2}
+    fits = budget.shrink(REF.stage_s, 1300.0, two)
+    assert fits.overrides == {"seeds": [0, 1]} and fits.holds and fits.after_s == pytest.approx(1300.0)
+    assert "2 seeds a rung" in fits.steps[0]
+    over = budget.shrink(REF.stage_s, 1299.0, two)  # one second short: one seed, the rest untouched
+    assert over.overrides == {} and over.after_s == pytest.approx(700.0)
+    assert over.steps == ["2 seeds a rung dropped to 1: 2 seeds predicted 1300 s, over the budget"]
+    assert sum(over.predicted_s.values()) == pytest.approx(1300.0)  # the report's prediction: what was asked
+    three = budget.shrink(REF.stage_s, 1500.0, {**two, "seeds": [4], "budget_seeds": 3})
+    assert three.overrides["seeds"] == [4, 5] and "3 seeds a rung dropped to 2" in three.steps[1]
+    # the study's own seeds are never cut: three given, a budget for one, the other steps shrink instead
+    own = budget.shrink(REF.stage_s, 1300.0, {**two, "seeds": [0, 1, 2]})
+    assert "seeds" not in own.overrides and own.overrides["closed_loop.length_km"] < 1.0
+
+
+def test_the_budgets_seeds_reach_every_run_of_the_grid(tmp_path, monkeypatch):
+    from e2e_scale import study
+    from e2e_scale.stages import pipeline
+    from e2e_scale.stages.dag import study_steps
+
+    cfg = study.compose(["profile=test", f"paths.root={tmp_path}"], "pipeline")
+    monkeypatch.setattr(
+        budget, "size_for", lambda c, b: budget.shrink(REF.stage_s, b, {**SETTINGS, "budget_seeds": 2})
+    )
+    applied = pipeline.size_to_budget(cfg, 1300.0, ["profile=test"])
+    assert any(a.replace(" ", "") == "seeds=[0,1]" for a in applied)
+    trained = {int(s.cfg.train.seed) for s in study_steps(cfg, applied) if s.stage == "train"}
+    assert trained == {0, 1}
+    fit = [s for s in study_steps(cfg, applied) if s.stage == "fit-laws"]
+    assert fit and list(fit[0].cfg.fit_laws.seeds) == [0, 1]

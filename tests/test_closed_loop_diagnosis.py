@@ -171,3 +171,58 @@ def test_separation_needs_the_ratio_and_disjoint_intervals():
     assert close["ratio"] == pytest.approx(3.0) and not close["disjoint"] and not close["met"]
     none = separation(small, mdbf(4.0, 0))  # no failure in 4 km: MDBF >= 1.34 km
     assert none["met"] and none["ratio_is_lower_bound"]
+
+
+def test_seeds_pool_as_one_poisson_count():
+    from e2e_scale.sim.mdbf import mdbf, pooled
+
+    both = pooled([2.0, 2.0], [3, 5])
+    assert both == mdbf(4.0, 8) and both["estimate"] == 0.5
+    assert pooled([2.0, 2.0], [0, 0])["estimate"] is None  # no failure in either: still a lower bound
+
+
+def test_the_curve_reads_improvement_plateau_and_regression_by_the_intervals():
+    """Issue #30's seed-0 curve on the EPYC: MDBF ~0.06 km up to 1 h, 0.40 at 2 h, 0.10 at 8 h (2 km a rung,
+    as its intervals imply): the best rung separates, but the 8 h rung regresses beyond the intervals."""
+    from e2e_scale.sim.mdbf import mdbf, read_curve, step_verdict
+
+    ladder = {
+        0.5: mdbf(2.0, 33),
+        1.0: mdbf(2.0, 17),
+        2.0: mdbf(2.0, 5),
+        4.0: mdbf(2.0, 10),
+        8.0: mdbf(2.0, 20),
+    }
+    read = read_curve(list(ladder.items()))
+    assert read["best_hours"] == 2.0 and read["separation"]["met"]  # 6.6x, disjoint
+    assert read["regressions"] == [8.0] and not read["holds"]
+    assert [v for *_, v in read["steps"]] == ["plateau"] * 4  # neighbours overlap; 8 h vs the best does not
+    assert step_verdict(mdbf(2.0, 40), mdbf(2.0, 5)) == "improvement"
+    # the paper's reading (§6.3): improving, then holding at a plateau within the intervals: the curve holds
+    paper = read_curve([(1.0, mdbf(2.0, 40)), (2.0, mdbf(2.0, 8)), (4.0, mdbf(2.0, 6)), (8.0, mdbf(2.0, 7))])
+    assert paper["holds"] and paper["regressions"] == [] and paper["best_hours"] == 4.0
+    flat = read_curve([(1.0, mdbf(2.0, 10)), (8.0, mdbf(2.0, 9))])
+    assert flat["separation"] is not None and not flat["separation"]["met"] and not flat["holds"]
+    assert read_curve([(1.0, mdbf(2.0, 3))])["separation"] is None
+
+
+def test_the_report_pools_each_rungs_seeds_and_says_how_the_curve_reads(tmp_path):
+    import pandas as pd
+
+    from e2e_scale.report.closed_loop_curve import curve_section, pooled_mdbf
+    from e2e_scale.report.writer import Writer
+
+    rows = [
+        {"hours": h, "backbone": "rn18", "cameras": 1, "seed": seed, "scenario": sc, "distance_km": 1.0}
+        | {"failures": f, "confidence": 0.95}
+        for h, fails in ((0.5, (20, 16)), (2.0, (1, 2)), (8.0, (2, 1)))
+        for seed, f in enumerate(fails)
+        for sc in ("all", "motorway")
+    ]
+    pool = pooled_mdbf(pd.DataFrame(rows))
+    assert pool["failures"].tolist() == [36, 3, 3] and pool["distance_km"].tolist() == [2.0, 2.0, 2.0]
+    assert pool["seeds"].tolist() == [2, 2, 2]
+    w = Writer(tmp_path, 80, None)
+    curve_section(w, pd.DataFrame(rows))
+    text = w.doc.markdown()
+    assert "the curve holds" in text and "12.00x the smallest" in text and "improvement" in text

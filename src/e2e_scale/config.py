@@ -321,6 +321,7 @@ class PipelineConfig:
     closed_loop: bool = True
     report: bool = True
     budget_s: float | None = None
+    budget_seeds: int = 1
 
 
 @dataclass

@@ -34,7 +34,6 @@ def closed_loop_diagnosis_section(w: Writer, s: Study) -> None:
         "3 s on the ego's offset from the lane centre (rendered 1 m left ... 1 m right): -1 plans back to "
         "the centre, 0 plans the same path whatever the offset (no lateral feedback)."
     )
-    _separation(w, s)
     rows = []
     for r, diag in runs:
         sides = diag.get("failure_sides", {})
@@ -97,31 +96,3 @@ def closed_loop_diagnosis_section(w: Writer, s: Study) -> None:
             "curvature on the oracle's frames, the oracle's lateral error against look-ahead",
             f"closed-loop-{r.closed_loop.name}",
         )
-
-
-def _separation(w: Writer, s: Study) -> None:
-    """One line: does the largest driven rung's MDBF reach 3x the smallest's with disjoint intervals?"""
-    from e2e_scale.sim.mdbf import separation
-
-    driven = sorted(s.driven(), key=lambda r: r.hours)
-    if driven:  # one ladder: the backbone, cameras and seed of the first run
-        first = driven[0]
-        driven = [
-            r
-            for r in driven
-            if (r.backbone, r.cameras, r.seed) == (first.backbone, first.cameras, first.seed)
-        ]
-    if len(driven) < 2:
-        return
-    small, large = (
-        registry.reader_of(r.closed_loop).document()["scenarios"]["all"] for r in (driven[0], driven[-1])
-    )
-    sep = separation(small, large)
-    verdict = "met" if sep["met"] else "not met"
-    bound = ">= " if sep["ratio_is_lower_bound"] else ""
-    w.doc.p(
-        f"**Rung separation: {verdict}.** The largest rung ({hours(driven[-1].hours)} h: {large['text']}) "
-        f"against the smallest ({hours(driven[0].hours)} h: {small['text']}): {bound}{sep['ratio']:.2f}x, "
-        f"intervals {'disjoint' if sep['disjoint'] else 'overlapping'} (target: >= {sep['factor']:g}x and "
-        "disjoint)."
-    )

@@ -12,6 +12,7 @@ import pandas as pd
 
 from e2e_scale import __version__, study_figures
 from e2e_scale.laws.data import METRIC_LABELS, SCENARIO_LABELS, SCENARIO_ORDER
+from e2e_scale.report.closed_loop_curve import curve_section
 from e2e_scale.report.fit import skipped
 from e2e_scale.report.writer import Writer, hours, mdbf_text, mean_ci, num, sample_runs
 from e2e_scale.stages import registry
@@ -359,6 +360,7 @@ def closed_loop_section(w: Writer, s: Study, split: str, n_sample_runs: int) -> 
         }
     )
     d.table(table)
+    curve_section(w, mdbf)
     if todo:
         d.p(f"{len(todo)} run(s) not driven yet; the first: `{todo[0].closed_loop.build_command}`.")
     metrics, base = _open_loop(s, split)

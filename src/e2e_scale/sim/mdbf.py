@@ -7,6 +7,7 @@ infinite but a one-sided lower bound: "no failure in D km" means MDBF ≥ D / (-
 
 from __future__ import annotations
 
+import itertools
 import math
 
 from scipy.stats import chi2
@@ -59,4 +60,52 @@ def separation(small: dict, large: dict, factor: float = 3.0) -> dict:
         "disjoint": bool(disjoint),
         "met": bool(ratio >= factor and disjoint),
         "factor": factor,
+    }
+
+
+def pooled(distance_km: list[float], failures: list[int], confidence: float = 0.95) -> dict:
+    """:func:`mdbf` of several drives of one rung (its seeds, instances) taken together: the failures of a
+    Poisson process add over its distances, so the pool's interval is that of the summed counts."""
+    return mdbf(float(sum(distance_km)), int(sum(failures)), confidence)
+
+
+def _point(m: dict) -> float:
+    """The estimate, or the lower bound of a run without failure (its ranking is then conservative)."""
+    return m["estimate"] if m["estimate"] is not None else m["lower"]
+
+
+def _upper(m: dict) -> float:
+    return m["upper"] if m["upper"] is not None else math.inf
+
+
+def step_verdict(before: dict, after: dict) -> str:
+    """``improvement`` where the later rung's interval lies wholly above the earlier's, ``regression``
+    where wholly below, else ``plateau`` (the intervals overlap: no change the data can show)."""
+    if after["lower"] > _upper(before):
+        return "improvement"
+    if _upper(after) < before["lower"]:
+        return "regression"
+    return "plateau"
+
+
+def read_curve(points: list[tuple[float, dict]], factor: float = 3.0) -> dict:
+    """The MDBF curve read as the paper reads it (§6.3: improving, then holding): ``points`` are (hours,
+    :func:`mdbf`) in any order. Each step between neighbouring rungs is judged by :func:`step_verdict`;
+    the best rung's separation from the smallest (:func:`separation`) and every rung after the best whose
+    interval lies wholly below the best's (a regression beyond the intervals) are named."""
+    pts = sorted(points, key=lambda p: p[0])
+    if len(pts) < 2:
+        best_hours = pts[0][0] if pts else None
+        return {"steps": [], "best_hours": best_hours, "separation": None, "regressions": [], "holds": False}
+    steps = [(a[0], b[0], step_verdict(a[1], b[1])) for a, b in itertools.pairwise(pts)]
+    best = max(range(len(pts)), key=lambda i: _point(pts[i][1]))
+    best_hours, best_m = pts[best]
+    regressions = [h for h, m in pts[best + 1 :] if _upper(m) < best_m["lower"]]
+    sep = separation(pts[0][1], best_m, factor) if best > 0 else None
+    return {
+        "steps": steps,
+        "best_hours": best_hours,
+        "separation": sep,
+        "regressions": regressions,
+        "holds": bool(sep is not None and sep["met"] and not regressions),
     }

@@ -1,15 +1,17 @@
-"""The demo sized to a time budget from a few-second probe of the machine (issue #17 §1).
+"""The demo sized to a time budget from a few-second probe of the machine.
 
-Machines differ by ~3x in scalar code (h3, pandas, shapely: the data stages) and by ~2x in the model's
-training rate (AMX or not), so one fixed demo is 13 min on one 2-core machine and 33 on another. Before
-the study starts, ``pipeline.budget_s`` (the demo: 900 s) predicts each stage's time from two probes, train's
-precision probe (samples/s of the actual model at the actual size) and :func:`scalar_probe` (CPU seconds
-of a fixed h3/pandas/numpy workload), against the same figures on the reference machine where the demo's
-stage times were measured, and, where the prediction exceeds the budget, shrinks the study by
-:func:`shrink`'s fixed order: closed-loop kilometres first (down to :data:`MIN_KM`), then every rung's
-steps (down to :data:`MIN_STEP_SHARE` of them), then the world and the ladder's top rung halved. Each step
-is an override of the composed config, so it enters the artifacts' keys and configs like any other; what
-was decided and why is logged and written to ``<paths.root>/.sizing/pipeline.json``.
+Machines differ in scalar code (h3, pandas, shapely: the data stages) and in the model's training rate (AMX
+or not), so one fixed demo takes very different times on two 2-core machines. Before the study starts,
+``pipeline.budget_s`` (the demo: 900 s) predicts each stage's time from two probes, train's precision
+probe (samples/s of the actual model at the actual size) and :func:`scalar_probe` (CPU seconds of a fixed
+h3/pandas/numpy workload), against the same figures on the reference machine where the demo's stage times
+were measured. It then fits the study to the budget by :func:`shrink`'s fixed order: first the seeds,
+``pipeline.budget_seeds`` of them a rung where they fit and the study's own seeds where they do not (a seed
+repeats train, evaluate and closed-loop); then, while the prediction still exceeds the budget, closed-loop
+kilometres (down to :data:`MIN_KM`), every rung's steps (down to :data:`MIN_STEP_SHARE` of them), and the
+world and the ladder's top rung halved. Each step is an override of the composed config, so it enters the
+artifacts' keys and configs like any other; what was decided and why is logged and written to
+``<paths.root>/.sizing/pipeline.json``, and the report states it.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import numpy as np
 MODEL_STAGES = frozenset({"train", "evaluate"})
 #: closed-loop renders (scalar), runs the model and the controller: half of each
 MIXED_STAGES = frozenset({"closed-loop"})
+#: stages run once per seed of the grid (RUN scope): a second seed repeats their time
+SEED_STAGES = frozenset({"train", "evaluate", "closed-loop"})
 MIN_KM = 0.25  # closed-loop distance per instance never goes below this [km]
 MIN_STEP_SHARE = 0.5  # every rung keeps at least this share of its steps [fraction]
 TOP_RUNG_SHARE = 0.5  # share of train's time the top rung takes (the ladder doubles) [fraction]
@@ -109,16 +113,42 @@ def predict(ref: Reference, train_samples_per_s: float, scalar_cpu_s: float) -> 
     return out
 
 
-def shrink(predicted: dict[str, float], budget_s: float, settings: dict[str, float]) -> Sizing:
-    """The overrides that bring ``predicted`` within ``budget_s``, by the fixed order of the module's doc.
+def with_seeds(predicted: dict[str, float], seeds: int) -> dict[str, float]:
+    """``predicted`` (one seed) for ``seeds`` seeds a rung: the :data:`SEED_STAGES` repeat."""
+    return {k: v * seeds if k in SEED_STAGES else v for k, v in predicted.items()}
+
+
+def choose_seeds(predicted: dict[str, float], budget_s: float, seeds: list[int], wanted: int) -> list[int]:
+    """The study's ``seeds`` grown to ``wanted`` (the next integers after the last) where ``predicted``
+    (one seed) at that many seeds fits ``budget_s``, else to as many as fit, never fewer than given."""
+    for count in range(max(wanted, len(seeds)), len(seeds), -1):
+        if sum(with_seeds(predicted, count).values()) <= budget_s:
+            return seeds + [seeds[-1] + i for i in range(1, count - len(seeds) + 1)]
+    return list(seeds)
+
+
+def shrink(predicted: dict[str, float], budget_s: float, settings: dict) -> Sizing:
+    """The overrides that bring ``predicted`` (one seed) within ``budget_s``, by the module doc's order.
 
     ``settings``: the composed config's ``closed_loop.length_km``, ``train.base_epochs``,
-    ``train.min_steps``, ``train.min_epochs`` (optional), ``world.hours`` and ``ladder.max_hours``.
-    Closed-loop time is taken as proportional to its kilometres, train's to its steps, and halving the
-    world halves the scalar stages and drops the top rung (:data:`TOP_RUNG_SHARE` of train).
+    ``train.min_steps``, ``train.min_epochs`` (optional), ``world.hours``, ``ladder.max_hours``, and
+    optionally ``seeds`` (the study's seeds, a list) and ``budget_seeds`` (how many a rung trains where
+    they fit). Closed-loop time is taken as proportional to its kilometres, train's to its steps, and
+    halving the world halves the scalar stages and drops the top rung (:data:`TOP_RUNG_SHARE` of train).
     """
-    s = Sizing(budget_s=float(budget_s), predicted_s=dict(predicted))
-    cost = dict(predicted)
+    seeds = [int(x) for x in settings.get("seeds") or [0]]
+    wanted = int(settings.get("budget_seeds") or len(seeds))
+    chosen = choose_seeds(predicted, budget_s, seeds, wanted)
+    s = Sizing(budget_s=float(budget_s), predicted_s=with_seeds(predicted, max(wanted, len(seeds))))
+    if len(chosen) > len(seeds):
+        s.overrides["seeds"] = chosen
+        s.steps.append(f"{len(chosen)} seeds a rung ({','.join(map(str, chosen))}): they fit the budget")
+    if wanted > len(chosen):
+        s.steps.append(
+            f"{wanted} seeds a rung dropped to {len(chosen)}: {wanted} seeds predicted "
+            f"{sum(with_seeds(predicted, wanted).values()):.0f} s, over the budget"
+        )
+    cost = with_seeds(predicted, len(chosen))
     over = lambda: sum(cost.values()) - budget_s  # noqa: E731
 
     km = float(settings["closed_loop.length_km"])
@@ -172,6 +202,8 @@ def size_for(cfg, budget_s: float) -> Sizing:
             "train.min_epochs": float(cfg.train.min_epochs),
             "world.hours": float(cfg.world.hours),
             "ladder.max_hours": float(cfg.ladder.max_hours),
+            "seeds": list(cfg.fit_laws.seeds) if cfg.fit_laws.seeds else [int(cfg.train.seed)],
+            "budget_seeds": int(cfg.pipeline.budget_seeds),
         },
     )
     sizing.probe = {"train_samples_per_s": float(rate), "precision": resolved, "scalar_cpu_s": scalar}

@@ -36,6 +36,7 @@ fit_laws:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, in less time than the default 1000
 pipeline:
   budget_s: 900                # size the study to 15 min from a few-second probe of this machine: nothing shrinks where it fits; a slower one drives fewer closed-loop km, then trains fewer steps (decision in the report) [s]
+  budget_seeds: 2              # two seeds a rung where both fit the budget, so the report can tell a rung's data from its draw; one where they do not (said in the report) [count]
 closed_loop:
   length_km: 1.0               # distance each instance drives [km]: shorter drives save little (the diagnosis does not shrink with them) and widen MDBF's intervals
   instances: 2                 # drives per scenario [count]

@@ -5,3 +5,4 @@ pipeline:
   closed_loop: true            # drive every trained run in the closed loop for MDBF [bool]
   report: true                 # write <root>/report/report.md and report.html at the end [bool]
   budget_s: null               # size the study to this wall time from a few-second probe of the machine (training/budget.py: fewer closed-loop km, then fewer steps, then a smaller world); null: as configured [s]
+  budget_seeds: 1              # seeds a rung trains where budget_s allows them (seeds first to go where it does not); the study's own seeds when it sets more [count]
