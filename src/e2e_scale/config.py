@@ -84,6 +84,7 @@ class GenerateConfig:
 class ImporterConfig:
     workers: int = 2
     link_frames: bool = True
+    on_error: str = "fail"
 
 
 @dataclass

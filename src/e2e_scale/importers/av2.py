@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit, UnitError
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
 
@@ -114,17 +114,17 @@ class Av2Format(Format):
         try:
             city_name = CityName(city)
         except ValueError:
-            raise UserError(f"import format=av2: {map_json}: unknown city {city!r}") from None
+            raise UnitError(f"import format=av2: {map_json}: unknown city {city!r}", "unusable") from None
         stamps, xy, yaw = city_poses(log_dir)
         if len(stamps) < 2:
-            raise UserError(f"import format=av2: {log_dir / POSES_FILE} has fewer than two poses")
+            raise UnitError(f"import format=av2: {log_dir / POSES_FILE} has fewer than two poses", "unusable")
         t = (stamps - stamps[0]) / 1e9
         track = resample_track(t, xy[:, 0], xy[:, 1], yaw, None, self.rate_hz)
         latlon = city_to_wgs84(np.column_stack([track.x, track.y]), city_name)
         map_id = f"av2:{unit.id}"
         lanes = lane_segments(map_json, conv)
         if not lanes:
-            raise UserError(f"import format=av2: {map_json} has no vehicle lane segment")
+            raise UnitError(f"import format=av2: {map_json} has no vehicle lane segment", "unusable")
         conv.stats.update({k: v for k, v in lane_graph_stats(lanes).items() if v})
         for k, v in tidy(lanes).items():
             conv.count(k, v)
@@ -160,18 +160,44 @@ def city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     import pyarrow.feather as feather
     from av2.geometry.geometry import quat_to_mat
 
-    table = feather.read_table(log_dir / POSES_FILE, memory_map=True)
-
-    def cols(*names: str) -> np.ndarray:
-        return np.column_stack([table.column(n).to_numpy() for n in names])
-
-    stamps = table.column("timestamp_ns").to_numpy()
-    rotation = quat_to_mat(cols("qw", "qx", "qy", "qz"))
-    translation = cols("tx_m", "ty_m", "tz_m")
+    path = log_dir / POSES_FILE
+    try:
+        table = feather.read_table(path, memory_map=True)
+    except Exception as err:  # pyarrow's errors on an empty, cut-off or foreign file: name the file
+        reason = "empty" if path.stat().st_size == 0 else "corrupt"
+        raise UnitError(f"import format=av2: {path}: not a readable Feather table ({err})", reason) from None
+    missing = [n for n in POSE_COLUMNS if n not in table.column_names]
+    if missing:
+        raise UnitError(
+            f"import format=av2: {path} lacks column(s) {', '.join(missing)} "
+            f"(has {', '.join(table.column_names)})",
+            "missing_columns",
+        )
+    try:
+        stamps = table.column("timestamp_ns").to_numpy().astype(np.int64)
+        values = np.column_stack([table.column(n).to_numpy().astype(float) for n in POSE_COLUMNS[1:]])
+    except (ValueError, TypeError, pa_errors()) as err:
+        raise UnitError(
+            f"import format=av2: {path}: pose columns are not numbers ({err})", "bad_values"
+        ) from None
+    if not np.isfinite(values).all():
+        raise UnitError(f"import format=av2: {path}: a pose holds NaN or infinity", "bad_values")
+    rotation = quat_to_mat(values[:, :4])
+    translation = values[:, 4:]
     _, last = np.unique(stamps[::-1], return_index=True)  # sorted unique stamps, last occurrence of each
     rows = len(stamps) - 1 - last
     yaw = np.arctan2(rotation[rows, 1, 0], rotation[rows, 0, 0])
     return stamps[rows].astype(np.int64), translation[rows, :2], yaw
+
+
+#: the columns of city_SE3_egovehicle.feather the importer reads
+POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+
+
+def pa_errors() -> type[Exception]:
+    import pyarrow as pa
+
+    return pa.ArrowException
 
 
 def city_to_wgs84(points_city: np.ndarray, city_name) -> np.ndarray:
@@ -199,13 +225,15 @@ def log_map(log_dir: Path) -> tuple[Path, str]:
     """The log's vector map file and its city code (``log_map_archive_<log>____<CITY>_city_<n>.json``)."""
     found = sorted((log_dir / "map").glob("log_map_archive_*.json"))
     if len(found) != 1:
-        raise UserError(
-            f"import format=av2: {log_dir / 'map'} must hold one log_map_archive_*.json (found {len(found)})"
+        raise UnitError(
+            f"import format=av2: {log_dir / 'map'} must hold one log_map_archive_*.json (found {len(found)})",
+            "unusable",
         )
     parts = found[0].name.split("____")
     if len(parts) < 2:
-        raise UserError(
-            f"import format=av2: {found[0]}: no city in the name (log_map_archive_<log>____<CITY>_...)"
+        raise UnitError(
+            f"import format=av2: {found[0]}: no city in the name (log_map_archive_<log>____<CITY>_...)",
+            "unusable",
         )
     return found[0], parts[1].split("_")[0]
 
@@ -217,8 +245,10 @@ def lane_segments(map_json: Path, conv: Converted) -> list[Lane]:
 
     try:
         avm = ArgoverseStaticMap.from_json(map_json)
-    except (KeyError, ValueError, TypeError) as err:
-        raise UserError(f"import format=av2: {map_json}: not an AV2 vector map ({err!r})") from None
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError) as err:
+        raise UnitError(
+            f"import format=av2: {map_json}: not an AV2 vector map ({err!r})", "corrupt"
+        ) from None
     lanes = []
     for ls in avm.vector_lane_segments.values():
         if ls.lane_type not in (LaneType.VEHICLE, LaneType.BUS):
@@ -294,9 +324,15 @@ def camera_frames(
         try:
             rows.append(camera_row(name, PinholeCamera.from_feather(log_dir, av2_name)))
         except (FileNotFoundError, KeyError) as err:
-            raise UserError(
+            raise UnitError(
                 f"import format=av2: {log_dir / 'calibration'} lacks {av2_name}'s calibration ({err}); "
-                "set format.cameras=false for a pose-only import"
+                "set format.cameras=false for a pose-only import",
+                "missing_columns",
+            ) from None
+        except Exception as err:  # a cut-off or foreign calibration file
+            raise UnitError(
+                f"import format=av2: {log_dir / 'calibration'}: cannot read {av2_name}'s calibration ({err})",
+                "corrupt",
             ) from None
         stamps = np.array([int(p.stem) for p in images], dtype=np.int64)
         pos = np.clip(np.searchsorted(stamps, times_ns[kept]), 1, len(stamps) - 1)

@@ -18,10 +18,28 @@ from typing import Any
 
 import numpy as np
 
+from e2e_scale.errors import UserError
 from e2e_scale.importers.tracks import Track
 
 #: road type / surface of states and sessions the source says nothing about (log contract v2, item 3)
 UNKNOWN = "unknown"
+
+
+#: why a unit could not be converted (the manifest counts quarantined units by these)
+REASONS = ("empty", "truncated", "corrupt", "bad_values", "missing_columns", "unusable", "unreadable")
+
+
+class UnitError(UserError):
+    """One unit of the dataset cannot be converted: the message names its file and what is wrong, ``reason``
+    is one of :data:`REASONS`. ``importer.on_error=skip`` quarantines such a unit and imports the rest; a
+    plain :class:`UserError` (a setting, a missing package) always stops the import."""
+
+    def __init__(self, message: str, reason: str = "unusable") -> None:
+        super().__init__(message)
+        self.reason = reason if reason in REASONS else "unusable"
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # the reason survives a worker's pickle
+        return type(self), (str(self), self.reason)
 
 
 @dataclass(frozen=True)

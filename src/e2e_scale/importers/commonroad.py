@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit, UnitError
 from e2e_scale.importers.commonroad_compat import fast_states
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
@@ -100,7 +100,9 @@ class CommonRoadFormat(Format):
             with gc_paused(), fast_states():
                 scenario, _problems = CommonRoadFileReader(str(path)).open(lanelet_assignment=False)
         except Exception as err:  # a damaged or foreign file: name it
-            raise UserError(f"import format=commonroad: cannot read {path}: {err}") from None
+            reason = "empty" if path.stat().st_size == 0 else "corrupt"
+            text = " ".join(str(err).split())
+            raise UnitError(f"import format=commonroad: cannot read {path}: {text}", reason) from None
         conv = Converted()
         lat0, lon0 = self._origin(scenario, path)
         country = str(getattr(scenario.scenario_id, "country_id", "") or "")
@@ -152,7 +154,7 @@ class CommonRoadFormat(Format):
         counts = Converted()  # the map's own counts: once per map in the artifact, as a location's map
         lanes = lanelet_lanes(scenario.lanelet_network, counts)
         if not lanes:
-            raise UserError(f"import format=commonroad: {path} has no lanelet vehicles drive on")
+            raise UnitError(f"import format=commonroad: {path} has no lanelet vehicles drive on", "unusable")
         counts.stats.update({k: v for k, v in lane_graph_stats(lanes).items() if v})
         for k, v in tidy(lanes).items():
             counts.count(k, v)
@@ -224,7 +226,10 @@ def _root_attributes(path: Path) -> dict[str, str]:
     parser = ET.XMLPullParser(events=("start",))
     with open(path, "rb") as fh:
         while chunk := fh.read(4096):
-            parser.feed(chunk)
+            try:
+                parser.feed(chunk)
+            except ET.ParseError:  # a damaged file (its import says so): no attributes
+                return {}
             for _event, elem in parser.read_events():
                 return dict(elem.attrib)
     return {}

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, Session, Unit
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, Session, Unit, UnitError
+from e2e_scale.importers.records import last_record_complete
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, clean_times, geodetic_track, split_at_gaps
 
 ALIASES: dict[str, tuple[str, ...]] = {
@@ -72,19 +73,24 @@ class GnssFormat(Format):
 
     def convert(self, source: Path, unit: Unit) -> Converted:
         path = source / unit.path
-        df = read_trace(path)
-        cols = resolve_columns(list(df.columns), path)
         conv = Converted()
-        lat = df[cols["lat"]].to_numpy(dtype=float)
-        lon = df[cols["lon"]].to_numpy(dtype=float)
+        df = read_trace(path, conv)
+        cols = resolve_columns(list(df.columns), path)
+        if not len(df):  # a header and no fix: nothing to convert, nothing wrong
+            conv.count("traces_without_fixes")
+            return conv
+        lat = numbers(df[cols["lat"]], path, cols["lat"])
+        lon = numbers(df[cols["lon"]], path, cols["lon"])
         t, absolute = parse_times(df[cols["time_s"]], self.time_base, path)
         bad = ~(np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180))
         conv.count("fixes_without_position", int(bad.sum()))
         t = np.where(bad, np.nan, t)
         order, dropped = clean_times(t)
         conv.count("fixes_repeated_or_untimed", dropped - int(bad.sum()))
-        speed = df[cols["speed_mps"]].to_numpy(float)[order] if "speed_mps" in cols else None
-        course = df[cols["heading"]].to_numpy(float)[order] if "heading" in cols else None
+        optional = {
+            k: numbers(df[cols[k]], path, cols[k])[order] for k in ("speed_mps", "heading") if k in cols
+        }
+        speed, course = optional.get("speed_mps"), optional.get("heading")
         t, lat, lon = t[order], lat[order], lon[order]
         runs = split_at_gaps(t, self.max_gap_s)
         if len(runs) > 1:
@@ -122,16 +128,47 @@ def _utc(unix_s: float):
     return pd.Timestamp(round(unix_s * 1e6), unit="us", tz="UTC")
 
 
-def read_trace(path: Path):
-    """A trace file as a DataFrame; one line naming the file when it cannot be read."""
+def read_trace(path: Path, conv: Converted | None = None):
+    """A trace file as a DataFrame; one line naming the file when it cannot be read (empty, cut off
+    mid-record, not CSV or Parquet). A CSV whose last line lacks its newline had that line dropped
+    (counted): a record cut inside its last field still parses, with a wrong number."""
     import pandas as pd
 
+    if path.stat().st_size == 0:
+        raise UnitError(f"import format=gnss: {path} is empty (0 bytes)", "empty")
     try:
         if path.suffix.lower() == ".parquet":
             return pd.read_parquet(path)
-        return pd.read_csv(path)
+        complete = last_record_complete(path, "import format=gnss")
+        df = pd.read_csv(path)
+    except UserError:
+        raise
     except Exception as err:  # a damaged file: name it, never a traceback
-        raise UserError(f"import format=gnss: cannot read {path}: {err}") from None
+        text = " ".join(str(err).split())
+        raise UnitError(f"import format=gnss: cannot read {path}: {text}", "corrupt") from None
+    if not complete:
+        df = df.iloc[:-1]
+        if conv is not None:
+            conv.count("csv_last_lines_without_newline_dropped")
+    return df
+
+
+def numbers(column, path: Path, name: str) -> np.ndarray:
+    """A column as float64 (empty cells NaN); a UnitError naming the first value that is not a number."""
+    import pandas as pd
+
+    if pd.api.types.is_numeric_dtype(column):
+        return column.to_numpy(dtype=float)
+    values = pd.to_numeric(column, errors="coerce")
+    bad = values.isna() & column.notna() & (column.astype(str).str.strip() != "")
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0])
+        raise UnitError(
+            f"import format=gnss: {path}: column {name} holds {column.iloc[row]!r} (row {row + 1}), not a "
+            f"number ({int(bad.sum())} such values)",
+            "bad_values",
+        )
+    return values.to_numpy(dtype=float)
 
 
 def resolve_columns(columns: list[str], path: Path) -> dict[str, str]:
@@ -145,9 +182,10 @@ def resolve_columns(columns: list[str], path: Path) -> dict[str, str]:
                 break
     missing = [f for f in ("time_s", "lat", "lon") if f not in found]
     if missing:
-        raise UserError(
+        raise UnitError(
             f"import format=gnss: {path} has no column for {', '.join(missing)} (columns: "
-            f"{', '.join(columns)}); name them time_s/lat/lon (or timestamp/latitude/longitude)"
+            f"{', '.join(map(str, columns))}); name them time_s/lat/lon (or timestamp/latitude/longitude)",
+            "missing_columns",
         )
     return found
 
@@ -161,17 +199,24 @@ def parse_times(column, time_base: str, path: Path):
         t = column.to_numpy(dtype=float)
         finite = t[np.isfinite(t)]
         if finite.size == 0:
-            raise UserError(f"import format=gnss: {path}: the time column holds no number")
+            raise UnitError(f"import format=gnss: {path}: the time column holds no number", "bad_values")
         if finite.max() > TOO_LARGE_S:
-            raise UserError(
+            raise UnitError(
                 f"import format=gnss: {path}: times up to {finite.max():.3g} look like milli- or "
-                "microseconds; write seconds in the time column"
+                "microseconds; write seconds in the time column",
+                "bad_values",
             )
         return t, time_base == "unix" or (time_base == "auto" and finite.min() > UNIX_2000_S)
+    as_numbers = pd.to_numeric(column, errors="coerce")
+    if as_numbers.notna().sum() * 2 > column.notna().sum():  # numbers and a few that are not: name one
+        return parse_times(pd.Series(numbers(column, path, str(column.name))), time_base, path)
     try:
         stamps = pd.to_datetime(column, utc=True)  # naive strings are read as UTC (docs/importers.md)
     except (ValueError, TypeError) as err:
-        raise UserError(f"import format=gnss: {path}: cannot read the time column as dates ({err})") from None
+        text = " ".join(str(err).split())
+        raise UnitError(
+            f"import format=gnss: {path}: cannot read the time column as dates ({text})", "bad_values"
+        ) from None
     if time_base == "relative":
         raise UserError(f"import format=gnss: {path}: time_base=relative needs a numeric time column")
     seconds = (stamps - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1)

@@ -53,8 +53,18 @@ def _loads(raw: bytes):
 
 
 def read_table(path: Path) -> list[dict]:
-    """A whole table's rows."""
-    return _loads(path.read_bytes())
+    """A whole table's rows; one line naming the file when it is empty, cut off or not JSON (a table is
+    shared by every scene: no scene can be imported without it)."""
+    try:
+        rows = _loads(path.read_bytes())
+    except (ValueError, UnicodeDecodeError) as err:
+        text = " ".join(str(err).split())[:200]
+        raise UserError(
+            f"import format=nuscenes: {path}: not a readable JSON table ({text}); extract it again"
+        ) from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+        raise UserError(f"import format=nuscenes: {path}: not a table (a JSON array of records)")
+    return rows
 
 
 def rows_where(path: Path, field: str, keep: Collection[str]) -> list[dict]:

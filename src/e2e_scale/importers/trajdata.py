@@ -208,6 +208,22 @@ class TrajdataFormat(Format):
                             f"import format=trajdata format.dataset={self.dataset}: no {pattern} under "
                             f"{source}; trajdata's reader expects {DATASETS[self.dataset][1]}"
                         )
+                    if pattern.endswith((".csv", ".txt")):
+                        for path in sorted(source.glob(pattern)):
+                            self._check_records(path)
+
+    def _check_records(self, path: Path) -> None:
+        """One line for a raw trajectory file that is empty or cut off mid-record: trajdata's reader takes
+        either without a word (the whole dataset is one read, so this stops the import)."""
+        from e2e_scale.importers.records import last_record_complete
+
+        what = f"import format=trajdata format.dataset={self.dataset}"
+        if path.stat().st_size == 0:
+            raise UserError(f"{what}: {path} is empty (0 bytes); restore it or remove it from the folder")
+        try:
+            last_record_complete(path, what, b"," if path.suffix == ".csv" else None)
+        except UserError as err:
+            raise UserError(f"{err}; restore the file or remove it from the folder") from None
 
     def _build_cache(self, source: Path, cache: Path) -> list[dict]:
         """trajdata's ``UnifiedDataset`` over ``source``: it caches every scene and map; the scenes' list."""

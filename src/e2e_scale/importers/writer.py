@@ -9,6 +9,7 @@ cameras has no ``frames.parquet``, ``frames/`` or ``cameras.parquet``; a log wit
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,8 +18,15 @@ import pandas as pd
 import pyarrow as pa
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import Converted, Format, Session, Unit
+from e2e_scale.importers.base import Converted, Format, Session, Unit, UnitError
 from e2e_scale.logs import framestore, io, schema
+
+log = logging.getLogger(__name__)
+
+#: importer.on_error: stop at the first unit that cannot be converted, or quarantine it and go on
+ON_ERROR = ("fail", "skip")
+#: the file in the log folder listing the quarantined units (unit, path, reason, message)
+QUARANTINE_FILE = "quarantined.json"
 
 
 @dataclass
@@ -32,6 +40,7 @@ class ImportTask:
     link_frames: bool = True
     frames_layout: str = "files"  # files | shards (logs/framestore.py)
     shard_bytes: int = framestore.DEFAULT_SHARD_BYTES  # target size of a frame shard [bytes]
+    on_error: str = "fail"  # fail | skip (ON_ERROR)
 
 
 @dataclass
@@ -47,6 +56,25 @@ class TaskResult:
     stats: dict[str, int] = field(default_factory=dict)
     #: map id -> what building that map dropped or repaired (counted once per map over all tasks)
     map_stats: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: the units left out under on_error=skip: {"unit", "path", "reason", "message"}
+    quarantined: list[dict] = field(default_factory=list)
+
+
+def convert_unit(fmt: Format, source: Path, unit: Unit) -> Converted:
+    """``fmt.convert`` of one unit; whatever a damaged unit makes a reader raise becomes a
+    :class:`UnitError` naming the unit's file (the traceback goes to the debug log)."""
+    try:
+        return fmt.convert(source, unit)
+    except UserError:
+        raise
+    except Exception as err:  # a reader's own exception on bytes it cannot take: one line, not a traceback
+        log.debug("unit %s of %s", unit.id, source, exc_info=True)
+        text = " ".join(str(err).split())[:300]
+        raise UnitError(
+            f"import format={fmt.name}: {source / unit.path}: cannot convert it "
+            f"({type(err).__name__}: {text})",
+            "unreadable",
+        ) from None
 
 
 def ego_table(sessions: list[Session]) -> pd.DataFrame:
@@ -125,8 +153,20 @@ def run_task(task: ImportTask) -> TaskResult:
     frame_out = framestore.frame_writer(
         out, link=task.link_frames, layout=task.frames_layout, shard_bytes=task.shard_bytes
     )
+    quarantined: list[dict] = []
     for unit in task.units:
-        conv: Converted = task.fmt.convert(source, unit)
+        try:
+            conv: Converted = convert_unit(task.fmt, source, unit)
+        except UnitError as err:
+            if task.on_error != "skip":
+                raise UnitError(
+                    f"{err}; fix or remove it, or set importer.on_error=skip to import the rest without it",
+                    err.reason,
+                ) from None
+            log.warning("import: quarantined unit %s (%s): %s", unit.id, err.reason, err)
+            entry = {"unit": unit.id, "path": unit.path, "reason": err.reason, "message": str(err)}
+            quarantined.append(entry)
+            continue
         for k, v in conv.stats.items():
             stats[k] = stats.get(k, 0) + v
         for m in conv.maps:
@@ -174,6 +214,7 @@ def run_task(task: ImportTask) -> TaskResult:
         maps=_frame(maps, schema.MAPS),
         stats=stats,
         map_stats=map_stats,
+        quarantined=quarantined,
     )
 
 
@@ -203,6 +244,12 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
     if not results:
         raise UserError(f"import: nothing to import in {source}")
     sessions = _concat([r.sessions for r in results])
+    skipped = quarantined(results)
+    if sessions.empty and skipped:
+        raise UserError(
+            f"import: every unit that had data in {source} was quarantined ({len(skipped)}; first: "
+            f"{skipped[0]['message']})"
+        )
     if sessions.empty:
         raise UserError(
             f"import: no session in {source} had two or more fixes; check the format= and the files"
@@ -217,6 +264,10 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
     frames = _concat([r.frames for r in results])
     cams = [r.cameras for r in results if len(r.cameras)]
     counts = {"sessions": len(sessions), "ego_states": len(ego), "frames": len(frames), "maps": 0}
+    if skipped:  # the log folder says which units it lacks and why
+        import json
+
+        (out / QUARANTINE_FILE).write_text(json.dumps(skipped, indent=1))
     if len(frames):
         calibration = pd.concat(cams, ignore_index=True)
         first = calibration.drop_duplicates("camera", keep="first").drop(columns=["unit"])
@@ -242,6 +293,19 @@ def merged_stats(results: list[TaskResult]) -> dict[str, int]:
             for k, v in part.items():
                 stats[k] = stats.get(k, 0) + v
     return dict(sorted(stats.items()))
+
+
+def quarantined(results: list[TaskResult]) -> list[dict]:
+    """The units every task quarantined, in unit order."""
+    return [q for r in results for q in getattr(r, "quarantined", [])]
+
+
+def quarantine_counts(results: list[TaskResult]) -> dict[str, int]:
+    """Quarantined units counted by reason."""
+    counts: dict[str, int] = {}
+    for q in quarantined(results):
+        counts[q["reason"]] = counts.get(q["reason"], 0) + 1
+    return dict(sorted(counts.items()))
 
 
 def fingerprint(source: Path, fmt: Format) -> str:

@@ -54,12 +54,21 @@ def source_fingerprint(source: Path, fmt: Format) -> str:
 def plan(cfg: DictConfig, source: Path) -> Plan:
     """The dataset's units (trace files, scenarios, logs) in the format's canonical order."""
     from e2e_scale import importers
-    from e2e_scale.importers.writer import ImportTask, merged_stats, run_task, write_log
+    from e2e_scale.importers.writer import (
+        ON_ERROR,
+        ImportTask,
+        merged_stats,
+        quarantine_counts,
+        run_task,
+        write_log,
+    )
 
     fmt = importers.format_of(cfg)
     s = cfg.importer
     if s.workers < 1:
         raise UserError(f"importer.workers={s.workers}: need >= 1 process")
+    if s.on_error not in ON_ERROR:
+        raise UserError(f"importer.on_error={s.on_error}: choose {' or '.join(ON_ERROR)}")
     units = fmt.units(source)
     log.info("import format=%s: %d unit(s) in %s", fmt.name, len(units), source)
 
@@ -74,9 +83,13 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
             "source_fingerprint": source_fingerprint(source, fmt),
             "license": fmt.license,
         }
+        skipped = quarantine_counts(results)
         summary = {**provenance, **counts, "units": len(units), "dropped_or_repaired": stats}
         summary["hours"] = round(float(_hours(out)), 4)
-        return BuildResult(counts={**counts, "units": len(units), **stats}, summary=summary)
+        if skipped:  # only where units were left out: a clean import's manifest stays as it was
+            summary["quarantined"] = skipped
+        quarantine = {f"units_quarantined_{k}": v for k, v in skipped.items()}
+        return BuildResult(counts={**counts, "units": len(units), **stats, **quarantine}, summary=summary)
 
     return Plan(
         units=Units(weights=[u.weight for u in units], keys=[u.key for u in units], sizes=[1] * len(units)),
@@ -89,6 +102,7 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
                 bool(s.link_frames),
                 framestore.check_layout(cfg.frames.layout),
                 framestore.shard_bytes_of(cfg.frames.shard_mb),
+                str(s.on_error),
             )
             for span in spans
         ],
@@ -136,6 +150,8 @@ class Import(Stage):
         frames = framestore.key_of(cfg.frames.layout, cfg.frames.shard_mb)
         if frames is not None:  # sharded frames; the default layout keeps the keys it had
             subset["frames"] = frames
+        if cfg.importer.get("on_error", "fail") == "skip":  # it may leave units out: another artifact
+            subset["on_error"] = "skip"
         return f"{fmt.name}-{source.name}", subset
 
     def enabled(self, cfg: DictConfig) -> bool:
@@ -167,6 +183,13 @@ class Import(Stage):
             path,
             summary["dropped_or_repaired"] or "nothing",
         )
+        if summary.get("quarantined"):
+            log.warning(
+                "import %s: units quarantined (importer.on_error=skip), by reason: %s; listed in %s",
+                summary["format"],
+                summary["quarantined"],
+                path / "quarantined.json",
+            )
         return path
 
 

@@ -3,3 +3,4 @@
 importer:
   workers: 2                   # processes converting units (files, scenarios, logs); does not change the output [processes]
   link_frames: true            # hard-link source JPEGs into frames/ where the file system allows (false: copy) [-]
+  on_error: fail               # fail | skip: a corrupt, truncated or unreadable unit stops the import, or is quarantined (counted by reason in the manifest, listed in quarantined.json) and the rest imported [-]
