@@ -157,31 +157,11 @@ def city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ``SE3`` object per pose and a DataFrame were most of a log's cost (``tests/test_import_av2.py`` checks
     they agree).
     """
-    import pyarrow.feather as feather
     from av2.geometry.geometry import quat_to_mat
 
-    path = log_dir / POSES_FILE
-    try:
-        table = feather.read_table(path, memory_map=True)
-    except Exception as err:  # pyarrow's errors on an empty, cut-off or foreign file: name the file
-        reason = "empty" if path.stat().st_size == 0 else "corrupt"
-        raise UnitError(f"import format=av2: {path}: not a readable Feather table ({err})", reason) from None
-    missing = [n for n in POSE_COLUMNS if n not in table.column_names]
-    if missing:
-        raise UnitError(
-            f"import format=av2: {path} lacks column(s) {', '.join(missing)} "
-            f"(has {', '.join(table.column_names)})",
-            "missing_columns",
-        )
-    try:
-        stamps = table.column("timestamp_ns").to_numpy().astype(np.int64)
-        values = np.column_stack([table.column(n).to_numpy().astype(float) for n in POSE_COLUMNS[1:]])
-    except (ValueError, TypeError, pa_errors()) as err:
-        raise UnitError(
-            f"import format=av2: {path}: pose columns are not numbers ({err})", "bad_values"
-        ) from None
-    if not np.isfinite(values).all():
-        raise UnitError(f"import format=av2: {path}: a pose holds NaN or infinity", "bad_values")
+    cols = numeric_feather(log_dir / POSES_FILE, POSE_COLUMNS)
+    stamps = cols["timestamp_ns"].astype(np.int64)
+    values = np.column_stack([cols[n] for n in POSE_COLUMNS[1:]])
     rotation = quat_to_mat(values[:, :4])
     translation = values[:, 4:]
     _, last = np.unique(stamps[::-1], return_index=True)  # sorted unique stamps, last occurrence of each
@@ -194,10 +174,41 @@ def city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
 
 
-def pa_errors() -> type[Exception]:
-    import pyarrow as pa
+#: the numeric columns of a log's calibration tables (``PinholeCamera.from_feather`` reads them)
+CALIBRATION_COLUMNS = {
+    "intrinsics.feather": ("fx_px", "fy_px", "cx_px", "cy_px", "height_px", "width_px"),
+    "egovehicle_SE3_sensor.feather": ("qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"),
+}
 
-    return pa.ArrowException
+
+def numeric_feather(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """``columns`` of a Feather table as finite numbers; a UnitError naming the file when it is missing,
+    empty, cut off, not Feather, lacks a column or holds something else than a finite number."""
+    import pyarrow as pa
+    import pyarrow.feather as feather
+
+    if not path.is_file():
+        raise UnitError(f"import format=av2: {path} is missing", "missing_columns")
+    try:
+        table = feather.read_table(path, memory_map=True, columns=None)
+    except Exception as err:  # pyarrow's errors on an empty, cut-off or foreign file: name the file
+        reason = "empty" if path.stat().st_size == 0 else "corrupt"
+        raise UnitError(f"import format=av2: {path}: not a readable Feather table ({err})", reason) from None
+    missing = [n for n in columns if n not in table.column_names]
+    if missing:
+        raise UnitError(
+            f"import format=av2: {path} lacks column(s) {', '.join(missing)} "
+            f"(has {', '.join(table.column_names)})",
+            "missing_columns",
+        )
+    try:
+        out = {n: table.column(n).to_numpy() for n in columns}
+        values = [v.astype(float) for v in out.values()]
+    except (ValueError, TypeError, pa.ArrowException) as err:
+        raise UnitError(f"import format=av2: {path}: a column is not numbers ({err})", "bad_values") from None
+    if not all(np.isfinite(v).all() for v in values):
+        raise UnitError(f"import format=av2: {path}: a value is NaN or infinite", "bad_values")
+    return out
 
 
 def city_to_wgs84(points_city: np.ndarray, city_name) -> np.ndarray:
@@ -316,6 +327,9 @@ def camera_frames(
     frames: list[Frame] = []
     rows: list[dict] = []
     kept = np.arange(0, len(times_ns), stride)
+    ring = [n for n in CAMERAS if (log_dir / "sensors" / "cameras" / n).is_dir()]
+    for name, columns in CALIBRATION_COLUMNS.items() if ring else ():  # named here, not in av2's traceback
+        numeric_feather(log_dir / "calibration" / name, columns)
     for av2_name, name in CAMERAS.items():
         folder = log_dir / "sensors" / "cameras" / av2_name
         images = sorted(folder.glob("*.jpg")) if folder.is_dir() else []

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit, UnitError
 from e2e_scale.importers.maps import vector_map
 from e2e_scale.importers.nuscenes_map import location_lanes, location_map
 from e2e_scale.importers.nuscenes_tables import (
@@ -129,9 +129,16 @@ class NuScenesFormat(Format):
         if dup:
             raise UserError(f"import format=nuscenes: scene {sorted(dup)[0]} occurs twice in {root}")
         units = []
-        for s in sorted(scenes, key=lambda rec: rec["name"]):
-            location = logs.get(s["log_token"], {}).get("location", "")
-            units.append(Unit(id=s["name"], path=self.version, weight=float(s["nbr_samples"]), key=location))
+        try:
+            for s in sorted(scenes, key=lambda rec: rec["name"]):
+                location = logs.get(s["log_token"], {}).get("location", "")
+                weight = float(s["nbr_samples"])
+                units.append(Unit(id=s["name"], path=self.version, weight=weight, key=location))
+        except (KeyError, TypeError, ValueError, AttributeError) as err:  # a record of the wrong shape
+            raise UserError(
+                f"import format=nuscenes: {root / 'scene.json'} (or log.json): a record is not a nuScenes "
+                f"scene ({type(err).__name__}: {err}); extract the metadata archive again"
+            ) from None
         if self.maps == "required":
             for location in sorted({u.key for u in units}):
                 expansion = source / "maps" / "expansion" / f"{location}.json"
@@ -158,6 +165,25 @@ class NuScenesFormat(Format):
         )
 
     def convert(self, source: Path, unit: Unit) -> Converted:
+        try:
+            return self._convert(source, unit)
+        except UserError:
+            raise
+        except (
+            KeyError,
+            TypeError,
+            ValueError,
+            IndexError,
+            AttributeError,
+        ) as err:  # records that do not fit
+            root = source / self.version
+            raise UnitError(
+                f"import format=nuscenes: {root}: sample.json, sample_data.json or ego_pose.json: scene "
+                f"{unit.id}'s records do not fit together ({type(err).__name__}: {err})",
+                "bad_values",
+            ) from None
+
+    def _convert(self, source: Path, unit: Unit) -> Converted:
         channels = import_channels(self.cameras)
         nusc = database(source, self.version, channels)
         conv = Converted()
