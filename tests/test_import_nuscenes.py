@@ -16,6 +16,7 @@ import pytest
 
 import _nuscenes_fixture as nf
 from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
+from e2e_scale.errors import UserError
 from e2e_scale.geo.frames import haversine_m, wgs84_to_local
 from e2e_scale.logs import io
 
@@ -432,8 +433,8 @@ def test_rows_where_is_the_filtered_table_in_every_layout(tmp_path: Path, monkey
     monkeypatch.setitem(sys.modules, "msgspec", installed)
     for text in ('[{"f":"Y"},{"f":"Z"}', '[{"f":"Y"}] x'):  # cut off, trailing bytes: not a table
         (tmp_path / "odd.json").write_text(text)
-        with pytest.raises(ValueError):
+        with pytest.raises(UserError, match=r"odd\.json: not a readable JSON table"):  # one line naming it
             nt.rows_where(tmp_path / "odd.json", "f", {"Y"})
     (tmp_path / "none.json").write_text("")
-    with pytest.raises(ValueError):
+    with pytest.raises(UserError, match=r"none\.json"):
         nt.rows_where(tmp_path / "none.json", "token", {"t1"})

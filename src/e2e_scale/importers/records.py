@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from e2e_scale.errors import UserError
 from e2e_scale.importers.base import UnitError
 
 #: how much of a file's end is read to find its last two lines [bytes]
@@ -47,3 +48,15 @@ def last_record_complete(path: Path, what: str, sep: bytes | None = b",") -> boo
             f"{what}: {path} is cut off mid-record: its last line has {got} of {want} fields", "truncated"
         )
     return False
+
+
+def complete_text_table(path: Path, what: str) -> None:
+    """One line for a raw trajectory file (``.csv``, or whitespace-separated ``.txt``) that is empty or
+    cut off mid-record: a dataset's reader that takes the whole folder at once (trajdata's) takes either
+    without a word, and one file stops the import."""
+    if path.stat().st_size == 0:
+        raise UserError(f"{what}: {path} is empty (0 bytes); restore it or remove it from the folder")
+    try:
+        last_record_complete(path, what, b"," if path.suffix == ".csv" else None)
+    except UserError as err:
+        raise UserError(f"{err}; restore the file or remove it from the folder") from None

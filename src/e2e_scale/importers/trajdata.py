@@ -33,6 +33,7 @@ import numpy as np
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
+from e2e_scale.importers.records import complete_text_table
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track, split_at_gaps
 from e2e_scale.importers.trajdata_compat import fast_scene_pickles, numpy2_compat
 
@@ -176,19 +177,35 @@ class TrajdataFormat(Format):
         built in a temporary folder and renamed into place, so concurrent jobs never read a half-built one.
         """
         from e2e_scale.logs.io import folder_fingerprint
+        from e2e_scale.owned import trusted, user_temp_dir
 
-        root = Path(self.cache_dir).expanduser() if self.cache_dir else Path(tempfile.gettempdir())
-        root = root / "e2e-scale-trajdata"
+        root = Path(self.cache_dir).expanduser() / "e2e-scale-trajdata" if self.cache_dir else None
+        if root is None and (root := user_temp_dir("trajdata")) is None:
+            raise UserError(
+                f"import format=trajdata: the per-user folder under {tempfile.gettempdir()} is not this "
+                "user's own; set format.cache_dir= to a folder of your own"
+            )
         ident = json.dumps([self.dataset, sorted(self.parts), str(source), folder_fingerprint(source)])
         final = root / f"{self.dataset}-{hashlib.sha1(ident.encode()).hexdigest()[:16]}"
         if (final / SCENES_FILE).exists():
-            return final
+            # its scene and map files are pickles: read only when this user alone can have written them
+            if trusted("trajdata cache", final, final.rglob("*")):
+                return final
+            shutil.rmtree(final, ignore_errors=True)
+            if os.path.lexists(final):
+                raise UserError(
+                    f"import format=trajdata: the cache {final} is not this user's own and cannot be "
+                    "removed; set format.cache_dir= to a folder of your own"
+                )
         tmp = root / f".tmp-{final.name}-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         try:
             scenes = self._build_cache(source, tmp)
             (tmp / SCENES_FILE).write_text(json.dumps(scenes))
+            for p in [tmp, *tmp.rglob("*")]:  # whatever the umask: only this user may change it (owned.py)
+                if not p.is_symlink():
+                    p.chmod(p.stat().st_mode & ~0o022)
             try:
                 tmp.rename(final)
             except OSError:  # another job finished the same cache first: use that one
@@ -210,20 +227,7 @@ class TrajdataFormat(Format):
                         )
                     if pattern.endswith((".csv", ".txt")):
                         for path in sorted(source.glob(pattern)):
-                            self._check_records(path)
-
-    def _check_records(self, path: Path) -> None:
-        """One line for a raw trajectory file that is empty or cut off mid-record: trajdata's reader takes
-        either without a word (the whole dataset is one read, so this stops the import)."""
-        from e2e_scale.importers.records import last_record_complete
-
-        what = f"import format=trajdata format.dataset={self.dataset}"
-        if path.stat().st_size == 0:
-            raise UserError(f"{what}: {path} is empty (0 bytes); restore it or remove it from the folder")
-        try:
-            last_record_complete(path, what, b"," if path.suffix == ".csv" else None)
-        except UserError as err:
-            raise UserError(f"{err}; restore the file or remove it from the folder") from None
+                            complete_text_table(path, f"import format=trajdata format.dataset={self.dataset}")
 
     def _build_cache(self, source: Path, cache: Path) -> list[dict]:
         """trajdata's ``UnifiedDataset`` over ``source``: it caches every scene and map; the scenes' list."""

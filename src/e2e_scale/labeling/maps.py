@@ -40,11 +40,9 @@ def _trusted(entry: Path) -> bool:
 
     The root can be a shared cluster folder; a pickle someone else could have written is not loaded.
     """
-    st = entry.stat()
-    if st.st_uid != os.getuid() or st.st_mode & 0o022:
-        log.warning("lane-graph cache %s is not this user's own file; ignoring it", entry)
-        return False
-    return True
+    from e2e_scale.owned import trusted
+
+    return trusted("lane-graph cache", entry)
 
 
 def read_lane_graph(path: Path, cache_dir: Path | None = None) -> LaneGraph:

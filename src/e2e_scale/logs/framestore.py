@@ -23,7 +23,6 @@ import json
 import os
 import shutil
 import tarfile
-import tempfile
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -43,9 +42,10 @@ SHARD_COLUMNS = ("shard", "offset", "size")
 DEFAULT_SHARD_BYTES = 1 << 30
 #: the WebDataset (wids) shard list of a sharded log, beside its shards
 SHARD_INDEX = "shardindex.json"
-#: the folder (under the system's temp folder, TMPDIR) where a sharded log's frame index is kept as .npy
-#: files each process memory-maps: one copy in the page cache for all the processes of a machine
-INDEX_CACHE = "e2e-scale-shardindex"
+#: the folder (in this user's folder under the system's temp folder, TMPDIR: ``owned.user_temp_dir``) where
+#: a sharded log's frame index is kept as .npy files each process memory-maps: one copy in the page cache
+#: for all the processes of a machine
+INDEX_CACHE = "shardindex"
 _BLOCK = tarfile.BLOCKSIZE
 
 
@@ -280,27 +280,37 @@ class _ShardIndex:
     @classmethod
     def read(cls, log_dir: Path) -> _ShardIndex:
         """The log's index, memory-mapped from the cache (built and cached on first use); held in this
-        process only where the cache cannot be written."""
+        process only where the cache cannot be written. A cached index that is not this user's own, or
+        that others can write (``owned.trusted``), is never read: it is removed and built again."""
         folder = cls.cache_folder(log_dir)
-        with contextlib.suppress(OSError, ValueError, KeyError):
-            return cls.load(folder)
+        if folder is not None and os.path.lexists(folder):
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                return cls.load(folder)
+            if not os.path.islink(folder):  # ours but damaged or opened to others: built afresh
+                shutil.rmtree(folder, ignore_errors=True)
         columns = ["session_id", "state_index", "camera", *SHARD_COLUMNS]
         index = cls(io.read_table(log_dir, FRAMES_TABLE, columns=columns))
-        with contextlib.suppress(OSError):
+        if folder is None:
+            return index
+        with contextlib.suppress(OSError, ValueError, KeyError):
             index.save(folder)
             return cls.load(folder)
         return index
 
     @staticmethod
-    def cache_folder(log_dir: Path) -> Path:
-        """The cache folder of a log's index: a new one whenever ``frames.parquet`` changes."""
+    def cache_folder(log_dir: Path) -> Path | None:
+        """The cache folder of a log's index: a new one whenever ``frames.parquet`` changes; under this
+        user's own temp folder (None where there is none: no cache)."""
+        from e2e_scale.owned import user_temp_dir
+
         stamp = [
             f"{p.resolve()}|{st.st_size}|{st.st_mtime_ns}"
             for p in io.table_files(log_dir, FRAMES_TABLE)
             for st in [p.stat()]
         ]
         key = hashlib.sha1("\n".join(stamp).encode()).hexdigest()[:20]
-        return Path(tempfile.gettempdir()) / INDEX_CACHE / key
+        root = user_temp_dir(INDEX_CACHE)
+        return None if root is None else root / key
 
     def save(self, folder: Path) -> None:
         """Write the arrays and names into ``folder`` (a temporary sibling renamed: all or nothing)."""
@@ -311,6 +321,9 @@ class _ShardIndex:
                 np.save(tmp / f"{name}.npy", np.ascontiguousarray(getattr(self, name)))
             names = {"sessions": list(self.sessions), "cameras": list(self.cameras), "shards": self.shards}
             (tmp / "names.json").write_text(json.dumps(names))
+            for p in tmp.iterdir():  # whatever the umask: readable, writable by this user alone (owned.py)
+                p.chmod(0o644)
+            tmp.chmod(0o755)
             with contextlib.suppress(OSError):  # another process may have written it first: theirs stays
                 os.replace(tmp, folder)
         finally:
@@ -318,6 +331,11 @@ class _ShardIndex:
 
     @classmethod
     def load(cls, folder: Path) -> _ShardIndex:
+        from e2e_scale.owned import trusted
+
+        files = [folder / f"{name}.npy" for name in cls.ARRAYS] + [folder / "names.json"]
+        if not trusted("frame-shard index cache", folder, files):
+            raise ValueError(f"{folder}: not this user's own cache")
         names = json.loads((folder / "names.json").read_text())
         index = cls.__new__(cls)
         index.sessions = {s: i for i, s in enumerate(names["sessions"])}

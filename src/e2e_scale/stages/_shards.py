@@ -255,7 +255,14 @@ class Parts:
         return self.folder / f"part-{shard:05d}-of-{self.shards:05d}"
 
     def complete(self, shard: int) -> bool:
-        return (self.path(shard) / COMPLETE_MARKER).is_file()
+        """Finished, and its results this user's own and writable by nobody else (``owned.trusted``): a
+        part someone else could have written is not unpickled; it counts as missing and is built again."""
+        from e2e_scale.owned import trusted
+
+        part = self.path(shard)
+        if not (part / COMPLETE_MARKER).is_file():
+            return False
+        return trusted(f"{self.artifact.stage} part", part / RESULTS_FILE)
 
     def missing(self) -> list[int]:
         return [i for i in range(self.shards) if not self.complete(i)]
@@ -289,6 +296,7 @@ class Parts:
             results = build(tmp)
             with (tmp / RESULTS_FILE).open("wb") as fh:
                 pickle.dump(results, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            (tmp / RESULTS_FILE).chmod(0o644)  # whatever the umask: only this user may change it (owned.py)
             if final.exists():  # unfinished (killed between rename and marker) or force=true
                 shutil.rmtree(final)
             os.rename(tmp, final)
@@ -299,6 +307,8 @@ class Parts:
         return final
 
     def results(self, shard: int) -> list[Any]:
+        if not self.complete(shard):  # checked again right before unpickling
+            self.require()
         with (self.path(shard) / RESULTS_FILE).open("rb") as fh:
             return pickle.load(fh)
 
