@@ -102,6 +102,9 @@ class Converted:
     maps: list[MapOut] = field(default_factory=list)
     cameras: list[dict] = field(default_factory=list)
     stats: dict[str, int] = field(default_factory=dict)
+    #: how the unit's source was sampled, where the format measures it (a GNSS trace's fix interval):
+    #: :meth:`Format.review` sums it up for the manifest
+    sampling: dict[str, float] = field(default_factory=dict)
 
     def count(self, what: str, n: int = 1) -> None:
         if n:
@@ -138,6 +141,11 @@ class Format(ABC):
     def dataset_version(self, source: Path) -> str:
         """The dataset's own version where it states one (a release name, a file format version)."""
         return "unstated"
+
+    def review(self, sampling: list[dict[str, Any]]) -> tuple[dict[str, Any], list[str]]:
+        """The units' ``Converted.sampling`` (each with its ``unit``) summed up for the manifest, and the
+        WARNING lines it calls for (input sampled too sparsely for the settings); none by default."""
+        return {}, []
 
     def settings(self) -> dict[str, Any]:
         """The fields that change the output: they enter the import key (``_target_`` does not)."""

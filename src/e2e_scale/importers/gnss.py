@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
+from e2e_scale.geo.frames import wgs84_to_local
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, Session, Unit, UnitError
 from e2e_scale.importers.records import last_record_complete
-from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, clean_times, geodetic_track, split_at_gaps
+from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, clean_times, geodetic_track, on_chords, split_at_gaps
 
 ALIASES: dict[str, tuple[str, ...]] = {
     "time_s": ("time_s", "timestamp", "time", "t", "timestamp_s", "utc"),
@@ -31,6 +32,8 @@ SUFFIXES = (".csv", ".parquet")
 UNIX_2000_S = 946_684_800.0
 #: numeric times above this (the year 2920 in seconds) are milliseconds or finer: refused, not guessed
 TOO_LARGE_S = 3e10
+#: a trace losing more than this share of its fixes to ``max_gap_s`` (isolated fixes) is warned about
+MAX_DROPPED = 0.10
 
 
 @dataclass
@@ -42,6 +45,7 @@ class GnssFormat(Format):
     license: str = "as the traces' owner grants (plain files; no dataset licence is implied)"
     time_base: str = "auto"  # auto | unix | relative: how numeric times read (auto: unix above year 2000)
     max_gap_s: float = 5.0  # a dropout longer than this starts a new session [s]
+    chord_beyond_m: float = 50.0  # between fixes further apart than this, states lie on the straight line [m]
     rate_hz: float = NOMINAL_RATE_HZ  # rate the states are resampled to [Hz]
     region: str = UNKNOWN  # region written to sessions.parquet (traces do not say) [name]
     country: str = ""  # ISO 3166-1 alpha-2 of the traces; empty: unknown
@@ -50,8 +54,8 @@ class GnssFormat(Format):
     def check(self) -> None:
         if self.time_base not in ("auto", "unix", "relative"):
             raise UserError(f"format.time_base={self.time_base}: choose auto, unix or relative")
-        if self.max_gap_s <= 0 or self.rate_hz <= 0:
-            raise UserError("format (gnss): need max_gap_s > 0 and rate_hz > 0")
+        if self.max_gap_s <= 0 or self.rate_hz <= 0 or self.chord_beyond_m <= 0:
+            raise UserError("format (gnss): need max_gap_s > 0, rate_hz > 0 and chord_beyond_m > 0")
 
     def units(self, source: Path) -> list[Unit]:
         files = sorted(p for p in source.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
@@ -95,10 +99,12 @@ class GnssFormat(Format):
         runs = split_at_gaps(t, self.max_gap_s)
         if len(runs) > 1:
             conv.count("gaps_split", len(runs) - 1)
+        kept = 0
         for k, run in enumerate(runs):
             if run.stop - run.start < 2:
                 conv.count("fixes_isolated_by_gaps", run.stop - run.start)
                 continue
+            kept += run.stop - run.start
             track, glat, glon = geodetic_track(
                 t[run],
                 lat[run],
@@ -106,7 +112,11 @@ class GnssFormat(Format):
                 None if course is None else course[run],
                 None if speed is None else speed[run],
                 self.rate_hz,
+                self.chord_beyond_m,
             )
+            x, y = wgs84_to_local(lat[run], lon[run], float(lat[run][0]), float(lon[run][0]))
+            chords = on_chords(t[run] - t[run][0], x, y, track.timestamp_s, self.chord_beyond_m)
+            conv.count("states_on_chords_between_far_fixes", int(chords.sum()))
             conv.sessions.append(
                 Session(
                     session_id=unit.id if len(runs) == 1 else f"{unit.id}-{k}",
@@ -119,7 +129,54 @@ class GnssFormat(Format):
                     road_surface=self.road_surface,
                 )
             )
+        conv.sampling = sampling(t, len(df), kept)
         return conv
+
+    def review(self, sampling: list[dict]) -> tuple[dict, list[str]]:
+        """The traces' fix intervals for the manifest, and one WARNING where traces are sampled more
+        sparsely than ``max_gap_s`` allows or lose more than :data:`MAX_DROPPED` of their fixes."""
+        if not sampling:
+            return {}, []
+        fixes = int(sum(s["fixes"] for s in sampling))
+        dropped = int(sum(s["fixes"] - s["fixes_kept"] for s in sampling))
+        intervals = np.array([s["median_interval_s"] for s in sampling], dtype=float)
+        sparse = [
+            s
+            for s in sampling
+            if s["median_interval_s"] > self.max_gap_s
+            or s["fixes"] - s["fixes_kept"] > MAX_DROPPED * s["fixes"]
+        ]
+        summary = {
+            "traces": len(sampling),
+            "fixes": fixes,
+            "fixes_dropped": dropped,
+            "median_fix_interval_s": round(float(np.nanmedian(intervals)), 3)
+            if np.isfinite(intervals).any()
+            else None,
+            "traces_sparse_for_max_gap_s": len(sparse),
+        }
+        if not sparse:
+            return summary, []
+        typical = float(np.nanmedian([s["median_interval_s"] for s in sparse]))
+        suggest = max(self.max_gap_s * 2, float(np.ceil(3 * typical))) if np.isfinite(typical) else None
+        line = (
+            f"import format=gnss: {len(sparse)} of {len(sampling)} trace(s) are sampled more sparsely than "
+            f"format.max_gap_s={self.max_gap_s:g} s keeps (median fix interval {typical:.3g} s) or lose more "
+            f"than {MAX_DROPPED:.0%} of their fixes; {dropped} of {fixes} fixes dropped in all"
+        )
+        if suggest is not None:
+            line += (
+                f"; to keep them set format.max_gap_s={suggest:g} (docs/data-format.md, low-rate sessions)"
+            )
+        return summary, [line]
+
+
+def sampling(t: np.ndarray, fixes: int, kept: int) -> dict[str, float]:
+    """A trace's sampling: fixes read and kept in sessions, and the median interval of its timed fixes [s]
+    (NaN with fewer than two)."""
+    steps = np.diff(t[np.isfinite(t)])
+    median = float(np.median(steps)) if len(steps) else float("nan")
+    return {"fixes": int(fixes), "fixes_kept": int(kept), "median_interval_s": median}
 
 
 def _utc(unix_s: float):

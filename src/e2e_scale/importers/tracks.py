@@ -18,6 +18,9 @@ from e2e_scale.geo.frames import wgs84_to_local
 NOMINAL_RATE_HZ = 10.0
 #: below this speed [m/s] a heading derived from motion is noise: the last reliable heading is held
 STANDSTILL_MPS = 0.3
+#: above this speed [m/s] a state counts as driving in an import's ``hours_moving``: slower is a parked or
+#: queueing vehicle, or a still receiver's position jitter
+MOVING_MPS = 0.5
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,17 @@ def _motion_heading(vx: np.ndarray, vy: np.ndarray, speed: np.ndarray) -> np.nda
     return heading[idx]
 
 
+def on_chords(
+    rel_t: np.ndarray, x: np.ndarray, y: np.ndarray, grid: np.ndarray, beyond_m: float
+) -> np.ndarray:
+    """Which grid times fall between two fixes more than ``beyond_m`` apart (a low-rate trace's steps)."""
+    far = np.hypot(np.diff(x), np.diff(y)) > beyond_m
+    if len(far) == 0 or not far.any():
+        return np.zeros(len(grid), dtype=bool)
+    seg = np.clip(np.searchsorted(rel_t, grid, side="right") - 1, 0, len(far) - 1)
+    return far[seg]
+
+
 def resample_track(
     t: np.ndarray,
     x: np.ndarray,
@@ -85,12 +99,15 @@ def resample_track(
     heading: np.ndarray | None = None,
     speed: np.ndarray | None = None,
     rate_hz: float = NOMINAL_RATE_HZ,
+    chord_beyond_m: float | None = None,
 ) -> Track:
     """States at ``rate_hz`` from fixes at times ``t`` (s, increasing) and metric positions.
 
     ``heading`` (rad) and ``speed`` (m/s), where the source has them, are interpolated (the heading
     unwrapped); otherwise they come from the interpolated motion. Times start at 0 at the first fix; the
-    last state is the last grid time not after the last fix.
+    last state is the last grid time not after the last fix. Between two fixes more than
+    ``chord_beyond_m`` apart the positions are interpolated on the straight line (a chord, constant speed):
+    a curve through fixes a block apart would be a road the source never showed.
     """
     t = np.asarray(t, dtype=float)
     if len(t) < 2:
@@ -100,7 +117,11 @@ def resample_track(
     n = int(np.floor(rel[-1] * rate_hz + 1e-6)) + 1
     grid = np.arange(n) / rate_hz
     # x and y in one interpolator (PCHIP treats columns independently: the same values as two calls)
-    gx, gy = _interp(rel, np.column_stack([np.asarray(x, float), np.asarray(y, float)]), grid).T
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    gx, gy = (np.array(c) for c in _interp(rel, np.column_stack([x, y]), grid).T)
+    if chord_beyond_m is not None and n > 1:
+        chord = on_chords(rel, x, y, grid, chord_beyond_m)
+        gx[chord], gy[chord] = np.interp(grid[chord], rel, x), np.interp(grid[chord], rel, y)
     dt = 1.0 / rate_hz
     vx = np.gradient(gx, dt) if n > 1 else np.zeros(n)
     vy = np.gradient(gy, dt) if n > 1 else np.zeros(n)
@@ -126,6 +147,7 @@ def geodetic_track(
     heading_deg_north: np.ndarray | None = None,
     speed: np.ndarray | None = None,
     rate_hz: float = NOMINAL_RATE_HZ,
+    chord_beyond_m: float | None = None,
 ) -> tuple[Track, np.ndarray, np.ndarray]:
     """A WGS84 trace as a track in the tangent plane at its first fix (the contract's frame of a session
     without a map), with the states' lat/lon. ``heading_deg_north`` is a compass course (deg clockwise from
@@ -135,7 +157,7 @@ def geodetic_track(
     lat0, lon0 = float(lat[0]), float(lon[0])
     x, y = wgs84_to_local(np.asarray(lat, float), np.asarray(lon, float), lat0, lon0)
     heading = None if heading_deg_north is None else np.radians(90.0 - np.asarray(heading_deg_north, float))
-    track = resample_track(t, x, y, heading, speed, rate_hz)
+    track = resample_track(t, x, y, heading, speed, rate_hz, chord_beyond_m)
     glat, glon = local_to_wgs84(track.x, track.y, lat0, lon0)
     return track, np.asarray(glat), np.asarray(glon)
 

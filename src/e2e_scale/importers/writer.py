@@ -58,6 +58,8 @@ class TaskResult:
     map_stats: dict[str, dict[str, int]] = field(default_factory=dict)
     #: the units left out under on_error=skip: {"unit", "path", "reason", "message"}
     quarantined: list[dict] = field(default_factory=list)
+    #: each unit's ``Converted.sampling`` with its ``unit`` id, where the format measured it
+    sampling: list[dict] = field(default_factory=list)
 
 
 def convert_unit(fmt: Format, source: Path, unit: Unit) -> Converted:
@@ -154,6 +156,7 @@ def run_task(task: ImportTask) -> TaskResult:
         out, link=task.link_frames, layout=task.frames_layout, shard_bytes=task.shard_bytes
     )
     quarantined: list[dict] = []
+    sampling: list[dict] = []
     for unit in task.units:
         try:
             conv: Converted = convert_unit(task.fmt, source, unit)
@@ -169,6 +172,8 @@ def run_task(task: ImportTask) -> TaskResult:
             continue
         for k, v in conv.stats.items():
             stats[k] = stats.get(k, 0) + v
+        if conv.sampling:
+            sampling.append({"unit": unit.id, **conv.sampling})
         for m in conv.maps:
             if m.map_id in map_stats:  # shared by the task's earlier units: written once
                 continue
@@ -215,6 +220,7 @@ def run_task(task: ImportTask) -> TaskResult:
         stats=stats,
         map_stats=map_stats,
         quarantined=quarantined,
+        sampling=sampling,
     )
 
 

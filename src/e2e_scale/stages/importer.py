@@ -85,7 +85,14 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
         }
         skipped = quarantine_counts(results)
         summary = {**provenance, **counts, "units": len(units), "dropped_or_repaired": stats}
-        summary["hours"] = round(float(_hours(out)), 4)
+        summary["hours"], summary["hours_moving"] = (round(h, 4) for h in _hours(out))
+        sampling, warnings = fmt.review([s for r in results for s in getattr(r, "sampling", [])])
+        if sampling:
+            summary["sampling"] = sampling
+        for line in warnings:
+            log.warning("%s", line)
+        if warnings:
+            summary["warnings"] = warnings
         if skipped:  # only where units were left out: a clean import's manifest stays as it was
             summary["quarantined"] = skipped
         quarantine = {f"units_quarantined_{k}": v for k, v in skipped.items()}
@@ -114,10 +121,31 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
     )
 
 
-def _hours(out: Path) -> float:
+def _hours(out: Path) -> tuple[float, float]:
+    """(hours, hours_moving): the sessions' durations, and the time of the states faster than
+    :data:`~e2e_scale.importers.tracks.MOVING_MPS` (docs/data-format.md: a fleet's standing time is not
+    driving), each state standing for the time to the next one."""
+    import numpy as np
     import pandas as pd
+    import pyarrow.parquet as pq
 
-    return float(pd.read_parquet(out / "sessions.parquet", columns=["duration_s"])["duration_s"].sum() / 3600)
+    from e2e_scale.importers.tracks import MOVING_MPS
+
+    hours = (
+        float(pd.read_parquet(out / "sessions.parquet", columns=["duration_s"])["duration_s"].sum()) / 3600
+    )
+    moving_s, last = 0.0, None
+    columns = ["session_id", "timestamp_s", "speed_mps"]
+    for batch in pq.ParquetFile(out / "ego_states.parquet").iter_batches(1 << 20, columns=columns):
+        sid = batch.column(0).to_numpy(zero_copy_only=False)
+        t = batch.column(1).to_numpy()
+        v = batch.column(2).to_numpy()
+        if last is not None:  # the batch's first state closes the previous batch's last
+            sid, t, v = np.r_[last[0], sid], np.r_[last[1], t], np.r_[last[2], v]
+        same = sid[1:] == sid[:-1]
+        moving_s += float((np.diff(t) * ((v[:-1] > MOVING_MPS) & same)).sum())
+        last = (sid[-1:], t[-1:], v[-1:])
+    return hours, moving_s / 3600
 
 
 class ImportReader(Reader):
@@ -172,10 +200,12 @@ class Import(Stage):
             return path
         summary = ImportReader(registry.artifact_for("import", cfg, task_overrides())).summary
         log.info(
-            "import %s: %d sessions, %.2f h, %d states, %d frames, %d maps from %s -> %s; dropped: %s",
+            "import %s: %d sessions, %.2f h (%.2f h moving), %d states, %d frames, %d maps from %s -> %s; "
+            "dropped: %s",
             summary["format"],
             summary["sessions"],
             summary["hours"],
+            summary.get("hours_moving", summary["hours"]),
             summary["ego_states"],
             summary["frames"],
             summary["maps"],
