@@ -138,6 +138,8 @@ class SplitConfig:
     seed: int = 0
     workers: int = 2
     map_stride: int = 20
+    share_tolerance: float = 0.5
+    allow_degenerate: bool = False
 
 
 @dataclass

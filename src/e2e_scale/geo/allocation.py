@@ -149,3 +149,27 @@ def allocate(
     assert best is not None
     log.info("allocation: best objective %.4f (restart %d of %d)", best[0], best[1], restarts)
     return Allocation(split=best[2], objective=best[0], seed=best[1], objectives=objectives)
+
+
+def degenerate(
+    split_hours: np.ndarray, ratios: np.ndarray, cluster_hours: np.ndarray, tolerance: float
+) -> list[str]:
+    """Why an allocation is not the split asked for, one phrase each (empty: it is): the largest cluster
+    holds more than the train share (no leak-free split can reach the targets), or a split falls short of
+    its target share by more than ``tolerance`` of it (an empty split included). ``split_hours`` and
+    ``ratios`` are in train, val, test order."""
+    total = float(cluster_hours.sum())
+    if total <= 0:
+        return ["the pool holds no hours"]
+    problems = []
+    largest = int(np.argmax(cluster_hours))
+    if cluster_hours[largest] > ratios[0] * total:
+        problems.append(
+            f"the largest cluster ({largest}) holds {cluster_hours[largest] / total:.2%} of the hours, more "
+            f"than the train share of {ratios[0]:.0%}"
+        )
+    share = split_hours / total
+    short = [k for k in range(len(ratios)) if share[k] < (1.0 - tolerance) * ratios[k]]
+    if short:
+        problems.append(f"{len(short)} split(s) short of their target by more than {tolerance:.0%} of it")
+    return problems

@@ -134,6 +134,8 @@ def _split(w: Writer, s: Study) -> None:
         f"{sp.get('cells')} H3 cells; largest cluster {pct(sp.get('largest_cluster_share'))} of the hours; "
         f"leakage audit **{'passed' if audit.get('passed') else 'FAILED'}**."
     )
+    if sp.get("degenerate"):  # published anyway with split.allow_degenerate=true
+        d.p(f"**Degenerate split, published with split.allow_degenerate=true:** {sp['degenerate']}")
     rows = [
         {
             "split": name,

@@ -54,6 +54,31 @@ def check_config(cfg: DictConfig) -> None:
         raise UserError("split: need max_gap_m > 0, buffer_rings >= 0, restarts >= 1 and 0 < pool_share <= 1")
 
 
+def degenerate_line(
+    split_hours: np.ndarray, ratios: np.ndarray, cluster_hours: np.ndarray, clusters_: pd.DataFrame, s
+) -> str | None:
+    """One line where the allocation is not the split asked for (``geo.allocation.degenerate``): the
+    shares, the largest cluster and the options; None where it is."""
+    from e2e_scale.geo.allocation import degenerate
+
+    problems = degenerate(split_hours, ratios, cluster_hours, float(s.share_tolerance))
+    if not problems:
+        return None
+    total = float(cluster_hours.sum())
+    got = ", ".join(
+        f"{n} {h / total:.2%} (target {r:.0%})" for n, h, r in zip(SPLITS, split_hours, ratios, strict=True)
+    )
+    big = clusters_.loc[int(np.argmax(cluster_hours))]
+    return (
+        f"split: no leak-free split reaches the targets: {'; '.join(problems)}; shares {got}; "
+        f"largest cluster {int(big['cluster'])}: {int(big['sessions'])} session(s), "
+        f"{float(big['hours']):.3g} h, {int(big['cells'])} cells in {big['regions']}; options: add sessions "
+        f"from other places, a finer split.resolution (now {s.resolution}) or split.buffer_rings=0 "
+        f"(now {s.buffer_rings}) to part clusters that only touch, other split.ratios, or "
+        "split.allow_degenerate=true to publish it anyway"
+    )
+
+
 def _markdown(df: pd.DataFrame) -> list[str]:
     return markdown_table(df, float_format="{:.4f}").splitlines()
 
@@ -211,6 +236,11 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
     empty = [name for k, name in enumerate(SPLITS) if split_hours[k] == 0]
     if empty:
         log.warning("split(s) %s got no cluster: every remaining cluster was too large for them", empty)
+    degenerate = degenerate_line(split_hours, ratios, cluster_hours, cluster_table, s)
+    if degenerate and not s.allow_degenerate:
+        raise UserError(degenerate)
+    if degenerate:
+        log.warning("%s", degenerate)
     oversized = cluster_table[cluster_table["hours"] > ratios[0] * total_hours]
     summary = {
         "source": str(source),
@@ -231,6 +261,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
         "cell_conversions": inc.points,
         "grid_path_fills": inc.path_fills,
     }
+    if degenerate:  # published under split.allow_degenerate=true: the report says so
+        summary["degenerate"] = degenerate
     (out / REPORT).write_text(render_report(summary, cluster_table, excluded, nan_fixes, sessions, cfg))
     counts = {
         "sessions": len(sessions),
@@ -272,6 +304,11 @@ def render_report(
             else "."
         ),
         "",
+        *(
+            [f"**Degenerate split, published with split.allow_degenerate=true:** {summary['degenerate']}", ""]
+            if summary.get("degenerate")
+            else []
+        ),
         f"**Leakage audit: {'passed' if audit_['passed'] else 'FAILED'}** — {audit_['cells_checked']} cells "
         f"checked, {audit_['shared_cells']} shared by two splits, "
         f"{audit_['adjacent_pairs']} neighbouring pairs "
@@ -373,8 +410,10 @@ class Split(Stage):
     reader = SplitReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
-        # workers and the map figure's sampling do not change the tables
-        return cfg.run_name, section(cfg.split, exclude=("workers", "map_stride"))
+        # workers and the map figure's sampling do not change the tables; whether a degenerate split may be
+        # published does not either (run() refuses one built with allow_degenerate when it is off)
+        exclude = ("workers", "map_stride", "share_tolerance", "allow_degenerate")
+        return cfg.run_name, section(cfg.split, exclude=exclude)
 
     def check(self, cfg: DictConfig) -> None:
         check_config(cfg)
@@ -386,6 +425,8 @@ class Split(Stage):
         source = validated.usable_source()
         out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
         summary = SplitReader(registry.artifact_for("split", cfg, overrides)).summary
+        if summary.get("degenerate") and not cfg.split.allow_degenerate:
+            raise UserError(f"{summary['degenerate']} (the split at {out} was published with it)")
         for name, v in summary["splits"].items():
             unknown = {d: x for d, x in v.get("unknown_share", {}).items() if x > 0}
             log.info(

@@ -33,3 +33,5 @@ split:
   seed: 0                      # random seed of the allocation passes
   workers: 2                   # processes converting lat/lon to cells (does not change the output) [processes]
   map_stride: 20               # plot every n-th fix on the map figure [states]
+  share_tolerance: 0.5         # a split short of its target share by more than this of it stops the split (unless allow_degenerate) [fraction]
+  allow_degenerate: false      # publish a split whose largest cluster outgrows the train share or whose splits miss their targets, with a WARNING [bool]
