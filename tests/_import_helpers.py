@@ -60,6 +60,8 @@ def downstream(monkeypatch: pytest.MonkeyPatch, root: Path, fmt_args: list[str])
     common = [f"paths.root={root}", "profile=test", *fmt_args]
     out = {}
     for stage in ("validate", "split", "label"):
+        if stage == "split":  # a fixture is a place or two: one cluster holds most hours, published to go on
+            common.append("split.allow_degenerate=true")
         assert run(monkeypatch, stage, *common) == 0, f"e2e-scale {stage} {' '.join(common)} failed"
         out[stage] = artifact(root, stage)
     return out

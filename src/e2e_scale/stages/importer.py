@@ -69,7 +69,15 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
         raise UserError(f"importer.workers={s.workers}: need >= 1 process")
     if s.on_error not in ON_ERROR:
         raise UserError(f"importer.on_error={s.on_error}: choose {' or '.join(ON_ERROR)}")
-    units = fmt.units(source)
+    try:
+        units = fmt.units(source)
+    except UserError:
+        raise
+    except Exception as err:  # a listing or index file a reader cannot take: one line, not a traceback
+        log.debug("units of %s", source, exc_info=True)
+        raise UserError(
+            f"import format={fmt.name}: cannot list the units of {source} ({type(err).__name__}: {err})"
+        ) from None
     log.info("import format=%s: %d unit(s) in %s", fmt.name, len(units), source)
 
     def finish(results: list, out: Path) -> BuildResult:
