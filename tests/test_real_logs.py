@@ -384,7 +384,8 @@ def test_split_and_ladder_of_a_map_less_pose_only_log_report_the_unknown_share(
     root = tmp_path / "out"
     args = ["profile=test", f"paths.root={root}", f"source={logs}"]
     assert run_cli(monkeypatch, logs, root, "profile=test") == 0
-    assert cli.main(["split", *args]) == 0
+    # a handful of short sessions: the test ratios' val and test get no cluster (a degenerate split)
+    assert cli.main(["split", *args, "split.allow_degenerate=true"]) == 0
     (split_dir,) = (root / "split").glob("test-*")
     summary = json.loads((split_dir / "manifest.json").read_text())["summary"]
     sessions = pd.read_parquet(split_dir / "sessions.parquet").set_index("session_id")
