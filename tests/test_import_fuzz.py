@@ -337,3 +337,21 @@ def test_on_error_default_keeps_the_import_key(gnss_dir: Path, tmp_path: Path) -
         for extra in ((), ("importer.on_error=fail",), ("importer.on_error=skip",))
     }
     assert keys[()] == keys[("importer.on_error=fail",)] != keys[("importer.on_error=skip",)]
+
+
+@pytest.mark.parametrize("how", ["corrupt", "mistype"])
+def test_trajdata_damaged_raw_table_inside_is_one_line_from_trajdata(
+    interaction_src: Path, tmp_path: Path, how: str
+) -> None:
+    """Bytes or values trajdata's reader refuses: one line naming the dataset folder (trajdata reads the
+    whole folder at once and does not say which file), never a traceback."""
+    from e2e_scale.importers.trajdata import TrajdataFormat
+    from test_import_trajdata import GEO, LOCATION
+
+    source = copy(interaction_src, tmp_path / "src")
+    damage(source / "val" / f"DR_{LOCATION}_val.csv", how, replace_first(b"\n1.0,1,1,", b"\n1.0,1,x,"))
+    origin = {k.split("=")[0].split(".")[1]: float(k.split("=")[1]) for k in GEO}
+    fmt = TrajdataFormat(dataset="interaction_multi", cache_dir=str(tmp_path / "cache"), **origin)
+    with pytest.raises(UserError) as failed:
+        fmt.units(source)
+    assert str(source) in str(failed.value) and "\n" not in str(failed.value)
