@@ -18,10 +18,28 @@ from typing import Any
 
 import numpy as np
 
+from e2e_scale.errors import UserError
 from e2e_scale.importers.tracks import Track
 
 #: road type / surface of states and sessions the source says nothing about (log contract v2, item 3)
 UNKNOWN = "unknown"
+
+
+#: why a unit could not be converted (the manifest counts quarantined units by these)
+REASONS = ("empty", "truncated", "corrupt", "bad_values", "missing_columns", "unusable", "unreadable")
+
+
+class UnitError(UserError):
+    """One unit of the dataset cannot be converted: the message names its file and what is wrong, ``reason``
+    is one of :data:`REASONS`. ``importer.on_error=skip`` quarantines such a unit and imports the rest; a
+    plain :class:`UserError` (a setting, a missing package) always stops the import."""
+
+    def __init__(self, message: str, reason: str = "unusable") -> None:
+        super().__init__(message)
+        self.reason = reason if reason in REASONS else "unusable"
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # the reason survives a worker's pickle
+        return type(self), (str(self), self.reason)
 
 
 @dataclass(frozen=True)
@@ -84,6 +102,9 @@ class Converted:
     maps: list[MapOut] = field(default_factory=list)
     cameras: list[dict] = field(default_factory=list)
     stats: dict[str, int] = field(default_factory=dict)
+    #: how the unit's source was sampled, where the format measures it (a GNSS trace's fix interval):
+    #: :meth:`Format.review` sums it up for the manifest
+    sampling: dict[str, float] = field(default_factory=dict)
 
     def count(self, what: str, n: int = 1) -> None:
         if n:
@@ -120,6 +141,11 @@ class Format(ABC):
     def dataset_version(self, source: Path) -> str:
         """The dataset's own version where it states one (a release name, a file format version)."""
         return "unstated"
+
+    def review(self, sampling: list[dict[str, Any]]) -> tuple[dict[str, Any], list[str]]:
+        """The units' ``Converted.sampling`` (each with its ``unit``) summed up for the manifest, and the
+        WARNING lines it calls for (input sampled too sparsely for the settings); none by default."""
+        return {}, []
 
     def settings(self) -> dict[str, Any]:
         """The fields that change the output: they enter the import key (``_target_`` does not)."""

@@ -15,8 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, Session, Unit
-from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, clean_times, geodetic_track, split_at_gaps
+from e2e_scale.geo.frames import wgs84_to_local
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, Session, Unit, UnitError
+from e2e_scale.importers.records import last_record_complete
+from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, clean_times, geodetic_track, on_chords, split_at_gaps
 
 ALIASES: dict[str, tuple[str, ...]] = {
     "time_s": ("time_s", "timestamp", "time", "t", "timestamp_s", "utc"),
@@ -30,6 +32,8 @@ SUFFIXES = (".csv", ".parquet")
 UNIX_2000_S = 946_684_800.0
 #: numeric times above this (the year 2920 in seconds) are milliseconds or finer: refused, not guessed
 TOO_LARGE_S = 3e10
+#: a trace losing more than this share of its fixes to ``max_gap_s`` (isolated fixes) is warned about
+MAX_DROPPED = 0.10
 
 
 @dataclass
@@ -41,6 +45,7 @@ class GnssFormat(Format):
     license: str = "as the traces' owner grants (plain files; no dataset licence is implied)"
     time_base: str = "auto"  # auto | unix | relative: how numeric times read (auto: unix above year 2000)
     max_gap_s: float = 5.0  # a dropout longer than this starts a new session [s]
+    chord_beyond_m: float = 50.0  # between fixes further apart than this, states lie on the straight line [m]
     rate_hz: float = NOMINAL_RATE_HZ  # rate the states are resampled to [Hz]
     region: str = UNKNOWN  # region written to sessions.parquet (traces do not say) [name]
     country: str = ""  # ISO 3166-1 alpha-2 of the traces; empty: unknown
@@ -49,8 +54,8 @@ class GnssFormat(Format):
     def check(self) -> None:
         if self.time_base not in ("auto", "unix", "relative"):
             raise UserError(f"format.time_base={self.time_base}: choose auto, unix or relative")
-        if self.max_gap_s <= 0 or self.rate_hz <= 0:
-            raise UserError("format (gnss): need max_gap_s > 0 and rate_hz > 0")
+        if self.max_gap_s <= 0 or self.rate_hz <= 0 or self.chord_beyond_m <= 0:
+            raise UserError("format (gnss): need max_gap_s > 0, rate_hz > 0 and chord_beyond_m > 0")
 
     def units(self, source: Path) -> list[Unit]:
         files = sorted(p for p in source.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
@@ -72,27 +77,34 @@ class GnssFormat(Format):
 
     def convert(self, source: Path, unit: Unit) -> Converted:
         path = source / unit.path
-        df = read_trace(path)
-        cols = resolve_columns(list(df.columns), path)
         conv = Converted()
-        lat = df[cols["lat"]].to_numpy(dtype=float)
-        lon = df[cols["lon"]].to_numpy(dtype=float)
+        df = read_trace(path, conv)
+        cols = resolve_columns(list(df.columns), path)
+        if not len(df):  # a header and no fix: nothing to convert, nothing wrong
+            conv.count("traces_without_fixes")
+            return conv
+        lat = numbers(df[cols["lat"]], path, cols["lat"])
+        lon = numbers(df[cols["lon"]], path, cols["lon"])
         t, absolute = parse_times(df[cols["time_s"]], self.time_base, path)
         bad = ~(np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180))
         conv.count("fixes_without_position", int(bad.sum()))
         t = np.where(bad, np.nan, t)
         order, dropped = clean_times(t)
         conv.count("fixes_repeated_or_untimed", dropped - int(bad.sum()))
-        speed = df[cols["speed_mps"]].to_numpy(float)[order] if "speed_mps" in cols else None
-        course = df[cols["heading"]].to_numpy(float)[order] if "heading" in cols else None
+        optional = {
+            k: numbers(df[cols[k]], path, cols[k])[order] for k in ("speed_mps", "heading") if k in cols
+        }
+        speed, course = optional.get("speed_mps"), optional.get("heading")
         t, lat, lon = t[order], lat[order], lon[order]
         runs = split_at_gaps(t, self.max_gap_s)
         if len(runs) > 1:
             conv.count("gaps_split", len(runs) - 1)
+        kept = 0
         for k, run in enumerate(runs):
             if run.stop - run.start < 2:
                 conv.count("fixes_isolated_by_gaps", run.stop - run.start)
                 continue
+            kept += run.stop - run.start
             track, glat, glon = geodetic_track(
                 t[run],
                 lat[run],
@@ -100,7 +112,11 @@ class GnssFormat(Format):
                 None if course is None else course[run],
                 None if speed is None else speed[run],
                 self.rate_hz,
+                self.chord_beyond_m,
             )
+            x, y = wgs84_to_local(lat[run], lon[run], float(lat[run][0]), float(lon[run][0]))
+            chords = on_chords(t[run] - t[run][0], x, y, track.timestamp_s, self.chord_beyond_m)
+            conv.count("states_on_chords_between_far_fixes", int(chords.sum()))
             conv.sessions.append(
                 Session(
                     session_id=unit.id if len(runs) == 1 else f"{unit.id}-{k}",
@@ -113,7 +129,54 @@ class GnssFormat(Format):
                     road_surface=self.road_surface,
                 )
             )
+        conv.sampling = sampling(t, len(df), kept)
         return conv
+
+    def review(self, sampling: list[dict]) -> tuple[dict, list[str]]:
+        """The traces' fix intervals for the manifest, and one WARNING where traces are sampled more
+        sparsely than ``max_gap_s`` allows or lose more than :data:`MAX_DROPPED` of their fixes."""
+        if not sampling:
+            return {}, []
+        fixes = int(sum(s["fixes"] for s in sampling))
+        dropped = int(sum(s["fixes"] - s["fixes_kept"] for s in sampling))
+        intervals = np.array([s["median_interval_s"] for s in sampling], dtype=float)
+        sparse = [
+            s
+            for s in sampling
+            if s["median_interval_s"] > self.max_gap_s
+            or s["fixes"] - s["fixes_kept"] > MAX_DROPPED * s["fixes"]
+        ]
+        summary = {
+            "traces": len(sampling),
+            "fixes": fixes,
+            "fixes_dropped": dropped,
+            "median_fix_interval_s": round(float(np.nanmedian(intervals)), 3)
+            if np.isfinite(intervals).any()
+            else None,
+            "traces_sparse_for_max_gap_s": len(sparse),
+        }
+        if not sparse:
+            return summary, []
+        typical = float(np.nanmedian([s["median_interval_s"] for s in sparse]))
+        suggest = max(self.max_gap_s * 2, float(np.ceil(3 * typical))) if np.isfinite(typical) else None
+        line = (
+            f"import format=gnss: {len(sparse)} of {len(sampling)} trace(s) are sampled more sparsely than "
+            f"format.max_gap_s={self.max_gap_s:g} s keeps (median fix interval {typical:.3g} s) or lose more "
+            f"than {MAX_DROPPED:.0%} of their fixes; {dropped} of {fixes} fixes dropped in all"
+        )
+        if suggest is not None:
+            line += (
+                f"; to keep them set format.max_gap_s={suggest:g} (docs/data-format.md, low-rate sessions)"
+            )
+        return summary, [line]
+
+
+def sampling(t: np.ndarray, fixes: int, kept: int) -> dict[str, float]:
+    """A trace's sampling: fixes read and kept in sessions, and the median interval of its timed fixes [s]
+    (NaN with fewer than two)."""
+    steps = np.diff(t[np.isfinite(t)])
+    median = float(np.median(steps)) if len(steps) else float("nan")
+    return {"fixes": int(fixes), "fixes_kept": int(kept), "median_interval_s": median}
 
 
 def _utc(unix_s: float):
@@ -122,16 +185,47 @@ def _utc(unix_s: float):
     return pd.Timestamp(round(unix_s * 1e6), unit="us", tz="UTC")
 
 
-def read_trace(path: Path):
-    """A trace file as a DataFrame; one line naming the file when it cannot be read."""
+def read_trace(path: Path, conv: Converted | None = None):
+    """A trace file as a DataFrame; one line naming the file when it cannot be read (empty, cut off
+    mid-record, not CSV or Parquet). A CSV whose last line lacks its newline had that line dropped
+    (counted): a record cut inside its last field still parses, with a wrong number."""
     import pandas as pd
 
+    if path.stat().st_size == 0:
+        raise UnitError(f"import format=gnss: {path} is empty (0 bytes)", "empty")
     try:
         if path.suffix.lower() == ".parquet":
             return pd.read_parquet(path)
-        return pd.read_csv(path)
+        complete = last_record_complete(path, "import format=gnss")
+        df = pd.read_csv(path)
+    except UserError:
+        raise
     except Exception as err:  # a damaged file: name it, never a traceback
-        raise UserError(f"import format=gnss: cannot read {path}: {err}") from None
+        text = " ".join(str(err).split())
+        raise UnitError(f"import format=gnss: cannot read {path}: {text}", "corrupt") from None
+    if not complete:
+        df = df.iloc[:-1]
+        if conv is not None:
+            conv.count("csv_last_lines_without_newline_dropped")
+    return df
+
+
+def numbers(column, path: Path, name: str) -> np.ndarray:
+    """A column as float64 (empty cells NaN); a UnitError naming the first value that is not a number."""
+    import pandas as pd
+
+    if pd.api.types.is_numeric_dtype(column):
+        return column.to_numpy(dtype=float)
+    values = pd.to_numeric(column, errors="coerce")
+    bad = values.isna() & column.notna() & (column.astype(str).str.strip() != "")
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0])
+        raise UnitError(
+            f"import format=gnss: {path}: column {name} holds {column.iloc[row]!r} (row {row + 1}), not a "
+            f"number ({int(bad.sum())} such values)",
+            "bad_values",
+        )
+    return values.to_numpy(dtype=float)
 
 
 def resolve_columns(columns: list[str], path: Path) -> dict[str, str]:
@@ -145,9 +239,10 @@ def resolve_columns(columns: list[str], path: Path) -> dict[str, str]:
                 break
     missing = [f for f in ("time_s", "lat", "lon") if f not in found]
     if missing:
-        raise UserError(
+        raise UnitError(
             f"import format=gnss: {path} has no column for {', '.join(missing)} (columns: "
-            f"{', '.join(columns)}); name them time_s/lat/lon (or timestamp/latitude/longitude)"
+            f"{', '.join(map(str, columns))}); name them time_s/lat/lon (or timestamp/latitude/longitude)",
+            "missing_columns",
         )
     return found
 
@@ -161,17 +256,24 @@ def parse_times(column, time_base: str, path: Path):
         t = column.to_numpy(dtype=float)
         finite = t[np.isfinite(t)]
         if finite.size == 0:
-            raise UserError(f"import format=gnss: {path}: the time column holds no number")
+            raise UnitError(f"import format=gnss: {path}: the time column holds no number", "bad_values")
         if finite.max() > TOO_LARGE_S:
-            raise UserError(
+            raise UnitError(
                 f"import format=gnss: {path}: times up to {finite.max():.3g} look like milli- or "
-                "microseconds; write seconds in the time column"
+                "microseconds; write seconds in the time column",
+                "bad_values",
             )
         return t, time_base == "unix" or (time_base == "auto" and finite.min() > UNIX_2000_S)
+    as_numbers = pd.to_numeric(column, errors="coerce")
+    if as_numbers.notna().sum() * 2 > column.notna().sum():  # numbers and a few that are not: name one
+        return parse_times(pd.Series(numbers(column, path, str(column.name))), time_base, path)
     try:
         stamps = pd.to_datetime(column, utc=True)  # naive strings are read as UTC (docs/importers.md)
     except (ValueError, TypeError) as err:
-        raise UserError(f"import format=gnss: {path}: cannot read the time column as dates ({err})") from None
+        text = " ".join(str(err).split())
+        raise UnitError(
+            f"import format=gnss: {path}: cannot read the time column as dates ({text})", "bad_values"
+        ) from None
     if time_base == "relative":
         raise UserError(f"import format=gnss: {path}: time_base=relative needs a numeric time column")
     seconds = (stamps - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1)

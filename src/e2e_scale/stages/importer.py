@@ -54,13 +54,30 @@ def source_fingerprint(source: Path, fmt: Format) -> str:
 def plan(cfg: DictConfig, source: Path) -> Plan:
     """The dataset's units (trace files, scenarios, logs) in the format's canonical order."""
     from e2e_scale import importers
-    from e2e_scale.importers.writer import ImportTask, merged_stats, run_task, write_log
+    from e2e_scale.importers.writer import (
+        ON_ERROR,
+        ImportTask,
+        merged_stats,
+        quarantine_counts,
+        run_task,
+        write_log,
+    )
 
     fmt = importers.format_of(cfg)
     s = cfg.importer
     if s.workers < 1:
         raise UserError(f"importer.workers={s.workers}: need >= 1 process")
-    units = fmt.units(source)
+    if s.on_error not in ON_ERROR:
+        raise UserError(f"importer.on_error={s.on_error}: choose {' or '.join(ON_ERROR)}")
+    try:
+        units = fmt.units(source)
+    except UserError:
+        raise
+    except Exception as err:  # a listing or index file a reader cannot take: one line, not a traceback
+        log.debug("units of %s", source, exc_info=True)
+        raise UserError(
+            f"import format={fmt.name}: cannot list the units of {source} ({type(err).__name__}: {err})"
+        ) from None
     log.info("import format=%s: %d unit(s) in %s", fmt.name, len(units), source)
 
     def finish(results: list, out: Path) -> BuildResult:
@@ -74,9 +91,20 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
             "source_fingerprint": source_fingerprint(source, fmt),
             "license": fmt.license,
         }
+        skipped = quarantine_counts(results)
         summary = {**provenance, **counts, "units": len(units), "dropped_or_repaired": stats}
-        summary["hours"] = round(float(_hours(out)), 4)
-        return BuildResult(counts={**counts, "units": len(units), **stats}, summary=summary)
+        summary["hours"], summary["hours_moving"] = (round(h, 4) for h in _hours(out))
+        sampling, warnings = fmt.review([s for r in results for s in getattr(r, "sampling", [])])
+        if sampling:
+            summary["sampling"] = sampling
+        for line in warnings:
+            log.warning("%s", line)
+        if warnings:
+            summary["warnings"] = warnings
+        if skipped:  # only where units were left out: a clean import's manifest stays as it was
+            summary["quarantined"] = skipped
+        quarantine = {f"units_quarantined_{k}": v for k, v in skipped.items()}
+        return BuildResult(counts={**counts, "units": len(units), **stats, **quarantine}, summary=summary)
 
     return Plan(
         units=Units(weights=[u.weight for u in units], keys=[u.key for u in units], sizes=[1] * len(units)),
@@ -89,6 +117,7 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
                 bool(s.link_frames),
                 framestore.check_layout(cfg.frames.layout),
                 framestore.shard_bytes_of(cfg.frames.shard_mb),
+                str(s.on_error),
             )
             for span in spans
         ],
@@ -100,10 +129,31 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
     )
 
 
-def _hours(out: Path) -> float:
+def _hours(out: Path) -> tuple[float, float]:
+    """(hours, hours_moving): the sessions' durations, and the time of the states faster than
+    :data:`~e2e_scale.importers.tracks.MOVING_MPS` (docs/data-format.md: a fleet's standing time is not
+    driving), each state standing for the time to the next one."""
+    import numpy as np
     import pandas as pd
+    import pyarrow.parquet as pq
 
-    return float(pd.read_parquet(out / "sessions.parquet", columns=["duration_s"])["duration_s"].sum() / 3600)
+    from e2e_scale.importers.tracks import MOVING_MPS
+
+    hours = (
+        float(pd.read_parquet(out / "sessions.parquet", columns=["duration_s"])["duration_s"].sum()) / 3600
+    )
+    moving_s, last = 0.0, None
+    columns = ["session_id", "timestamp_s", "speed_mps"]
+    for batch in pq.ParquetFile(out / "ego_states.parquet").iter_batches(1 << 20, columns=columns):
+        sid = batch.column(0).to_numpy(zero_copy_only=False)
+        t = batch.column(1).to_numpy()
+        v = batch.column(2).to_numpy()
+        if last is not None:  # the batch's first state closes the previous batch's last
+            sid, t, v = np.r_[last[0], sid], np.r_[last[1], t], np.r_[last[2], v]
+        same = sid[1:] == sid[:-1]
+        moving_s += float((np.diff(t) * ((v[:-1] > MOVING_MPS) & same)).sum())
+        last = (sid[-1:], t[-1:], v[-1:])
+    return hours, moving_s / 3600
 
 
 class ImportReader(Reader):
@@ -136,6 +186,8 @@ class Import(Stage):
         frames = framestore.key_of(cfg.frames.layout, cfg.frames.shard_mb)
         if frames is not None:  # sharded frames; the default layout keeps the keys it had
             subset["frames"] = frames
+        if cfg.importer.get("on_error", "fail") == "skip":  # it may leave units out: another artifact
+            subset["on_error"] = "skip"
         return f"{fmt.name}-{source.name}", subset
 
     def enabled(self, cfg: DictConfig) -> bool:
@@ -156,10 +208,12 @@ class Import(Stage):
             return path
         summary = ImportReader(registry.artifact_for("import", cfg, task_overrides())).summary
         log.info(
-            "import %s: %d sessions, %.2f h, %d states, %d frames, %d maps from %s -> %s; dropped: %s",
+            "import %s: %d sessions, %.2f h (%.2f h moving), %d states, %d frames, %d maps from %s -> %s; "
+            "dropped: %s",
             summary["format"],
             summary["sessions"],
             summary["hours"],
+            summary.get("hours_moving", summary["hours"]),
             summary["ego_states"],
             summary["frames"],
             summary["maps"],
@@ -167,6 +221,13 @@ class Import(Stage):
             path,
             summary["dropped_or_repaired"] or "nothing",
         )
+        if summary.get("quarantined"):
+            log.warning(
+                "import %s: units quarantined (importer.on_error=skip), by reason: %s; listed in %s",
+                summary["format"],
+                summary["quarantined"],
+                path / "quarantined.json",
+            )
         return path
 
 
