@@ -316,9 +316,22 @@ class ClosedLoopConfig:
 
 
 @dataclass
+class PlanDataConfig:
+    targets: dict[str, Any] = field(default_factory=lambda: {"lane_change": -0.05, "turning": -0.05})
+    group: str | None = None
+    current_hours: float | None = None
+    capacity: float | None = None
+    on_unreachable: str = "error"
+    laws_csv: str | None = None
+    clusters_csv: str | None = None
+    figure: bool = True
+
+
+@dataclass
 class PipelineConfig:
     plan: bool = True
     closed_loop: bool = True
+    plan_data: bool = False
     report: bool = True
     budget_s: float | None = None
 
@@ -363,6 +376,7 @@ class Config:
     held_out_frames: HeldOutFramesConfig = field(default_factory=HeldOutFramesConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    plan_data: PlanDataConfig = field(default_factory=PlanDataConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)

@@ -14,6 +14,7 @@ defaults:
   - section/ladder
   - section/label
   - section/fit_laws
+  - section/plan_data
   - section/model
   - section/train
   - section/held_out_frames

@@ -41,6 +41,7 @@ STAGE_MODULES: list[str] = [
     "e2e_scale.stages.evaluate",
     "e2e_scale.stages.train_evaluate",
     "e2e_scale.stages.fit_laws",
+    "e2e_scale.stages.plan_data",
     "e2e_scale.stages.closed_loop",
     "e2e_scale.stages.report",
     "e2e_scale.stages.pipeline",

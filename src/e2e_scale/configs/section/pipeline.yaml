@@ -3,5 +3,6 @@
 pipeline:
   plan: true                   # write the schedule plan (paper Figure 3) [bool]
   closed_loop: true            # drive every trained run in the closed loop for MDBF [bool]
+  plan_data: false             # write the data-collection plan after fit-laws (plan_data.targets; docs/plan-data.md) [bool]
   report: true                 # write <root>/report/report.md and report.html at the end [bool]
   budget_s: null               # size the study to this wall time from a few-second probe of the machine (training/budget.py: fewer closed-loop km, then fewer steps, then a smaller world); null: as configured [s]

@@ -1,0 +1,13 @@
+# @package _global_
+# `e2e-scale plan-data`: hours to drive for per-action FDE targets, at the natural mix and curated by cluster (docs/plan-data.md).
+plan_data:
+  targets:                     # action type -> change of its FDE to reach, relative to the law's value at current_hours: -0.05 or "-5%" [fraction]
+    lane_change: -0.05
+    turning: -0.05
+  group: null                  # fit-laws group whose laws are planned, e.g. rn18-1cam; null: the first of Table 2 [name]
+  current_hours: null          # hours held now, where the targets start from; null: the largest rung fitted (a laws_csv: its current_hours column) [h]
+  capacity: null               # most hours collectable like one cluster, as a multiple of its hours in the train pool; null: unbounded ("collect more like cluster X") [x]
+  on_unreachable: error        # error: a target below a law's floor stops with one line | note: the plan lists it and plans the others
+  laws_csv: null               # a laws table instead of the study's fit-laws (group,scenario,estimator,normaliser,<parameters>[,replicate,current_hours]; e.g. a plan-data laws.csv) [path]
+  clusters_csv: null           # cluster compositions instead of the study's split and labels (cluster,hours,<action type hours>...); null with laws_csv: natural mix only [path]
+  figure: true                 # write figures/plan.png [bool]

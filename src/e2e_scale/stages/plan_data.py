@@ -1,0 +1,211 @@
+"""`e2e-scale plan-data`: from the per-action laws to a data-collection plan (what to drive next, how much).
+
+Input: fit-laws' Table 2 (the chosen law of each action type, its bootstrap replicates refitted from
+fit-laws' points exactly as fit-laws made them) and the action mix of every cluster of the train pool
+(split's sessions and clusters, label's actions); or ``plan_data.laws_csv`` (a laws table, e.g. this
+stage's own ``laws.csv``) and, for the curated plan, ``plan_data.clusters_csv`` (cluster, hours and the
+hours of each action type). Targets: ``plan_data.targets.turning=-0.05`` (or ``-5%``).
+Output: ``plan.csv`` (one row per target: hours at the natural mix and curated, with intervals),
+``gains.csv`` (every action's expected change under the combined plans), ``laws.csv``, ``plan.md`` (a
+plain-language line per target) and ``figures/plan.png``. The algorithm is :mod:`e2e_scale.laws.plan`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from omegaconf import DictConfig
+
+from e2e_scale.errors import UserError
+from e2e_scale.stages import registry
+from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages.contract import Input, Reader, Stage, section
+from e2e_scale.store import Artifact, BuildResult
+
+log = logging.getLogger(__name__)
+
+PLAN_CSV, GAINS_CSV, LAWS_CSV, PLAN_MD, FIGURE = (
+    "plan.csv",
+    "gains.csv",
+    "laws.csv",
+    "plan.md",
+    "figures/plan.png",
+)
+
+
+def _study_laws(cfg: DictConfig) -> bool:
+    return not cfg.plan_data.laws_csv
+
+
+def _study_mix(cfg: DictConfig) -> bool:
+    """The clusters' mix comes from the study's split and labels (not from CSVs, not for a fit-laws CSV)."""
+    p = cfg.plan_data
+    return not (p.laws_csv or p.clusters_csv or cfg.fit_laws.input)
+
+
+def _sha1(path: str) -> str:
+    file = Path(path)
+    if not file.is_file():
+        raise UserError(f"plan_data: {path}: no such file")
+    return hashlib.sha1(file.read_bytes()).hexdigest()[:16]
+
+
+def _laws(cfg: DictConfig) -> tuple[str, dict, pd.DataFrame]:
+    """(group, laws by action type, the points fitted) from fit-laws or ``plan_data.laws_csv``."""
+    from e2e_scale.config import to_container
+    from e2e_scale.laws.plan import laws_from_table
+    from e2e_scale.laws.plan_output import laws_with_replicates
+    from e2e_scale.laws.settings import ProtocolSettings
+
+    p = cfg.plan_data
+    if p.laws_csv:
+        table = pd.read_csv(p.laws_csv)
+        group, laws = laws_from_table(table, p.group)
+        return group, laws, table
+    fit = registry.read("fit-laws", cfg, task_overrides())
+    tables = fit.tables()
+    table2 = tables.get("table2", pd.DataFrame())
+    if table2.empty:
+        raise UserError(f"plan-data: fit-laws artifact {fit.path} has no Table 2 (no law was fitted)")
+    settings = ProtocolSettings.from_mapping(to_container(cfg.fit_laws))
+    group, laws = laws_with_replicates(table2, fit.points(), fit.replicates(), settings, p.group)
+    return group, laws, fit.points()
+
+
+def _mix(cfg: DictConfig, scenarios: list[str]) -> tuple[pd.DataFrame | None, dict]:
+    """Hours per cluster and action type of the train pool (None: no composition) and their descriptions."""
+    from e2e_scale.laws.plan import cluster_mix
+    from e2e_scale.laws.plan_output import describe_clusters
+
+    p = cfg.plan_data
+    if p.clusters_csv:
+        mix = pd.read_csv(p.clusters_csv)
+        missing = [c for c in ("cluster", "hours", *scenarios) if c not in mix.columns]
+        if missing:
+            raise UserError(f"plan_data.clusters_csv={p.clusters_csv}: missing column(s) {missing}")
+        return mix, describe_clusters(pd.DataFrame(), mix)
+    if not _study_mix(cfg):
+        return None, {}
+    overrides = task_overrides()
+    split = registry.read("split", cfg, overrides)
+    sessions = split.sessions()
+    train = sessions.loc[sessions["split"] == "train", "session_id"].tolist()
+    labels = registry.read("label", cfg, overrides).labels(train)
+    mix = cluster_mix(labels, sessions, scenarios)
+    return mix, describe_clusters(split.clusters(), mix)
+
+
+def _json_hours(v: object) -> float | str | None:
+    """Hours for the manifest: rounded, 'infeasible' where the clusters' capacity falls short."""
+    if v is None:
+        return None
+    h = float(v)  # type: ignore[arg-type]
+    return "infeasible" if h == float("inf") else round(h, 1)
+
+
+def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
+    from e2e_scale.config import to_container
+    from e2e_scale.laws.plan import laws_table, parse_target, plan
+    from e2e_scale.laws.plan_output import current_hours, plan_figure, plan_markdown
+    from e2e_scale.laws.tables import csv_ready
+
+    p = cfg.plan_data
+    targets = {str(k): parse_target(str(k), v) for k, v in (to_container(p.targets) or {}).items()}
+    if p.on_unreachable not in ("error", "note"):
+        raise UserError(f"plan_data.on_unreachable={p.on_unreachable}: choose error or note")
+    group, laws, points = _laws(cfg)
+    if p.current_hours is not None:
+        x0 = float(p.current_hours)
+    elif p.laws_csv and "current_hours" in points.columns:
+        x0 = float(points["current_hours"].dropna().max())
+    elif p.laws_csv:
+        raise UserError(
+            "plan_data.laws_csv: give plan_data.current_hours (the hours the laws were fitted up to)"
+        )
+    else:
+        x0 = current_hours(points, group)
+    mix, describe = _mix(cfg, [s for s in laws if s != "all"])
+    level = float(cfg.fit_laws.bootstrap.level)
+    capacity = None if p.capacity is None else float(p.capacity)
+    result = plan(laws, targets, mix, x0, capacity, level, str(p.on_unreachable), "m", describe)
+    result.targets.assign(group=group, current_hours=x0).pipe(csv_ready).to_csv(out / PLAN_CSV, index=False)
+    csv_ready(result.gains).to_csv(out / GAINS_CSV, index=False)
+    laws_table(laws, group).assign(current_hours=x0).to_csv(out / LAWS_CSV, index=False)
+    n_rep = min((law.replicates.shape[0] for law in laws.values()), default=0)
+    (out / PLAN_MD).write_text(plan_markdown(result, group, x0, n_rep, level, mix is not None))
+    figure = plan_figure(laws, result, mix, x0, capacity, out / FIGURE) if p.figure else None
+    for line in result.lines:
+        log.info("plan-data: %s", line)
+    c = result.combined
+    summary: dict[str, Any] = {
+        "group": group,
+        "current_hours": x0,
+        "targets": {k: f"{v:+.1%}" for k, v in targets.items()},
+        "natural_hours": _json_hours(c.get("natural_hours")),
+        "curated_hours": _json_hours(c.get("curated_hours")),
+        "lines": result.lines,
+        "assumption": "untested",
+        "figure": None if figure is None else FIGURE,
+    }
+    return BuildResult(counts={"targets": len(targets), "replicates": n_rep}, summary=summary)
+
+
+class PlanDataReader(Reader):
+    """The data-collection plan: per-target hours, per-action gains, the laws used, plan.md, the figure."""
+
+    def table(self) -> pd.DataFrame:
+        return pd.read_csv(self.path / PLAN_CSV)
+
+    def gains(self) -> pd.DataFrame:
+        try:
+            return pd.read_csv(self.path / GAINS_CSV)
+        except pd.errors.EmptyDataError:
+            return pd.DataFrame()
+
+    def laws(self) -> pd.DataFrame:
+        """The laws planned with, in the format ``plan_data.laws_csv`` reads (replicates included)."""
+        return pd.read_csv(self.path / LAWS_CSV)
+
+    def markdown(self) -> str:
+        return (self.path / PLAN_MD).read_text()
+
+    def figure(self) -> Path | None:
+        path = self.path / FIGURE
+        return path if path.is_file() else None
+
+
+class PlanData(Stage):
+    name = "plan-data"
+    help = "hours to drive for per-action FDE targets: natural mix against curated clusters"
+    inputs = (
+        Input("fit-laws", when=_study_laws),
+        Input("split", when=_study_mix),
+        Input("label", when=_study_mix),
+    )
+    volatile = True  # keyed by fit-laws, which is keyed by which evaluate runs exist
+    optional = True
+    reader = PlanDataReader
+
+    def identity(self, cfg: DictConfig) -> tuple[str, Any]:
+        subset = section(cfg.plan_data)
+        for key in ("laws_csv", "clusters_csv"):
+            if subset.get(key):
+                subset[key] = _sha1(subset[key])
+        subset["bootstrap"] = section(cfg.fit_laws.bootstrap)
+        name = Path(cfg.plan_data.laws_csv).stem if cfg.plan_data.laws_csv else f"{cfg.run_name}-plan"
+        return name, subset
+
+    def enabled(self, cfg: DictConfig) -> bool:
+        return bool(cfg.pipeline.plan_data)
+
+    def run(self, cfg: DictConfig) -> Path:
+        path = run_stage(cfg, self.name, build)
+        log.info("plan-data: %s", path / PLAN_MD)
+        return path
+
+
+STAGE = PlanData()
