@@ -317,7 +317,15 @@ class ClosedLoopConfig:
 
 @dataclass
 class PlanDataConfig:
-    targets: dict[str, Any] = field(default_factory=lambda: {"lane_change": -0.05, "turning": -0.05})
+    targets: dict[str, Any] = field(
+        default_factory=lambda: {
+            "lane_keeping": None,
+            "lane_change": -0.05,
+            "lane_change_left": None,
+            "lane_change_right": None,
+            "turning": -0.05,
+        }
+    )
     group: str | None = None
     current_hours: float | None = None
     capacity: float | None = None

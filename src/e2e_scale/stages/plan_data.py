@@ -114,7 +114,9 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     from e2e_scale.laws.tables import csv_ready
 
     p = cfg.plan_data
-    targets = {str(k): parse_target(str(k), v) for k, v in (to_container(p.targets) or {}).items()}
+    given = to_container(p.targets) or {}
+    # null: an action type not planned
+    targets = {str(k): parse_target(str(k), v) for k, v in given.items() if v is not None}
     if p.on_unreachable not in ("error", "note"):
         raise UserError(f"plan_data.on_unreachable={p.on_unreachable}: choose error or note")
     group, laws, points = _laws(cfg)

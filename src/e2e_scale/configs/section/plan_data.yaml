@@ -1,9 +1,12 @@
 # @package _global_
 # `e2e-scale plan-data`: hours to drive for per-action FDE targets, at the natural mix and curated by cluster (docs/plan-data.md).
 plan_data:
-  targets:                     # action type -> change of its FDE to reach, relative to the law's value at current_hours: -0.05 or "-5%" [fraction]
-    lane_change: -0.05
-    turning: -0.05
+  targets:                     # action type -> change of its FDE to reach, relative to the law's value at current_hours: -0.05 or "-5%"; null: not planned [fraction]
+    lane_keeping: null         # lane keeping (fit-laws' lane_keeping) [fraction]
+    lane_change: -0.05         # both lane changes together [fraction]
+    lane_change_left: null     # left lane changes, where fit-laws fitted them apart [fraction]
+    lane_change_right: null    # right lane changes, where fit-laws fitted them apart [fraction]
+    turning: -0.05             # turns [fraction]
   group: null                  # fit-laws group whose laws are planned, e.g. rn18-1cam; null: the first of Table 2 [name]
   current_hours: null          # hours held now, where the targets start from; null: the largest rung fitted (a laws_csv: its current_hours column) [h]
   capacity: null               # most hours collectable like one cluster, as a multiple of its hours in the train pool; null: unbounded ("collect more like cluster X") [x]

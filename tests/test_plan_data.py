@@ -1,0 +1,230 @@
+"""plan-data: the plan's arithmetic on laws with known parameters (inversions checkable by hand), the
+curated programme, unreachable targets, the CSV input and the stage on a fit-laws artifact."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from e2e_scale.cli import main
+from e2e_scale.errors import UserError
+from e2e_scale.laws import estimators
+from e2e_scale.laws.plan import (
+    Law,
+    cluster_mix,
+    curated_lp,
+    greedy_hours,
+    laws_from_table,
+    laws_table,
+    parse_target,
+    plan,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "fit_laws_ladder.csv"
+
+
+def law(scenario: str, est: str, params: dict[str, float], jitter: float = 0.0, seed: int = 0) -> Law:
+    e = estimators.get(est)
+    theta = e.theta(params)
+    reps = (
+        theta + np.random.default_rng(seed).normal(0.0, jitter, (200, theta.size)) if jitter else theta[None]
+    )
+    return Law(scenario, est, theta, np.repeat(reps, 1, axis=0), 1.0)
+
+
+#: turning: M1 y = 2 x^-0.5; lane keeping: M2 y = 1 + 2 x^-0.5 (floor 1)
+LAWS = {
+    "turning": law("turning", "M1", {"beta": 2.0, "c": -0.5}),
+    "lane_keeping": law("lane_keeping", "M2", {"beta": 2.0, "c": -0.5, "eps_inf": 1.0}),
+}
+#: cluster 0: 10 h, 1 h of turns; cluster 1: 10 h, 5 h of turns (the pool: 30 % turning)
+MIX = pd.DataFrame(
+    {"cluster": [0, 1], "hours": [10.0, 10.0], "turning": [1.0, 5.0], "lane_keeping": [9.0, 5.0]}
+)
+
+
+def test_targets_parse_as_fractions_or_percentages():
+    assert parse_target("turning", "-5%") == pytest.approx(-0.05)
+    assert parse_target("turning", -0.05) == pytest.approx(-0.05)
+    for bad in ("0.05", "-100%", "five", 0.0):
+        with pytest.raises(UserError, match=r"plan_data\.targets\.turning"):
+            parse_target("turning", bad)
+
+
+def test_natural_hours_invert_the_laws_by_hand():
+    # M1: x* = x0 (1 + t)^(1/c) = 20 * 0.95^-2; M2 at x0 = 100: 1 + 2 x^-0.5 = 0.95 * 1.2 -> x = 1 / 0.07^2
+    r = plan(LAWS, {"turning": -0.05}, None, 20.0)
+    assert r.targets.loc[0, "natural_hours"] == pytest.approx(20.0 * 0.95**-2 - 20.0)
+    r = plan(LAWS, {"lane_keeping": -0.05}, None, 100.0)
+    assert r.targets.loc[0, "natural_hours"] == pytest.approx(1.0 / 0.07**2 - 100.0)
+    assert r.targets.loc[0, "current_value"] == pytest.approx(1.2)
+    assert "curated_hours" not in r.targets  # no composition: the natural mix only
+
+
+def test_curated_hours_take_the_turn_rich_cluster_first():
+    need = 0.3 * (20.0 * 0.95**-2 - 20.0)  # turn hours the natural plan adds
+    r = plan(LAWS, {"turning": -0.05}, MIX, 20.0)
+    row = r.targets.iloc[0]
+    assert row["curated_hours"] == pytest.approx(need / 0.5)  # every hour like cluster 1 (50 % turns)
+    assert row["best_cluster"] == 1 and row["pool_share"] == pytest.approx(0.3)
+    # capacity 0.12: 1.2 h like cluster 1 (0.6 h of turns), the rest like cluster 0 (10 % turns)
+    capped = plan(LAWS, {"turning": -0.05}, MIX, 20.0, capacity=0.12).targets.iloc[0]
+    assert capped["curated_hours"] == pytest.approx(1.2 + (need - 0.6) / 0.1)
+    # capacity 0.1: at most 0.6 h of turns exist in both clusters together
+    assert math.isinf(
+        plan(LAWS, {"turning": -0.05}, MIX, 20.0, capacity=0.1).targets.iloc[0]["curated_hours"]
+    )
+    assert "like cluster 1" in r.lines[0] and "at the natural mix" in r.lines[0]
+
+
+def test_greedy_and_linear_programme_agree_and_meet_every_demand():
+    comp = np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
+    cap = np.full(3, np.inf)
+    h = curated_lp(np.array([2.0, 3.0]), comp, cap)
+    assert (
+        h is not None and h.sum() == pytest.approx(5.0) and np.all(comp.T @ h >= np.array([2.0, 3.0]) - 1e-9)
+    )
+    one = curated_lp(np.array([2.0]), comp[:, :1], np.array([1.0, 1.0, 10.0]))
+    assert one.sum() == pytest.approx(
+        greedy_hours(np.array([2.0]), comp[:, 0], np.array([1.0, 1.0, 10.0]))[0]
+    )
+    assert curated_lp(np.array([2.0, 3.0]), comp, np.ones(3)) is None  # 2.5 h of each at most
+
+
+def test_combined_plan_is_no_longer_than_the_longest_natural_target_and_reports_gains():
+    r = plan(LAWS, {"turning": -0.05, "lane_keeping": -0.01}, MIX, 20.0)
+    nat = r.targets["natural_hours"].max()
+    assert r.combined["natural_hours"] == pytest.approx(nat)
+    assert r.combined["curated_hours"] >= r.targets["curated_hours"].max() - 1e-9
+    g = r.gains.set_index("scenario")
+    assert g.loc["turning", "curated_gain"] == pytest.approx(-0.05, abs=1e-6)  # the binding target is met
+    assert g.loc["lane_keeping", "curated_gain"] <= -0.01 + 1e-9
+    assert g.loc["turning", "natural_gain"] <= -0.05 + 1e-9
+
+
+def test_intervals_come_from_the_replicates():
+    exact = plan(LAWS, {"turning": -0.05}, MIX, 20.0).targets.iloc[0]  # one replicate equal to the point
+    assert exact["natural_lo"] == pytest.approx(exact["natural_hours"])
+    noisy = {"turning": law("turning", "M1", {"beta": 2.0, "c": -0.5}, jitter=0.05)}
+    row = plan(noisy, {"turning": -0.05}, MIX, 20.0).targets.iloc[0]
+    assert row["natural_lo"] < row["natural_hours"] < row["natural_hi"]
+    assert row["curated_lo"] < row["curated_hours"] < row["curated_hi"]
+
+
+def test_unreachable_target_is_one_line_naming_action_target_and_floor():
+    # lane keeping at x0 = 100: 1.2, floor 1.0: at most -16.7 %
+    with pytest.raises(UserError, match="unreachable below eps_inf") as err:
+        plan(LAWS, {"lane_keeping": -0.2}, MIX, 100.0)
+    msg = str(err.value)
+    assert "\n" not in msg and "lane_keeping" in msg and "-20.0%" in msg and "levels off at 1 m" in msg
+    assert "-16.7%" in msg
+    noted = plan(LAWS, {"lane_keeping": -0.2, "turning": -0.05}, MIX, 100.0, unreachable="note")
+    assert list(noted.targets["status"]) == ["unreachable", "planned"]
+    with pytest.raises(UserError, match="no fitted law"):
+        plan(LAWS, {"lane_change": -0.05}, MIX, 100.0)
+
+
+def test_laws_table_round_trips_with_replicates():
+    noisy = {"turning": law("turning", "M1", {"beta": 2.0, "c": -0.5}, jitter=0.05)}
+    group, back = laws_from_table(laws_table(noisy, "rn18-1cam"))
+    assert group == "rn18-1cam"
+    np.testing.assert_allclose(back["turning"].theta, noisy["turning"].theta)
+    np.testing.assert_allclose(back["turning"].replicates, noisy["turning"].replicates)
+
+
+def test_cluster_mix_shares_session_hours_by_labelled_actions():
+    sessions = pd.DataFrame(
+        {
+            "session_id": ["a", "b", "c"],
+            "cluster": [0, 0, 1],
+            "split": ["train", "train", "val"],
+            "hours": [1.0, 2.0, 5.0],
+        }
+    )
+    labels = pd.DataFrame(
+        {
+            "session_id": ["a", "a", "a", "a", "b", "b", "c"],
+            "status": ["labelled", "labelled", "labelled", "unlabelled", "labelled", "labelled", "labelled"],
+            "action": ["turn", "lane_keep", "lane_keep", "turn", "lane_change_left", "lane_keep", "turn"],
+        }
+    )
+    mix = cluster_mix(labels, sessions, ["lane_keeping", "lane_change", "turning"]).set_index("cluster")
+    assert list(mix.index) == [0]  # the val session is not in the train pool
+    assert mix.loc[0, "hours"] == pytest.approx(3.0)
+    assert mix.loc[0, "turning"] == pytest.approx(1.0 / 3.0)
+    assert mix.loc[0, "lane_keeping"] == pytest.approx(2.0 / 3.0 + 1.0)
+    assert mix.loc[0, "lane_change"] == pytest.approx(1.0)
+
+
+def test_stage_on_a_laws_csv_and_its_unreachable_error(tmp_path, capsys):
+    laws_csv, clusters_csv = tmp_path / "laws.csv", tmp_path / "clusters.csv"
+    laws_table(LAWS, "team").to_csv(laws_csv, index=False)
+    MIX.to_csv(clusters_csv, index=False)
+    common = [
+        f"plan_data.laws_csv={laws_csv}",
+        f"paths.root={tmp_path / 'out'}",
+        "plan_data.current_hours=20",
+    ]
+    assert (
+        main(
+            [
+                "plan-data",
+                *common,
+                f"plan_data.clusters_csv={clusters_csv}",
+                "plan_data.targets.turning=-5%",
+                "plan_data.targets.lane_change=null",
+            ]
+        )
+        == 0
+    )
+    (art,) = (tmp_path / "out" / "plan-data").glob("laws-*")
+    table = pd.read_csv(art / "plan.csv")
+    assert table.loc[0, "natural_hours"] == pytest.approx(20.0 * 0.95**-2 - 20.0)
+    assert table.loc[0, "curated_hours"] == pytest.approx(0.3 * (20.0 * 0.95**-2 - 20.0) / 0.5)
+    md = (art / "plan.md").read_text()
+    assert "turning -5.0%:" in md and "untested" in md
+    assert (art / "figures" / "plan.png").is_file()
+    capsys.readouterr()
+    code = main(
+        [
+            "plan-data",
+            *common,
+            "plan_data.targets.lane_keeping=-0.9",
+            "plan_data.targets.turning=null",
+            "plan_data.targets.lane_change=null",
+            "plan_data.current_hours=100",
+        ]
+    )
+    assert code == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "unreachable below eps_inf" in err and "lane_keeping" in err
+
+
+@pytest.mark.slow
+def test_stage_on_a_fit_laws_artifact_uses_its_bootstrap(tmp_path):
+    args = [
+        f"fit_laws.input={EXAMPLE}",
+        f"paths.root={tmp_path}",
+        "fit_laws.bootstrap.replicates=20",
+        "fit_laws.figures=false",
+    ]
+    assert main(["fit-laws", *args]) == 0
+    argv = [
+        "plan-data",
+        *args,
+        "plan_data.targets={lane_change: -0.005, turning: -0.02}",
+        "plan_data.current_hours=1024",
+    ]
+    assert main(argv) == 0
+    (art,) = (tmp_path / "plan-data").glob("demo-plan-*")
+    table = pd.read_csv(art / "plan.csv").set_index("scenario")
+    assert (table["natural_lo"] <= table["natural_hours"]).all() and (
+        table["natural_hours"] <= table["natural_hi"]
+    ).all()
+    laws = pd.read_csv(art / "laws.csv")
+    assert laws["replicate"].notna().groupby(laws["scenario"]).sum().min() >= 10  # refitted replicates
