@@ -99,6 +99,7 @@ def test_the_derived_order_is_the_papers(tmp_path):
         "train",
         "evaluate",
         "fit-laws",
+        "plan-data",
         "closed-loop",
         "report",
     ]
