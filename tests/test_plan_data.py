@@ -205,6 +205,36 @@ def test_stage_on_a_laws_csv_and_its_unreachable_error(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "unreachable below eps_inf" in err and "lane_keeping" in err
 
 
+def test_the_report_shows_the_plan_after_the_laws(tmp_path):
+    from e2e_scale import study
+    from e2e_scale.report import Commands
+    from e2e_scale.report.plan_data import plan_data_section
+    from e2e_scale.report.writer import Writer
+
+    laws_csv, clusters_csv = tmp_path / "laws.csv", tmp_path / "clusters.csv"
+    laws_table(LAWS, "team").to_csv(laws_csv, index=False)
+    MIX.to_csv(clusters_csv, index=False)
+    args = [
+        "profile=test",
+        f"paths.root={tmp_path / 'out'}",
+        f"plan_data.laws_csv={laws_csv}",
+        f"plan_data.clusters_csv={clusters_csv}",
+        "plan_data.current_hours=20",
+        "plan_data.targets.lane_change=null",
+    ]
+    assert "plan-data" not in study.load(args).optional  # pipeline.plan_data is off by default
+    found = study.load([*args, "pipeline.plan_data=true"])
+    assert not found.optional["plan-data"].complete
+    assert main(["plan-data", *args]) == 0
+    found = study.load([*args, "pipeline.plan_data=true"])
+    assert found.optional["plan-data"].complete
+    w = Writer(tmp_path / "report", 60, Commands("e2e-scale report", "e2e-scale pipeline"))
+    plan_data_section(w, found)
+    md = w.doc.markdown()
+    assert "Data-collection plan" in md and "turning -5.0%:" in md and "like cluster 1" in md
+    assert "untested" in md and "plan-data-plan.png" in md
+
+
 @pytest.mark.slow
 def test_stage_on_a_fit_laws_artifact_uses_its_bootstrap(tmp_path):
     args = [

@@ -349,6 +349,12 @@ def _find(cfg: DictConfig, overrides: list[str]) -> Study:
         fit = registry.artifact_for("fit-laws", cfg, overrides)
     except UserError as err:  # no evaluate run finished yet: fit-laws cannot even be keyed
         fit_error = str(err)
+    for stage in order:  # optional steps after the laws (plan-data): keyed once fit-laws can be
+        if stage.scope == STUDY and stage.volatile and stage.optional:
+            try:
+                optional[stage.name] = registry.artifact_for(stage.name, cfg, overrides)
+            except UserError as err:
+                notes.append(f"{stage.name} cannot be keyed: {err}")
     return Study(cfg, overrides, data, optional, runs, list(caches.values()), fit, fit_error, notes)
 
 

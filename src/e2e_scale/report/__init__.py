@@ -25,6 +25,7 @@ from e2e_scale.report.data import (
     training_devices,
 )
 from e2e_scale.report.fit import fit_sections
+from e2e_scale.report.plan_data import plan_data_section
 from e2e_scale.report.results import (
     closed_loop_section,
     hardware_section,
@@ -49,6 +50,7 @@ def write(s: Study, out: Path, commands: Commands) -> Doc:
     open_loop_section(w, s, split, int(r.sample_runs))
     scaling_section(w, s, split)
     fit_sections(w, s)
+    plan_data_section(w, s)
     closed_loop_section(w, s, split, int(r.sample_runs))
     closed_loop_diagnosis_section(w, s)
     other_stages_section(w, s)
@@ -57,7 +59,7 @@ def write(s: Study, out: Path, commands: Commands) -> Doc:
 
 
 #: stages whose outputs the sections above show; any other stage of the study gets a section of its own
-SHOWN = {"generate", "validate", "split", "label", "make-splits", "plan"}
+SHOWN = {"generate", "validate", "split", "label", "make-splits", "plan", "plan-data"}
 
 
 def other_stages_section(w: Writer, s: Study) -> None:

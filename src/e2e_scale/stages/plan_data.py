@@ -110,7 +110,7 @@ def _json_hours(v: object) -> float | str | None:
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     from e2e_scale.config import to_container
     from e2e_scale.laws.plan import laws_table, parse_target, plan
-    from e2e_scale.laws.plan_output import current_hours, plan_figure, plan_markdown
+    from e2e_scale.laws.plan_output import UNTESTED, current_hours, plan_figure, plan_markdown
     from e2e_scale.laws.tables import csv_ready
 
     p = cfg.plan_data
@@ -151,6 +151,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
         "curated_hours": _json_hours(c.get("curated_hours")),
         "lines": result.lines,
         "assumption": "untested",
+        "assumption_text": UNTESTED,
         "figure": None if figure is None else FIGURE,
     }
     return BuildResult(counts={"targets": len(targets), "replicates": n_rep}, summary=summary)
