@@ -127,6 +127,8 @@ def test_unreachable_target_is_one_line_naming_action_target_and_floor():
     assert list(noted.targets["status"]) == ["unreachable", "planned"]
     with pytest.raises(UserError, match="no fitted law"):
         plan(LAWS, {"lane_change": -0.05}, MIX, 100.0)
+    noted = plan(LAWS, {"lane_change": -0.05, "turning": -0.05}, MIX, 100.0, unreachable="note")
+    assert list(noted.targets["status"]) == ["no law", "planned"] and "no fitted law" in noted.lines[0]
 
 
 def test_laws_table_round_trips_with_replicates():

@@ -244,20 +244,22 @@ def plan(
     ``mix``: hours per cluster and scenario (:func:`cluster_mix`; None: no cluster composition, the
     curated plan is not made); ``x0``: current total hours [h]; ``capacity``: the most hours collectable
     like one cluster as a multiple of its hours in the pool (None: unbounded); ``unreachable``: ``error``
-    raises a one-line UserError for a target below a law's floor, ``note`` lists it and plans the rest.
+    raises a one-line UserError for a target below a law's floor or without a law, ``note`` lists it and
+    plans the rest.
     """
     if not targets:
         raise UserError("plan_data.targets: no target; give e.g. plan_data.targets.turning=-0.05")
+    missing = {}
     for name in targets:
-        if name not in laws:
-            raise UserError(
-                f"plan_data.targets.{name}: no fitted law for it; laws: {', '.join(sorted(laws)) or 'none'}"
-            )
         if name not in SCENARIO_ACTIONS:
             raise UserError(
                 f"plan_data.targets.{name}: targets name action types ({', '.join(SCENARIO_ACTIONS)}); the "
                 "overall error's hours are fit-laws' extrapolation table"
             )
+        if name not in laws:
+            missing[name] = f"{name}: no fitted law for it (laws: {', '.join(sorted(laws)) or 'none'})"
+            if unreachable == "error":
+                raise UserError(f"plan_data.targets.{missing[name]}")
     describe = dict(describe or {})
     scen = [s for s in laws if s in SCENARIO_ACTIONS]
     comp = cap = share = None
@@ -271,6 +273,10 @@ def plan(
     rows, lines, reached = [], [], {}
     n_rep = min((law.replicates.shape[0] for law in laws.values()), default=0)
     for name, target in targets.items():
+        if name in missing:
+            lines.append(missing[name])
+            rows.append({"scenario": name, "target": target, "status": "no law"})
+            continue
         law = laws[name]
         point, reps = law.required_hours(float(target), x0)
         reps = reps[:n_rep]

@@ -10,7 +10,7 @@ plan_data:
   group: null                  # fit-laws group whose laws are planned, e.g. rn18-1cam; null: the first of Table 2 [name]
   current_hours: null          # hours held now, where the targets start from; null: the largest rung fitted (a laws_csv: its current_hours column) [h]
   capacity: null               # most hours collectable like one cluster, as a multiple of its hours in the train pool; null: unbounded ("collect more like cluster X") [x]
-  on_unreachable: error        # error: a target below a law's floor stops with one line | note: the plan lists it and plans the others
+  on_unreachable: error        # error: a target below a law's floor (or without a law) stops with one line | note: the plan lists it and plans the others
   laws_csv: null               # a laws table instead of the study's fit-laws (group,scenario,estimator,normaliser,<parameters>[,replicate,current_hours]; e.g. a plan-data laws.csv) [path]
   clusters_csv: null           # cluster compositions instead of the study's split and labels (cluster,hours,<action type hours>...); null with laws_csv: natural mix only [path]
   figure: true                 # write figures/plan.png [bool]
