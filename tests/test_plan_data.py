@@ -260,3 +260,37 @@ def test_stage_on_a_fit_laws_artifact_uses_its_bootstrap(tmp_path):
     ).all()
     laws = pd.read_csv(art / "laws.csv")
     assert laws["replicate"].notna().groupby(laws["scenario"]).sum().min() >= 10  # refitted replicates
+
+
+def test_curated_rung_takes_the_turn_richest_train_clusters_first():
+    from e2e_scale.geo.curate import curated_rung, prediction_error, rung_predictions
+
+    sessions = pd.DataFrame(
+        {
+            "session_id": ["a", "b", "c", "d", "e"],
+            "cluster": [0, 0, 1, 1, 2],
+            "split": ["train", "train", "train", "train", "test"],
+            "hours": [1.0, 1.0, 1.0, 1.0, 1.0],
+        }
+    )
+    # cluster 1 turns half the time (session d always), cluster 0 never; the test session always turns
+    labels = pd.DataFrame(
+        {
+            "session_id": ["a", "b", "c", "c", "d", "e"],
+            "status": ["labelled"] * 6,
+            "action": ["lane_keep", "lane_keep", "lane_keep", "lane_keep", "turn", "turn"],
+        }
+    )
+    rung = curated_rung(sessions, labels, "turning", 1.5)
+    assert list(rung["session_id"]) == ["d", "c"]  # the richest cluster first, its richest session first
+    assert rung["turning"].sum() == pytest.approx(1.0) and "e" not in set(rung["session_id"])
+    assert list(curated_rung(sessions, labels, "turning", 1.0)["session_id"]) == ["d"]
+    with pytest.raises(UserError, match="train pool holds 4 h"):
+        curated_rung(sessions, labels, "turning", 5.0)
+    # turning M1 2 x^-0.5, pool share 0.25: 1 h of turns counts as 4 h at the natural mix
+    p = rung_predictions(LAWS["turning"], 2.0, 1.0, 0.25)
+    assert p["own_hours"] == pytest.approx(2.0 * 4.0**-0.5) and p["total_hours"] == pytest.approx(
+        2.0 * 2.0**-0.5
+    )
+    e = prediction_error(np.array([0.9, 1.1]), 1.05)
+    assert e["relative_error"] == pytest.approx(0.05) and e["within_seeds"]
