@@ -294,3 +294,22 @@ def test_curated_rung_takes_the_turn_richest_train_clusters_first():
     )
     e = prediction_error(np.array([0.9, 1.1]), 1.05)
     assert e["relative_error"] == pytest.approx(0.05) and e["within_seeds"]
+
+
+@pytest.mark.slow
+def test_stage_on_the_tiny_study_reads_the_pool_mix_and_the_laws(tmp_path_factory):
+    from _study_helpers import tiny_study_once
+
+    root, args, _ = tiny_study_once(tmp_path_factory)
+    argv = ["plan-data", *args, "plan_data.on_unreachable=note", "plan_data.targets.turning=-1%"]
+    assert main(argv) == 0
+    (art,) = (root / "plan-data").glob("*-plan-*")
+    table = pd.read_csv(art / "plan.csv")
+    assert set(table["scenario"]) == {"lane_change", "turning"}
+    assert set(table["status"]) <= {"planned", "unreachable", "no law"}
+    planned = table[table["status"] == "planned"]
+    if len(planned):  # the study's clusters give the curated plan
+        assert planned["curated_hours"].notna().all()
+    laws = pd.read_csv(art / "laws.csv")
+    assert laws["replicate"].notna().any()  # fit-laws' bootstrap, refitted
+    assert "untested" in (art / "plan.md").read_text()

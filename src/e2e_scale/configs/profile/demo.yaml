@@ -35,7 +35,10 @@ fit_laws:
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, in less time than the default 1000
 pipeline:
+  plan_data: true              # the data-collection plan after the laws: it refits Table 2's bootstrap once, no training [bool]
   budget_s: 900                # size the study to 15 min from a few-second probe of this machine: nothing shrinks where it fits; a slower one drives fewer closed-loop km, then trains fewer steps (decision in the report) [s]
+plan_data:
+  on_unreachable: note         # a default target below a short ladder's law floor is listed in the plan, not fatal to the study
 closed_loop:
   length_km: 1.0               # distance each instance drives [km]: shorter drives save little (the diagnosis does not shrink with them) and widen MDBF's intervals
   instances: 2                 # drives per scenario [count]
