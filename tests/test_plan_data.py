@@ -260,6 +260,13 @@ def test_stage_on_a_fit_laws_artifact_uses_its_bootstrap(tmp_path):
     ).all()
     laws = pd.read_csv(art / "laws.csv")
     assert laws["replicate"].notna().groupby(laws["scenario"]).sum().min() >= 10  # refitted replicates
+    # the same replicates as fit-laws' Table 2: their percentile interval of c is Table 2's
+    from e2e_scale.laws.bootstrap import interval
+
+    table2 = pd.read_csv(next((tmp_path / "fit-laws").glob("*/tables/table2.csv")))
+    row = table2[(table2["group"] == "rn18-1cam") & (table2["scenario"] == "turning")].iloc[0]
+    reps = laws[(laws["scenario"] == "turning") & laws["replicate"].notna()]
+    assert interval(reps["c"].to_numpy(), 0.95) == pytest.approx((row["c_lo"], row["c_hi"]), rel=1e-6)
 
 
 def test_curated_rung_takes_the_turn_richest_train_clusters_first():
