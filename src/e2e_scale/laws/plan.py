@@ -263,6 +263,8 @@ def plan(
     describe = dict(describe or {})
     scen = [s for s in laws if s in SCENARIO_ACTIONS]
     comp = cap = share = None
+    if mix is not None:
+        mix = mix[mix["hours"] > 0].reset_index(drop=True)
     if mix is not None and len(mix) and all(s in mix.columns for s in scen):
         pool = float(mix["hours"].sum())
         share = {s: float(mix[s].sum()) / pool for s in scen}
@@ -271,7 +273,7 @@ def plan(
             np.full(len(mix), np.inf) if capacity is None else float(capacity) * mix["hours"].to_numpy(float)
         )
     rows, lines, reached = [], [], {}
-    n_rep = min((law.replicates.shape[0] for law in laws.values()), default=0)
+    n_rep = min((laws[s].replicates.shape[0] for s in scen), default=0)  # replicate b of every law
     for name, target in targets.items():
         if name in missing:
             lines.append(missing[name])
@@ -319,7 +321,18 @@ def plan(
     return PlanResult(table, gains, combined, lines)
 
 
-def _combined(laws, reached, scen, comp, cap, share, mix, x0, level, n_rep):
+def _combined(
+    laws: Mapping[str, Law],
+    reached: Mapping[str, tuple[float, np.ndarray]],
+    scen: list[str],
+    comp: np.ndarray | None,
+    cap: np.ndarray | None,
+    share: Mapping[str, float] | None,
+    mix: pd.DataFrame | None,
+    x0: float,
+    level: float,
+    n_rep: int,
+) -> tuple[dict[str, object], pd.DataFrame]:
     """Every reachable target at once: natural hours (the largest), the curated LP and each action's
     expected value and gain under both, with replicate intervals."""
     if not reached:
