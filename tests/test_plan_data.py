@@ -196,6 +196,7 @@ def test_stage_on_a_laws_csv_and_its_unreachable_error(tmp_path, capsys):
         [
             "plan-data",
             *common,
+            "plan_data.on_unreachable=error",  # the demo profile (the default) notes it instead
             "plan_data.targets.lane_keeping=-0.9",
             "plan_data.targets.turning=null",
             "plan_data.targets.lane_change=null",

@@ -18,6 +18,7 @@ Arrays and DataFrames in, arrays and DataFrames out: no Hydra, no disk.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -28,6 +29,8 @@ import pandas as pd
 from e2e_scale.errors import UserError
 from e2e_scale.laws import estimators
 from e2e_scale.laws.bootstrap import interval
+
+log = logging.getLogger(__name__)
 
 #: scenario name (as fit-laws' tables name it) -> the label contract's actions it holds
 SCENARIO_ACTIONS: dict[str, tuple[str, ...]] = {
@@ -260,6 +263,7 @@ def plan(
             missing[name] = f"{name}: no fitted law for it (laws: {', '.join(sorted(laws)) or 'none'})"
             if unreachable == "error":
                 raise UserError(f"plan_data.targets.{missing[name]}")
+            log.warning("plan_data.targets.%s", missing[name])
     describe = dict(describe or {})
     scen = [s for s in laws if s in SCENARIO_ACTIONS]
     comp = cap = share = None
@@ -286,6 +290,7 @@ def plan(
             msg = _unreachable(name, float(target), law, x0, unit)
             if unreachable == "error":
                 raise UserError(msg)
+            log.warning("%s", msg)
             lines.append(msg.replace("plan_data.targets.", "", 1))
             rows.append({"scenario": name, "target": target, "status": "unreachable", "floor": law.floor()})
             continue
