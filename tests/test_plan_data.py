@@ -321,3 +321,16 @@ def test_stage_on_the_tiny_study_reads_the_pool_mix_and_the_laws(tmp_path_factor
     laws = pd.read_csv(art / "laws.csv")
     assert laws["replicate"].notna().any()  # fit-laws' bootstrap, refitted
     assert "untested" in (art / "plan.md").read_text()
+
+
+def test_pipeline_switch_puts_plan_data_after_the_laws(tmp_path):
+    from e2e_scale.stages.dag import study_steps
+    from e2e_scale.study import compose
+
+    args = ["profile=test", f"paths.root={tmp_path}"]
+    assert "plan-data" not in [s.stage for s in study_steps(compose(args, "pipeline"), args)]
+    on = [*args, "pipeline.plan_data=true"]
+    stages = [s.stage for s in study_steps(compose(on, "pipeline"), on)]
+    assert stages.index("fit-laws") < stages.index("plan-data") < stages.index("report")
+    demo = compose(["profile=demo", f"paths.root={tmp_path}"], "pipeline")
+    assert demo.pipeline.plan_data and demo.plan_data.on_unreachable == "note"
