@@ -123,6 +123,10 @@ def test_unreachable_target_is_one_line_naming_action_target_and_floor():
     msg = str(err.value)
     assert "\n" not in msg and "lane_keeping" in msg and "-20.0%" in msg and "levels off at 1 m" in msg
     assert "-16.7%" in msg
+    # above the floor, but a law this flat needs more hours than a float holds: out of reach
+    flat = {"turning": law("turning", "M2", {"beta": 1.0, "c": -1e-5, "eps_inf": 1.0})}
+    with pytest.raises(UserError, match="out of reach: the turning law"):
+        plan(flat, {"turning": -0.05}, MIX, 100.0)
     noted = plan(LAWS, {"lane_keeping": -0.2, "turning": -0.05}, MIX, 100.0, unreachable="note")
     assert list(noted.targets["status"]) == ["unreachable", "planned"]
     with pytest.raises(UserError, match="no fitted law"):

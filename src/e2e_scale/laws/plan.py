@@ -223,6 +223,13 @@ def _iv(samples: np.ndarray, level: float) -> tuple[float, float]:
 def _unreachable(name: str, target: float, law: Law, x0: float, unit: str) -> str:
     now = float(law.predict(x0)[0])
     best = law.floor() / now - 1.0
+    if (1.0 + target) * now > law.floor():  # above the floor, but the law flattens beyond any finite hours
+        return (
+            f"plan_data.targets.{name}={target:+.1%}: out of reach: the {name} law ({law.estimator}) falls "
+            f"from {now:.4g} {unit} at {x0:,.4g} h towards {law.floor():.4g} {unit} so slowly that the "
+            "target "
+            "needs more hours than a float holds; choose a smaller reduction"
+        )
     return (
         f"plan_data.targets.{name}={target:+.1%}: unreachable below eps_inf: the {name} law "
         f"({law.estimator}) "
