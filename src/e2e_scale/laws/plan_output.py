@@ -81,8 +81,7 @@ def describe_clusters(clusters: pd.DataFrame, mix: pd.DataFrame) -> dict[object,
     road = [c for c in clusters.columns if str(c).startswith("road_type:")]
     odd = clusters.set_index("cluster")[road] if road and "cluster" in clusters.columns else None
     out = {}
-    for _, row in mix.iterrows():
-        k = row["cluster"]
+    for k, (_, row) in zip(mix["cluster"].tolist(), mix.iterrows(), strict=True):  # the clusters' own type
         shares = ", ".join(f"{row[s] / row['hours']:.0%} {s}" for s in scen if row["hours"] > 0)
         words = shares
         if odd is not None and k in odd.index and odd.loc[k].notna().any():
