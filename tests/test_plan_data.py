@@ -338,3 +338,16 @@ def test_pipeline_switch_puts_plan_data_after_the_laws(tmp_path):
     assert stages.index("fit-laws") < stages.index("plan-data") < stages.index("report")
     demo = compose(["profile=demo", f"paths.root={tmp_path}"], "pipeline")
     assert demo.pipeline.plan_data and demo.plan_data.on_unreachable == "note"
+
+
+def test_clusters_are_described_by_their_mix_and_road_type():
+    from e2e_scale.laws.plan_output import describe_clusters
+
+    clusters = pd.DataFrame(
+        {"cluster": [0, 1], "road_type:urban": [0.8, 0.1], "road_type:motorway": [0.2, 0.9]}
+    )
+    words = describe_clusters(clusters, MIX)
+    assert words == {
+        0: "10% turning, 90% lane_keeping; mostly urban",
+        1: "50% turning, 50% lane_keeping; mostly motorway",
+    }
