@@ -182,6 +182,7 @@ class FitLawsConfig(ProtocolSettings):
     camera_sets: list[str] | None = None
     seeds: list[int] | None = None
     max_hours_by_cameras: dict[str, float] = field(default_factory=dict)
+    backbones_by_cameras: dict[str, list[str]] = field(default_factory=dict)
     split: str = "test"
     figures: bool = True
 

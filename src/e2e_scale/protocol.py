@@ -162,6 +162,78 @@ def _steps_floor_text(v: int) -> str:
     return "none" if not v else f"{v} steps"
 
 
+#: the paper's value where it states none (a row then always shows what this run chose)
+NOT_STATED = "not stated"
+
+
+def _never(a: Any, b: Any) -> bool:
+    """A setting the paper leaves open: whatever this run chose is a choice of ours, shown as a row."""
+    return False
+
+
+def _turn_rule(cfg: DictConfig) -> str:
+    """``label.min_turn_deg < 0`` is the paper's rule; from 0 up, junction lanes and pockets also turn."""
+    deg = float(cfg.label.min_turn_deg)
+    if deg < 0:
+        return "every fork, and only forks"
+    return f"forks turning more than {deg:g}°, plus junction lanes and turn pockets turning that much"
+
+
+def _objective(cfg: DictConfig) -> str:
+    if str(cfg.fit_laws.objective) == "reference":
+        return "log residual of each law's left-hand side; ε∞ ≤ min y − 0.001, ε0 ≥ max y + 0.001"
+    return (
+        "squared log residuals of y; bounds c ∈ [−5, −1e-6] (M3 [1e-6, 5]), ε∞ ∈ [0, max y], "
+        "ε0 − ε∞ ∈ [1e-6, 10] × max y, α ∈ [0.01, 10], γ ∈ [1e-14, 1e4]"
+    )
+
+
+def _simulator(cfg: DictConfig) -> str:
+    name = str(cfg.closed_loop.sim.name)
+    if name == "world":
+        return "own renderer of the synthetic world + kinematic bicycle (`closed_loop/sim=world`)"
+    return f"`closed_loop/sim={name}`"
+
+
+def _scenarios(cfg: DictConfig) -> list[str]:
+    sim = cfg.closed_loop.sim
+    return list(sim.scenarios) if "scenarios" in sim else list(cfg.closed_loop.scenarios)
+
+
+#: the paper's prediction module (§6.1) [parameters]
+PAPER_PREDICTION_PARAMS = 7.2e6
+
+
+def _prediction_params(cfg: DictConfig) -> int:
+    """Parameters of this config's prediction module (action and kinematic MLPs, fusion, MLP_traj)."""
+    from e2e_scale.model.network import Prediction, count_parameters
+    from e2e_scale.training.runtime import model_spec
+
+    return count_parameters(Prediction(model_spec(cfg)))
+
+
+def _params_text(v: float) -> str:
+    if v == PAPER_PREDICTION_PARAMS:
+        return "7.2 M"
+    return f"{v:,.0f} ({100.0 * (v / PAPER_PREDICTION_PARAMS - 1.0):+.1f} % against 7.2 M)"
+
+
+def _grid_runs(cfg: DictConfig) -> int:
+    """Runs of the study's grid per seed: rungs x backbones x camera sets, as ``stages.grid`` builds it."""
+    from e2e_scale.geo.ladder import ladder_sizes
+
+    f = cfg.fit_laws
+    caps = dict(f.max_hours_by_cameras or {})
+    only = {str(k): [str(b) for b in v] for k, v in dict(f.backbones_by_cameras or {}).items()}
+    n = 0
+    for hours in ladder_sizes(float(cfg.ladder.min_hours), float(cfg.ladder.max_hours)):
+        for cams in _camera_sets(cfg):
+            if hours > float(caps.get(cams, math.inf)):
+                continue
+            n += sum(b in only.get(cams, [b]) for b in _backbones(cfg))
+    return n
+
+
 #: the paper's protocol (Naumann et al., "Data Scaling Laws for End-to-End Autonomous Driving", CVPRW 2025)
 PAPER: tuple[Setting, ...] = (
     Setting(
@@ -216,10 +288,11 @@ PAPER: tuple[Setting, ...] = (
         "App. A (Data Curation Procedure): a cluster from the smallest 50 % left",
     ),
     Setting(
-        "smallest turn angle of a fork [deg]",
+        "turn rule",
         ("label.min_turn_deg",),
-        0.0,
-        "§3.3 (Action Labeling): a turn is every fork with several outgoing edges",
+        "every fork, and only forks",
+        "§3.3 (Action Labeling): turning is 'all cases with multiple outgoing longitudinal edges'",
+        value=_turn_rule,
     ),
     Setting(
         "camera image [px]",
@@ -305,7 +378,14 @@ PAPER: tuple[Setting, ...] = (
     Setting(
         "precision", ("train.precision",), "fp32", "App. E (Hyperparameters): FP32; FP16/BF16 were unstable"
     ),
-    Setting("effective batch [samples]", ("train.batch_size",), 1024, "App. E (Hyperparameters)"),
+    Setting(
+        "effective batch [samples]",
+        ("train.batch_size",),
+        NOT_STATED,
+        "App. E (Hyperparameters): the learning rate is given at batch 1024 and scaled linearly; the batch "
+        "trained with is not printed",
+        equal=_never,
+    ),
     Setting(
         "learning rate",
         ("train.base_lr", "train.base_batch"),
@@ -333,15 +413,96 @@ PAPER: tuple[Setting, ...] = (
         "number-of-points study [rungs]",
         ("fit_laws.points_rungs",),
         [5, 6, 7, 8],
-        "App. C (Table 5): M2 on 5 to 8 points",
+        "App. C (Table 4): M2 on 5 to 8 points",
     ),
     Setting("camera comparison rung [h]", ("fit_laws.cameras_rung_hours",), 512.0, "§6.2.3: the 512 h split"),
     Setting("miss threshold of MR [m]", ("evaluate.miss_threshold_m",), 2.0, "§6.1 (Metrics): 2.0 m"),
+    Setting(
+        "runs of the grid per seed",
+        ("fit_laws.backbones", "fit_laws.camera_sets", "fit_laws.backbones_by_cameras"),
+        27,
+        "§6.2: RN18 and RN50 on 16-8192 h (10 + 10), RN18 with 3 cameras on 16-1024 h (7)",
+        value=_grid_runs,
+    ),
+    Setting(
+        "fusion of image, action and kinematic features",
+        (),
+        "F_fused = CrossAttn(F_img, [F_action, F_kin])",
+        "§4.2 (Fusion and Trajectory Prediction)",
+        value=lambda cfg: "F_fused = LayerNorm(F_img + CrossAttn(F_img, [F_action, F_kin]))",
+    ),
+    Setting(
+        "training loss",
+        (),
+        NOT_STATED,
+        "§4-5: no training loss is named",
+        value=lambda cfg: "L1 over waypoints and coordinates [m]",
+        equal=_never,
+    ),
+    Setting(
+        "initialisation",
+        (),
+        NOT_STATED,
+        "§4.1, §6.1: no pretrained weights are named",
+        value=lambda cfg: "random (torchvision weights=None), no pretraining",
+        equal=_never,
+    ),
+    Setting(
+        "prediction module [parameters]",
+        ("model.planner_width", "model.planner_layers", "model.token_dim"),
+        PAPER_PREDICTION_PARAMS,
+        "§6.1 (Model Size): 'The prediction module, containing 7.2 million parameters'",
+        value=_prediction_params,
+        equal=lambda a, b: math.isclose(float(a), float(b), rel_tol=0.005),
+        text=_params_text,
+    ),
+    Setting(
+        "fitting objective and bounds",
+        ("fit_laws.objective",),
+        NOT_STATED,
+        "§5.2: the laws are fitted 'following' Alabdulmohsin et al.; objective and bounds are not printed",
+        value=_objective,
+        equal=_never,
+    ),
+    Setting(
+        "selection tie tolerance [fraction of the lowest validation MSE]",
+        ("fit_laws.tie_tolerance",),
+        NOT_STATED,
+        "App. D: 'Following Occam's Razor, we choose M2 over M4' (M2 and M4 'achieving the lowest MSE')",
+        equal=_never,
+        text=lambda v: v if isinstance(v, str) else f"{100.0 * float(v):g} %",
+    ),
+    Setting(
+        "estimator rule",
+        ("fit_laws.selection",),
+        "select",
+        "§5.2: one estimator, selected on the 1024 and 2048 h validation rungs",
+    ),
+    Setting(
+        "closed-loop simulator",
+        ("closed_loop.sim",),
+        "NVIDIA DRIVE Sim (photorealistic, realistic physics)",
+        "§6.3 (Closed-Loop Evaluation)",
+        value=_simulator,
+        equal=_never,
+    ),
+    Setting(
+        "closed-loop scenarios",
+        ("closed_loop.scenarios",),
+        "two highway scenarios, minimal traffic, lane keeping",
+        "§6.3: 'two highway scenarios with minimal traffic interactions'",
+        value=_scenarios,
+        equal=_never,
+    ),
 )
 
 #: what the paper trained on, for the hardware row (App. E: distributed training)
 PAPER_DEVICE = "GPU"
-PAPER_DEVICE_SECTION = "App. E (Hyperparameters): distributed training (its hardware subsection is empty)"
+PAPER_DEVICE_TEXT = "GPU (8×A100, about 24 h for RN18 on 8192 h)"
+PAPER_DEVICE_SECTION = (
+    "App. E (Training Time and Hardware): 'training a model with the ResNet-18 backbone on the largest data "
+    "split (8192 hours) takes around 24 hours on 8×A-100 GPUs'"
+)
 
 
 def differences(
@@ -364,11 +525,11 @@ def differences(
             keys = ", ".join(f"`{k}`" for k in s.keys)
             rows.append(
                 {
-                    "setting": f"{s.label} ({keys})",
+                    "setting": f"{s.label} ({keys})" if keys else f"{s.label} (code)",
                     "paper": s.text(s.paper),
                     "this run": s.text(mine),
                     "paper section": s.section,
-                    "why": why.get(s.keys[0], ""),
+                    "why": why.get(s.keys[0] if s.keys else s.label, ""),
                 }
             )
     devices = sorted(set(trained_on))
@@ -376,7 +537,7 @@ def differences(
         rows.append(
             {
                 "setting": "training hardware (the machines of the train artifacts)",
-                "paper": PAPER_DEVICE,
+                "paper": PAPER_DEVICE_TEXT,
                 "this run": ", ".join(devices),
                 "paper section": PAPER_DEVICE_SECTION,
                 "why": "",

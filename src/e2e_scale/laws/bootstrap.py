@@ -143,6 +143,11 @@ def bootstrap_fit(
     if spec.replicates <= 0:
         return BootstrapFit(point, np.empty((0, point.estimator.n_params)), np.zeros(0, bool))
     log_y, w = resample(per_seed, point, spec, rng, draws)
+    if point.name == "average":
+        from e2e_scale.laws.averaging import refit_ensemble_batch
+
+        theta, ok = refit_ensemble_batch(point, log_y, w)
+        return BootstrapFit(point, theta, ok)
     if point.objective == "reference" and point.estimator.name in reference.LHS_FORMS:
         theta, ok = reference.refit_reference_batch(point.estimator, point.theta, point.x, log_y, w)
         return BootstrapFit(point, theta, ok)

@@ -27,6 +27,7 @@ from scipy.optimize import minimize
 from e2e_scale.laws import estimators, reference
 from e2e_scale.laws.errors import LawInputError, StartOutcomes
 from e2e_scale.laws.estimators import Estimator
+from e2e_scale.laws.settings import SELECTION_RULES
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,9 @@ class FitResult:
     y: np.ndarray
     diagnostics: FitDiagnostics
     objective: str = "log"
+    #: a rule's record (``fit("select" | "average", ...)``): each candidate's validation scores, the
+    #: weights and the choice; None for a single estimator's fit
+    selection: dict[str, Any] | None = None
 
     @property
     def name(self) -> str:
@@ -151,8 +155,16 @@ def fit(
     max_iter: int = 1000,
     lm_iter: int = 300,
     objective: str = "log",
+    candidates: Sequence[str] = estimators.ESTIMATORS,
+    val_points: int = 2,
+    tie_tolerance: float = 0.01,
 ) -> FitResult:
-    """Fit one scaling law to points (x hours, y metric): the public entry point.
+    """Fit one scaling law to points (x hours, y metric), or a rule over the laws: the public entry point.
+
+    ``estimator`` is a law (``"M1"`` .. ``"M4"``) or a rule: ``"select"`` (the paper's selection: the
+    ``candidates`` fitted on all but the last ``val_points`` points and scored on those, the winner under
+    ``tie_tolerance`` refitted on all) or ``"average"`` (every candidate refitted on all points, averaged
+    in log space with Akaike-style weights from the same validation scores; :mod:`e2e_scale.laws.averaging`).
 
     >>> from e2e_scale.laws import fit
     >>> law = fit("M2", [16, 32, 64, 128, 256, 512], [1.5, 1.3, 1.15, 1.05, 0.98, 0.93])
@@ -165,6 +177,19 @@ def fit(
     the failed starts are listed in ``.diagnostics.failed_starts``. Raises
     :class:`FitFailedError` when no start converges. ``objective="reference"``: see the module docstring.
     """
+    if isinstance(estimator, str) and estimator.lower() in SELECTION_RULES:
+        from e2e_scale.laws.averaging import fit_rule
+
+        return fit_rule(
+            estimator.lower(),
+            x,
+            y,
+            candidates=candidates,
+            val_points=val_points,
+            tie_tolerance=tie_tolerance,
+            objective=objective,
+            weights=weights,
+        )
     est = estimator if isinstance(estimator, Estimator) else estimators.get(estimator)
     t0 = time.perf_counter()
     xs, ys, _counts, dups = clean_points(x, y)

@@ -104,7 +104,8 @@ def write_report(analysis: Analysis, settings: ProtocolSettings, out: Path, meta
         "make-splits; a cluster-grown rung can miss its nominal size), not at the nominal size that names "
         "the rung; the rungs table shows both.",
         "",
-        f"Selection rule: {rule_text(settings.tie_tolerance)}. Rungs are taken by their hours "
+        f"Selection rule: {rule_text(settings.tie_tolerance, settings.selection)}. Rungs are taken by "
+        "their hours "
         f"({', '.join(f'{h:g}' for h in analysis.summary.get('ladder_hours', []))} h), never by position.",
         "",
     ]

@@ -15,6 +15,8 @@ from typing import Any
 #: each law's left-hand side, as Alabdulmohsin et al.'s reference code fits it (docs/fit-laws.md)
 OBJECTIVES = ("log", "reference")
 BOOTSTRAP_METHODS = ("pairs", "residual")
+#: estimator rules: ``select`` one law by the paper's rule; ``average`` all of them (laws/averaging.py)
+SELECTION_RULES = ("select", "average")
 
 
 @dataclass
@@ -35,6 +37,7 @@ class ProtocolSettings:
     objective: str = "log"
     ladder_hours: tuple[float, ...] | None = None
     estimators: tuple[str, ...] = ("M1", "M2", "M3", "M4")
+    selection: str = "select"
     selection_fit_rungs: int = 6
     selection_val_rungs: int = 2
     tie_tolerance: float = 0.01
@@ -80,6 +83,7 @@ class ProtocolSettings:
             self,
             metric=str(self.metric).lower(),
             objective=str(self.objective).lower(),
+            selection=str(self.selection).lower(),
             ladder_hours=None if self.ladder_hours is None else tuple(float(h) for h in self.ladder_hours),
             estimators=tuple(str(e).upper() for e in self.estimators),
             fallback_estimator=str(self.fallback_estimator).upper(),
@@ -105,6 +109,8 @@ class ProtocolSettings:
             self.metrics_estimator,
         ):
             estimators.get(name)
+        if self.selection not in SELECTION_RULES:
+            raise LawInputError(f"selection={self.selection!r}: choose one of {list(SELECTION_RULES)}")
         if self.objective not in OBJECTIVES:
             raise LawInputError(f"objective={self.objective!r}: choose one of {list(OBJECTIVES)}")
         if self.selection_fit_rungs < 3 or self.selection_val_rungs < 1 or self.holdout_fit_rungs < 3:

@@ -103,6 +103,7 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
             }
         )
     if name == "selection":
+        weight = {"weight": df["weight"].map(lambda v: fmt_num(v, 3))} if "weight" in df.columns else {}
         return pd.DataFrame(
             {
                 "group": df["group"],
@@ -113,6 +114,7 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 "RMSLE val": df["rmsle_val"].map(fmt_num),
                 "RMSLE fit": df["rmsle_fit"].map(fmt_num),
                 "chosen": df["chosen"].map(lambda v: "✓" if v else ""),
+                **weight,
                 "status": df["status"],
             }
         )
@@ -129,6 +131,7 @@ def pretty(name: str, df: pd.DataFrame) -> pd.DataFrame:
         )
     if name in ("table2", "table3", "points", "comparison"):
         names = [k for k in ("beta", "c", "eps_inf", "gamma", "eps_0", "alpha") if k in df.columns]
+        names += [k for k in df.columns if k.startswith("w_") and not k.endswith(("_lo", "_hi"))]
         rows = []
         for _, r in df.iterrows():
             base = {"group": r["group"]}

@@ -201,6 +201,11 @@ class FitLaws(Stage):
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         subset = section(cfg.fit_laws, exclude=("input",))
+        # keys added at their default leave the key as it was: the paper's rule, every backbone per camera set
+        if subset.get("selection") == "select":
+            del subset["selection"]
+        if not subset.get("backbones_by_cameras"):
+            subset.pop("backbones_by_cameras", None)
         if cfg.fit_laws.input:
             path = Path(cfg.fit_laws.input).resolve()
             return path.stem, {"input_sha1": file_fingerprint(path), **subset}

@@ -64,7 +64,8 @@ def run_config(
 
 def study_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[RunSpec]:
     """Every rung x backbone x camera set x seed of the study (fit_laws.backbones/camera_sets/seeds;
-    ``fit_laws.max_hours_by_cameras`` caps a camera set's rungs, as the paper's 3 cameras stop at 1024 h)."""
+    ``fit_laws.max_hours_by_cameras`` caps a camera set's rungs, as the paper's 3 cameras stop at 1024 h;
+    ``fit_laws.backbones_by_cameras`` names the backbones a camera set trains: the paper's 3 are RN18's)."""
     from e2e_scale.geo.ladder import ladder_sizes, rung_name
 
     f = cfg.fit_laws
@@ -73,12 +74,14 @@ def study_grid(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[RunSpec]:
     seeds = list(f.seeds) if f.seeds else [int(cfg.train.seed)]
     kept = [o for o in overrides if not o.startswith(RUN_OVERRIDE_PREFIXES)]
     caps = dict(f.max_hours_by_cameras or {})
+    only = {str(k): [str(b) for b in v] for k, v in dict(f.get("backbones_by_cameras") or {}).items()}
     grid = []
     for hours in ladder_sizes(cfg.ladder.min_hours, cfg.ladder.max_hours):
         name = rung_name(hours)
         for backbone in backbones:
             for cameras in camera_sets:
-                if hours > float(caps.get(cameras, math.inf)):
+                capped = hours > float(caps.get(cameras, math.inf))
+                if capped or backbone not in only.get(cameras, [backbone]):
                     continue
                 for seed in seeds:
                     extra = (

@@ -6,19 +6,21 @@ fit_laws:
   camera_sets: null            # ... camera sets [names, e.g. front, three]; null: this config's
   seeds: ${oc.select:seeds,null} # ... training seeds [ints]; the top-level seeds= by default; null: this config's train.seed
   max_hours_by_cameras: {}     # largest rung per camera set, e.g. {three: 1024} (the paper stops 3 cameras there) [h]; absent: the ladder's
+  backbones_by_cameras: {}     # backbones trained with a camera set, e.g. {three: [rn18]} (the paper's 3 cameras: RN18 only) [names]; absent: every backbone
   split: test                  # evaluation split whose metrics are fitted (the geographically disjoint one) [val|test]
-  metric: fde                  # primary metric of selection, Table 1, 2, 5 and the extrapolation [fde|ade|mr]
+  metric: fde                  # primary metric of selection, Table 1, 2, 4 and the extrapolation [fde|ade|mr]
   objective: log               # log: squared log residuals of the metric; reference: Alabdulmohsin et al.'s log residual of each law's left-hand side [log|reference]
   ladder_hours: null           # rungs the protocol counts, smallest first [h]; null: the composed ladder's sizes (study) or every hours value of input=
   estimators: [M1, M2, M3, M4] # estimators compared in the selection and the comparison figure [names]
   selection_fit_rungs: 6       # first rungs of ladder_hours the selection fits on (paper: 16-512 h) [rungs]
   selection_val_rungs: 2       # rungs of ladder_hours after those that score the selection (paper: 1024, 2048 h) [rungs]
+  selection: select            # select: one estimator by the paper's rule; average: M1-M4 averaged, weighted by validation error (docs/laws-averaging.md) [select|average]
   tie_tolerance: 0.01          # lowest validation MSE wins; estimators within this relative margin of it tie, and of those the fewest parameters win (the paper's M2 over M4) [fraction]
   fallback_estimator: M2       # estimator used where the selection cannot run (too few rungs, every fit failed) [name]
   holdout_fit_rungs: 8         # Table 1: rungs the chosen law is refitted on before predicting the rest [rungs]
   improvements_pct: [1.0, 3.0, 5.0]  # FDE improvements over the largest rung to price in hours [%]
   extrapolation_base: fitted   # improvement relative to the law's FDE at the largest rung (fitted) or the observed one [fitted|observed]
-  points_rungs: [5, 6, 7, 8]   # appendix Table 5: numbers of first rungs M2 is fitted on [rungs]
+  points_rungs: [5, 6, 7, 8]   # appendix Table 4: numbers of first rungs M2 is fitted on [rungs]
   points_estimator: M2         # estimator of the number-of-points study [name]
   metrics: [fde, ade, mr]      # Table 3: metrics compared, each divided by its maximum [names]
   metrics_scenario: all        # Table 3: action type whose metrics are compared [scenario]

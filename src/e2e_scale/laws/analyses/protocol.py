@@ -106,7 +106,7 @@ def run(r: Runner) -> Analysis:
         r.out.tables[name] = pd.DataFrame(rs)
     r.out.summary = {
         "groups": summary_groups,
-        "selection_rule": rule_text(r.s.tie_tolerance),
+        "selection_rule": rule_text(r.s.tie_tolerance, r.s.selection),
         "objective": r.s.objective,
         "ladder_hours": [float(h) for h in r.ladder],
         "model_size_reduction_pct": {

@@ -118,8 +118,17 @@ class Runner:
         log.warning("%s", line)
 
     def try_fit(self, est: str, x: np.ndarray, y: np.ndarray, where: str) -> tuple[FitResult | None, str]:
+        s = self.s
         try:
-            res = fitting.fit(est, x, y, objective=self.s.objective)
+            res = fitting.fit(
+                est,
+                x,
+                y,
+                objective=s.objective,
+                candidates=s.estimators,
+                val_points=s.selection_val_rungs,
+                tie_tolerance=s.tie_tolerance,
+            )
         except (FitFailedError, LawInputError) as err:
             return None, str(err)
         if res.diagnostics.duplicates_averaged:
@@ -146,7 +155,7 @@ class Runner:
         row: dict[str, float] = {}
         pb = bf.params() if bf is not None else {}
         params = res.params
-        for k in PARAM_ORDER:
+        for k in (*PARAM_ORDER, *(k for k in params if k not in PARAM_ORDER)):
             if k not in params:
                 continue
             row[k] = params[k]

@@ -3,34 +3,36 @@
 The rule is the paper's: the lowest validation MSE wins; Occam's razor (fewer parameters) decides only
 between estimators that *tie* with it, i.e. whose validation MSE is within ``tie_tolerance`` (relative) of
 the lowest: the paper's M2 over M4. An estimator whose MSE is clearly higher, such as the pure power law M1
-the paper rejects, is never chosen for having fewer parameters.
+the paper rejects, is never chosen for having fewer parameters. With ``selection=average`` the same scores
+show beside the weights ``fit("average", ...)`` gives the same rungs (:mod:`e2e_scale.laws.averaging`),
+and the later steps fit the average instead of one law.
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import numpy as np
 
 from e2e_scale.laws import estimators
 from e2e_scale.laws.analyses.runner import Runner, fmt_rungs
+from e2e_scale.laws.averaging import choose
 from e2e_scale.laws.data import Curve
 
+__all__ = ["choose", "rule_text", "select"]
 
-def rule_text(tie_tolerance: float) -> str:
+
+def rule_text(tie_tolerance: float, selection: str = "select") -> str:
     """The selection rule in one sentence, for the report and the manifest summary."""
+    if selection == "average":
+        return (
+            "every estimator averaged in log space (selection=average), weighted by e^(-n/2), e its mean "
+            "squared log error over the n predictions of the last rungs from the rungs before them "
+            "(Akaike-style; rolling origin), refitted on the rungs each step fits"
+        )
     return (
         "lowest validation MSE of FDE wins; Occam's razor (fewest parameters) only between estimators "
         f"that tie with it (validation MSE within {tie_tolerance:.0%} of the lowest), as the paper "
         "prefers M2 over M4"
     )
-
-
-def choose(scored: list[dict[str, Any]], tie_tolerance: float) -> dict[str, Any]:
-    """The chosen row of ``scored`` (rows with ``mse_val`` and ``n_params``) under the paper's rule."""
-    best = min(float(r["mse_val"]) for r in scored)
-    tied = [r for r in scored if float(r["mse_val"]) <= best * (1.0 + tie_tolerance) + 1e-15]
-    return min(tied, key=lambda r: (r["n_params"], r["mse_val"]))
 
 
 def select(r: Runner, g: str, c: Curve, rows: list[dict]) -> str:
@@ -91,6 +93,17 @@ def select(r: Runner, g: str, c: Curve, rows: list[dict]) -> str:
     if not scored:
         r.skip("selection", where, f"every estimator failed to converge; using the fallback {fb}")
         return fb
+    if s.selection == "average":  # the weights fit("average") gives these rungs (the later steps refit it)
+        avg, err = r.try_fit("average", c.hours[idx], c.values[idx], where)
+        scores = [] if avg is None else avg.selection["scores"]
+        weights = {x["estimator"]: x.get("weight", 0.0) for x in scores}
+        for row in rows[-len(s.estimators) :]:
+            row["weight"] = float(weights.get(row["estimator"], 0.0))
+            row["chosen"] = row["weight"] > 0
+        if avg is None:
+            r.skip("selection", where, f"the average failed: {err}; using the fallback estimator {fb}")
+            return fb
+        return "average"
     pick = choose(scored, s.tie_tolerance)
     pick["chosen"] = True
     return str(pick["estimator"])
