@@ -1,7 +1,7 @@
 """Checks that start from the paper's printed numbers and arrive at other numbers the paper prints.
 
 Every constant below is copied from the paper (Naumann et al., CVPRW 2025): Table 1 (targets, hours),
-Table 3 (M2 on normalised FDE), appendix Table 5 (M2 on 5-8 points, extrapolation loss), §5.1 (m = 2,
+Table 3 (M2 on normalised FDE), appendix Table 4 (M2 on 5-8 points, extrapolation loss), §5.1 (m = 2,
 ℓ = 13) and the appendix's 24 h on 8 A100 for the 8192-h run. Nothing here is fitted to our own output.
 """
 
@@ -22,8 +22,8 @@ LADDER = 16.0 * 2.0 ** np.arange(10)  # the paper's 16 ... 8192 h
 #: Table 1, all actions [M2]: target FDE at 4096 and 8192 h, and the hours the paper's law predicts
 TABLE1_TARGETS = np.array([0.936, 0.912])
 TABLE1_PRED_HOURS = (2593.0, 4793.0)
-#: appendix Table 5: (beta, c, eps_inf) of M2 on the first k points, and its extrapolation loss
-TABLE5 = {
+#: appendix Table 4: (beta, c, eps_inf) of M2 on the first k points, and its extrapolation loss
+TABLE4 = {
     5: ((2.1837, -0.1274, 0.0000), 0.2002),
     6: ((1.9010, -0.3319, 0.7917), 0.0244),
     7: ((1.8594, -0.3133, 0.7663), 0.0338),
@@ -33,6 +33,8 @@ TABLE5 = {
 TABLE3_FDE = {"beta": 1.358, "c": -0.396, "eps_inf": 0.543}
 #: §6.2.1: extra hours over 8192 h for a 1 / 3 / 5 % lower FDE ("approximately", "around", "273,000")
 EXTRA_HOURS = {1.0: 4000.0, 3.0: 29000.0, 5.0: 273000.0}
+#: the measured deviation of Table 3's printed parameters from those hours: +5.56 %, +2.77 %, +5.95 %
+EXTRA_HOURS_DEVIATION = {1.0: 0.0556, 3.0: 0.0277, 5.0: 0.0595}
 
 
 def _m2(params: tuple[float, float, float]) -> np.ndarray:
@@ -41,18 +43,18 @@ def _m2(params: tuple[float, float, float]) -> np.ndarray:
 
 
 def test_table1_hours_from_the_papers_8_point_law():
-    """Table 1 was predicted by the law fitted on 16-2048 h: Table 5's 8-point row."""
-    hours = get("M2").invert(_m2(TABLE5[8][0]), TABLE1_TARGETS)
+    """Table 1 was predicted by the law fitted on 16-2048 h: Table 4's 8-point row."""
+    hours = get("M2").invert(_m2(TABLE4[8][0]), TABLE1_TARGETS)
     # the printed parameters (4 decimals) give 2,600 h and 4,774 h: within 0.5 % of the paper's
     for got, paper in zip(hours, TABLE1_PRED_HOURS, strict=True):
         assert got == pytest.approx(paper, rel=0.005)
     assert np.all(hours < [4096.0, 8192.0])  # the paper's ↓: optimistic
 
 
-@pytest.mark.parametrize("k", sorted(TABLE5))
-def test_table5_loss_column_is_the_rmse_at_the_table1_targets(k):
+@pytest.mark.parametrize("k", sorted(TABLE4))
+def test_table4_loss_column_is_the_rmse_at_the_table1_targets(k):
     """Every row of the loss column is the RMSE of that row's law at 4096 and 8192 h, not the MSE."""
-    params, loss = TABLE5[k]
+    params, loss = TABLE4[k]
     pred = get("M2").predict(_m2(params), np.array([4096.0, 8192.0]))
     assert float(rmse(pred, TABLE1_TARGETS)) == pytest.approx(loss, abs=6e-5)  # 4 printed decimals
     if k == 8:  # the issue's arithmetic: MSE 0.00032, RMSE 0.0179
@@ -62,7 +64,7 @@ def test_table5_loss_column_is_the_rmse_at_the_table1_targets(k):
 
 def test_points_step_reports_the_papers_8_point_loss():
     """The protocol's points step, on a curve through the paper's 8-point law and Table 1's targets."""
-    fde = np.concatenate([get("M2").predict(_m2(TABLE5[8][0]), LADDER[:8]), TABLE1_TARGETS])
+    fde = np.concatenate([get("M2").predict(_m2(TABLE4[8][0]), LADDER[:8]), TABLE1_TARGETS])
     curves, _ = build_curves(validate_points(pd.DataFrame({"hours": LADDER, "value": fde})))
     settings = ProtocolSettings(bootstrap=BootstrapSpec(replicates=0))
     pts = run_protocol(curves, settings, progress=False).tables["points"].set_index("n_points")
@@ -80,6 +82,8 @@ def test_extrapolation_hours_from_table3():
 
     The printed parameters give 4,222 h, 29,802 h and 289,252 h; the paper prints ~4,000, ~29,000 and
     273,000 h (its unrounded parameters are not published; 3 decimals move the 5 % figure by several %).
+    The test states that deviation: each figure is the paper's times (1 + the measured deviation), to
+    0.05 percentage points, so a change in the law's inversion shows even where it stays near the paper.
     """
     m2 = get("M2")
     theta = m2.theta(TABLE3_FDE)
@@ -87,29 +91,32 @@ def test_extrapolation_hours_from_table3():
     pct = np.array(sorted(EXTRA_HOURS))
     extra = m2.invert(theta, base * (1.0 - pct / 100.0)) - 8192.0
     for p, got in zip(pct, extra, strict=True):
-        assert got == pytest.approx(EXTRA_HOURS[p], rel=0.07 if p != 3.0 else 0.03), p
+        # the measured deviation against the paper's printed hours, not a tolerance that swallows it
+        assert got / EXTRA_HOURS[p] - 1.0 == pytest.approx(EXTRA_HOURS_DEVIATION[p], abs=5e-4), p
     assert extra[2] == pytest.approx(289_252, rel=1e-3)  # what the printed parameters give for 5 %
 
 
 def test_figure3_gpu_hours_between_schedules_from_the_papers_epoch_formula():
     """Figure 3 compares the three schedules; from m = 2, ℓ = 13 and the 16-8192 h ladder alone.
 
-    The paper prints no GPU-hours figure for the sweep, so this checks the two numbers it does print (the
-    8192-h run: 2 epochs, 24 h on 8 A100; the 16-h run: m (1 + ℓ - k) = 20 epochs) and that the ratios
-    between schedules follow from its formula whatever the throughput: the sweep costs
-    Σ m (1 + ℓ - k) 2^k = 65,152 epoch-hours under the linear schedule, 20 × 16,368 = 327,360 under
-    constant epochs (5.02×) and 10 × 2 × 8192 = 163,840 under constant compute (2.51×).
+    The paper prints no GPU-hours figure for the sweep and no throughput, so its 24 h on 8 A100 for the
+    8192-h run cannot be derived here without assuming it (a wall-time check would be circular); the
+    checks are the ones its formula decides whatever the throughput: the 16-h run's m (1 + ℓ - k) = 20
+    epochs and the 8192-h run's 2, the sweep's Σ m (1 + ℓ - k) 2^k = 65,152 epoch-hours under the linear
+    schedule against 20 × 16,368 = 327,360 under constant epochs (5.02×) and 10 × 2 × 8192 = 163,840 under
+    constant compute (2.51×), and the linear sweep costing 65,152 / 16,384 = 3.98 times its largest run
+    (with the paper's 24 h × 8 A100: about 764 GPU-hours).
     """
-    m, ell, gpus, wall_h = 2, 13, 8, 24.0
+    m, ell, gpus = 2, 13, 8
     sizes = [2.0**k for k in range(4, ell + 1)]
     linear = sum(m * (1 + ell - k) * 2.0**k for k in range(4, ell + 1))
-    for samples_per_s in (500.0, 2 * 8192 * 36000 / (wall_h * 3600 * gpus)):  # any; the paper's implied
+    assert linear == 65_152
+    for samples_per_s in (500.0, 3_000.0):  # any: the ratios do not depend on it
         plan = schedule.compute_plan(sizes, 36000.0, m, samples_per_s, gpus)
         sweep = plan.groupby("schedule")["gpu_hours"].sum()
         assert sweep["constant_epochs"] / sweep["linear_decreasing"] == pytest.approx(20 * 16368 / linear)
         assert sweep["constant_compute"] / sweep["linear_decreasing"] == pytest.approx(10 * 2 * 8192 / linear)
-        small = plan[(plan.hours == 16) & (plan.schedule == "linear_decreasing")].iloc[0]
-        assert small.epochs == m * (1 + ell - 4) == 20
-    top = plan[(plan.hours == 8192) & (plan.schedule == "linear_decreasing")].iloc[0]
-    assert top.epochs == 2 and top.wall_hours == pytest.approx(wall_h)
-    assert sweep["linear_decreasing"] == pytest.approx(wall_h * gpus * linear / (2 * 8192))  # 763.5 GPU-h
+        runs = plan[plan.schedule == "linear_decreasing"].set_index("hours")
+        assert runs.loc[16.0, "epochs"] == m * (1 + ell - 4) == 20 and runs.loc[8192.0, "epochs"] == 2
+        top = runs.loc[8192.0, "gpu_hours"]
+        assert sweep["linear_decreasing"] / top == pytest.approx(linear / (2 * 8192))

@@ -17,8 +17,8 @@ def _rows(overrides: list[str], trained_on: tuple[str, ...] = ()) -> dict[str, d
 def test_the_reference_holds_the_papers_printed_settings():
     """From the paper's text: lr 0.001 at effective batch 1024, FP32 (appendix E); m = 2 (§5.1); 16-8192 h in
     powers of 2 and 734x270 images at 10 Hz (§3); 96/2/2 (§3.1); H3 resolution 11 (appendix A)."""
-    paper = {s.keys[0]: s.paper for s in protocol.PAPER}
-    assert paper["train.base_lr"][:2] == (0.001, 1024) and paper["train.batch_size"] == 1024
+    paper = {(s.keys or (s.label,))[0]: s.paper for s in protocol.PAPER}
+    assert paper["train.base_lr"][:2] == (0.001, 1024) and paper["train.batch_size"] == protocol.NOT_STATED
     assert paper["train.precision"] == "fp32" and paper["train.base_epochs"] == 2.0
     assert (
         paper["train.min_steps"] == 0 and paper["train.max_steps"] is None and paper["model.prior"] == "none"
@@ -51,7 +51,7 @@ def test_the_demo_profile_says_how_it_departs_from_the_paper():
     lr = rows["train.base_lr"]
     assert lr["paper"] == "0.001 at batch 1024, linear in the batch"
     assert lr["this run"] == "0.001 at batch 64, linear in the batch (lr 0.00025 at batch 16)"
-    assert rows["train.batch_size"]["this run"] == "16" and rows["train.batch_size"]["paper"] == "1024"
+    assert rows["train.batch_size"]["this run"] == "16" and rows["train.batch_size"]["paper"] == "not stated"
     assert rows["model.prior"]["this run"] == "constant_velocity" and rows["model.prior"]["paper"] == "none"
     assert (
         rows["ladder.min_hours"]["this run"] == "0.0625 … 8"
@@ -69,7 +69,6 @@ def test_the_demo_profile_says_how_it_departs_from_the_paper():
 def test_the_paper_profile_keeps_the_papers_settings_and_names_the_hardware():
     rows = _rows(["profile=paper"])
     for key in (
-        "train.batch_size",  # 1024 now, the paper's (it was 64)
         "train.base_lr",
         "train.precision",
         "train.min_steps",
@@ -82,15 +81,24 @@ def test_the_paper_profile_keeps_the_papers_settings_and_names_the_hardware():
         "fit_laws.backbones",
         "fit_laws.camera_sets",
         "fit_laws.max_hours_by_cameras",
+        "label.min_turn_deg",  # every fork a turn, and only forks
+        "fit_laws.backbones_by_cameras",  # ... and the grid's 27 runs
     ):
         assert key not in rows, (key, rows.get(key))
+    # what the paper leaves open or this profile cannot follow is a row, each with its reason
+    assert (
+        rows["train.batch_size"]["paper"] == "not stated" and rows["train.batch_size"]["this run"] == "1024"
+    )
+    assert all(row["why"] for row in rows.values()), [k for k, r in rows.items() if not r["why"]]
     assert rows["source"]["this run"].startswith(
         "synthetic world (8600 h"
     )  # no source=: not the paper's data
     assert "training hardware" not in " ".join(_rows(["profile=paper"], ("GPU", "GPU")))
     cpu = protocol.differences(study.compose(["profile=paper"]), trained_on=["CPU", "GPU"])
     hardware = cpu[cpu["setting"].str.startswith("training hardware")]
-    assert hardware["this run"].tolist() == ["CPU, GPU"] and hardware["paper"].tolist() == ["GPU"]
+    assert hardware["this run"].tolist() == ["CPU, GPU"]
+    assert hardware["paper"].tolist() == ["GPU (8×A100, about 24 h for RN18 on 8192 h)"]
+    assert "24 hours on 8×A-100 GPUs" in hardware["paper section"].iloc[0]
 
 
 def test_overrides_show_up_and_real_logs_drop_the_generators_settings(tmp_path):
@@ -120,3 +128,63 @@ def test_a_profile_gives_its_reason_beside_a_departure():
     assert rows["train.warmup_steps"]["this run"] == "100" and rows["train.warmup_steps"]["why"] == "measured"
     assert rows["train.batch_size"]["why"] == ""  # no reason given: an empty cell, never an invented one
     assert "train.warmup_steps" not in _rows(["profile=paper"])  # the paper's: no warm-up, no row
+
+
+def test_choices_the_paper_states_otherwise_or_not_at_all_are_rows():
+    rows = _rows(["profile=demo"])
+    code = {k.split(" (")[0]: r for k, r in rows.items() if k.endswith("(code)")}
+    assert code["fusion of image, action and kinematic features"]["paper"] == (
+        "F_fused = CrossAttn(F_img, [F_action, F_kin])"
+    )
+    assert "LayerNorm(F_img + CrossAttn" in code["fusion of image, action and kinematic features"]["this run"]
+    assert code["training loss"]["paper"] == "not stated" and code["training loss"]["this run"].startswith(
+        "L1"
+    )
+    assert code["initialisation"]["this run"].startswith("random")
+    assert rows["fit_laws.objective"]["this run"].startswith("squared log residuals of y; bounds")
+    assert rows["fit_laws.tie_tolerance"]["this run"] == "1 %"
+    assert (
+        "DRIVE Sim" in rows["closed_loop.sim"]["paper"]
+        and "kinematic bicycle" in rows["closed_loop.sim"]["this run"]
+    )
+    assert rows["closed_loop.scenarios"]["this run"] == "motorway, rural"
+    assert "two highway scenarios" in rows["closed_loop.scenarios"]["paper"]
+    turn = rows["label.min_turn_deg"]
+    assert (
+        turn["paper"] == "every fork, and only forks"
+        and "junction lanes and turn pockets" in turn["this run"]
+    )
+    assert "label.min_turn_deg" in _rows(["profile=demo", "label.min_turn_deg=0"])  # 0 still adds junctions
+    assert "label.min_turn_deg" not in _rows(["profile=demo", "label.min_turn_deg=-1"])
+    assert (
+        _rows(["profile=demo", "fit_laws.selection=average"])["fit_laws.selection"]["this run"] == "average"
+    )
+    assert "fit_laws.selection" not in rows
+
+
+def test_the_prediction_module_is_counted_from_the_network():
+    """§6.1: 'The prediction module, containing 7.2 million parameters'; ours is counted, not copied."""
+    from e2e_scale.model.network import Prediction, count_parameters
+    from e2e_scale.training.runtime import model_spec
+
+    cfg = study.compose(["profile=paper"])
+    ours = count_parameters(Prediction(model_spec(cfg)))
+    row = _rows(["profile=paper"])["model.planner_width"]
+    assert row["paper"] == "7.2 M" and row["this run"].startswith(f"{ours:,}")
+    assert 1.0 - ours / 7.2e6 == pytest.approx(0.045, abs=0.0005)  # 4.5 % smaller
+    assert "(-4.5 % against 7.2 M)" in row["this run"]
+    assert "model.planner_width" not in _rows(["profile=paper", "model.planner_width=1056"])  # within 0.5 %
+
+
+def test_the_paper_profile_trains_the_papers_27_runs():
+    """RN18 and RN50 on the 10 rungs of 16-8192 h, RN18 with 3 cameras on the 7 of 16-1024 h (§6.2)."""
+    from e2e_scale.stages.grid import study_grid
+
+    grid = study_grid(study.compose(["profile=paper"]))
+    assert len(grid) == 27 and {(r.backbone, r.cameras) for r in grid if r.cameras == "three"} == {
+        ("rn18", "three")
+    }
+    assert max(r.hours for r in grid if r.cameras == "three") == 1024.0
+    rows = _rows(["profile=paper", "fit_laws.backbones_by_cameras.three=[rn18,rn50]"])
+    runs = rows["fit_laws.backbones_by_cameras"]
+    assert runs["this run"] == "34" and runs["paper"] == "27"

@@ -419,7 +419,7 @@ PAPER: tuple[Setting, ...] = (
     Setting("miss threshold of MR [m]", ("evaluate.miss_threshold_m",), 2.0, "§6.1 (Metrics): 2.0 m"),
     Setting(
         "runs of the grid per seed",
-        ("fit_laws.backbones", "fit_laws.camera_sets", "fit_laws.backbones_by_cameras"),
+        ("fit_laws.backbones_by_cameras", "fit_laws.backbones", "fit_laws.camera_sets"),
         27,
         "§6.2: RN18 and RN50 on 16-8192 h (10 + 10), RN18 with 3 cameras on 16-1024 h (7)",
         value=_grid_runs,

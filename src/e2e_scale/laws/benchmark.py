@@ -62,6 +62,8 @@ class LearningCurve:
     source: str  # family or paper
     hours: np.ndarray
     values: np.ndarray
+    family: str = "paper"  # the law that drew it, or paper
+    noise: float = float("nan")  # log-normal noise of its values [sd of ln y]
 
 
 def family_curves(
@@ -78,7 +80,7 @@ def family_curves(
             for sd in noise:
                 for d in range(draws):
                     y = clean * np.exp(rng.normal(0.0, sd, x.size))
-                    out.append(LearningCurve(f"{fam}#{i} noise {sd:g} draw {d}", "family", x, y))
+                    out.append(LearningCurve(f"{fam}#{i} noise {sd:g} draw {d}", "family", x, y, fam, sd))
     return out
 
 
@@ -120,14 +122,17 @@ def run(curves: Sequence[LearningCurve]) -> pd.DataFrame:
     """One row per curve: its name and source, and the held-out RMSLE of every estimator and rule."""
     rows = []
     for c in curves:
-        rows.append({"curve": c.name, "source": c.source, **score_curve(c)})
+        rows.append(
+            {"curve": c.name, "source": c.source, "family": c.family, "noise": c.noise, **score_curve(c)}
+        )
         log.info("%s: %s", c.name, {k: round(v, 4) for k, v in rows[-1].items() if isinstance(v, float)})
     return pd.DataFrame(rows)
 
 
-def summary(table: pd.DataFrame) -> pd.DataFrame:
-    """Mean held-out RMSLE of each estimator and rule, by source and over every curve."""
+def summary(table: pd.DataFrame, by: str = "source") -> pd.DataFrame:
+    """Mean held-out RMSLE of each estimator and rule by ``by`` (source, family or noise), and over all."""
     cols = [*estimators.ESTIMATORS, *RULES]
-    by = table.groupby("source")[cols].mean()
-    by.loc["all curves"] = table[cols].mean()
-    return by
+    out = table.groupby(by)[cols].mean()
+    out.index = out.index.map(str)
+    out.loc["all curves"] = table[cols].mean()
+    return out

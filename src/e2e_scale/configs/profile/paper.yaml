@@ -12,6 +12,8 @@ camera:
   stride: 1                    # every 10 Hz state is a frame [states]
 generate:
   workers: 64                  # worker processes [processes]
+label:
+  min_turn_deg: -1.0           # below 0: every fork is a turn, and only forks (the paper's §3.3 rule) [deg]
 ladder:
   min_hours: 16.0              # smallest training split [h], the paper's
   max_hours: 8192.0            # largest training split [h], the paper's
@@ -22,3 +24,17 @@ fit_laws:
   camera_sets: [front, three]  # 1 and 3 cameras [names]
   max_hours_by_cameras:        # the paper trained 3 cameras up to 1024 h only [h]
     three: 1024.0
+  backbones_by_cameras:        # ... and with the ResNet-18 only (§6.2.3): 10 + 10 + 7 = 27 runs per seed [names]
+    three: [rn18]
+report:
+  protocol_why:                # config key (or the setting, for a choice in code) -> why this profile departs from the paper there [text]
+    source: "the paper's data is internal; the synthetic world stands in (source= runs real logs)"
+    train.batch_size: "the paper prints the learning rate at batch 1024 and its linear rule, not the batch it trained with; 1024 is the batch the rate is given at"
+    fusion of image, action and kinematic features: "the paper's equation shows the cross-attention alone; ours is the transformer's residual block around it (LayerNorm of the sum), kept in every profile so all curves share one network"
+    training loss: "the paper names no loss; L1 on the waypoints in metres is what FDE and ADE measure"
+    initialisation: "the paper names no pretrained weights; random initialisation keeps the data the only source of what the model knows"
+    model.planner_width: "§6.3 names planner head dimensions of 256, 512 and 1024, not the layout that makes 7.2 M; at width 1024 (token 512, 2 layers) ours counts 4.5 % fewer"
+    fit_laws.objective: "the paper fits 'following' Alabdulmohsin et al. without printing objective or bounds; fit_laws.objective=reference is their code's objective"
+    fit_laws.tie_tolerance: "the paper prefers M2 over M4 by Occam's razor when both achieve the lowest MSE, without a margin; 1 % makes 'tie' a number"
+    closed_loop.sim: "DRIVE Sim is not public; the synthetic world's renderer drives the same model on the same world it was trained on"
+    closed_loop.scenarios: "the world has no dedicated highway scenario set; motorway and rural rings are its lane-keeping roads with the least traffic"

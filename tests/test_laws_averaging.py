@@ -1,0 +1,105 @@
+"""The rules over M1-M4: ``fit("select" | "average", x, y)``, the averaged law's intervals, the benchmark."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from e2e_scale.laws import benchmark, fit, get
+from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
+from e2e_scale.laws.averaging import akaike_weights, choose
+from e2e_scale.laws.bootstrap import BootstrapSpec, bootstrap_fit, interval
+from e2e_scale.laws.data import build_curves, validate_points
+from e2e_scale.laws.errors import LawInputError
+from e2e_scale.laws.synthetic import paper_like_points
+
+HOURS = 16.0 * 2.0 ** np.arange(8)
+
+
+def _curve(name: str, params: dict[str, float], noise: float = 0.01, seed: int = 0) -> np.ndarray:
+    est = get(name)
+    clean = est.predict(est.theta(params), HOURS)
+    return clean * np.exp(np.random.default_rng(seed).normal(0.0, noise, HOURS.size))
+
+
+@pytest.fixture(scope="module")
+def m2_average():
+    y = _curve("M2", {"beta": 1.9488, "c": -0.3486, "eps_inf": 0.8103})
+    return y, fit("average", HOURS, y)
+
+
+def test_akaike_weights_follow_the_validation_error():
+    w = akaike_weights(np.array([4e-4, 1e-4, np.nan, 1e-4]), 2)
+    assert w.sum() == pytest.approx(1.0) and w[2] == 0.0  # a failed candidate weighs nothing
+    assert w[1] == pytest.approx(w[3]) and w[0] == pytest.approx(w[1] / 4.0)  # msle^(-n/2), n = 2
+    assert akaike_weights(np.array([1e-4, 4e-4]), 4)[1] == pytest.approx(1.0 / 17.0)  # (1/4)^2 = 1/16
+
+
+def test_average_is_a_law_with_predict_and_invert(m2_average):
+    y, avg = m2_average
+    scores = {r["estimator"]: r for r in avg.selection["scores"]}
+    assert avg.name == "average" and set(avg.params) == {"w_M1", "w_M2", "w_M3", "w_M4"}
+    assert sum(avg.params.values()) == pytest.approx(1.0)
+    assert [scores[k]["weight"] for k in scores] == pytest.approx([avg.params[f"w_{k}"] for k in scores])
+    # the pure power law extrapolates worst on a floored curve: it gets the least weight
+    assert avg.params["w_M1"] == min(avg.params.values()) and avg.params["w_M1"] < 0.05
+    # predict is the weighted log mean of the candidates refitted on every point
+    fits = avg.selection["fits"]
+    x = np.array([100.0, 4096.0])
+    logmix = sum(avg.params[f"w_{k}"] * np.log(f.predict(x)) for k, f in fits.items())
+    assert np.allclose(np.log(avg.predict(x)), logmix, rtol=0, atol=1e-12)
+    assert avg.invert(float(avg.predict(3000.0))) == pytest.approx(3000.0, rel=1e-9)
+    # M1 has no floor, so the average has none; a target near the others' floors is far beyond the data
+    assert avg.floor == 0.0 and avg.invert(0.8) > 1e6 and avg.invert(10.0 * y[0]) < 1.0
+    assert avg.diagnostics.rmsle < 0.02
+
+
+def test_select_is_the_papers_rule_on_the_last_two_points(m2_average):
+    y, avg = m2_average
+    sel = fit("select", HOURS, y)
+    scored = [r for r in sel.selection["scores"] if np.isfinite(r["mse_val"])]
+    assert sel.name == choose(scored, 0.01)["estimator"] == sel.selection["chosen"]
+    alone = fit(sel.name, HOURS, y)
+    assert np.allclose(sel.theta, alone.theta)  # refitted on every point, as the single estimator
+    # the paper's MSE scores are the average's first origin: fitted on 16-512 h, scored on 1024 and 2048 h
+    avg_mse = {r["estimator"]: r["mse_val"] for r in avg.selection["scores"]}
+    assert {r["estimator"]: r["mse_val"] for r in sel.selection["scores"]} == pytest.approx(avg_mse)
+    with pytest.raises(LawInputError, match="needs 3 points to fit and 2 to score"):
+        fit("average", HOURS[:4], y[:4])
+
+
+def test_the_averages_bootstrap_refits_the_weights_too(m2_average):
+    y, avg = m2_average
+    bf = bootstrap_fit(avg, y[None], BootstrapSpec(replicates=40), np.random.default_rng(0))
+    assert bf.n_ok >= 30
+    w = np.stack([bf.params()[f"w_{k}"] for k in ("M1", "M2", "M3", "M4")], axis=1)
+    assert np.allclose(w.sum(axis=1), 1.0) and np.ptp(w[:, 1]) > 0.05  # the choice itself varies
+    hours = avg.estimator.invert(bf.good, np.array([float(avg.predict(4096.0))]))[:, 0]
+    lo, hi = interval(hours, 0.9)
+    assert lo < 4096.0 < hi
+
+
+def test_the_protocol_runs_the_average_and_shows_the_weights():
+    points = paper_like_points(backbones=("rn18",), metrics=("fde",), scenarios=("all",), seed=3)
+    curves, _ = build_curves(validate_points(points))
+    settings = ProtocolSettings(selection="average", bootstrap=BootstrapSpec(replicates=8))
+    out = run_protocol(curves, settings, progress=False)
+    sel = out.tables["selection"]
+    assert sel["weight"].sum() == pytest.approx(1.0) and out.tables["table1"]["estimator"].eq("average").all()
+    t2 = out.tables["table2"]
+    assert t2["estimator"].tolist() == ["average"] and {"w_M2", "w_M2_lo", "w_M2_hi"} <= set(t2.columns)
+    assert out.tables["extrapolation"]["extra_hours"].gt(0).all()
+    assert "averaged in log space" in out.summary["selection_rule"]
+    with pytest.raises(LawInputError, match="selection='best'"):
+        ProtocolSettings(selection="best").check()
+
+
+def test_on_a_small_benchmark_the_average_beats_select_and_always_m4():
+    """Every family's parameter sets at 2 % noise and the paper's curve: the average's held-out RMSLE is at
+    most the better of the paper's selection and always-M4 (benchmarks/fit_laws.py measures the full set,
+    four noise levels)."""
+    curves = benchmark.family_curves(noise=(0.02,), draws=1, seed=1)
+    table = benchmark.run([*curves, *benchmark.paper_curves()])
+    assert len(table) == 10 and table[["select", "average", "always-M4"]].notna().all().all()
+    mean = table[["select", "average", "always-M4"]].mean()
+    assert mean["average"] <= min(mean["select"], mean["always-M4"]), mean.to_dict()
