@@ -287,3 +287,30 @@ def test_study_fit_uses_achieved_hours_and_resamples_the_evaluate_replicates(tmp
     report = (path / "report.md").read_text()
     assert "achieved" in report and "evaluate's own bootstrap" in report
     assert (path / "replicates.parquet").is_file()
+
+
+def test_selection_average_is_its_own_artifact_and_select_keeps_the_key(tmp_path):
+    csv = tmp_path / "avg.csv"
+    hours = 16.0 * 2.0 ** np.arange(10)
+    fde = 0.81 + 1.95 * hours**-0.35
+    pd.DataFrame({"hours": hours, "value": fde}).to_csv(csv, index=False)
+    args = [
+        f"input={csv}",
+        "fit_laws.bootstrap.replicates=0",
+        "fit_laws.figures=false",
+        f"paths.root={tmp_path}",
+    ]
+    assert main(["fit-laws", *args]) == 0
+    assert main(["fit-laws", *args, "fit_laws.selection=select"]) == 0  # the default: the same artifact
+    assert len(list((tmp_path / "fit-laws").glob("avg-*"))) == 1
+    assert main(["fit-laws", *args, "fit_laws.selection=average"]) == 0
+    folders = list((tmp_path / "fit-laws").glob("avg-*"))
+    (path,) = [p for p in folders if "averaged in log space" in (p / "report.md").read_text()]
+    assert len(folders) == 2
+    tables = {
+        name: pd.read_csv(path / "tables" / f"{name}.csv") for name in ("selection", "table2", "table1")
+    }
+    assert tables["selection"]["weight"].sum() == pytest.approx(1.0)
+    assert tables["table2"]["estimator"].tolist() == ["average"] and "w_M2" in tables["table2"]
+    assert set(tables["table1"]["estimator"]) == {"average"}
+    assert "averaged in log space" in (path / "report.md").read_text()

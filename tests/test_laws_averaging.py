@@ -41,16 +41,21 @@ def test_average_is_a_law_with_predict_and_invert(m2_average):
     assert avg.name == "average" and set(avg.params) == {"w_M1", "w_M2", "w_M3", "w_M4"}
     assert sum(avg.params.values()) == pytest.approx(1.0)
     assert [scores[k]["weight"] for k in scores] == pytest.approx([avg.params[f"w_{k}"] for k in scores])
-    # the pure power law extrapolates worst on a floored curve: it gets the least weight
-    assert avg.params["w_M1"] == min(avg.params.values()) and avg.params["w_M1"] < 0.05
+    # the pure power law is M2 at eps_inf = 0 and M3 at gamma -> 0: scored, but left out of the average
+    assert avg.params["w_M1"] == 0.0 and scores["M1"]["status"].startswith("not averaged: a special case")
+    assert np.isfinite(scores["M1"]["mse_val"]) and "M1" not in avg.selection["fits"]
     # predict is the weighted log mean of the candidates refitted on every point
     fits = avg.selection["fits"]
     x = np.array([100.0, 4096.0])
     logmix = sum(avg.params[f"w_{k}"] * np.log(f.predict(x)) for k, f in fits.items())
     assert np.allclose(np.log(avg.predict(x)), logmix, rtol=0, atol=1e-12)
     assert avg.invert(float(avg.predict(3000.0))) == pytest.approx(3000.0, rel=1e-9)
-    # M1 has no floor, so the average has none; a target near the others' floors is far beyond the data
-    assert avg.floor == 0.0 and avg.invert(0.8) > 1e6 and avg.invert(10.0 * y[0]) < 1.0
+    # the floor is the weighted geometric mean of the candidates' floors: below it, unreachable
+    floors = {k: f.floor for k, f in fits.items()}
+    assert avg.floor == pytest.approx(
+        np.exp(sum(avg.params[f"w_{k}"] * np.log(v) for k, v in floors.items()))
+    )
+    assert np.isinf(avg.invert(0.99 * avg.floor)) and avg.invert(10.0 * y[0]) < HOURS[0]
     assert avg.diagnostics.rmsle < 0.02
 
 

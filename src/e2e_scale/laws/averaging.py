@@ -9,14 +9,17 @@ on those (the paper's §5.2 split: fit 16-512 h, score 1024 and 2048 h). Then
 - ``average`` refits every candidate on every point and combines their log predictions,
   ``ln y = sum_k w_k ln y_k(x)``, with Akaike-style weights from the validation errors
   (:func:`akaike_weights`): each candidate's validation log residuals read as Gaussian with the variance
-  they show, so its predictive likelihood is ``msle_k ** (-n_val / 2)``. The result is a ``FitResult``
-  whose estimator is an :class:`Ensemble`, with the same ``predict``, ``invert`` and ``floor``; its
-  bootstrap (:func:`refit_ensemble_batch`) refits every candidate on each replicate, on the validation
-  split and on all points, so the weights are re-derived per replicate and the intervals carry the
-  uncertainty of the choice between laws, not only of each law's parameters.
+  they show, so its predictive likelihood is ``msle_k ** (-n / 2)`` over its n validation predictions
+  (a rolling origin: the first n - 2 points predict the last 2, the first n - 1 the last). A law nested in
+  another candidate (M1, which M2 and M3 contain) is left out of the average (:data:`NESTED_IN`). The
+  result is a ``FitResult`` whose estimator is an :class:`Ensemble`, with ``predict``, ``invert`` and
+  ``floor`` as a single law's; its bootstrap (:func:`refit_ensemble_batch`) refits every candidate on
+  each replicate, at every validation origin and on all points, so the weights are re-derived per
+  replicate and the intervals carry the uncertainty of the choice between laws, not only of each law's
+  parameters.
 
-A log-space average has the smallest floor any weighted candidate allows: with M1 (no floor) weighted, no
-target is unreachable, only far. docs/laws-averaging.md gives the benchmark behind the rule.
+A log-space average's floor is the weighted geometric mean of its candidates' floors.
+docs/laws-averaging.md gives the benchmark behind the rule.
 """
 
 from __future__ import annotations
@@ -38,6 +41,10 @@ VAL_POINTS = 2
 TIE_TOLERANCE = 0.01
 #: bisection bracket of the ensemble's inversion, in ln hours (e^250 h is beyond any reachable target)
 LN_X_RANGE = (-50.0, 250.0)
+#: laws that are special cases of others: M1 is M2 at ε∞ = 0 and M3 at γ -> 0. The average leaves such a
+#: law out when one that contains it is a candidate, so a floorless power law never pulls the average
+#: off the floors the larger laws fit
+NESTED_IN = {"M1": ("M2", "M3")}
 #: validation errors below this (relative to the curve's squared log range) count as this: a perfect
 #: score on two points must not give one candidate infinite weight
 MSLE_FLOOR = 1e-12
@@ -240,7 +247,13 @@ def fit_rule(
         res.selection = info
         return res
     n_err = sum(n - o for o in starts)
-    wts = akaike_weights(np.array([r["msle_val"] for r in rows]), n_err)
+    names = [e.name for e in comps]
+    for r in rows:
+        inside = [m for m in NESTED_IN.get(r["estimator"], ()) if m in names]
+        if inside:
+            r["status"] = f"not averaged: a special case of {' and '.join(inside)}"
+    msle = [np.inf if str(r.get("status", "")).startswith("not averaged") else r["msle_val"] for r in rows]
+    wts = akaike_weights(np.array(msle), n_err)
     full: list[Any] = []
     for k, est in enumerate(comps):
         fitted = None
