@@ -23,6 +23,19 @@ from typing import Any
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.protocol_choices import (
+    NOT_STATED,
+    PAPER_PREDICTION_PARAMS,
+    grid_runs,
+    never,
+    objective,
+    params_text,
+    prediction_params,
+    scenarios,
+    simulator,
+    turn_rule,
+)
+
 #: columns of :func:`differences`
 COLUMNS = ("setting", "paper", "this run", "paper section", "why")
 _MISSING = object()
@@ -162,78 +175,6 @@ def _steps_floor_text(v: int) -> str:
     return "none" if not v else f"{v} steps"
 
 
-#: the paper's value where it states none (a row then always shows what this run chose)
-NOT_STATED = "not stated"
-
-
-def _never(a: Any, b: Any) -> bool:
-    """A setting the paper leaves open: whatever this run chose is a choice of ours, shown as a row."""
-    return False
-
-
-def _turn_rule(cfg: DictConfig) -> str:
-    """``label.min_turn_deg < 0`` is the paper's rule; from 0 up, junction lanes and pockets also turn."""
-    deg = float(cfg.label.min_turn_deg)
-    if deg < 0:
-        return "every fork, and only forks"
-    return f"forks turning more than {deg:g}°, plus junction lanes and turn pockets turning that much"
-
-
-def _objective(cfg: DictConfig) -> str:
-    if str(cfg.fit_laws.objective) == "reference":
-        return "log residual of each law's left-hand side; ε∞ ≤ min y − 0.001, ε0 ≥ max y + 0.001"
-    return (
-        "squared log residuals of y; bounds c ∈ [−5, −1e-6] (M3 [1e-6, 5]), ε∞ ∈ [0, max y], "
-        "ε0 − ε∞ ∈ [1e-6, 10] × max y, α ∈ [0.01, 10], γ ∈ [1e-14, 1e4]"
-    )
-
-
-def _simulator(cfg: DictConfig) -> str:
-    name = str(cfg.closed_loop.sim.name)
-    if name == "world":
-        return "own renderer of the synthetic world + kinematic bicycle (`closed_loop/sim=world`)"
-    return f"`closed_loop/sim={name}`"
-
-
-def _scenarios(cfg: DictConfig) -> list[str]:
-    sim = cfg.closed_loop.sim
-    return list(sim.scenarios) if "scenarios" in sim else list(cfg.closed_loop.scenarios)
-
-
-#: the paper's prediction module (§6.1) [parameters]
-PAPER_PREDICTION_PARAMS = 7.2e6
-
-
-def _prediction_params(cfg: DictConfig) -> int:
-    """Parameters of this config's prediction module (action and kinematic MLPs, fusion, MLP_traj)."""
-    from e2e_scale.model.network import Prediction, count_parameters
-    from e2e_scale.training.runtime import model_spec
-
-    return count_parameters(Prediction(model_spec(cfg)))
-
-
-def _params_text(v: float) -> str:
-    if v == PAPER_PREDICTION_PARAMS:
-        return "7.2 M"
-    return f"{v:,.0f} ({100.0 * (v / PAPER_PREDICTION_PARAMS - 1.0):+.1f} % against 7.2 M)"
-
-
-def _grid_runs(cfg: DictConfig) -> int:
-    """Runs of the study's grid per seed: rungs x backbones x camera sets, as ``stages.grid`` builds it."""
-    from e2e_scale.geo.ladder import ladder_sizes
-
-    f = cfg.fit_laws
-    caps = dict(f.max_hours_by_cameras or {})
-    only = {str(k): [str(b) for b in v] for k, v in dict(f.backbones_by_cameras or {}).items()}
-    n = 0
-    for hours in ladder_sizes(float(cfg.ladder.min_hours), float(cfg.ladder.max_hours)):
-        for cams in _camera_sets(cfg):
-            if hours > float(caps.get(cams, math.inf)):
-                continue
-            n += sum(b in only.get(cams, [b]) for b in _backbones(cfg))
-    return n
-
-
 #: the paper's protocol (Naumann et al., "Data Scaling Laws for End-to-End Autonomous Driving", CVPRW 2025)
 PAPER: tuple[Setting, ...] = (
     Setting(
@@ -292,7 +233,7 @@ PAPER: tuple[Setting, ...] = (
         ("label.min_turn_deg",),
         "every fork, and only forks",
         "§3.3 (Action Labeling): turning is 'all cases with multiple outgoing longitudinal edges'",
-        value=_turn_rule,
+        value=turn_rule,
     ),
     Setting(
         "camera image [px]",
@@ -384,7 +325,7 @@ PAPER: tuple[Setting, ...] = (
         NOT_STATED,
         "App. E (Hyperparameters): the learning rate is given at batch 1024 and scaled linearly; the batch "
         "trained with is not printed",
-        equal=_never,
+        equal=never,
     ),
     Setting(
         "learning rate",
@@ -422,7 +363,7 @@ PAPER: tuple[Setting, ...] = (
         ("fit_laws.backbones_by_cameras", "fit_laws.backbones", "fit_laws.camera_sets"),
         27,
         "§6.2: RN18 and RN50 on 16-8192 h (10 + 10), RN18 with 3 cameras on 16-1024 h (7)",
-        value=_grid_runs,
+        value=grid_runs,
     ),
     Setting(
         "fusion of image, action and kinematic features",
@@ -437,7 +378,7 @@ PAPER: tuple[Setting, ...] = (
         NOT_STATED,
         "§4-5: no training loss is named",
         value=lambda cfg: "L1 over waypoints and coordinates [m]",
-        equal=_never,
+        equal=never,
     ),
     Setting(
         "initialisation",
@@ -445,31 +386,31 @@ PAPER: tuple[Setting, ...] = (
         NOT_STATED,
         "§4.1, §6.1: no pretrained weights are named",
         value=lambda cfg: "random (torchvision weights=None), no pretraining",
-        equal=_never,
+        equal=never,
     ),
     Setting(
         "prediction module [parameters]",
         ("model.planner_width", "model.planner_layers", "model.token_dim"),
         PAPER_PREDICTION_PARAMS,
         "§6.1 (Model Size): 'The prediction module, containing 7.2 million parameters'",
-        value=_prediction_params,
+        value=prediction_params,
         equal=lambda a, b: math.isclose(float(a), float(b), rel_tol=0.005),
-        text=_params_text,
+        text=params_text,
     ),
     Setting(
         "fitting objective and bounds",
         ("fit_laws.objective",),
         NOT_STATED,
         "§5.2: the laws are fitted 'following' Alabdulmohsin et al.; objective and bounds are not printed",
-        value=_objective,
-        equal=_never,
+        value=objective,
+        equal=never,
     ),
     Setting(
         "selection tie tolerance [fraction of the lowest validation MSE]",
         ("fit_laws.tie_tolerance",),
         NOT_STATED,
         "App. D: 'Following Occam's Razor, we choose M2 over M4' (M2 and M4 'achieving the lowest MSE')",
-        equal=_never,
+        equal=never,
         text=lambda v: v if isinstance(v, str) else f"{100.0 * float(v):g} %",
     ),
     Setting(
@@ -483,16 +424,16 @@ PAPER: tuple[Setting, ...] = (
         ("closed_loop.sim",),
         "NVIDIA DRIVE Sim (photorealistic, realistic physics)",
         "§6.3 (Closed-Loop Evaluation)",
-        value=_simulator,
-        equal=_never,
+        value=simulator,
+        equal=never,
     ),
     Setting(
         "closed-loop scenarios",
         ("closed_loop.scenarios",),
         "two highway scenarios, minimal traffic, lane keeping",
         "§6.3: 'two highway scenarios with minimal traffic interactions'",
-        value=_scenarios,
-        equal=_never,
+        value=scenarios,
+        equal=never,
     ),
 )
 

@@ -32,7 +32,7 @@ SECTIONS = (
     ("extrapolation", "5. Extrapolation beyond the data: extra hours for an FDE improvement"),
     (
         "points",
-        "6. Number of points (appendix Table 5): M2 on the first k rungs, RMSE on the rest",
+        "6. Number of points (appendix Table 4): M2 on the first k rungs, RMSE on the rest",
     ),
     (
         "model_size",

@@ -2,7 +2,7 @@
 
 One module per step: :mod:`.selection` (fit the first 6 rungs, score the next 2), :mod:`.holdout`
 (Table 1), :mod:`.table2`, :mod:`.metrics` (Table 3), :mod:`.extrapolation`, :mod:`.points` (appendix
-Table 5), :mod:`.model_size`, :mod:`.cameras`, :mod:`.comparison`; :mod:`.runner` holds their shared state
+Table 4), :mod:`.model_size`, :mod:`.cameras`, :mod:`.comparison`; :mod:`.runner` holds their shared state
 and :mod:`.protocol` runs them in order. Rungs are indexed by the ladder's hours, never by position in a
 curve, so a missing run is named instead of shifting the protocol to other sizes.
 """

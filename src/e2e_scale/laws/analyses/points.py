@@ -1,4 +1,4 @@
-"""Step 6, number of points (appendix Table 5): M2 on the first k rungs, extrapolation RMSE on held-out rungs.
+"""Step 6, number of points (appendix Table 4): M2 on the first k rungs, extrapolation RMSE on held-out rungs.
 
 The loss is the paper's: the root mean squared error of FDE on the same held-out rungs for every k, those
 after the largest k (the paper's 4096 and 8192 h, its Table 1 targets): the paper's parameters give exactly
