@@ -99,12 +99,38 @@ def test_the_protocol_runs_the_average_and_shows_the_weights():
         ProtocolSettings(selection="best").check()
 
 
-def test_on_a_small_benchmark_the_average_beats_select_and_always_m4():
-    """Every family's parameter sets at 2 % noise and the paper's curve: the average's held-out RMSLE is at
-    most the better of the paper's selection and always-M4 (benchmarks/fit_laws.py measures the full set,
-    four noise levels)."""
-    curves = benchmark.family_curves(noise=(0.02,), draws=1, seed=1)
-    table = benchmark.run([*curves, *benchmark.paper_curves()])
-    assert len(table) == 10 and table[["select", "average", "always-M4"]].notna().all().all()
+def test_the_benchmark_scores_each_rule_by_the_estimators_it_uses():
+    """Two curves: select scores as the estimator it chose, always-M4 as M4, the average at most as its
+    worst weighted candidate (RMSLE is convex in the log prediction); on the paper's curve, M2 recovers
+    Table 4's 8-point law, whose log error at Table 1's measured FDE is computed here independently."""
+    (m2,) = [
+        c
+        for c in benchmark.family_curves(noise=(0.01,), draws=1, seed=2, families=("M2",))
+        if "#0 " in c.name
+    ]
+    (paper,) = benchmark.paper_curves()
+    table = benchmark.run([m2, paper]).set_index("curve")
+    for c in (m2, paper):
+        row = table.loc[c.name]
+        sel = fit("select", c.hours[:8], c.values[:8])
+        avg = fit("average", c.hours[:8], c.values[:8])
+        assert row["select"] == pytest.approx(row[sel.name]) and row["always-M4"] == row["M4"]
+        used = [k for k, w in avg.params.items() if w > 0]
+        assert row["average"] <= max(row[k.removeprefix("w_")] for k in used) + 1e-12
+    law = get("M2").predict(get("M2").theta(benchmark.PAPER_M2_8), np.array([4096.0, 8192.0]))
+    paper_m2 = float(np.sqrt(np.mean(np.log(law / np.array([0.936, 0.912])) ** 2)))
+    assert table.loc[paper.name, "M2"] == pytest.approx(paper_m2, rel=1e-3) and paper_m2 == pytest.approx(
+        0.0196, abs=1e-4
+    )
+
+
+@pytest.mark.slow
+def test_on_a_benchmark_the_average_beats_select_and_always_m4():
+    """Every family's parameter sets at the four noise levels, one draw each, and the paper's curve (37
+    curves): the average's mean held-out RMSLE is at most the better of the paper's selection and
+    always-M4. Fewer curves decide nothing: on 9 to 19 the winner varies with the draw
+    (benchmarks/fit_laws.py measures 109 per seed)."""
+    table = benchmark.run([*benchmark.family_curves(draws=1, seed=2), *benchmark.paper_curves()])
+    assert len(table) == 37 and table[["select", "average", "always-M4"]].notna().all().all()
     mean = table[["select", "average", "always-M4"]].mean()
     assert mean["average"] <= min(mean["select"], mean["always-M4"]), mean.to_dict()

@@ -24,9 +24,10 @@ def rule_text(tie_tolerance: float, selection: str = "select") -> str:
     """The selection rule in one sentence, for the report and the manifest summary."""
     if selection == "average":
         return (
-            "every estimator averaged in log space (selection=average), weighted by e^(-n/2), e its mean "
-            "squared log error over the n predictions of the last rungs from the rungs before them "
-            "(Akaike-style; rolling origin), refitted on the rungs each step fits"
+            "the estimators averaged in log space (selection=average; M1 left out where M2 or M3, which "
+            "contain it, are candidates), each weighted by e^(-n/2), e its mean squared log error over the "
+            "n predictions of the last rungs from the rungs before them (Akaike-style; rolling origin), "
+            "refitted on the rungs each step fits"
         )
     return (
         "lowest validation MSE of FDE wins; Occam's razor (fewest parameters) only between estimators "
