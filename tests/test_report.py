@@ -277,7 +277,7 @@ def test_report_opens_with_the_protocol_table(tiny_study):
     ]
     rows = {line.split("|")[1].strip(): line for line in protocol.splitlines() if line.startswith("| ")}
     # the tiny study's own overrides (train.batch_size=8, train.max_steps=3) and profile=test's ladder
-    assert "| 1024 " in rows["effective batch [samples] (`train.batch_size`)"]
+    assert "| not stated " in rows["effective batch [samples] (`train.batch_size`)"]  # the paper prints none
     assert "| 8 " in rows["effective batch [samples] (`train.batch_size`)"]
     assert (
         "| none " in rows["step cap (`train.max_steps`)"] and "| 3 " in rows["step cap (`train.max_steps`)"]

@@ -45,8 +45,8 @@ LN_X_RANGE = (-50.0, 250.0)
 #: law out when one that contains it is a candidate, so a floorless power law never pulls the average
 #: off the floors the larger laws fit
 NESTED_IN = {"M1": ("M2", "M3")}
-#: validation errors below this (relative to the curve's squared log range) count as this: a perfect
-#: score on two points must not give one candidate infinite weight
+#: validation mean squared log errors below this count as this: a perfect score on a noise-free curve
+#: must not give one candidate infinite weight [ln units squared]
 MSLE_FLOOR = 1e-12
 
 
