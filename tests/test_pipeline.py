@@ -133,5 +133,7 @@ def test_the_paper_profile_trains_three_cameras_up_to_1024h_only(tmp_path):
         for s in study_steps(cfg, [])
         if s.stage == "train"
     ]
-    assert len(runs) == 10 * 2 + 7 * 2  # 16-8192 h x rn18/rn50 with the front camera, 16-1024 h with three
+    # 16-8192 h x rn18/rn50 with the front camera, 16-1024 h with three (rn18 only, as the paper)
+    assert len(runs) == 10 * 2 + 7
+    assert {b for _, b, cams in runs if cams == "three"} == {"rn18"}
     assert max(h for h, _, cams in runs if cams == "three") == 1024.0

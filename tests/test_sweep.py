@@ -53,8 +53,8 @@ def test_sweep_grid_is_the_grid_fit_laws_looks_for(capsys):
 
 def test_a_grid_that_is_not_a_product_is_swept_by_run_index():
     grid = _sweep_grid_module()
-    # 34 runs: 10 rungs x 2 backbones with 1 camera, 7 rungs (to 1024 h) x 2 backbones with 3 cameras
-    assert grid.sweep_overrides(["profile=paper"]) == ["study_run=" + ",".join(map(str, range(34)))]
+    # 27 runs: 10 rungs x 2 backbones with 1 camera, 7 rungs (to 1024 h) x rn18 with 3 cameras
+    assert grid.sweep_overrides(["profile=paper"]) == ["study_run=" + ",".join(map(str, range(27)))]
     study = [
         "profile=test",
         "fit_laws.camera_sets=[front,three]",
