@@ -5,6 +5,8 @@ Notebook use::
     from e2e_scale.laws import fit
     law = fit("M2", hours, fde)
     law.params, law.predict(16384), law.invert(0.9)
+    fit("select", hours, fde)   # the paper's selection over M1-M4, refitted on every point
+    fit("average", hours, fde)  # M1-M4 averaged by validation error (docs/laws-averaging.md)
 
 The names below are imported on first use, so the config schema can import :mod:`e2e_scale.laws.settings`
 without loading scipy.
