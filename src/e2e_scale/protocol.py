@@ -23,6 +23,19 @@ from typing import Any
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.protocol_choices import (
+    NOT_STATED,
+    PAPER_PREDICTION_PARAMS,
+    grid_runs,
+    never,
+    objective,
+    params_text,
+    prediction_params,
+    scenarios,
+    simulator,
+    turn_rule,
+)
+
 #: columns of :func:`differences`
 COLUMNS = ("setting", "paper", "this run", "paper section", "why")
 _MISSING = object()
@@ -216,10 +229,11 @@ PAPER: tuple[Setting, ...] = (
         "App. A (Data Curation Procedure): a cluster from the smallest 50 % left",
     ),
     Setting(
-        "smallest turn angle of a fork [deg]",
+        "turn rule",
         ("label.min_turn_deg",),
-        0.0,
-        "§3.3 (Action Labeling): a turn is every fork with several outgoing edges",
+        "every fork, and only forks",
+        "§3.3 (Action Labeling): turning is 'all cases with multiple outgoing longitudinal edges'",
+        value=turn_rule,
     ),
     Setting(
         "camera image [px]",
@@ -305,7 +319,14 @@ PAPER: tuple[Setting, ...] = (
     Setting(
         "precision", ("train.precision",), "fp32", "App. E (Hyperparameters): FP32; FP16/BF16 were unstable"
     ),
-    Setting("effective batch [samples]", ("train.batch_size",), 1024, "App. E (Hyperparameters)"),
+    Setting(
+        "effective batch [samples]",
+        ("train.batch_size",),
+        NOT_STATED,
+        "App. E (Hyperparameters): the learning rate is given at batch 1024 and scaled linearly; the batch "
+        "trained with is not printed",
+        equal=never,
+    ),
     Setting(
         "learning rate",
         ("train.base_lr", "train.base_batch"),
@@ -333,15 +354,96 @@ PAPER: tuple[Setting, ...] = (
         "number-of-points study [rungs]",
         ("fit_laws.points_rungs",),
         [5, 6, 7, 8],
-        "App. C (Table 5): M2 on 5 to 8 points",
+        "App. C (Table 4): M2 on 5 to 8 points",
     ),
     Setting("camera comparison rung [h]", ("fit_laws.cameras_rung_hours",), 512.0, "§6.2.3: the 512 h split"),
     Setting("miss threshold of MR [m]", ("evaluate.miss_threshold_m",), 2.0, "§6.1 (Metrics): 2.0 m"),
+    Setting(
+        "runs of the grid per seed",
+        ("fit_laws.backbones_by_cameras", "fit_laws.backbones", "fit_laws.camera_sets"),
+        27,
+        "§6.2: RN18 and RN50 on 16-8192 h (10 + 10), RN18 with 3 cameras on 16-1024 h (7)",
+        value=grid_runs,
+    ),
+    Setting(
+        "fusion of image, action and kinematic features",
+        (),
+        "F_fused = CrossAttn(F_img, [F_action, F_kin])",
+        "§4.2 (Fusion and Trajectory Prediction)",
+        value=lambda cfg: "F_fused = LayerNorm(F_img + CrossAttn(F_img, [F_action, F_kin]))",
+    ),
+    Setting(
+        "training loss",
+        (),
+        NOT_STATED,
+        "§4-5: no training loss is named",
+        value=lambda cfg: "L1 over waypoints and coordinates [m]",
+        equal=never,
+    ),
+    Setting(
+        "initialisation",
+        (),
+        NOT_STATED,
+        "§4.1, §6.1: no pretrained weights are named",
+        value=lambda cfg: "random (torchvision weights=None), no pretraining",
+        equal=never,
+    ),
+    Setting(
+        "prediction module [parameters]",
+        ("model.planner_width", "model.planner_layers", "model.token_dim"),
+        PAPER_PREDICTION_PARAMS,
+        "§6.1 (Model Size): 'The prediction module, containing 7.2 million parameters'",
+        value=prediction_params,
+        equal=lambda a, b: math.isclose(float(a), float(b), rel_tol=0.005),
+        text=params_text,
+    ),
+    Setting(
+        "fitting objective and bounds",
+        ("fit_laws.objective",),
+        NOT_STATED,
+        "§5.2: the laws are fitted 'following' Alabdulmohsin et al.; objective and bounds are not printed",
+        value=objective,
+        equal=never,
+    ),
+    Setting(
+        "selection tie tolerance [fraction of the lowest validation MSE]",
+        ("fit_laws.tie_tolerance",),
+        NOT_STATED,
+        "App. D: 'Following Occam's Razor, we choose M2 over M4' (M2 and M4 'achieving the lowest MSE')",
+        equal=never,
+        text=lambda v: v if isinstance(v, str) else f"{100.0 * float(v):g} %",
+    ),
+    Setting(
+        "estimator rule",
+        ("fit_laws.selection",),
+        "select",
+        "§5.2: one estimator, selected on the 1024 and 2048 h validation rungs",
+    ),
+    Setting(
+        "closed-loop simulator",
+        ("closed_loop.sim",),
+        "NVIDIA DRIVE Sim (photorealistic, realistic physics)",
+        "§6.3 (Closed-Loop Evaluation)",
+        value=simulator,
+        equal=never,
+    ),
+    Setting(
+        "closed-loop scenarios",
+        ("closed_loop.scenarios",),
+        "two highway scenarios, minimal traffic, lane keeping",
+        "§6.3: 'two highway scenarios with minimal traffic interactions'",
+        value=scenarios,
+        equal=never,
+    ),
 )
 
 #: what the paper trained on, for the hardware row (App. E: distributed training)
 PAPER_DEVICE = "GPU"
-PAPER_DEVICE_SECTION = "App. E (Hyperparameters): distributed training (its hardware subsection is empty)"
+PAPER_DEVICE_TEXT = "GPU (8×A100, about 24 h for RN18 on 8192 h)"
+PAPER_DEVICE_SECTION = (
+    "App. E (Training Time and Hardware): 'training a model with the ResNet-18 backbone on the largest data "
+    "split (8192 hours) takes around 24 hours on 8×A-100 GPUs'"
+)
 
 
 def differences(
@@ -364,11 +466,11 @@ def differences(
             keys = ", ".join(f"`{k}`" for k in s.keys)
             rows.append(
                 {
-                    "setting": f"{s.label} ({keys})",
+                    "setting": f"{s.label} ({keys})" if keys else f"{s.label} (code)",
                     "paper": s.text(s.paper),
                     "this run": s.text(mine),
                     "paper section": s.section,
-                    "why": why.get(s.keys[0], ""),
+                    "why": why.get(s.keys[0] if s.keys else s.label, ""),
                 }
             )
     devices = sorted(set(trained_on))
@@ -376,7 +478,7 @@ def differences(
         rows.append(
             {
                 "setting": "training hardware (the machines of the train artifacts)",
-                "paper": PAPER_DEVICE,
+                "paper": PAPER_DEVICE_TEXT,
                 "this run": ", ".join(devices),
                 "paper section": PAPER_DEVICE_SECTION,
                 "why": "",
