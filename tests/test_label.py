@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import shapely
 
 from e2e_scale.cli import main
 from e2e_scale.labeling import accuracy, dmap, lanelet2, segments
@@ -114,6 +115,11 @@ def test_bad_input_is_unlabelled_with_reasons():
     reasons = set(table["reason"])
     assert any(r.startswith("ego off every lane") for r in reasons)
     assert any("horizon" in r for r in reasons)
+    # a few categories, each with one text; the figure in its own column
+    assert {"off_map", "no_future"} <= set(table["reason_category"])
+    assert table.groupby("reason_category")["reason"].nunique().max() == 1
+    off = table[table["reason_category"] == "off_map"]
+    assert (off["reason_value"] > 10).all() and not any(c.isdigit() for r in reasons for c in r)
     assert (table.loc[table["status"] == "unlabelled", "action"] == LANE_KEEP).all()
     # a session shorter than the horizon
     short, _, _ = label_session(g, t[:20], x[:20], y[:20], h[:20], np.array([0, 10]), P)
@@ -237,12 +243,15 @@ def test_strip_iou_matches_the_shapely_polygons():
     xs = np.linspace(20, 100, 81)
     w = np.clip((xs - 40) / 40, 0, 1)
     ego = np.column_stack([xs, 3.5 * w * w * (3 - 2 * w) + 0.3 * np.sin(xs / 9)])
-    best = dmap.match(g, ego, dmap.enumerate_paths(g, [(0, 20.0)], 80.0, 1, 64), 0.5, 4)
+    best = dmap.match(g, ego, dmap.enumerate_paths(g, [(0, 20.0)], 80.0, 1, 64), 0.5)
     assert [g.ids[i] for i in best.path.lanes] == ["r", "l"]
-    delta = best.dist[best.assign, np.arange(len(ego))]
-    inter, union = segments.strip_iou_terms(delta)
-    weight = np.gradient(np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(ego, axis=0), axis=1))]))
-    assert abs((weight * inter).sum() / (weight * union).sum() - best.iou) < 0.03
+    pts = shapely.points(ego)
+    proj = [shapely.line_locate_point(g.lines[lane], pts) for lane in best.path.lanes]
+    anchor = dmap._pieces(g, best.path, best.assign, proj)
+    ego_buf = shapely.LineString(ego).buffer(dmap.BUFFER_M)
+    a_buf = shapely.LineString(anchor).buffer(dmap.BUFFER_M)
+    inter = shapely.intersection(ego_buf, a_buf).area
+    assert abs(inter / (ego_buf.area + a_buf.area - inter) - best.iou) < 0.03
 
 
 # ------------------------------------------------------------------------ one lane sequence per stretch

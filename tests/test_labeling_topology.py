@@ -221,7 +221,9 @@ def test_where_a_map_crop_cut_the_topology_that_decides_the_states_are_unlabelle
     assert voted.empty and counts["undecided_turns"] == 1
     ahead = table[(table["driven_m"] < 49) & (table["driven_m"] + table["horizon_m"] > 51)]
     assert len(ahead) and (ahead["status"] == "unlabelled").all()
-    assert ahead["reason"].str.startswith("turn or bend undecided: lane j").all()
+    assert ahead["reason"].str.startswith("turn or bend undecided").all()
+    assert (ahead["reason_category"] == "turn_undecided").all()
+    assert np.allclose(ahead["reason_value"].abs(), abs(topology.turn_angle(g, g.index["j"], P.tangent_m)))
     # a crop elsewhere changes nothing: the junction's crossing lane decides
     lanes = _single_successor_turn(crossing=True, cut=True)
     g2 = build_lane_graph(lanes)

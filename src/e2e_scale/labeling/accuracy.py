@@ -32,7 +32,7 @@ KIND_TO_ACTION = {"lane_change_left": LEFT, "lane_change_right": RIGHT, "turn_le
 def true_actions(graph: LaneGraph, ego: pd.DataFrame, maneuvers: pd.DataFrame) -> pd.DataFrame:
     """Global positions of one session's true maneuvers: action, position_m, angle_deg, span, at_fork."""
     x, y = ego["x"].to_numpy(float), ego["y"].to_numpy(float)
-    d = driven_distance(x, y)
+    d = driven_distance(x, y, ego["timestamp_s"].to_numpy(float) if "timestamp_s" in ego else None)
     lane_id = ego["lane_id"].to_numpy(object) if "lane_id" in ego else None
     line = shapely.LineString(np.column_stack([x, y])) if len(x) > 1 else None
     rows = []

@@ -32,9 +32,10 @@ import itertools
 import numpy as np
 import pandas as pd
 
+from e2e_scale.labeling import reasons, topology
 from e2e_scale.labeling.detect import SEPARATOR, Snapshot, Snapshots, dmap_snapshot, stretch_snapshots
 from e2e_scale.labeling.geometry import driven_distance, lane_change_position
-from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.graph import LaneGraph, wrap
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, UNDECIDED, LabelParams
 from e2e_scale.labeling.voting import VOTE_COLUMNS, vote
 
@@ -42,6 +43,9 @@ __all__ = ["ACTIONS", "LANE_KEEP", "LEFT", "RIGHT", "TURN", "LabelParams", "labe
 
 # windows this far apart are matched as one stretch (the points between cost less than a second start) [m]
 STRETCH_GAP_M = 300.0
+HEADING_CHORD_M = 4.0  # a turn's driven heading change: ego chords this long [m]
+HEADING_REACH_M = 10.0  # ... this far before and after its turn lane [m]
+DISAGREES = "heading_disagrees"  # a voted turn the driven heading change contradicts: never a label
 
 
 def label_session(
@@ -69,9 +73,12 @@ def label_session(
     n = len(t)
     frames = np.asarray(frames, dtype=np.int64)
     nf = len(frames)
-    d = driven_distance(x, y) if n else np.zeros(0)
+    d = driven_distance(x, y, t) if n else np.zeros(0)
     status = np.full(nf, "labelled", dtype=object)
     reason = np.full(nf, "", dtype=object)
+    category = np.full(nf, "", dtype=object)
+    value = np.full(nf, np.nan)
+    margin_out = np.full(nf, np.nan)
     action = np.full(nf, LANE_KEEP, dtype=object)
     action_any = np.full(nf, LANE_KEEP, dtype=object)
     dist_out = np.full(nf, np.nan)
@@ -84,13 +91,16 @@ def label_session(
         "unmatched_snapshots": 0,
         "own_match_snapshots": 0,
         "undecided_turns": 0,
+        "heading_rejected_turns": 0,
         "voted_any_fork": {},
     }
 
-    def fail(mask: np.ndarray, why: str) -> None:
+    def fail(mask: np.ndarray, why: str, figure: np.ndarray | float = np.nan) -> None:
         sel = mask & (status == "labelled")
         status[sel] = "unlabelled"
-        reason[sel] = why
+        reason[sel] = reasons.text(why)
+        category[sel] = why
+        value[sel] = np.broadcast_to(figure, sel.shape)[sel]
 
     def result(voted: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
         table = pd.DataFrame(
@@ -98,11 +108,14 @@ def label_session(
                 "state": frames,
                 "status": status,
                 "reason": reason,
+                "reason_category": category,
+                "reason_value": value,
                 "action": action,
                 "action_distance_m": dist_out,
                 "action_angle_deg": angle_out,
                 "lane_sequence_id": seq_out,
                 "match_score": score_out,
+                "match_margin": margin_out,
                 "driven_m": d[frames] if n else np.zeros(nf),
                 "horizon_m": horizon_m,
                 "action_any_fork": action_any,
@@ -115,21 +128,25 @@ def label_session(
         return result([])
     finite = np.isfinite(x) & np.isfinite(y)
     if not finite.all():
-        fail(~finite[frames], "ego position is NaN")
+        fail(~finite[frames], reasons.EGO_NAN)
     duration = t[-1] - t[0]
     if duration < p.horizon_s:
-        fail(np.ones(nf, bool), f"session ({duration:.1f} s) is shorter than the horizon ({p.horizon_s} s)")
+        fail(np.ones(nf, bool), reasons.SHORT_SESSION, duration)
     t_end = t[frames] + p.horizon_s
-    fail(t_end > t[-1] + 1e-6, f"less than the horizon ({p.horizon_s} s) of future left in the session")
+    fail(t_end > t[-1] + 1e-6, reasons.NO_FUTURE, t[-1] - t[frames])
     horizon_m[:] = np.interp(np.minimum(t_end, t[-1]), t, d) - d[frames]
     if map_problem or graph is None or len(graph) == 0:
-        fail(np.ones(nf, bool), map_problem or "map has no lanes")
+        fail(
+            np.ones(nf, bool),
+            reasons.NO_MAP if map_problem == reasons.text(reasons.NO_MAP) else reasons.MAP_UNREADABLE,
+        )
+        reason[:] = map_problem or "map has no lanes"  # the map's own problem: one text per map
         return result([])
     xy = np.column_stack([np.nan_to_num(x[frames]), np.nan_to_num(y[frames])])
-    near = graph.nearest_distance(xy)
-    for k in np.nonzero((near > p.off_lane_m) & (status == "labelled"))[0]:
-        status[k] = "unlabelled"
-        reason[k] = f"ego off every lane (nearest centre {near[k]:.1f} m away)"
+    slack = topology.corridor(graph, p.junction_slack_m) - graph.half_width
+    near, vert = graph.tree.query(xy)
+    outside = near - slack[graph.vertex_lane[np.minimum(vert, len(graph.vertex_lane) - 1)]]
+    fail(outside > p.off_lane_m, reasons.OFF_MAP, outside - p.off_lane_m)
 
     live = status == "labelled"
     f_lo = d[frames]
@@ -167,6 +184,7 @@ def label_session(
         snap = Snapshot()
         found = dmap_snapshot(graph, x, y, d, finite, int(a_idx[k]), int(b_idx[k]), snap, p)
         snaps.own[k], snaps.score[k], snaps.reason[k] = snap, snap.score, snap.reason
+        snaps.margin[k], snaps.value[k] = snap.margin, snap.value
         lo, hi = snaps.core_lo[k], snaps.core_hi[k]
         detections += [{**det, "snapshot": k} for det in found if lo <= det["position_m"] <= hi]
     failed = snaps.reason != ""
@@ -185,46 +203,124 @@ def label_session(
     # fork turns are detected at any angle: the threshold here drops whole (action, lane) vote groups, so
     # filtering the voted rows equals voting the filtered detections
     with_undecided = [r for r in voted_any if r["action"] != TURN or abs(r["angle_deg"]) > p.min_turn_deg]
-    voted = [r for r in with_undecided if r["action"] != UNDECIDED]
-    counts["undecided_turns"] = len(with_undecided) - len(voted)
+    reach = p.off_lane_m + p.junction_slack_m
+    for r in with_undecided:
+        if r["action"] == TURN:
+            r["heading_error"] = turn_heading_error(graph, x, y, d, r, reach)
+            if r["heading_error"] > p.heading_tolerance_deg:
+                r["action"] = DISAGREES
+                counts["heading_rejected_turns"] += 1
+    voted = [r for r in with_undecided if r["action"] not in (UNDECIDED, DISAGREES)]
+    counts["undecided_turns"] = sum(r["action"] == UNDECIDED for r in with_undecided)
     counts["voted_any_fork"] = {
         a: sum(r["action"] == a for r in voted_any) for a in ACTIONS if a != LANE_KEEP
     }
 
-    # frames: a failed snapshot covering the frame's future makes it unlabelled; else the next voted action
+    # frames: labelled where the cores of matched snapshots cover the frame's future path (the vote of
+    # those decides); else unlabelled with a failed snapshot's reason there (or none covers it)
     s_lo, s_hi = snaps.core_lo, snaps.core_hi
     # snapshot cores are sorted by start; the cover of [lo, hi] is a contiguous run of snapshots
     first = np.searchsorted(s_hi, f_lo, side="left")
     last = np.searchsorted(s_lo, f_hi, side="right") - 1
-    failed_cum = np.concatenate([[0], np.cumsum(failed)])
-    scores = snaps.score
+    covered = _covered(s_lo[~failed], s_hi[~failed], f_lo, f_hi)
+    scores = np.where(failed, np.nan, snaps.score)
+    margins_all = np.where(failed, np.nan, snaps.margin)
     for k in np.nonzero(status == "labelled")[0]:
         i0, i1 = int(first[k]), int(last[k])
-        if i1 < i0:
-            status[k], reason[k] = "unlabelled", "no snapshot covers the frame's future path"
-            continue
-        if failed_cum[i1 + 1] - failed_cum[i0]:
-            status[k], reason[k] = "unlabelled", snaps.reason[i0 + int(np.argmax(failed[i0 : i1 + 1]))]
+        if not covered[k]:
+            bad = i0 + int(np.argmax(failed[i0 : i1 + 1])) if i1 >= i0 else -1
+            if bad < 0 or not failed[bad]:
+                status[k], reason[k] = "unlabelled", reasons.text(reasons.NO_SNAPSHOT)
+                category[k] = reasons.NO_SNAPSHOT
+            else:
+                status[k], category[k], value[k] = "unlabelled", snaps.reason[bad], snaps.value[bad]
+                reason[k] = reasons.text(snaps.reason[bad])
             continue
         lo, hi = f_lo[k], f_hi[k]
         overlap = np.minimum(s_hi[i0 : i1 + 1], hi) - np.maximum(s_lo[i0 : i1 + 1], lo)
+        overlap[failed[i0 : i1 + 1]] = -np.inf
         cover = scores[i0 : i1 + 1]
         cover = cover[np.isfinite(cover)]
         score_out[k] = cover.min() if len(cover) else np.nan
+        margins = margins_all[i0 : i1 + 1]
+        margins = margins[np.isfinite(margins)]
+        margin_out[k] = margins.min() if len(margins) else np.nan
         seq_out[k] = _frame_sequence(graph, snaps, i0 + int(np.argmax(overlap)), lo, hi)
     kind, where, angle = next_actions(with_undecided, f_lo, f_hi)
-    for k in np.flatnonzero((kind == UNDECIDED) & (status == "labelled")):
-        row = with_undecided[int(np.searchsorted([r["position_m"] for r in with_undecided], f_lo[k]))]
-        status[k] = "unlabelled"
-        reason[k] = (
-            f"turn or bend undecided: lane {graph.ids[row['lane']]} turns {row['angle_deg']:.0f} deg but the "
-            "map crop cut the references that decide"
-        )
+    places = [r["position_m"] for r in with_undecided]
+    for k in np.flatnonzero(np.isin(kind, (UNDECIDED, DISAGREES)) & (status == "labelled")):
+        row = with_undecided[int(np.searchsorted(places, f_lo[k]))]
+        why = reasons.UNDECIDED if row["action"] == UNDECIDED else reasons.HEADING
+        status[k], category[k], reason[k] = "unlabelled", why, reasons.text(why)
+        value[k] = row["angle_deg"] if why == reasons.UNDECIDED else row["heading_error"]
     done = status == "labelled"
     action[done], dist_out[done], angle_out[done] = kind[done], where[done], angle[done]
     any_kind = next_actions(voted_any, f_lo, f_hi)[0]
+    any_kind = np.where(any_kind == DISAGREES, TURN, any_kind)
     action_any[done] = np.where(any_kind == UNDECIDED, LANE_KEEP, any_kind)[done]
     return result(voted)
+
+
+def _covered(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether each interval [a, b] lies inside the union of the intervals [lo, hi] (sorted by lo)."""
+    if not len(lo):
+        return np.zeros(len(a), bool)
+    reach = np.maximum.accumulate(hi)
+    new = np.concatenate([[True], lo[1:] > reach[:-1]])
+    group = np.cumsum(new) - 1
+    m_lo = lo[new]
+    m_hi = np.zeros(int(group[-1]) + 1)
+    np.maximum.at(m_hi, group, hi)
+    j = np.searchsorted(m_lo, a, side="right") - 1
+    return (j >= 0) & (m_hi[np.maximum(j, 0)] >= b)
+
+
+def turn_heading_error(
+    graph: LaneGraph, x: np.ndarray, y: np.ndarray, d: np.ndarray, row: dict, radius: float
+) -> float:
+    """How far the ego's driven heading change across a voted turn departs from the map's [deg].
+
+    Measured between the ego's places :data:`HEADING_REACH_M` before the turn lane and after it (where
+    the session reaches; a wide turn's swing is over there): the ego's chord headings there against the
+    headings of the nearest lanes of the turn's way in (its lane before and their predecessors) and way
+    out (the turn lane, the lanes after it and beside them) within ``radius``. Where the ego is not near
+    the way out, nothing agrees (180)."""
+    a = max(row["position_m"] - HEADING_REACH_M, d[0] + HEADING_CHORD_M)
+    b = min(row["position_m"] + float(graph.lengths[row["lane"]]) + HEADING_REACH_M, d[-1] - HEADING_CHORD_M)
+    if b - a < HEADING_CHORD_M:
+        return 0.0  # too short a drive to tell
+    q = np.array([a - HEADING_CHORD_M, a, b, b + HEADING_CHORD_M])
+    ok = np.isfinite(x) & np.isfinite(y)
+    px, py = np.interp(q, d[ok], x[ok]), np.interp(q, d[ok], y[ok])
+    before = np.arctan2(py[1] - py[0], px[1] - px[0])
+    after = np.arctan2(py[3] - py[2], px[3] - px[2])
+    way_in = {row["from_lane"], *graph.predecessors[row["from_lane"]]}
+    way_in |= {q for w in list(way_in) for q in graph.predecessors[w]}
+    way_out = {row["lane"], *graph.successors[row["lane"]]}
+    way_out |= {q for w in list(way_out) for q in graph.successors[w]}
+    way_out |= {nb for w in list(way_out) for nb in (graph.left[w], graph.right[w]) if nb is not None}
+    h_in = _map_heading(graph, way_in | {row["lane"]}, np.array([px[1], py[1]]), before, radius)
+    h_out = _map_heading(graph, way_out, np.array([px[2], py[2]]), after, radius)
+    if h_in is None or h_out is None:
+        return 180.0
+    driven = wrap(after - before)
+    return float(abs(np.degrees(wrap(driven - wrap(h_out - h_in)))))
+
+
+def _map_heading(
+    graph: LaneGraph, lanes: set[int], xy: np.ndarray, heading: float, radius: float
+) -> float | None:
+    """The heading of the nearest centre-line vertex of ``lanes`` within ``radius`` of ``xy`` that heads
+    within 90 deg of ``heading`` [rad]; None where there is none."""
+    hits = np.asarray(graph.tree.query_ball_point(xy, radius), dtype=int)
+    if not len(hits):
+        return None
+    hits = hits[np.isin(graph.vertex_lane[hits], list(lanes))]
+    hits = hits[np.cos(graph.vertex_heading[hits] - heading) > 0]
+    if not len(hits):
+        return None
+    k = hits[int(np.argmin(np.linalg.norm(graph.tree.data[hits] - xy, axis=1)))]
+    return float(graph.vertex_heading[k])
 
 
 def next_actions(voted: list[dict], lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from e2e_scale.labeling import dmap, segments, topology
+from e2e_scale.labeling import dmap, reasons, segments, topology
 from e2e_scale.labeling.geometry import locate, subsample
 from e2e_scale.labeling.graph import LaneGraph
 from e2e_scale.labeling.params import LEFT, RIGHT, TURN, UNDECIDED, LabelParams
@@ -29,7 +29,9 @@ class Snapshot:
     """What a snapshot matched on its own (its anchor paths enumerated and scored)."""
 
     score: float = np.nan
-    reason: str = ""  # why it is unmatched ("" when matched)
+    margin: float = np.nan  # score less the best score of an anchor path saying something else
+    reason: str = ""  # why it is unmatched: a category of e2e_scale.labeling.reasons ("" when matched)
+    value: float = np.nan  # the figure behind the reason (reasons.TEXT gives its unit)
     sequence: str = ""
     pieces: list | None = None  # (lane id, global from, global to)
 
@@ -41,7 +43,9 @@ class Snapshots:
     core_lo: np.ndarray  # where its detections count and it is counted as a voter [global m]
     core_hi: np.ndarray
     score: np.ndarray
-    reason: np.ndarray  # (object) why it is unmatched ("" when matched)
+    margin: np.ndarray
+    reason: np.ndarray  # (object) why it is unmatched: a reason category ("" when matched)
+    value: np.ndarray  # the figure behind the reason
     stretch: np.ndarray  # the stretch whose lane sequence it takes its piece of (-1: matched on its own)
     span: np.ndarray  # (m, 2) its points in that stretch's sequence
     own: dict[int, Snapshot]
@@ -54,7 +58,9 @@ class Snapshots:
             core_lo,
             core_hi,
             np.full(m, np.nan),
+            np.full(m, np.nan),
             np.full(m, "", dtype=object),
+            np.full(m, np.nan),
             np.full(m, -1),
             np.zeros((m, 2), int),
             {},
@@ -73,8 +79,12 @@ def snapshot_actions(
     path, assign = best.path, best.assign
     used = int(assign[-1])
     out = []
+    turned_at = -np.inf  # where the ego last left a turning junction lane [global m]
     for j in range(1, used + 1):
         kind, lane, prev = path.kinds[j], path.lanes[j], path.lanes[j - 1]
+        if _turning(graph, prev):
+            on = np.flatnonzero(assign == j - 1)
+            turned_at = float(e[on[-1]]) if len(on) else float(e[np.flatnonzero(assign >= j)[0]])
         if kind in (dmap.LEFT, dmap.RIGHT):
             on_new = np.nonzero(assign >= j)[0]
             if not len(on_new) or on_new[0] == 0:
@@ -84,6 +94,8 @@ def snapshot_actions(
             f1 = best.dist[j - 1, k] - best.dist[j, k]
             t = float(np.clip(-f0 / (f1 - f0), 0.0, 1.0)) if f1 != f0 else 0.5
             pos = e[k - 1] + t * (e[k] - e[k - 1])
+            if pos - turned_at <= p.turn_exit_m:
+                continue  # still the turn: out of the connector into the lane beside its successor
             action = LEFT if kind == dmap.LEFT else RIGHT
             out.append(
                 dict(action=action, position_m=pos, angle_deg=0.0, from_lane=prev, lane=lane, after=-1)
@@ -95,6 +107,11 @@ def snapshot_actions(
                 after = _after(graph, lane, path.lanes[j + 1] if nxt else -1)
                 out.append(dict(turn, from_lane=prev, lane=lane, after=after))
     return out
+
+
+def _turning(graph: LaneGraph, lane: int) -> bool:
+    """A junction lane that turns (a lateral move just after it is part of the turn)."""
+    return abs(topology.turn_angle(graph, lane, 1.0)) > topology.JUNCTION_TURN_DEG
 
 
 def _turn(
@@ -126,12 +143,22 @@ def path_actions(
     """Actions along a stretch's lane sequence (ego points ``pts`` at global distances ``e``)."""
     out = []
     n = len(pts)
+    turned_at = -np.inf  # where the ego last left a turning junction lane [global m]
     for j in range(1, len(path.lanes)):
         kind, lane, prev = path.kinds[j], path.lanes[j], path.lanes[j - 1]
+        if _turning(graph, prev):
+            k = (
+                path.last[j - 1]
+                if path.last[j - 1] >= 0
+                else next((f for f in path.first[j:] if f >= 0), n - 1)
+            )
+            turned_at = float(e[k])
         if kind in segments.LATERAL:
             i = path.first[j]
             if i <= 0 or path.last[j - 1] != i - 1:
                 continue
+            if e[i] - turned_at <= p.turn_exit_m:
+                continue  # still the turn: out of the connector into the lane beside its successor
             out.append(
                 dict(
                     action=LEFT if kind == dmap.LEFT else RIGHT,
@@ -166,7 +193,13 @@ def dmap_snapshot(
     snap: Snapshot,
     p: LabelParams,
 ) -> list[dict]:
-    """Match one snapshot on its own: enumerate its anchor paths, score them, keep the best (or a reason)."""
+    """Match one snapshot on its own: enumerate its anchor paths, score them, keep the best (or a reason).
+
+    The best path wins when it scores at least ``min_score`` and beats the best path saying something
+    else (another :func:`dmap.signature`) by ``min_margin``; closer than that, the driven heading change
+    decides between the two (the one whose turns agree with it by ``heading_tolerance_deg`` more), and
+    where it cannot the snapshot abstains (``ambiguous``).
+    """
     idx = subsample(d, a, b, p.point_spacing_m)
     idx = idx[finite[idx]]
     if len(idx) < 2 or d[idx[-1]] - d[idx[0]] < 0.5:
@@ -174,25 +207,28 @@ def dmap_snapshot(
         return []
     ego = np.column_stack([x[idx], y[idx]])
     e = d[idx]
-    h0 = float(np.arctan2(*(ego[1] - ego[0])[::-1]))
-    starts = graph.near(ego[0], h0, p.start_radius_m, np.radians(p.max_heading_deg))
+    corr = topology.corridor(graph, p.junction_slack_m)
+    slack = corr - graph.half_width
+    h0 = float(np.arctan2(*(ego[min(2, len(ego) - 1)] - ego[0])[::-1]))
+    starts = graph.near(ego[0], h0, p.start_radius_m + p.junction_slack_m, np.radians(p.max_heading_deg))
+    starts = [(lane, s0) for lane, s0, dist in starts if dist - slack[lane] <= p.start_radius_m]
     if not starts:
-        snap.reason = f"no lane within {p.start_radius_m} m of the ego heading its way"
+        snap.reason = reasons.NO_LANE_NEAR
         return []
-    paths = dmap.enumerate_paths(
-        graph, [(lane, s) for lane, s, _ in starts], e[-1] - e[0], p.max_lane_changes, p.max_paths
-    )
-    best = dmap.match(graph, ego, paths, p.alpha, p.top_k)
+    paths = dmap.enumerate_paths(graph, starts, e[-1] - e[0], p.max_lane_changes, p.max_paths)
+    best = dmap.match(graph, ego, paths, p.alpha, corr)
     if best is None or best.score < p.min_score:
-        snap.score = 0.0 if best is None else best.score
-        snap.reason = f"no anchor path matched (best score {snap.score:.2f} < {p.min_score})"
+        snap.reason, snap.value = reasons.NO_PATH, 0.0 if best is None else best.score
+        return []
+    best, why, figure = decide(graph, ego, best, p)
+    if best is None:
+        snap.reason, snap.value = why, figure
         return []
     used = int(best.assign[-1])
-    bad = [graph.ids[lane] for lane in best.path.lanes[: used + 1] if lane in graph.bad]
-    if bad:
-        snap.reason = _unusable(graph, bad[0])
+    if any(lane in graph.bad for lane in best.path.lanes[: used + 1]):
+        snap.reason = reasons.UNUSABLE_LANE
         return []
-    snap.score = best.score
+    snap.score, snap.margin = best.score, best.margin
     snap.sequence = sequence_string(graph, best.path, used)
     snap.pieces = [
         (graph.ids[best.path.lanes[j]], float(e[best.assign == j].min()), float(e[best.assign == j].max()))
@@ -202,9 +238,54 @@ def dmap_snapshot(
     return snapshot_actions(graph, ego, e, best, p)
 
 
-def _unusable(graph: LaneGraph, lane_id: str) -> str:
-    why = "; ".join(pr["problem"] for pr in graph.problems if pr["lane_id"] == lane_id)
-    return f"lane {lane_id} is unusable ({why})"
+#: a path's heading change agrees with a driven one of the same side and at least this share of it
+PART_OF_TURN = 0.25
+
+
+def decide(graph: LaneGraph, ego: np.ndarray, best: dmap.Match, p: LabelParams) -> tuple:
+    """The anchor path the evidence picks, among those scoring at least ``min_score`` whose heading change
+    over the ego's span agrees with the driven one within ``heading_tolerance_deg``: the best-scoring one
+    when it beats every agreeing path that says something else (:func:`dmap.signature`) by
+    ``min_margin``; else, of the paths that close, the one whose heading agrees best, when it does so by
+    a third of the tolerance more than any that says otherwise. Returns (match with its margin, "", nan),
+    or (None, reason category, figure) where the map cannot explain the drive."""
+    driven = driven_heading_change(ego)
+    agreeing, worst = [], 0.0
+    for m in [best, *best.alternatives]:
+        if m.score < p.min_score:
+            break
+        turn = dmap.heading_change(graph, m.path, m.assign, ego)
+        err = abs(turn - driven)
+        # a drive ending inside a junction has turned part of the way (cut corners lead the lanes there)
+        partly = turn * driven > 0 and abs(driven) >= PART_OF_TURN * abs(turn)
+        if err > p.heading_tolerance_deg and not partly:
+            worst = max(worst, err)
+            continue
+        agreeing.append((m, err, dmap.signature(graph, m.path)))
+    if not agreeing:
+        return None, reasons.HEADING, worst
+    top, _err, sig = agreeing[0]
+    others = [a for a in agreeing if a[2] != sig]
+    top.margin = top.score - (others[0][0].score if others else 0.0)
+    if top.margin >= p.min_margin:
+        return top, "", np.nan
+    close = [a for a in agreeing if a[0].score >= top.score - p.min_margin]
+    won = min(close, key=lambda a: a[1])
+    rival = min((a[1] for a in close if a[2] != won[2]), default=np.inf)
+    if rival - won[1] < p.heading_tolerance_deg / 3:
+        return None, reasons.AMBIGUOUS, top.margin
+    won[0].margin = won[0].score - max(a[0].score for a in close if a[2] != won[2])
+    return won[0], "", np.nan
+
+
+def driven_heading_change(pts: np.ndarray) -> float:
+    """The ego's signed heading change along points ~1 m apart (first to last step, unwrapped) [deg]."""
+    if len(pts) < 3:
+        return 0.0
+    step = np.diff(pts, axis=0)
+    h = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+    k = min(3, len(h))
+    return float(np.degrees(np.mean(h[-k:]) - np.mean(h[:k])))
 
 
 def stretch_snapshots(
@@ -227,10 +308,14 @@ def stretch_snapshots(
         return [], ks
     pts = np.column_stack([x[idx], y[idx]])
     e = d[idx]
-    lp = segments.match_lane_path(graph, pts, e, p.off_lane_m, np.radians(p.max_heading_deg), p.end_margin_m)
+    corr = topology.corridor(graph, p.junction_slack_m)
+    lp = segments.match_lane_path(
+        graph, pts, e, p.off_lane_m, np.radians(p.max_heading_deg), p.end_margin_m, corr
+    )
     n = len(e)
     w = np.gradient(e)
-    inter, union = segments.strip_iou_terms(lp.delta)
+    inter, union = dmap.strip_terms(lp.delta)
+    alt_inter, alt_union = dmap.strip_terms(lp.alt_delta)
     lateral = np.zeros(n)
     bad = np.zeros(n)
     pending_bad = False
@@ -251,30 +336,40 @@ def stretch_snapshots(
 
     i0 = np.minimum(np.searchsorted(e, d[a_idx]), n - 1)
     i1 = np.maximum(np.searchsorted(e, d[b_idx], side="right") - 1, i0)
+    # the sequence's heading change over a window must agree with the driven one, or the window decides
+    # between its anchor paths on its own (a wide turn nearer the straight way through, say)
+    step = np.gradient(pts, axis=0)
+    driven = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+    lane_h = lp.heading.copy()
+    gap = np.isnan(lane_h)
+    lane_h[gap] = driven[gap]
+    along = np.unwrap(lane_h)
+    turned = np.degrees(np.abs((along[i1] - along[i0]) - (driven[i1] - driven[i0])))
     still = (i1 - i0 < 1) | (e[i1] - e[i0] < 0.5)
     clean = (
         ~still
         & (window_sum(lp.broken) == 0)
-        & (lp.delta[i0] <= p.start_radius_m)
+        & (lp.delta[i0] - (corr - graph.half_width)[np.maximum(lp.lane[i0], 0)] <= p.start_radius_m)
         & (window_sum(lateral) - lateral[i0] <= p.max_lane_changes)
+        & (turned <= p.heading_tolerance_deg / 3)
     )
+    total = np.maximum(window_sum(w), 1e-9)
     iou = window_sum(w * inter) / np.maximum(window_sum(w * union), 1e-9)
-    li = window_sum(w * lp.inside) / np.maximum(window_sum(w), 1e-9)
+    li = window_sum(w * (lp.excess <= 0)) / total
     score = p.alpha * iou + (1 - p.alpha) * li
+    # the runner-up: every point on its nearest other lane (an upper bound of any other path's score)
+    alt_iou = window_sum(w * alt_inter) / np.maximum(window_sum(w * alt_union), 1e-9)
+    alt = p.alpha * alt_iou + (1 - p.alpha) * window_sum(w * (lp.alt_excess <= 0)) / total
     has_bad = window_sum(bad) > 0
     standing = still & (d[b_idx] - d[a_idx] < 0.5)  # standing still: nothing to match, no action
     for r in np.flatnonzero(standing):
         snaps.own[int(ks[r])] = Snapshot(pieces=[])
     snaps.score[ks[clean]] = score[clean]
+    snaps.margin[ks[clean]] = (score - alt)[clean]
     low = clean & (score < p.min_score)
-    for r in np.flatnonzero(low):
-        snaps.reason[ks[r]] = f"no anchor path matched (best score {score[r]:.2f} < {p.min_score})"
-    for r in np.flatnonzero(clean & ~low & has_bad):
-        j = int(np.flatnonzero(bad[i0[r] : i1[r] + 1])[0]) + int(i0[r])
-        lanes = lp.lanes[: int(lp.entry[j]) + 1]
-        snaps.reason[ks[r]] = _unusable(
-            graph, next(graph.ids[la] for la in reversed(lanes) if la in graph.bad)
-        )
+    snaps.reason[ks[low]] = reasons.NO_PATH
+    snaps.value[ks[low]] = score[low]
+    snaps.reason[ks[clean & ~low & has_bad]] = reasons.UNUSABLE_LANE
     taken = clean & ~low & ~has_bad
     snaps.stretch[ks[taken]] = len(snaps.stretches)
     snaps.span[ks[taken]] = np.column_stack([i0, i1])[taken]

@@ -3,19 +3,23 @@
 From every lane near the ego, the plausible lane sequences it could follow over the distance it really
 drives next: successors and lateral moves onto same-direction neighbours. Each sequence is aligned with the
 ego path (every ego point on one lane of the sequence, in order) and scored
-``s = alpha * s_IoU + (1 - alpha) * s_LI`` (IoU of the two paths buffered by 1 m; share of ego points
-inside the sequence's lanes). A cheap alignment cost ranks the sequences first, so only the few best get
-the shapely polygons.
+``s = alpha * s_IoU + (1 - alpha) * s_LI`` against the lanes' *corridors*: each ego point's distance
+outside its aligned lane's corridor (the lane's half-width, wider on junction lanes where drivers cut
+corners or swing wide, see :func:`e2e_scale.labeling.topology.corridor`) gives the IoU of the two paths
+buffered by 1 m per metre of path and whether the point is inside the sequence's lanes. Out of a junction
+lane that turns, a sequence may step into the lane beside the mapped successor (a driver turning into the
+adjacent lane). The best sequence's margin over the best one that says something else (another
+:func:`signature`) is its confidence.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 
-from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.graph import LaneGraph, wrap
 
 NEXT, LEFT, RIGHT, START = "next", "left", "right", "start"
 BUFFER_M = 1.0  # the paper's path buffer
@@ -37,6 +41,8 @@ class Match:
     inside: float
     assign: np.ndarray  # (N,) position in path.lanes of each ego point
     dist: np.ndarray  # (m, N) distance of each ego point to each path lane's centre line [m]
+    margin: float = np.nan  # score less the best score of a path saying something else
+    alternatives: list = field(default_factory=list)  # the other paths' matches, best first
 
 
 def enumerate_paths(
@@ -50,6 +56,9 @@ def enumerate_paths(
 
     Lateral moves keep the longitudinal position (parallel lanes): the alignment later decides where.
     """
+    from e2e_scale.labeling.topology import side_successors
+
+    beside = side_successors(graph)
     out: list[AnchorPath] = []
     seen: set[AnchorPath] = set()
 
@@ -67,6 +76,7 @@ def enumerate_paths(
             emit(lanes, kinds)
         else:
             nxt = [j for j in graph.successors[lane] if j not in lanes]
+            nxt += [b for b in beside.get(lane, ()) if b not in lanes]
             if not nxt:
                 emit(lanes, kinds)
             for j in nxt:
@@ -123,22 +133,92 @@ def _pieces(graph: LaneGraph, path: AnchorPath, assign: np.ndarray, proj: list[n
     return np.concatenate(coords) if coords else np.zeros((0, 2))
 
 
+def signature(graph: LaneGraph, path: AnchorPath) -> tuple:
+    """What a path says the ego does: its lateral moves and the sides of its junction turns, in order
+    (paths with one signature give the same labels; a lateral move out of a turn's successor is the turn)."""
+    from e2e_scale.labeling.topology import JUNCTION_TURN_DEG, turn_angle
+
+    turning = [abs(turn_angle(graph, lane, 1.0)) > JUNCTION_TURN_DEG for lane in path.lanes]
+    # a path starting on a turning lane says the ego turns there, as one entering it does
+    out = [NEXT + ("+" if turn_angle(graph, path.lanes[0], 1.0) > 0 else "-")] if turning[0] else []
+    for j in range(1, len(path.lanes)):
+        kind, lane = path.kinds[j], path.lanes[j]
+        if kind != NEXT:
+            if not (turning[j - 1] or (j >= 2 and path.kinds[j - 1] == NEXT and turning[j - 2])):
+                out.append(kind)
+        elif turning[j]:
+            out.append(NEXT + ("+" if turn_angle(graph, lane, 1.0) > 0 else "-"))
+    return tuple(out)
+
+
+def heading_change(graph: LaneGraph, path: AnchorPath, assign: np.ndarray, ego: np.ndarray) -> float:
+    """The anchor path's signed heading change over the ego's span [deg]: each lane's from where the ego
+    enters it (its start when entered by a successor step) to where it leaves (its end when left so)."""
+    used = int(assign[-1])
+    total = 0.0
+    prev_out = None
+    for j in range(used + 1):
+        lane = path.lanes[j]
+        c, arc = graph.centers[lane], graph.arcs[lane]
+        if len(c) < 2:
+            continue
+        on = np.flatnonzero(assign == j)
+        off = graph.vertex_offset[lane]
+        h = graph.vertex_heading[off : off + len(c)]
+        if not len(on) and j == 0:  # a start lane the ego has left already: only where it ends counts
+            prev_out = h[-1]
+            continue
+        if (j > 0 and path.kinds[j] == NEXT) or not len(on):
+            a_in = 0.0
+        else:
+            a_in = float(shapely.line_locate_point(graph.lines[lane], shapely.Point(ego[on[0]])))
+        if (j < used and path.kinds[j + 1] == NEXT) or not len(on):
+            a_out = arc[-1]
+        else:
+            a_out = float(shapely.line_locate_point(graph.lines[lane], shapely.Point(ego[on[-1]])))
+        h_in = h[min(int(np.searchsorted(arc, a_in)), len(c) - 1)]
+        h_out = h[min(int(np.searchsorted(arc, a_out)), len(c) - 1)]
+        if prev_out is not None:
+            total += float(wrap(h_in - prev_out))
+        total += _turned(h, arc, a_in, a_out)
+        prev_out = h_out
+    return float(np.degrees(total))
+
+
+def _turned(h: np.ndarray, arc: np.ndarray, a_in: float, a_out: float) -> float:
+    """A lane's heading change between two arcs, summed vertex by vertex (a turn of more than 180 deg
+    stays whole) [rad]."""
+    k0, k1 = np.searchsorted(arc, [a_in, a_out])
+    k1 = min(int(k1), len(h) - 1)
+    seg = h[int(k0) : k1 + 1]
+    return float(np.sum(wrap(np.diff(seg)))) if len(seg) > 1 else 0.0
+
+
 def match(
     graph: LaneGraph,
     ego: np.ndarray,
     paths: list[AnchorPath],
     alpha: float,
-    top_k: int,
+    corridor: np.ndarray | None = None,
 ) -> Match | None:
-    """Score the anchor paths against the ego path (N, 2); the best one, or None without paths."""
+    """Score the anchor paths against the ego path (N, 2); the best one, or None without paths.
+
+    Each ego point is aligned with one lane of a path (:func:`_align`); its distance to that lane's centre
+    line gives the paths' buffered IoU per metre (:func:`strip_terms`), and it is inside the path where it
+    lies within the lane's ``corridor`` (default: the half-width). The others, best first, are the best
+    match's ``alternatives`` (the caller decides between them).
+    """
     if not paths or len(ego) < 2:
         return None
+    corr = graph.half_width if corridor is None else corridor
     lanes = sorted({lane for p in paths for lane in p.lanes})
     pts = shapely.points(ego)
     dist = {lane: shapely.distance(graph.lines[lane], pts) for lane in lanes}
-    inside = {lane: shapely.contains_xy(graph.polygons[lane], ego[:, 0], ego[:, 1]) for lane in lanes}
-    ranked = []
+    seg = np.linalg.norm(np.diff(ego, axis=0), axis=1)
+    w = np.concatenate([[0.0], seg]) + np.concatenate([seg, [0.0]])  # each point's share of the path
+    scored = []
     seen: set[AnchorPath] = set()
+    cols = np.arange(len(ego))
     for p in paths:
         d = np.stack([dist[lane] for lane in p.lanes])
         assign = _align(d, p.kinds)
@@ -150,24 +230,30 @@ def match(
             continue
         seen.add(p)
         d = d[:used]
-        cost = float(d[assign, np.arange(len(ego))].mean())
-        ranked.append((cost, len(p.lanes), p, d, assign))
-    ranked.sort(key=lambda r: (r[0], r[1]))
-    ego_line = shapely.LineString(ego)
-    ego_buf = ego_line.buffer(BUFFER_M)
-    ego_area = ego_buf.area
-    best: Match | None = None
-    for _cost, _n, p, d, assign in ranked[:top_k]:
-        proj = [shapely.line_locate_point(graph.lines[lane], pts) for lane in p.lanes]
-        anchor = _pieces(graph, p, assign, proj)
-        if len(anchor) >= 2:
-            a_buf = shapely.LineString(anchor).buffer(BUFFER_M)
-            inter = shapely.intersection(ego_buf, a_buf).area
-            iou = inter / max(ego_area + a_buf.area - inter, 1e-9)
-        else:
-            iou = 0.0
-        li = float(np.logical_or.reduce([inside[lane] for lane in p.lanes]).mean())
+        excess = np.maximum(d[assign, cols] - corr[np.asarray(p.lanes)[assign]], 0.0)
+        inter, union = strip_terms(d[assign, cols])
+        iou = float((w * inter).sum() / max((w * union).sum(), 1e-9))
+        li = float((w * (excess <= 0)).sum() / max(w.sum(), 1e-9))
         score = alpha * iou + (1 - alpha) * li
-        if best is None or score > best.score + 1e-9:
-            best = Match(p, float(score), float(iou), li, assign, d)
+        cost = float(d[assign, cols].mean())
+        scored.append((-score, len(p.lanes), cost, p, d, assign, iou, li))
+    if not scored:
+        return None
+    scored.sort(key=lambda r: (r[0], r[1], r[2]))
+    ranked = [Match(r[3], -r[0], r[6], r[7], r[5], r[4]) for r in scored]
+    best = ranked[0]
+    best.alternatives = ranked[1:]
     return best
+
+
+def strip_terms(excess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per metre of path, the intersection and union widths of the ego and anchor paths buffered by 1 m,
+    ``excess`` apart (the ego's distance outside the anchor lane's corridor).
+
+    Two parallel lines ``excess`` apart, each buffered by r, overlap over ``2r - excess`` and cover
+    ``2r + excess`` (from ``excess`` = 2r on they are disjoint): summed along the path, the buffered IoU
+    without the round end caps.
+    """
+    r2 = 2.0 * BUFFER_M
+    d = np.minimum(np.abs(excess), r2)
+    return r2 - d, r2 + d

@@ -31,10 +31,26 @@ def global_turn_angle(graph: LaneGraph, before: int, after: int) -> float:
     return float(np.degrees(wrap(fit_heading(graph.centers[after]) - fit_heading(graph.centers[before]))))
 
 
-def driven_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Distance driven from the session start at each state [m]: the global frame of actions."""
-    step = np.hypot(np.diff(x), np.diff(y))
-    return np.concatenate([[0.0], np.cumsum(np.nan_to_num(step))])
+#: slower than this over a second the ego stands still: localisation jitter is no distance driven [m/s]
+STILL_MPS = 0.5
+
+
+def driven_distance(x: np.ndarray, y: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+    """Distance driven from the session start at each state [m]: the global frame of actions.
+
+    With the states' times ``t``, a step between two states that both stand still (moving slower than
+    :data:`STILL_MPS` over the second around them) drives nothing, so waiting at a stop line neither
+    starts nor breaks a manoeuvre: everything downstream is decided in driven distance.
+    """
+    step = np.nan_to_num(np.hypot(np.diff(x), np.diff(y)))
+    if t is not None and len(t) > 2:
+        i = np.arange(len(t))
+        lo = np.minimum(np.searchsorted(t, t - 0.5), np.maximum(i - 1, 0))
+        hi = np.maximum(np.searchsorted(t, t + 0.5, side="right") - 1, np.minimum(i + 1, len(t) - 1))
+        gap = np.hypot(x[hi] - x[lo], y[hi] - y[lo])
+        standing = np.nan_to_num(gap, nan=np.inf) < STILL_MPS * np.maximum(t[hi] - t[lo], 1e-9)
+        step = np.where(standing[1:] & standing[:-1], 0.0, step)
+    return np.concatenate([[0.0], np.cumsum(step)])
 
 
 def locate(line: np.ndarray, e: np.ndarray, point: np.ndarray) -> float:

@@ -21,6 +21,7 @@ from e2e_scale.passes import in_passes
 
 MAX_VERTEX_SPACING_M = 1.0  # trajdata's look-ups use centre-line vertices only
 DEFAULT_HALF_WIDTH_M = 1.75  # lane half-width where a lane has no edges
+HALF_WIDTH_RANGE_M = (1.0, 2.5)  # a lane's half-width from its polygon, clipped to this [m]
 OPPOSING_HEADING_RAD = np.pi / 2  # a "neighbour" turned further than this runs against the lane
 
 
@@ -165,6 +166,7 @@ class LaneGraph:
     vertex_direction: np.ndarray = field(init=False)  # unit tangent at each vertex
     vertex_arc: np.ndarray = field(init=False)  # arc length of each vertex along its lane [m]
     vertex_offset: np.ndarray = field(init=False)  # (lanes + 1,) where each lane's vertices start
+    half_width: np.ndarray = field(init=False)  # each lane's mean half-width: area / length / 2 [m]
     edge_kind: dict[tuple[int, int], str] = field(init=False)  # (from, to) -> next | left | right
     cache: dict = field(init=False)  # per-lane figures computed once (turn angles)
 
@@ -178,6 +180,11 @@ class LaneGraph:
         self.polygon_array = np.array(self.polygons, dtype=object)
         shapely.prepare(self.polygon_array)
         self.lengths = np.array([a[-1] if len(a) else 0.0 for a in self.arcs])
+        area = np.array([p.area for p in self.polygons], float)
+        width = np.where(
+            self.lengths > 1.0, area / np.maximum(self.lengths, 1e-9) / 2.0, DEFAULT_HALF_WIDTH_M
+        )
+        self.half_width = np.clip(np.nan_to_num(width, nan=DEFAULT_HALF_WIDTH_M), *HALF_WIDTH_RANGE_M)
         self.vertex_offset = np.concatenate([[0], np.cumsum([len(c) for c in self.centers])]).astype(int)
         if self.centers and self.vertex_offset[-1]:
             self.vertex_lane = np.concatenate([np.full(len(c), i) for i, c in enumerate(self.centers)])

@@ -23,7 +23,7 @@ from e2e_scale.labeling.graph import LaneGraph, lane_graph_from_vector_map
 
 log = logging.getLogger(__name__)
 
-GRAPH_VERSION = 2  # bump when the lane graph (imputation, topology) changes: old cache entries are ignored
+GRAPH_VERSION = 3  # bump when the lane graph (imputation, topology) changes: old cache entries are ignored
 
 
 def file_hash(path: Path) -> str:

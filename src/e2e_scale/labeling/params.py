@@ -29,8 +29,15 @@ class LabelParams:
     off_lane_m: float = 3.5  # a frame farther than this from every lane centre is off the map [m]
     max_lane_changes: int = 2  # lateral moves per anchor path
     max_paths: int = 64  # anchor paths enumerated per snapshot
-    top_k: int = 4  # best-aligned paths scored with the shapely IoU
-    min_score: float = 0.6  # a best match below this score leaves the snapshot unmatched
+    min_score: float = 0.5  # a best match below this score leaves the snapshot unmatched
+    min_margin: float = 0.1  # ... closer than this to a path saying otherwise, the heading decides
+    heading_tolerance_deg: float = (
+        45.0  # a path whose heading change departs more from the driven one is out [deg]
+    )
+    junction_slack_m: float = 2.5  # a junction lane's corridor: its half-width plus this [m]
+    turn_exit_m: float = (
+        20.0  # a lateral move this soon after a turning junction lane is part of the turn [m]
+    )
     min_turn_deg: float = 30.0  # smallest heading change of a fork successor that is a turn [deg]
     tangent_m: float = 1.0  # length of the end tangents of a turn's local angle [m]
     vote_radius_m: float = 10.0  # detections this close (same location) vote together [m]

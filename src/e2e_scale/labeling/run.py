@@ -141,7 +141,7 @@ def label_map(
             table["state_index"] = states[rows]
             table["speed_mps"] = e["speed_mps"].to_numpy(float)[rows]
             table["frame"] = is_frame
-            check = quality.heading_check(table, driven_distance(x, y), heading, *heading_check)
+            check = quality.heading_check(table, driven_distance(x, y, t), heading, *heading_check)
             checks.append({"session_id": sid, **check})
         if (~found).any():
             table = pd.concat(

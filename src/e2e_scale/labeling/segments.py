@@ -24,8 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import shapely
 
+from e2e_scale.labeling import topology
 from e2e_scale.labeling.dmap import BUFFER_M, LEFT, NEXT, RIGHT, START
 from e2e_scale.labeling.graph import LaneGraph
 
@@ -43,7 +43,10 @@ class LanePath:
     lane: np.ndarray  # (N,) lane of each ego point (-1: none near)
     entry: np.ndarray  # (N,) entry of each ego point (-1: none)
     delta: np.ndarray  # (N,) distance of each ego point to its lane's centre line [m] (inf: none)
-    inside: np.ndarray  # (N,) whether the point lies inside its lane's polygon
+    excess: np.ndarray  # (N,) how far the point lies outside its lane's corridor [m] (0: inside)
+    alt_delta: np.ndarray  # (N,) distance to the nearest other lane's centre line (its vertices) [m]
+    alt_excess: np.ndarray  # (N,) ... outside that lane's corridor [m]
+    heading: np.ndarray  # (N,) its lane's heading at the point's nearest vertex [rad] (nan: none)
     broken: np.ndarray  # (N,) the sequence cannot be chained here: snapshots over it match on their own
 
 
@@ -84,6 +87,8 @@ def _link(graph: LaneGraph, a: int, b: int) -> tuple[str, int] | None:
     kind = graph.edge_kind.get((a, b))
     if kind is not None:
         return kind, -1
+    if (a, b) in topology.side_next(graph):  # out of a turn into the lane beside its successor
+        return NEXT, -1
     for c in graph.successors[a]:
         if b in graph.successors[c]:
             return NEXT, c
@@ -97,13 +102,27 @@ def match_lane_path(
     radius: float,
     max_heading_rad: float,
     overlap_m: float,
+    corridor: np.ndarray | None = None,
 ) -> LanePath:
-    """The lane sequence of ego points ``pts`` (N, 2) at global distances ``e``, chained through the graph."""
+    """The lane sequence of ego points ``pts`` (N, 2) at global distances ``e``, chained through the graph.
+
+    ``corridor``: (lanes,) how far from its centre a point still drives on each lane [m] (default: the
+    lanes' half-widths). A lane is a candidate within ``radius`` plus its corridor's excess over its
+    half-width (a junction lane's slack); the nearest lane is the one the point is least outside the
+    corridor of, then the nearest centre line.
+    """
     n = len(pts)
+    corr = graph.half_width if corridor is None else corridor
+    slack = corr - graph.half_width
     step = np.gradient(pts, axis=0) if n > 1 else np.ones((n, 2))
     direction = step / np.maximum(np.linalg.norm(step, axis=1), 1e-9)[:, None]
-    c_lane, c_dist, c_vert = candidates(graph, pts, direction, radius, max_heading_rad)
-    j = np.argmin(c_dist, axis=1)
+    c_lane, c_dist, c_vert = candidates(
+        graph, pts, direction, radius + float(slack.max(initial=0.0)), max_heading_rad
+    )
+    lane_c = np.maximum(c_lane, 0)
+    c_dist = np.where(c_dist - slack[lane_c] <= radius, c_dist, np.inf)
+    key = np.maximum(c_dist - corr[lane_c], 0.0) * 10.0 + c_dist
+    j = np.argmin(key, axis=1)
     rows = np.arange(n)
     near = np.where(np.isfinite(c_dist[rows, j]), c_lane[rows, j], -1)
     cut = np.concatenate([[0], np.flatnonzero(np.diff(near)) + 1, [n]])
@@ -196,13 +215,20 @@ def match_lane_path(
     jj = np.argmin(masked, axis=1)
     has = np.isfinite(masked[rows, jj])
     delta = np.full(n, np.inf)
+    heading = np.full(n, np.nan)
     if has.any():
         delta[has] = project(graph, pts[has], c_vert[rows, jj][has])
+        heading[has] = graph.vertex_heading[c_vert[rows, jj][has]]
     broken |= (lane_of >= 0) & ~has  # folded into a lane that is not near: no honest distance
-    inside = np.zeros(n, bool)
-    sel = np.flatnonzero(lane_of >= 0)
-    inside[sel] = shapely.contains_xy(graph.polygon_array[lane_of[sel]], pts[sel, 0], pts[sel, 1])
-    return LanePath(lanes, kinds, first, last, lane_of, entry, delta, inside, broken)
+    excess = np.maximum(delta - corr[np.maximum(lane_of, 0)], 0.0)  # inf where no lane
+    # the nearest other lane's excess (from its vertices): how well the runner-up explains each point
+    other = np.where(c_lane != lane_of[:, None], c_dist, np.inf)
+    jo = np.argmin(np.maximum(other - corr[lane_c], 0.0) * 10.0 + other, axis=1) if other.shape[1] else None
+    alt = other[rows, jo] if jo is not None else np.full(n, np.inf)
+    alt_excess = np.maximum(alt - corr[lane_c[rows, jo]], 0.0) if jo is not None else alt
+    return LanePath(
+        lanes, kinds, first, last, lane_of, entry, delta, excess, alt, alt_excess, heading, broken
+    )
 
 
 def _pop(lanes: list, kinds: list, first: list, last: list) -> None:

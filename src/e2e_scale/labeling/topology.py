@@ -269,3 +269,69 @@ def _turns_differently(
                 seen.add(s)
                 frontier.append((s, depth + 1))
     return False
+
+
+#: a lane turning more than this is a junction lane: its corridor is wider and a driver may leave it into
+#: its successor's same-direction neighbour [deg]
+JUNCTION_TURN_DEG = 30.0
+
+
+def junction_lanes(graph: LaneGraph) -> np.ndarray:
+    """(lanes,) whether each lane lies in a junction: it crosses an unlinked lane, turns by more than
+    :data:`JUNCTION_TURN_DEG`, leaves a fork or runs into a merge. Computed once per graph."""
+    hit = graph.cache.get("junction")
+    if hit is not None:
+        return hit
+    if "crossing" not in graph.cache:
+        graph.cache["crossing"] = crossing_lanes(graph)
+    out = np.zeros(len(graph), bool)
+    out[list(graph.cache["crossing"])] = True
+    for i in range(len(graph)):
+        if abs(turn_angle(graph, i, 1.0)) > JUNCTION_TURN_DEG:
+            out[i] = True
+        if len(graph.successors[i]) > 1:
+            out[graph.successors[i]] = True
+        if any(len(graph.predecessors[s]) > 1 for s in graph.successors[i]):
+            out[i] = True
+    graph.cache["junction"] = out
+    return out
+
+
+def corridor(graph: LaneGraph, junction_slack_m: float) -> np.ndarray:
+    """(lanes,) how far from its centre line a driver still drives on each lane [m]: its half-width, plus
+    ``junction_slack_m`` on junction lanes (drivers cut corners and swing wide there)."""
+    key = ("corridor", junction_slack_m)
+    hit = graph.cache.get(key)
+    if hit is None:
+        hit = graph.cache[key] = graph.half_width + junction_slack_m * junction_lanes(graph)
+    return hit
+
+
+def side_next(graph: LaneGraph) -> dict[tuple[int, int], int]:
+    """(turning lane, lane) -> the successor beside it: a driver leaving a junction lane that turns by
+    more than :data:`JUNCTION_TURN_DEG` may end in its successor's same-direction neighbour (turning
+    into the lane beside the mapped one): one step, the turn, no lane change. Computed once per graph."""
+    hit = graph.cache.get("side_next")
+    if hit is not None:
+        return hit
+    out: dict[tuple[int, int], int] = {}
+    for i in range(len(graph)):
+        if abs(turn_angle(graph, i, 1.0)) <= JUNCTION_TURN_DEG:
+            continue
+        for s in graph.successors[i]:
+            for nb in (graph.left[s], graph.right[s]):
+                if nb is not None and nb not in graph.successors[i] and (i, nb) not in graph.edge_kind:
+                    out[(i, nb)] = s
+    graph.cache["side_next"] = out
+    return out
+
+
+def side_successors(graph: LaneGraph) -> dict[int, list[int]]:
+    """:func:`side_next` by turning lane: the lanes beside its successors."""
+    hit = graph.cache.get("side_successors")
+    if hit is None:
+        hit = {}
+        for a, b in side_next(graph):
+            hit.setdefault(a, []).append(b)
+        graph.cache["side_successors"] = hit
+    return hit

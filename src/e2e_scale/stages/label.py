@@ -58,8 +58,12 @@ def check_config(cfg: DictConfig) -> None:
         )
     if not 0 <= lab.alpha <= 1 or not 0 <= lab.vote_share < 1 or not 0 <= lab.min_score <= 1:
         raise UserError("label: need 0 <= alpha <= 1, 0 <= vote_share < 1 and 0 <= min_score <= 1")
-    if lab.top_k < 1 or lab.max_paths < 1 or lab.max_lane_changes < 0 or lab.workers < 1:
-        raise UserError("label: need top_k >= 1, max_paths >= 1, max_lane_changes >= 0 and workers >= 1")
+    if lab.max_paths < 1 or lab.max_lane_changes < 0 or lab.workers < 1:
+        raise UserError("label: need max_paths >= 1, max_lane_changes >= 0 and workers >= 1")
+    if min(lab.min_margin, lab.junction_slack_m, lab.turn_exit_m) < 0 or lab.heading_tolerance_deg <= 0:
+        raise UserError(
+            "label: need min_margin, junction_slack_m and turn_exit_m >= 0 and heading_tolerance_deg > 0"
+        )
     if lab.state_rate_hz <= 0 or lab.heading_check_window_m < 2:
         raise UserError("label: need state_rate_hz > 0 and heading_check_window_m >= 2")
 
