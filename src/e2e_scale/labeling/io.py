@@ -32,6 +32,9 @@ LABELS_SCHEMA = pa.schema(
         ("action_angle_deg", pa.float64()),
         ("lane_sequence_id", pa.string()),
         ("match_score", pa.float64()),
+        ("match_margin", pa.float64()),  # the best score less the best of a path saying otherwise
+        ("reason_category", pa.string()),  # e2e_scale.labeling.reasons ("" where labelled)
+        ("reason_value", pa.float64()),  # the figure behind the reason (its unit: reasons.TEXT)
     ]
 )
 LABEL_COLUMNS = list(LABELS_SCHEMA.names)  # what a reader may rely on

@@ -29,6 +29,7 @@ MAP_PROBLEMS = "map_problems.parquet"
 MAP_TOPOLOGY = "map_topology.parquet"
 HEADING_CHECK = "heading_check.parquet"
 REPORT = "report.md"
+VALUE_SAMPLE = 10_000  # figures per reason category and chunk kept for the report's medians
 TOPOLOGY_COLUMNS = ["map_id", "lanes", "imputed_lateral", "dropped_references", "oncoming"]
 
 
@@ -43,6 +44,8 @@ class LabelStats:
         self.actions = dict.fromkeys(ACTIONS, 0)
         self.actions_any_fork = dict.fromkeys(ACTIONS, 0)
         self.reasons: dict[str, int] = {}  # in order of first appearance, as value_counts sees them
+        self.categories: dict[str, int] = {}  # unlabelled states per reason category
+        self.values: dict[str, list[float]] = {}  # ... and their figures (a sample per chunk)
         self.speed = quality.StreamHistogram(10.0)
         self.distance = quality.StreamHistogram(2.0)
 
@@ -59,8 +62,13 @@ class LabelStats:
         for counts, column in ((self.actions, "action"), (self.actions_any_fork, "action_any_fork")):
             for a, n in done[column].value_counts(sort=False).items():
                 counts[a] = counts.get(a, 0) + int(n)
-        for r, n in labels.loc[labels["status"] == "unlabelled", "reason"].value_counts(sort=False).items():
+        off = labels[labels["status"] == "unlabelled"]
+        for r, n in off["reason"].value_counts(sort=False).items():
             self.reasons[r] = self.reasons.get(r, 0) + int(n)
+        for c, g in off.groupby("reason_category", sort=False):
+            self.categories[c] = self.categories.get(c, 0) + len(g)
+            v = g["reason_value"].to_numpy(float)
+            self.values.setdefault(c, []).extend(v[np.isfinite(v)][:VALUE_SAMPLE].tolist())
         self.speed.add(done["speed_mps"].to_numpy(float) * 3.6)
         self.distance.add(done["action_distance_m"].to_numpy(float))
 
@@ -217,6 +225,9 @@ def write_artifact(
         "turn_angle_agreement": None if agreement is None else round(agreement, 4),
         "turns_checked": len(tq),
         "unlabelled_reasons": {str(k): int(v) for k, v in reasons.items()},
+        "unlabelled_categories": dict(sorted(stats.categories.items(), key=lambda kv: -kv[1])),
+        "reason_value_median": {c: round(float(np.median(v)), 3) for c, v in stats.values.items() if len(v)},
+        "heading_rejected_turns": counts.get("heading_rejected_turns", 0),
         "map_problems": len(problems),
         "imputed_lateral_links": int(topology["imputed_lateral"].sum()),
         "dropped_references": int(topology["dropped_references"].sum()),
@@ -269,6 +280,7 @@ def render_report(
         f"| {summary['voted_actions'].get(a, '–')} | {summary['voted_actions_any_fork'].get(a, '–')} |"
         for a in ACTIONS
     ]
+    lines += _yield_section(summary)
     lines += ["", "## Unlabelled states by reason", ""]
     if summary["unlabelled_reasons"]:
         lines += ["| reason | states |", "|---|---:|"]
@@ -329,6 +341,34 @@ def render_report(
         "",
     ]
     return "\n".join(lines)
+
+
+def _yield_section(summary: dict) -> list[str]:
+    """The yield: labelled states per action type and unlabelled ones per reason category."""
+    from e2e_scale.labeling import reasons
+
+    n = max(summary["states"], 1)
+    lines = [
+        "",
+        "## Yield",
+        "",
+        f"{summary['states_labelled']} of {summary['states']} states labelled "
+        f"({summary['states_labelled'] / n:.1%}); {summary['heading_rejected_turns']} voted turns the driven "
+        "heading change contradicts (their states unlabelled).",
+        "",
+        "| action | labelled states | share of all states |",
+        "|---|---:|---:|",
+    ]
+    lines += [
+        f"| {a} | {summary['action_counts'][a]} | {summary['action_counts'][a] / n:.2%} |" for a in ACTIONS
+    ]
+    lines += ["", "| reason category | reason | states | share of all states | median value | unit |"]
+    lines += ["|---|---|---:|---:|---:|---|"]
+    for c, k in summary["unlabelled_categories"].items():
+        text, unit = reasons.TEXT.get(c, (c, ""))
+        med = summary["reason_value_median"].get(c)
+        lines.append(f"| {c} | {text} | {k} | {k / n:.2%} | {'–' if med is None else f'{med:g}'} | {unit} |")
+    return lines
 
 
 def _heading_section(heading: pd.DataFrame) -> list[str]:

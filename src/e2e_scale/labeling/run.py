@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from e2e_scale.labeling import quality
+from e2e_scale.labeling import quality, reasons
 from e2e_scale.labeling.actions import label_session
 from e2e_scale.labeling.geometry import driven_distance
 from e2e_scale.labeling.graph import LaneGraph
@@ -22,7 +22,7 @@ from e2e_scale.labeling.maps import read_lane_graph
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, TURN, LabelParams
 
 NO_MAP = ""  # the map key of sessions without a map
-NO_MAP_REASON = "no map"
+NO_MAP_REASON = reasons.text(reasons.NO_MAP)
 
 
 def states_to_label(t: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -39,6 +39,7 @@ def new_counts() -> dict:
         "snapshots": 0,
         "unmatched_snapshots": 0,
         "undecided_turns": 0,
+        "heading_rejected_turns": 0,
         "voted_any_fork": dict.fromkeys(ACTIONS[1:], 0),
     }
 
@@ -53,19 +54,31 @@ def add_counts(total: dict, part: dict) -> None:
             total[k] = v + part.get(k, 0)
 
 
-def unlabelled(sid: str, states: np.ndarray, reason: str, frame: np.ndarray | bool = True) -> pd.DataFrame:
-    """Rows of states that get no label, with the reason."""
+def unlabelled(
+    sid: str,
+    states: np.ndarray,
+    reason: str,
+    frame: np.ndarray | bool = True,
+    category: str = "",
+) -> pd.DataFrame:
+    """Rows of states that get no label, with the reason (its category: ``category``, else the one whose
+    text ``reason`` is, else :data:`reasons.QUARANTINED` for validate's verdicts)."""
+    if not category:
+        category = next((c for c, (text, _unit) in reasons.TEXT.items() if text == reason), "")
     return pd.DataFrame(
         {
             "session_id": sid,
             "state_index": np.asarray(states, dtype=np.int64),
             "status": "unlabelled",
             "reason": reason,
+            "reason_category": category or reasons.MAP_UNREADABLE,
+            "reason_value": np.nan,
             "action": LANE_KEEP,
             "action_distance_m": np.nan,
             "action_angle_deg": np.nan,
             "lane_sequence_id": "",
             "match_score": np.nan,
+            "match_margin": np.nan,
             "action_any_fork": LANE_KEEP,
             "frame": frame,
         }

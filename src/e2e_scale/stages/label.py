@@ -248,11 +248,22 @@ def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -
         frames = session_frames(source, others, frame_index)
         quarantined = "session quarantined by validate: {}"
         extra = {
-            sid: [unlabelled(sid, st, quarantined.format(why.get(sid) or "not in its verdicts"))]
+            sid: [
+                unlabelled(
+                    sid, st, quarantined.format(why.get(sid) or "not in its verdicts"), category="quarantined"
+                )
+            ]
             for sid, st in frames.items()
             if sid not in ok
         }
-        extra.update({sid: [unlabelled(sid, frames[sid], "session has no ego states")] for sid in missing})
+        extra.update(
+            {
+                sid: [
+                    unlabelled(sid, frames[sid], "session has no ego states", category="frame_without_state")
+                ]
+                for sid in missing
+            }
+        )
         counts, summary = write_artifact(
             lab, out, source, merged_labels(out, results, extra), results, len(set(sessions) | framed)
         )
@@ -292,8 +303,9 @@ class Label(Stage):
     help = "action labels (lane keep/change, turn) from vector maps"
     # 2: the action mix with every fork a turn beside min_turn_deg's (#13.8); 3: ego states at
     # state_rate_hz labelled (a `frame` column), junction and pocket turns, imputed lateral links, the
-    # map-topology and heading-check tables (#14)
-    schema_version = 3
+    # map-topology and heading-check tables (#14); 4: corridor matching, decisions by margin and driven
+    # heading, labels.parquet's match_margin, reason_category and reason_value columns (#28)
+    schema_version = 4
     inputs = (Input("validate"),)
     reader = LabelReader
 
