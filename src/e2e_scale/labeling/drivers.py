@@ -38,6 +38,7 @@ EXIT_M = 60.0  # driven after it, at most [m]
 MIN_TURN_DEG = 35.0  # connectors turning more than this are the turns drivers take [deg]
 MAX_STRAIGHT_DEG = 10.0  # connectors turning less than this are the straight ways through [deg]
 LANE_W = 3.5  # lane width of the urban intersection [m]
+ISOLATED_M = 15.0  # drivers cut or swing wide only where no other lane this close to a turn turns [m]
 
 
 @dataclass
@@ -304,8 +305,10 @@ def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.
         end = s1 + rng.uniform(5, 15)
         path = _blend_onto(path, s, other, s1 - 2.0, end)
         behaviours.append("adjacent_lane")
-    # off the centre line at the apex
+    # off the centre line at the apex (where the turn stands alone: no driver swings 4 m in a chicane)
     kind = rng.choice(["cut", "wide", "centre"], p=[0.4, 0.4, 0.2])
+    if not _isolated(g, before, conn, after):
+        kind = "centre"
     if kind != "centre":
         radius = (s1 - s0) / max(np.radians(abs(angle)), 1e-6)
         amp = rng.uniform(3.0, 4.0)
@@ -336,12 +339,30 @@ def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.
     return Drive("turn", t - t[0], x, y, h, events, tuple(behaviours))
 
 
+def _isolated(g: LaneGraph, before: list[int], conn: int, after: list[int]) -> bool:
+    """Whether no other lane within :data:`ISOLATED_M` of the connector's ends turns."""
+    for side in (before[::-1], after):
+        walked = 0.0
+        for lane in side:
+            if walked > ISOLATED_M:
+                break
+            if lane != conn and abs(topology.turn_angle(g, lane, 1.0)) > topology.JUNCTION_TURN_DEG:
+                return False
+            walked += float(g.lengths[lane])
+    return True
+
+
 def _short(t: np.ndarray, arc: np.ndarray, event_arc: float, rng: np.random.Generator) -> tuple:
-    """A 4-8 s piece of a drive that reaches ``event_arc`` between 1 s in and 2 s before its end."""
+    """A 4-8 s piece of a drive that reaches ``event_arc`` between 1 s in and 2 s before its end, made
+    longer where it would drive less than 15 m (a wait in it) and shorter where more than 40 m."""
     dur = rng.uniform(4.0, 8.0)
     te = float(np.interp(event_arc, arc, t))
     t0 = float(np.clip(te - rng.uniform(1.0, dur - 2.0), 0.0, max(t[-1] - dur, 0.0)))
-    keep = (t >= t0) & (t <= t0 + dur)
+    t1 = t0 + dur
+    a0 = float(np.interp(t0, t, arc))
+    t1 = max(t1, float(np.interp(a0 + 15.0, arc, t)))
+    t1 = max(min(t1, float(np.interp(a0 + 40.0, arc, t))), te + 2.0, t0 + 4.0)
+    keep = (t >= t0) & (t <= t1)
     return t[keep], arc[keep]
 
 
@@ -388,7 +409,10 @@ def lane_change_drive(g: LaneGraph, lane: int, nb: int, side: str, rng: np.rando
     """A lane change from ``lane`` onto its neighbour ``nb`` over 25-40 m of the lane."""
     before = _back(g, lane, APPROACH_M * rng.uniform(0.3, 1.0), rng)
     path = _polyline(g, [*before, lane])
-    other = _polyline(g, [nb, *_forward(g, nb, EXIT_M * rng.uniform(0.3, 1.0), rng)])
+    onward = _forward(g, nb, EXIT_M * rng.uniform(0.3, 1.0), rng)
+    turning = [abs(topology.turn_angle(g, la, 1.0)) > topology.JUNCTION_TURN_DEG for la in onward]
+    onward = onward[: turning.index(True)] if any(turning) else onward
+    other = _polyline(g, [nb, *onward])
     s = _arclen(path)
     s_lane = float(sum(g.lengths[i] for i in before))
     span = min(rng.uniform(25, 40), 0.8 * g.lengths[lane])
