@@ -280,15 +280,16 @@ def turn_heading_error(
 ) -> float:
     """How far the ego's driven heading change across a voted turn departs from the map's [deg].
 
-    Measured between the ego's places :data:`HEADING_REACH_M` before the turn lane and after it (where
-    the session reaches; a wide turn's swing is over there): the ego's chord headings there against the
+    Measured between the ego's places :data:`HEADING_REACH_M` before the turn lane and after it (as far
+    as the session reaches, at least the lane's ends; a wide turn's swing is over there): the ego's chord
+    headings there against the
     headings of the nearest lanes of the turn's way in (its lane before and their predecessors) and way
     out (the turn lane, the lanes after it and beside them) within ``radius``. Where the ego is not near
     the way out, nothing agrees (180)."""
     a = max(row["position_m"] - HEADING_REACH_M, d[0] + HEADING_CHORD_M)
     b = min(row["position_m"] + float(graph.lengths[row["lane"]]) + HEADING_REACH_M, d[-1] - HEADING_CHORD_M)
-    if b - a < HEADING_CHORD_M:
-        return 0.0  # too short a drive to tell
+    if a > row["position_m"] or b < row["position_m"] + float(graph.lengths[row["lane"]]):
+        return 0.0  # the session does not reach both sides of the turn lane: no evidence against it
     q = np.array([a - HEADING_CHORD_M, a, b, b + HEADING_CHORD_M])
     ok = np.isfinite(x) & np.isfinite(y)
     px, py = np.interp(q, d[ok], x[ok]), np.interp(q, d[ok], y[ok])

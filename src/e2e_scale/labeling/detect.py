@@ -78,7 +78,7 @@ def snapshot_actions(
     """Actions along the best anchor path of one snapshot, at global positions ``e`` of its points."""
     path, assign = best.path, best.assign
     used = int(assign[-1])
-    out = []
+    out = _started_in_turn(graph, path.lanes[0], ego, e, p)
     turned_at = -np.inf  # where the ego last left a turning junction lane [global m]
     for j in range(1, used + 1):
         kind, lane, prev = path.kinds[j], path.lanes[j], path.lanes[j - 1]
@@ -107,6 +107,29 @@ def snapshot_actions(
                 after = _after(graph, lane, path.lanes[j + 1] if nxt else -1)
                 out.append(dict(turn, from_lane=prev, lane=lane, after=after))
     return out
+
+
+def _started_in_turn(graph: LaneGraph, lane: int, ego: np.ndarray, e: np.ndarray, p: LabelParams) -> list:
+    """The turn into a path's first lane where the ego starts at that lane's start (within
+    :data:`ENTRY_M`; a track beginning at the stop line): from the predecessor nearest the ego."""
+    if not _turning(graph, lane) or not graph.predecessors[lane]:
+        return []
+    start = graph.centers[lane][0]
+    if np.linalg.norm(ego[0] - start) > ENTRY_M:
+        return []
+    prev = min(
+        graph.predecessors[lane],
+        key=lambda q: float(np.min(np.linalg.norm(graph.centers[q] - ego[0], axis=1))),
+    )
+    turn = _turn(graph, prev, lane, ego, e, p)
+    if turn is None:
+        return []
+    nxt = graph.successors[lane][0] if graph.successors[lane] else -1
+    return [dict(turn, from_lane=prev, lane=lane, after=nxt)]
+
+
+#: a path starting on a turning lane this close to the lane's start still shows the ego entering it [m]
+ENTRY_M = 4.0
 
 
 def _turning(graph: LaneGraph, lane: int) -> bool:
@@ -141,7 +164,7 @@ def path_actions(
     graph: LaneGraph, path: segments.LanePath, pts: np.ndarray, e: np.ndarray, p: LabelParams
 ) -> list[dict]:
     """Actions along a stretch's lane sequence (ego points ``pts`` at global distances ``e``)."""
-    out = []
+    out = _started_in_turn(graph, path.lanes[0], pts, e, p) if path.first[0] == 0 else []
     n = len(pts)
     turned_at = -np.inf  # where the ego last left a turning junction lane [global m]
     for j in range(1, len(path.lanes)):

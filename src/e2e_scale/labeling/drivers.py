@@ -267,6 +267,11 @@ def route_turns(g: LaneGraph, lanes: list[int], min_deg: float = 30.0) -> list[t
     """(arc of the turn lane's start along the route, angle) of every step the labeler's topology calls
     a turn turning more than ``min_deg`` (the project's definition of a turn)."""
     out, arc = [], float(g.lengths[lanes[0]])
+    first = lanes[0]
+    if abs(topology.turn_angle(g, first, 1.0)) > min_deg and any(
+        topology.turn_class(g, q, first, min_deg, 1.0) in topology.TURN_CLASSES for q in g.predecessors[first]
+    ):
+        out.append((0.0, topology.turn_angle(g, first, 1.0)))  # a drive starting where a turn lane does
     for a, b in itertools.pairwise(lanes):
         angle = topology.turn_angle(g, b, 1.0)
         if abs(angle) > min_deg and topology.turn_class(g, a, b, min_deg, 1.0) in topology.TURN_CLASSES:
