@@ -43,21 +43,19 @@ def _targets(rows) -> dict:
     return s
 
 
-@pytest.mark.parametrize("seed", [11, 12])
-def test_karlsruhe_drives_meet_the_targets(karlsruhe, seed):
-    rows = drive_check.check_drives(karlsruhe, drivers.drives(karlsruhe, 120, seed=seed), P)
+def test_karlsruhe_drives_meet_the_targets(karlsruhe):
+    rows = drive_check.check_drives(karlsruhe, drivers.drives(karlsruhe, 240, seed=21), P)
     s = _targets(rows)
-    assert s["true_turn"] > 60 and s["straight_drives"] >= 15
+    assert s["true_turn"] > 120 and s["straight_drives"] >= 40
     assert s["recall_turn"] >= 0.95 and s["recall_actions"] >= 0.95, s
     assert s["precision_turn"] >= 0.95 and s["false_turn_rate"] <= 0.01, s
     assert s["labelled_share"] >= 0.90, s
 
 
-@pytest.mark.parametrize("seed", [11, 12])
-def test_urban_junction_drives_meet_the_targets(junction, seed):
-    rows = drive_check.check_drives(junction, drivers.drives(junction, 120, seed=seed), P)
+def test_urban_junction_drives_meet_the_targets(junction):
+    rows = drive_check.check_drives(junction, drivers.drives(junction, 240, seed=22), P)
     s = _targets(rows)
-    assert s["true_turn"] > 40 and s["straight_drives"] >= 20
+    assert s["true_turn"] > 80 and s["straight_drives"] >= 60
     assert s["recall_turn"] >= 0.95 and s["recall_actions"] >= 0.95, s
     assert s["precision_turn"] >= 0.95 and s["false_turn_rate"] <= 0.01, s
     assert min(s["precision_lane_change_left"], s["precision_lane_change_right"]) >= 0.95, s

@@ -33,7 +33,14 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.labeling import reasons, topology
-from e2e_scale.labeling.detect import SEPARATOR, Snapshot, Snapshots, dmap_snapshot, stretch_snapshots
+from e2e_scale.labeling.detect import (
+    ENTRY_M,
+    SEPARATOR,
+    Snapshot,
+    Snapshots,
+    dmap_snapshot,
+    stretch_snapshots,
+)
 from e2e_scale.labeling.geometry import driven_distance, lane_change_position
 from e2e_scale.labeling.graph import LaneGraph, wrap
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, UNDECIDED, LabelParams
@@ -288,7 +295,7 @@ def turn_heading_error(
     the way out, nothing agrees (180)."""
     a = max(row["position_m"] - HEADING_REACH_M, d[0] + HEADING_CHORD_M)
     b = min(row["position_m"] + float(graph.lengths[row["lane"]]) + HEADING_REACH_M, d[-1] - HEADING_CHORD_M)
-    if a > row["position_m"] or b < row["position_m"] + float(graph.lengths[row["lane"]]):
+    if a > row["position_m"] + ENTRY_M or b < row["position_m"] + float(graph.lengths[row["lane"]]):
         return 0.0  # the session does not reach both sides of the turn lane: no evidence against it
     q = np.array([a - HEADING_CHORD_M, a, b, b + HEADING_CHORD_M])
     ok = np.isfinite(x) & np.isfinite(y)

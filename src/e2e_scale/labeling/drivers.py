@@ -38,6 +38,7 @@ EXIT_M = 60.0  # driven after it, at most [m]
 MIN_TURN_DEG = 35.0  # connectors turning more than this are the turns drivers take [deg]
 MAX_STRAIGHT_DEG = 10.0  # connectors turning less than this are the straight ways through [deg]
 LANE_W = 3.5  # lane width of the urban intersection [m]
+ENTRY_M = 4.0  # a drive starting this little way into a turn lane still turns there [m]
 ISOLATED_M = 15.0  # drivers cut or swing wide only where no other lane this close to a turn turns [m]
 
 
@@ -281,11 +282,11 @@ def route_turns(g: LaneGraph, lanes: list[int], min_deg: float = 30.0) -> list[t
 
 
 def _events(turns: list[tuple[float, float]], t: np.ndarray, arc: np.ndarray) -> list[dict]:
-    """The turns a (cropped) drive passes."""
+    """The turns a (cropped) drive passes, or starts at most :data:`ENTRY_M` into."""
     return [
         {"action": TURN, "state": _state_at(arc, a), "angle_deg": float(angle)}
         for a, angle in turns
-        if arc[0] <= a <= arc[-1]
+        if arc[0] - ENTRY_M <= a <= arc[-1]
     ]
 
 
@@ -438,7 +439,7 @@ def lane_change_drive(g: LaneGraph, lane: int, nb: int, side: str, rng: np.rando
 
 
 def drives(
-    g: LaneGraph, n: int, seed: int = 0, mix: tuple[float, float, float] = (0.5, 0.3, 0.2)
+    g: LaneGraph, n: int, seed: int = 0, mix: tuple[float, float, float] = (0.45, 0.35, 0.2)
 ) -> list[Drive]:
     """``n`` drives on ``g``: turns, straight drives through junctions and lane changes (shares ``mix``,
     of the kinds the map has)."""
