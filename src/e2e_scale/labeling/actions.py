@@ -246,13 +246,16 @@ def label_session(
         lo, hi = f_lo[k], f_hi[k]
         overlap = np.minimum(s_hi[i0 : i1 + 1], hi) - np.maximum(s_lo[i0 : i1 + 1], lo)
         overlap[failed[i0 : i1 + 1]] = -np.inf
-        cover = scores[i0 : i1 + 1]
-        cover = cover[np.isfinite(cover)]
-        score_out[k] = cover.min() if len(cover) else np.nan
-        margins = margins_all[i0 : i1 + 1]
-        margins = margins[np.isfinite(margins)]
-        margin_out[k] = margins.min() if len(margins) else np.nan
         seq_out[k] = _frame_sequence(graph, snaps, i0 + int(np.argmax(overlap)), lo, hi)
+    # each labelled frame's confidence: the lowest score and margin of the matched snapshots covering it
+    done = status == "labelled"
+    if done.any():
+        i0, i1 = first[done], np.maximum(last[done], first[done])
+        runs = np.arange(int((i1 - i0).max()) + 1)
+        at = np.minimum(i0[:, None] + runs, i1[:, None])
+        with np.errstate(all="ignore"):
+            score_out[done] = np.fmin.reduce(scores[at], axis=1)
+            margin_out[done] = np.fmin.reduce(margins_all[at], axis=1)
     kind, where, angle = next_actions(with_undecided, f_lo, f_hi)
     places = [r["position_m"] for r in with_undecided]
     for k in np.flatnonzero(np.isin(kind, (UNDECIDED, DISAGREES)) & (status == "labelled")):
@@ -323,7 +326,9 @@ def _map_heading(
     hits = np.asarray(graph.tree.query_ball_point(xy, radius), dtype=int)
     if not len(hits):
         return None
-    hits = hits[np.isin(graph.vertex_lane[hits], list(lanes))]
+    keep = np.zeros(len(graph), bool)
+    keep[list(lanes)] = True
+    hits = hits[keep[graph.vertex_lane[hits]]]
     hits = hits[np.cos(graph.vertex_heading[hits] - heading) > 0]
     if not len(hits):
         return None

@@ -277,6 +277,12 @@ def decide(graph: LaneGraph, ego: np.ndarray, best: dmap.Match, p: LabelParams) 
     for m in [best, *best.alternatives]:
         if m.score < p.min_score:
             break
+        if (
+            agreeing
+            and m.score < agreeing[0][0].score - p.min_margin
+            and any(a[2] != agreeing[0][2] for a in agreeing)
+        ):
+            break  # the rest can neither be close to the best agreeing path nor its first rival
         turn = dmap.heading_change(graph, m.path, m.assign, ego)
         err = abs(turn - driven)
         # a drive ending inside a junction has turned part of the way (cut corners lead the lanes there)

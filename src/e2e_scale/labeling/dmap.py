@@ -19,7 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from e2e_scale.labeling.graph import LaneGraph, wrap
+from e2e_scale.labeling.angles import wrap
+from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.topology import JUNCTION_TURN_DEG, side_successors, turn_angle
 
 NEXT, LEFT, RIGHT, START = "next", "left", "right", "start"
 BUFFER_M = 1.0  # the paper's path buffer
@@ -56,8 +58,6 @@ def enumerate_paths(
 
     Lateral moves keep the longitudinal position (parallel lanes): the alignment later decides where.
     """
-    from e2e_scale.labeling.topology import side_successors
-
     beside = side_successors(graph)
     out: list[AnchorPath] = []
     seen: set[AnchorPath] = set()
@@ -136,8 +136,6 @@ def _pieces(graph: LaneGraph, path: AnchorPath, assign: np.ndarray, proj: list[n
 def signature(graph: LaneGraph, path: AnchorPath) -> tuple:
     """What a path says the ego does: its lateral moves and the sides of its junction turns, in order
     (paths with one signature give the same labels; a lateral move out of a turn's successor is the turn)."""
-    from e2e_scale.labeling.topology import JUNCTION_TURN_DEG, turn_angle
-
     turning = [abs(turn_angle(graph, lane, 1.0)) > JUNCTION_TURN_DEG for lane in path.lanes]
     # a path starting on a turning lane says the ego turns there, as one entering it does
     out = [NEXT + ("+" if turn_angle(graph, path.lanes[0], 1.0) > 0 else "-")] if turning[0] else []
@@ -180,18 +178,22 @@ def heading_change(graph: LaneGraph, path: AnchorPath, assign: np.ndarray, ego: 
         h_out = h[min(int(np.searchsorted(arc, a_out)), len(c) - 1)]
         if prev_out is not None:
             total += float(wrap(h_in - prev_out))
-        total += _turned(h, arc, a_in, a_out)
+        total += _turned(graph, lane, a_in, a_out)
         prev_out = h_out
     return float(np.degrees(total))
 
 
-def _turned(h: np.ndarray, arc: np.ndarray, a_in: float, a_out: float) -> float:
+def _turned(graph: LaneGraph, lane: int, a_in: float, a_out: float) -> float:
     """A lane's heading change between two arcs, summed vertex by vertex (a turn of more than 180 deg
-    stays whole) [rad]."""
-    k0, k1 = np.searchsorted(arc, [a_in, a_out])
-    k1 = min(int(k1), len(h) - 1)
-    seg = h[int(k0) : k1 + 1]
-    return float(np.sum(wrap(np.diff(seg)))) if len(seg) > 1 else 0.0
+    stays whole) [rad]; from the lane's cumulative heading, computed once per lane."""
+    cum = graph.cache.get(("cum_heading", lane))
+    if cum is None:
+        off = graph.vertex_offset[lane]
+        h = graph.vertex_heading[off : off + len(graph.centers[lane])]
+        cum = graph.cache[("cum_heading", lane)] = np.concatenate([[0.0], np.cumsum(wrap(np.diff(h)))])
+    arc = graph.arcs[lane]
+    k0, k1 = (min(int(k), len(cum) - 1) for k in np.searchsorted(arc, [a_in, a_out]))
+    return float(cum[k1] - cum[k0]) if k1 > k0 else 0.0
 
 
 def match(

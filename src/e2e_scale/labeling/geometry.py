@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import shapely
 
-from e2e_scale.labeling.graph import LaneGraph, wrap
+from e2e_scale.labeling.angles import wrap
+
+if TYPE_CHECKING:
+    from e2e_scale.labeling.graph import LaneGraph
 
 
 def fit_heading(points: np.ndarray) -> float:

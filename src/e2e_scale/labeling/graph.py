@@ -17,7 +17,11 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
+from e2e_scale.labeling.angles import wrap
+from e2e_scale.labeling.topology import impute_lateral
 from e2e_scale.passes import in_passes
+
+__all__ = ["LaneGraph", "build_lane_graph", "densify", "densify_many", "headings", "row_gradients", "wrap"]
 
 MAX_VERTEX_SPACING_M = 1.0  # trajdata's look-ups use centre-line vertices only
 DEFAULT_HALF_WIDTH_M = 1.75  # lane half-width where a lane has no edges
@@ -129,11 +133,6 @@ def headings(points: np.ndarray) -> np.ndarray:
         return np.zeros(len(points))
     d = np.gradient(points, axis=0)
     return np.arctan2(d[:, 1], d[:, 0])
-
-
-def wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass
@@ -323,8 +322,6 @@ def build_lane_graph(lanes: list[dict], impute: bool = True) -> LaneGraph:
             bad.add(i)
     imputed = 0
     if impute:
-        from e2e_scale.labeling.topology import impute_lateral
-
         linked = [set(s) for s in successors]
         for i, succ in enumerate(successors):
             for j in succ:

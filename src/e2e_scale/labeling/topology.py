@@ -26,6 +26,8 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
+from e2e_scale.labeling.geometry import local_turn_angle
+
 if TYPE_CHECKING:
     from e2e_scale.labeling.graph import LaneGraph
 
@@ -171,8 +173,6 @@ def _share_an_end(graph: LaneGraph, i: int, j: int) -> bool:
 
 def turn_angle(graph: LaneGraph, lane: int, tangent_m: float) -> float:
     """The lane's signed heading change between its end tangents [deg], computed once per lane."""
-    from e2e_scale.labeling.geometry import local_turn_angle
-
     key = (lane, tangent_m)
     angle = graph.cache.get(key)
     if angle is None:
