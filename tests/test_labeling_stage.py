@@ -126,6 +126,12 @@ def test_label_stage_on_a_pose_only_log_with_a_map_less_session(pose_only_log, t
     assert summary["sessions_without_map"] == 1 and summary["states_without_map"] == len(gnss)
     assert summary["frames"] == 0 and summary["states"] == len(labels)
     assert summary["voted_actions"][TURN] >= 1
+    # the confidence of every label and the reasons as categories, grouped in the report's yield
+    assert drive["match_score"].notna().all() and drive["match_margin"].notna().all()
+    assert (gnss["reason_category"] == "no_map").all() and gnss["reason_value"].isna().all()
+    assert summary["unlabelled_categories"]["no_map"] == len(gnss)
+    report = (out / "report.md").read_text()
+    assert "## Yield" in report and "| no_map | no map |" in report
     topo = pd.read_parquet(out / "map_topology.parquet")
     assert topo["map_id"].tolist() == [MAP_ID] and topo["imputed_lateral"].iloc[0] > 0
     heading = pd.read_parquet(out / "heading_check.parquet")
