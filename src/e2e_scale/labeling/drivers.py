@@ -5,9 +5,10 @@ tests (``tests/test_labeling_drivers.py``) and ``benchmarks/label_real.py``. Eac
 session: 10 Hz states (time, position, heading) and its ground-truth actions at the states where they
 happen. Behaviours, each drawn at random per drive:
 
-- **corner cutting / wide turns**: the path leaves the connector's centre line by 3-4 m at its apex
-  (inside or outside; inside no more than 60 % of the connector's radius), blended in over the approach
-  and out over the exit;
+- **corner cutting / wide turns**: the path leaves the connector's centre line by 3-4 m at its apex:
+  inside (no more than 60 % of the connector's radius), blended in over the approach and out over the
+  exit; or outside, on a circle tangent to the approach and exit lines (reaching at most 10 m further
+  along them, so a shallow turn swings out less);
 - **turning into the adjacent lane**: after the connector the driver ends in the exit lane's
   same-direction neighbour, blended over 5-15 m (one action: the turn, at the connector's angle);
 - **waiting at the stop line**: 2-4 s at speed 0 up to 3 m before the connector;
@@ -40,6 +41,7 @@ MAX_STRAIGHT_DEG = 10.0  # connectors turning less than this are the straight wa
 LANE_W = 3.5  # lane width of the urban intersection [m]
 ENTRY_M = 4.0  # a drive starting this little way into a turn lane still turns there [m]
 ISOLATED_M = 15.0  # drivers cut or swing wide only where no other lane this close to a turn turns [m]
+WIDE_REACH_M = 10.0  # a wide turn drives on at most this far along the approach and exit lines [m]
 
 
 @dataclass
@@ -321,10 +323,14 @@ def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.
         inside = np.sign(angle) * (1 if kind == "cut" else -1)
         if kind == "cut":
             amp = min(amp, 0.6 * radius)
-        apex, half = 0.5 * (s0 + s1), 0.5 * (s1 - s0) + 3.0
-        bump = np.cos(np.clip((s - apex) / half, -1, 1) * np.pi / 2) ** 2
-        path = path + (inside * amp * bump)[:, None] * _normals(path)
-        path = _smooth(path, 5)
+        wide = _wide_turn(path, s, s0, s1, amp) if kind == "wide" else None
+        if wide is not None:
+            path, amp = wide
+        else:
+            apex, half = 0.5 * (s0 + s1), 0.5 * (s1 - s0) + 3.0
+            bump = np.cos(np.clip((s - apex) / half, -1, 1) * np.pi / 2) ** 2
+            path = path + (inside * amp * bump)[:, None] * _normals(path)
+            path = _smooth(path, 5)
         behaviours.append(f"{kind}_{amp:.1f}m")
     v_cruise, v_turn = rng.uniform(7, 12), rng.uniform(3.5, 6)
     s = _arclen(path)
@@ -343,6 +349,40 @@ def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.
     t, x, y, h = _states(path, t, arc, rng)
     events = _events(route_turns(g, [*before, conn, *after]), t, arc)
     return Drive("turn", t - t[0], x, y, h, events, tuple(behaviours))
+
+
+def _wide_turn(path: np.ndarray, s: np.ndarray, s0: float, s1: float, amp: float) -> tuple | None:
+    """A wide turn: the connector (arc ``s0`` to ``s1`` of ``path``) replaced by a circle tangent to the
+    approach and exit lines whose apex lies ``amp`` outside the connector's (the ego drives on into the
+    junction before it turns, never swinging out), at most :data:`WIDE_REACH_M` on along each line;
+    (path, the apex offset), or None where the geometry does not allow it."""
+    k0, k1 = (int(np.searchsorted(s, v)) for v in (s0, s1))
+    if k0 < 4 or k1 + 4 >= len(path):
+        return None
+    u0, u1 = path[k0] - path[k0 - 4], path[k1 + 4] - path[k1]
+    u0, u1 = u0 / np.linalg.norm(u0), u1 / np.linalg.norm(u1)
+    theta = float(np.arctan2(u0[0] * u1[1] - u0[1] * u1[0], u0 @ u1))
+    if abs(theta) < np.radians(30) or abs(theta) > np.radians(150):
+        return None
+    a, b = np.linalg.solve(np.column_stack([u0, u1]), path[k1] - path[k0])
+    if a <= 0 or b <= 0:
+        return None
+    corner = path[k0] + a * u0
+    k = 1.0 / np.cos(abs(theta) / 2) - 1.0
+    amp = min(amp, WIDE_REACH_M * k / np.tan(abs(theta) / 2))  # a shallow turn swings out less
+    radius = float(np.min(np.linalg.norm(path[k0 : k1 + 1] - corner, axis=1))) / k + amp / k
+    reach = radius * np.tan(abs(theta) / 2)
+    t0, t1 = corner - reach * u0, corner + reach * u1
+    s_t0, s_t1 = s0 + a - reach, s1 + reach - b
+    if s_t0 < 1.0 or s_t1 > s[-1] - 1.0:
+        return None
+    normal = np.sign(theta) * np.array([-u0[1], u0[0]])
+    centre = t0 + radius * normal
+    start = np.arctan2(*(t0 - centre)[::-1])
+    sweep = np.linspace(0.0, theta, max(int(abs(theta) * radius / STEP_M), 8))
+    arc = centre + radius * np.column_stack([np.cos(start + sweep), np.sin(start + sweep)])
+    del t1
+    return _resample(np.concatenate([path[s < s_t0], arc, path[s > s_t1]]), STEP_M), amp
 
 
 def _isolated(g: LaneGraph, before: list[int], conn: int, after: list[int]) -> bool:
