@@ -58,8 +58,12 @@ def check_config(cfg: DictConfig) -> None:
         )
     if not 0 <= lab.alpha <= 1 or not 0 <= lab.vote_share < 1 or not 0 <= lab.min_score <= 1:
         raise UserError("label: need 0 <= alpha <= 1, 0 <= vote_share < 1 and 0 <= min_score <= 1")
-    if lab.top_k < 1 or lab.max_paths < 1 or lab.max_lane_changes < 0 or lab.workers < 1:
-        raise UserError("label: need top_k >= 1, max_paths >= 1, max_lane_changes >= 0 and workers >= 1")
+    if lab.max_paths < 1 or lab.max_lane_changes < 0 or lab.workers < 1:
+        raise UserError("label: need max_paths >= 1, max_lane_changes >= 0 and workers >= 1")
+    if min(lab.min_margin, lab.junction_slack_m, lab.turn_exit_m) < 0 or lab.heading_tolerance_deg <= 0:
+        raise UserError(
+            "label: need min_margin, junction_slack_m and turn_exit_m >= 0 and heading_tolerance_deg > 0"
+        )
     if lab.state_rate_hz <= 0 or lab.heading_check_window_m < 2:
         raise UserError("label: need state_rate_hz > 0 and heading_check_window_m >= 2")
 
@@ -244,11 +248,22 @@ def plan(cfg: DictConfig, artifact: Artifact, validated: Reader, source: Path) -
         frames = session_frames(source, others, frame_index)
         quarantined = "session quarantined by validate: {}"
         extra = {
-            sid: [unlabelled(sid, st, quarantined.format(why.get(sid) or "not in its verdicts"))]
+            sid: [
+                unlabelled(
+                    sid, st, quarantined.format(why.get(sid) or "not in its verdicts"), category="quarantined"
+                )
+            ]
             for sid, st in frames.items()
             if sid not in ok
         }
-        extra.update({sid: [unlabelled(sid, frames[sid], "session has no ego states")] for sid in missing})
+        extra.update(
+            {
+                sid: [
+                    unlabelled(sid, frames[sid], "session has no ego states", category="frame_without_state")
+                ]
+                for sid in missing
+            }
+        )
         counts, summary = write_artifact(
             lab, out, source, merged_labels(out, results, extra), results, len(set(sessions) | framed)
         )
@@ -288,8 +303,9 @@ class Label(Stage):
     help = "action labels (lane keep/change, turn) from vector maps"
     # 2: the action mix with every fork a turn beside min_turn_deg's (#13.8); 3: ego states at
     # state_rate_hz labelled (a `frame` column), junction and pocket turns, imputed lateral links, the
-    # map-topology and heading-check tables (#14)
-    schema_version = 3
+    # map-topology and heading-check tables (#14); 4: corridor matching, decisions by margin and driven
+    # heading, labels.parquet's match_margin, reason_category and reason_value columns (#28)
+    schema_version = 4
     inputs = (Input("validate"),)
     reader = LabelReader
 
