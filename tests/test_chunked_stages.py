@@ -233,6 +233,9 @@ def test_load_labels_of_some_sessions_equals_the_filtered_read(tmp_path: Path, m
             "action_angle_deg": 0.0,
             "lane_sequence_id": "l",
             "match_score": 1.0,
+            "match_margin": 0.5,
+            "reason_category": np.where(np.arange(n) % 7 == 0, "no_future", ""),
+            "reason_value": np.where(np.arange(n) % 7 == 0, 1.5, np.nan),
             "frame": np.arange(n) % 3 == 0,
         }
     )
