@@ -70,7 +70,12 @@ def _fixture_labels(source: Path, dense: Path) -> pd.DataFrame:
                 1.0,
             )
         )
-    return pd.DataFrame(rows, columns=list(samples.LABEL_COLUMNS)).astype({"state_index": "int32"})
+    table = pd.DataFrame(rows, columns=list(samples.LABEL_COLUMNS)).astype({"state_index": "int32"})
+    unlabelled = table["status"] == "unlabelled"
+    table["match_margin"] = np.where(unlabelled, np.nan, 1.0)  # the label contract's confidence columns
+    table["reason_category"] = np.where(unlabelled, "no_path", "")
+    table["reason_value"] = np.nan
+    return table
 
 
 @pytest.fixture(scope="module")
