@@ -12,6 +12,7 @@ format is one module with such a dataclass and one :func:`e2e_scale.importers.re
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,13 +63,24 @@ class Frame:
 
 
 @dataclass
+class LazyStates:
+    """A session's states computed chunk by chunk as they are written, never held whole (a trace of
+    millions of states): ``chunks(chunk_states)`` gives (track, lat, lon) of consecutive states, the same
+    rows as one pass."""
+
+    n: int  # how many states the chunks give [states]
+    chunks: Callable[[int], Iterator[tuple[Track, np.ndarray, np.ndarray]]]
+
+
+@dataclass
 class Session:
-    """One converted session: its 10 Hz track, positions and ODD as far as the source knows them."""
+    """One converted session: its 10 Hz track, positions and ODD as far as the source knows them. A
+    session with ``lazy`` states has ``track``, ``lat`` and ``lon`` None: its states come in chunks."""
 
     session_id: str
-    track: Track
-    lat: np.ndarray
-    lon: np.ndarray
+    track: Track | None
+    lat: np.ndarray | None
+    lon: np.ndarray | None
     region: str = UNKNOWN
     country: str = ""
     map_id: str | None = None  # None: no map; x/y then lie in the tangent plane at the first state
@@ -76,6 +88,19 @@ class Session:
     road_surface: str = UNKNOWN
     road_type: str = UNKNOWN
     frames: list[Frame] = field(default_factory=list)
+    lazy: LazyStates | None = None
+
+    @property
+    def n_states(self) -> int:
+        return self.lazy.n if self.lazy is not None else len(self.track)
+
+    def states(self, chunk_states: int) -> Iterator[tuple[Track, np.ndarray, np.ndarray]]:
+        """(track, lat, lon) of consecutive states, about ``chunk_states`` at a time (a session held whole
+        comes in one piece)."""
+        if self.lazy is not None:
+            yield from self.lazy.chunks(chunk_states)
+        else:
+            yield self.track, self.lat, self.lon
 
 
 @dataclass

@@ -16,9 +16,16 @@ import numpy as np
 
 from e2e_scale.errors import UserError
 from e2e_scale.geo.frames import wgs84_to_local
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, Session, Unit, UnitError
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, LazyStates, Session, Unit, UnitError
 from e2e_scale.importers.records import last_record_complete
-from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, clean_times, geodetic_track, on_chords, split_at_gaps
+from e2e_scale.importers.tracks import (
+    NOMINAL_RATE_HZ,
+    clean_times,
+    geodetic_chunks,
+    on_chords,
+    split_at_gaps,
+    state_count,
+)
 
 ALIASES: dict[str, tuple[str, ...]] = {
     "time_s": ("time_s", "timestamp", "time", "t", "timestamp_s", "utc"),
@@ -105,32 +112,48 @@ class GnssFormat(Format):
                 conv.count("fixes_isolated_by_gaps", run.stop - run.start)
                 continue
             kept += run.stop - run.start
-            track, glat, glon = geodetic_track(
-                t[run],
-                lat[run],
-                lon[run],
-                None if course is None else course[run],
-                None if speed is None else speed[run],
-                self.rate_hz,
-                self.chord_beyond_m,
-            )
-            x, y = wgs84_to_local(lat[run], lon[run], float(lat[run][0]), float(lon[run][0]))
-            chords = on_chords(t[run] - t[run][0], x, y, track.timestamp_s, self.chord_beyond_m)
-            conv.count("states_on_chords_between_far_fixes", int(chords.sum()))
+            rt, rlat, rlon = t[run], lat[run], lon[run]
+            rcourse = None if course is None else course[run]
+            rspeed = None if speed is None else speed[run]
+            n = state_count(rt, self.rate_hz)
+            conv.count("states_on_chords_between_far_fixes", self._on_chords(rt, rlat, rlon, n))
             conv.sessions.append(
                 Session(
                     session_id=unit.id if len(runs) == 1 else f"{unit.id}-{k}",
-                    track=track,
-                    lat=glat,
-                    lon=glon,
+                    track=None,
+                    lat=None,
+                    lon=None,
                     region=self.region,
                     country=self.country,
-                    start_time_utc=_utc(t[run][0]) if absolute else None,
+                    start_time_utc=_utc(rt[0]) if absolute else None,
                     road_surface=self.road_surface,
+                    lazy=LazyStates(n, self._states(rt, rlat, rlon, rcourse, rspeed)),
                 )
             )
         conv.sampling = sampling(t, len(df), kept)
         return conv
+
+    def _states(self, t, lat, lon, course, speed):
+        """A run of fixes' states, made chunk by chunk when written (a trace of millions of states)."""
+        return lambda chunk_states: geodetic_chunks(
+            t, lat, lon, course, speed, self.rate_hz, self.chord_beyond_m, chunk_states
+        )
+
+    def _on_chords(self, t: np.ndarray, lat: np.ndarray, lon: np.ndarray, n: int) -> int:
+        """How many of a run's ``n`` states lie on chords between far fixes (counted a chunk of the
+        grid at a time)."""
+        from e2e_scale.logs.io import CHUNK_ROWS
+
+        x, y = wgs84_to_local(lat, lon, float(lat[0]), float(lon[0]))
+        rel = t - t[0]
+        return sum(
+            int(
+                on_chords(
+                    rel, x, y, np.arange(i, min(n, i + CHUNK_ROWS)) / self.rate_hz, self.chord_beyond_m
+                ).sum()
+            )
+            for i in range(0, n, CHUNK_ROWS)
+        )
 
     def review(self, sampling: list[dict]) -> tuple[dict, list[str]]:
         """The traces' fix intervals for the manifest, and one WARNING where traces are sampled more

@@ -1,21 +1,27 @@
 """Converted units into a log folder (docs/data-format.md, log contract v2): the one writer every format uses.
 
 A task converts a run of units and writes what is a file of its own (map protobufs, camera frames) under
-the task's output folder; the tables come back as DataFrames and :func:`write_log` concatenates them in
-unit order, so the folder is the same however the units were cut over processes and jobs. A log without
+the task's output folder. Its ego states go, a chunk of states at a time, into a part file of the task
+(``.ego-parts/``), which :func:`write_log` streams into ``ego_states.parquet`` in unit order: memory holds
+a chunk, not the states of a unit or of the import. The other tables (a row per session, frame, map) come
+back as DataFrames and are concatenated in unit order, so the folder is the same however the units were
+cut over processes and jobs. A log without
 cameras has no ``frames.parquet``, ``frames/`` or ``cameras.parquet``; a log without maps has no
 ``maps.parquet`` or ``maps/`` and its sessions' ``map_id`` is null.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
-from dataclasses import dataclass, field
+import shutil
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import Converted, Format, Session, Unit, UnitError
@@ -27,6 +33,8 @@ log = logging.getLogger(__name__)
 ON_ERROR = ("fail", "skip")
 #: the file in the log folder listing the quarantined units (unit, path, reason, message)
 QUARANTINE_FILE = "quarantined.json"
+#: the tasks' ego-state part files, in the build folder until ``ego_states.parquet`` is written
+EGO_PARTS = ".ego-parts"
 
 
 @dataclass
@@ -41,15 +49,18 @@ class ImportTask:
     frames_layout: str = "files"  # files | shards (logs/framestore.py)
     shard_bytes: int = framestore.DEFAULT_SHARD_BYTES  # target size of a frame shard [bytes]
     on_error: str = "fail"  # fail | skip (ON_ERROR)
+    chunk_states: int = io.CHUNK_ROWS  # states computed and written at a time [states]
 
 
 @dataclass
 class TaskResult:
-    """The tables of a task's units, in unit order, and what they dropped or repaired."""
+    """The tables of a task's units, in unit order, and what they dropped or repaired; the ego states are
+    in the part file ``ego_part`` (relative to the output folder; None when the task made no state)."""
 
     units: list[str]
     sessions: pd.DataFrame
-    ego: pd.DataFrame
+    ego_part: str | None
+    ego_states: int
     frames: pd.DataFrame
     cameras: pd.DataFrame
     maps: pd.DataFrame
@@ -79,12 +90,14 @@ def convert_unit(fmt: Format, source: Path, unit: Unit) -> Converted:
         ) from None
 
 
-def ego_table(sessions: list[Session]) -> pd.DataFrame:
-    """ego_states.parquet's rows of the sessions, in order: one DataFrame for all of them (a DataFrame
-    and three string columns per session cost more than the states of a short session)."""
+def ego_table(sessions: list[Session], first: list[int] | None = None) -> pd.DataFrame:
+    """ego_states.parquet's rows of the sessions (held whole), in order: one DataFrame for all of them (a
+    DataFrame and three string columns per session cost more than the states of a short session).
+    ``first``: each piece's first state index, where the sessions are chunks of longer ones (0 otherwise)."""
     if not sessions:
         return _frame([], schema.EGO_STATES)
     lengths = [len(s.track) for s in sessions]
+    first = first or [0] * len(sessions)
 
     def per_state(values: list) -> np.ndarray:
         return np.repeat(np.array(values, dtype=object), lengths)
@@ -95,7 +108,9 @@ def ego_table(sessions: list[Session]) -> pd.DataFrame:
     return pd.DataFrame(
         {
             "session_id": per_state([s.session_id for s in sessions]),
-            "state_index": np.concatenate([np.arange(n, dtype=np.int32) for n in lengths]),
+            "state_index": np.concatenate(
+                [np.arange(a, a + n, dtype=np.int32) for a, n in zip(first, lengths, strict=True)]
+            ),
             "timestamp_s": joined(lambda s: s.track.timestamp_s),
             "lat": joined(lambda s: s.lat),
             "lon": joined(lambda s: s.lon),
@@ -111,19 +126,124 @@ def ego_table(sessions: list[Session]) -> pd.DataFrame:
     )
 
 
-def session_row(s: Session) -> dict:
-    """sessions.parquet's row of a converted session (duration and distance from its states)."""
-    t = s.track
+def session_row(s: Session, duration_s: float | None = None, distance_m: float | None = None) -> dict:
+    """sessions.parquet's row of a converted session (duration and distance from its states, or as
+    :class:`StateSpool` measured them while writing a lazy session's)."""
+    if duration_s is None or distance_m is None:
+        t = s.track
+        duration_s = float(t.timestamp_s[-1] - t.timestamp_s[0]) if len(t) else 0.0
+        distance_m = float(np.hypot(np.diff(t.x), np.diff(t.y)).sum())
     return {
         "session_id": s.session_id,
         "region": s.region,
         "country": s.country,
         "map_id": s.map_id,
         "start_time_utc": s.start_time_utc,
-        "duration_s": float(t.timestamp_s[-1] - t.timestamp_s[0]) if len(t) else 0.0,
-        "distance_m": float(np.hypot(np.diff(t.x), np.diff(t.y)).sum()),
+        "duration_s": duration_s,
+        "distance_m": distance_m,
         "road_surface": s.road_surface,
     }
+
+
+class _RowGroups:
+    """A Parquet file of the ego states written in row groups of about ``rows`` rows: tables are buffered
+    until they reach it (short sessions share a row group), then written."""
+
+    def __init__(self, path: Path, rows: int) -> None:
+        self.path, self.rows = path, max(1, rows)
+        self.pending: list[pa.Table] = []
+        self.buffered = 0
+        self.writer: pq.ParquetWriter | None = None
+        self.written = 0
+
+    def add(self, table: pa.Table) -> None:
+        self.pending.append(table)
+        self.buffered += table.num_rows
+        if self.buffered >= self.rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.pending:
+            return
+        table = pa.concat_tables(self.pending) if len(self.pending) > 1 else self.pending[0]
+        if self.writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = pq.ParquetWriter(self.path, table.schema)
+        self.writer.write_table(table.cast(self.writer.schema), row_group_size=max(self.rows, table.num_rows))
+        self.written += table.num_rows
+        self.pending, self.buffered = [], 0
+
+    def close(self) -> int:
+        """Write what is buffered; the rows written."""
+        self.flush()
+        if self.writer is not None:
+            self.writer.close()
+        return self.written
+
+
+def _arrow(df: pd.DataFrame) -> pa.Table:
+    """ego states as Arrow with the contract's column types (as :func:`logs.io.write_table` writes them)."""
+    return pa.Table.from_pandas(df, preserve_index=False).cast(
+        pa.schema([schema.EGO_STATES.field(n) for n in schema.EGO_STATES.names]).with_metadata(
+            pa.Table.from_pandas(df.iloc[:0], preserve_index=False).schema.metadata
+        )
+    )
+
+
+class StateSpool:
+    """A task's ego states into its part file, in session order, ``chunk_states`` states at a time: a lazy
+    session's chunks are made and written one after another, short sessions share a chunk."""
+
+    def __init__(self, path: Path, chunk_states: int) -> None:
+        self.chunk = max(1, int(chunk_states))
+        self.out = _RowGroups(path, self.chunk)
+        self.pieces: list[Session] = []
+        self.first: list[int] = []
+        self.buffered = 0
+
+    def add(self, s: Session) -> tuple[float, float]:
+        """Spool the session's states; (duration [s], distance [m]) as :func:`session_row` computes them
+        from a whole track."""
+        if s.lazy is None:
+            self._piece(s, 0)
+            row = session_row(s)
+            return row["duration_s"], row["distance_m"]
+        steps = np.empty(max(0, s.lazy.n - 1))  # the distance is the sum of the same steps as one pass
+        at, t0, t1, last = 0, 0.0, 0.0, None
+        for track, lat, lon in s.states(self.chunk):
+            if not len(track):
+                continue
+            if at == 0:
+                t0 = float(track.timestamp_s[0])
+            x, y = track.x, track.y
+            if last is not None:
+                x, y = np.r_[last[0], x], np.r_[last[1], y]
+            d = np.hypot(np.diff(x), np.diff(y))
+            start = at - 1 if last is not None else 0
+            steps[start : start + len(d)] = d
+            self._piece(replace(s, track=track, lat=lat, lon=lon, lazy=None, frames=[]), at)
+            at += len(track)
+            t1, last = float(track.timestamp_s[-1]), (track.x[-1:], track.y[-1:])
+        if at != s.lazy.n:
+            raise ValueError(f"session {s.session_id}: {at} states made, {s.lazy.n} announced")
+        return (t1 - t0 if at else 0.0), float(steps.sum())
+
+    def _piece(self, s: Session, first: int) -> None:
+        self.pieces.append(s)
+        self.first.append(first)
+        self.buffered += len(s.track)
+        if self.buffered >= self.chunk:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self.pieces:
+            self.out.add(_arrow(ego_table(self.pieces, self.first)))
+        self.pieces, self.first, self.buffered = [], [], 0
+
+    def close(self) -> int:
+        """Write what is buffered; the states written."""
+        self._flush()
+        return self.out.close()
 
 
 def _frame(rows: list[dict], table: pa.Schema) -> pd.DataFrame:
@@ -149,7 +269,9 @@ def run_task(task: ImportTask) -> TaskResult:
     """Convert the task's units; maps and frames go under ``task.out``, tables come back."""
     out = Path(task.out)
     source = Path(task.source)
-    sessions, egos, frames, cameras, maps = [], [], [], [], []
+    sessions, frames, cameras, maps = [], [], [], []
+    part = ego_part_name(task.units[0].id) if task.units else None
+    spool = StateSpool(out / part, task.chunk_states) if part else None
     stats: dict[str, int] = {}
     map_stats: dict[str, dict[str, int]] = {}  # the maps this task wrote, once each (a location's map)
     frame_out = framestore.frame_writer(
@@ -191,11 +313,10 @@ def run_task(task: ImportTask) -> TaskResult:
         for row in conv.cameras:
             cameras.append({**row, "unit": unit.id})
         for s in conv.sessions:
-            if len(s.track) < 2:
+            if s.n_states < 2:
                 stats["sessions_too_short"] = stats.get("sessions_too_short", 0) + 1
                 continue
-            sessions.append(session_row(s))
-            egos.append(s)  # the sessions whose states go in one table below
+            sessions.append(session_row(s, *_spooled(spool, s, task.fmt, source, unit)))
             rows: list[dict] = [{}] * len(s.frames)
             for i in _by_sample(s.frames):  # written sample by sample, listed in the converter's order
                 f = s.frames[i]
@@ -208,12 +329,13 @@ def run_task(task: ImportTask) -> TaskResult:
                 }
             frames += rows
     frame_out.close()
-    ego = ego_table(egos)
+    written = spool.close() if spool is not None else 0
     cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
     return TaskResult(
         units=[u.id for u in task.units],
         sessions=_frame(sessions, schema.SESSIONS),
-        ego=ego,
+        ego_part=part if written else None,
+        ego_states=written,
         frames=_frame(frames, schema.FRAMES),
         cameras=cam,
         maps=_frame(maps, schema.MAPS),
@@ -222,6 +344,48 @@ def run_task(task: ImportTask) -> TaskResult:
         quarantined=quarantined,
         sampling=sampling,
     )
+
+
+def ego_part_name(first_unit: str) -> str:
+    """A task's ego-state part file, relative to the output folder: named after its first unit (each unit
+    is in one task), hashed so that any unit id makes a file name."""
+    return f"{EGO_PARTS}/{hashlib.sha1(first_unit.encode()).hexdigest()[:20]}.parquet"
+
+
+def _spooled(
+    spool: StateSpool | None, s: Session, fmt: Format, source: Path, unit: Unit
+) -> tuple[float, float]:
+    """The session's states into the spool; (duration, distance). Computing a lazy session's states from
+    fixes already read and checked cannot fail on the data: an error there stops the import in one line."""
+    assert spool is not None  # a task with sessions has units
+    try:
+        return spool.add(s)
+    except Exception as err:
+        log.debug("states of %s", s.session_id, exc_info=True)
+        text = " ".join(str(err).split())[:300]
+        raise UserError(
+            f"import format={fmt.name}: {source / unit.path}: cannot make the states of session "
+            f"{s.session_id} ({type(err).__name__}: {text})"
+        ) from None
+
+
+def write_ego_states(results: list[TaskResult], out: Path, chunk_rows: int = io.CHUNK_ROWS) -> int:
+    """``ego_states.parquet`` from the tasks' part files, streamed in unit order a row group at a time
+    (then the parts removed); the states written."""
+    target = _RowGroups(out / schema.EGO_STATES_FILE, chunk_rows)
+    try:
+        for r in results:
+            if not r.ego_part:
+                continue
+            part = pq.ParquetFile(out / r.ego_part, pre_buffer=False)
+            for i in range(part.num_row_groups):
+                target.add(part.read_row_group(i))
+    finally:
+        written = target.close()
+    if target.writer is None:  # no state at all: the empty table with the contract's columns
+        io.write_table(_frame([], schema.EGO_STATES), out / schema.EGO_STATES_FILE, schema.EGO_STATES)
+    shutil.rmtree(out / EGO_PARTS, ignore_errors=True)
+    return written
 
 
 def _save_map(vec_map, path: Path) -> None:
@@ -264,12 +428,11 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
     if len(dup):
         raise UserError(f"import: session id {dup.iloc[0]} occurs twice in {source}; rename one source file")
     sessions["start_time_utc"] = pd.to_datetime(sessions["start_time_utc"], utc=True)
-    ego = _concat([r.ego for r in results])
     io.write_table(sessions, out / schema.SESSIONS_FILE, schema.SESSIONS)
-    io.write_table(ego, out / schema.EGO_STATES_FILE, schema.EGO_STATES)
+    states = write_ego_states(results, out)
     frames = _concat([r.frames for r in results])
     cams = [r.cameras for r in results if len(r.cameras)]
-    counts = {"sessions": len(sessions), "ego_states": len(ego), "frames": len(frames), "maps": 0}
+    counts = {"sessions": len(sessions), "ego_states": states, "frames": len(frames), "maps": 0}
     if skipped:  # the log folder says which units it lacks and why
         import json
 
