@@ -3,13 +3,15 @@
 
 Fixtures are made on the fly in a temp folder. GNSS: traces at 1 Hz of 30 min each (a slow curve with
 speed and course), plus, from 100 h on, one huge trace holding a third of the hours (at 1,000 h a single
-file of 12 M states), as a fleet's long recordings are. CommonRoad: copies of the freeway scenario at
+file of 12 M states), as a fleet's long recordings are; ``gnss-10hz-file``: all the hours in one trace at
+10 Hz (at 333 h, 12 M fixes and states in one file). CommonRoad: copies of the freeway scenario at
 NGSIM US-101's scale (tests/_commonroad_fixture.py: 100 cars of up to 40 s at 10 Hz, ~0.75 h of states a
 file). Each import runs as its own CLI process (``importer.workers`` as configured); its wall time,
 user+system CPU time and peak RSS come from ``os.wait4`` (the largest of the process and its workers),
 and the growth exponents are the slopes of log(figure) over log(hours).
 
-    .venv/bin/python benchmarks/import_scale.py [--hours 10,100] [--formats gnss,commonroad] [--out x.json]
+    .venv/bin/python benchmarks/import_scale.py [--hours 10,100] [--out x.json]
+        [--formats gnss,gnss-10hz-file,commonroad]
 """
 
 from __future__ import annotations
@@ -38,13 +40,13 @@ HUGE_FROM_H = 100.0  # pools this large get a huge trace [h]
 FREEWAY_H = 0.75  # hours of states in one freeway scenario (~27,000 states at 10 Hz) [h]
 
 
-def _trace(path: Path, seconds: float, k: int) -> None:
-    """A 1 Hz trace of ``seconds`` on a slow circle (400 m radius), written in pieces of 1 M fixes."""
+def _trace(path: Path, seconds: float, k: int, hz: float = 1.0) -> None:
+    """A trace of ``seconds`` at ``hz`` on a slow circle (400 m radius), written in pieces of 1 M fixes."""
     from e2e_scale.geo.frames import EARTH_RADIUS_M
 
-    step = 1_000_000
+    step = 1_000_000 / hz
     for i, start in enumerate(np.arange(0.0, seconds, step)):
-        t = np.arange(start, min(seconds, start + step))
+        t = np.arange(start * hz, min(seconds, start + step) * hz) / hz
         a = t / 300.0 + k
         lat = 48.0 + k * 0.001 + np.degrees(400 * np.sin(a) / EARTH_RADIUS_M)
         lon = 11.0 + np.degrees(400 * np.cos(a) / (EARTH_RADIUS_M * np.cos(np.radians(48.0))))
@@ -65,6 +67,13 @@ def gnss_fixture(folder: Path, hours: float) -> list[str]:
     return ["format=gnss", f"source={folder}"]
 
 
+def gnss_10hz_file_fixture(folder: Path, hours: float) -> list[str]:
+    """All the hours in one trace at 10 Hz: as many fixes as states (333 h: 12 M of each)."""
+    folder.mkdir(parents=True)
+    _trace(folder / "huge_10hz.csv", hours * 3600.0, 0, hz=10.0)
+    return ["format=gnss", f"source={folder}"]
+
+
 def commonroad_fixture(folder: Path, hours: float) -> list[str]:
     import _commonroad_fixture as crf
 
@@ -76,7 +85,7 @@ def commonroad_fixture(folder: Path, hours: float) -> list[str]:
     return ["format=commonroad", f"source={folder}"]
 
 
-FIXTURES = {"gnss": gnss_fixture, "commonroad": commonroad_fixture}
+FIXTURES = {"gnss": gnss_fixture, "gnss-10hz-file": gnss_10hz_file_fixture, "commonroad": commonroad_fixture}
 
 
 def main() -> None:

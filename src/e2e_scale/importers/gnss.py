@@ -102,7 +102,11 @@ class GnssFormat(Format):
             k: numbers(df[cols[k]], path, cols[k])[order] for k in ("speed_mps", "heading") if k in cols
         }
         speed, course = optional.get("speed_mps"), optional.get("heading")
-        t, lat, lon = t[order], lat[order], lon[order]
+        fixes = len(df)
+        del df, optional  # a trace of millions of fixes: only its numbers stay while its states are made
+        if len(order) != len(t) or (len(order) and (np.diff(order) != 1).any()):  # not in order already
+            t, lat, lon = t[order], lat[order], lon[order]
+        del order, bad
         runs = split_at_gaps(t, self.max_gap_s)
         if len(runs) > 1:
             conv.count("gaps_split", len(runs) - 1)
@@ -130,7 +134,7 @@ class GnssFormat(Format):
                     lazy=LazyStates(n, self._states(rt, rlat, rlon, rcourse, rspeed)),
                 )
             )
-        conv.sampling = sampling(t, len(df), kept)
+        conv.sampling = sampling(t, fixes, kept)
         return conv
 
     def _states(self, t, lat, lon, course, speed):
