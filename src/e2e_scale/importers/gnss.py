@@ -95,7 +95,8 @@ class GnssFormat(Format):
         t, absolute = parse_times(df[cols["time_s"]], self.time_base, path)
         bad = ~(np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180))
         conv.count("fixes_without_position", int(bad.sum()))
-        t = np.where(bad, np.nan, t)
+        if bad.any():
+            t = np.where(bad, np.nan, t)
         order, dropped = clean_times(t)
         conv.count("fixes_repeated_or_untimed", dropped - int(bad.sum()))
         optional = {

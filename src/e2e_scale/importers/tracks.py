@@ -43,6 +43,8 @@ class Track:
 def clean_times(t: np.ndarray) -> tuple[np.ndarray, int]:
     """Indices of fixes in time order with repeated or non-finite times removed, and how many were dropped."""
     t = np.asarray(t, dtype=float)
+    if len(t) and np.isfinite(t[[0, -1]]).all() and (np.diff(t) > 0).all():  # in order, all finite
+        return np.arange(len(t)), 0
     finite = np.flatnonzero(np.isfinite(t))
     order = finite[np.argsort(t[finite], kind="stable")]
     keep = np.concatenate([[True], np.diff(t[order]) > 0]) if len(order) else np.zeros(0, bool)
