@@ -1,8 +1,11 @@
 """Converted units into a log folder (docs/data-format.md, log contract v2): the one writer every format uses.
 
 A task converts a run of units and writes what is a file of its own (map protobufs, camera frames) under
-the task's output folder; the tables come back as DataFrames and :func:`write_log` concatenates them in
-unit order, so the folder is the same however the units were cut over processes and jobs. A log without
+the task's output folder. Its ego states go, a chunk of states at a time, into a part file of the task
+(``.ego-parts/``), which :func:`write_log` streams into ``ego_states.parquet`` in unit order: memory holds
+a chunk, not the states of a unit or of the import. The other tables (a row per session, frame, map) come
+back as DataFrames and are concatenated in unit order, so the folder is the same however the units were
+cut over processes and jobs. A log without
 cameras has no ``frames.parquet``, ``frames/`` or ``cameras.parquet``; a log without maps has no
 ``maps.parquet`` or ``maps/`` and its sessions' ``map_id`` is null.
 """
@@ -13,12 +16,19 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pyarrow as pa
 
 from e2e_scale.errors import UserError
 from e2e_scale.importers.base import Converted, Format, Session, Unit, UnitError
+from e2e_scale.importers.spool import (  # noqa: F401  (ego_table, EGO_PARTS: the writer's API)
+    EGO_PARTS,
+    StateSpool,
+    ego_part_name,
+    ego_table,
+    extent,
+    write_ego_states,
+)
 from e2e_scale.logs import framestore, io, schema
 
 log = logging.getLogger(__name__)
@@ -41,15 +51,18 @@ class ImportTask:
     frames_layout: str = "files"  # files | shards (logs/framestore.py)
     shard_bytes: int = framestore.DEFAULT_SHARD_BYTES  # target size of a frame shard [bytes]
     on_error: str = "fail"  # fail | skip (ON_ERROR)
+    chunk_states: int = io.CHUNK_ROWS  # states computed and written at a time [states]
 
 
 @dataclass
 class TaskResult:
-    """The tables of a task's units, in unit order, and what they dropped or repaired."""
+    """The tables of a task's units, in unit order, and what they dropped or repaired; the ego states are
+    in the part file ``ego_part`` (relative to the output folder; None when the task made no state)."""
 
     units: list[str]
     sessions: pd.DataFrame
-    ego: pd.DataFrame
+    ego_part: str | None
+    ego_states: int
     frames: pd.DataFrame
     cameras: pd.DataFrame
     maps: pd.DataFrame
@@ -79,49 +92,19 @@ def convert_unit(fmt: Format, source: Path, unit: Unit) -> Converted:
         ) from None
 
 
-def ego_table(sessions: list[Session]) -> pd.DataFrame:
-    """ego_states.parquet's rows of the sessions, in order: one DataFrame for all of them (a DataFrame
-    and three string columns per session cost more than the states of a short session)."""
-    if not sessions:
-        return _frame([], schema.EGO_STATES)
-    lengths = [len(s.track) for s in sessions]
-
-    def per_state(values: list) -> np.ndarray:
-        return np.repeat(np.array(values, dtype=object), lengths)
-
-    def joined(get) -> np.ndarray:
-        return np.concatenate([np.asarray(get(s)) for s in sessions])
-
-    return pd.DataFrame(
-        {
-            "session_id": per_state([s.session_id for s in sessions]),
-            "state_index": np.concatenate([np.arange(n, dtype=np.int32) for n in lengths]),
-            "timestamp_s": joined(lambda s: s.track.timestamp_s),
-            "lat": joined(lambda s: s.lat),
-            "lon": joined(lambda s: s.lon),
-            "x": joined(lambda s: s.track.x),
-            "y": joined(lambda s: s.track.y),
-            "heading": joined(lambda s: s.track.heading),
-            "speed_mps": joined(lambda s: s.track.speed_mps),
-            "accel_mps2": joined(lambda s: s.track.accel_mps2),
-            "jerk_mps3": joined(lambda s: s.track.jerk_mps3),
-            "road_type": per_state([s.road_type for s in sessions]),
-            "map_id": per_state([s.map_id for s in sessions]),
-        }
-    )
-
-
-def session_row(s: Session) -> dict:
-    """sessions.parquet's row of a converted session (duration and distance from its states)."""
-    t = s.track
+def session_row(s: Session, duration_s: float | None = None, distance_m: float | None = None) -> dict:
+    """sessions.parquet's row of a converted session (duration and distance from its states, or as
+    :class:`StateSpool` measured them while writing a lazy session's)."""
+    if duration_s is None or distance_m is None:
+        duration_s, distance_m = extent(s.track)
     return {
         "session_id": s.session_id,
         "region": s.region,
         "country": s.country,
         "map_id": s.map_id,
         "start_time_utc": s.start_time_utc,
-        "duration_s": float(t.timestamp_s[-1] - t.timestamp_s[0]) if len(t) else 0.0,
-        "distance_m": float(np.hypot(np.diff(t.x), np.diff(t.y)).sum()),
+        "duration_s": duration_s,
+        "distance_m": distance_m,
         "road_surface": s.road_surface,
     }
 
@@ -149,7 +132,9 @@ def run_task(task: ImportTask) -> TaskResult:
     """Convert the task's units; maps and frames go under ``task.out``, tables come back."""
     out = Path(task.out)
     source = Path(task.source)
-    sessions, egos, frames, cameras, maps = [], [], [], [], []
+    sessions, frames, cameras, maps = [], [], [], []
+    part = ego_part_name(task.units[0].id) if task.units else None
+    spool = StateSpool(out / part, task.chunk_states) if part else None
     stats: dict[str, int] = {}
     map_stats: dict[str, dict[str, int]] = {}  # the maps this task wrote, once each (a location's map)
     frame_out = framestore.frame_writer(
@@ -191,11 +176,10 @@ def run_task(task: ImportTask) -> TaskResult:
         for row in conv.cameras:
             cameras.append({**row, "unit": unit.id})
         for s in conv.sessions:
-            if len(s.track) < 2:
+            if s.n_states < 2:
                 stats["sessions_too_short"] = stats.get("sessions_too_short", 0) + 1
                 continue
-            sessions.append(session_row(s))
-            egos.append(s)  # the sessions whose states go in one table below
+            sessions.append(session_row(s, *_spooled(spool, s, task.fmt, source, unit)))
             rows: list[dict] = [{}] * len(s.frames)
             for i in _by_sample(s.frames):  # written sample by sample, listed in the converter's order
                 f = s.frames[i]
@@ -208,12 +192,13 @@ def run_task(task: ImportTask) -> TaskResult:
                 }
             frames += rows
     frame_out.close()
-    ego = ego_table(egos)
+    written = spool.close() if spool is not None else 0
     cam = pd.DataFrame(cameras) if cameras else pd.DataFrame()
     return TaskResult(
         units=[u.id for u in task.units],
         sessions=_frame(sessions, schema.SESSIONS),
-        ego=ego,
+        ego_part=part if written else None,
+        ego_states=written,
         frames=_frame(frames, schema.FRAMES),
         cameras=cam,
         maps=_frame(maps, schema.MAPS),
@@ -222,6 +207,23 @@ def run_task(task: ImportTask) -> TaskResult:
         quarantined=quarantined,
         sampling=sampling,
     )
+
+
+def _spooled(
+    spool: StateSpool | None, s: Session, fmt: Format, source: Path, unit: Unit
+) -> tuple[float, float]:
+    """The session's states into the spool; (duration, distance). Computing a lazy session's states from
+    fixes already read and checked cannot fail on the data: an error there stops the import in one line."""
+    assert spool is not None  # a task with sessions has units
+    try:
+        return spool.add(s)
+    except Exception as err:
+        log.debug("states of %s", s.session_id, exc_info=True)
+        text = " ".join(str(err).split())[:300]
+        raise UserError(
+            f"import format={fmt.name}: {source / unit.path}: cannot make the states of session "
+            f"{s.session_id} ({type(err).__name__}: {text})"
+        ) from None
 
 
 def _save_map(vec_map, path: Path) -> None:
@@ -264,12 +266,11 @@ def write_log(results: list[TaskResult], out: Path, source: Path) -> dict[str, i
     if len(dup):
         raise UserError(f"import: session id {dup.iloc[0]} occurs twice in {source}; rename one source file")
     sessions["start_time_utc"] = pd.to_datetime(sessions["start_time_utc"], utc=True)
-    ego = _concat([r.ego for r in results])
     io.write_table(sessions, out / schema.SESSIONS_FILE, schema.SESSIONS)
-    io.write_table(ego, out / schema.EGO_STATES_FILE, schema.EGO_STATES)
+    states = write_ego_states(results, out)
     frames = _concat([r.frames for r in results])
     cams = [r.cameras for r in results if len(r.cameras)]
-    counts = {"sessions": len(sessions), "ego_states": len(ego), "frames": len(frames), "maps": 0}
+    counts = {"sessions": len(sessions), "ego_states": states, "frames": len(frames), "maps": 0}
     if skipped:  # the log folder says which units it lacks and why
         import json
 
