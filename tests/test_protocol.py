@@ -54,11 +54,9 @@ def test_the_demo_profile_says_how_it_departs_from_the_paper():
     assert rows["train.batch_size"]["this run"] == "16" and rows["train.batch_size"]["paper"] == "not stated"
     assert rows["model.prior"]["this run"] == "constant_velocity" and rows["model.prior"]["paper"] == "none"
     assert (
-        rows["ladder.min_hours"]["this run"] == "0.125 … 8"
+        rows["ladder.min_hours"]["this run"] == "0.0625 … 8"
         and rows["ladder.min_hours"]["paper"] == "16 … 8192"
     )
-    assert "constant velocity" in rows["ladder.min_hours"]["why"]  # the reason the 1/16 h rung is left out
-    assert rows["fit_laws.selection_fit_rungs"]["this run"] == "5, 2"
     assert rows["train.image_width"]["this run"] == "64×24" and rows["camera.width"]["this run"] == "128×48"
     assert rows["source"]["this run"].startswith("synthetic world (10 h")
     assert rows["fit_laws.backbones"]["this run"] == "rn18"

@@ -1,6 +1,6 @@
 # @package _global_
 # The laptop study: the whole pipeline on 2 CPU cores within pipeline.budget_s (`make demo`; times: docs/benchmarks.md).
-# A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 7 rungs from 1/8 h to 8 h.
+# A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 8 rungs from 1/16 h to 8 h.
 run_name: demo                 # artifact folder prefix
 world:
   hours: 10.0                  # total driving time [h]: the 8 h top rung within the 8.5 h train share, 15 % held out
@@ -14,8 +14,8 @@ held_out_frames:
     val: 20                    # a val frame every 2 s: ~900 samples (fit-laws fits test; val is shown beside it) [states]
     test: 10                   # a test frame every 1 s: ~3,500 samples of 8 sessions, what fit-laws fits [states]
 ladder:
-  min_hours: 0.125             # smallest training split [h]: 7.5 min, ~90 frames; the 40 frames of 1/16 h are too few to learn from (Protocol table)
-  max_hours: 8.0               # largest training split [h]: 7 rungs, within the ~8.5 h train share
+  min_hours: 0.0625            # smallest training split [h]: 3.75 min, ~45 frames
+  max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~8.5 h train share
   segment_minutes: 1.0         # segment length [min]: sessions are 3-9 min here
 model:
   prior: constant_velocity     # the head predicts offsets from straight-ahead-at-current-speed, so 45 frames do not have to teach kinematics [-]
@@ -32,8 +32,6 @@ train:
   min_epochs: 4.0              # epoch floor after the schedule: only the 8 h rung moves (2 -> 4 epochs), whose scheduled steps are too few to leave a straight-path plateau reliably (docs/study.md) [epochs]
   checkpoint_every: 500        # checkpoint interval [steps]: at most what a resumed run repeats; each checkpoint writes the model and Adam (0.2 GB)
 fit_laws:
-  selection_fit_rungs: 5       # selection fits the first 5 of the 7 rungs and scores the last 2, as the paper's 6 + 2 of its first 8 [rungs]
-  points_rungs: [4, 5, 6, 7]   # number-of-points study: the first 4 to 7 rungs, the paper's 5 to 8 one rung shorter [rungs]
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, in less time than the default 1000
 pipeline:
@@ -47,8 +45,5 @@ closed_loop:
   instances: 2                 # drives per scenario [count]
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
-    ladder.min_hours: "the paper's ladder starts at 16 h, thousands of samples; 1/16 h holds 40 frames here, and trained on them the model loses to constant velocity on val and test both at the paper's schedule (48 steps) and at the step floor (200 steps): a rung that small measures memorisation, not data. 1/8 h (~90 frames) beats constant velocity in every seed measured"
-    fit_laws.selection_fit_rungs: "the ladder has 7 rungs (from 1/8 h): the paper's two validation rungs after the fitted ones leave 5 to fit"
-    fit_laws.points_rungs: "the ladder has 7 rungs (from 1/8 h): the paper's 5 to 8 points one rung shorter"
-    train.min_steps: "the 2 smallest rungs would train ~80 and ~135 steps: the curve would measure optimisation, not data"
+    train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
     train.min_epochs: "at the paper's 2 epochs the 8 h rung's 716 steps stalled on a straight-path plateau (seed 0: FDE 1.80 m against 1.31 m at 4 h); 4 epochs train it out"
