@@ -1,7 +1,9 @@
-"""Shared fixtures: paths to the shared material and a small generated world."""
+"""Shared fixtures: paths to the shared material, and a home of the session's own."""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -15,3 +17,21 @@ def shared_dir() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"../shared is absent ({SHARED}): these tests need the workplace's shared folder")
     return SHARED
+
+
+@pytest.fixture(scope="session", autouse=True)
+def temporary_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """``HOME`` and ``XDG_CACHE_HOME`` in a temporary folder for the whole session, subprocesses included:
+    nothing the suite builds (the precision probe cache ``~/.cache/e2e-scale``, libraries' caches) reaches
+    the user's home, where a later real run could read it."""
+    home = tmp_path_factory.mktemp("home")
+    saved = {k: os.environ.get(k) for k in ("HOME", "XDG_CACHE_HOME", "E2E_SCALE_PROBE_CACHE")}
+    os.environ.pop("E2E_SCALE_PROBE_CACHE", None)  # a user's own probe cache stays untouched too
+    os.environ["HOME"] = str(home)
+    os.environ["XDG_CACHE_HOME"] = str(home / ".cache")
+    yield home
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value

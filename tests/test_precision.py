@@ -241,3 +241,15 @@ def test_a_probe_under_load_decides_nothing_and_is_not_kept_for_other_roots(tmp_
     precision._memo.clear()
     precision.resolve_precision(_cfg(tmp_path / "b", "train.precision=auto"))
     assert len(calls) == 2  # a fresh root probes again
+
+
+def test_the_suite_keeps_the_probe_cache_out_of_the_users_home():
+    """conftest.py gives the session a home of its own: the per-user probe cache lies inside it."""
+    import os
+    import pwd
+    from pathlib import Path
+
+    cache = precision.machine_cache()
+    home = Path(pwd.getpwuid(os.getuid()).pw_dir)
+    assert cache is not None and Path(os.environ["HOME"]) in cache.parents
+    assert home not in cache.parents
