@@ -13,21 +13,21 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from e2e_scale.cli import main
-from e2e_scale.labeling import quality
-from e2e_scale.logs import checks, io
-from test_scale_chunks import _log_folder
-from test_validate import (  # the hand-built log folder and its defects
+from _log_fixtures import (  # hand-built log folders and the defects of one
     dangling_lane_ref,
     non_monotonic_timestamp,
+    pose_log_folder,
     teleport_xy,
     undecodable_frame,
     write_log_folder,
 )
+from e2e_scale.cli import main
+from e2e_scale.labeling import quality
+from e2e_scale.logs import checks, io
 
 
 def test_read_sessions_reads_the_rows_of_the_sessions_in_file_order(tmp_path: Path) -> None:
-    _, ego = _log_folder(tmp_path, reverse=True)  # 50-row groups: sessions span several
+    _, ego = pose_log_folder(tmp_path, reverse=True)  # 50-row groups: sessions span several
     index = io.row_groups(tmp_path, "ego_states.parquet", listed=["s01", "s03"])
     assert set(index.groups) == set(ego["session_id"]) and index.others  # s00, s02, ... are "others"
     assert all(len(g) > 1 for g in index.groups.values())
@@ -204,7 +204,7 @@ def test_samples_of_a_rung_and_of_held_out_sessions_do_not_depend_on_the_chunks(
 def test_read_sessions_filters_batch_by_batch_to_the_same_frame(tmp_path: Path, monkeypatch) -> None:
     """Row groups are decoded a few rows at a time and filtered at once (memory: the selection, not the
     row groups it lies in): the frame equals a read of the whole row groups filtered afterwards."""
-    _, ego = _log_folder(tmp_path, reverse=True)
+    _, ego = pose_log_folder(tmp_path, reverse=True)
     monkeypatch.setattr(io, "FILTER_BATCH_ROWS", 7)
     index = io.row_groups(tmp_path, "ego_states.parquet")
     some = ["s07", "s02", "s05"]

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from _commonroad_fixture import write_freeway, write_xml
-from test_import_commonroad import write_scenario
+from _commonroad_scenario import write_scenario
 
 pytest.importorskip("commonroad", reason="format=commonroad needs commonroad-io (see docs/importers.md)")
 

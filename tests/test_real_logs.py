@@ -18,11 +18,7 @@ import pandas as pd
 import pytest
 from trajdata.maps.vec_map_elements import Polyline, RoadLane
 
-from e2e_scale.geo import odd
-from e2e_scale.geo.odd_classes import state_daylight
-from e2e_scale.logs import checks, io, schema
-from e2e_scale.logs.maps import read_vector_map
-from test_validate import (
+from _log_fixtures import (
     ORIGIN,
     PARAMS,
     R_EARTH,
@@ -36,6 +32,10 @@ from test_validate import (
     validate_dir,
     write_log_folder,
 )
+from e2e_scale.geo import odd
+from e2e_scale.geo.odd_classes import state_daylight
+from e2e_scale.logs import checks, io, schema
+from e2e_scale.logs.maps import read_vector_map
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from _log_fixtures import pose_log_folder
 from e2e_scale.cli import main
 from e2e_scale.logs import io
 
@@ -54,49 +55,6 @@ def test_a_table_with_a_session_in_two_places_is_read_whole(tmp_path):
     assert len(chunks) == 1 and list(chunks[0]["x"]) == list(df["x"])
 
 
-def _log_folder(folder: Path, reverse: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """A small log folder (sessions, 10 Hz ego states near Munich) without generate: seconds to write."""
-    rng = np.random.default_rng(4)
-    n, rows = 9, []
-    for k in range(n):
-        m = int(rng.integers(40, 400))
-        heading = np.cumsum(rng.normal(0, 0.05, m)) + k
-        step = rng.uniform(0.5, 3.0, m)  # [m] per 0.1 s
-        north, east = np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading))
-        lat = 48.137 + (k % 3) * 0.002 + north / 111_200.0
-        lon = 11.575 + east / 74_300.0
-        if k == 4:
-            lat[5:9] = np.nan  # NaN fixes are counted and skipped
-        rows.append(
-            pd.DataFrame(
-                {
-                    "session_id": f"s{k:02d}",
-                    "state_index": np.arange(m, dtype=np.int32),
-                    "timestamp_s": np.arange(m) * 0.1,
-                    "lat": lat,
-                    "lon": lon,
-                    "road_type": rng.choice(["motorway", "urban", "rural"], m),
-                    "speed_mps": step * 10.0,
-                }
-            )
-        )
-    ego = pd.concat(rows[::-1] if reverse else rows, ignore_index=True)
-    sessions = pd.DataFrame(
-        {
-            "session_id": [f"s{k:02d}" for k in range(n)],
-            "region": "munich",
-            "start_time_utc": pd.Timestamp("2024-06-01 10:00", tz="UTC") + pd.to_timedelta(np.arange(n), "h"),
-            "road_surface": ["dry", "wet", "snow"] * 3,
-        }
-    )
-    folder.mkdir(parents=True, exist_ok=True)
-    pq.write_table(
-        pa.Table.from_pandas(ego, preserve_index=False), folder / "ego_states.parquet", row_group_size=50
-    )
-    sessions.to_parquet(folder / "sessions.parquet", index=False)
-    return sessions, ego
-
-
 def _split_pass(folder: Path, sessions: pd.DataFrame):
     from omegaconf import OmegaConf
 
@@ -126,7 +84,7 @@ def _train_states(folder: Path, sessions: pd.DataFrame, per_state: bool):
 def test_split_and_ladder_inputs_do_not_depend_on_the_chunks(tmp_path, monkeypatch, reverse):
     """Fast: the session pass of split and the ladder's state arrays, one chunk against 61-row chunks
     (under every session's length), with the sessions in code order and reversed in the file."""
-    sessions, _ = _log_folder(tmp_path, reverse)
+    sessions, _ = pose_log_folder(tmp_path, reverse)
     monkeypatch.setattr(io, "CHUNK_ROWS", 10**9)
     whole = _split_pass(tmp_path, sessions)
     lad = {p: _train_states(tmp_path, sessions, p) for p in (False, True)}
@@ -254,7 +212,7 @@ def test_generate_in_small_tasks_writes_the_same_world(tmp_path, monkeypatch):
 def test_read_table_of_some_sessions_is_the_filtered_table(tmp_path):
     """Sample building reads only a rung's sessions: the same rows, in the same order, as a filter after
     reading everything."""
-    _, ego = _log_folder(tmp_path, reverse=True)
+    _, ego = pose_log_folder(tmp_path, reverse=True)
     some = ["s07", "s02", "s05"]
     got = io.read_table(tmp_path, "ego_states.parquet", sessions=some)
     want = ego[ego["session_id"].isin(some)].reset_index(drop=True)

@@ -17,6 +17,13 @@ import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 
+from _log_fixtures import (  # the hand-built log folder and its defects
+    dangling_lane_ref,
+    non_monotonic_timestamp,
+    teleport_xy,
+    undecodable_frame,
+    write_log_folder,
+)
 from e2e_scale.cli import main
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
@@ -25,13 +32,6 @@ from e2e_scale.stages import _shards
 from e2e_scale.stages._shards import Parts, Units, check_sharding, compact, partition, task_ranges
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import COMPLETE_MARKER, Artifact
-from test_validate import (  # the hand-built log folder and its defects
-    dangling_lane_ref,
-    non_monotonic_timestamp,
-    teleport_xy,
-    undecodable_frame,
-    write_log_folder,
-)
 
 # ------------------------------------------------------------------------------------------- partition
 
