@@ -28,22 +28,18 @@ import time
 import numpy as np
 import pandas as pd
 import torch
-from hydra import compose, initialize_config_dir
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.sim import diagnosis as dg
 from e2e_scale.sim.mdbf import mdbf
 from e2e_scale.sim.policies import ModelPolicy, OraclePolicy, StraightPolicy
+from e2e_scale.study import compose
 from e2e_scale.training.hardware import facts_line, machine_facts
 
 log = logging.getLogger("closed_loop_diagnosis")
 
 
 def _cfg(root: str, profile: str, rung: str, extra: list[str]):
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        return compose(
-            "closed-loop", overrides=[f"profile={profile}", f"paths.root={root}", f"dataset={rung}", *extra]
-        )
+    return compose([f"profile={profile}", f"paths.root={root}", f"dataset={rung}", *extra], "closed-loop")
 
 
 def _ring_curvature(cfg, scales: list[float]) -> pd.DataFrame:

@@ -23,20 +23,18 @@ import time
 from pathlib import Path
 
 import pandas as pd
-from hydra import compose, initialize_config_dir
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import generate, label, registry, validate
 from e2e_scale.stages._shards import Plan, run_span
 from e2e_scale.stages.registry import artifact_for
+from e2e_scale.study import compose
 from e2e_scale.training.hardware import facts_line, machine_facts
 
 
 def composed(stage: str, overrides: list[str]):
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name=stage, overrides=overrides)
+    return compose(overrides, stage)
 
 
 def make_plan(stage: str, cfg) -> Plan:

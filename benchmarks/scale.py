@@ -138,14 +138,11 @@ def report(rows: list[dict]) -> str:
 
 def child_samples(rung: str, overrides: list[str]) -> None:
     """Build one rung's training samples the way train does (the frame cache left out)."""
-    from hydra import compose, initialize_config_dir
-
-    from e2e_scale.config import CONFIG_DIR
     from e2e_scale.stages import registry
+    from e2e_scale.study import compose
     from e2e_scale.training import samples
 
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[*overrides, f"dataset={rung}"])
+    cfg = compose([*overrides, f"dataset={rung}"], "train")
     segments = registry.read("make-splits", cfg).rung(str(cfg.dataset.name))
     labelled = registry.read("label", cfg)
     source = registry.read("validate", cfg).usable_source()

@@ -22,22 +22,20 @@ from __future__ import annotations
 import math
 import sys
 
-from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
-from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.stages.dag import data_stages
 from e2e_scale.stages.grid import study_grid
+from e2e_scale.study import compose
 
 #: the sweep's dimensions, in the order they are printed
 KEYS = ("dataset", "backbone", "cameras", "train.seed")
 
 
 def _compose(overrides: list[str]):
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        return compose("train-evaluate", overrides=overrides)
+    return compose(overrides, "train-evaluate")
 
 
 def sweep_overrides(overrides: list[str]) -> list[str]:

@@ -8,6 +8,11 @@ from pathlib import Path
 
 import pytest
 
+from e2e_scale.stages import registry
+
+#: every stage's primary config offered to Hydra (tests compose ``train``, ``validate``, ... directly)
+registry.stages()
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 

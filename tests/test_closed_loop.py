@@ -279,7 +279,9 @@ def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):
         UserError, match=r"closed-loop test-0.0625h-rn18-front-s0: the checkpoint has .*cameras"
     ):
         closed_loop.build(_cfg(tmp_path), None, tmp_path, trained)
-    with pytest.raises(UserError, match=r"closed_loop\.sim=carla: .*closed_loop/sim=<name> \(highway_env"):
+    with pytest.raises(
+        UserError, match=r"closed_loop\.sim=carla: .*closed_loop/sim=<name> \(world, highway_env\)"
+    ):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=carla"))
     with pytest.raises(UserError, match=r"closed_loop\.scenarios"):
         closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
@@ -324,7 +326,7 @@ TOY_BACKEND = '''
 """A toy simulator backend: the world's rural ring only, under another name (one module, one node)."""
 from dataclasses import dataclass
 
-from e2e_scale.sim.backends import WorldSim, register
+from e2e_scale.sim.backends import WorldSim
 
 
 @dataclass
@@ -343,18 +345,19 @@ class ToySim(WorldSim):
         return [sc], instances(sc, 0, int(loop.instances)), None
 
 
-register("toy", ToySim)
+SIM = ToySim  # offered as closed_loop/sim=toy
 '''
 
 
 def test_a_toy_backend_is_one_module_and_one_config_node(tmp_path, monkeypatch):
     """A backend added with one module and its config node drives the loop; its settings key only its runs."""
+    from e2e_scale.sim.backends import SIMS
     from e2e_scale.stages import closed_loop
     from e2e_scale.stages.registry import artifact_for
 
     (tmp_path / "toy_backend.py").write_text(TOY_BACKEND)
     monkeypatch.syspath_prepend(str(tmp_path))
-    import toy_backend  # noqa: F401 (its one ConfigStore line offers closed_loop/sim=toy)
+    assert SIMS.register("toy_backend") == "toy"  # what its entry point does (tests/test_plugins.py)
 
     (tmp_path / "run").mkdir()
     trained = _checkpoint(tmp_path / "run")
@@ -372,6 +375,7 @@ def test_a_toy_backend_is_one_module_and_one_config_node(tmp_path, monkeypatch):
         tmp_path, "closed_loop/sim=toy", "closed_loop.length_km=0.1", "closed_loop.sim.ring_scale=0.5"
     )
     assert artifact_for("closed-loop", other).key != key
+    SIMS.unregister("toy_backend")
     sys.modules.pop("toy_backend", None)
 
 

@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import sys
+from typing import TYPE_CHECKING
 
 from e2e_scale import __version__
 from e2e_scale.stages import registry
+
+if TYPE_CHECKING:
+    from e2e_scale.plugins import Group
 
 USAGE = "usage: e2e-scale <stage> [hydra overrides]   (e2e-scale <stage> --help for its config)"
 
@@ -21,6 +25,17 @@ def stage_list() -> str:
     return "\n".join(f"  {name:<{width}}  {stage.help}" for name, stage in stages.items())
 
 
+def plugin_list() -> str:
+    """Every option of the plug-in groups with its line, as ``--help`` shows them."""
+    blocks = []
+    for group_name, group in plugin_groups().items():
+        lines = group.help_lines()
+        width = max(len(name) for name, _ in lines)
+        rows = "\n".join(f"  {name:<{width}}  {line}" for name, line in lines)
+        blocks.append(f"{group.what}s ({group_name}=<name>):\n{rows}")
+    return "\n\n".join(blocks)
+
+
 def _natural_key(name: str) -> tuple[float, str]:
     """Sort '0.5h' before '16h' before '512h'; other names alphabetically."""
     try:
@@ -29,16 +44,28 @@ def _natural_key(name: str) -> tuple[float, str]:
         return float("inf"), name
 
 
+def plugin_groups() -> dict[str, Group]:
+    """The config groups whose options are plug-ins, by group name (``format``, ``closed_loop/sim``)."""
+    from e2e_scale.importers import FORMATS
+    from e2e_scale.sim.backends import SIMS
+
+    return {g.config_group: g for g in (FORMATS, SIMS)}
+
+
 def format_aliases(args: list[str]) -> list[str]:
-    """``format=trajdata:<dataset>`` (the issue's spelling) as ``format=trajdata format.dataset=<dataset>``:
-    Hydra maps ``group=option`` to a config node and cannot take a colon, so it is rewritten before Hydra
-    composes (the key is then the same whichever spelling was typed)."""
+    """``group=<name>:<value>`` as ``group=<name> <group>.<field>=<value>`` for a plug-in that declares the
+    field (``format=trajdata:<dataset>``: ``format.dataset``): Hydra maps ``group=option`` to a config node
+    and cannot take a colon, so it is rewritten before Hydra composes (the key is then the same whichever
+    spelling was typed)."""
+    groups = plugin_groups()
     out = []
     for arg in args:
         key, sep, value = arg.partition("=")
-        name, colon, dataset = value.partition(":")
-        if sep and key.lstrip("+") == "format" and colon and name == "trajdata" and dataset:
-            out += [f"{key}={name}", f"format.dataset={dataset}"]
+        name, colon, rest = value.partition(":")
+        group = groups.get(key.lstrip("+"))
+        shorthand = group.shorthand_of(name) if group is not None and sep and colon and rest else None
+        if shorthand:
+            out += [f"{key}={name}", f"{key.lstrip('+').replace('/', '.')}.{shorthand}={rest}"]
         else:
             out.append(arg)
     return out
@@ -102,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help", "help"):
         sys.stdout.write(f"e2e-scale {__version__}: data scaling laws for end-to-end driving\n{USAGE}\n\n")
-        sys.stdout.write(f"stages:\n{stage_list()}\n")
+        sys.stdout.write(f"stages:\n{stage_list()}\n\n{plugin_list()}\n")
         return 0
     if args[0] == "--version":
         sys.stdout.write(f"e2e-scale {__version__}\n")

@@ -10,10 +10,10 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from e2e_scale import importers  # noqa: F401 (registers the format group's nodes)
+from e2e_scale.importers import FORMATS
 from e2e_scale.labeling.params import LabelParams
 from e2e_scale.laws.settings import ProtocolSettings
-from e2e_scale.sim import backends  # noqa: F401 (registers the closed_loop/sim group's nodes)
+from e2e_scale.sim.backends import SIMS
 from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.diagnosis import DiagnosisSettings
 from e2e_scale.sim.vehicle import VehicleParams
@@ -294,7 +294,7 @@ class PlanConfig:
 
 @dataclass
 class ClosedLoopConfig:
-    sim: Any = None  # the backend's node (closed_loop/sim=world|highway_env, sim/backends.py)
+    sim: Any = None  # the simulator's node (closed_loop/sim=<name>: a plug-in of sim/backends.py's SIMS)
     scenarios: list[str] = field(default_factory=lambda: ["motorway", "rural"])
     region: int = 0
     map_seed: int = 0
@@ -336,7 +336,7 @@ class Config:
     stage: str = "status"
     run_name: str = "demo"
     source: str | None = None
-    format: Any = None  # importer node: native|gnss|commonroad|av2|nuscenes|trajdata (e2e_scale/importers)
+    format: Any = None  # the import format's node (format=<name>: a plug-in of importers.FORMATS)
     seeds: list[int] | None = None
     study_run: int | None = None
     shards: int | None = None
@@ -369,8 +369,11 @@ class Config:
 
 
 def register_schema() -> None:
-    """Register the schema under the name the YAML defaults lists use (`- schema`)."""
+    """Register the schema under the name the YAML defaults lists use (`- schema`), and every option of
+    the plug-in groups (``format``, ``closed_loop/sim``: this package's and the entry points')."""
     ConfigStore.instance().store(name="schema", node=Config)
+    FORMATS.nodes()
+    SIMS.nodes()
 
 
 def to_container(node: DictConfig | object) -> object:

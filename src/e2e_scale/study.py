@@ -52,13 +52,15 @@ MDBF_COLUMNS = (
 
 
 def compose(overrides: Sequence[str] = (), config_name: str = "report") -> DictConfig:
-    """The config a stage sees for these command-line overrides (Hydra's compose API over configs/)."""
+    """The config a stage sees for these command-line overrides (Hydra's compose API over configs/; every
+    stage's primary config is offered once the registry has loaded them)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    registry.stages()
     try:
         if GlobalHydra.instance().is_initialized():  # inside a stage: Hydra already searches configs/
             return hydra_compose(config_name, overrides=list(overrides))

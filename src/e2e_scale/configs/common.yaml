@@ -1,4 +1,5 @@
-# Shared by every stage's primary config: the schema, the sections, the switchable groups.
+# Composed by every stage (its primary config is `defaults: [common, _self_]` and `stage: <name>`, made by
+# stages/registry.py): the schema, the sections, the switchable groups.
 defaults:
   - schema                  # structured schema (src/e2e_scale/config.py): unknown keys fail at start-up
   - section/paths
@@ -6,7 +7,7 @@ defaults:
   - section/camera
   - section/generate
   - section/importer
-  - format: native          # native | gnss | commonroad | av2 | nuscenes | trajdata: how source= is read (src/e2e_scale/importers/)
+  - format: native          # how source= is read: an import format plug-in (e2e-scale --help lists them; src/e2e_scale/importers/)
   - frames: files           # files | shards: how camera frames are stored (configs/frames/, docs/data-format.md)
   - section/convert_frames
   - section/validate
@@ -20,7 +21,7 @@ defaults:
   - section/evaluate
   - section/plan
   - section/closed_loop
-  - closed_loop/sim: world  # world | highway_env: the closed-loop simulator backend (src/e2e_scale/sim/backends.py)
+  - closed_loop/sim: world  # the closed-loop simulator plug-in (e2e-scale --help lists them; src/e2e_scale/sim/backends.py)
   - section/report
   - section/pipeline
   - _self_                  # the keys below, before the profile so the profile can change them

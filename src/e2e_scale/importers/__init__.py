@@ -1,9 +1,10 @@
 """Importers of public datasets into the log format: one module and one config node per format.
 
-``format=<name>`` picks a node of the Hydra group ``format`` (registered here in Hydra's ConfigStore, as
-``sim/backends.py`` registers the closed-loop simulators); ``source=<dir>`` names the dataset folder. The
-import stage (``stages/importer.py``) converts it through :mod:`e2e_scale.importers.writer`; every later
-stage reads the import artifact when ``format`` is not ``native``. Heavy readers (commonroad-io, av2) are
+``format=<name>`` picks a node of the Hydra group ``format`` (:data:`FORMATS` registers each in Hydra's
+ConfigStore, as ``sim/backends.py``'s ``SIMS`` registers the closed-loop simulators); ``source=<dir>`` names
+the dataset folder. The import stage (``stages/importer.py``) converts it through
+:mod:`e2e_scale.importers.writer`; every later stage reads the import artifact when ``format`` is not
+``native``. Heavy readers (commonroad-io, av2) are
 imported inside the formats' methods, so choosing a format costs nothing until it runs.
 """
 
@@ -11,32 +12,25 @@ from __future__ import annotations
 
 from typing import Any
 
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.errors import UserError
-from e2e_scale.importers import trajdata as trajdata_format
-from e2e_scale.importers.av2 import Av2Format
-from e2e_scale.importers.commonroad import CommonRoadFormat
-from e2e_scale.importers.gnss import GnssFormat
-from e2e_scale.importers.native import NativeFormat
-from e2e_scale.importers.nuscenes import NuScenesFormat
+from e2e_scale.plugins import Group
 
-GROUP = "format"
 NATIVE = "native"
 
-
-def register(name: str, node: type) -> None:
-    """Offer ``node`` (a format dataclass) as ``format=<name>``."""
-    ConfigStore.instance().store(group=GROUP, name=name, node=node)
-
-
-register(NATIVE, NativeFormat)
-register("trajdata", trajdata_format.TrajdataFormat)  # format=trajdata:<name> works too (cli.py)
-register("gnss", GnssFormat)
-register("commonroad", CommonRoadFormat)
-register("av2", Av2Format)
-register("nuscenes", NuScenesFormat)
+#: every import format: this package's modules (each names its dataclass ``FORMAT``), then the modules other
+#: packages declare under the entry-point group ``e2e_scale.formats``
+FORMATS = Group(
+    config_group="format",
+    entry_points="e2e_scale.formats",
+    attribute="FORMAT",
+    modules=[
+        f"e2e_scale.importers.{m}" for m in ("native", "gnss", "commonroad", "av2", "nuscenes", "trajdata")
+    ],
+    what="import format",
+)
+GROUP = FORMATS.config_group
 
 
 def format_name(cfg: DictConfig) -> str:
@@ -57,7 +51,7 @@ def imports(cfg: DictConfig) -> bool:
 
 
 def options() -> str:
-    return ", ".join(sorted(n.removesuffix(".yaml") for n in ConfigStore.instance().list(GROUP)))
+    return FORMATS.choices()
 
 
 def format_of(cfg: DictConfig) -> Any:

@@ -313,3 +313,6 @@ def camera_frames(
             if o <= max_offset_s
         ]
     return frames, rows
+
+
+FORMAT = Av2Format  # offered as format=av2 (importers.FORMATS)

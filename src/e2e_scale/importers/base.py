@@ -6,7 +6,7 @@ simulators are under ``closed_loop/sim``): its fields are its settings, written 
 the importer. The import stage asks it for the *units* of a source folder (a trace file, a scenario, a
 log: what one task converts, with a cost weight), and converts units in any grouping over processes and
 cluster jobs; :mod:`e2e_scale.importers.writer` turns the converted units into the log folder. Adding a
-format is one module with such a dataclass and one :func:`e2e_scale.importers.register` line.
+format is one module with such a dataclass and one ``FORMAT = <the dataclass>`` line (``importers.FORMATS``).
 """
 
 from __future__ import annotations

@@ -307,3 +307,6 @@ def lanelet_lanes(network, conv: Converted) -> list[Lane]:
         for attr in LINKS:
             setattr(lane, attr, getattr(lane, attr) - skipped)
     return lanes
+
+
+FORMAT = CommonRoadFormat  # offered as format=commonroad (importers.FORMATS)

@@ -176,3 +176,6 @@ def parse_times(column, time_base: str, path: Path):
         raise UserError(f"import format=gnss: {path}: time_base=relative needs a numeric time column")
     seconds = (stamps - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1)
     return seconds.to_numpy(dtype=float, na_value=np.nan), True
+
+
+FORMAT = GnssFormat  # offered as format=gnss (importers.FORMATS)

@@ -14,3 +14,6 @@ class NativeFormat:
 
     _target_: str = "e2e_scale.importers.native.NativeFormat"
     name: str = "native"
+
+
+FORMAT = NativeFormat  # offered as format=native (importers.FORMATS)

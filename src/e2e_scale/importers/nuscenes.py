@@ -409,3 +409,6 @@ def camera_frames(
                 )
             frames.append(Frame(int(i), name, str(path)))
     return frames, rows
+
+
+FORMAT = NuScenesFormat  # offered as format=nuscenes (importers.FORMATS)

@@ -26,7 +26,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -104,6 +104,7 @@ class TrajdataFormat(Format):
 
     _target_: str = "e2e_scale.importers.trajdata.TrajdataFormat"
     name: str = "trajdata"
+    shorthand: ClassVar[str] = "dataset"  # format=trajdata:<dataset> sets this field (plugins.Group)
     license: str = "the dataset's own terms (trajdata is Apache-2.0; the data is not: see its licence)"
     dataset: str = ""  # trajdata's data name: interaction_multi, eupeds_eth, nusc_mini, ... [name]
     parts: list[str] = field(
@@ -495,3 +496,6 @@ def drop_reversed_links(lanes: list[Lane]) -> int:
                 keep.add(other)
             setattr(lane, attr, keep)
     return dropped
+
+
+FORMAT = TrajdataFormat  # offered as format=trajdata (importers.FORMATS)

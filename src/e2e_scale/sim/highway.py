@@ -21,17 +21,22 @@ right, drawn from the map seed; ``straight``, highway-env's ``straight_road_netw
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from e2e_scale.errors import UserError
-from e2e_scale.sim.backends import HighwayEnvSettings
-from e2e_scale.sim.road import Route, lane_chain, route_from_lanes
-from e2e_scale.sim.scenarios import LATERAL_MPS2, ROUTE_MARGIN_M, Instance, Scenario
 from e2e_scale.sim.vehicle import VehicleParams
 from e2e_scale.world.network import MAX_VERTEX_SPACING_M, District, Lane, Network
+
+if TYPE_CHECKING:  # the road and scenario modules (shapely, scipy) load when a run builds its roads
+    from omegaconf import DictConfig
+
+    from e2e_scale.sim.loop import DynamicsFactory
+    from e2e_scale.sim.road import Route
+    from e2e_scale.sim.scenarios import Instance, Scenario
 
 HIGHWAY_ENV_SCENARIOS = ("circuit", "winding", "straight")
 INSTALL_HINT = "pip install -e '.[sim]' (the highway-env, gymnasium and pygame packages)"
@@ -192,6 +197,8 @@ def highway_env_scenario(
     surface: str = "dry",
 ) -> Scenario:
     """A highway-env road network as a Scenario (map, drivable area, renderer scene on first use)."""
+    from e2e_scale.sim.scenarios import ROUTE_MARGIN_M, Scenario
+
     length_m = float(length_km) * 1000.0
     spread = 60.0 * np.ceil(instances / max(s.lanes, 1))  # instances on an open road start apart
     road_net = road_network(name, s, length_m + ROUTE_MARGIN_M + spread + 100.0, map_seed)
@@ -212,6 +219,9 @@ def highway_env_instances(
     scenario: Scenario, index: int, count: int, s: HighwayEnvSettings
 ) -> list[Instance]:
     """``count`` drives spread over the lanes, and around the circuit or along the start of an open road."""
+    from e2e_scale.sim.road import lane_chain, route_from_lanes
+    from e2e_scale.sim.scenarios import LATERAL_MPS2, ROUTE_MARGIN_M, Instance
+
     road_net = scenario.sim
     groups = [(frm, to) for frm, tos in road_net.graph.items() for to in tos]
     closed = all(to in road_net.graph for _frm, to in groups)
@@ -413,3 +423,64 @@ class HighwayEnvDynamics:
 def highway_env_dynamics(scenarios: list[Scenario], insts: list[Instance], vehicle, settings, seed: int = 0):
     """The loop's dynamics factory for highway-env: (start poses, speeds) -> HighwayEnvDynamics."""
     return lambda poses, speeds: HighwayEnvDynamics(scenarios, insts, poses, speeds, vehicle, settings, seed)
+
+
+# -- the backend ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class HighwayEnvSettings:
+    """highway-env's roads, traffic and ego dynamics (``pip install -e '.[sim]'``)."""
+
+    _target_: str = "e2e_scale.sim.highway.HighwayEnvSettings"
+    name: str = "highway_env"
+    scenarios: list[str] = field(default_factory=lambda: ["circuit", "winding"])  # circuit|winding|straight
+    lanes: int = 3  # lanes per direction [count]
+    lane_width_m: float = 3.75  # [m]
+    speed_mps: float = 25.0  # ego cruise speed, the oracle's and the route's [m/s]
+    curve_radius_m: float = 350.0  # radius of the circuit's half circles; the winding road's mean radius [m]
+    straight_m: float = 800.0  # length of the circuit's straights; the winding road's longest straight [m]
+    vehicles: int = 6  # traffic vehicles per instance [count]
+    traffic_speed_min: float = 1.0  # traffic target speed, lowest, as a multiple of the ego's [-]
+    traffic_speed_max: float = 1.2  # ... highest [-]
+    substeps: int = 1  # highway-env integration steps per control step [count]
+
+    def check(self, loop: DictConfig) -> None:
+        require_highway_env()
+        unknown = [s for s in self.scenarios if s not in HIGHWAY_ENV_SCENARIOS]
+        if unknown or not self.scenarios:
+            raise UserError(
+                f"closed_loop.sim.scenarios={list(self.scenarios)}: choose from "
+                f"{', '.join(HIGHWAY_ENV_SCENARIOS)}"
+            )
+        bad = self.lanes < 1 or self.vehicles < 0 or self.substeps < 1
+        if bad or self.speed_mps <= 0 or self.curve_radius_m <= 0:
+            raise UserError(
+                "closed_loop.sim (highway_env): need lanes >= 1, vehicles >= 0, substeps >= 1, "
+                "speed_mps > 0, curve_radius_m > 0"
+            )
+        if self.curve_radius_m <= self.lanes * self.lane_width_m:
+            raise UserError(
+                f"closed_loop.sim.curve_radius_m={self.curve_radius_m}: must exceed the road's width "
+                f"({self.lanes} x {self.lane_width_m} m)"
+            )
+
+    def build(self, loop: DictConfig, vehicle: VehicleParams) -> tuple[list, list, DynamicsFactory]:
+        c = loop
+        scs = [
+            highway_env_scenario(
+                name,
+                self,
+                float(c.length_km),
+                int(c.map_seed),
+                int(c.instances),
+                str(c.daylight),
+                str(c.surface),
+            )
+            for name in self.scenarios
+        ]
+        insts = [i for k, sc in enumerate(scs) for i in highway_env_instances(sc, k, int(c.instances), self)]
+        return scs, insts, highway_env_dynamics(scs, insts, vehicle, self, int(c.map_seed))
+
+
+SIM = HighwayEnvSettings  # offered as closed_loop/sim=highway_env (backends.SIMS)

@@ -68,9 +68,11 @@ def user_errors_as_one_line(stage: str, fn: Callable[[], object]) -> object:
 
 
 def hydra_app(stage: Stage) -> Callable[[], None]:
-    """The stage's Hydra app on ``configs/<stage.config_name>.yaml``: every Hydra flag works per stage.
+    """The stage's Hydra app: every Hydra flag works per stage. Its primary config composes ``common`` and
+    sets ``stage`` (``registry.primary_config``, offered from Hydra's ConfigStore), unless the stage ships
+    ``<config_dir>/<config_name>.yaml`` of its own.
 
-    A stage that ships its config elsewhere (``Stage.config_dir``) gets this package's configs on the search
+    A stage that ships configs elsewhere (``Stage.config_dir``) gets this package's configs on the search
     path too, so its primary config composes ``common`` like every other stage's.
     """
     import hydra

@@ -1,10 +1,11 @@
 """The stage contract: what every stage module declares, and the reader through which others see its output.
 
 A stage module defines one :class:`Stage` subclass and a module-level ``STAGE`` instance, and is named once in
-:data:`e2e_scale.stages.registry.STAGE_MODULES`. From the declaration alone the project derives the CLI entry
-(a Hydra app on ``configs/<name>.yaml``), the artifact key, the study's order (``pipeline``, ``status``,
-``report``, the sweep), and the one-line "build it with" command of a missing input. Another stage reads the
-artifact only through the stage's :class:`Reader`, never through its file names or helpers.
+:data:`e2e_scale.stages.registry.STAGE_MODULES` (or declared by another package under the entry-point group
+``e2e_scale.stages``). From the declaration alone the project derives the CLI entry (a Hydra app whose
+primary config composes ``configs/common.yaml``), the artifact key, the study's order (``pipeline``,
+``status``, ``report``, the sweep), and the one-line "build it with" command of a missing input. Another
+stage reads the artifact only through the stage's :class:`Reader`, never through its file names or helpers.
 
 Stage modules keep their heavy imports (torch, the simulator, figures) inside functions, so ``e2e-scale
 --help`` and ``e2e-scale status`` import every declaration in well under a second.
@@ -98,7 +99,8 @@ class Stage(ABC):
     optional: ClassVar[bool] = False
     reader: ClassVar[type[Reader]] = Reader
 
-    #: folder of the primary config when it is not this package's ``configs/`` (a stage of another package)
+    #: folder of the stage's own configs (``<config_name>.yaml`` replaces the generated primary config; other
+    #: files there are config groups the stage adds); None: this package's ``configs/`` alone
     config_dir: ClassVar[str | None] = None
 
     @property

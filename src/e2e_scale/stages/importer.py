@@ -121,8 +121,15 @@ class ImportReader(Reader):
 
 class Import(Stage):
     name = "import"
-    help = "a public dataset (format=av2|nuscenes|commonroad|trajdata|gnss source=<dir>) in the log format"
     reader = ImportReader
+
+    @property
+    def help(self) -> str:  # type: ignore[override]
+        """The line in ``--help``, naming every registered format (plug-ins included)."""
+        from e2e_scale import importers
+
+        names = "|".join(n for n in importers.FORMATS.names() if n != importers.NATIVE)
+        return f"a public dataset (format={names} source=<dir>) in the log format"
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         from e2e_scale import importers

@@ -1,9 +1,10 @@
 """The stages of e2e-scale and the artifact each writes for a composed config.
 
 Adding a stage: write ``stages/<name>.py`` with a :class:`~e2e_scale.stages.contract.Stage` subclass and a
-module-level ``STAGE``, add ``configs/<name>.yaml``, and name the module in :data:`STAGE_MODULES`. A stage
-in another package registers with one entry point instead (``[project.entry-points."e2e_scale.stages"]``
-``name = "module"``) and ships its primary config beside it (``Stage.config_dir``). Everything else (CLI,
+module-level ``STAGE``, and name the module in :data:`STAGE_MODULES`. A stage in another package registers
+with one entry point instead (``[project.entry-points."e2e_scale.stages"]`` ``name = "module"``). Its
+primary config (``defaults: [common, _self_]`` and ``stage: <name>``) is made here, in Hydra's ConfigStore;
+a stage that needs more ships ``<config_dir>/<name>.yaml`` (``Stage.config_dir``). Everything else (CLI,
 key, study order, status, report, build commands) follows from the declaration.
 """
 
@@ -13,13 +14,15 @@ import contextlib
 import importlib
 import logging
 from collections.abc import Callable, Iterator, Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
+from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
+from e2e_scale.plugins import entry_point_targets
 from e2e_scale.stages.contract import Reader, Stage
 from e2e_scale.store import Artifact, artifact_key
 
@@ -42,7 +45,7 @@ STAGE_MODULES: list[str] = [
     "e2e_scale.stages.train_evaluate",
     "e2e_scale.stages.fit_laws",
     "e2e_scale.stages.closed_loop",
-    "e2e_scale.stages.report",
+    "e2e_scale.report.stage",
     "e2e_scale.stages.pipeline",
     "e2e_scale.stages.status",
 ]
@@ -64,7 +67,21 @@ def register(module: str) -> Stage:
     _STAGES[stage.name] = stage
     _LOADED[module] = stage.name
     _ARTIFACTS.clear()
+    store_primary_config(stage)
     return stage
+
+
+def primary_config(stage: Stage) -> dict[str, Any]:
+    """What every stage's primary config holds: the shared ``common`` config and the stage's name."""
+    return {"defaults": ["common", "_self_"], "stage": stage.name}
+
+
+def store_primary_config(stage: Stage) -> None:
+    """Offer the stage's primary config to Hydra (``compose(<name>)``, the stage's app) from the ConfigStore,
+    unless the stage ships a YAML file of that name in its own config folder."""
+    folder = CONFIG_DIR if stage.config_dir is None else Path(stage.config_dir)
+    if not (folder / f"{stage.config_name}.yaml").is_file():
+        ConfigStore.instance().store(name=stage.config_name, node=primary_config(stage))
 
 
 def unregister(module: str) -> None:
@@ -81,7 +98,7 @@ def _plugin_modules() -> list[str]:
     """Stage modules other installed packages declare as entry points (read once per process)."""
     global _PLUGINS
     if _PLUGINS is None:
-        _PLUGINS = [ep.value for ep in metadata.entry_points(group=ENTRY_POINTS)]
+        _PLUGINS = entry_point_targets(ENTRY_POINTS)
         STAGE_MODULES.extend(m for m in _PLUGINS if m not in STAGE_MODULES)
     return _PLUGINS
 

@@ -1,8 +1,8 @@
 """`e2e-scale report`: the whole study in one document, every stage's tables and figures in the paper's order.
 
 Gathers the study's artifacts through the store (:mod:`e2e_scale.study`: data stages, plan, every run of the
-grid, fit-laws, closed-loop), has :func:`e2e_scale.report.write` turn them into one document (it opens with
-the protocol table: where this config departs from the paper's) and writes ``report.md`` and a
+grid, fit-laws, closed-loop), has :func:`e2e_scale.report.document.write` turn them into one document (it
+opens with the protocol table: where this config departs from the paper's) and writes ``report.md`` and a
 self-contained ``report.html`` (figures inlined as base64) into its artifact, with the figures it shows
 under ``figures/``; the latest report of a root is also at ``<root>/report/report.md|html``. The data stages
 and fit-laws are required (a one-line error names the command); a missing optional part (plan,
@@ -40,14 +40,13 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, found: Study) -> BuildResult:
-    from e2e_scale.report import Commands
+    from e2e_scale.report.document import write
+    from e2e_scale.report.writer import Commands
 
     commands = Commands(
         report=build_command("report", found.overrides), pipeline=build_command("pipeline", found.overrides)
     )
-    from e2e_scale import report
-
-    doc = report.write(found, out, commands)
+    doc = write(found, out, commands)
     (out / REPORT_MD).write_text(doc.markdown())
     profile = profile_name(cfg, found.overrides)
     if cfg.report.html:
@@ -64,7 +63,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, found: Study) -> Build
 
 def publish_latest(path: Path, root: Path) -> tuple[Path, Path | None]:
     """Copy the artifact's report to ``<root>/report/`` (links point into the artifact's figures)."""
-    from e2e_scale.report import FIGURES
+    from e2e_scale.report.writer import FIGURES
 
     md = (path / REPORT_MD).read_text().replace(f"]({FIGURES}/", f"]({path.name}/{FIGURES}/")
     top = root / "report"
