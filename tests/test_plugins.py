@@ -81,12 +81,13 @@ SCRIPT = textwrap.dedent(
     out["unknown_format"] = cli.unknown_group_option(["format=nope"])
     out["unknown_sim"] = cli.unknown_group_option(["closed_loop/sim=nope"])
     loop = compose(["profile=test", "closed_loop/sim=toy", "closed_loop.length_km=0.1",
-                    "closed_loop.instances=1", "closed_loop.sim.ring_scale=0.4"], "closed-loop").closed_loop
+                    "closed_loop.instances=1", "closed_loop.sim.lane_width_m=4.0"], "closed-loop").closed_loop
     sim = backends.backend_of(loop)
     sim.check(loop)
     scenarios, instances, dynamics = sim.build(loop, VehicleParams())
     out["sim"] = {"type": type(sim).__name__, "scenarios": [s.name for s in scenarios],
-                  "instances": len(instances), "dynamics": dynamics, "key": backends.key_of(loop)}
+                  "instances": len(instances), "dynamics": dynamics,
+                  "drivable": scenarios[0].drivable.geometry.area, "key": backends.key_of(loop)}
     print(json.dumps(out))
     """
 )
@@ -111,5 +112,7 @@ def test_the_toys_run_and_sit_in_their_config_groups(installed, tmp_path):
     assert "toy" in out["unknown_format"].split("choose one of: ")[1].split(", ")
     assert "toy" in out["unknown_sim"].split("choose one of: ")[1].split(", ")
     sim = out["sim"]
-    assert sim["type"] == "ToySim" and sim["scenarios"] == ["rural"] and sim["instances"] == 1
-    assert sim["dynamics"] is None and sim["key"] == {"sim": "toy", "toy": {"ring_scale": 0.4}}
+    assert sim["type"] == "ToySim" and sim["scenarios"] == ["straight"] and sim["instances"] == 1
+    assert sim["drivable"] == pytest.approx(4.0 * (100.0 + 200.0), rel=0.05)  # the route's margin too
+    assert sim["dynamics"] is None
+    assert sim["key"] == {"sim": "toy", "toy": {"lane_width_m": 4.0, "speed_mps": 15.0}}
