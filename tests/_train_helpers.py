@@ -7,6 +7,7 @@ the tiny model, so tests can SIGKILL it or run it under torchrun.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +83,154 @@ def run_fit(
     )
     loop.fit(model, tiny_dataset(), settings, work)
     return model
+
+
+def tiny_log() -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Two sessions of 10 Hz states (8 s and 2 s), frames every 1 s of front and left."""
+    ego, frames = [], []
+    for sid, n in (("a", 80), ("b", 20)):
+        t = np.arange(n) / 10.0
+        ego.append(
+            pd.DataFrame(
+                {
+                    "session_id": sid,
+                    "state_index": np.arange(n, dtype=np.int32),
+                    "timestamp_s": t,
+                    "lat": 52.5,
+                    "lon": 13.4,
+                    "x": 10 * t,
+                    "y": 0.0,
+                    "heading": 0.0,
+                    "speed_mps": 10.0,
+                    "accel_mps2": 0.0,
+                    "jerk_mps3": 0.0,
+                    "road_type": "urban",
+                }
+            )
+        )
+        for s in range(0, n, 10):
+            for cam in ("front", "left"):
+                if sid == "a" and s == 30 and cam == "left":
+                    continue  # one frame state lacks the left camera
+                frames.append(
+                    {"session_id": sid, "state_index": s, "camera": cam, "path": f"{sid}/{cam}/{s}"}
+                )
+    sessions = pd.DataFrame(
+        {
+            "session_id": ["a", "b"],
+            "road_surface": ["dry", "wet"],
+            "start_time_utc": pd.to_datetime(["2024-06-01 12:00", "2024-06-01 23:30"], utc=True),
+        }
+    )
+    return pd.concat(ego, ignore_index=True), sessions, pd.DataFrame(frames)
+
+
+def tiny_labels(frames: pd.DataFrame, unlabelled: set) -> pd.DataFrame:
+    keys = frames.drop_duplicates(["session_id", "state_index"])
+    status = [
+        "unlabelled" if (s, i) in unlabelled else "labelled"
+        for s, i in zip(keys.session_id, keys.state_index, strict=True)
+    ]
+    return pd.DataFrame(
+        {
+            "session_id": keys.session_id.to_numpy(),
+            "state_index": keys.state_index.to_numpy().astype(np.int32),
+            "status": status,
+            "reason": ["no lane match" if s != "labelled" else "" for s in status],
+            "action": "lane_keep",
+            "action_distance_m": np.nan,
+            "action_angle_deg": np.nan,
+            "lane_sequence_id": "q",
+            "match_score": 1.0,
+        }
+    )
+
+
+def fixture_labels(source: Path, dense: Path) -> pd.DataFrame:
+    """Labels of the contract's columns from the generator's true maneuvers (every 7th frame unlabelled), for
+    the log's frame states and the held-out sessions' dense ones (label labels every 10 Hz state)."""
+    from e2e_scale.training import samples
+
+    frames = pd.concat(
+        [pd.read_parquet(source / "frames.parquet"), pd.read_parquet(dense / "frames.parquet")]
+    )
+    frames = frames.drop_duplicates(["session_id", "state_index"])
+    man = pd.read_parquet(source / "ground_truth" / "maneuvers.parquet")
+    rows = []
+    for i, (sid, st) in enumerate(zip(frames.session_id, frames.state_index, strict=True)):
+        m = man[(man.session_id == sid) & (man.start_state >= st) & (man.start_state <= st + 50)]
+        act, dist, ang = "lane_keep", np.nan, np.nan
+        if len(m):
+            k = m.iloc[0]
+            act = "turn" if k.kind.startswith("turn") else k.kind
+            dist, ang = (k.start_state - st) * 1.0, (k.angle_deg if act == "turn" else 0.0)
+        unl = i % 7 == 3
+        rows.append(
+            (
+                sid,
+                st,
+                "unlabelled" if unl else "labelled",
+                "no match" if unl else "",
+                "lane_keep" if unl else act,
+                np.nan if unl else dist,
+                np.nan if unl else ang,
+                "q",
+                1.0,
+            )
+        )
+    return pd.DataFrame(rows, columns=list(samples.LABEL_COLUMNS)).astype({"state_index": "int32"})
+
+
+def tiny_world(tmp_path_factory) -> Iterator[tuple[Path, list[str]]]:
+    """The test world up to held-out-frames, with labels from its true maneuvers (label's identity swapped
+    while it lasts): (root, its overrides), as a generator a module fixture yields from."""
+    import json
+
+    import pytest
+    from hydra import compose, initialize_config_dir
+
+    from e2e_scale.cli import main
+    from e2e_scale.config import CONFIG_DIR
+    from e2e_scale.stages import registry
+    from e2e_scale.store import BuildResult, publish
+
+    root = tmp_path_factory.mktemp("world")
+    common = ["profile=test", f"paths.root={root}"]
+    for stage in ("generate", "validate", "split", "make-splits", "held-out-frames"):
+        assert main([stage, *common]) == 0, stage
+    mp = pytest.MonkeyPatch()
+    mp.setattr(registry.get("label"), "identity", lambda cfg: (cfg.run_name, {"fixture": 1}))
+    registry.forget()
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=common)
+    source = Path(
+        json.loads((registry.artifact_for("validate", cfg).path / "manifest.json").read_text())["summary"][
+            "source"
+        ]
+    )
+    labels = fixture_labels(source, registry.artifact_for("held-out-frames", cfg).path)
+
+    def write(tmp: Path) -> BuildResult:
+        labels.to_parquet(tmp / "labels.parquet", index=False)
+        return BuildResult()
+
+    publish(registry.artifact_for("label", cfg), "", write)
+    try:
+        yield root, common
+    finally:  # also when a caller closes the generator early (test_closed_loop drives it by hand)
+        mp.undo()
+        registry.forget()
+
+
+#: overrides of a train/evaluate run small enough for a test
+TINY_ARGS = [
+    "dataset=0.0625h",
+    "model.planner_width=64",
+    "train.batch_size=8",
+    "train.checkpoint_every=2",
+    "train.progress=false",
+    "evaluate.figure_samples=3",
+]
 
 
 if __name__ == "__main__":

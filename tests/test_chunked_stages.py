@@ -142,11 +142,11 @@ def test_samples_built_per_session_chunk_equal_the_whole_build(tmp_path: Path) -
     """The hand-made two-session log (a frame without a camera, unlabelled frames, frames without
     future): chunks of one session, waypoints and table in memory or memory-mapped, give the whole
     build's set."""
+    from _train_helpers import tiny_labels, tiny_log
     from e2e_scale.training import samples
-    from test_train import _labels, _tiny_log
 
-    ego, sessions, frames = _tiny_log()
-    labels = _labels(frames, {("a", 10), ("a", 20)}).assign(frame=True)
+    ego, sessions, frames = tiny_log()
+    labels = tiny_labels(frames, {("a", 10), ("a", 20)}).assign(frame=True)
     for name, df in (("ego_states", ego), ("sessions", sessions), ("frames", frames)):
         df.to_parquet(tmp_path / f"{name}.parquet", index=False)
     segs = pd.DataFrame({"session_id": ["a", "b"], "start_state": [0, 0], "end_state": [80, 20]})

@@ -23,6 +23,14 @@ def test_unknown_stage_exits_2_with_the_list(capsys):
     assert "generate" in err and "fit-laws" in err
 
 
+def test_a_stage_whose_input_is_not_built_exits_3_naming_the_command(tmp_path, capsys):
+    assert main(["split", "profile=test", f"paths.root={tmp_path}"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("e2e-scale split: error: ")
+    assert err[0].endswith(f"build it with: e2e-scale validate profile=test paths.root={tmp_path}")
+    assert main(["split", "profile=test", f"paths.root={tmp_path}", "split.ratios.train=2"]) == 1  # a setting
+
+
 def test_unknown_override_fails_at_start_up(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "e2e_scale.cli", "generate", "world.hourz=3", f"paths.root={tmp_path}"],

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import asdict, replace
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import shapely
 import torch
-from hydra import compose, initialize_config_dir
 
-from e2e_scale.config import CONFIG_DIR
+from _closed_loop_helpers import checkpoint, loop_cfg
 from e2e_scale.errors import UserError
 from e2e_scale.model.network import ModelSpec, TrajectoryModel
 from e2e_scale.sim import scenarios as scn
@@ -200,45 +199,14 @@ def test_model_policy_runs_through_the_rendering_loop(highway):
     assert set(res.seconds) == {"render", "model", "controller"} and res.seconds["model"] > 0
 
 
-def _checkpoint(tmp_path, backbone="rn18", cameras=("front",)):
-    spec = ModelSpec(backbone=backbone, cameras=cameras, planner_width=32, token_dim=64, heads=2)
-    torch.manual_seed(0)
-    meta = {"dataset": "0.0625h", "hours": 0.0625, "backbone": backbone, "cameras": len(cameras), "seed": 0}
-    state = {"model": TrajectoryModel(spec).state_dict(), "spec": asdict(spec), "meta": meta}
-    torch.save(state, tmp_path / "model.pt")
-    return tmp_path
-
-
-def _cfg(tmp_path, *extra):
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        return compose(
-            "closed-loop",
-            overrides=[
-                "profile=test",
-                f"paths.root={tmp_path}",
-                "dataset=0.0625h",
-                "train.device=cpu",
-                "train.threads=1",
-                "closed_loop.length_km=0.25",
-                "closed_loop.instances=1",
-                "closed_loop.ring_scale=0.3",
-                "closed_loop.rollout_steps=6",
-                "closed_loop.diagnosis.lookahead_s=[1.0]",
-                "closed_loop.diagnosis.speed_factors=[1.0]",
-                "closed_loop.diagnosis.probe_poses=3",
-                *extra,
-            ],
-        )
-
-
 def test_stage_build_writes_mdbf_figures_and_rollout(tmp_path):
     from e2e_scale.stages import closed_loop
 
     (tmp_path / "train_run").mkdir()
-    trained = _checkpoint(tmp_path / "train_run")
+    trained = checkpoint(tmp_path / "train_run")
     out = tmp_path / "out"
     out.mkdir()
-    cfg = _cfg(tmp_path)
+    cfg = loop_cfg(tmp_path)
     closed_loop.check_config(cfg)
     result = closed_loop.build(cfg, None, out, trained)
     doc = json.loads((out / "metrics.json").read_text())
@@ -274,26 +242,26 @@ def test_stage_rejects_mismatched_checkpoint_and_unknown_backend(tmp_path):
     from e2e_scale.stages import closed_loop
 
     (tmp_path / "run").mkdir()
-    trained = _checkpoint(tmp_path / "run", cameras=("front", "left", "right"))
+    trained = checkpoint(tmp_path / "run", cameras=("front", "left", "right"))
     with pytest.raises(
         UserError, match=r"closed-loop test-0.0625h-rn18-front-s0: the checkpoint has .*cameras"
     ):
-        closed_loop.build(_cfg(tmp_path), None, tmp_path, trained)
+        closed_loop.build(loop_cfg(tmp_path), None, tmp_path, trained)
     with pytest.raises(
         UserError, match=r"closed_loop\.sim=carla: .*closed_loop/sim=<name> \(world, highway_env\)"
     ):
-        closed_loop.check_config(_cfg(tmp_path, "closed_loop.sim=carla"))
+        closed_loop.check_config(loop_cfg(tmp_path, "closed_loop.sim=carla"))
     with pytest.raises(UserError, match=r"closed_loop\.scenarios"):
-        closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
+        closed_loop.check_config(loop_cfg(tmp_path, "closed_loop.scenarios=[moon]"))
     with pytest.raises(UserError, match=r"highway-env.s roads: closed_loop/sim=highway_env"):
-        closed_loop.check_config(_cfg(tmp_path, "closed_loop.scenarios=[circuit]"))
+        closed_loop.check_config(loop_cfg(tmp_path, "closed_loop.scenarios=[circuit]"))
 
 
 def test_highway_env_settings_key_only_highway_env_runs(tmp_path):
     from e2e_scale.stages.registry import artifact_for
 
     def key(*extra):
-        return artifact_for("closed-loop", _cfg(tmp_path, *extra)).key
+        return artifact_for("closed-loop", loop_cfg(tmp_path, *extra)).key
 
     he = ("closed_loop/sim=highway_env",)
     assert key(*he) != key(*he, "closed_loop.sim.vehicles=3") and key(*he) != key()
@@ -303,15 +271,15 @@ def test_highway_env_settings_key_only_highway_env_runs(tmp_path):
 @pytest.mark.slow
 def test_cli_trains_then_drives_a_tiny_checkpoint(tmp_path_factory):
     """generate -> ... -> train (a few steps) -> closed-loop through the CLI and the artifact store."""
-    import test_evaluate
+    from _train_helpers import TINY_ARGS, tiny_world
     from e2e_scale.cli import main
 
-    gen = test_evaluate.world.__wrapped__(tmp_path_factory)
+    gen = tiny_world(tmp_path_factory)
     root, common = next(gen)
     try:
-        args = [*common, *test_evaluate.TINY, "train.max_steps=2"]
+        args = [*common, *TINY_ARGS, "train.max_steps=2"]
         loop_args = ["closed_loop.length_km=0.2", "closed_loop.instances=1", "closed_loop.ring_scale=0.3"]
-        assert main(["closed-loop", *args, *loop_args]) == 1  # no trained run yet: names the command
+        assert main(["closed-loop", *args, *loop_args]) == 3  # no trained run yet: names the command
         assert main(["train", *args]) == 0
         assert main(["closed-loop", *args, *loop_args]) == 0
         (run,) = (root / "closed-loop").glob("test-0.0625h-rn18-front-s0-*")
@@ -360,18 +328,18 @@ def test_a_toy_backend_is_one_module_and_one_config_node(tmp_path, monkeypatch):
     assert SIMS.register("toy_backend") == "toy"  # what its entry point does (tests/test_plugins.py)
 
     (tmp_path / "run").mkdir()
-    trained = _checkpoint(tmp_path / "run")
+    trained = checkpoint(tmp_path / "run")
     out = tmp_path / "out"
     out.mkdir()
-    cfg = _cfg(tmp_path, "closed_loop/sim=toy", "closed_loop.length_km=0.1")
+    cfg = loop_cfg(tmp_path, "closed_loop/sim=toy", "closed_loop.length_km=0.1")
     closed_loop.check_config(cfg)
     closed_loop.build(cfg, None, out, trained)
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["sim"] == "toy" and set(doc["scenarios"]) == {"rural", "all"}
     assert doc["oracle"]["all"]["failures"] == 0
     key = artifact_for("closed-loop", cfg).key
-    assert key != artifact_for("closed-loop", _cfg(tmp_path, "closed_loop.length_km=0.1")).key
-    other = _cfg(
+    assert key != artifact_for("closed-loop", loop_cfg(tmp_path, "closed_loop.length_km=0.1")).key
+    other = loop_cfg(
         tmp_path, "closed_loop/sim=toy", "closed_loop.length_km=0.1", "closed_loop.sim.ring_scale=0.5"
     )
     assert artifact_for("closed-loop", other).key != key
@@ -389,13 +357,13 @@ def test_the_course_is_built_and_driven_by_the_oracle_once_per_process(tmp_path,
     real = closed_loop.scenarios_from_config
     monkeypatch.setattr(closed_loop, "scenarios_from_config", lambda *a: built.append(1) or real(*a))
     monkeypatch.setattr(closed_loop, "_COURSE", {})
-    cfg = _cfg(tmp_path)
+    cfg = loop_cfg(tmp_path)
     vehicle, gains, settings = closed_loop.settings_from_config(cfg, record=True)
     first = closed_loop.course_for(cfg, vehicle, gains, settings)
     d = DiagnosisSettings(lookahead_s=[1.0], speed_factors=[1.0], probe_poses=3)
     sweep = first.oracle_sweep(d)
-    assert closed_loop.course_for(_cfg(tmp_path), vehicle, gains, settings) is first and len(built) == 1
+    assert closed_loop.course_for(loop_cfg(tmp_path), vehicle, gains, settings) is first and len(built) == 1
     assert first.oracle_sweep(d) is sweep and len(sweep) == 1 and not first.oracle.failures
-    other = closed_loop.course_for(_cfg(tmp_path, "closed_loop.length_km=0.2"), vehicle, gains, settings)
+    other = closed_loop.course_for(loop_cfg(tmp_path, "closed_loop.length_km=0.2"), vehicle, gains, settings)
     assert other is not first and len(built) == 2
     assert other.oracle.distance_m.sum() < first.oracle.distance_m.sum()

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from _closed_loop_helpers import checkpoint, loop_cfg
 from e2e_scale.errors import UserError
 from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.loop import LoopSettings, run_loop
@@ -108,23 +109,21 @@ def test_oracle_drives_highway_env_without_failure_and_straight_fails(he_world):
 
 def test_missing_highway_env_is_a_one_line_error_naming_the_extra(monkeypatch, tmp_path):
     from e2e_scale.stages import closed_loop
-    from test_closed_loop import _cfg
 
     monkeypatch.setitem(sys.modules, "highway_env", None)  # import highway_env -> ImportError
     with pytest.raises(UserError, match=r"closed_loop/sim=highway_env: .*pip install -e '\.\[sim\]'") as err:
-        closed_loop.check_config(_cfg(tmp_path, "closed_loop/sim=highway_env"))
+        closed_loop.check_config(loop_cfg(tmp_path, "closed_loop/sim=highway_env"))
     assert "\n" not in str(err.value)
 
 
 def test_stage_drives_a_checkpoint_on_highway_env(tmp_path):
     from e2e_scale.stages import closed_loop
-    from test_closed_loop import _cfg, _checkpoint
 
     (tmp_path / "run").mkdir()
-    trained = _checkpoint(tmp_path / "run")
+    trained = checkpoint(tmp_path / "run")
     out = tmp_path / "out"
     out.mkdir()
-    cfg = _cfg(
+    cfg = loop_cfg(
         tmp_path,
         "closed_loop/sim=highway_env",
         "closed_loop.sim.scenarios=[winding]",
@@ -141,5 +140,5 @@ def test_stage_drives_a_checkpoint_on_highway_env(tmp_path):
         assert (out / f).stat().st_size > 0, f
     with pytest.raises(UserError, match=r"closed_loop\.sim\.scenarios"):
         closed_loop.check_config(
-            _cfg(tmp_path, "closed_loop/sim=highway_env", "closed_loop.sim.scenarios=[moon]")
+            loop_cfg(tmp_path, "closed_loop/sim=highway_env", "closed_loop.sim.scenarios=[moon]")
         )

@@ -1,5 +1,6 @@
-"""The stage contract: a stage added with one module, one config file and one registration line is picked up
-by the CLI, the study's order, ``status``, the pipeline and the report, with no other file touched."""
+"""The stage contract: a stage added with one module and one registration line is picked up by the CLI, the
+study's order, ``status``, the pipeline and the report, with no other file touched (its primary config is
+made by the registry)."""
 
 from __future__ import annotations
 
@@ -25,8 +26,6 @@ TOY_SOURCE = textwrap.dedent(
     '''
     """A toy stage: the split's cluster sizes (what a contributor's first stage looks like)."""
 
-    from pathlib import Path
-
     import pandas as pd
 
     from e2e_scale.stages import registry
@@ -45,7 +44,6 @@ TOY_SOURCE = textwrap.dedent(
         help = "a toy stage: how many sessions each cluster of the split holds"
         inputs = (Input("split"),)
         reader = ClusterSizesReader
-        config_dir = str(Path(__file__).parent / "toy_configs")
 
         def identity(self, cfg):
             return cfg.run_name, {"resolution": cfg.split.resolution}
@@ -64,14 +62,11 @@ TOY_SOURCE = textwrap.dedent(
     STAGE = ClusterSizes()
     '''
 )
-TOY_CONFIG = "defaults:\n  - common\n  - _self_\n\nstage: cluster-sizes   # the stage this config runs\n"
 
 
 def write_toy(folder: Path) -> None:
-    """The toy stage's one module and one config file (no file of the project is touched)."""
+    """The toy stage's one module (no file of the project is touched)."""
     (folder / f"{TOY_MODULE}.py").write_text(TOY_SOURCE)
-    (folder / "toy_configs").mkdir()
-    (folder / "toy_configs" / "cluster-sizes.yaml").write_text(TOY_CONFIG)
 
 
 @pytest.fixture
@@ -122,6 +117,7 @@ def test_a_toy_stage_joins_the_order_status_and_the_help(toy_stage, tmp_path, ca
     assert steps.index("cluster-sizes") < steps.index("train 0.0625h rn18 front s0")
     rows = {step: state for step, _key, state, _path in status_rows(cfg, [])}
     assert rows["cluster-sizes"] == "missing: e2e-scale cluster-sizes"
+    assert compose(["profile=test"], "cluster-sizes").stage == "cluster-sizes"  # its generated primary
     from e2e_scale.cli import main
 
     assert main(["--help"]) == 0

@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 
+from _train_helpers import TINY_ARGS as TINY
+from _train_helpers import tiny_world
 from e2e_scale.cli import main
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.stages import registry
-from e2e_scale.store import BuildResult, publish
-from e2e_scale.training import metrics, samples
+from e2e_scale.training import metrics
 
 
 def test_ade_fde_mr_on_hand_made_predictions():
@@ -40,83 +40,15 @@ def test_ade_fde_mr_on_hand_made_predictions():
     assert fde_all[0]["value"] == pytest.approx(2.0) and fde_all[0]["hours"] == 16.0
 
 
-def _fixture_labels(source: Path, dense: Path) -> pd.DataFrame:
-    """Labels of the contract's columns from the generator's true maneuvers (every 7th frame unlabelled), for
-    the log's frame states and the held-out sessions' dense ones (label labels every 10 Hz state)."""
-    frames = pd.concat(
-        [pd.read_parquet(source / "frames.parquet"), pd.read_parquet(dense / "frames.parquet")]
-    )
-    frames = frames.drop_duplicates(["session_id", "state_index"])
-    man = pd.read_parquet(source / "ground_truth" / "maneuvers.parquet")
-    rows = []
-    for i, (sid, st) in enumerate(zip(frames.session_id, frames.state_index, strict=True)):
-        m = man[(man.session_id == sid) & (man.start_state >= st) & (man.start_state <= st + 50)]
-        act, dist, ang = "lane_keep", np.nan, np.nan
-        if len(m):
-            k = m.iloc[0]
-            act = "turn" if k.kind.startswith("turn") else k.kind
-            dist, ang = (k.start_state - st) * 1.0, (k.angle_deg if act == "turn" else 0.0)
-        unl = i % 7 == 3
-        rows.append(
-            (
-                sid,
-                st,
-                "unlabelled" if unl else "labelled",
-                "no match" if unl else "",
-                "lane_keep" if unl else act,
-                np.nan if unl else dist,
-                np.nan if unl else ang,
-                "q",
-                1.0,
-            )
-        )
-    return pd.DataFrame(rows, columns=list(samples.LABEL_COLUMNS)).astype({"state_index": "int32"})
-
-
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    root = tmp_path_factory.mktemp("world")
-    common = ["profile=test", f"paths.root={root}"]
-    for stage in ("generate", "validate", "split", "make-splits", "held-out-frames"):
-        assert main([stage, *common]) == 0, stage
-    mp = pytest.MonkeyPatch()
-    mp.setattr(registry.get("label"), "identity", lambda cfg: (cfg.run_name, {"fixture": 1}))
-    registry.forget()
-    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=common)
-    source = Path(
-        json.loads((registry.artifact_for("validate", cfg).path / "manifest.json").read_text())["summary"][
-            "source"
-        ]
-    )
-    labels = _fixture_labels(source, registry.artifact_for("held-out-frames", cfg).path)
-
-    def write(tmp: Path) -> BuildResult:
-        labels.to_parquet(tmp / "labels.parquet", index=False)
-        return BuildResult()
-
-    publish(registry.artifact_for("label", cfg), "", write)
-    try:
-        yield root, common
-    finally:  # also when a caller closes the generator early (test_closed_loop drives it by hand)
-        mp.undo()
-        registry.forget()
-
-
-TINY = [
-    "dataset=0.0625h",
-    "model.planner_width=64",
-    "train.batch_size=8",
-    "train.checkpoint_every=2",
-    "train.progress=false",
-    "evaluate.figure_samples=3",
-]
+    yield from tiny_world(tmp_path_factory)
 
 
 def test_train_then_evaluate_writes_metrics_with_hours(world, capsys):
     root, common = world
     args = [*common, *TINY, "train.max_steps=5"]
-    assert main(["evaluate", *args]) == 1
+    assert main(["evaluate", *args]) == 3  # not built yet
     assert "e2e-scale train" in capsys.readouterr().err  # names the command that builds the missing run
     assert main(["train", *args]) == 0
     (run,) = (root / "train").glob("test-0.0625h-rn18-front-s0-*")

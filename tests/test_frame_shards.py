@@ -256,8 +256,8 @@ def test_sharded_world_trains_and_evaluates_to_the_same_metrics(tmp_path):
 
 def test_av2_import_in_shards_by_two_jobs_has_the_files_imports_frames(tmp_path, monkeypatch):
     pytest.importorskip("av2", reason="format=av2 needs the av2 package: pip install -e '.[av2]'")
+    from _av2_fixture import LOG_A, LOG_B, write_log
     from _import_helpers import artifact, run
-    from test_import_av2 import LOG_A, LOG_B, write_log
 
     src = tmp_path / "sensor"
     write_log(src / "val", LOG_A, cameras=True)

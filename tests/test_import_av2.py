@@ -11,147 +11,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from scipy.spatial.transform import Rotation
 
+from _av2_fixture import CITY_START, LOG_A, LOG_B, SPEED, write_log
 from _import_helpers import NEEDS_ISSUE14, artifact, assert_contract_schema, downstream, manifest, run
 from e2e_scale.geo.frames import haversine_m
 from e2e_scale.importers.av2 import euler_from_ego_cam
 from e2e_scale.logs import io
 
 pytest.importorskip("av2", reason="format=av2 needs the av2 package: pip install -e '.[av2]'")
-
-
-CITY_START = np.array([1000.0, 2000.0])  # where the fixture's road lies in the PIT city frame [m]
-SPEED = 7.0
-POSE_HZ = 20.0
-SECONDS = 20.0
-T0_NS = 315_966_265_659_927_000  # AV2's shifted sensor clock (1980 if read as a date)
-CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-RING = {"ring_front_center": 0.0, "ring_front_left": np.pi / 4, "ring_front_right": -np.pi / 4}
-
-
-def _pts(xy: np.ndarray) -> list[dict]:
-    return [{"x": float(x), "y": float(y), "z": 0.0} for x, y in xy + CITY_START]
-
-
-def _lane(lane_id: int, center: np.ndarray, kind: str = "VEHICLE", **links) -> dict:
-    d = np.gradient(center, axis=0)
-    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
-    return {
-        "id": lane_id,
-        "is_intersection": False,
-        "lane_type": kind,
-        "left_lane_boundary": _pts(center + 1.75 * normal),
-        "right_lane_boundary": _pts(center - 1.75 * normal),
-        "left_lane_mark_type": "DASHED_WHITE",
-        "right_lane_mark_type": "SOLID_WHITE",
-        "successors": links.get("successors", []),
-        "predecessors": links.get("predecessors", []),
-        "left_neighbor_id": links.get("left"),
-        "right_neighbor_id": links.get("right"),
-    }
-
-
-def _line(p0: tuple[float, float], p1: tuple[float, float], n: int = 12) -> np.ndarray:
-    return np.column_stack([np.linspace(p0[0], p1[0], n), np.linspace(p0[1], p1[1], n)])
-
-
-def write_map(folder: Path, log_id: str) -> None:
-    arc = np.column_stack(
-        [100 + 20 * np.cos(np.linspace(np.pi / 2, 0, 12)), -20 + 20 * np.sin(np.linspace(np.pi / 2, 0, 12))]
-    )
-    lanes = [
-        _lane(100, _line((0, 0), (100, 0)), successors=[101, 102], left=200),  # 200 is oncoming
-        _lane(101, _line((100, 0), (200, 0)), predecessors=[100]),
-        _lane(102, arc, successors=[103]),  # right turn only: one successor; predecessor left out
-        _lane(103, _line((120, -20), (120, -80)), predecessors=[102]),
-        _lane(200, _line((100, 3.5), (0, 3.5)), right=100),
-        _lane(300, _line((0, -3.5), (100, -3.5)), successors=[999]),  # parallel, unlinked; 999 not here
-        _lane(400, _line((0, -6.5), (100, -6.5)), kind="BIKE"),
-    ]
-    data = {
-        "lane_segments": {str(lane["id"]): lane for lane in lanes},
-        "drivable_areas": {
-            "1": {"id": 1, "area_boundary": _pts(np.array([[-5, -9], [205, -9], [205, 6], [-5, 6]]))}
-        },
-        "pedestrian_crossings": {},
-    }
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / f"log_map_archive_{log_id}____PIT_city_77093.json").write_text(json.dumps(data))
-
-
-def _quat(m: np.ndarray) -> list[float]:
-    x, y, z, w = Rotation.from_matrix(m).as_quat()
-    return [w, x, y, z]
-
-
-def write_log(split: Path, log_id: str, cameras: bool) -> Path:
-    log = split / log_id
-    log.mkdir(parents=True)
-    t = np.arange(0, SECONDS + 1e-9, 1 / POSE_HZ)
-    x = SPEED * t
-    q = _quat(np.eye(3))
-    pd.DataFrame(
-        {
-            "timestamp_ns": T0_NS + np.round(t * 1e9).astype(np.int64),
-            "qw": q[0],
-            "qx": q[1],
-            "qy": q[2],
-            "qz": q[3],
-            "tx_m": CITY_START[0] + x,
-            "ty_m": CITY_START[1],
-            "tz_m": 0.0,
-        }
-    ).to_feather(log / "city_SE3_egovehicle.feather")
-    write_map(log / "map", log_id)
-    if not cameras:
-        return log
-    (log / "calibration").mkdir()
-    names = list(RING)
-    pd.DataFrame(
-        {
-            "sensor_name": names,
-            "fx_px": 1773.0,
-            "fy_px": 1773.0,
-            "cx_px": [775.0, 1024.0, 1024.0],
-            "cy_px": [1024.0, 775.0, 775.0],
-            "k1": -0.25,
-            "k2": -0.05,
-            "k3": 0.0,
-            "height_px": [2048, 1550, 1550],
-            "width_px": [1550, 2048, 2048],
-        }
-    ).to_feather(log / "calibration" / "intrinsics.feather")
-    rot = {n: Rotation.from_euler("z", yaw).as_matrix() @ CAM_AXES for n, yaw in RING.items()}
-    quats = np.array([_quat(rot[n]) for n in names])
-    pd.DataFrame(
-        {
-            "sensor_name": names,
-            "qw": quats[:, 0],
-            "qx": quats[:, 1],
-            "qy": quats[:, 2],
-            "qz": quats[:, 3],
-            "tx_m": 1.6,
-            "ty_m": [0.0, 0.5, -0.5],
-            "tz_m": 1.4,
-        }
-    ).to_feather(log / "calibration" / "egovehicle_SE3_sensor.feather")
-    for n, height, width in zip(names, [2048, 1550, 1550], [1550, 2048, 2048], strict=True):
-        # one flat image of the calibration's size (AV2's front camera is portrait), written for every stamp
-        jpg = cv2.imencode(".jpg", np.full((height, width, 3), 128, np.uint8))[1].tobytes()
-        folder = log / "sensors" / "cameras" / n
-        folder.mkdir(parents=True)
-        for k in range(int(SECONDS * POSE_HZ) + 1):  # 20 Hz images, 7 ms after the poses (as AV2's lag)
-            (folder / f"{T0_NS + round(k / POSE_HZ * 1e9) + 7_000_000}.jpg").write_bytes(jpg)
-    return log
-
-
-LOG_A = "0c6e62d7-bdfa-3061-8d3d-03b13aa21f68"
-LOG_B = "b2d9d8a5-847b-3c3b-aed1-c414319d20af"
 
 
 @pytest.fixture(scope="module")

@@ -165,7 +165,7 @@ def test_ego_table_equals_one_frame_per_session(tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def av2_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("av2", reason="format=av2 needs the av2 package: pip install -e '.[av2]'")
-    import test_import_av2 as fixture
+    import _av2_fixture as fixture
 
     return fixture.write_log(tmp_path_factory.mktemp("av2") / "val", "fast-0000", cameras=False)
 

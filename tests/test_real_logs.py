@@ -343,7 +343,7 @@ def test_oncoming_neighbour_names_both_lanes_and_the_angle(logs: Path) -> None:
 
 
 def test_a_metric_map_frame_turned_like_utm_passes_but_a_swap_of_x_and_y_does_not() -> None:
-    from test_validate import ego_for
+    from _log_fixtures import ego_for
 
     ego = ego_for("a", "m:a", 0.0)
     x, y = ego["x"].to_numpy(), ego["y"].to_numpy()

@@ -338,7 +338,7 @@ def test_report_without_closed_loop_names_the_command(tiny_study):
 )
 def test_missing_required_input_is_one_line_with_the_command(tiny_study, capsys, extra, stage):
     _root, args, _ = tiny_study
-    assert main(["report", *args, *extra]) == 1
+    assert main(["report", *args, *extra]) == 3  # not built yet
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert f"needs a finished '{stage}' artifact" in err and f"build it with: e2e-scale {stage} " in err

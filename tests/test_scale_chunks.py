@@ -71,7 +71,11 @@ def _split_pass(folder: Path, sessions: pd.DataFrame):
         .sum()
     )
     s = OmegaConf.create({"resolution": 11, "max_gap_m": 5.0, "workers": 1, "map_stride": 7})
-    return split_sessions.session_pass(folder, sessions, pd.Index(sessions["session_id"]), stats, s)
+    from e2e_scale.geo import odd
+
+    code = pd.Index(sessions["session_id"])
+    chunks = io.session_chunks(folder, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code)
+    return split_sessions.session_pass(chunks, sessions, code, stats, s)
 
 
 def _train_states(folder: Path, sessions: pd.DataFrame, per_state: bool):

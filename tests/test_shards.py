@@ -178,7 +178,7 @@ def test_cli_refuses_bad_shards_and_names_missing_parts(tmp_path: Path, capfd: p
     assert "needs shards=N" in capfd.readouterr().err
     assert main([*args, "shards=4", "shard=4"]) == 1
     assert "0 <= shard < shards=4" in capfd.readouterr().err
-    assert main([*args, "shards=4"]) == 1
+    assert main([*args, "shards=4"]) == 3  # no part built yet
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "4 of 4 parts not finished" in err[0]
     assert err[0].endswith("shards=4 shard='range(4)'") and "e2e-scale generate -m profile=test" in err[0]
@@ -196,7 +196,7 @@ def test_sharded_generate_validate_label_equal_the_unsharded_build(tmp_path: Pat
     for stage, n in jobs.items():
         sharded = [*world, f"paths.root={many}", f"shards={n}", f"{stage}.workers=2"]
         assert main([stage, "-m", *sharded, f"shard=range(0,{n - 1})"]) == 0
-        assert main([stage, *sharded]) == 1  # the last part is missing: no artifact
+        assert main([stage, *sharded]) == 3  # the last part is missing: no artifact
         assert not list((many / stage).glob("*/" + COMPLETE_MARKER))
         assert main([stage, "-m", *sharded, f"shard={n - 1}"]) == 0
         assert main([stage, *sharded]) == 0  # the merge

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import torch
 
-from _train_helpers import REPO, TINY, run_fit, tiny_dataset
+from _train_helpers import REPO, TINY, run_fit, tiny_dataset, tiny_labels, tiny_log
 from e2e_scale.errors import UserError
 from e2e_scale.model.network import TrajectoryModel
 from e2e_scale.training import loop, samples, schedule
@@ -93,70 +93,9 @@ def test_waypoints_are_in_the_ego_frame():
     assert (w[0, 1:, 1] > 0).all() and w.shape == (1, 15, 2)
 
 
-def _tiny_log():
-    """Two sessions of 10 Hz states (8 s and 2 s), frames every 1 s of front and left."""
-    ego, frames = [], []
-    for sid, n in (("a", 80), ("b", 20)):
-        t = np.arange(n) / 10.0
-        ego.append(
-            pd.DataFrame(
-                {
-                    "session_id": sid,
-                    "state_index": np.arange(n, dtype=np.int32),
-                    "timestamp_s": t,
-                    "lat": 52.5,
-                    "lon": 13.4,
-                    "x": 10 * t,
-                    "y": 0.0,
-                    "heading": 0.0,
-                    "speed_mps": 10.0,
-                    "accel_mps2": 0.0,
-                    "jerk_mps3": 0.0,
-                    "road_type": "urban",
-                }
-            )
-        )
-        for s in range(0, n, 10):
-            for cam in ("front", "left"):
-                if sid == "a" and s == 30 and cam == "left":
-                    continue  # one frame state lacks the left camera
-                frames.append(
-                    {"session_id": sid, "state_index": s, "camera": cam, "path": f"{sid}/{cam}/{s}"}
-                )
-    sessions = pd.DataFrame(
-        {
-            "session_id": ["a", "b"],
-            "road_surface": ["dry", "wet"],
-            "start_time_utc": pd.to_datetime(["2024-06-01 12:00", "2024-06-01 23:30"], utc=True),
-        }
-    )
-    return pd.concat(ego, ignore_index=True), sessions, pd.DataFrame(frames)
-
-
-def _labels(frames: pd.DataFrame, unlabelled: set) -> pd.DataFrame:
-    keys = frames.drop_duplicates(["session_id", "state_index"])
-    status = [
-        "unlabelled" if (s, i) in unlabelled else "labelled"
-        for s, i in zip(keys.session_id, keys.state_index, strict=True)
-    ]
-    return pd.DataFrame(
-        {
-            "session_id": keys.session_id.to_numpy(),
-            "state_index": keys.state_index.to_numpy().astype(np.int32),
-            "status": status,
-            "reason": ["no lane match" if s != "labelled" else "" for s in status],
-            "action": "lane_keep",
-            "action_distance_m": np.nan,
-            "action_angle_deg": np.nan,
-            "lane_sequence_id": "q",
-            "match_score": 1.0,
-        }
-    )
-
-
 def test_samples_exclude_and_count_unlabelled_missing_camera_and_no_future():
-    ego, sessions, frames = _tiny_log()
-    labels = _labels(frames, {("a", 10), ("a", 20)})
+    ego, sessions, frames = tiny_log()
+    labels = tiny_labels(frames, {("a", 10), ("a", 20)})
     segs = pd.DataFrame({"session_id": ["a", "b"], "start_state": [0, 0], "end_state": [80, 20]})
     s = samples.build_samples(ego, sessions, frames, labels, ["front"], segs)
     # session a: states 0..70 (8), 50+ lack 3 s of future (50, 60, 70); b: 0, 10 both lack future

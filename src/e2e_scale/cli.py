@@ -11,6 +11,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from e2e_scale import __version__
+from e2e_scale.errors import EXIT_UNKNOWN
 from e2e_scale.stages import registry
 
 if TYPE_CHECKING:
@@ -138,12 +139,12 @@ def main(argv: list[str] | None = None) -> int:
     spec = registry.stages().get(stage)
     if spec is None:
         sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")
-        return 2
+        return EXIT_UNKNOWN
     argv = spec.prepare_argv(rest)  # a stage's short forms (fit-laws' input=) become their config keys
     unknown = unknown_group_option(rest) or unknown_config_key(argv)
     if unknown:
         sys.stderr.write(f"e2e-scale {stage}: {unknown}\n")
-        return 2
+        return EXIT_UNKNOWN
     from e2e_scale.stages._runner import hydra_app
 
     sys.argv = [f"e2e-scale {stage}", *argv]

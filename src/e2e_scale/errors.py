@@ -7,3 +7,8 @@ class UserError(Exception):
 
 class MissingArtifactError(UserError):
     """An upstream artifact is not built; the message names the command that builds it."""
+
+
+#: exit status of the CLI: a user error (bad config or input), an unknown stage or option, a stage whose
+#: input is not built yet (the message names the command that builds it)
+EXIT_USER_ERROR, EXIT_UNKNOWN, EXIT_NOT_BUILT = 1, 2, 3

@@ -27,7 +27,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import CONFIG_DIR
-from e2e_scale.errors import UserError
+from e2e_scale.errors import MissingArtifactError, UserError
 from e2e_scale.stages import registry
 from e2e_scale.stages.contract import RUN, STUDY
 from e2e_scale.store import Artifact
@@ -158,14 +158,14 @@ class Study:
         return registry.build_command("fit-laws", self.overrides)
 
     def require(self, stage: str = "report") -> None:
-        """A one-line UserError naming the command that builds the first missing required input."""
+        """A one-line MissingArtifactError naming the command that builds the first missing required input."""
         missing = self.missing_required()
         if not missing:
             return
         name, command = missing[0]
         build_command = registry.build_command
         why = f" ({self.fit_laws_error.split(';')[0]})" if name == "fit-laws" and self.fit_laws_error else ""
-        raise UserError(
+        raise MissingArtifactError(
             f"{stage} needs a finished '{name}' artifact for this config{why}; build it with: {command} "
             f"(or the whole study: {build_command('pipeline', self.overrides)})"
         )

@@ -22,8 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from e2e_scale.logs import schema
-from e2e_scale.world.summary import state_daylight
+from e2e_scale.geo.odd_classes import DAYLIGHT_CLASSES, ROAD_SURFACES, ROAD_TYPES, state_daylight
 
 #: speed bin width [km/h] (the appendix histogram's) and the lower edge of the last, open bin [km/h]
 SPEED_BIN_KMH = 10
@@ -35,9 +34,9 @@ SPEED_BINS: tuple[str, ...] = (
 
 #: ODD dimension -> its categories, in report order (names as in split.odd_targets)
 DIMENSIONS: dict[str, tuple[str, ...]] = {
-    "road_type": schema.ROAD_TYPES,
-    "daylight": schema.DAYLIGHT_CLASSES,
-    "surface": schema.ROAD_SURFACES,
+    "road_type": ROAD_TYPES,
+    "daylight": DAYLIGHT_CLASSES,
+    "surface": ROAD_SURFACES,
     "speed": SPEED_BINS,
 }
 #: dimensions whose target defaults to the pool's own mix when split.odd_targets leaves them out

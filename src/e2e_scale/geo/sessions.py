@@ -4,15 +4,13 @@ hours, H3 cells and map fixes, read in chunks of whole sessions so memory does n
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
-
-from e2e_scale.logs import io
 
 
 def fix_stats(ego: pd.DataFrame) -> pd.DataFrame:
@@ -74,10 +72,11 @@ class SessionPass:
 
 
 def session_pass(
-    source: Path, sessions: pd.DataFrame, code: pd.Index, stats: pd.DataFrame, s: DictConfig
+    chunks: Iterable[pd.DataFrame], sessions: pd.DataFrame, code: pd.Index, stats: pd.DataFrame, s: DictConfig
 ) -> SessionPass:
-    """Hours, ODD hours, H3 incidences and map fixes of the kept sessions, reading the ego states in
-    chunks of whole sessions: the same figures as over the whole table, at a chunk's memory."""
+    """Hours, ODD hours, H3 incidences and map fixes of the kept sessions, from the ego states of the kept
+    sessions (``code``) in chunks of whole sessions (``odd.EGO_COLUMNS``; the split reads them with
+    ``logs.io.session_chunks``): the same figures as over the whole table, at a chunk's memory."""
     from e2e_scale.geo import cells, odd
 
     n = len(sessions)
@@ -89,7 +88,7 @@ def session_pass(
     # each session's first finite fix counted over the sessions in code order, for the map's sampling
     finite_n = stats["finite"].reindex(code, fill_value=0).to_numpy(np.int64)
     finite_before = np.concatenate([[0], np.cumsum(finite_n)[:-1]])
-    for ego in io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code):
+    for ego in chunks:
         ego = ego.assign(code=code.get_indexer(ego["session_id"]))
         ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
         sess = ego["code"].to_numpy(np.int64)

@@ -11,9 +11,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import CONFIG_DIR
-from e2e_scale.errors import UserError
-from e2e_scale.stages.contract import Build, Stage
-from e2e_scale.stages.registry import artifact_for, batch, current_overrides, reader_of
+from e2e_scale.errors import EXIT_NOT_BUILT, EXIT_USER_ERROR, MissingArtifactError, UserError
+from e2e_scale.stages.contract import Build, Reader, Stage
+from e2e_scale.stages.registry import artifact_for, batch, check_inputs, current_overrides, reader_of
 from e2e_scale.store import BuildResult, publish
 
 log = logging.getLogger("e2e_scale")
@@ -39,9 +39,16 @@ def refuse_pose_only(stage: str, cfg: DictConfig) -> None:
 
 def run_stage(cfg: DictConfig, stage: str, build: Build) -> Path:
     """Resolve this stage's artifact from the config, build it unless finished, and publish it."""
+    return run_and_read(cfg, stage, build).path
+
+
+def run_and_read(cfg: DictConfig, stage: str, build: Build) -> Reader:
+    """:func:`run_stage`, returning the reader of the artifact it built or found: the artifact resolved
+    once, which for a volatile stage (keyed by which artifacts exist) is the one just published."""
     artifact = artifact_for(stage, cfg, task_overrides())
     resolved = OmegaConf.to_yaml(cfg, resolve=True)
-    return publish(artifact, resolved, lambda tmp: build(cfg, artifact, tmp), force=bool(cfg.force))
+    publish(artifact, resolved, lambda tmp: build(cfg, artifact, tmp), force=bool(cfg.force))
+    return reader_of(artifact)
 
 
 def run_on(cfg: DictConfig, stage: str, upstream: str, build: Callable[..., BuildResult]) -> Path:
@@ -54,14 +61,16 @@ def run_on(cfg: DictConfig, stage: str, upstream: str, build: Callable[..., Buil
 
 
 def user_errors_as_one_line(stage: str, fn: Callable[[], object]) -> object:
-    """Run ``fn``; a UserError becomes one line on stderr and exit status 1, never a traceback."""
+    """Run ``fn``; a UserError becomes one line on stderr and exit status 1 (3 when an input is not built
+    yet: :class:`MissingArtifactError`), never a traceback."""
     try:
         return fn()
     except UserError as err:
         logging.getLogger("e2e_scale").debug("user error", exc_info=True)
         sys.stderr.write(f"e2e-scale {stage}: error: {err}\n")
         sys.stderr.flush()
-        raise SystemExit(1) from None
+        code = EXIT_NOT_BUILT if isinstance(err, MissingArtifactError) else EXIT_USER_ERROR
+        raise SystemExit(code) from None
     except KeyboardInterrupt:
         sys.stderr.write(f"e2e-scale {stage}: interrupted; no artifact was published\n")
         raise SystemExit(130) from None
@@ -84,6 +93,6 @@ def hydra_app(stage: Stage) -> Callable[[], None]:
     @hydra.main(config_path=folder, config_name=stage.config_name, version_base="1.3")
     def main(cfg: DictConfig) -> None:
         with batch():  # one command: each artifact resolved once
-            user_errors_as_one_line(stage.name, lambda: stage.run(cfg))
+            user_errors_as_one_line(stage.name, lambda: (check_inputs(stage.name, cfg), stage.run(cfg)))
 
     return main

@@ -116,6 +116,12 @@ class Stage(ABC):
         """(artifact name, the config subset that affects the output)."""
         raise UserError(f"stage '{self.name}' writes no artifact of its own")
 
+    def check(self, cfg: DictConfig) -> None:
+        """Start-up checks of the stage's settings for ``cfg``: a one-line UserError before any work. ``run``
+        calls it first; the CLI also runs the checks of every stage upstream of this one
+        (:func:`e2e_scale.stages.registry.check_inputs`), so a stage never checks another's settings."""
+        return None  # a stage without settings of its own to check
+
     def enabled(self, cfg: DictConfig) -> bool:
         """Whether the study of ``cfg`` runs this stage (``pipeline.<switch>``, ``source=``)."""
         return True

@@ -25,7 +25,7 @@ from omegaconf import DictConfig
 from e2e_scale import importers
 from e2e_scale.errors import UserError
 from e2e_scale.logs import framestore, io, schema
-from e2e_scale.stages import registry
+from e2e_scale.stages import _logsource, registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, link_tree, run_sharded
 from e2e_scale.stages.contract import Input, Reader, Stage
@@ -42,21 +42,9 @@ NOT_LINKED = frozenset({io.FRAMES_DIR, schema.FRAMES_FILE, COMPLETE_MARKER, MANI
 TASK_FRAMES = 500_000
 
 
-def converts(cfg: DictConfig) -> bool:
-    """Whether the study reads its log folder converted (``convert_frames.to`` set)."""
-    return bool(cfg.convert_frames.to)
-
-
 def source_folder(cfg: DictConfig, overrides: tuple[str, ...] | list[str] = ()) -> Path:
     """The log folder to convert: the import, ``source=`` itself, or this config's generate artifact."""
-    if importers.imports(cfg):
-        return registry.read("import", cfg, overrides).log_folder
-    if cfg.source:
-        source = Path(cfg.source).resolve()
-        if not (source / schema.SESSIONS_FILE).is_file():
-            raise UserError(f"source={source}: no {schema.SESSIONS_FILE}; point it at a log folder")
-        return source
-    return registry.read("generate", cfg, overrides).log_folder
+    return _logsource.origin_folder(cfg, overrides)
 
 
 @dataclass
@@ -111,7 +99,7 @@ def link_log_folder(source: Path, out: Path) -> int:
 def plan(cfg: DictConfig, source: Path) -> Plan:
     """The source's sessions as units (in ``frames.parquet`` order), weighted by their frame count."""
     c = cfg.convert_frames
-    if not converts(cfg):
+    if not _logsource.converts_frames(cfg):
         raise UserError(NO_TARGET)
     to = framestore.check_layout(str(c.to), "convert_frames.to")
     if c.workers < 1:
@@ -180,8 +168,8 @@ class ConvertFrames(Stage):
     name = "convert-frames"
     help = "rewrite a log folder's camera frames as tar shards or one file per frame (convert_frames.to=)"
     inputs = (
-        Input("generate", when=lambda cfg: not cfg.source),
-        Input("import", when=importers.imports),
+        Input("generate", when=_logsource.comes_from("generate")),
+        Input("import", when=_logsource.comes_from("import")),
     )
     reader = ConvertFramesReader
 
@@ -190,9 +178,10 @@ class ConvertFrames(Stage):
         subset: dict[str, Any] = {"to": to}
         if to == "shards":
             subset["shard_mb"] = float(cfg.frames.shard_mb)
-        if importers.imports(cfg):  # the import's key enters through the input
+        origin = _logsource.origin(cfg)
+        if origin == "import":  # the import's key enters through the input
             return f"import-{importers.format_name(cfg)}-{Path(cfg.source).resolve().name}-{to}", subset
-        if cfg.source:
+        if origin is None:
             source = Path(cfg.source).resolve()
             fingerprint = registry.memoised(
                 ("fingerprint", str(source)), lambda: io.folder_fingerprint(source)
@@ -201,11 +190,11 @@ class ConvertFrames(Stage):
         return f"generate-{cfg.run_name}-{to}", subset
 
     def enabled(self, cfg: DictConfig) -> bool:
-        return converts(cfg)
+        return _logsource.converts_frames(cfg)
 
     def run(self, cfg: DictConfig) -> Path:
         """Convert the log folder (or one part of it with ``shard=``, or merge the parts with ``shards=``)."""
-        if not converts(cfg):
+        if not _logsource.converts_frames(cfg):
             raise UserError(
                 "convert-frames: set convert_frames.to=shards (or files): the layout to convert to"
             )

@@ -289,6 +289,9 @@ class Generate(Stage):
     def enabled(self, cfg: DictConfig) -> bool:
         return not cfg.source  # real logs replace the synthetic world
 
+    def check(self, cfg: DictConfig) -> None:
+        _check_config(cfg)
+
     def run(self, cfg: DictConfig) -> Path:
         """Generate the world (or one part of it with ``shard=``, or merge its parts with ``shards=``)."""
         path = run_sharded(cfg, "generate", plan)

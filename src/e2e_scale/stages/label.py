@@ -297,8 +297,11 @@ class Label(Stage):
         # processes and the lane-graph cache do not change the labels
         return cfg.run_name, section(cfg.label, exclude=("workers", "graph_cache"))
 
-    def run(self, cfg: DictConfig) -> Path:
+    def check(self, cfg: DictConfig) -> None:
         check_config(cfg)
+
+    def run(self, cfg: DictConfig) -> Path:
+        self.check(cfg)
         overrides = task_overrides()
         validated = registry.read("validate", cfg, overrides)
         source = validated.usable_source()

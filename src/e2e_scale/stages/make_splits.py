@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from e2e_scale.geo import ladder
 from e2e_scale.logs import io
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages._runner import run_and_read, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage
 from e2e_scale.store import Artifact, BuildResult
 
@@ -37,10 +37,10 @@ log = logging.getLogger(__name__)
 
 
 def check_config(cfg: DictConfig) -> list[float]:
-    """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h]."""
+    """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h] (the split's own
+    settings are the split stage's check, run by the CLI before this stage's)."""
     from e2e_scale.geo import ladder
 
-    registry.get("split").check(cfg)
     lad = cfg.ladder
     if lad.granularity not in ("cluster", "segment", "session"):
         raise UserError(f"ladder.granularity={lad.granularity}: choose cluster, segment or session")
@@ -365,8 +365,8 @@ class MakeSplits(Stage):
         sizes = check_config(cfg)
         overrides = task_overrides()
         split = registry.read("split", cfg, overrides)
-        out = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes))
-        summary = LadderReader(registry.artifact_for("make-splits", cfg, overrides)).summary
+        built = run_and_read(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes))
+        out, summary = built.path, built.summary
         for name in summary["rungs"]:
             log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])
         log.info(

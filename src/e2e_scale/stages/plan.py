@@ -25,9 +25,8 @@ from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
 from e2e_scale.geo import ladder
-from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages._runner import run_and_read
 from e2e_scale.stages.contract import Reader, Stage, section
-from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 from e2e_scale.training import schedule
 
@@ -188,10 +187,10 @@ class ComputePlan(Stage):
         return bool(cfg.pipeline.plan)
 
     def run(self, cfg: DictConfig) -> Path:
-        path = run_stage(cfg, "plan", build)
-        sys.stdout.write(PlanReader(artifact_for("plan", cfg, task_overrides())).markdown())
-        log.info("plan: %s", path)
-        return path
+        built = run_and_read(cfg, "plan", build)
+        sys.stdout.write(built.markdown())
+        log.info("plan: %s", built.path)
+        return built.path
 
 
 STAGE = ComputePlan()

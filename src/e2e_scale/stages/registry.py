@@ -88,7 +88,9 @@ def unregister(module: str) -> None:
     """Remove a registered stage module (a test that registers a toy stage undoes it)."""
     name = _LOADED.pop(module, None)
     if name is not None:
-        _STAGES.pop(name, None)
+        stage = _STAGES.pop(name, None)
+        if stage is not None:
+            ConfigStore.instance().repo.pop(f"{stage.config_name}.yaml", None)  # its generated primary
     if module in STAGE_MODULES:
         STAGE_MODULES.remove(module)
     _ARTIFACTS.clear()
@@ -120,6 +122,20 @@ def get(name: str) -> Stage:
     if found is None:
         raise UserError(f"unknown stage '{name}'; stages: {', '.join(stages())}")
     return found
+
+
+def check_inputs(stage: str, cfg: DictConfig) -> None:
+    """The start-up checks (:meth:`Stage.check`) of every stage upstream of ``stage`` for ``cfg``, each once,
+    nearest first: a bad setting of an input fails in one line before ``stage`` does any work."""
+    seen, queue = {stage}, list(get(stage).upstream(cfg))
+    while queue:
+        name = queue.pop(0)
+        if name in seen:
+            continue
+        seen.add(name)
+        spec = get(name)
+        spec.check(cfg)
+        queue.extend(spec.upstream(cfg))
 
 
 def current_overrides() -> list[str]:

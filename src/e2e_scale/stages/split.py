@@ -22,7 +22,7 @@ from e2e_scale.geo.sessions import fix_stats, screen_by_stats, session_pass
 from e2e_scale.logs import io
 from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_stage, task_overrides
+from e2e_scale.stages._runner import run_and_read, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
 from e2e_scale.store import Artifact, BuildResult
 
@@ -77,7 +77,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
             f"no session of {source} can be split: all {len(screen)} excluded; see {out / REPORT}"
         )
     code = pd.Index(sessions["session_id"])
-    per = session_pass(source, sessions, code, stats, s)
+    chunks = io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code)
+    per = session_pass(chunks, sessions, code, stats, s)
     session_hours, session_odd, inc, nan_fixes = per.hours, per.odd, per.incidences, per.nan_fixes
 
     # geofence clusters
@@ -384,8 +385,8 @@ class Split(Stage):
         overrides = task_overrides()
         validated = registry.read("validate", cfg, overrides)
         source = validated.usable_source()
-        out = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
-        summary = SplitReader(registry.artifact_for("split", cfg, overrides)).summary
+        built = run_and_read(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
+        out, summary = built.path, built.summary
         for name, v in summary["splits"].items():
             unknown = {d: x for d, x in v.get("unknown_share", {}).items() if x > 0}
             log.info(

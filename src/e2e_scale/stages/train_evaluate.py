@@ -49,7 +49,6 @@ def run(cfg: DictConfig) -> Path | None:
 
     cfg = selected_run(cfg)
     train = registry.get("train")
-    train.check(cfg)
     train.run(cfg)
     rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
     if rank != 0:

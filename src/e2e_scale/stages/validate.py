@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 from e2e_scale import importers
 from e2e_scale.errors import UserError
 from e2e_scale.logs import checks, io
-from e2e_scale.stages import registry
+from e2e_scale.stages import _logsource, registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
 from e2e_scale.stages.contract import Input, Reader, Stage, section
@@ -43,31 +43,10 @@ TASK_WEIGHT = 10 * 3600 * 1e-4
 
 
 def log_source(cfg: DictConfig, overrides: Sequence[str] = ()) -> Path:
-    """The folder to check: the frames-converted folder (``convert_frames.to`` set), the import of
-    ``source`` (``format=`` other than native), ``source`` itself, else this config's finished generate
-    artifact."""
-    if converts_frames(cfg):
-        source = registry.read("convert-frames", cfg, overrides).log_folder
-    elif importers.imports(cfg):
-        source = registry.read("import", cfg, overrides).log_folder
-    elif cfg.source:
-        source = Path(cfg.source).resolve()  # as the identity keys it
-        if not source.is_dir():
-            raise UserError(f"source={source} is not a directory; point it at a log folder")
-    else:
-        source = registry.read("generate", cfg, overrides).log_folder
-    sessions = source / checks.SESSIONS_FILE
-    if not sessions.exists():
-        raise UserError(
-            f"{sessions} not found: {source} is not a log folder; point source= at a folder in the "
-            "format of docs/data-format.md (or run e2e-scale generate)"
-        )
-    return source
-
-
-def converts_frames(cfg: DictConfig) -> bool:
-    """Whether the study reads its log folder with the frames converted (``convert_frames.to``)."""
-    return bool(cfg.convert_frames.to)
+    """The folder to check: the converted folder (``convert_frames.to`` set), the import of ``source``
+    (``format=`` other than native), ``source`` itself, else this config's finished generate artifact
+    (``stages/_logsource.py`` decides)."""
+    return _logsource.log_folder(cfg, overrides)
 
 
 def source_fingerprint(source: Path) -> str:
@@ -341,23 +320,24 @@ class Validate(Stage):
     help = "check a log folder against the data contract and quarantine defective sessions"
     schema_version = 2  # 2: notes.parquet, state_rate_hz per session, frame/rate/lane-graph checks (#14)
     inputs = (
-        Input("generate", when=lambda cfg: not cfg.source),
-        Input("import", when=importers.imports),  # format=<name> source=<dataset>: the imported log folder
-        Input("convert-frames", when=converts_frames),  # convert_frames.to=shards|files: that folder instead
+        Input("generate", when=_logsource.comes_from("generate")),
+        Input("import", when=_logsource.comes_from("import")),  # format=<name> source=<dataset>
+        Input("convert-frames", when=_logsource.converts_frames),  # convert_frames.to=shards|files: instead
     )
     reader = ValidateReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         checks_cfg = section(cfg.validate, exclude=("workers",))  # workers do not change the verdicts
         name, subset = self._identity(cfg, checks_cfg)
-        if converts_frames(cfg):  # the converted folder's key enters through the input
+        if _logsource.converts_frames(cfg):  # the converted folder's key enters through the input
             return f"{name}-{cfg.convert_frames.to}", subset
         return name, subset
 
     def _identity(self, cfg: DictConfig, checks_cfg: dict) -> tuple[str, Any]:
-        if importers.imports(cfg):  # the import artifact's key enters through the input
+        origin = _logsource.origin(cfg)
+        if origin == "import":  # the import artifact's key enters through the input
             return f"import-{importers.format_name(cfg)}-{Path(cfg.source).resolve().name}", checks_cfg
-        if cfg.source:
+        if origin is None:
             source = Path(cfg.source).resolve()
             return source.name, {
                 "source": str(source),
