@@ -47,9 +47,8 @@ def run_python(env: dict[str, str], *args: str) -> subprocess.CompletedProcess:
     return out
 
 
-def test_the_toys_are_listed_in_the_help(installed):
-    text = run_python(installed, "-m", "e2e_scale.cli", "--help").stdout
-    stages, formats, sims = text.split("\n\n")[1:4]
+def test_the_toys_are_listed_in_the_help(toys):
+    stages, formats, sims = toys["help"].split("\n\n")[1:4]
     assert "  import-hours  " in stages and "a toy stage: the hours" in stages
     assert "format=gnss|commonroad|av2|nuscenes|trajdata|toy source=<dir>" in stages  # import's own line
     assert formats.startswith("import formats (format=<name>):") and "\n  toy " in formats
@@ -70,6 +69,10 @@ SCRIPT = textwrap.dedent(
     source, root = sys.argv[1:3]
     common = ["profile=test", f"paths.root={root}", f"source={source}", "importer.workers=1"]
     out = {}
+    help_text = io.StringIO()
+    with contextlib.redirect_stdout(help_text):
+        cli.main(["--help"])
+    out["help"] = help_text.getvalue()
     out["import"] = cli.main(["import", "format=toy", *common])
     out["stage"] = cli.main(["import-hours", "format=toy", *common])
     cfg = compose(["format=toy", *common], "import-hours")
@@ -93,7 +96,11 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_the_toys_run_and_sit_in_their_config_groups(installed, tmp_path):
+@pytest.fixture(scope="module")
+def toys(installed, tmp_path_factory) -> dict:
+    """What a process with the toys installed reports: the CLI's help, the import of two toy drives and the
+    toy stage on it, Hydra's config groups, the choices messages and the toy simulator's build."""
+    tmp_path = tmp_path_factory.mktemp("toys")
     source = tmp_path / "drives"
     source.mkdir()
     for k, seconds in enumerate((60, 120)):  # 3 minutes at 10 m/s
@@ -102,7 +109,11 @@ def test_the_toys_run_and_sit_in_their_config_groups(installed, tmp_path):
     script = tmp_path / "toys.py"
     script.write_text(SCRIPT)
     lines = run_python(installed, str(script), str(source), str(tmp_path / "root")).stdout.splitlines()
-    out = json.loads(lines[-1])
+    return json.loads(lines[-1])
+
+
+def test_the_toys_run_and_sit_in_their_config_groups(toys):
+    out = toys
     assert out["import"] == 0 and out["stage"] == 0
     (row,) = out["table"]
     assert row["format"] == "toy" and row["sessions"] == 2

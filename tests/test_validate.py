@@ -312,6 +312,6 @@ def test_cli_source_not_a_directory(
 def test_cli_without_source_needs_the_generate_artifact(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
 ) -> None:
-    assert run_cli(monkeypatch, None, tmp_path / "out", "profile=test") == 1
+    assert run_cli(monkeypatch, None, tmp_path / "out", "profile=test") == 3  # not built yet
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "e2e-scale generate" in err[0]

@@ -13,7 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import EXIT_NOT_BUILT, EXIT_USER_ERROR, MissingArtifactError, UserError
 from e2e_scale.stages.contract import Build, Reader, Stage
-from e2e_scale.stages.registry import artifact_for, batch, check_inputs, current_overrides, reader_of
+from e2e_scale.stages.registry import artifact_for, batch, check_all, current_overrides, reader_of
 from e2e_scale.store import BuildResult, publish
 
 log = logging.getLogger("e2e_scale")
@@ -93,6 +93,6 @@ def hydra_app(stage: Stage) -> Callable[[], None]:
     @hydra.main(config_path=folder, config_name=stage.config_name, version_base="1.3")
     def main(cfg: DictConfig) -> None:
         with batch():  # one command: each artifact resolved once
-            user_errors_as_one_line(stage.name, lambda: (check_inputs(stage.name, cfg), stage.run(cfg)))
+            user_errors_as_one_line(stage.name, lambda: (check_all(stage.name, cfg), stage.run(cfg)))
 
     return main

@@ -119,7 +119,7 @@ class Stage(ABC):
     def check(self, cfg: DictConfig) -> None:
         """Start-up checks of the stage's settings for ``cfg``: a one-line UserError before any work. ``run``
         calls it first; the CLI also runs the checks of every stage upstream of this one
-        (:func:`e2e_scale.stages.registry.check_inputs`), so a stage never checks another's settings."""
+        (:func:`e2e_scale.stages.registry.check_all`), so a stage never checks another's settings."""
         return None  # a stage without settings of its own to check
 
     def enabled(self, cfg: DictConfig) -> bool:

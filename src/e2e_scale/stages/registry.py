@@ -124,10 +124,11 @@ def get(name: str) -> Stage:
     return found
 
 
-def check_inputs(stage: str, cfg: DictConfig) -> None:
-    """The start-up checks (:meth:`Stage.check`) of every stage upstream of ``stage`` for ``cfg``, each once,
-    nearest first: a bad setting of an input fails in one line before ``stage`` does any work."""
-    seen, queue = {stage}, list(get(stage).upstream(cfg))
+def check_all(stage: str, cfg: DictConfig) -> None:
+    """The start-up checks (:meth:`Stage.check`) of ``stage`` and then of every stage upstream of it for
+    ``cfg``, each once, nearest first: a bad setting of the stage or of an input fails in one line (the
+    stage's own first) before ``stage`` does any work."""
+    seen, queue = set(), [stage]
     while queue:
         name = queue.pop(0)
         if name in seen:
