@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,12 +29,19 @@ def shared_dir() -> Path:
 def temporary_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """``HOME`` and ``XDG_CACHE_HOME`` in a temporary folder for the whole session, subprocesses included:
     nothing the suite builds (the precision probe cache ``~/.cache/e2e-scale``, libraries' caches) reaches
-    the user's home, where a later real run could read it."""
+    the user's home, where a later real run could read it. The user's probe cache is copied in (read, never
+    written), so a machine probed once is not probed again by every session."""
+    from e2e_scale.training.precision import machine_cache
+
+    user_probes = machine_cache()
     home = tmp_path_factory.mktemp("home")
     saved = {k: os.environ.get(k) for k in ("HOME", "XDG_CACHE_HOME", "E2E_SCALE_PROBE_CACHE")}
     os.environ.pop("E2E_SCALE_PROBE_CACHE", None)  # a user's own probe cache stays untouched too
     os.environ["HOME"] = str(home)
     os.environ["XDG_CACHE_HOME"] = str(home / ".cache")
+    probes = machine_cache()
+    if user_probes is not None and probes is not None and user_probes.is_dir():
+        shutil.copytree(user_probes, probes)
     yield home
     for key, value in saved.items():
         if value is None:

@@ -108,7 +108,7 @@ def _run(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
 
 def test_without_input_it_says_evaluate_is_missing_and_how_to_pass_a_csv(tmp_path):
     proc = _run([], tmp_path)
-    assert proc.returncode == 3 and "Traceback" not in proc.stderr
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
     (line,) = [ln for ln in proc.stderr.splitlines() if "error" in ln]
     assert "evaluate" in line and "input=" in line
 
