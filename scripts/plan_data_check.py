@@ -24,7 +24,7 @@ import sys
 import numpy as np
 import pandas as pd
 
-from e2e_scale.geo.curate import curated_rung, prediction_error, rung_predictions
+from e2e_scale.laws.curate import curated_rung, prediction_error, rung_predictions
 from e2e_scale.laws.plan import cluster_mix, laws_from_table
 from e2e_scale.stages import registry
 from e2e_scale.study import compose

@@ -172,7 +172,7 @@ def test_unit_error_keeps_its_reason_through_a_workers_pickle() -> None:
 @pytest.fixture(scope="module")
 def av2_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("av2", reason="format=av2 needs the av2 package: pip install -e '.[av2]'")
-    from test_import_av2 import LOG_A, LOG_B, write_log
+    from _av2_fixture import LOG_A, LOG_B, write_log
 
     root = tmp_path_factory.mktemp("av2-fuzz") / "sensor"
     write_log(root / "val", LOG_A, cameras=False)
@@ -192,8 +192,8 @@ def _av2_victims() -> list[tuple[str, str]]:
 @pytest.mark.parametrize("how", DAMAGES)
 @pytest.mark.parametrize(("pattern", "column"), _av2_victims(), ids=lambda v: v.split("/")[-1] or "-")
 def test_av2_damaged_log_file(av2_dir: Path, tmp_path: Path, pattern: str, column: str, how: str) -> None:
+    from _av2_fixture import LOG_B
     from e2e_scale.importers.av2 import Av2Format
-    from test_import_av2 import LOG_B
 
     source = copy(av2_dir, tmp_path / "src")
     victim = next((source / "val" / LOG_B).glob(pattern))
@@ -274,7 +274,7 @@ def test_nuscenes_damaged_table(nuscenes_dir: Path, tmp_path: Path, table: str, 
 @pytest.fixture(scope="module")
 def interaction_src(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("lanelet2", reason="trajdata's INTERACTION reader needs lanelet2")
-    from test_import_trajdata import SHARED_MAP, write_interaction
+    from _trajdata_fixture import SHARED_MAP, write_interaction
 
     if not SHARED_MAP.exists():
         pytest.skip(f"../shared is absent ({SHARED_MAP})")
@@ -286,8 +286,8 @@ def test_trajdata_damaged_raw_table_is_one_line_before_trajdata_reads(
     interaction_src: Path, tmp_path: Path, how: str
 ) -> None:
     """trajdata's reader takes a cut-off or empty CSV without a word; the importer names it first."""
+    from _trajdata_fixture import GEO, LOCATION
     from e2e_scale.importers.trajdata import TrajdataFormat
-    from test_import_trajdata import GEO, LOCATION
 
     source = copy(interaction_src, tmp_path / "src")
     victim = source / "val" / f"DR_{LOCATION}_val.csv"
@@ -345,8 +345,8 @@ def test_trajdata_damaged_raw_table_inside_is_one_line_from_trajdata(
 ) -> None:
     """Bytes or values trajdata's reader refuses: one line naming the dataset folder (trajdata reads the
     whole folder at once and does not say which file), never a traceback."""
+    from _trajdata_fixture import GEO, LOCATION
     from e2e_scale.importers.trajdata import TrajdataFormat
-    from test_import_trajdata import GEO, LOCATION
 
     source = copy(interaction_src, tmp_path / "src")
     damage(source / "val" / f"DR_{LOCATION}_val.csv", how, replace_first(b"\n1.0,1,1,", b"\n1.0,1,x,"))

@@ -222,8 +222,8 @@ def test_trajdata_cache_others_can_write_is_rebuilt(
     tmp_path_factory: pytest.TempPathFactory, private_temp: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     pytest.importorskip("lanelet2", reason="trajdata's INTERACTION reader needs lanelet2")
+    from _trajdata_fixture import ORIGIN, SHARED_MAP, write_interaction
     from e2e_scale.importers import trajdata as td
-    from test_import_trajdata import ORIGIN, SHARED_MAP, write_interaction
 
     if not SHARED_MAP.exists():
         pytest.skip(f"../shared is absent ({SHARED_MAP})")

@@ -214,9 +214,8 @@ def test_stage_on_a_laws_csv_and_its_unreachable_error(tmp_path, capsys):
 
 def test_the_report_shows_the_plan_after_the_laws(tmp_path):
     from e2e_scale import study
-    from e2e_scale.report import Commands
     from e2e_scale.report.plan_data import plan_data_section
-    from e2e_scale.report.writer import Writer
+    from e2e_scale.report.writer import Commands, Writer
 
     laws_csv, clusters_csv = tmp_path / "laws.csv", tmp_path / "clusters.csv"
     laws_table(LAWS, "team").to_csv(laws_csv, index=False)
@@ -275,7 +274,7 @@ def test_stage_on_a_fit_laws_artifact_uses_its_bootstrap(tmp_path):
 
 
 def test_curated_rung_takes_the_turn_richest_train_clusters_first():
-    from e2e_scale.geo.curate import curated_rung, prediction_error, rung_predictions
+    from e2e_scale.laws.curate import curated_rung, prediction_error, rung_predictions
 
     sessions = pd.DataFrame(
         {

@@ -18,11 +18,7 @@ import pandas as pd
 import pytest
 from trajdata.maps.vec_map_elements import Polyline, RoadLane
 
-from e2e_scale.geo import odd
-from e2e_scale.geo.odd_classes import state_daylight
-from e2e_scale.logs import checks, io, schema
-from e2e_scale.logs.maps import read_vector_map
-from test_validate import (
+from _log_fixtures import (
     ORIGIN,
     PARAMS,
     R_EARTH,
@@ -36,6 +32,10 @@ from test_validate import (
     validate_dir,
     write_log_folder,
 )
+from e2e_scale.geo import odd
+from e2e_scale.geo.odd_classes import state_daylight
+from e2e_scale.logs import checks, io, schema
+from e2e_scale.logs.maps import read_vector_map
 
 
 @pytest.fixture(scope="module")
@@ -343,7 +343,7 @@ def test_oncoming_neighbour_names_both_lanes_and_the_angle(logs: Path) -> None:
 
 
 def test_a_metric_map_frame_turned_like_utm_passes_but_a_swap_of_x_and_y_does_not() -> None:
-    from test_validate import ego_for
+    from _log_fixtures import ego_for
 
     ego = ego_for("a", "m:a", 0.0)
     x, y = ego["x"].to_numpy(), ego["y"].to_numpy()

@@ -16,7 +16,6 @@ or "the newest folder", so a notebook sees exactly what the stages of the same o
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +26,8 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import CONFIG_DIR
-from e2e_scale.errors import UserError
+from e2e_scale.errors import MissingArtifactError, UserError
+from e2e_scale.laws.data import split_group  # noqa: F401  (the study API's name for it)
 from e2e_scale.stages import registry
 from e2e_scale.stages.contract import RUN, STUDY
 from e2e_scale.store import Artifact
@@ -52,13 +52,15 @@ MDBF_COLUMNS = (
 
 
 def compose(overrides: Sequence[str] = (), config_name: str = "report") -> DictConfig:
-    """The config a stage sees for these command-line overrides (Hydra's compose API over configs/)."""
+    """The config a stage sees for these command-line overrides (Hydra's compose API over configs/; every
+    stage's primary config is offered once the registry has loaded them)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    registry.stages()
     try:
         if GlobalHydra.instance().is_initialized():  # inside a stage: Hydra already searches configs/
             return hydra_compose(config_name, overrides=list(overrides))
@@ -156,14 +158,14 @@ class Study:
         return registry.build_command("fit-laws", self.overrides)
 
     def require(self, stage: str = "report") -> None:
-        """A one-line UserError naming the command that builds the first missing required input."""
+        """A one-line MissingArtifactError naming the command that builds the first missing required input."""
         missing = self.missing_required()
         if not missing:
             return
         name, command = missing[0]
         build_command = registry.build_command
         why = f" ({self.fit_laws_error.split(';')[0]})" if name == "fit-laws" and self.fit_laws_error else ""
-        raise UserError(
+        raise MissingArtifactError(
             f"{stage} needs a finished '{name}' artifact for this config{why}; build it with: {command} "
             f"(or the whole study: {build_command('pipeline', self.overrides)})"
         )
@@ -377,12 +379,3 @@ def fitted_law(row: Mapping[str, Any], hours: Any) -> np.ndarray:
     return est.predict(est.theta(params), np.atleast_1d(np.asarray(hours, float))) * scale
 
 
-_GROUP = re.compile(r"^(?P<backbone>.+)-(?P<cameras>\d+)cam$")
-
-
-def split_group(group: str) -> tuple[str, int]:
-    """'rn18-1cam' -> ('rn18', 1): fit-laws' group label back into backbone and camera count."""
-    m = _GROUP.match(str(group))
-    if not m:
-        return str(group), 1
-    return m["backbone"], int(m["cameras"])

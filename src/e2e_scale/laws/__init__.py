@@ -26,7 +26,7 @@ _LAZY = {
     "get": "e2e_scale.laws.estimators",
     "FitDiagnostics": "e2e_scale.laws.fitting",
     "FitResult": "e2e_scale.laws.fitting",
-    "fit": "e2e_scale.laws.fitting",
+    "fit": "e2e_scale.laws.api",
 }
 
 __all__ = sorted(_LAZY)

@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from e2e_scale.laws import estimators, reference
+from e2e_scale.laws import estimators, fitting, reference
 from e2e_scale.laws.errors import FitFailedError, LawInputError
 from e2e_scale.laws.estimators import Estimator
+from e2e_scale.laws.fitting import refit_batch
 from e2e_scale.laws.settings import SELECTION_RULES as RULES
 
 #: points at the end of a curve that score the candidates (the paper validates on its 2 largest of 8)
@@ -199,8 +200,6 @@ def fit_rule(
     it by its squared log errors pooled over those origins. The result's ``selection`` holds each
     candidate's scores, the weights, the choice and (``fits``) the candidates refitted on every point.
     """
-    from e2e_scale.laws import fitting
-
     t0 = time.perf_counter()
     if rule not in RULES:
         raise LawInputError(f"unknown rule {rule!r}: choose from {list(RULES)}")
@@ -297,8 +296,6 @@ def fit_rule(
 def refit_ensemble_batch(point: Any, log_y: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bootstrap replicates (B, n) of an averaged fit: every weighted candidate refitted on each
     replicate at every validation origin (giving the replicate's weights) and on all points."""
-    from e2e_scale.laws.fitting import refit_batch
-
     ens: Ensemble = point.estimator
     info = point.selection
     lx = np.log(point.x)

@@ -26,9 +26,9 @@ import numpy as np
 import pandas as pd
 
 from e2e_scale.laws import estimators
+from e2e_scale.laws.api import fit
 from e2e_scale.laws.averaging import choose
 from e2e_scale.laws.errors import FitFailedError, LawInputError
-from e2e_scale.laws.fitting import fit
 
 log = logging.getLogger(__name__)
 

@@ -8,6 +8,7 @@ columns default to one FDE curve of scenario ``all``).
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -301,3 +302,14 @@ def attach_draws(curves: dict[tuple, Curve], replicates: pd.DataFrame) -> dict[t
 def _rung_index(rungs: np.ndarray, h: float) -> int:
     hit = np.flatnonzero(np.isclose(rungs, h, rtol=1e-9))
     return int(hit[0]) if hit.size else -1
+
+
+_GROUP = re.compile(r"^(?P<backbone>.+)-(?P<cameras>\d+)cam$")
+
+
+def split_group(group: str) -> tuple[str, int]:
+    """'rn18-1cam' -> ('rn18', 1): fit-laws' group label back into backbone and camera count."""
+    m = _GROUP.match(str(group))
+    if not m:
+        return str(group), 1
+    return m["backbone"], int(m["cameras"])

@@ -37,8 +37,7 @@ def laws_with_replicates(
 
     from e2e_scale.laws.analyses.runner import Runner
     from e2e_scale.laws.analyses.table2 import all_rungs
-    from e2e_scale.laws.data import attach_draws, build_curves, validate_points
-    from e2e_scale.study import split_group
+    from e2e_scale.laws.data import attach_draws, build_curves, split_group, validate_points
 
     name, laws = laws_from_table(table2, group)
     if points.empty or settings.bootstrap.replicates <= 0:
@@ -60,7 +59,7 @@ def laws_with_replicates(
 
 def current_hours(points: pd.DataFrame, group: str) -> float:
     """The largest rung fitted (the hours a rung really holds where the table says): the hours now [h]."""
-    from e2e_scale.study import split_group
+    from e2e_scale.laws.data import split_group
 
     if points.empty:
         raise UserError("plan_data.current_hours: the laws carry no fitted points; give the hours you hold")

@@ -1,10 +1,11 @@
 """The stage contract: what every stage module declares, and the reader through which others see its output.
 
 A stage module defines one :class:`Stage` subclass and a module-level ``STAGE`` instance, and is named once in
-:data:`e2e_scale.stages.registry.STAGE_MODULES`. From the declaration alone the project derives the CLI entry
-(a Hydra app on ``configs/<name>.yaml``), the artifact key, the study's order (``pipeline``, ``status``,
-``report``, the sweep), and the one-line "build it with" command of a missing input. Another stage reads the
-artifact only through the stage's :class:`Reader`, never through its file names or helpers.
+:data:`e2e_scale.stages.registry.STAGE_MODULES` (or declared by another package under the entry-point group
+``e2e_scale.stages``). From the declaration alone the project derives the CLI entry (a Hydra app whose
+primary config composes ``configs/common.yaml``), the artifact key, the study's order (``pipeline``,
+``status``, ``report``, the sweep), and the one-line "build it with" command of a missing input. Another
+stage reads the artifact only through the stage's :class:`Reader`, never through its file names or helpers.
 
 Stage modules keep their heavy imports (torch, the simulator, figures) inside functions, so ``e2e-scale
 --help`` and ``e2e-scale status`` import every declaration in well under a second.
@@ -98,7 +99,8 @@ class Stage(ABC):
     optional: ClassVar[bool] = False
     reader: ClassVar[type[Reader]] = Reader
 
-    #: folder of the primary config when it is not this package's ``configs/`` (a stage of another package)
+    #: folder of the stage's own configs (``<config_name>.yaml`` replaces the generated primary config; other
+    #: files there are config groups the stage adds); None: this package's ``configs/`` alone
     config_dir: ClassVar[str | None] = None
 
     @property
@@ -113,6 +115,12 @@ class Stage(ABC):
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         """(artifact name, the config subset that affects the output)."""
         raise UserError(f"stage '{self.name}' writes no artifact of its own")
+
+    def check(self, cfg: DictConfig) -> None:
+        """Start-up checks of the stage's settings for ``cfg``: a one-line UserError before any work. ``run``
+        calls it first; the CLI also runs the checks of every stage upstream of this one
+        (:func:`e2e_scale.stages.registry.check_all`), so a stage never checks another's settings."""
+        return None  # a stage without settings of its own to check
 
     def enabled(self, cfg: DictConfig) -> bool:
         """Whether the study of ``cfg`` runs this stage (``pipeline.<switch>``, ``source=``)."""

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from e2e_scale.laws import fitting
+from e2e_scale.laws import api
 from e2e_scale.laws.bootstrap import BootstrapFit, bootstrap_fit, interval, rung_intervals
 from e2e_scale.laws.data import Curve, scenario_sort_key
 from e2e_scale.laws.errors import FitFailedError, LawInputError
@@ -120,7 +120,7 @@ class Runner:
     def try_fit(self, est: str, x: np.ndarray, y: np.ndarray, where: str) -> tuple[FitResult | None, str]:
         s = self.s
         try:
-            res = fitting.fit(
+            res = api.fit(
                 est,
                 x,
                 y,
