@@ -9,9 +9,8 @@ import pandas as pd
 import pytest
 from scipy.optimize import brentq
 
-from e2e_scale.laws import FitFailedError, LawInputError, fit, get
+from e2e_scale.laws import FitFailedError, LawInputError, fit, fitting, get
 from e2e_scale.laws.analyses import ProtocolSettings, run_protocol
-from e2e_scale.laws.analyses import runner as analyses_mod
 from e2e_scale.laws.bootstrap import BootstrapSpec, interval
 from e2e_scale.laws.data import build_curves, validate_points
 from e2e_scale.laws.estimators import solve_m4_u
@@ -216,14 +215,14 @@ def test_short_ladders_skip_steps_with_reasons_not_fake_numbers():
 
 
 def test_an_estimator_failing_everywhere_is_reported_and_the_rest_run(monkeypatch):
-    real = analyses_mod.fitting.fit
+    real = fitting.fit
 
     def failing(name, x, y, **kw):
         if name == "M4":
             raise FitFailedError("M4 did not converge from any of 27 starts (test)")
         return real(name, x, y, **kw)
 
-    monkeypatch.setattr(analyses_mod.fitting, "fit", failing)
+    monkeypatch.setattr(fitting, "fit", failing)  # what fit() calls for one law
     curves = _curves(backbones=("rn18",), metrics=("fde",), scenarios=("all", "turning"), noise=0.003)
     a = run_protocol(curves, ProtocolSettings(bootstrap=BootstrapSpec(replicates=0)), progress=False)
     sel = a.tables["selection"]

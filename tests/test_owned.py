@@ -184,7 +184,7 @@ def test_a_part_others_could_have_written_is_not_unpickled(
     loads: list = []
     real_load = pickle.load
     monkeypatch.setattr(pickle, "load", lambda fh: loads.append(fh.name) or real_load(fh))
-    assert run(monkeypatch, *args) == 1  # the merge: that part counts as missing, with its command
+    assert run(monkeypatch, *args) == 3  # that part counts as missing: exit 3, not built
     out = capsys.readouterr()
     assert "1 of 2 parts not finished (shard 1 " in out.err
     assert f"WARNING e2e_scale.owned: import part {results} is " in out.out  # the CLI logs to stdout

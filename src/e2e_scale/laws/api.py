@@ -7,11 +7,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from e2e_scale.laws import estimators
+from e2e_scale.laws import estimators, fitting
 from e2e_scale.laws.averaging import fit_rule
 from e2e_scale.laws.estimators import Estimator
 from e2e_scale.laws.fitting import FitResult
-from e2e_scale.laws.fitting import fit as fit_law
 from e2e_scale.laws.settings import SELECTION_RULES
 
 
@@ -45,4 +44,4 @@ def fit(
             objective=options.get("objective", "log"),
             weights=options.get("weights"),
         )
-    return fit_law(estimator, x, y, **options)
+    return fitting.fit(estimator, x, y, **options)
