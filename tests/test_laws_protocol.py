@@ -135,3 +135,22 @@ def test_protocol_settings_are_the_config_schema_with_the_yaml_defaults():
         cfg = compose(config_name="fit-laws", overrides=["profile=paper"])  # the demo has 300 replicates
     from_yaml = ProtocolSettings.from_mapping(to_container(cfg.fit_laws))
     assert from_yaml == ProtocolSettings().canonical()  # the YAML repeats the schema's defaults, no drift
+
+
+def test_a_short_ladder_keeps_its_two_scored_rungs_when_told_else_falls_back():
+    pts = _points(metrics=("fde",), scenarios=("all",))
+    pts = pts[pts["hours"] <= 1024.0]  # 7 rungs: fewer than the paper's 6 + 2
+    curves, _ = build_curves(pts)
+    shrink = dataclasses.replace(NO_BOOT, short_ladder="shrink")
+    a = run_protocol(curves, shrink, progress=False)
+    sel = a.tables["selection"]
+    assert set(sel["fit_hours"]) == {"16-256"} and set(sel["val_hours"]) == {"512-1024"}
+    assert any("first 5 rungs instead of 6" in n for n in a.notes)
+    assert not any(s["step"] == "selection" for s in a.skipped)
+    b = run_protocol(curves, NO_BOOT, progress=False)  # the default: the paper's 6 + 2 or the fallback
+    assert b.tables["selection"].empty
+    (reason,) = (s["reason"] for s in b.skipped if s["step"] == "selection")
+    assert "using the fallback estimator M2" in reason
+    # too short to keep 3 fitting rungs: the fallback whatever the rule
+    c = run_protocol(build_curves(pts[pts["hours"] <= 64.0])[0], shrink, progress=False)
+    assert c.tables["selection"].empty

@@ -54,9 +54,12 @@ def test_the_demo_profile_says_how_it_departs_from_the_paper():
     assert rows["train.batch_size"]["this run"] == "16" and rows["train.batch_size"]["paper"] == "not stated"
     assert rows["model.prior"]["this run"] == "constant_velocity" and rows["model.prior"]["paper"] == "none"
     assert (
-        rows["ladder.min_hours"]["this run"] == "0.0625 … 8"
+        rows["ladder.min_hours"]["this run"] == "0.125 … 8"
         and rows["ladder.min_hours"]["paper"] == "16 … 8192"
     )
+    # 7 rungs: the selection fits 5 and keeps the paper's 2 scored rungs, a departure with its reason
+    selection = rows["fit_laws.selection_fit_rungs"]
+    assert selection["this run"] == "5, 2" and selection["paper"] == "6, 2" and selection["why"]
     assert rows["train.image_width"]["this run"] == "64×24" and rows["camera.width"]["this run"] == "128×48"
     assert rows["source"]["this run"].startswith("synthetic world (10 h")
     assert rows["fit_laws.backbones"]["this run"] == "rn18"

@@ -23,6 +23,8 @@ from typing import Any
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
+from e2e_scale.geo.ladder import ladder_sizes
+from e2e_scale.laws.settings import ProtocolSettings, selection_rungs
 from e2e_scale.protocol_choices import (
     NOT_STATED,
     PAPER_PREDICTION_PARAMS,
@@ -134,6 +136,13 @@ def _backbones(cfg: DictConfig) -> list[str]:
 
 def _camera_sets(cfg: DictConfig) -> list[str]:
     return list(cfg.fit_laws.camera_sets or [cfg.cameras.name])
+
+
+def _selection_rungs(cfg: DictConfig) -> tuple[int, int]:
+    """Rungs the selection fits and scores on this config's ladder (a short one shrinks the fit)."""
+    ladder = cfg.ladder
+    hours = cfg.fit_laws.ladder_hours or ladder_sizes(float(ladder.min_hours), float(ladder.max_hours))
+    return selection_rungs(ProtocolSettings.from_mapping(cfg.fit_laws), len(hours))
 
 
 def _three_camera_top(cfg: DictConfig) -> float:
@@ -340,9 +349,10 @@ PAPER: tuple[Setting, ...] = (
     Setting("estimators", ("fit_laws.estimators",), ["M1", "M2", "M3", "M4"], "§5.2: M1-M4"),
     Setting(
         "selection rungs: fit, validate",
-        ("fit_laws.selection_fit_rungs", "fit_laws.selection_val_rungs"),
+        ("fit_laws.selection_fit_rungs", "fit_laws.selection_val_rungs", "fit_laws.short_ladder"),
         (6, 2),
         "§5.2: fit 16-512 h, validate on 1024 and 2048 h",
+        value=_selection_rungs,
     ),
     Setting(
         "Table 1 refit rungs",

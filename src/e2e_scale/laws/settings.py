@@ -17,6 +17,9 @@ OBJECTIVES = ("log", "reference")
 BOOTSTRAP_METHODS = ("pairs", "residual")
 #: estimator rules: ``select`` one law by the paper's rule; ``average`` all of them (laws/averaging.py)
 SELECTION_RULES = ("select", "average")
+#: a ladder shorter than the selection's rungs: ``shrink`` fits all its rungs but the scored ones (at least
+#: 3); ``fallback`` uses the fallback estimator without a selection
+SHORT_LADDER_RULES = ("shrink", "fallback")
 
 
 @dataclass
@@ -40,6 +43,7 @@ class ProtocolSettings:
     selection: str = "select"
     selection_fit_rungs: int = 6
     selection_val_rungs: int = 2
+    short_ladder: str = "fallback"
     tie_tolerance: float = 0.01
     fallback_estimator: str = "M2"
     holdout_fit_rungs: int = 8
@@ -84,6 +88,7 @@ class ProtocolSettings:
             metric=str(self.metric).lower(),
             objective=str(self.objective).lower(),
             selection=str(self.selection).lower(),
+            short_ladder=str(self.short_ladder).lower(),
             ladder_hours=None if self.ladder_hours is None else tuple(float(h) for h in self.ladder_hours),
             estimators=tuple(str(e).upper() for e in self.estimators),
             fallback_estimator=str(self.fallback_estimator).upper(),
@@ -111,6 +116,10 @@ class ProtocolSettings:
             estimators.get(name)
         if self.selection not in SELECTION_RULES:
             raise LawInputError(f"selection={self.selection!r}: choose one of {list(SELECTION_RULES)}")
+        if self.short_ladder not in SHORT_LADDER_RULES:
+            raise LawInputError(
+                f"short_ladder={self.short_ladder!r}: choose one of {list(SHORT_LADDER_RULES)}"
+            )
         if self.objective not in OBJECTIVES:
             raise LawInputError(f"objective={self.objective!r}: choose one of {list(OBJECTIVES)}")
         if self.selection_fit_rungs < 3 or self.selection_val_rungs < 1 or self.holdout_fit_rungs < 3:
@@ -138,3 +147,13 @@ class ProtocolSettings:
             raise LawInputError("bootstrap method must be pairs or residual, replicates >= 0")
         if any(not 0 < p < 100 for p in self.improvements_pct):
             raise LawInputError(f"improvements_pct {list(self.improvements_pct)}: each must be in (0, 100)")
+
+
+def selection_rungs(settings: ProtocolSettings, ladder_size: int) -> tuple[int, int]:
+    """Rungs the selection fits and scores on a ladder of ``ladder_size`` rungs: the configured counts, or
+    on a shorter ladder with ``short_ladder=shrink`` every rung but the last ``selection_val_rungs`` (the
+    paper's split of its 8 selection rungs into fit and score, kept where at least 3 rungs remain to fit)."""
+    nf, nv = settings.selection_fit_rungs, settings.selection_val_rungs
+    if ladder_size < nf + nv and settings.short_ladder == "shrink" and ladder_size - nv >= 3:
+        nf = ladder_size - nv
+    return nf, nv

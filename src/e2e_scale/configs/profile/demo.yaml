@@ -1,6 +1,6 @@
 # @package _global_
 # The laptop study: the whole pipeline on 2 CPU cores within pipeline.budget_s (`make demo`; times: docs/benchmarks.md).
-# A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 8 rungs from 1/16 h to 8 h.
+# A 10 h world, a frame every 5 s at 128x48 (trained at 64x24), a ladder of 7 rungs from 1/8 h to 8 h.
 run_name: demo                 # artifact folder prefix
 world:
   hours: 10.0                  # total driving time [h]: the 8 h top rung within the 8.5 h train share, 15 % held out
@@ -14,8 +14,8 @@ held_out_frames:
     val: 20                    # a val frame every 2 s: ~900 samples (fit-laws fits test; val is shown beside it) [states]
     test: 10                   # a test frame every 1 s: ~3,500 samples of 8 sessions, what fit-laws fits [states]
 ladder:
-  min_hours: 0.0625            # smallest training split [h]: 3.75 min, ~45 frames
-  max_hours: 8.0               # largest training split [h]: 8 rungs, within the ~8.5 h train share
+  min_hours: 0.125             # smallest training split [h]: 7.5 min, ~90 frames; half of it is too few frames to beat constant velocity (docs/study.md)
+  max_hours: 8.0               # largest training split [h]: 7 rungs, within the ~8.5 h train share
   segment_minutes: 1.0         # segment length [min]: sessions are 3-9 min here
 model:
   prior: constant_velocity     # the head predicts offsets from straight-ahead-at-current-speed, so 45 frames do not have to teach kinematics [-]
@@ -32,6 +32,7 @@ train:
   min_epochs: 4.0              # epoch floor after the schedule: only the 8 h rung moves (2 -> 4 epochs), whose scheduled steps are too few to leave a straight-path plateau reliably (docs/study.md) [epochs]
   checkpoint_every: 500        # checkpoint interval [steps]: at most what a resumed run repeats; each checkpoint writes the model and Adam (0.2 GB)
 fit_laws:
+  short_ladder: shrink         # 7 rungs, fewer than the selection's 6 + 2: fit the first 5, score the last 2 [fallback|shrink]
   bootstrap:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, in less time than the default 1000
 pipeline:
@@ -45,5 +46,7 @@ closed_loop:
   instances: 2                 # drives per scenario [count]
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
+    ladder.min_hours: "a 1/16 h rung holds ~40 frames, too few to train a model that beats constant velocity; the ladder starts at the smallest rung that does (docs/study.md)"
+    fit_laws.selection_fit_rungs: "a ladder of 7 rungs: the selection fits the first 5 and scores the last 2, the paper's 2 scored rungs (fit_laws.short_ladder)"
     train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
     train.min_epochs: "at the paper's 2 epochs the 8 h rung's 716 steps stalled on a straight-path plateau (seed 0: FDE 1.80 m against 1.31 m at 4 h); 4 epochs train it out"

@@ -14,6 +14,7 @@ fit_laws:
   estimators: [M1, M2, M3, M4] # estimators compared in the selection and the comparison figure [names]
   selection_fit_rungs: 6       # first rungs of ladder_hours the selection fits on (paper: 16-512 h) [rungs]
   selection_val_rungs: 2       # rungs of ladder_hours after those that score the selection (paper: 1024, 2048 h) [rungs]
+  short_ladder: fallback       # a ladder shorter than fit + score rungs: fallback uses fallback_estimator; shrink fits all its rungs but the scored ones (>= 3) [fallback|shrink]
   selection: select            # select: one estimator by the paper's rule; average: M1-M4 averaged, weighted by validation error (docs/laws-averaging.md) [select|average]
   tie_tolerance: 0.01          # lowest validation MSE wins; estimators within this relative margin of it tie, and of those the fewest parameters win (the paper's M2 over M4) [fraction]
   fallback_estimator: M2       # estimator used where the selection cannot run (too few rungs, every fit failed) [name]

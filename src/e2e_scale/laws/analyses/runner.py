@@ -113,6 +113,12 @@ class Runner:
         self.out.skipped.append({"step": step, "where": where, "reason": reason})
         log.info("skipped %s for %s: %s", step, where, reason)
 
+    def note(self, line: str) -> None:
+        """A note for the report, once however many curves give it."""
+        if line not in self.out.notes:
+            self.out.notes.append(line)
+            log.info("%s", line)
+
     def warn(self, line: str) -> None:
         self.out.warnings.append(line)
         log.warning("%s", line)

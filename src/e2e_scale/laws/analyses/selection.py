@@ -16,6 +16,7 @@ from e2e_scale.laws import estimators
 from e2e_scale.laws.analyses.runner import Runner, fmt_rungs
 from e2e_scale.laws.averaging import choose
 from e2e_scale.laws.data import Curve
+from e2e_scale.laws.settings import selection_rungs
 
 __all__ = ["choose", "rule_text", "select"]
 
@@ -39,9 +40,14 @@ def rule_text(tie_tolerance: float, selection: str = "select") -> str:
 def select(r: Runner, g: str, c: Curve, rows: list[dict]) -> str:
     s = r.s
     fb = estimators.get(s.fallback_estimator).name
-    nf, nv = s.selection_fit_rungs, s.selection_val_rungs
+    nf, nv = selection_rungs(s, r.ladder.size)
     where = f"{g}/{c.scenario}"
     hours = r.rungs(0, nf + nv)
+    if hours is not None and nf < s.selection_fit_rungs:
+        r.note(
+            f"selection on a short ladder: fitted on its first {nf} rungs instead of "
+            f"{s.selection_fit_rungs}, scored on the last {nv} (fit_laws.short_ladder=shrink)"
+        )
     if hours is None:
         r.skip(
             "selection",
