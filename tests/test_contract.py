@@ -17,7 +17,7 @@ import pytest
 from _study_helpers import tiny_study_once
 from e2e_scale.errors import UserError
 from e2e_scale.stages import dag, registry
-from e2e_scale.stages.contract import Input, Stage
+from e2e_scale.stages.contract import Command, Input, Stage
 from e2e_scale.stages.status import status_rows
 from e2e_scale.study import compose
 
@@ -56,7 +56,7 @@ TOY_SOURCE = textwrap.dedent(
                 sizes.to_csv(out / "sizes.csv", index=False)
                 return BuildResult(summary={"clusters": len(sizes), "largest": int(sizes["sessions"].max())})
 
-            return run_stage(cfg, self.name, build)
+            return run_stage(cfg, self.name, build).path
 
 
     STAGE = ClusterSizes()
@@ -166,11 +166,17 @@ def test_help_imports_no_heavy_library():
     assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
-def test_every_registered_stage_is_a_stage_with_help():
-    for name, stage in registry.stages().items():
+def test_every_entry_is_a_stage_with_an_identity_or_a_command_without_one():
+    stages, commands = registry.stages(), registry.commands()
+    assert set(commands) == {"pipeline", "status", "train-evaluate"}
+    assert not set(stages) & set(commands) and {**stages, **commands}.keys() == registry.entries().keys()
+    for name, stage in stages.items():
         assert isinstance(stage, Stage) and stage.name == name and stage.help
-        if stage.produces_artifact:
-            assert callable(stage.identity)
+    for name, command in commands.items():
+        assert isinstance(command, Command) and not isinstance(command, Stage) and command.help
+        assert not hasattr(command, "identity") and not hasattr(command, "inputs")
+    with pytest.raises(UserError, match="'pipeline'; stages: generate"):
+        registry.get("pipeline")  # a command is no stage: nobody reads its artifact
 
 
 @pytest.fixture(scope="module")

@@ -21,9 +21,14 @@ USAGE = "usage: e2e-scale <stage> [hydra overrides]   (e2e-scale <stage> --help 
 
 
 def stage_list() -> str:
-    stages = registry.stages()
-    width = max(len(name) for name in stages)
-    return "\n".join(f"  {name:<{width}}  {stage.help}" for name, stage in stages.items())
+    """The stages (each writes an artifact), then the commands (they run or show stages), a line each."""
+    entries = registry.entries()
+    width = max(len(name) for name in entries)
+
+    def rows(kind: dict) -> str:
+        return "\n".join(f"  {name:<{width}}  {e.help}" for name, e in kind.items())
+
+    return f"stages:\n{rows(registry.stages())}\n\ncommands:\n{rows(registry.commands())}"
 
 
 def plugin_list() -> str:
@@ -130,15 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] in ("-h", "--help", "help"):
         sys.stdout.write(f"e2e-scale {__version__}: data scaling laws for end-to-end driving\n{USAGE}\n\n")
-        sys.stdout.write(f"stages:\n{stage_list()}\n\n{plugin_list()}\n")
+        sys.stdout.write(f"{stage_list()}\n\n{plugin_list()}\n")
         return 0
     if args[0] == "--version":
         sys.stdout.write(f"e2e-scale {__version__}\n")
         return 0
     stage, rest = args[0], format_aliases(args[1:])
-    spec = registry.stages().get(stage)
+    spec = registry.entry(stage)
     if spec is None:
-        sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\nstages:\n{stage_list()}\n")
+        sys.stderr.write(f"e2e-scale: unknown stage '{stage}'\n{USAGE}\n\n{stage_list()}\n")
         return EXIT_UNKNOWN
     argv = spec.prepare_argv(rest)  # a stage's short forms (fit-laws' input=) become their config keys
     unknown = unknown_group_option(rest) or unknown_config_key(argv)

@@ -40,7 +40,7 @@ class ImportHours(Stage):
             table.to_csv(out / "hours.csv", index=False)
             return BuildResult(summary={"sessions": int(imported["sessions"])})
 
-        return run_stage(cfg, self.name, build)
+        return run_stage(cfg, self.name, build).path
 
 
 STAGE = ImportHours()

@@ -78,7 +78,7 @@ def publish_latest(path: Path, root: Path) -> tuple[Path, Path | None]:
 def run(cfg: DictConfig) -> Path:
     found = find(cfg, task_overrides())
     found.require("report")
-    path = run_stage(cfg, "report", lambda c, art, tmp: build(c, art, tmp, found))
+    path = run_stage(cfg, "report", lambda c, art, tmp: build(c, art, tmp, found)).path
     md, page = publish_latest(path, Path(cfg.paths.root))
     log.info("report: %s%s", md, f" and {page}" if page else "")
     return path
@@ -111,7 +111,7 @@ class Report(Stage):
         return tuple(
             Input(name, fan_in=True)
             for name, s in registry.stages().items()
-            if name != self.name and s.produces_artifact and s.study_step
+            if name != self.name and s.study_step
         )
 
     def enabled(self, cfg: DictConfig) -> bool:

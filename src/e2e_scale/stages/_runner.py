@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import EXIT_NOT_BUILT, EXIT_USER_ERROR, MissingArtifactError, UserError
-from e2e_scale.stages.contract import Build, Reader, Stage
+from e2e_scale.stages.contract import Build, Entry, Reader
 from e2e_scale.stages.registry import artifact_for, batch, check_all, current_overrides, reader_of
 from e2e_scale.store import BuildResult, publish
 
@@ -37,14 +37,10 @@ def refuse_pose_only(stage: str, cfg: DictConfig) -> None:
         reader_of(validated).camera_source(stage, list(cfg.cameras.views))
 
 
-def run_stage(cfg: DictConfig, stage: str, build: Build) -> Path:
-    """Resolve this stage's artifact from the config, build it unless finished, and publish it."""
-    return run_and_read(cfg, stage, build).path
-
-
-def run_and_read(cfg: DictConfig, stage: str, build: Build) -> Reader:
-    """:func:`run_stage`, returning the reader of the artifact it built or found: the artifact resolved
-    once, which for a volatile stage (keyed by which artifacts exist) is the one just published."""
+def run_stage(cfg: DictConfig, stage: str, build: Build) -> Reader:
+    """Resolve this stage's artifact from the config, build it unless finished, publish it, and return its
+    reader: the artifact resolved once, which for a volatile stage (keyed by which artifacts exist) is the
+    one just published."""
     artifact = artifact_for(stage, cfg, task_overrides())
     resolved = OmegaConf.to_yaml(cfg, resolve=True)
     publish(artifact, resolved, lambda tmp: build(cfg, artifact, tmp), force=bool(cfg.force))
@@ -55,7 +51,7 @@ def run_on(cfg: DictConfig, stage: str, upstream: str, build: Callable[..., Buil
     """Build ``stage`` from the finished artifact of ``upstream`` for the same config (evaluate and
     closed-loop on their train run): ``build(cfg, artifact, out, upstream_folder)``."""
     folder = artifact_for(upstream, cfg, task_overrides()).require()
-    path = run_stage(cfg, stage, lambda c, art, tmp: build(c, art, tmp, folder))
+    path = run_stage(cfg, stage, lambda c, art, tmp: build(c, art, tmp, folder)).path
     log.info("%s: %s", stage, path)
     return path
 
@@ -76,7 +72,7 @@ def user_errors_as_one_line(stage: str, fn: Callable[[], object]) -> object:
         raise SystemExit(130) from None
 
 
-def hydra_app(stage: Stage) -> Callable[[], None]:
+def hydra_app(stage: Entry) -> Callable[[], None]:
     """The stage's Hydra app: every Hydra flag works per stage. Its primary config composes ``common`` and
     sets ``stage`` (``registry.primary_config``, offered from Hydra's ConfigStore), unless the stage ships
     ``<config_dir>/<config_name>.yaml`` of its own.

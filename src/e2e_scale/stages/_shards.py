@@ -326,7 +326,7 @@ def run_sharded(cfg: DictConfig, stage: str, make_plan: Callable[[DictConfig, Ar
     """
     shards, shard = check_sharding(cfg)
     if shards is None:
-        return run_stage(cfg, stage, lambda c, art, out: build_whole(make_plan(c, art), out))
+        return run_stage(cfg, stage, lambda c, art, out: build_whole(make_plan(c, art), out)).path
 
     artifact = artifact_for(stage, cfg, task_overrides())
     parts = Parts(artifact, shards)
@@ -368,7 +368,7 @@ def run_sharded(cfg: DictConfig, stage: str, make_plan: Callable[[DictConfig, Ar
             link_tree(parts.path(i), out, skip=frozenset({RESULTS_FILE, COMPLETE_MARKER}))
         return plan.finish(results, out)
 
-    path = run_stage(cfg, stage, merge)
+    path = run_stage(cfg, stage, merge).path
     if parts.folder.exists():
         parts.remove()
         log.info("%s: merged %d parts into %s; parts removed", stage, shards, path)

@@ -1,6 +1,7 @@
 """The stage contract: what every stage module declares, and the reader through which others see its output.
 
-A stage module defines one :class:`Stage` subclass and a module-level ``STAGE`` instance, and is named once in
+A stage module defines one :class:`Stage` subclass and a module-level ``STAGE`` instance (a command that
+writes no artifact: a :class:`Command` and ``COMMAND``), and is named once in
 :data:`e2e_scale.stages.registry.STAGE_MODULES` (or declared by another package under the entry-point group
 ``e2e_scale.stages``). From the declaration alone the project derives the CLI entry (a Hydra app whose
 primary config composes ``configs/common.yaml``), the artifact key, the study's order (``pipeline``,
@@ -25,7 +26,6 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from e2e_scale.config import to_container
-from e2e_scale.errors import UserError
 from e2e_scale.store import MANIFEST, Artifact, BuildResult
 
 #: scope of a stage: one artifact per study config, or one per run of the study's grid
@@ -75,22 +75,54 @@ class Reader:
         return pd.DataFrame({"figure": list(flat), "value": [str(v) for v in flat.values()]})
 
 
-class Stage(ABC):
-    """One step of the study: its name, help line, identity, inputs, build and reader.
-
-    Subclasses set the class attributes and implement :meth:`identity` and :meth:`run`; ``run`` resolves its
-    inputs from its own config (``registry.read``), builds through the store and returns the artifact folder.
-    """
+class Entry(ABC):
+    """What the command line offers, stage or command: a name, a help line, a Hydra app composing ``common``,
+    start-up checks and short forms of the arguments."""
 
     name: ClassVar[str]
     help: ClassVar[str]
+    #: folder of the entry's own configs (``<config_name>.yaml`` replaces the generated primary config; other
+    #: files there are config groups it adds); None: this package's ``configs/`` alone
+    config_dir: ClassVar[str | None] = None
+
+    @property
+    def config_name(self) -> str:
+        """The primary config (``<config_dir>/<config_name>.yaml``) of the entry's Hydra app."""
+        return self.name
+
+    def check(self, cfg: DictConfig) -> None:
+        """Start-up checks of the settings this entry owns for ``cfg``: a one-line UserError before any work.
+        The CLI runs them, then those of every stage upstream of a stage
+        (:func:`e2e_scale.stages.registry.check_all`), so nobody checks another's settings."""
+        return None  # nothing of its own to check
+
+    def prepare_argv(self, argv: list[str]) -> list[str]:
+        """Command-line short forms (fit-laws' ``input=``), before Hydra parses them."""
+        return argv
+
+
+class Command(Entry):
+    """A command that writes no artifact of its own (``pipeline``, ``status``, ``train-evaluate``): it runs
+    stages or shows them. Not a step of the study, never an input, no key."""
+
+    @abstractmethod
+    def run(self, cfg: DictConfig) -> None:
+        """Do the command's work for ``cfg``."""
+
+
+class Stage(Entry):
+    """One step of the study: its name, help line, identity, inputs, build and reader.
+
+    Subclasses set the class attributes and implement :meth:`identity` and :meth:`run`; ``run`` resolves its
+    inputs from its own config (``registry.read``), builds through the store
+    (:func:`e2e_scale.stages._runner.run_stage`, which returns the artifact's reader) and returns its folder.
+    """
+
     #: bump when the stage's output format changes: a new version gives every artifact a new key
     schema_version: ClassVar[int] = 1
     #: STUDY: one artifact per study config; RUN: one per rung x backbone x camera set x seed of the grid
     scope: ClassVar[str] = STUDY
     inputs: ClassVar[tuple[Input, ...]] = ()
-    #: False for commands that write no artifact of their own (pipeline, status, train-evaluate)
-    produces_artifact: ClassVar[bool] = True
     #: False for artifacts another stage builds when it needs them (the frame cache): not a study step
     study_step: ClassVar[bool] = True
     #: True where the identity depends on which artifacts exist (fit-laws, report): never memoised
@@ -99,40 +131,22 @@ class Stage(ABC):
     optional: ClassVar[bool] = False
     reader: ClassVar[type[Reader]] = Reader
 
-    #: folder of the stage's own configs (``<config_name>.yaml`` replaces the generated primary config; other
-    #: files there are config groups the stage adds); None: this package's ``configs/`` alone
-    config_dir: ClassVar[str | None] = None
-
-    @property
-    def config_name(self) -> str:
-        """The primary config (``<config_dir>/<config_name>.yaml``) of the stage's Hydra app."""
-        return self.name
-
     def upstream(self, cfg: DictConfig) -> list[str]:
         """The stages whose artifacts enter this one's key for ``cfg`` (fan-in inputs excluded)."""
         return [i.stage for i in self.inputs if not i.fan_in and i.applies(cfg)]
 
+    @abstractmethod
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         """(artifact name, the config subset that affects the output)."""
-        raise UserError(f"stage '{self.name}' writes no artifact of its own")
-
-    def check(self, cfg: DictConfig) -> None:
-        """Start-up checks of the stage's settings for ``cfg``: a one-line UserError before any work. ``run``
-        calls it first; the CLI also runs the checks of every stage upstream of this one
-        (:func:`e2e_scale.stages.registry.check_all`), so a stage never checks another's settings."""
-        return None  # a stage without settings of its own to check
 
     def enabled(self, cfg: DictConfig) -> bool:
         """Whether the study of ``cfg`` runs this stage (``pipeline.<switch>``, ``source=``)."""
         return True
 
-    def prepare_argv(self, argv: list[str]) -> list[str]:
-        """Command-line short forms of this stage (fit-laws' ``input=``), before Hydra parses them."""
-        return argv
-
     @abstractmethod
     def run(self, cfg: DictConfig) -> Path | None:
-        """Build (or find finished) this stage's artifact for ``cfg``; its folder, None for commands."""
+        """Build (or find finished) this stage's artifact for ``cfg`` (one part of it with ``shard=``); its
+        folder, or None where the stage had nothing to build (format=native: the logs are read in place)."""
 
 
 def section(node: Any, exclude: Iterable[str] = ()) -> dict[str, Any]:

@@ -27,7 +27,7 @@ def study_order() -> list[Stage]:
     stage, then train and evaluate, fit-laws, closed-loop, the report.
     """
     every = registry.stages()
-    steps = {n: s for n, s in every.items() if s.produces_artifact and s.study_step}
+    steps = {n: s for n, s in every.items() if s.study_step}
     needs = {n: {i.stage for i in s.inputs if i.stage in steps and i.stage != n} for n, s in steps.items()}
     rank = {n: (s.scope == RUN or s.volatile, i) for i, (n, s) in enumerate(steps.items())}
     order: list[Stage] = []

@@ -27,7 +27,7 @@ from e2e_scale.errors import UserError
 if TYPE_CHECKING:
     from e2e_scale.laws.analyses import ProtocolSettings
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_and_read, task_overrides
+from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
 from e2e_scale.stages.grid import study_grid
 from e2e_scale.store import Artifact, BuildResult
@@ -226,7 +226,7 @@ class FitLaws(Stage):
         return [f"fit_laws.{a}" if a.startswith("input=") else a for a in argv]
 
     def run(self, cfg: DictConfig) -> Path:
-        built = run_and_read(cfg, "fit-laws", build)
+        built = run_stage(cfg, "fit-laws", build)
         _log_headlines(built.summary)
         log.info("fit-laws report: %s", built.path / "report.md")
         return built.path

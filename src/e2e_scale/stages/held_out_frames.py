@@ -175,7 +175,7 @@ class HeldOutFrames(Stage):
                 "held-out-frames renders the synthetic world's held-out sessions: it does not apply with "
                 "source= (real logs) or no held_out_frames.stride set; evaluate uses the log's frames there"
             )
-        path = run_stage(cfg, self.name, build)
+        path = run_stage(cfg, self.name, build).path
         log.info("held-out-frames: %s", path)
         return path
 

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from e2e_scale.geo import ladder
 from e2e_scale.logs import io
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_and_read, task_overrides
+from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage
 from e2e_scale.store import Artifact, BuildResult
 
@@ -365,7 +365,7 @@ class MakeSplits(Stage):
         sizes = check_config(cfg)
         overrides = task_overrides()
         split = registry.read("split", cfg, overrides)
-        built = run_and_read(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes))
+        built = run_stage(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes))
         out, summary = built.path, built.summary
         for name in summary["rungs"]:
             log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])

@@ -23,7 +23,7 @@ from e2e_scale.errors import UserError
 from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import cpu_seconds, task_overrides
-from e2e_scale.stages.contract import Stage
+from e2e_scale.stages.contract import Command
 from e2e_scale.stages.dag import study_steps
 from e2e_scale.stages.registry import build_command
 
@@ -132,13 +132,12 @@ def run(cfg: DictConfig) -> list[dict]:
     return rows
 
 
-class Pipeline(Stage):
+class Pipeline(Command):
     name = "pipeline"
     help = "the whole study, generate to report, stage by stage through the artifact store"
-    produces_artifact = False
 
     def run(self, cfg: DictConfig) -> None:
         run(cfg)
 
 
-STAGE = Pipeline()
+COMMAND = Pipeline()

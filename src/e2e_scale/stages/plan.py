@@ -25,7 +25,7 @@ from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
 from e2e_scale.geo import ladder
-from e2e_scale.stages._runner import run_and_read
+from e2e_scale.stages._runner import run_stage
 from e2e_scale.stages.contract import Reader, Stage, section
 from e2e_scale.store import Artifact, BuildResult
 from e2e_scale.training import schedule
@@ -187,7 +187,7 @@ class ComputePlan(Stage):
         return bool(cfg.pipeline.plan)
 
     def run(self, cfg: DictConfig) -> Path:
-        built = run_and_read(cfg, "plan", build)
+        built = run_stage(cfg, "plan", build)
         sys.stdout.write(built.markdown())
         log.info("plan: %s", built.path)
         return built.path

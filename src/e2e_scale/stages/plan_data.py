@@ -206,7 +206,7 @@ class PlanData(Stage):
         return bool(cfg.pipeline.plan_data)
 
     def run(self, cfg: DictConfig) -> Path:
-        path = run_stage(cfg, self.name, build)
+        path = run_stage(cfg, self.name, build).path
         log.info("plan-data: %s", path / PLAN_MD)
         return path
 

@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 from e2e_scale.config import CONFIG_DIR
 from e2e_scale.errors import UserError
 from e2e_scale.plugins import entry_point_targets
-from e2e_scale.stages.contract import Reader, Stage
+from e2e_scale.stages.contract import Command, Entry, Reader, Stage
 from e2e_scale.store import Artifact, artifact_key
 
 log = logging.getLogger(__name__)
@@ -54,30 +54,31 @@ STAGE_MODULES: list[str] = [
 #: entry-point group through which other packages add stages
 ENTRY_POINTS = "e2e_scale.stages"
 
-_STAGES: dict[str, Stage] = {}
-_LOADED: dict[str, str] = {}  # module -> the name of the stage it declares
+_ENTRIES: dict[str, Entry] = {}
+_LOADED: dict[str, str] = {}  # module -> the name of the stage or command it declares
 
 
-def register(module: str) -> Stage:
-    """Import ``module`` and add its ``STAGE`` (idempotent): the one line a new stage needs."""
-    stage = importlib.import_module(module).STAGE
-    if not isinstance(stage, Stage):
-        raise TypeError(f"{module}.STAGE is not a Stage")
+def register(module: str) -> Entry:
+    """Import ``module`` and add its ``STAGE`` or ``COMMAND`` (idempotent): the one line a new stage needs."""
+    loaded = importlib.import_module(module)
+    stage = getattr(loaded, "STAGE", None) or getattr(loaded, "COMMAND", None)
+    if not isinstance(stage, Stage | Command):
+        raise TypeError(f"{module} declares neither STAGE (a Stage) nor COMMAND (a Command)")
     if module not in STAGE_MODULES:
         STAGE_MODULES.append(module)
-    _STAGES[stage.name] = stage
+    _ENTRIES[stage.name] = stage
     _LOADED[module] = stage.name
     _ARTIFACTS.clear()
     store_primary_config(stage)
     return stage
 
 
-def primary_config(stage: Stage) -> dict[str, Any]:
+def primary_config(stage: Entry) -> dict[str, Any]:
     """What every stage's primary config holds: the shared ``common`` config and the stage's name."""
     return {"defaults": ["common", "_self_"], "stage": stage.name}
 
 
-def store_primary_config(stage: Stage) -> None:
+def store_primary_config(stage: Entry) -> None:
     """Offer the stage's primary config to Hydra (``compose(<name>)``, the stage's app) from the ConfigStore,
     unless the stage ships a YAML file of that name in its own config folder."""
     folder = CONFIG_DIR if stage.config_dir is None else Path(stage.config_dir)
@@ -89,7 +90,7 @@ def unregister(module: str) -> None:
     """Remove a registered stage module (a test that registers a toy stage undoes it)."""
     name = _LOADED.pop(module, None)
     if name is not None:
-        stage = _STAGES.pop(name, None)
+        stage = _ENTRIES.pop(name, None)
         if stage is not None:
             ConfigStore.instance().repo.pop(f"{stage.config_name}.yaml", None)  # its generated primary
     if module in STAGE_MODULES:
@@ -109,26 +110,47 @@ def _plugin_modules() -> list[str]:
 _PLUGINS: list[str] | None = None
 
 
-def stages() -> dict[str, Stage]:
-    """Every registered stage by name, in registration order (this package's, then entry points')."""
+def entries() -> dict[str, Entry]:
+    """Every registered stage and command by name, in registration order (this package's, then entry
+    points'): what the command line offers."""
     _plugin_modules()
     for module in list(STAGE_MODULES):
         if module not in _LOADED:
             register(module)
-    return {_LOADED[m]: _STAGES[_LOADED[m]] for m in STAGE_MODULES}
+    return {_LOADED[m]: _ENTRIES[_LOADED[m]] for m in STAGE_MODULES}
+
+
+def stages() -> dict[str, Stage]:
+    """Every registered stage (an entry that writes an artifact) by name, in registration order."""
+    return {n: e for n, e in entries().items() if isinstance(e, Stage)}
+
+
+def commands() -> dict[str, Command]:
+    """Every registered command (``pipeline``, ``status``, ``train-evaluate``, ...) by name."""
+    return {n: e for n, e in entries().items() if isinstance(e, Command)}
 
 
 def get(name: str) -> Stage:
     found = stages().get(name)
     if found is None:
-        raise UserError(f"unknown stage '{name}'; stages: {', '.join(stages())}")
+        what = "a command, not a stage: it writes no artifact" if name in commands() else "unknown stage"
+        raise UserError(f"{what} '{name}'; stages: {', '.join(stages())}")
     return found
 
 
+def entry(name: str) -> Entry | None:
+    """The stage or command called ``name`` (None: no such entry)."""
+    return entries().get(name)
+
+
 def check_all(stage: str, cfg: DictConfig) -> None:
-    """The start-up checks (:meth:`Stage.check`) of ``stage`` and then of every stage upstream of it for
+    """The start-up checks (:meth:`Entry.check`) of ``stage`` and then of every stage upstream of it for
     ``cfg``, each once, nearest first: a bad setting of the stage or of an input fails in one line (the
-    stage's own first) before ``stage`` does any work."""
+    stage's own first) before ``stage`` does any work. A command checks its own settings only."""
+    found = entry(stage)
+    if isinstance(found, Command):
+        found.check(cfg)
+        return
     seen, queue = set(), [stage]
     while queue:
         name = queue.pop(0)
@@ -197,8 +219,6 @@ def artifact_for(stage: str, cfg: DictConfig, overrides: Sequence[str] = ()) -> 
     Stages whose identity depends on which artifacts exist (``volatile``) are resolved afresh every time.
     """
     spec = get(stage)
-    if not spec.produces_artifact:
-        raise UserError(f"stage '{stage}' writes no artifact of its own")
     if spec.volatile or _BATCH_DEPTH == 0:
         return _resolve(spec, cfg, overrides)
     # keyed by the config object, held in the memo so its id is not reused within the batch: a study passes

@@ -22,7 +22,7 @@ from e2e_scale.geo.sessions import fix_stats, screen_by_stats, session_pass
 from e2e_scale.logs import io
 from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import run_and_read, task_overrides
+from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
 from e2e_scale.store import Artifact, BuildResult
 
@@ -424,7 +424,7 @@ class Split(Stage):
         overrides = task_overrides()
         validated = registry.read("validate", cfg, overrides)
         source = validated.usable_source()
-        built = run_and_read(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
+        built = run_stage(cfg, "split", lambda c, art, tmp: build(c, art, tmp, validated, source))
         out, summary = built.path, built.summary
         if summary.get("degenerate") and not cfg.split.allow_degenerate:
             raise UserError(f"{summary['degenerate']} (the split at {out} was published with it)")

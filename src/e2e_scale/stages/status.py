@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 from e2e_scale.errors import UserError
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
-from e2e_scale.stages.contract import Stage
+from e2e_scale.stages.contract import Command
 from e2e_scale.stages.dag import study_steps
 
 
@@ -41,13 +41,12 @@ def render(rows: list[tuple[str, str, str, str]]) -> str:
     )
 
 
-class Status(Stage):
+class Status(Command):
     name = "status"
     help = "show every step of the study for the composed config, in order: key, path, built or not"
-    produces_artifact = False
 
     def run(self, cfg: DictConfig) -> None:
         sys.stdout.write(render(status_rows(cfg, task_overrides())) + "\n")
 
 
-STAGE = Status()
+COMMAND = Status()

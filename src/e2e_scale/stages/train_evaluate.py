@@ -25,7 +25,7 @@ from omegaconf import DictConfig
 from e2e_scale.errors import UserError
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
-from e2e_scale.stages.contract import Stage
+from e2e_scale.stages.contract import Command
 from e2e_scale.stages.grid import study_grid
 
 log = logging.getLogger(__name__)
@@ -64,19 +64,18 @@ def run(cfg: DictConfig) -> Path | None:
     return path
 
 
-class TrainEvaluate(Stage):
+class TrainEvaluate(Command):
     name = "train-evaluate"
     help = "train then evaluate one run (resuming its checkpoint): the job of a `-m` sweep"
-    produces_artifact = False
 
-    def run(self, cfg: DictConfig) -> Path | None:
+    def run(self, cfg: DictConfig) -> None:
         import torch.distributed as dist
 
         try:
-            return run(cfg)
+            run(cfg)
         finally:
             if dist.is_available() and dist.is_initialized():
                 dist.destroy_process_group()
 
 
-STAGE = TrainEvaluate()
+COMMAND = TrainEvaluate()
