@@ -32,7 +32,7 @@ LAYERS: list[set[str]] = [
     {"stages"},
     {"study", "study_figures"},
     {"report"},  # the report stage and its sections read the study
-    {"cli"},
+    {"cli", "configs_gen"},  # configs_gen: the files written from the schema and the registry
 ]
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from e2e_scale.fields import setting
+
 LANE_KEEP, LEFT, RIGHT, TURN = "lane_keep", "lane_change_left", "lane_change_right", "turn"
 ACTIONS = (LANE_KEEP, LEFT, RIGHT, TURN)
 UNDECIDED = "undecided"  # a detection, never a label: the map cannot tell a turn from a bend there
@@ -15,31 +17,43 @@ UNDECIDED = "undecided"  # a detection, never a label: the map cannot tell a tur
 
 @dataclass  # not frozen: OmegaConf makes a frozen dataclass node read-only
 class LabelParams:
-    """Parameters of the labeler (paper §3.3 and appendix); the YAML comments in configs/section/label.yaml
-    give each one's unit."""
+    """Parameters of the labeler (paper §3.3 and appendix), each with its unit and help (the comments of the
+    generated configs/section/label.yaml)."""
 
-    horizon_s: float = 3.0  # future the action must lie within (the model's horizon) [s]
-    alpha: float = 0.5  # weight of s_IoU against s_LI in the match score
-    window_m: float = 80.0  # length of each snapshot's ego path [m]
-    snapshot_spacing_m: float = 20.0  # distance between snapshot starts [m]
-    start_margin_m: float = 5.0  # a snapshot does not vote on actions this close after its start [m]
-    end_margin_m: float = 15.0  # ... nor this close before its end (branches still overlap) [m]
-    start_radius_m: float = 2.5  # lanes whose centre line passes this close to the ego start a path [m]
-    max_heading_deg: float = 60.0  # ... and whose heading is within this of the ego's [deg]
-    off_lane_m: float = 3.5  # a frame farther than this from every lane centre is off the map [m]
-    max_lane_changes: int = 2  # lateral moves per anchor path
-    max_paths: int = 64  # anchor paths enumerated per snapshot
-    min_score: float = 0.5  # a best match below this score leaves the snapshot unmatched
-    min_margin: float = 0.1  # ... closer than this to a path saying otherwise, the heading decides
-    heading_tolerance_deg: float = (
-        45.0  # a path whose heading change departs more from the driven one is out [deg]
+    horizon_s: float = setting(3.0, "s", "future an action must lie within: the model's 3 s horizon")
+    alpha: float = setting(0.5, "weight 0-1", "match score s = alpha * s_IoU + (1 - alpha) * s_LI")
+    window_m: float = setting(80.0, "m", "ego path each snapshot matches to anchor paths")
+    snapshot_spacing_m: float = setting(20.0, "m", "distance between snapshot starts along the session")
+    start_margin_m: float = setting(
+        5.0, "m", "a snapshot does not vote on actions this close after its start"
     )
-    junction_slack_m: float = 2.5  # a junction lane's corridor: its half-width plus this [m]
-    turn_exit_m: float = (
-        20.0  # a lateral move this soon after a turning junction lane is part of the turn [m]
+    end_margin_m: float = setting(
+        15.0, "m", "... nor this close before its end, where branches still overlap"
     )
-    min_turn_deg: float = 30.0  # smallest heading change of a fork successor that is a turn [deg]
-    tangent_m: float = 1.0  # length of the end tangents of a turn's local angle [m]
-    vote_radius_m: float = 10.0  # detections this close (same location) vote together [m]
-    vote_share: float = 0.5  # an action needs more than this share of the snapshots that saw its place
-    point_spacing_m: float = 1.0  # ego path points are subsampled to at least this spacing [m]
+    start_radius_m: float = setting(
+        2.5, "m", "every lane whose centre line passes this close to the ego starts paths"
+    )
+    max_heading_deg: float = setting(60.0, "deg", "... if its heading is within this of the ego's")
+    off_lane_m: float = setting(3.5, "m", "a frame farther than this from every lane centre is off the map")
+    max_lane_changes: int = setting(2, "count", "lateral moves per anchor path")
+    max_paths: int = setting(64, "count", "anchor paths enumerated per snapshot")
+    min_score: float = setting(0.5, "score 0-1", "a snapshot whose best score is lower is unmatched")
+    min_margin: float = setting(
+        0.1, "score 0-1", "... closer than this to a path saying otherwise, the driven heading decides"
+    )
+    heading_tolerance_deg: float = setting(
+        45.0, "deg", "an anchor path or turn whose heading change departs more from the driven one is out"
+    )
+    junction_slack_m: float = setting(
+        2.5, "m", "a junction lane's corridor: its half-width plus this (corner cutting, wide turns)"
+    )
+    turn_exit_m: float = setting(
+        20.0, "m", "a lateral move this soon after a turning junction lane is part of the turn"
+    )
+    min_turn_deg: float = setting(30.0, "deg", "a fork successor turning more than this is a turn")
+    tangent_m: float = setting(1.0, "m", "end tangents of a turn lanelet's local angle")
+    vote_radius_m: float = setting(10.0, "m", "detections this close are one location and vote together")
+    vote_share: float = setting(
+        0.5, "fraction", "an action needs more than this share of the snapshots that saw its place"
+    )
+    point_spacing_m: float = setting(1.0, "m", "ego path points are subsampled to at least this spacing")

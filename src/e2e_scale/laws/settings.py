@@ -8,8 +8,10 @@ the config schema imports it at start-up of every stage.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any
+
+from e2e_scale.fields import setting
 
 #: fitting objectives: ``log`` squared log residuals of y (our default); ``reference`` the log residual of
 #: each law's left-hand side, as Alabdulmohsin et al.'s reference code fits it (docs/fit-laws.md)
@@ -23,38 +25,84 @@ SELECTION_RULES = ("select", "average")
 class BootstrapSpec:
     """Bootstrap of every fit: replicates (0 switches intervals off), resampling method, level, seed."""
 
-    replicates: int = 1000
-    method: str = "pairs"
-    level: float = 0.95
-    seed: int = 0
+    replicates: int = setting(1000, "count", "bootstrap replicates per fit; 0 switches intervals off")
+    method: str = setting(
+        "pairs", "pairs|residual", "pairs: resample fitting points; residual: resample log residuals"
+    )
+    level: float = setting(0.95, "fraction", "confidence level of the percentile intervals")
+    seed: int = setting(0, "int", "random seed of the resampling")
 
 
 @dataclass
 class ProtocolSettings:
     """Knobs of the protocol; the defaults are the paper's. Rung counts index ``ladder_hours``."""
 
-    metric: str = "fde"
-    objective: str = "log"
-    ladder_hours: tuple[float, ...] | None = None
-    estimators: tuple[str, ...] = ("M1", "M2", "M3", "M4")
-    selection: str = "select"
-    selection_fit_rungs: int = 6
-    selection_val_rungs: int = 2
-    tie_tolerance: float = 0.01
-    fallback_estimator: str = "M2"
-    holdout_fit_rungs: int = 8
-    improvements_pct: tuple[float, ...] = (1.0, 3.0, 5.0)
-    extrapolation_base: str = "fitted"
-    points_rungs: tuple[int, ...] = (5, 6, 7, 8)
-    points_estimator: str = "M2"
-    metrics: tuple[str, ...] = ("fde", "ade", "mr")
-    metrics_scenario: str = "all"
-    metrics_estimator: str = "M2"
-    baseline_backbone: str = "rn18"
-    larger_backbone: str = "rn50"
-    cameras_compare: tuple[int, int] = (1, 3)
-    cameras_rung_hours: float = 512.0
-    bootstrap: BootstrapSpec = field(default_factory=BootstrapSpec)
+    metric: str = setting(
+        "fde", "fde|ade|mr", "primary metric of selection, Table 1, 2, 4 and the extrapolation"
+    )
+    objective: str = setting(
+        "log",
+        "log|reference",
+        "log: squared log residuals of the metric; reference: Alabdulmohsin et al.'s log residual of "
+        "each law's left-hand side",
+    )
+    ladder_hours: tuple[float, ...] | None = setting(
+        None,
+        "h",
+        "rungs the protocol counts, smallest first; null: the composed ladder's sizes (study) or every "
+        "hours value of input=",
+    )
+    estimators: tuple[str, ...] = setting(
+        ("M1", "M2", "M3", "M4"), "names", "estimators compared in the selection and the comparison figure"
+    )
+    selection: str = setting(
+        "select",
+        "select|average",
+        "select: one estimator by the paper's rule; average: M1-M4 averaged, weighted by validation "
+        "error (docs/laws-averaging.md)",
+    )
+    selection_fit_rungs: int = setting(
+        6, "rungs", "first rungs of ladder_hours the selection fits on (paper: 16-512 h)"
+    )
+    selection_val_rungs: int = setting(
+        2, "rungs", "rungs of ladder_hours after those that score the selection (paper: 1024, 2048 h)"
+    )
+    tie_tolerance: float = setting(
+        0.01,
+        "fraction",
+        "lowest validation MSE wins; estimators within this relative margin of it tie, and of those "
+        "the fewest parameters win (the paper's M2 over M4)",
+    )
+    fallback_estimator: str = setting(
+        "M2", "name", "estimator used where the selection cannot run (too few rungs, every fit failed)"
+    )
+    holdout_fit_rungs: int = setting(
+        8, "rungs", "Table 1: rungs the chosen law is refitted on before predicting the rest"
+    )
+    improvements_pct: tuple[float, ...] = setting(
+        (1.0, 3.0, 5.0), "%", "FDE improvements over the largest rung to price in hours"
+    )
+    extrapolation_base: str = setting(
+        "fitted",
+        "fitted|observed",
+        "improvement relative to the law's FDE at the largest rung (fitted) or the observed one",
+    )
+    points_rungs: tuple[int, ...] = setting(
+        (5, 6, 7, 8), "rungs", "appendix Table 4: numbers of first rungs M2 is fitted on"
+    )
+    points_estimator: str = setting("M2", "name", "estimator of the number-of-points study")
+    metrics: tuple[str, ...] = setting(
+        ("fde", "ade", "mr"), "names", "Table 3: metrics compared, each divided by its maximum"
+    )
+    metrics_scenario: str = setting("all", "scenario", "Table 3: action type whose metrics are compared")
+    metrics_estimator: str = setting("M2", "name", "Table 3: estimator fitted to every metric")
+    baseline_backbone: str = setting(
+        "rn18", "name", "model size: the smaller backbone whose largest-rung FDE is the target"
+    )
+    larger_backbone: str = setting("rn50", "name", "model size: the larger backbone whose law is inverted")
+    cameras_compare: tuple[int, int] = setting((1, 3), "cameras", "camera counts compared at one rung")
+    cameras_rung_hours: float = setting(512.0, "h", "rung of the camera comparison (the paper's 512 h split)")
+    bootstrap: BootstrapSpec = setting(BootstrapSpec, "", "")
 
     @classmethod
     def from_mapping(cls, node: Mapping[str, Any]) -> ProtocolSettings:

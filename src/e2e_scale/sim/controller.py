@@ -10,16 +10,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from e2e_scale.fields import setting
+
 
 @dataclass
 class ControllerGains:
-    lookahead_s: float = 1.0  # pure-pursuit look-ahead time (distance = time x speed) [s]
-    min_lookahead_m: float = 4.0  # shortest look-ahead distance [m]
-    speed_horizon_s: float = 1.0  # the target speed is the trajectory's mean speed up to this time [s]
-    kp: float = 1.0  # PID proportional gain on the speed error [1/s]
-    ki: float = 0.1  # PID integral gain [1/s^2]
-    kd: float = 0.0  # PID derivative gain [-]
-    integral_limit: float = 5.0  # anti-windup bound of the integrated speed error [m]
+    lookahead_s: float = setting(1.0, "s", "look-ahead distance = this x speed")
+    min_lookahead_m: float = setting(4.0, "m", "shortest look-ahead distance")
+    speed_horizon_s: float = setting(1.0, "s", "target speed = the path's mean speed up to this time")
+    kp: float = setting(1.0, "1/s", "proportional gain")
+    ki: float = setting(0.1, "1/s^2", "integral gain")
+    kd: float = setting(0.0, "-", "derivative gain")
+    integral_limit: float = setting(5.0, "m", "anti-windup bound of the integrated speed error")
 
 
 def _arc_point(path: np.ndarray, dist: np.ndarray) -> np.ndarray:

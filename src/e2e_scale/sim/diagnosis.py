@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from e2e_scale.fields import setting
+
 if TYPE_CHECKING:
     from e2e_scale.sim.road import Route
 
@@ -28,12 +30,18 @@ if TYPE_CHECKING:
 class DiagnosisSettings:
     """What the closed-loop stage measures beside MDBF (``closed_loop.diagnosis``)."""
 
-    enabled: bool = True  # measure lateral error, predicted curvature and the controller sweep
-    shadow_every: int = 3  # the model predicts on every n-th frame of the oracle's drive [steps]
-    lookahead_s: list[float] = field(default_factory=lambda: [0.5, 1.0, 1.5, 2.0])  # oracle sweep [s]
-    speed_factors: list[float] = field(default_factory=lambda: [0.8, 1.0, 1.2])  # oracle sweep [x cruise]
-    offsets_m: list[float] = field(default_factory=lambda: [-1.0, -0.5, 0.0, 0.5, 1.0])  # probe [m, left +]
-    probe_poses: int = 20  # poses per scenario the offset probe renders at each offset [count]
+    enabled: bool = setting(
+        True, "", "measure lateral error against curvature, predicted curvature, controller sweep"
+    )
+    shadow_every: int = setting(3, "steps", "the model predicts on every n-th frame of the oracle's drive")
+    lookahead_s: list[float] = setting(
+        [0.5, 1.0, 1.5, 2.0, 3.0], "s", "look-ahead times of the oracle's controller sweep"
+    )
+    speed_factors: list[float] = setting([0.8, 1.0, 1.2], "x the scenario's", "cruise speeds of the sweep")
+    offsets_m: list[float] = setting(
+        [-1.0, -0.5, 0.0, 0.5, 1.0], "m, left +", "lateral offsets of the return-to-centre probe"
+    )
+    probe_poses: int = setting(20, "count", "places per scenario the probe renders at each offset")
 
 
 #: curvature bins [1/m]: straight, motorway curves (R > 1 km), rural curves (R 300 m-1 km), tighter

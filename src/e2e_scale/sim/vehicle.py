@@ -11,18 +11,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from e2e_scale.fields import setting
+
 
 @dataclass
 class VehicleParams:
-    wheelbase_m: float = 2.8  # rear axle to front axle [m]
-    length_m: float = 4.7  # footprint length [m]
-    width_m: float = 1.9  # footprint width [m]
-    rear_overhang_m: float = 0.95  # rear axle to the rear bumper [m]
-    max_steer_rad: float = 0.55  # steering angle limit [rad]
-    max_steer_rate_radps: float = 0.8  # steering rate limit [rad/s]
-    max_accel_mps2: float = 3.0  # acceleration limit [m/s^2]
-    max_decel_mps2: float = 6.0  # braking limit (positive) [m/s^2]
-    max_speed_mps: float = 45.0  # top speed [m/s]
+    wheelbase_m: float = setting(2.8, "m", "rear to front axle")
+    length_m: float = setting(4.7, "m", "footprint length")
+    width_m: float = setting(1.9, "m", "footprint width")
+    rear_overhang_m: float = setting(0.95, "m", "rear axle to rear bumper")
+    max_steer_rad: float = setting(0.55, "rad", "steering angle limit")
+    max_steer_rate_radps: float = setting(0.8, "rad/s", "steering rate limit")
+    max_accel_mps2: float = setting(3.0, "m/s^2", "acceleration limit")
+    max_decel_mps2: float = setting(6.0, "m/s^2", "braking limit")
+    max_speed_mps: float = setting(45.0, "m/s", "top speed")
 
 
 @dataclass

@@ -1,13 +1,14 @@
 # @package _global_
 # `e2e-scale closed-loop`: drive the trained model in a simulator loop and report MDBF (paper §6.3).
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 closed_loop:
-  scenarios: [motorway, rural] # closed_loop/sim=world: motorway, rural (lane keeping on the rings), urban (grid, turns)
+  scenarios: [motorway, rural]  # closed_loop/sim=world: motorway, rural (lane keeping on the rings), urban (grid, turns)
   region: 0                    # region of the synthetic world whose maps are driven [index]
   map_seed: 0                  # seed of the region's road network [-]
-  ring_scale: null             # size of the ring roads (1: the generator's full size) [factor]; null: the world's (world.ring_scale), so the curves are the training data's
+  ring_scale: null             # size of the ring roads (1: the generator's full size); null: the world's (world.ring_scale), so the curves are the training data's [factor]
   length_km: 4.0               # distance each instance drives [km]
   instances: 2                 # drives per scenario, spread over the ring and its lanes [count]
-  speed_mps: null              # cruise speed the oracle and route use [m/s]; null: the speed limit
+  speed_mps: null              # cruise speed the oracle and route use; null: the speed limit [m/s]
   daylight: day                # day | night | twilight: the renderer's light
   surface: dry                 # dry | wet | snow: the renderer's road surface
   rate_hz: 10.0                # control rate [Hz]
@@ -38,6 +39,6 @@ closed_loop:
     enabled: true              # measure lateral error against curvature, predicted curvature, controller sweep
     shadow_every: 3            # the model predicts on every n-th frame of the oracle's drive [steps]
     lookahead_s: [0.5, 1.0, 1.5, 2.0, 3.0]  # look-ahead times of the oracle's controller sweep [s]
-    speed_factors: [0.8, 1.0, 1.2]          # cruise speeds of the sweep [x the scenario's]
+    speed_factors: [0.8, 1.0, 1.2]  # cruise speeds of the sweep [x the scenario's]
     offsets_m: [-1.0, -0.5, 0.0, 0.5, 1.0]  # lateral offsets of the return-to-centre probe [m, left +]
     probe_poses: 20            # places per scenario the probe renders at each offset [count]

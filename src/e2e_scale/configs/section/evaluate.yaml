@@ -1,5 +1,6 @@
 # @package _global_
 # `e2e-scale evaluate`: open-loop ADE, FDE and MR of a trained run (paper §5).
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 evaluate:
   splits: [val, test]          # splits of make-splits to evaluate on
   batch_size: 128              # inference batch [samples]

@@ -1,4 +1,5 @@
 # @package _global_
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 generate:
   workers: 2                   # worker processes for map building, driving and rendering [processes]
   contact_sheet_frames: 12     # sample front frames on the contact sheet (paper Figure 2) [frames]

@@ -1,5 +1,6 @@
 # @package _global_
 # `e2e-scale label`: action labels from vector maps and the ego's own future path (paper §3.3, appendix).
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 label:
   horizon_s: 3.0               # future an action must lie within: the model's 3 s horizon [s]
   alpha: 0.5                   # match score s = alpha * s_IoU + (1 - alpha) * s_LI [weight 0-1]

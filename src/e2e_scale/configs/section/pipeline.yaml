@@ -1,5 +1,7 @@
 # @package _global_
-# `e2e-scale pipeline`: which optional steps the whole study runs (the grid is fit_laws.backbones x camera_sets x seeds).
+# `e2e-scale pipeline`: which optional steps the whole study runs (the grid is fit_laws.backbones x
+# camera_sets x seeds).
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 pipeline:
   plan: true                   # write the schedule plan (paper Figure 3) [bool]
   closed_loop: true            # drive every trained run in the closed loop for MDBF [bool]

@@ -1,5 +1,7 @@
 # @package _global_
-# `e2e-scale plan-data`: hours to drive for per-action FDE targets, at the natural mix and curated by cluster (docs/plan-data.md).
+# `e2e-scale plan-data`: hours to drive for per-action FDE targets, at the natural mix and curated by cluster
+# (docs/plan-data.md).
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 plan_data:
   targets:                     # action type -> change of its FDE to reach, relative to the law's value at current_hours: -0.05 or "-5%"; null: not planned [fraction]
     lane_keeping: null         # lane keeping (fit-laws' lane_keeping) [fraction]

@@ -1,4 +1,5 @@
 # @package _global_
+# Generated from the schema's field metadata by `python -m e2e_scale.configs_gen`: edit the fields, not this.
 validate:
   max_speed_mps: 90.0          # fastest plausible vehicle speed; faster consecutive fixes are jumps [m/s]
   max_jump_slack_m: 5.0        # position noise allowed on top of max speed between two fixes [m]
