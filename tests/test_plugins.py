@@ -60,7 +60,7 @@ SCRIPT = textwrap.dedent(
     import contextlib, io, json, sys
     from pathlib import Path
 
-    from e2e_scale import cli
+    from e2e_scale import cli, configs_gen
     from e2e_scale.sim import backends
     from e2e_scale.sim.vehicle import VehicleParams
     from e2e_scale.stages import registry
@@ -73,6 +73,8 @@ SCRIPT = textwrap.dedent(
     with contextlib.redirect_stdout(help_text):
         cli.main(["--help"])
     out["help"] = help_text.getvalue()
+    out["docs_table"] = configs_gen.plugin_tables()
+    out["own_table"] = configs_gen.plugin_tables(own_only=True)
     out["import"] = cli.main(["import", "format=toy", *common])
     out["stage"] = cli.main(["import-hours", "format=toy", *common])
     cfg = compose(["format=toy", *common], "import-hours")
@@ -110,6 +112,14 @@ def toys(installed, tmp_path_factory) -> dict:
     script.write_text(SCRIPT)
     lines = run_python(installed, str(script), str(source), str(tmp_path / "root")).stdout.splitlines()
     return json.loads(lines[-1])
+
+
+def test_the_toys_are_rows_of_the_docs_tables_and_stay_out_of_the_shipped_ones(toys):
+    table = toys["docs_table"]
+    assert "| `e2e-scale import-hours` | `toy_import_hours` | a toy stage: the hours" in table
+    assert "| `format=toy` | `toy_format` | Toy drives (one JSON file each)" in table
+    assert "| `closed_loop/sim=toy` | `toy_sim` | One straight lane of a width of its own" in table
+    assert "toy" not in toys["own_table"].replace("format=gnss/commonroad/av2/nuscenes/trajdata/toy", "")
 
 
 def test_the_toys_run_and_sit_in_their_config_groups(toys):
