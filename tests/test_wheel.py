@@ -1,5 +1,6 @@
 """A wheel of the project, installed into a fresh virtualenv outside the checkout, runs the study: the configs
-ship inside the package (``e2e_scale/configs``), nothing is read from the source tree."""
+(the checkout's top-level ``configs/``) ship inside the package as ``e2e_scale/configs``, nothing is read from
+the source tree."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import os
 import subprocess
 import sys
 import sysconfig
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -63,6 +65,26 @@ def test_a_wheel_in_a_fresh_venv_runs_help_and_the_test_study(tmp_path):
         check=True,
     ).stdout.split()
     assert all(str(REPO) not in w for w in where), where  # the wheel's package and configs, not the checkout
+    shipped = {n for n in zipfile.ZipFile(wheel).namelist() if n.startswith("e2e_scale/configs/")}
+    for path in (REPO / "configs").rglob("*.yaml"):  # every file of the top-level configs/
+        assert f"e2e_scale/configs/{path.relative_to(REPO / 'configs').as_posix()}" in shipped, path
+    composed = subprocess.run(
+        [
+            str(py),
+            "-c",
+            "from e2e_scale import study\n"
+            "for p in ('demo', 'test', 'paper'):\n"
+            "    cfg = study.compose([f'profile={p}', 'closed_loop/sim=highway_env'], 'closed-loop')\n"
+            "    print(p, cfg.run_name, cfg.split.resolution, cfg.closed_loop.sim.name)",
+        ],
+        cwd=elsewhere,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert composed.returncode == 0, composed.stderr[-3000:]
+    assert [line.split()[0] for line in composed.stdout.splitlines()] == ["demo", "test", "paper"]
+    assert all(line.endswith(" 11 highway_env") for line in composed.stdout.splitlines()), composed.stdout
     cli = venv / "bin" / "e2e-scale"
     helped = subprocess.run([str(cli), "--help"], cwd=elsewhere, env=env, capture_output=True, text=True)
     assert helped.returncode == 0 and "pipeline" in helped.stdout

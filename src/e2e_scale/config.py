@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,21 @@ from e2e_scale.sim.controller import ControllerGains
 from e2e_scale.sim.diagnosis import DiagnosisSettings
 from e2e_scale.sim.vehicle import VehicleParams
 
-#: The YAML configs: inside the package (a wheel carries them); E2E_SCALE_CONFIG_DIR points elsewhere.
-CONFIG_DIR = Path(os.environ.get("E2E_SCALE_CONFIG_DIR", Path(__file__).resolve().parent / "configs"))
+
+def config_dir() -> Path:
+    """The YAML configs: ``$E2E_SCALE_CONFIG_DIR``; else the checkout's top-level ``configs/`` (this module
+    under ``<checkout>/src/e2e_scale``: a source tree on the path, an editable install); else the package's
+    own ``e2e_scale/configs``, where a wheel carries them (pyproject.toml maps the folder there)."""
+    if os.environ.get("E2E_SCALE_CONFIG_DIR"):
+        return Path(os.environ["E2E_SCALE_CONFIG_DIR"])
+    package = Path(__file__).resolve().parent
+    checkout = package.parent.parent / "configs"
+    if package.parent.name == "src" and (checkout / "common.yaml").is_file():
+        return checkout
+    return Path(str(resources.files("e2e_scale") / "configs"))
+
+
+CONFIG_DIR = config_dir()
 
 
 @dataclass
