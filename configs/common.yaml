@@ -32,14 +32,17 @@ defaults:
   - backbone: rn18          # rn18 | rn50: the perception backbone (configs/backbone/)
   - cameras: front          # front | three: cameras fed to the model (configs/cameras/)
 
-run_name: demo              # name of the run, the prefix of artifact folders (set by the profile)
-source: null                # your data: a log folder (format=native) or a dataset folder to import (format=...); null: this config's generate artifact
-seeds: null                 # training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed
-study_run: null             # train-evaluate: run i of the study's grid (registry.study_grid; make sweep); null: this config's run [index]
-shards: null                # generate/validate/label as N parts, one per job (-m shard='range(N)'); then once without shard= to merge [parts]
-shard: null                 # the part this job builds, 0..shards-1; null with shards set: merge the finished parts [index]
-force: false                # true: rebuild this stage's artifact even when it is finished
-log_level: INFO             # DEBUG | INFO | WARNING
+# >>> the schema's top-level keys, written by `python -m e2e_scale.configs_gen` from e2e_scale.config.Config
+stage: status                  # the stage this config runs (each stage's primary config sets it)
+run_name: demo                 # name of the run, the prefix of artifact folders (set by the profile)
+source: null                   # your data: a log folder (format=native) or a dataset folder to import (format=...); null: this config's generate artifact
+seeds: null                    # training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed
+study_run: null                # train-evaluate: run i of the study's grid (registry.study_grid; make sweep); null: this config's run [index]
+shards: null                   # generate/validate/label as N parts, one per job (-m shard='range(N)'); then once without shard= to merge [parts]
+shard: null                    # the part this job builds, 0..shards-1; null with shards set: merge the finished parts [index]
+force: false                   # true: rebuild this stage's artifact even when it is finished
+log_level: INFO                # DEBUG | INFO | WARNING
+# <<< the schema's top-level keys
 
 hydra:
   job:

@@ -1,5 +1,6 @@
-"""The generated files are current: the commented section YAMLs (from the schema's field metadata) and the
-plug-in tables of docs/plugins.md (from the registry). A stale one fails naming the command to rerun."""
+"""The generated files are current: the commented section YAMLs and common.yaml's top-level keys (from the
+schema's field metadata) and the plug-in tables of docs/plugins.md (from the registry). A stale one fails
+naming the command to rerun."""
 
 from __future__ import annotations
 
@@ -26,10 +27,16 @@ def test_every_key_of_every_section_has_a_help_and_a_file():
 
 def test_a_section_yaml_loads_to_the_schema_defaults():
     defaults, groups = configs_gen.schema_defaults(), configs_gen.group_keys()
-    for path, text in configs_gen.section_files().items():
+    files = configs_gen.section_files()
+    for path, text in files.items():
         name = path.stem
+        loaded = yaml.safe_load(text)
+        if name == "common":  # the schema's own keys, beside the defaults list and hydra's settings
+            top = {k: v for k, v in defaults.items() if not isinstance(v, dict) and k not in groups}
+            assert {k: loaded[k] for k in top} == top
+            continue
         expected = {k: v for k, v in defaults[name].items() if f"{name}.{k}" not in groups}
-        assert yaml.safe_load(text) == {name: expected}, name
+        assert loaded == {name: expected}, name
 
 
 @dataclass

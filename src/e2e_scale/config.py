@@ -685,16 +685,39 @@ class ReportConfig:
 
 @dataclass
 class Config:
-    stage: str = "status"
-    run_name: str = "demo"
-    source: str | None = None
+    stage: str = setting("status", "", "the stage this config runs (each stage's primary config sets it)")
+    run_name: str = setting(
+        "demo", "", "name of the run, the prefix of artifact folders (set by the profile)"
+    )
+    source: str | None = setting(
+        None,
+        "",
+        "your data: a log folder (format=native) or a dataset folder to import (format=...); null: this "
+        "config's generate artifact",
+    )
     format: Any = None  # the import format's node (format=<name>: a plug-in of importers.FORMATS)
-    seeds: list[int] | None = None
-    study_run: int | None = None
-    shards: int | None = None
-    shard: int | None = None
-    force: bool = False
-    log_level: str = "INFO"
+    seeds: list[int] | None = setting(
+        None,
+        "",
+        "training seeds of the study, e.g. [0,1,2]: each rung trained once per seed; null: train.seed",
+    )
+    study_run: int | None = setting(
+        None,
+        "index",
+        "train-evaluate: run i of the study's grid (registry.study_grid; make sweep); null: this "
+        "config's run",
+    )
+    shards: int | None = setting(
+        None,
+        "parts",
+        "generate/validate/label as N parts, one per job (-m shard='range(N)'); then once without shard= "
+        "to merge",
+    )
+    shard: int | None = setting(
+        None, "index", "the part this job builds, 0..shards-1; null with shards set: merge the finished parts"
+    )
+    force: bool = setting(False, "", "true: rebuild this stage's artifact even when it is finished")
+    log_level: str = setting("INFO", "", "DEBUG | INFO | WARNING")
     paths: PathsConfig = setting(PathsConfig, "", "")
     world: WorldConfig = setting(
         WorldConfig,
