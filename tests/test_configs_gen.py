@@ -58,3 +58,14 @@ def test_setting_keeps_unit_help_and_a_fresh_copy_of_a_mutable_default():
     assert lines[1].startswith("  mix:") and lines[1].endswith("# share of driving [fraction]")
     assert lines[2] == "    day: 0.8                   # sun up" and lines[3] == "    night: 0.2"
     assert lines[4].startswith("  names: [a, b]") and lines[5] == "  plain: true"
+
+
+def test_a_checkout_reads_its_top_level_configs(monkeypatch, tmp_path):
+    from pathlib import Path
+
+    from e2e_scale.config import config_dir
+
+    monkeypatch.delenv("E2E_SCALE_CONFIG_DIR", raising=False)
+    assert config_dir() == Path(__file__).resolve().parents[1] / "configs"
+    monkeypatch.setenv("E2E_SCALE_CONFIG_DIR", str(tmp_path))
+    assert config_dir() == tmp_path
