@@ -173,7 +173,8 @@ def test_every_entry_is_a_stage_with_an_identity_or_a_command_without_one():
     for name, stage in stages.items():
         assert isinstance(stage, Stage) and stage.name == name and stage.help
     for name, command in commands.items():
-        assert isinstance(command, Command) and not isinstance(command, Stage) and command.help and command.name == name
+        assert isinstance(command, Command) and not isinstance(command, Stage)
+        assert command.name == name and command.help
         assert not hasattr(command, "identity") and not hasattr(command, "inputs")
     with pytest.raises(UserError, match="'pipeline'; stages: generate"):
         registry.get("pipeline")  # a command is no stage: nobody reads its artifact
