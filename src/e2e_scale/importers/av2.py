@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from e2e_scale.errors import UserError
+from e2e_scale.errors import UserError, require_modules
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit, UnitError
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
@@ -36,13 +36,6 @@ CAMERAS = {"ring_front_center": "front", "ring_front_left": "left", "ring_front_
 INSTALL = "pip install -e '.[av2]'"
 #: OpenCV camera axes (x right, y down, z forward) in a forward camera's ego axes (x fwd, y left, z up)
 _CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-def require_av2() -> None:
-    try:
-        import av2  # noqa: F401
-    except ImportError:
-        raise UserError(f"format=av2 needs the av2 package: {INSTALL}") from None
 
 
 @dataclass
@@ -73,7 +66,7 @@ class Av2Format(Format):
         return below[0] == "cameras" and self.cameras and (len(below) < 2 or below[1] in CAMERAS)
 
     def check(self) -> None:
-        require_av2()
+        require_modules("format=av2 needs the av2 package", INSTALL, "av2")
         if self.rate_hz <= 0 or self.frame_stride < 1 or self.max_frame_offset_s <= 0:
             raise UserError("format (av2): need rate_hz > 0, frame_stride >= 1, max_frame_offset_s > 0")
 

@@ -103,6 +103,15 @@ class Session:
             yield self.track, self.lat, self.lon
 
 
+def local_session(session_id: str, track: Track, origin: tuple[float, float], **odd: Any) -> Session:
+    """A session whose track lies in a map's metric frame with its origin at ``origin`` (lat, lon) [deg]:
+    the states' lat/lon come from that frame's tangent plane; ``odd`` are the remaining Session fields."""
+    from e2e_scale.geo.frames import local_to_wgs84
+
+    lat, lon = local_to_wgs84(track.x, track.y, *origin)
+    return Session(session_id=session_id, track=track, lat=np.asarray(lat), lon=np.asarray(lon), **odd)
+
+
 @dataclass
 class MapOut:
     """One converted map: a trajdata VectorMap and where its frame lies on Earth."""

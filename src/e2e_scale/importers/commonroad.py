@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from e2e_scale.errors import UserError
-from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Session, Unit, UnitError
+from e2e_scale.errors import UserError, require_modules
+from e2e_scale.importers.base import UNKNOWN, Converted, Format, MapOut, Unit, UnitError, local_session
 from e2e_scale.importers.commonroad_compat import fast_states
 from e2e_scale.importers.maps import Lane, lane_graph_stats, tidy, vector_map
 from e2e_scale.importers.tracks import NOMINAL_RATE_HZ, resample_track
@@ -37,13 +37,6 @@ INSTALL = (
     "pip install -e '.[commonroad]' && pip install --no-deps commonroad-io "
     "(commonroad-io pins protobuf 3.20, trajdata 3.19; its XML reader works with either)"
 )
-
-
-def require_commonroad() -> None:
-    try:
-        import commonroad  # noqa: F401
-    except ImportError:
-        raise UserError(f"format=commonroad needs commonroad-io: {INSTALL}") from None
 
 
 @dataclass
@@ -63,7 +56,7 @@ class CommonRoadFormat(Format):
     region: str = UNKNOWN  # region written to sessions.parquet and maps.parquet [name]
 
     def check(self) -> None:
-        require_commonroad()
+        require_modules("format=commonroad needs commonroad-io", INSTALL, "commonroad")
         if self.rate_hz <= 0 or self.min_duration_s < 0:
             raise UserError("format (commonroad): need rate_hz > 0 and min_duration_s >= 0")
 
@@ -129,15 +122,11 @@ class CommonRoadFormat(Format):
             track = resample_track(
                 t, xy[:, 0], xy[:, 1], heading, None if speed is None else np.abs(speed), self.rate_hz
             )
-            from e2e_scale.geo.frames import local_to_wgs84
-
-            lat, lon = local_to_wgs84(track.x, track.y, lat0, lon0)
             conv.sessions.append(
-                Session(
-                    session_id=f"{unit.id}-{obstacle.obstacle_id}",
-                    track=track,
-                    lat=np.asarray(lat),
-                    lon=np.asarray(lon),
+                local_session(
+                    f"{unit.id}-{obstacle.obstacle_id}",
+                    track,
+                    (lat0, lon0),
                     region=self.region,
                     country=country,
                     map_id=map_id,

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from e2e_scale.errors import UserError
+from e2e_scale.errors import UserError, require_modules
 from e2e_scale.importers.base import UNKNOWN, Converted, Format, Frame, MapOut, Session, Unit, UnitError
 from e2e_scale.importers.maps import vector_map
 from e2e_scale.importers.nuscenes_map import location_lanes, location_map
@@ -50,14 +50,6 @@ log = logging.getLogger(__name__)
 INSTALL = "pip install -e '.[nuscenes]' && pip install --no-deps nuscenes-devkit"
 COUNTRY = {"boston-seaport": "US"}  # the three others are in Singapore
 MAP_MODES = ("required", "where_present", "none")
-
-
-def require_devkit() -> None:
-    try:
-        import nuscenes.map_expansion.map_api
-        import nuscenes.nuscenes  # noqa: F401
-    except ImportError as err:
-        raise UserError(f"format=nuscenes needs nuscenes-devkit ({err}): {INSTALL}") from None
 
 
 @dataclass
@@ -80,7 +72,8 @@ class NuScenesFormat(Format):
     road_type: str = UNKNOWN  # road type of every state (nuScenes says none; its scenes are urban) [class]
 
     def check(self) -> None:
-        require_devkit()
+        devkit = ("nuscenes.nuscenes", "nuscenes.map_expansion.map_api")
+        require_modules("format=nuscenes needs nuscenes-devkit", INSTALL, *devkit)
         if self.rate_hz <= 0 or self.frame_stride < 1 or self.max_frame_offset_s <= 0:
             raise UserError("format (nuscenes): need rate_hz > 0, frame_stride >= 1, max_frame_offset_s > 0")
         if self.maps not in MAP_MODES:
