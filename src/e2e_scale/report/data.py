@@ -13,6 +13,27 @@ from e2e_scale.report.writer import Writer, hours, num, pct, summary
 from e2e_scale.stages import registry
 from e2e_scale.study import Study, profile_name
 
+#: the generate artifact's figures the report shows: (file, caption)
+GENERATE_FIGURES = (
+    (
+        "contact_sheet.png",
+        "Figure 2: sample front-camera frames with the ground-truth 3 s trajectory overlaid",
+    ),
+    ("regions.png", "Regions of the synthetic world: lanes and driven sessions"),
+)
+#: the split artifact's figures the report shows: (file, caption)
+SPLIT_FIGURES = (
+    ("odd_report.png", "ODD mix per split (black: the target)"),
+    ("map.png", "Sessions coloured by split"),
+    ("cluster_sizes.png", "Session-cluster sizes"),
+)
+#: the label artifact's figures the report shows: (file, caption)
+LABEL_FIGURES = (
+    ("speed_distribution.png", "Speed distribution of the ego vehicle (appendix)"),
+    ("action_distance_distribution.png", "Distribution of the action distance (appendix)"),
+    ("turn_alignment.png", "Turn angle alignment: local tangents against lanelet chords"),
+)
+
 
 def header(w: Writer, s: Study) -> None:
     """Title, what the study is (profile, data, grid) and how to rebuild it."""
@@ -103,16 +124,7 @@ def dataset_section(w: Writer, s: Study) -> None:
         if rows:
             d.p("ODD of the generated driving against the paper's target mix (§3.2):")
             d.table(pd.DataFrame(rows))
-        w.copy_figures(
-            gen,
-            [
-                (
-                    "contact_sheet.png",
-                    "Figure 2: sample front-camera frames with the ground-truth 3 s trajectory overlaid",
-                ),
-                ("regions.png", "Regions of the synthetic world: lanes and driven sessions"),
-            ],
-        )
+        w.copy_figures(gen, GENERATE_FIGURES)
     d.p(
         f"Validation (`{s.data['validate'].path}`): {val.get('usable_sessions')} of {val.get('sessions')} "
         f"sessions usable, {val.get('quarantined_sessions')} quarantined; defects by check: "
@@ -159,14 +171,7 @@ def _split(w: Writer, s: Study) -> None:
         for col in [c for c in ("train", "val", "test") if c in wide.columns]:
             table[col] = [pct(v) for v in wide[col]]
         d.table(table)
-    w.copy_figures(
-        split,
-        [
-            ("odd_report.png", "ODD mix per split (black: the target)"),
-            ("map.png", "Sessions coloured by split"),
-            ("cluster_sizes.png", "Session-cluster sizes"),
-        ],
-    )
+    w.copy_figures(split, SPLIT_FIGURES)
 
 
 def _labels(w: Writer, s: Study) -> None:
@@ -201,14 +206,7 @@ def _labels(w: Writer, s: Study) -> None:
                 ]
             )
         )
-    w.copy_figures(
-        label,
-        [
-            ("speed_distribution.png", "Speed distribution of the ego vehicle (appendix)"),
-            ("action_distance_distribution.png", "Distribution of the action distance (appendix)"),
-            ("turn_alignment.png", "Turn angle alignment: local tangents against lanelet chords"),
-        ],
-    )
+    w.copy_figures(label, LABEL_FIGURES)
 
 
 def _ladder(w: Writer, s: Study) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import resource
 import sys
+from abc import abstractmethod
 from collections.abc import Callable
 from pathlib import Path
 
@@ -35,6 +36,22 @@ def refuse_pose_only(stage: str, cfg: DictConfig) -> None:
     validated = artifact_for("validate", cfg, task_overrides())
     if validated.complete:
         reader_of(validated).camera_source(stage, list(cfg.cameras.views))
+
+
+class FramesStage(Stage):
+    """A stage that needs camera frames (train, evaluate, closed-loop): its start-up check refuses a
+    pose-only log, once validated, in one line naming the cameras; ``run`` checks, then builds."""
+
+    def check(self, cfg: DictConfig) -> None:
+        refuse_pose_only(self.name, cfg)
+
+    def run(self, cfg: DictConfig) -> Path:
+        self.check(cfg)
+        return self.build_run(cfg)
+
+    @abstractmethod
+    def build_run(self, cfg: DictConfig) -> Path:
+        """The stage's build through the store, after :meth:`check`."""
 
 
 def run_stage(cfg: DictConfig, stage: str, build: Build) -> Path:

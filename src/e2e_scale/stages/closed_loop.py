@@ -30,8 +30,8 @@ from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.sim import backends
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import refuse_pose_only, run_on, task_overrides
-from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
+from e2e_scale.stages._runner import FramesStage, run_on, task_overrides
+from e2e_scale.stages.contract import RUN, Input, Reader, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 
@@ -73,8 +73,8 @@ def check_config(cfg: DictConfig) -> None:
 
 def loop_config(cfg: DictConfig) -> DictConfig:
     """The closed_loop section with ``ring_scale: null`` resolved to the world's ring size, so the rings
-    driven have the curvature of the roads the model was trained on (0.4 of it gave 2.5x their curvature,
-    beyond the 99th percentile of the training motorways'; see the diagnosis)."""
+    driven have the curvature of the roads the model was trained on (smaller rings curve beyond the
+    training motorways'; docs/benchmarks.md has the diagnosis)."""
     c = cfg.closed_loop
     if c.get("ring_scale") is not None:
         return c
@@ -431,8 +431,8 @@ class ClosedLoopReader(Reader):
         return json.loads(path.read_text()) if path.exists() else None
 
 
-class ClosedLoop(Stage):
-    # 2: the rings have the world's size by default, and the diagnosis (diagnosis.json/.png) (#17.3)
+class ClosedLoop(FramesStage):
+    # 2: rings of the world's size by default, and the failure diagnosis (diagnosis.json/.png)
     schema_version = 2
     name = "closed-loop"
     help = "drive the model in a simulator loop and report MDBF"
@@ -454,12 +454,7 @@ class ClosedLoop(Stage):
     def enabled(self, cfg: DictConfig) -> bool:
         return bool(cfg.pipeline.closed_loop)
 
-    def check(self, cfg: DictConfig) -> None:
-        """A pose-only log (validated already) trains no model to drive: one line naming the cameras."""
-        refuse_pose_only(self.name, cfg)
-
-    def run(self, cfg: DictConfig) -> Path:
-        self.check(cfg)
+    def build_run(self, cfg: DictConfig) -> Path:
         return run(cfg)
 
 

@@ -75,6 +75,15 @@ class Reader:
         return pd.DataFrame({"figure": list(flat), "value": [str(v) for v in flat.values()]})
 
 
+class LogFolderReader(Reader):
+    """An artifact that is a log folder in the log format (docs/data-format.md), the folder later stages
+    read (:mod:`e2e_scale.stages._logsource`)."""
+
+    @property
+    def log_folder(self) -> Path:
+        return self.path
+
+
 class Stage(ABC):
     """One step of the study: its name, help line, identity, inputs, build and reader.
 

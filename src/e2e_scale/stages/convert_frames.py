@@ -28,7 +28,7 @@ from e2e_scale.logs import framestore, io, schema
 from e2e_scale.stages import _logsource, registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, link_tree, run_sharded
-from e2e_scale.stages.contract import Input, Reader, Stage
+from e2e_scale.stages.contract import Input, LogFolderReader, Stage
 from e2e_scale.store import COMPLETE_MARKER, MANIFEST, RESOLVED_CONFIG, BuildResult
 
 log = logging.getLogger(__name__)
@@ -156,12 +156,8 @@ def plan(cfg: DictConfig, source: Path) -> Plan:
     )
 
 
-class ConvertFramesReader(Reader):
+class ConvertFramesReader(LogFolderReader):
     """A log folder with its frames in ``convert_frames.to``'s layout (docs/data-format.md)."""
-
-    @property
-    def log_folder(self) -> Path:
-        return self.path
 
 
 class ConvertFrames(Stage):

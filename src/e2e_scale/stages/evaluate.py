@@ -25,8 +25,8 @@ from omegaconf import DictConfig
 
 from e2e_scale.errors import UserError
 from e2e_scale.stages import registry
-from e2e_scale.stages._runner import refuse_pose_only, run_on, task_overrides
-from e2e_scale.stages.contract import RUN, Input, Reader, Stage, section
+from e2e_scale.stages._runner import FramesStage, run_on, task_overrides
+from e2e_scale.stages.contract import RUN, Input, Reader, section
 from e2e_scale.store import Artifact, BuildResult
 
 log = logging.getLogger(__name__)
@@ -264,25 +264,20 @@ class EvaluateReader(Reader):
         return json.loads((self.path / "metrics.json").read_text())
 
 
-class Evaluate(Stage):
+class Evaluate(FramesStage):
     name = "evaluate"
     help = "ADE, FDE and MR@2m per action type and ODD class on val and test"
     scope = RUN
     inputs = (Input("train"), Input("held-out-frames", when=_dense))
     reader = EvaluateReader
-    # 2: bootstrap intervals (lo, hi) and replicates per metric; achieved hours (#17.2, #13)
-    # 3: val/test samples on the held-out sessions' dense frames (held-out-frames, #17.2)
+    # 3: metrics on val/test samples of the held-out sessions' dense frames (held-out-frames), each with its
+    # bootstrap interval (lo, hi) and replicates, and the rung's achieved hours
     schema_version = 3
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         return registry.artifact_for("train", cfg).name, section(cfg.evaluate)
 
-    def check(self, cfg: DictConfig) -> None:
-        """A pose-only log (validated already) has no frames to evaluate on: one line naming the cameras."""
-        refuse_pose_only(self.name, cfg)
-
-    def run(self, cfg: DictConfig) -> Path:
-        self.check(cfg)
+    def build_run(self, cfg: DictConfig) -> Path:
         return run(cfg)
 
 

@@ -18,7 +18,7 @@ from e2e_scale.config import to_container
 from e2e_scale.errors import UserError
 from e2e_scale.logs import framestore, io, schema
 from e2e_scale.stages._shards import Plan, Units, build_whole, run_sharded
-from e2e_scale.stages.contract import Reader, Stage, section
+from e2e_scale.stages.contract import LogFolderReader, Stage, section
 from e2e_scale.stages.registry import artifact_for
 from e2e_scale.store import Artifact, BuildResult
 
@@ -263,12 +263,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     return build_whole(plan(cfg, artifact), out)
 
 
-class GenerateReader(Reader):
+class GenerateReader(LogFolderReader):
     """The synthetic world: a log folder in the log format (docs/data-format.md) plus its ground truth."""
-
-    @property
-    def log_folder(self) -> Path:
-        return self.path
 
 
 class Generate(Stage):

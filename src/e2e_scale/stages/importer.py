@@ -21,7 +21,7 @@ from e2e_scale.logs import framestore
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import task_overrides
 from e2e_scale.stages._shards import Plan, Units, run_sharded
-from e2e_scale.stages.contract import Reader, Stage
+from e2e_scale.stages.contract import LogFolderReader, Stage
 from e2e_scale.store import BuildResult
 
 if TYPE_CHECKING:
@@ -156,12 +156,8 @@ def _hours(out: Path) -> tuple[float, float]:
     return hours, moving_s / 3600
 
 
-class ImportReader(Reader):
+class ImportReader(LogFolderReader):
     """An imported dataset: a log folder in the log format, and where it came from."""
-
-    @property
-    def log_folder(self) -> Path:
-        return self.path
 
     @property
     def provenance(self) -> dict[str, Any]:
