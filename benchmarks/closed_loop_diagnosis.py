@@ -1,4 +1,5 @@
-"""Why the trained models leave the road in closed loop: the measurements of issue 17 section 3.
+"""Why the trained models leave the road in closed loop: where failures leave it, the curvature their
+predicted paths carry, and the oracle's controller sweep.
 
 For each rung given, on the study's trained run (found through the artifact store, as closed-loop does):
 - MDBF with its Poisson interval at each pure-pursuit look-ahead time (the controller's sensitivity on the

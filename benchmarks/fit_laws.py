@@ -8,7 +8,7 @@ law, Table 1's measured 4,096 and 8,192 h); each fitted on the first 8 rungs and
 the last 2. Prints the mean per estimator and per rule (select, average, always-M4). Target: average at
 least as good as the better of select and always-M4 over all curves.
 
-Speed: the issue's size, 2 backbones x 4 scenarios x 3 metrics on a 10-rung ladder (16-8192 h) generated
+Speed: 2 backbones x 4 scenarios x 3 metrics on a 10-rung ladder (16-8192 h) generated
 from the paper's parameters, with 1,000 bootstrap replicates per fit; it covers every protocol step plus
 the tables, figures and report on disk. Target: <= 60 s. Single-fit times are medians over repeated fits
 of a 10-point curve.

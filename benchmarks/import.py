@@ -1,4 +1,4 @@
-"""Speed of `e2e-scale import` (issue #15): 10 Hz states written per second per core, for each importer.
+"""Speed of `e2e-scale import`: 10 Hz states written per second per core, for each importer.
 
 Each importer converts a fixture in its vendor's layout, made larger: GNSS traces of 30 min at 1 Hz;
 CommonRoad scenarios at NGSIM US-101's scale (tests/_commonroad_fixture.py: 100 cars of up to 40 s at

@@ -1,4 +1,4 @@
-"""Memory and time of `e2e-scale import` against the hours (issue #29): 10 / 100 / 1,000 h through
+"""Memory and time of `e2e-scale import` against the hours: 10 / 100 / 1,000 h through
 ``format=gnss`` and ``format=commonroad``.
 
 Fixtures are made on the fly in a temp folder. GNSS: traces at 1 Hz of 30 min each (a slow curve with

@@ -1,4 +1,4 @@
-"""Is import ever the slowest data stage? (issue #15's target) Each importer's fixture, imported and taken on
+"""Is import ever the slowest data stage? Each importer's fixture, imported and taken on
 through validate, split and label, every stage's states per CPU-second side by side.
 
 Each stage runs as a user runs it (``e2e-scale <stage> format=... source=...`` in this process, one

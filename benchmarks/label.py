@@ -1,8 +1,8 @@
-"""Speed of the labeler (issue #4): frames labelled per second on one core, synthetic world and Lanelet2.
+"""Speed of the labeler: frames labelled per second on one core, synthetic world and Lanelet2.
 
 Each case is labelled twice in the same run: with the lane sequence matched once per stretch and reused by
-every snapshot (the labeler's default) and with every snapshot matching its own anchor paths (the previous
-approach, ``reuse=False``); the ratio and the share of frames whose action both agree on are printed.
+every snapshot (the labeler's default) and with every snapshot matching its own anchor paths (``reuse=False``,
+the reference); the ratio and the share of frames whose action both agree on are printed.
 Frames: every 10 Hz state (the paper's data) and sparse camera frames (the world's ``camera.stride``,
 and one per 50 states, the demo's), which need nearly as many snapshots as dense frames.
 Speeds are per CPU-second of this process (one core; robust to other load) with wall time beside.

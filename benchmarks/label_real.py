@@ -1,4 +1,4 @@
-"""Labels where real drivers turn (issue #28): recall and precision per action on driver-model drives.
+"""Labels where real drivers turn: recall and precision per action on driver-model drives.
 
 Drives of :mod:`e2e_scale.labeling.drivers` on the Karlsruhe Lanelet2 map
 (../shared/data/lanelet2/mapping_example.osm) and on the four-arm junction of two lanes each way: corner

@@ -1,8 +1,8 @@
 """The ``train.precision=auto`` probe without its cache: fp32 and bf16 samples/s of the loop's step for a
 model, input size, batch and thread count, each with the encoder contiguous and channels-last
 (``train.memory_format=auto``), the decisions it gives, and the machine it ran on; then, as a ratio in the
-same run, the step in the mixed layout the loader used to hand the model (frames decoded H x W x 3 and
-permuted, into a contiguous encoder) against the layout now chosen.
+same run, the step in the mixed layout (frames decoded H x W x 3 and permuted, into a contiguous encoder
+without the loop's layout conversion) against the layout chosen.
 
     .venv/bin/python benchmarks/precision_probe.py             # the demo's: RN18, 64x24, batch 16
     .venv/bin/python benchmarks/precision_probe.py --size 128x48 --batch 32 --threads 2

@@ -6,8 +6,8 @@ session ids suffixed, so every session is whole and the table is session-contigu
 and, in one child process per size and mode, runs what the two stages do with the ego states: the fix
 screening pass and the per-session pass of split (H3 cells, ODD hours, map fixes), and make-splits' train
 states (one unit per session), each with ``logs.io.CHUNK_ROWS`` as shipped ("chunks") or larger than the
-table ("whole": the reading pattern before #16). It prints wall, CPU and the child's peak RSS of each and
-the growth exponent over the sizes. Allocation, audit and the rungs (per-session work) are left out.
+table ("whole": the whole table read at once). It prints wall, CPU and the child's peak RSS of each
+and the growth exponent over the sizes. Allocation, audit and the rungs (per-session work) are left out.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Speed of the split's hot paths (issue #3): cell conversion, clustering, networkx ratio, allocation.
+"""Speed of the split's hot paths: cell conversion, clustering, networkx ratio, allocation.
 
 Builds a synthetic fleet graph: 100,000 sessions and 50 million session-cell incidences, clustered like real
 fleets (each session drives in one district and draws its cells from that district's cells, so sessions

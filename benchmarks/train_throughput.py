@@ -6,10 +6,9 @@ fused Adam, cosine schedule), with the same model init, optimiser, precision, th
 on batches the same dataset and batch sampler produced, collated before the clock starts. So (b)/(a) is
 the share of the step that data loading leaves: it cannot exceed 1 beyond noise.
 
-Before (issue #16.5), (a) was a hand-written step that was not the loop's: plain ``torch.optim.Adam``
-(per-tensor kernels, ~50 ms a step for ResNet-18 on a CPU, against ~9 ms for the loop's fused Adam), no
-LR schedule, float images from ``torch.rand`` instead of the loop's uint8 -> float conversion, one constant
-batch. The loop then measured faster than its "baseline" (1.21x from the frame cache).
+(a) must be the loop's own step: a hand-written one (plain per-tensor ``torch.optim.Adam``, no LR
+schedule, float images instead of the loop's uint8 -> float conversion, one constant batch) is a different,
+slower step, against which the loop would measure faster than its own baseline.
 
 Target: (b)/(a) >= 0.95 for RN18 at 734x270 with 3 cameras (data loading hidden), on CPU and on a GPU;
 each 3-camera line says whether it is met. ``--decode gpu`` (the default on CUDA) makes (b) jpeg the GPU
@@ -24,7 +23,7 @@ are never compared blind.
 
     .venv/bin/python benchmarks/train_throughput.py --source /tmp/demo2/generate/demo-6782fc46b5
     .venv/bin/python benchmarks/train_throughput.py --width 734 --height 270 --steps 3 --modes a
-    .venv/bin/python benchmarks/train_throughput.py --cameras 1 --threads 2   # issue #16.5's figures
+    .venv/bin/python benchmarks/train_throughput.py --cameras 1 --threads 2   # docs/benchmarks.md's figures
     .venv/bin/python benchmarks/train_throughput.py --width 734 --height 270 --cameras 3 --decode gpu
 """
 

@@ -82,7 +82,7 @@ def breakdown(logs: Path, repeat: int) -> None:
         ego_s.append(time.perf_counter() - started)
         started = time.perf_counter()
         for m, ls in lanes.items():
-            if hasattr(checks, "check_lane_geometry"):  # absent before the lane-graph checks
+            if hasattr(checks, "check_lane_geometry"):  # a checkout without the lane-graph checks
                 checks.check_lane_geometry(m, ls, str(io.map_file(logs, m)), 2.0, 90.0)
         lane_s.append(time.perf_counter() - started)
     n_lanes = sum(len(v) for v in lanes.values())

@@ -377,5 +377,3 @@ def fitted_law(row: Mapping[str, Any], hours: Any) -> np.ndarray:
     if any(math.isnan(v) for v in params.values()):
         return np.full(np.shape(np.atleast_1d(hours)), np.nan)
     return est.predict(est.theta(params), np.atleast_1d(np.asarray(hours, float))) * scale
-
-

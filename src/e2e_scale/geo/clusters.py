@@ -3,7 +3,7 @@
 Two sessions are in one cluster when a chain of shared H3 cells links them; clusters are therefore the
 finest grouping that can be split across train/val/test without any cell being shared. The graph is a
 sparse matrix with sessions and cells as nodes (cells relabelled to 0..n_cells-1 with a hash table,
-``pd.factorize``, which is ~2.5x faster than sorting with ``np.unique``), and scipy's ``connected_components``
+``pd.factorize``, faster than sorting with ``np.unique``), and scipy's ``connected_components``
 finds the components. ``buffer_rings`` > 0 also links visited cells within that many rings of each other,
 so sessions that pass within a few cells of each other land in one cluster too.
 """

@@ -1,4 +1,4 @@
-"""A task's ego states written a chunk at a time (issue #29: an import's memory does not grow with its
+"""A task's ego states written a chunk at a time (so an import's memory does not grow with its
 states): :class:`StateSpool` writes the sessions of a task into its part file under ``.ego-parts/``, and
 :func:`write_ego_states` streams every task's part, in unit order, into ``ego_states.parquet``.
 """

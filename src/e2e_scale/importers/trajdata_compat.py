@@ -2,9 +2,10 @@
 
 trajdata writes one ``scene_metadata_dt*.dill`` per scene with ``dill.dump``. dill's pickler is the pure-
 Python ``pickle._Pickler``; for a trajdata ``Scene`` (plain classes, lists, enums, all importable) the
-standard C pickler writes the same bytes ~35x faster, and that dump was a third of a first read
-(``benchmarks/import.py``). :func:`fast_scene_pickles` swaps it in while the cache is built: ``dill.load``
-reads what ``pickle`` wrote, and anything the C pickler cannot take falls back to dill itself.
+standard C pickler writes the same bytes many times faster, and that dump is a large part of a first read
+(docs/benchmarks.md, ``benchmarks/import.py``). :func:`fast_scene_pickles` swaps it in while the cache is
+built: ``dill.load`` reads what ``pickle`` wrote, and anything the C pickler cannot take falls back to dill
+itself.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ The truth a frame should get: the next true maneuver whose position lies within 
 drives over the horizon. A turn counts when the generator took it at a fork (``at_fork``: the lane before
 had several successors; the paper's definition) or at a junction (``at_junction``: the lane it turns into is
 also entered from another approach, a node of three or more roads, such as the stem of a T whose lanes each
-turn one way only: issue #14's single-successor junction turn); a corner of a street grid (two roads, no
+turn one way only: a single-successor junction turn); a corner of a street grid (two roads, no
 fork) is a bend, lane keeping. ``junction_turns=False`` gives the paper's fork-only truth.
 A turn's position is where the ego passes the start of
 the turn connector; a lane change's is where the ego's path crosses from the generator's ``from_lane`` into

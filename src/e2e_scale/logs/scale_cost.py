@@ -22,9 +22,9 @@ import pandas as pd
 #: stages whose work is spread over worker processes by session (``<stage>.workers``)
 PER_SESSION = ("generate", "validate", "label")
 
-#: issue #16's measurement on the 2-core machine before bounded memory (pose-dense demo worlds:
+#: the data stages holding whole tables in memory, on a 2-core machine (pose-dense demo worlds:
 #: ``profile=demo world.hours=H camera.stride=6000``): hours, stage, wall [s], peak RSS [GB]. CPU time
-#: was not recorded; :func:`documented_rows` takes 2 cores busy for the whole wall time (an upper bound).
+#: is not in it; :func:`documented_rows` takes 2 cores busy for the whole wall time (an upper bound).
 DOCUMENTED = (
     (10, "generate", 151, 1.1),
     (100, "generate", 245, 2.6),
@@ -42,7 +42,7 @@ DOCUMENTED = (
     (100, "make-splits", 18, 1.6),
     (400, "make-splits", 52, 5.6),
 )
-DOCUMENTED_SOURCE = "issue #16's measurement (10/100/400 h, 2 cores, before bounded memory; CPU = 2 x wall)"
+DOCUMENTED_SOURCE = "the whole-table data stages (10/100/400 h, 2 cores; CPU = 2 x wall)"
 
 
 #: ``benchmarks/scale.py`` tables of the bounded-memory data stages (10, 100 and 1,000 h, merged), shipped

@@ -110,7 +110,8 @@ class Perception(nn.Module):
         """images (B, C, 3, H, W) -> per-camera features (B, C, d).
 
         The batch is laid out as the encoder's weights are first: frames decoded as H x W x 3 and permuted
-        arrive channels-last in stride only, and a conv of mixed layouts ran the demo's step 1.4x slower."""
+        arrive channels-last in stride only, and a conv of mixed layouts is slower than either layout
+        (docs/benchmarks.md)."""
         b, c = images.shape[:2]
         x = images.flatten(0, 1).contiguous(memory_format=self.memory_format)
         f = self.project(self.encoder(x))

@@ -1,4 +1,4 @@
-"""The report's closed-loop diagnosis: why the models leave the road, measured (issue 17, section 3).
+"""The report's closed-loop diagnosis: why the models leave the road, from the closed-loop runs.
 
 One table per study (a row per driven run: where its failures left the road, how much of the true path's
 curvature its predicted path carries on the oracle's frames, its lateral error there), the lateral error

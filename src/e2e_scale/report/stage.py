@@ -95,7 +95,7 @@ class ReportReader(Reader):
 class Report(Stage):
     name = "report"
     help = "the study's report: every table and figure in the paper's order, report.md and report.html"
-    schema_version = 2  # 2: the report opens with the protocol table (#13.9)
+    schema_version = 2  # 2: the report opens with the protocol table
     volatile = True  # keyed by which artifacts of the study exist
     reader = ReportReader
 

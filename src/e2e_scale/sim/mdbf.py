@@ -47,8 +47,8 @@ def mdbf(distance_km: float, failures: int, confidence: float = 0.95) -> dict:
 
 
 def separation(small: dict, large: dict, factor: float = 3.0) -> dict:
-    """Does the larger run's MDBF reach ``factor`` x the smaller's with disjoint intervals? (issue 17's
-    test that closed loop separates rungs). ``small`` and ``large`` are :func:`mdbf` results; a run
+    """Does the larger run's MDBF reach ``factor`` x the smaller's with disjoint intervals? (the test
+    that closed loop separates rungs). ``small`` and ``large`` are :func:`mdbf` results; a run
     without failure counts with its lower bound (so the ratio is then itself a lower bound)."""
     big = large["estimate"] if large["estimate"] is not None else large["lower"]
     ref = small["estimate"] if small["estimate"] is not None else small["lower"]

@@ -196,7 +196,7 @@ class FitLaws(Stage):
     help = "fit the M1-M4 scaling laws and write the paper's tables and figures"
     inputs = (Input("evaluate", fan_in=True),)
     volatile = True  # keyed by which evaluate runs are finished
-    schema_version = 2  # 2: fitted at achieved hours, evaluate's replicates resampled, rungs table (#17, #13)
+    schema_version = 2  # 2: laws fitted at achieved hours with evaluate's replicates resampled; a rungs table
     reader = FitLawsReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:

@@ -301,10 +301,10 @@ class LabelReader(Reader):
 class Label(Stage):
     name = "label"
     help = "action labels (lane keep/change, turn) from vector maps"
-    # 2: the action mix with every fork a turn beside min_turn_deg's (#13.8); 3: ego states at
-    # state_rate_hz labelled (a `frame` column), junction and pocket turns, imputed lateral links, the
-    # map-topology and heading-check tables (#14); 4: corridor matching, decisions by margin and driven
-    # heading, labels.parquet's match_margin, reason_category and reason_value columns (#28)
+    # 4: ego states labelled at state_rate_hz (a `frame` column) by corridor matching, decided by margin and
+    # driven heading; every fork a turn (beside min_turn_deg's mix), junction and pocket turns, imputed
+    # lateral links; labels.parquet with match_margin, reason_category and reason_value; the map-topology
+    # and heading-check tables
     schema_version = 4
     inputs = (Input("validate"),)
     reader = LabelReader

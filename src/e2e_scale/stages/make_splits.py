@@ -351,7 +351,7 @@ class LadderReader(Reader):
 class MakeSplits(Stage):
     name = "make-splits"
     help = "cumulative, nested training splits in powers of two"
-    schema_version = 3  # 2: cluster ladder, nominal/achieved hours (#13.2, #13.7); 3: unknown ODD share (#14)
+    schema_version = 3  # 3: a ladder of nested cluster rungs, nominal and achieved hours, unknown ODD share
     inputs = (Input("split"),)
     reader = LadderReader
 

@@ -173,7 +173,7 @@ class ComputePlan(Stage):
     help = "sample-steps and GPU-hours of a ladder under three epoch schedules"
     reader = PlanReader
     optional = True
-    schema_version = 2  # 2: the data stages projected to plan.project_hours (data_projection.csv, #16)
+    schema_version = 2  # 2: plan.csv and data_projection.csv (the data stages at plan.project_hours)
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         p = section(cfg.plan)

@@ -406,7 +406,7 @@ class SplitReader(Reader):
 class Split(Stage):
     name = "split"
     help = "geofenced, ODD-balanced train/val/test split on H3 cells"
-    schema_version = 3  # 2: speed bins in the ODD objective (#13.7); 3: unknown ODD share per split (#14)
+    schema_version = 3  # 3: speed bins in the ODD objective, and each split's unknown ODD share
     inputs = (Input("validate"),)
     reader = SplitReader
 

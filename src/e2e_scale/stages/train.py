@@ -323,7 +323,8 @@ class Train(Stage):
         train = section(cfg.train, exclude=TRAIN_RUNTIME_KEYS)
         # auto: the probed fp32/bf16 of this machine, never "auto" (the probe is cached under the root)
         train["precision"] = resolve_precision(cfg)[0]
-        # no warm-up, no epoch floor (the paper's): the key runs had before the settings existed
+        # no warm-up, no epoch floor (the paper's schedule) leaves the keys out: such a run's key is the
+        # key of the same run without these settings
         for key in ("warmup_steps", "min_epochs"):
             if not train.get(key):
                 train.pop(key, None)

@@ -318,7 +318,7 @@ class ValidateReader(Reader):
 class Validate(Stage):
     name = "validate"
     help = "check a log folder against the data contract and quarantine defective sessions"
-    schema_version = 2  # 2: notes.parquet, state_rate_hz per session, frame/rate/lane-graph checks (#14)
+    schema_version = 2  # 2: notes.parquet, each session's state_rate_hz, frame/rate/lane-graph checks
     inputs = (
         Input("generate", when=_logsource.comes_from("generate")),
         Input("import", when=_logsource.comes_from("import")),  # format=<name> source=<dataset>

@@ -42,9 +42,8 @@ class Reference:
     stage_s: dict[str, float]  # wall seconds of each stage of the demo there [s]
 
 
-#: the demo (train.min_epochs=4, the encoder contiguous) on the 2-core "Intel(R) Xeon(R) Processor" with AMX,
-#: fp32 chosen, 2026-12-16: the quiet stages of a 13 min 52 s run (828 s of steps) whose data stages shared
-#: the cores with a test run, those from the quiet run before it (README)
+#: the demo (train.min_epochs=4, the encoder contiguous, fp32 chosen) on the reference machine, a 2-core
+#: "Intel(R) Xeon(R) Processor" with AMX: each stage's wall time on a quiet machine (docs/benchmarks.md)
 REFERENCE = Reference(
     cpu_model="Intel(R) Xeon(R) Processor",
     train_samples_per_s=175.3,

@@ -46,4 +46,4 @@ closed_loop:
 report:
   protocol_why:                # config key -> why the demo departs from the paper there (the Protocol table) [text]
     train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
-    train.min_epochs: "at the paper's 2 epochs the 8 h rung's 716 steps stalled on a straight-path plateau (seed 0: FDE 1.80 m against 1.31 m at 4 h); 4 epochs train it out"
+    train.min_epochs: "at the paper's 2 epochs the 8 h rung's scheduled steps are too few to leave a straight-path plateau reliably; 4 epochs train it out (docs/study.md)"
