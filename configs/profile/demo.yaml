@@ -49,4 +49,4 @@ report:
     ladder.min_hours: "a 1/16 h rung holds ~40 frames, too few to train a model that beats constant velocity; the ladder starts at the smallest rung that does (docs/study.md)"
     fit_laws.selection_fit_rungs: "a ladder of 7 rungs: the selection fits the first 5 and scores the last 2, the paper's 2 scored rungs (fit_laws.short_ladder)"
     train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
-    train.min_epochs: "at the paper's 2 epochs the 8 h rung's 716 steps stalled on a straight-path plateau (seed 0: FDE 1.80 m against 1.31 m at 4 h); 4 epochs train it out"
+    train.min_epochs: "at the paper's 2 epochs the 8 h rung's scheduled steps are too few to leave a straight-path plateau reliably; 4 epochs train it out (docs/study.md)"
