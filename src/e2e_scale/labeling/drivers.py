@@ -16,31 +16,56 @@ happen. Behaviours, each drawn at random per drive:
 - **straight drives through junctions** (no action) and **lane changes** near and inside them.
 
 Every drive has a smooth lateral wander (0.25 m, ~30 m correlation) and white position noise (5 cm).
-:func:`urban_intersection` builds a four-arm junction of two lanes each way (the layout of the CommonRoad,
-AV2 and nuScenes intersections: turn connectors overlapping in the junction box, neighbours on the arms).
+The maps, the places drivers turn, go straight or change lanes, and the path geometry are in
+:mod:`e2e_scale.labeling.routes` (:func:`urban_intersection` and the connector lists are importable from
+here too).
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 
 from e2e_scale.labeling import topology
-from e2e_scale.labeling.graph import LaneGraph, build_lane_graph
-from e2e_scale.labeling.params import LEFT, RIGHT, TURN
+from e2e_scale.labeling.graph import LaneGraph
+from e2e_scale.labeling.params import TURN
+from e2e_scale.labeling.routes import (
+    STEP_M,
+    arclen,
+    blend_onto,
+    isolated,
+    lane_change_lanes,
+    lanes_after,
+    lanes_before,
+    normals,
+    polyline,
+    resample,
+    route_turns,
+    smooth,
+    straight_connectors,
+    turn_connectors,
+    urban_intersection,
+)
+
+__all__ = [
+    "Drive",
+    "drives",
+    "lane_change_drive",
+    "lane_change_lanes",
+    "route_turns",
+    "straight_connectors",
+    "straight_drive",
+    "turn_connectors",
+    "turn_drive",
+    "urban_intersection",
+]
 
 RATE_HZ = 10.0  # state rate of a drive [Hz]
-STEP_M = 0.5  # spacing of a drive's path before timing [m]
 APPROACH_M = 60.0  # driven before the manoeuvre's lane, at most [m]
 EXIT_M = 60.0  # driven after it, at most [m]
-MIN_TURN_DEG = 35.0  # connectors turning more than this are the turns drivers take [deg]
-MAX_STRAIGHT_DEG = 10.0  # connectors turning less than this are the straight ways through [deg]
-LANE_W = 3.5  # lane width of the urban intersection [m]
 ENTRY_M = 4.0  # a drive starting this little way into a turn lane still turns there [m]
-ISOLATED_M = 15.0  # drivers cut or swing wide only where no other lane this close to a turn turns [m]
 WIDE_REACH_M = 10.0  # a wide turn drives on at most this far along the approach and exit lines [m]
 
 
@@ -57,164 +82,6 @@ class Drive:
     behaviours: tuple[str, ...] = ()
 
 
-# ------------------------------------------------------------------------------------------- the map
-
-
-def _arc(p0: np.ndarray, h0: float, p1: np.ndarray, h1: float, n: int = 30) -> np.ndarray:
-    """A cubic Bezier from ``p0`` heading ``h0`` to ``p1`` heading ``h1``."""
-    k = 0.55 * np.linalg.norm(p1 - p0)
-    c0 = p0 + k * np.array([np.cos(h0), np.sin(h0)])
-    c1 = p1 - k * np.array([np.cos(h1), np.sin(h1)])
-    u = np.linspace(0, 1, n)[:, None]
-    return (1 - u) ** 3 * p0 + 3 * (1 - u) ** 2 * u * c0 + 3 * (1 - u) * u**2 * c1 + u**3 * p1
-
-
-def _record(lid: str, center: np.ndarray, **links) -> dict:
-    d = np.gradient(center, axis=0)
-    n = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
-    rec = {"id": lid, "center": center, "left": center + 0.5 * LANE_W * n, "right": center - 0.5 * LANE_W * n}
-    for k in ("next", "prev", "left_adj", "right_adj"):
-        rec[k] = set(links.get(k, ()))
-    return rec
-
-
-def urban_intersection(box_m: float = 12.0, arm_m: float = 90.0) -> LaneGraph:
-    """Four arms (east, north, west, south) of two lanes each way meeting in a junction box ``2 box_m``
-    wide; from the right lane a right turn and a straight way, from the left lane a left turn and a
-    straight way; the arms' lanes are each other's neighbours."""
-    recs: dict[str, dict] = {}
-    for arm in range(4):
-        h_out = arm * np.pi / 2  # heading away from the centre
-        u = np.array([np.cos(h_out), np.sin(h_out)])
-        r = np.array([np.sin(h_out), -np.cos(h_out)])  # to the right, driving away
-        s = np.linspace(box_m, box_m + arm_m, 40)[:, None]
-        for k in (1, 2):  # 1: inner (left) lane, 2: outer (right) lane
-            off = (k - 0.5) * LANE_W
-            out = s * u + off * r
-            recs[f"o{arm}{k}"] = _record(f"o{arm}{k}", out)
-            recs[f"i{arm}{k}"] = _record(f"i{arm}{k}", (s * u - off * r)[::-1])
-        recs[f"o{arm}1"]["right_adj"].add(f"o{arm}2")
-        recs[f"o{arm}2"]["left_adj"].add(f"o{arm}1")
-        recs[f"i{arm}1"]["right_adj"].add(f"i{arm}2")
-        recs[f"i{arm}2"]["left_adj"].add(f"i{arm}1")
-    for arm in range(4):
-        h_in = arm * np.pi / 2 + np.pi  # heading of the incoming lanes
-        for k, moves in ((1, ((2, 1, "L"), (0, 1, "S"))), (2, ((0, 2, "R"), (0, 2, "S")))):
-            src = recs[f"i{arm}{k}"]
-            for turn, lane_to, name in moves:
-                if name == "L":
-                    to = (arm + 3) % 4  # left of the incoming heading
-                elif name == "R":
-                    to = (arm + 1) % 4
-                else:
-                    to = (arm + 2) % 4
-                dst = recs[f"o{to}{lane_to}"]
-                p0, p1 = src["center"][-1], dst["center"][0]
-                h1 = to * np.pi / 2
-                cid = f"c{arm}{k}{name}"
-                recs[cid] = _record(cid, _arc(p0, h_in, p1, h1), next={dst["id"]}, prev={src["id"]})
-                src["next"].add(cid)
-                dst["prev"].add(cid)
-                del turn
-    return build_lane_graph(list(recs.values()))
-
-
-# --------------------------------------------------------------------------------------- the routes
-
-
-def _straightest(g: LaneGraph, lanes: list[int]) -> int:
-    return min(lanes, key=lambda la: abs(topology.turn_angle(g, la, 1.0)))
-
-
-def _back(g: LaneGraph, lane: int, metres: float, rng: np.random.Generator) -> list[int]:
-    """Lanes driven before ``lane`` over ``metres`` (the straightest way in)."""
-    out, walked = [], 0.0
-    while walked < metres and g.predecessors[lane]:
-        lane = _straightest(g, g.predecessors[lane])
-        if lane in out:
-            break
-        out.insert(0, lane)
-        walked += g.lengths[lane]
-    return out
-
-
-def _forward(g: LaneGraph, lane: int, metres: float, rng: np.random.Generator) -> list[int]:
-    """Lanes driven after ``lane`` over ``metres`` (the straightest way on)."""
-    out, walked = [], 0.0
-    while walked < metres and g.successors[lane]:
-        lane = _straightest(g, g.successors[lane])
-        if lane in out:
-            break
-        out.append(lane)
-        walked += g.lengths[lane]
-    return out
-
-
-def turn_connectors(g: LaneGraph, min_deg: float = MIN_TURN_DEG, tangent_m: float = 1.0) -> list[tuple]:
-    """(approach lane, connector, angle) of every step the labeler calls a turn, turning > ``min_deg``."""
-    out = []
-    for c in range(len(g)):
-        a = topology.turn_angle(g, c, tangent_m)
-        if abs(a) <= min_deg or not g.successors[c]:
-            continue
-        for p in g.predecessors[c]:
-            if topology.turn_class(g, p, c, min_deg, tangent_m) in topology.TURN_CLASSES:
-                out.append((p, c, a))
-    return out
-
-
-def straight_connectors(g: LaneGraph, tangent_m: float = 1.0) -> list[tuple[int, int]]:
-    """(approach, connector) of straight ways through junctions: a fork's or crossing lane turning
-    less than :data:`MAX_STRAIGHT_DEG` (and no turn within the route's next lanes)."""
-    crossing = topology.crossing_lanes(g)
-    out = []
-    for c in range(len(g)):
-        if abs(topology.turn_angle(g, c, tangent_m)) >= MAX_STRAIGHT_DEG or not g.successors[c]:
-            continue
-        for p in g.predecessors[c]:
-            if topology.is_fork(g, p) or c in crossing:
-                out.append((p, c))
-    return out
-
-
-def _polyline(g: LaneGraph, lanes: list[int]) -> np.ndarray:
-    pts = np.concatenate([g.centers[lanes[0]], *(g.centers[la][1:] for la in lanes[1:])])
-    return _resample(pts, STEP_M)
-
-
-def _resample(pts: np.ndarray, step: float) -> np.ndarray:
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    keep = np.concatenate([[True], np.diff(s) > 1e-9])
-    pts, s = pts[keep], s[keep]
-    q = np.arange(0.0, s[-1] + 1e-9, step)
-    return np.column_stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])])
-
-
-def _arclen(pts: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-
-
-def _normals(pts: np.ndarray) -> np.ndarray:
-    d = np.gradient(pts, axis=0)
-    d /= np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
-    return np.column_stack([-d[:, 1], d[:, 0]])
-
-
-def _smoothstep(u: np.ndarray) -> np.ndarray:
-    u = np.clip(u, 0.0, 1.0)
-    return u * u * (3 - 2 * u)
-
-
-def _blend_onto(path: np.ndarray, s: np.ndarray, other: np.ndarray, s0: float, s1: float) -> np.ndarray:
-    """``path`` moved onto the polyline ``other`` between arc ``s0`` and ``s1`` (on it after ``s1``)."""
-    line = shapely.LineString(other)
-    pts = shapely.points(path)
-    proj = shapely.line_interpolate_point(line, shapely.line_locate_point(line, pts))
-    target = shapely.get_coordinates(proj)
-    w = _smoothstep((s - s0) / max(s1 - s0, 1e-9))[:, None]
-    return (1 - w) * path + w * target
-
-
 # ------------------------------------------------------------------------------------- the timing
 
 
@@ -223,7 +90,7 @@ def _timed(
 ) -> tuple[np.ndarray, np.ndarray]:
     """States at :data:`RATE_HZ` along ``path``: (t, arc) under the speed limit profile ``v_max`` with
     2 m/s^2 acceleration and 2.5 m/s^2 braking, stopping ``wait_s`` at arc ``stop_at``."""
-    s = _arclen(path)
+    s = arclen(path)
     v = v_max.copy()
     if stop_at is not None:
         k = int(np.searchsorted(s, stop_at))
@@ -248,8 +115,8 @@ def _states(
     path: np.ndarray, t: np.ndarray, arc: np.ndarray, rng: np.random.Generator
 ) -> tuple[np.ndarray, ...]:
     """(t, x, y, heading) of the states at ``arc`` along ``path``, with wander and noise."""
-    s = _arclen(path)
-    n = _normals(path)
+    s = arclen(path)
+    n = normals(path)
     k = max(int(30.0 / STEP_M), 1)
     wander = np.convolve(rng.normal(0, 1, len(s) + 2 * k), np.hanning(2 * k + 1), "same")[k:-k]
     wander *= 0.25 / max(wander.std(), 1e-9)
@@ -266,23 +133,6 @@ def _state_at(arc: np.ndarray, where: float) -> int:
     return int(min(np.searchsorted(arc, where), len(arc) - 1))
 
 
-def route_turns(g: LaneGraph, lanes: list[int], min_deg: float = 30.0) -> list[tuple[float, float]]:
-    """(arc of the turn lane's start along the route, angle) of every step the labeler's topology calls
-    a turn turning more than ``min_deg`` (the project's definition of a turn)."""
-    out, arc = [], float(g.lengths[lanes[0]])
-    first = lanes[0]
-    if abs(topology.turn_angle(g, first, 1.0)) > min_deg and any(
-        topology.turn_class(g, q, first, min_deg, 1.0) in topology.TURN_CLASSES for q in g.predecessors[first]
-    ):
-        out.append((0.0, topology.turn_angle(g, first, 1.0)))  # a drive starting where a turn lane does
-    for a, b in itertools.pairwise(lanes):
-        angle = topology.turn_angle(g, b, 1.0)
-        if abs(angle) > min_deg and topology.turn_class(g, a, b, min_deg, 1.0) in topology.TURN_CLASSES:
-            out.append((arc, angle))
-        arc += float(g.lengths[b])
-    return out
-
-
 def _events(turns: list[tuple[float, float]], t: np.ndarray, arc: np.ndarray) -> list[dict]:
     """The turns a (cropped) drive passes, or starts at most :data:`ENTRY_M` into."""
     return [
@@ -297,11 +147,11 @@ def _events(turns: list[tuple[float, float]], t: np.ndarray, arc: np.ndarray) ->
 
 def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.Generator) -> Drive:
     """A drive through the turn ``prev`` -> ``conn`` with behaviours drawn at random."""
-    before = [*_back(g, prev, APPROACH_M - g.lengths[prev], rng), prev]
+    before = [*lanes_before(g, prev, APPROACH_M - g.lengths[prev]), prev]
     exit_lane = g.successors[conn][0]
-    after = [exit_lane, *_forward(g, exit_lane, EXIT_M - g.lengths[exit_lane], rng)]
-    path = _polyline(g, [*before, conn, *after])
-    s = _arclen(path)
+    after = [exit_lane, *lanes_after(g, exit_lane, EXIT_M - g.lengths[exit_lane])]
+    path = polyline(g, [*before, conn, *after])
+    s = arclen(path)
     s0 = float(sum(g.lengths[i] for i in before))
     s1 = s0 + float(g.lengths[conn])
     behaviours = []
@@ -309,13 +159,13 @@ def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.
     nbs = [nb for nb in (g.left[exit_lane], g.right[exit_lane]) if nb is not None]
     if nbs and g.lengths[exit_lane] > 25 and rng.random() < 0.5:
         nb = nbs[int(rng.integers(len(nbs)))]
-        other = _polyline(g, [nb, *_forward(g, nb, EXIT_M, rng)])
+        other = polyline(g, [nb, *lanes_after(g, nb, EXIT_M)])
         end = s1 + rng.uniform(5, 15)
-        path = _blend_onto(path, s, other, s1 - 2.0, end)
+        path = blend_onto(path, s, other, s1 - 2.0, end)
         behaviours.append("adjacent_lane")
     # off the centre line at the apex (where the turn stands alone: no driver swings 4 m in a chicane)
     kind = rng.choice(["cut", "wide", "centre"], p=[0.4, 0.4, 0.2])
-    if not _isolated(g, before, conn, after):
+    if not isolated(g, before, conn, after):
         kind = "centre"
     if kind != "centre":
         radius = (s1 - s0) / max(np.radians(abs(angle)), 1e-6)
@@ -329,11 +179,11 @@ def turn_drive(g: LaneGraph, prev: int, conn: int, angle: float, rng: np.random.
         else:
             apex, half = 0.5 * (s0 + s1), 0.5 * (s1 - s0) + 3.0
             bump = np.cos(np.clip((s - apex) / half, -1, 1) * np.pi / 2) ** 2
-            path = path + (inside * amp * bump)[:, None] * _normals(path)
-            path = _smooth(path, 5)
+            path = path + (inside * amp * bump)[:, None] * normals(path)
+            path = smooth(path, 5)
         behaviours.append(f"{kind}_{amp:.1f}m")
     v_cruise, v_turn = rng.uniform(7, 12), rng.uniform(3.5, 6)
-    s = _arclen(path)
+    s = arclen(path)
     v = np.full(len(s), v_cruise)
     v[(s > s0 - 3) & (s < s1 + 3)] = v_turn
     stop = None
@@ -382,20 +232,7 @@ def _wide_turn(path: np.ndarray, s: np.ndarray, s0: float, s1: float, amp: float
     sweep = np.linspace(0.0, theta, max(int(abs(theta) * radius / STEP_M), 8))
     arc = centre + radius * np.column_stack([np.cos(start + sweep), np.sin(start + sweep)])
     del t1
-    return _resample(np.concatenate([path[s < s_t0], arc, path[s > s_t1]]), STEP_M), amp
-
-
-def _isolated(g: LaneGraph, before: list[int], conn: int, after: list[int]) -> bool:
-    """Whether no other lane within :data:`ISOLATED_M` of the connector's ends turns."""
-    for side in (before[::-1], after):
-        walked = 0.0
-        for lane in side:
-            if walked > ISOLATED_M:
-                break
-            if lane != conn and abs(topology.turn_angle(g, lane, 1.0)) > topology.JUNCTION_TURN_DEG:
-                return False
-            walked += float(g.lengths[lane])
-    return True
+    return resample(np.concatenate([path[s < s_t0], arc, path[s > s_t1]]), STEP_M), amp
 
 
 def _short(t: np.ndarray, arc: np.ndarray, event_arc: float, rng: np.random.Generator) -> tuple:
@@ -412,19 +249,11 @@ def _short(t: np.ndarray, arc: np.ndarray, event_arc: float, rng: np.random.Gene
     return t[keep], arc[keep]
 
 
-def _smooth(path: np.ndarray, k: int) -> np.ndarray:
-    if len(path) < 2 * k + 1:
-        return path
-    w = np.ones(2 * k + 1) / (2 * k + 1)
-    pad = np.concatenate([np.repeat(path[:1], k, 0), path, np.repeat(path[-1:], k, 0)])
-    return np.column_stack([np.convolve(pad[:, i], w, "valid") for i in (0, 1)])
-
-
 def straight_drive(g: LaneGraph, prev: int, conn: int, rng: np.random.Generator) -> Drive:
     """A drive straight through the junction at ``conn`` (sometimes waiting at the stop line)."""
-    before = [*_back(g, prev, APPROACH_M - g.lengths[prev], rng), prev]
-    after = _forward(g, conn, EXIT_M, rng)
-    path = _polyline(g, [*before, conn, *after])
+    before = [*lanes_before(g, prev, APPROACH_M - g.lengths[prev]), prev]
+    after = lanes_after(g, conn, EXIT_M)
+    path = polyline(g, [*before, conn, *after])
     s0 = float(sum(g.lengths[i] for i in before))
     behaviours = []
     v = np.full(len(path), rng.uniform(7, 13))
@@ -441,35 +270,25 @@ def straight_drive(g: LaneGraph, prev: int, conn: int, rng: np.random.Generator)
     return Drive("turn" if events else "straight", t - t[0], x, y, h, events, tuple(behaviours))
 
 
-def lane_change_lanes(g: LaneGraph, min_m: float = 40.0) -> list[tuple[int, int, str]]:
-    """(lane, neighbour, side) where a lane change of ``min_m`` fits on the lane."""
-    out = []
-    for i in range(len(g)):
-        for side, nb in ((LEFT, g.left[i]), (RIGHT, g.right[i])):
-            if nb is not None and g.lengths[i] >= min_m and g.lengths[nb] >= min_m:
-                out.append((i, nb, side))
-    return out
-
-
 def lane_change_drive(g: LaneGraph, lane: int, nb: int, side: str, rng: np.random.Generator) -> Drive:
     """A lane change from ``lane`` onto its neighbour ``nb`` over 25-40 m of the lane."""
-    before = _back(g, lane, APPROACH_M * rng.uniform(0.3, 1.0), rng)
-    path = _polyline(g, [*before, lane])
-    onward = _forward(g, nb, EXIT_M * rng.uniform(0.3, 1.0), rng)
+    before = lanes_before(g, lane, APPROACH_M * rng.uniform(0.3, 1.0))
+    path = polyline(g, [*before, lane])
+    onward = lanes_after(g, nb, EXIT_M * rng.uniform(0.3, 1.0))
     turning = [abs(topology.turn_angle(g, la, 1.0)) > topology.JUNCTION_TURN_DEG for la in onward]
     onward = onward[: turning.index(True)] if any(turning) else onward
-    other = _polyline(g, [nb, *onward])
-    s = _arclen(path)
+    other = polyline(g, [nb, *onward])
+    s = arclen(path)
     s_lane = float(sum(g.lengths[i] for i in before))
     span = min(rng.uniform(25, 40), 0.8 * g.lengths[lane])
     a = s_lane + rng.uniform(0.05, 0.95) * (g.lengths[lane] - span)
-    blended = _blend_onto(path, s, other, a, a + span)
+    blended = blend_onto(path, s, other, a, a + span)
     # the rest of the drive on the neighbour's lanes beyond the lane's end
     tail = other[
-        shapely.line_locate_point(shapely.LineString(other), shapely.points(blended[-1])) < _arclen(other)
+        shapely.line_locate_point(shapely.LineString(other), shapely.points(blended[-1])) < arclen(other)
     ]
     path = np.concatenate([blended, tail[1:]])
-    path = _resample(path, STEP_M)
+    path = resample(path, STEP_M)
     v = np.full(len(path), rng.uniform(7, 13))
     t, arc = _timed(path, v, None, 0.0, rng)
     t, x, y, h = _states(path, t, arc, rng)
