@@ -24,12 +24,14 @@ def _pts(xy: np.ndarray) -> list[dict]:
     return [{"x": float(x), "y": float(y), "z": 0.0} for x, y in xy + CITY_START]
 
 
-def _lane(lane_id: int, center: np.ndarray, kind: str = "VEHICLE", **links) -> dict:
+def _lane(
+    lane_id: int, center: np.ndarray, kind: str = "VEHICLE", intersection: bool = False, **links
+) -> dict:
     d = np.gradient(center, axis=0)
     normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
     return {
         "id": lane_id,
-        "is_intersection": False,
+        "is_intersection": intersection,
         "lane_type": kind,
         "left_lane_boundary": _pts(center + 1.75 * normal),
         "right_lane_boundary": _pts(center - 1.75 * normal),
@@ -46,7 +48,9 @@ def _line(p0: tuple[float, float], p1: tuple[float, float], n: int = 12) -> np.n
     return np.column_stack([np.linspace(p0[0], p1[0], n), np.linspace(p0[1], p1[1], n)])
 
 
-def write_map(folder: Path, log_id: str) -> None:
+def write_map(folder: Path, log_id: str, junction: bool = False) -> None:
+    """The log's vector map crop; with ``junction``, a four-arm junction beside it too
+    (:func:`junction_segments`)."""
     arc = np.column_stack(
         [100 + 20 * np.cos(np.linspace(np.pi / 2, 0, 12)), -20 + 20 * np.sin(np.linspace(np.pi / 2, 0, 12))]
     )
@@ -59,15 +63,49 @@ def write_map(folder: Path, log_id: str) -> None:
         _lane(300, _line((0, -3.5), (100, -3.5)), successors=[999]),  # parallel, unlinked; 999 not here
         _lane(400, _line((0, -6.5), (100, -6.5)), kind="BIKE"),
     ]
+    areas = {"1": {"id": 1, "area_boundary": _pts(np.array([[-5, -9], [205, -9], [205, 6], [-5, 6]]))}}
+    if junction:
+        lanes += junction_segments()
+        lo, hi = JUNCTION_AT - JUNCTION_REACH, JUNCTION_AT + JUNCTION_REACH
+        square = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        areas["2"] = {"id": 2, "area_boundary": _pts(square)}
     data = {
         "lane_segments": {str(lane["id"]): lane for lane in lanes},
-        "drivable_areas": {
-            "1": {"id": 1, "area_boundary": _pts(np.array([[-5, -9], [205, -9], [205, 6], [-5, 6]]))}
-        },
+        "drivable_areas": areas,
         "pedestrian_crossings": {},
     }
     folder.mkdir(parents=True, exist_ok=True)
     (folder / f"log_map_archive_{log_id}____PIT_city_77093.json").write_text(json.dumps(data))
+
+
+JUNCTION_AT = np.array([400.0, 250.0])  # the junction's centre in the fixture's frame [m]
+JUNCTION_BOX_M = 10.0  # the junction box's half-width: Pittsburgh's tight urban corners [m]
+JUNCTION_REACH = JUNCTION_BOX_M + 90.0 + 5.0  # the drivable area's half-width [m]
+
+
+def junction_segments(first_id: int = 5000) -> list[dict]:
+    """A four-arm junction of two lanes each way (tests/_junction_geometry.py) as AV2 lane segments: the
+    arms cut into 45 m segments, the turns and straight ways across the box flagged ``is_intersection``,
+    neighbours by id, the inner lanes' left neighbour their oncoming lane (as AV2 links them)."""
+    from _junction_geometry import four_arm
+
+    lanes = four_arm(tuple(JUNCTION_AT), JUNCTION_BOX_M, 90.0, pieces=2)
+    ids = {lane.id: first_id + i for i, lane in enumerate(lanes)}
+    out = []
+    for lane in lanes:
+        left = lane.left or lane.oncoming
+        out.append(
+            _lane(
+                ids[lane.id],
+                lane.center,
+                intersection=lane.connector,
+                successors=[ids[n] for n in lane.next],
+                predecessors=[ids[p] for p in lane.prev],
+                left=None if left is None else ids[left],
+                right=None if lane.right is None else ids[lane.right],
+            )
+        )
+    return out
 
 
 def _quat(m: np.ndarray) -> list[float]:
@@ -75,7 +113,7 @@ def _quat(m: np.ndarray) -> list[float]:
     return [w, x, y, z]
 
 
-def write_log(split: Path, log_id: str, cameras: bool) -> Path:
+def write_log(split: Path, log_id: str, cameras: bool, junction: bool = False) -> Path:
     log = split / log_id
     log.mkdir(parents=True)
     t = np.arange(0, SECONDS + 1e-9, 1 / POSE_HZ)
@@ -93,7 +131,7 @@ def write_log(split: Path, log_id: str, cameras: bool) -> Path:
             "tz_m": 0.0,
         }
     ).to_feather(log / "city_SE3_egovehicle.feather")
-    write_map(log / "map", log_id)
+    write_map(log / "map", log_id, junction)
     if not cameras:
         return log
     (log / "calibration").mkdir()

@@ -40,7 +40,39 @@ def _drive(path: np.ndarray, speed: float, seconds: float | None = None) -> tupl
     return xy, np.arctan2(d[:, 1], d[:, 0])
 
 
-def write_scenario(path: Path) -> None:
+JUNCTION_AT = (400.0, 300.0)  # the junction's centre in the scenario's frame [m]
+JUNCTION_BOX_M = 12.0  # the junction box's half-width [m]
+
+
+def junction_lanelets(first_id: int = 1000) -> list:
+    """A four-arm junction of two lanes each way (tests/_junction_geometry.py) as CommonRoad lanelets: the
+    arms cut into two lanelets each, the turns and straight ways across the box as intersection lanelets,
+    same-direction neighbours adjacent with ``adjacent_*_same_direction`` true, each inner lanelet's
+    oncoming one adjacent on its left with it false (as CommonRoad's urban scenarios link them)."""
+    from commonroad.scenario.lanelet import Lanelet, LaneletType
+
+    from _junction_geometry import bounds, four_arm
+
+    lanes = four_arm(JUNCTION_AT, JUNCTION_BOX_M, 90.0, pieces=2)
+    ids = {lane.id: first_id + i for i, lane in enumerate(lanes)}
+    out = []
+    for lane in lanes:
+        left, right = bounds(lane.center)
+        refs: dict = {"successor": [ids[n] for n in lane.next], "predecessor": [ids[p] for p in lane.prev]}
+        if lane.left is not None:
+            refs.update(adjacent_left=ids[lane.left], adjacent_left_same_direction=True)
+        elif lane.oncoming is not None:
+            refs.update(adjacent_left=ids[lane.oncoming], adjacent_left_same_direction=False)
+        if lane.right is not None:
+            refs.update(adjacent_right=ids[lane.right], adjacent_right_same_direction=True)
+        kind = {LaneletType.INTERSECTION} if lane.connector else {LaneletType.URBAN}
+        out.append(Lanelet(left, lane.center, right, ids[lane.id], lanelet_type=kind, **refs))
+    return out
+
+
+def write_scenario(path: Path, junction: bool = False) -> None:
+    """The scenario at ``path``; with ``junction``, its network holds a four-arm junction too
+    (:func:`junction_lanelets`)."""
     from commonroad.common.common_scenario import Location, ScenarioID
     from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
     from commonroad.prediction.prediction import TrajectoryPrediction
@@ -74,6 +106,9 @@ def write_scenario(path: Path) -> None:
         left, right = _bounds(c)
         kind = {LaneletType.SIDEWALK} if lid == 7 else {LaneletType.URBAN}
         sc.add_objects(Lanelet(left, c, right, lid, lanelet_type=kind, **refs[lid]))
+    if junction:
+        for lanelet in junction_lanelets():
+            sc.add_objects(lanelet)
     sc.lanelet_network.location = Location(gps_latitude=ORIGIN[0], gps_longitude=ORIGIN[1])
     shape = RectObstacleShape(width=1.8, length=4.5)
     turn = np.concatenate([centers[1], centers[3][1:], centers[6][1:]])

@@ -126,6 +126,28 @@ class _Map:
         }
         self._add(token, poly, [path], True, None, None, links)
 
+    def turn(self, token: str, p0, h0: float, p1, **links) -> None:
+        """A connector turning 90 degrees from p0 (heading h0) to p1 as nuScenes draws them: an arc of 45
+        degrees, a straight piece, an arc of 45 degrees (shape LSL or RSR, one radius)."""
+        p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+        left = float(np.dot(p1 - p0, [-np.sin(h0), np.cos(h0)])) > 0
+        reach = float(np.linalg.norm(p1 - p0)) / np.sqrt(2.0)  # along and across the approach [m]
+        radius, straight = 0.6 * reach, 0.4 * reach * np.sqrt(2.0)
+        h1 = h0 + (np.pi / 2 if left else -np.pi / 2)
+        path = {
+            "start_pose": [*p0.tolist(), float(h0)],
+            "end_pose": [*p1.tolist(), float(np.arctan2(np.sin(h1), np.cos(h1)))],
+            "shape": "LSL" if left else "RSR",
+            "radius": radius,
+            "segment_length": [np.pi / 4 * radius, straight, np.pi / 4 * radius],
+        }
+        from e2e_scale.importers.nuscenes_map import discretize_lane
+
+        c = discretize_lane([path], 1.0)[:, :2]
+        d = np.gradient(c, axis=0)
+        n = np.column_stack([-d[:, 1], d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None] * 1.75
+        self._add(token, np.vstack([c + n, (c - n)[::-1]]), [path], True, None, None, links)
+
     def _add(self, token, poly, paths, connector, left, right, links) -> None:
         rec = {"token": token, "polygon_token": self.polygon(token, poly)}
         if not connector:
@@ -168,10 +190,43 @@ def road_y(k: int) -> float:
     return ROAD_Y + ROAD_GAP * k
 
 
-def write_map(path: Path, roads: int, extra_lanes: int = 0) -> None:
+JUNCTION_AT = (1200.0, 1400.0)  # the junction's centre in Boston's global frame [m]
+JUNCTION_BOX_M = 14.0  # the junction box's half-width: Boston Seaport's wide crossings [m]
+
+
+def junction(m: _Map) -> None:
+    """A four-arm junction of two lanes each way (tests/_junction_geometry.py) as the expansion draws one:
+    the arms' lanes with their dividers shared between the two lanes of a direction and, reversed, with
+    the oncoming inner lane; the turns and straight ways across the box as lane connectors (arcline
+    paths), linked in the connectivity layer."""
+    from _junction_geometry import four_arm
+
+    lanes = {lane.id: lane for lane in four_arm(JUNCTION_AT, JUNCTION_BOX_M, 90.0)}
+    tok = {lid: f"junction-{lid}" for lid in lanes}
+
+    def links(lane) -> dict:
+        return {"incoming": [tok[p] for p in lane.prev], "outgoing": [tok[n] for n in lane.next]}
+
+    for arm in range(4):  # inner lanes first: the outer ones and the oncoming one share their dividers
+        i1, o1, i2, o2 = (lanes[f"{d}{arm}{k}p0"] for d, k in (("i", 1), ("o", 1), ("i", 2), ("o", 2)))
+        m.straight(tok[i1.id], i1.p0, i1.p1, **links(i1))
+        m.straight(tok[o1.id], o1.p0, o1.p1, left=m.divider(tok[i1.id], "left")[::-1], **links(o1))
+        m.straight(tok[i2.id], i2.p0, i2.p1, left=m.divider(tok[i1.id], "right"), **links(i2))
+        m.straight(tok[o2.id], o2.p0, o2.p1, left=m.divider(tok[o1.id], "right"), **links(o2))
+    for lane in lanes.values():
+        if lane.turn == "S":
+            m.straight(tok[lane.id], lane.p0, lane.p1, connector=True, **links(lane))
+        elif lane.turn:
+            m.turn(tok[lane.id], lane.p0, lane.h0, lane.p1, **links(lane))
+
+
+def write_map(path: Path, roads: int, extra_lanes: int = 0, with_junction: bool = False) -> None:
     """Boston's map expansion: ``roads`` roads east, 300 m apart, each lane a / connector c / lane b, and
-    ``extra_lanes`` more of those triples north of each road (a real crop's density, for the benchmark)."""
+    ``extra_lanes`` more of those triples north of each road (a real crop's density, for the benchmark);
+    ``with_junction``: a four-arm junction too (:func:`junction`)."""
     m = _Map()
+    if with_junction:
+        junction(m)
     for k in range(roads):
         y = road_y(k)
         for j in range(extra_lanes):
@@ -210,6 +265,7 @@ def write_dataset(
     roads: int | None = None,
     annotations: int = 0,
     full_rig: bool = False,
+    junction: bool = False,
 ) -> Path:
     """The dataset under ``root`` (the dataroot): ``scenes`` Boston scenes, plus one in singapore-onenorth
     (no map expansion) with ``singapore``; ``extra_lanes``: see :func:`write_map`; ``roads``: scene k drives
@@ -217,7 +273,7 @@ def write_dataset(
     objects tracked through each scene, a box in every sample (nuScenes: ~35 a key frame, 1.4 M boxes over
     40 k key frames), which an import never reads; ``full_rig``: sample_data and ego poses of the rest of the
     rig too (three rear cameras, five radars: a real scene's ~3,100 rows against 1,120), without their
-    blobs, which an import never opens."""
+    blobs, which an import never opens; ``junction``: Boston's map holds a four-arm junction too."""
     roads = roads or scenes
     t: dict[str, list] = {
         k: []
@@ -297,7 +353,7 @@ def write_dataset(
                 }
             )
     if scenes:
-        write_map(root / "maps" / "expansion" / "boston-seaport.json", roads, extra_lanes)
+        write_map(root / "maps" / "expansion" / "boston-seaport.json", roads, extra_lanes, junction)
     if annotations:
         t["category"].append({"token": "category-car", "name": "vehicle.car", "description": "a car"})
     for n, (location, k) in enumerate(places):
