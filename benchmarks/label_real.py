@@ -1,21 +1,27 @@
 """Labels where real drivers turn (issue #28): recall and precision per action on driver-model drives.
 
 Drives of :mod:`e2e_scale.labeling.drivers` on the Karlsruhe Lanelet2 map
-(../shared/data/lanelet2/mapping_example.osm) and on the four-arm junction of two lanes each way: corner
-cutting and wide turns 3-4 m off the connector at its apex, turns into the lane beside the mapped one,
-2-4 s waits at the stop line, 4-8 s (15-40 m) tracks, straight drives through the junctions and lane
-changes near them, each with its ground truth. Printed per map and seed: per action the share of true
+(../shared/data/lanelet2/mapping_example.osm), on the four-arm junction of two lanes each way
+(``drivers.urban_intersection``) and on the AV2, nuScenes and CommonRoad fixture maps with a four-arm
+junction in each dataset's own layout (tests/_junction_maps.py: written by the tests' fixture writers,
+imported with each format's ``convert``, read back by the labeler's map reader): corner cutting and wide
+turns 3-4 m off the connector at its apex, turns into the lane beside the mapped one, 2-4 s waits at the
+stop line, 4-8 s (15-40 m) tracks, straight drives through the junctions and lane changes near them, each
+with its ground truth. Printed per map and seed, and per map over the seeds: per action the share of true
 actions found (turns within 10 deg of the true angle, lane changes to the right side) and the share of
-voted actions that are true, the share of straight drives given a turn, the labelled share of the states
-with the horizon's future, the unlabelled states' reason categories, and per behaviour the turns missed.
+voted actions that are true; of the true turns given a voted turn in place, the share with the right side
+and the share within 10 deg; the share of straight drives given a turn, the labelled share of the states
+with the horizon's future, and per behaviour the turns missed.
 Targets: >= 95 % of turns and lane changes found, <= 1 % of straight drives with a turn, >= 90 % labelled.
 
-    .venv/bin/python benchmarks/label_real.py [--drives N] [--seeds 1 2 3]
+    .venv/bin/python benchmarks/label_real.py [--drives N] [--seeds 1 2 3] [--maps av2 nuscenes ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -28,9 +34,11 @@ from e2e_scale.labeling.params import LEFT, RIGHT, TURN, LabelParams
 
 REPO = Path(__file__).resolve().parents[1]
 OSM = REPO.parent / "shared" / "data" / "lanelet2" / "mapping_example.osm"
+sys.path.insert(0, str(REPO / "tests"))  # the fixtures' writers
+MAPS = ("karlsruhe", "four-arm", "av2", "nuscenes", "commonroad")
 
 
-def report(name: str, rows: pd.DataFrame, seconds: float) -> dict:
+def report(name: str, rows: pd.DataFrame, seconds: float | None = None) -> dict:
     s = drive_check.summary(rows)
     found = sum(rows[f"found_{a}"].sum() for a in (TURN, LEFT, RIGHT))
     true = sum(rows[f"true_{a}"].sum() for a in (TURN, LEFT, RIGHT))
@@ -39,41 +47,78 @@ def report(name: str, rows: pd.DataFrame, seconds: float) -> dict:
         f"{a}: recall {s[f'recall_{a}']:.1%} precision {s[f'precision_{a}']:.1%} ({s[f'true_{a}']} true)"
         for a in (TURN, LEFT, RIGHT)
     )
-    print(f"{name}: {len(rows)} drives in {seconds:.1f} s | {per}")
+    took = "" if seconds is None else f" in {seconds:.1f} s"
+    print(f"{name}: {len(rows)} drives{took} | {per}")
     print(
-        f"    turns and lane changes found {s['recall_actions']:.1%}; straight drives with a turn "
-        f"{s['false_turn_rate']:.1%} of {s['straight_drives']}; labelled share of states with 3 s of "
-        f"future {s['labelled_share']:.1%}"
+        f"    turns and lane changes found {s['recall_actions']:.1%}; of {s['turns_placed']} turns given a "
+        f"turn in place: right side {s['turn_side_ok']:.1%}, within 10 deg {s['turn_angle_ok']:.1%}; "
+        f"straight drives with a turn {s['false_turn_rate']:.1%} of {s['straight_drives']}; labelled share of states "
+        f"with 3 s of future {s['labelled_share']:.1%}"
     )
     missed = rows[rows["true_turn"] > rows["found_turn"]]
     if len(missed):
         kinds = missed["behaviours"].str.replace(r"_[0-9.]+[ms]", "", regex=True).value_counts()
-        print(f"    turns missed by behaviour: {dict(kinds)}")
+        kinds = {k: int(v) for k, v in kinds.items()}
+        print(f"    turns missed by behaviour: {kinds}")
     return s
+
+
+def lane_graphs(names: list[str], folder: Path) -> dict:
+    """The maps' lane graphs (a fixture map imported under ``folder``)."""
+    from _junction_maps import lane_graph
+
+    out = {}
+    for name in names:
+        if name == "four-arm":
+            out[name] = drivers.urban_intersection()
+        elif name == "karlsruhe":
+            if OSM.is_file():
+                out[name] = lane_graph_from_vector_map(lanelet2.vector_map(OSM)[0])
+            else:
+                print(f"karlsruhe: {OSM} absent, skipped")
+        else:
+            out[name] = lane_graph(name, folder / name)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drives", type=int, default=300, help="drives per map and seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS)
     args = ap.parse_args()
     p = LabelParams()
-    maps = {"four-arm junction": drivers.urban_intersection()}
-    if OSM.is_file():
-        maps["lanelet2 Karlsruhe"] = lane_graph_from_vector_map(lanelet2.vector_map(OSM)[0])
-    else:
-        print(f"lanelet2: {OSM} absent, skipped")
-    totals = []
+    with tempfile.TemporaryDirectory() as tmp:
+        maps = lane_graphs(args.maps, Path(tmp))
+    totals = {}
     for name, g in maps.items():
+        pooled = []
         for seed in args.seeds:
             drives = drivers.drives(g, args.drives, seed=seed)
             t0 = time.perf_counter()
             rows = drive_check.check_drives(g, drives, p)
-            totals.append(report(f"{name}, seed {seed}", rows, time.perf_counter() - t0))
-    worst = {k: float(np.nanmin([t[k] for t in totals])) for k in ("recall_actions", "labelled_share")}
-    worst["false_turn_rate"] = float(np.nanmax([t["false_turn_rate"] for t in totals]))
+            report(f"{name}, seed {seed}", rows, time.perf_counter() - t0)
+            pooled.append(rows)
+        totals[name] = report(f"{name}, seeds {args.seeds[0]}-{args.seeds[-1]}", pd.concat(pooled))
     print(
-        f"worst over maps and seeds: found {worst['recall_actions']:.1%} (target >= 95 %), straight drives "
+        "per map over the seeds (targets: found >= 95 %, straight drives with a turn <= 1 %, "
+        "labelled >= 90 %):"
+    )
+    for name, s in totals.items():
+        ok = s["recall_actions"] >= 0.95 and not s["false_turn_rate"] > 0.01 and s["labelled_share"] >= 0.90
+        print(
+            f"    {name:<11} found {s['recall_actions']:6.1%}  turns {s['recall_turn']:6.1%} (precision "
+            f"{s['precision_turn']:6.1%}, side {s['turn_side_ok']:6.1%}, angle {s['turn_angle_ok']:6.1%})  "
+            f"lane changes L {s['recall_lane_change_left']:6.1%} R {s['recall_lane_change_right']:6.1%}  "
+            f"straight with a turn {s['false_turn_rate']:5.1%}  labelled {s['labelled_share']:6.1%}  "
+            f"{'meets the targets' if ok else 'MISSES a target'}"
+        )
+    worst = {
+        k: float(np.nanmin([t[k] for t in totals.values()])) for k in ("recall_actions", "labelled_share")
+    }
+    worst["false_turn_rate"] = float(np.nanmax([t["false_turn_rate"] for t in totals.values()]))
+    print(
+        f"worst over maps: found {worst['recall_actions']:.1%} (target >= 95 %), straight drives "
         f"with a turn {worst['false_turn_rate']:.1%} (<= 1 %), labelled {worst['labelled_share']:.1%} "
         "(>= 90 %)"
     )

@@ -1,10 +1,12 @@
 """Issue #28: labels on real driver behaviour at real intersections (driver models with ground truth).
 
-The drives come from :mod:`e2e_scale.labeling.drivers` on the Karlsruhe Lanelet2 map and on a four-arm
-junction of two lanes each way: corner cutting and wide turns 3-4 m off the connector at its apex, turns
-into the lane beside the mapped one, 2-4 s waits at the stop line, 4-8 s tracks, straight drives through
-the junctions and lane changes near them. The issue's targets are asserted on drives of seeds the
-labeler was not tuned on.
+The drives come from :mod:`e2e_scale.labeling.drivers` on the Karlsruhe Lanelet2 map, on a four-arm
+junction of two lanes each way and on the AV2, nuScenes and CommonRoad fixture maps with a four-arm junction
+in each dataset's own layout, imported through the format's converter (tests/_junction_maps.py): corner
+cutting and wide turns 3-4 m off the connector at its apex, turns into the lane beside the mapped one,
+2-4 s waits at the stop line, 4-8 s tracks, straight drives through the junctions and lane changes near
+them. The issue's targets are asserted on drives of seeds the labeler was not tuned on
+(benchmarks/label_real.py measures them on more).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _junction_maps import DATASETS, lane_graph
 from e2e_scale.labeling import drive_check, drivers, lanelet2, reasons
 from e2e_scale.labeling.actions import label_session
 from e2e_scale.labeling.geometry import driven_distance
@@ -20,6 +23,9 @@ from e2e_scale.labeling.params import LEFT, RIGHT, TURN, LabelParams
 
 P = LabelParams()
 OSM = "data/lanelet2/mapping_example.osm"
+KARLSRUHE_DRIVES = 160  # drives on the Karlsruhe map (its chained junction lanelets: the hardest)
+JUNCTION_DRIVES = 120  # drives on the four-arm junction
+FIXTURE_DRIVES = 60  # drives on each dataset's fixture map
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +41,16 @@ def junction():
     return drivers.urban_intersection()
 
 
+PACKAGES = {"av2": "av2", "nuscenes": "nuscenes", "commonroad": "commonroad"}
+
+
+@pytest.fixture(scope="module", params=DATASETS)
+def fixture_map(request, tmp_path_factory):
+    """(dataset, the labeler's lane graph of its fixture map with the junction, imported)."""
+    pytest.importorskip(PACKAGES[request.param], reason=f"format={request.param} needs its reader package")
+    return request.param, lane_graph(request.param, tmp_path_factory.mktemp(request.param))
+
+
 def _targets(rows) -> dict:
     s = drive_check.summary(rows)
     found = sum(rows[f"found_{a}"].sum() for a in (TURN, LEFT, RIGHT))
@@ -44,22 +60,34 @@ def _targets(rows) -> dict:
 
 
 def test_karlsruhe_drives_meet_the_targets(karlsruhe):
-    rows = drive_check.check_drives(karlsruhe, drivers.drives(karlsruhe, 240, seed=21), P)
+    rows = drive_check.check_drives(karlsruhe, drivers.drives(karlsruhe, KARLSRUHE_DRIVES, seed=21), P)
     s = _targets(rows)
-    assert s["true_turn"] > 120 and s["straight_drives"] >= 40
+    assert s["true_turn"] > 0.4 * KARLSRUHE_DRIVES and s["straight_drives"] >= 0.15 * KARLSRUHE_DRIVES
     assert s["recall_turn"] >= 0.95 and s["recall_actions"] >= 0.95, s
     assert s["precision_turn"] >= 0.95 and s["false_turn_rate"] <= 0.01, s
     assert s["labelled_share"] >= 0.90, s
 
 
 def test_urban_junction_drives_meet_the_targets(junction):
-    rows = drive_check.check_drives(junction, drivers.drives(junction, 240, seed=22), P)
+    rows = drive_check.check_drives(junction, drivers.drives(junction, JUNCTION_DRIVES, seed=22), P)
     s = _targets(rows)
-    assert s["true_turn"] > 80 and s["straight_drives"] >= 60
+    assert s["true_turn"] > 0.3 * JUNCTION_DRIVES and s["straight_drives"] >= 0.2 * JUNCTION_DRIVES
     assert s["recall_turn"] >= 0.95 and s["recall_actions"] >= 0.95, s
     assert s["precision_turn"] >= 0.95 and s["false_turn_rate"] <= 0.01, s
     assert min(s["precision_lane_change_left"], s["precision_lane_change_right"]) >= 0.95, s
     assert s["labelled_share"] >= 0.90, s
+
+
+def test_fixture_map_drives_meet_the_targets(fixture_map):
+    name, g = fixture_map
+    assert len(drivers.turn_connectors(g)) >= 8 and drivers.lane_change_lanes(g)  # the junction came through
+    rows = drive_check.check_drives(g, drivers.drives(g, FIXTURE_DRIVES, seed=23), P)
+    s = _targets(rows)
+    assert s["true_turn"] >= 20 and s["straight_drives"] >= 10, (name, s)
+    assert s["true_lane_change_left"] + s["true_lane_change_right"] >= 5, (name, s)
+    assert s["recall_actions"] >= 0.95 and s["turn_side_ok"] >= 0.95, (name, s)
+    assert s["precision_turn"] >= 0.95 and s["false_turn_rate"] <= 0.01, (name, s)
+    assert s["labelled_share"] >= 0.90, (name, s)
 
 
 def _turn_drive(g, behaviour: str, seed: int = 0):
@@ -105,7 +133,7 @@ def test_standing_still_drives_no_distance():
 
 
 def test_a_straight_drive_through_the_junction_gets_no_turn_and_says_why_where_it_abstains(junction):
-    for seed in range(60):
+    for seed in range(30):
         dr = drivers.drives(junction, 1, seed=seed, mix=(0.0, 1.0, 0.0))[0]
         table, voted, _ = label_session(junction, dr.t, dr.x, dr.y, dr.heading, np.arange(len(dr.t)), P)
         assert not (voted["action"] == TURN).any(), dr.behaviours

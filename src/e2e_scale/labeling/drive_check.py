@@ -2,8 +2,9 @@
 
 Per action: the share of true turns and lane changes found (a voted action of the same type within
 ``position_tol_m`` of the true place, a turn within ``angle_tol_deg`` of the true angle, a lane change
-to the same side) and the share of voted actions that are true; the share of straight drives given a
-turn anywhere; and the labelled share of the states that have the horizon's future.
+to the same side) and the share of voted actions that are true; of the true turns given a voted turn in
+place, the share turning to the right side and the share within ``angle_tol_deg``; the share of straight
+drives given a turn anywhere; and the labelled share of the states that have the horizon's future.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ def check_drive(
     used = np.zeros(len(voted), bool)
     for a in CHECKED:
         row[f"true_{a}"] = row[f"found_{a}"] = 0
+    row["placed_turn"] = row["side_turn"] = 0
     for ev in drive.events:
         a = ev["action"]
         row[f"true_{a}"] += 1
@@ -37,7 +39,10 @@ def check_drive(
             np.abs(voted["position_m"].to_numpy() - d[ev["state"]]) <= position_tol_m
         )
         if a == TURN:
-            ok &= np.abs(voted["angle_deg"].to_numpy() - ev["angle_deg"]) <= angle_tol_deg
+            angle = voted["angle_deg"].to_numpy(float)
+            row["placed_turn"] += int(ok.any())
+            row["side_turn"] += int((ok & (np.sign(angle) == np.sign(ev["angle_deg"]))).any())
+            ok &= np.abs(angle - ev["angle_deg"]) <= angle_tol_deg
         ok &= ~used
         if ok.any():
             used[int(np.flatnonzero(ok)[0])] = True
@@ -59,7 +64,8 @@ def check_drives(g: LaneGraph, drives: list[Drive], p: LabelParams) -> pd.DataFr
 
 
 def summary(rows: pd.DataFrame) -> dict:
-    """Recall and precision per action, the false-turn rate on straight drives, the labelled share."""
+    """Recall and precision per action, the turns placed right with the right side and angle, the
+    false-turn rate on straight drives, the labelled share."""
     out: dict = {}
     for a in CHECKED:
         true, found = rows[f"true_{a}"].sum(), rows[f"found_{a}"].sum()
@@ -67,6 +73,10 @@ def summary(rows: pd.DataFrame) -> dict:
         out[f"recall_{a}"] = float(found / true) if true else float("nan")
         out[f"precision_{a}"] = float((voted - false) / voted) if voted else float("nan")
         out[f"true_{a}"] = int(true)
+    placed = rows["placed_turn"].sum()
+    out["turns_placed"] = int(placed)
+    out["turn_side_ok"] = float(rows["side_turn"].sum() / placed) if placed else float("nan")
+    out["turn_angle_ok"] = float(rows["found_turn"].sum() / placed) if placed else float("nan")
     straight = rows[rows["kind"] == "straight"]
     out["straight_drives"] = len(straight)
     out["false_turn_rate"] = float((straight["voted_turn"] > 0).mean()) if len(straight) else float("nan")
