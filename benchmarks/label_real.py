@@ -52,8 +52,8 @@ def report(name: str, rows: pd.DataFrame, seconds: float | None = None) -> dict:
     print(
         f"    turns and lane changes found {s['recall_actions']:.1%}; of {s['turns_placed']} turns given a "
         f"turn in place: right side {s['turn_side_ok']:.1%}, within 10 deg {s['turn_angle_ok']:.1%}; "
-        f"straight drives with a turn {s['false_turn_rate']:.1%} of {s['straight_drives']}; labelled share of states "
-        f"with 3 s of future {s['labelled_share']:.1%}"
+        f"straight drives with a turn {s['false_turn_rate']:.1%} of {s['straight_drives']}; labelled share "
+        f"of states with 3 s of future {s['labelled_share']:.1%}"
     )
     missed = rows[rows["true_turn"] > rows["found_turn"]]
     if len(missed):
