@@ -36,6 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 OSM = REPO.parent / "shared" / "data" / "lanelet2" / "mapping_example.osm"
 sys.path.insert(0, str(REPO / "tests"))  # the fixtures' writers
 MAPS = ("karlsruhe", "four-arm", "av2", "nuscenes", "commonroad")
+BEHAVIOURS = ("cut", "wide", "adjacent_lane", "wait", "short")  # the driver models' behaviour tags
 
 
 def report(name: str, rows: pd.DataFrame, seconds: float | None = None) -> dict:
@@ -55,6 +56,13 @@ def report(name: str, rows: pd.DataFrame, seconds: float | None = None) -> dict:
         f"straight drives with a turn {s['false_turn_rate']:.1%} of {s['straight_drives']}; labelled share "
         f"of states with 3 s of future {s['labelled_share']:.1%}"
     )
+    tags = rows["behaviours"].str.replace(r"_[0-9.]+[ms]", "", regex=True).str.split(",")
+    by = []
+    for tag in BEHAVIOURS:
+        has = tags.apply(lambda t, tag=tag: tag in t) & (rows["true_turn"] > 0)
+        if has.any():
+            by.append(f"{tag} {rows.loc[has, 'found_turn'].sum() / rows.loc[has, 'true_turn'].sum():.1%}")
+    print(f"    turns found by behaviour: {', '.join(by)}")
     missed = rows[rows["true_turn"] > rows["found_turn"]]
     if len(missed):
         kinds = missed["behaviours"].str.replace(r"_[0-9.]+[ms]", "", regex=True).value_counts()

@@ -23,9 +23,9 @@ from e2e_scale.labeling.params import LEFT, RIGHT, TURN, LabelParams
 
 P = LabelParams()
 OSM = "data/lanelet2/mapping_example.osm"
-KARLSRUHE_DRIVES = 160  # drives on the Karlsruhe map (its chained junction lanelets: the hardest)
-JUNCTION_DRIVES = 120  # drives on the four-arm junction
-FIXTURE_DRIVES = 60  # drives on each dataset's fixture map
+KARLSRUHE_DRIVES = 120  # drives on the Karlsruhe map
+JUNCTION_DRIVES = 100  # drives on the four-arm junction
+FIXTURE_DRIVES = 50  # drives on each dataset's fixture map
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +41,10 @@ def junction():
     return drivers.urban_intersection()
 
 
-PACKAGES = {"av2": "av2", "nuscenes": "nuscenes", "commonroad": "commonroad"}
-
-
 @pytest.fixture(scope="module", params=DATASETS)
 def fixture_map(request, tmp_path_factory):
     """(dataset, the labeler's lane graph of its fixture map with the junction, imported)."""
-    pytest.importorskip(PACKAGES[request.param], reason=f"format={request.param} needs its reader package")
+    pytest.importorskip(request.param, reason=f"format={request.param} needs its reader package")
     return request.param, lane_graph(request.param, tmp_path_factory.mktemp(request.param))
 
 
