@@ -113,13 +113,21 @@ def main() -> None:
         "labelled >= 90 %):"
     )
     for name, s in totals.items():
-        ok = s["recall_actions"] >= 0.95 and not s["false_turn_rate"] > 0.01 and s["labelled_share"] >= 0.90
+        misses = [
+            f"{what} {s[key]:.1%} < 95 %"
+            for what, key in (("turns", "recall_turn"), ("turns and lane changes", "recall_actions"))
+            if s[key] < 0.95
+        ]
+        misses += (
+            [f"straight drives with a turn {s['false_turn_rate']:.1%}"] if s["false_turn_rate"] > 0.01 else []
+        )
+        misses += [f"labelled {s['labelled_share']:.1%} < 90 %"] if s["labelled_share"] < 0.90 else []
         print(
             f"    {name:<11} found {s['recall_actions']:6.1%}  turns {s['recall_turn']:6.1%} (precision "
             f"{s['precision_turn']:6.1%}, side {s['turn_side_ok']:6.1%}, angle {s['turn_angle_ok']:6.1%})  "
             f"lane changes L {s['recall_lane_change_left']:6.1%} R {s['recall_lane_change_right']:6.1%}  "
             f"straight with a turn {s['false_turn_rate']:5.1%}  labelled {s['labelled_share']:6.1%}  "
-            f"{'meets the targets' if ok else 'MISSES a target'}"
+            f"{'MISSES: ' + '; '.join(misses) if misses else 'meets the targets'}"
         )
     worst = {
         k: float(np.nanmin([t[k] for t in totals.values()])) for k in ("recall_actions", "labelled_share")
