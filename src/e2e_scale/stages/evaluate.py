@@ -72,7 +72,7 @@ def check_interval(iv: DictConfig) -> None:
 
 
 def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> BuildResult:
-    from e2e_scale.training import intervals, loop, metrics, samples
+    from e2e_scale.training import assess, loop, metrics, samples
     from e2e_scale.training.checkpoint import load_trained
     from e2e_scale.training.data import TrajectoryDataset
     from e2e_scale.training.precision import resolve_memory_format
@@ -97,6 +97,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     frames_of: dict[str, str] = {}  # where each split's frames came from
     results, baseline, excluded, rows_pred, rows_rep = {}, {}, {}, [], []
     iv = e.interval
+    spec = assess.IntervalSpec(float(iv.level), int(iv.replicates), float(iv.block_s), int(iv.seed))
     fig_images, fig_pred, fig_true, fig_titles = [], [], [], []
     rng = np.random.default_rng(0)
     for split in e.splits:
@@ -127,32 +128,12 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         ds = TrajectoryDataset(s, inputs, list(cfg.model.distance_bins_m))
         pred = loop.predict(model, ds, int(e.batch_size), rt.device, int(cfg.train.workers))
         frames_info = getattr(ds.frames, "info", None)  # where the frames came from (the last split's)
-        thr = float(e.miss_threshold_m)
-        results[split] = metrics.grouped_metrics(pred, s.waypoints, s.table, thr)
-        cv = metrics.constant_velocity(s.table["speed_mps"].to_numpy(), samples.waypoint_times())
-        baseline[split] = metrics.grouped_metrics(cv, s.waypoints, s.table, thr)
-        err = metrics.displacement(pred, s.waypoints)
-        boot = intervals.resampling(
-            s.table["session_id"].to_numpy(),
-            s.table["timestamp_s"].to_numpy(float),
-            float(iv.block_s),
-            int(iv.replicates),
-            float(iv.level),
-            int(iv.seed),
-        )
-        reps = intervals.grouped_replicates(err, s.table, boot, thr, metrics.SCENARIOS)
-        intervals.attach_intervals(results[split], reps, boot.level)
-        cv_reps = intervals.grouped_replicates(
-            metrics.displacement(cv, s.waypoints), s.table, boot, thr, metrics.SCENARIOS
-        )
-        intervals.attach_intervals(baseline[split], cv_reps, boot.level)
-        rows_rep.append(intervals.replicate_rows(split, reps))
-        excluded[split]["blocks"] = int(boot.counts.shape[1])
-        rows_pred.append(
-            s.table[["session_id", "state_index", "timestamp_s", "action"]].assign(
-                split=split, ade=err.mean(axis=1), fde=err[:, -1]
-            )
-        )
+        got = assess.assess_split(split, pred, s.waypoints, s.table, float(e.miss_threshold_m), spec)
+        results[split], baseline[split] = got.metrics, got.baseline
+        err = got.displacement
+        rows_rep.append(got.replicates)
+        rows_pred.append(got.errors)
+        excluded[split]["blocks"] = got.blocks
         if split == e.splits[-1]:
             pick = rng.choice(len(s), size=min(int(e.figure_samples), len(s)), replace=False)
             for i in sorted(pick):
@@ -160,23 +141,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
                 fig_pred.append(pred[i])
                 fig_true.append(s.waypoints[i])
                 fig_titles.append(f"{s.table['action'].iloc[i]} FDE {err[i, -1]:.1f} m")
-        a = results[split]["all"]
-        b = baseline[split]["all"]
-        log.info(
-            "%s: %d samples in %d blocks  ADE %.3f  FDE %.3f [%.3f, %.3f]  MR %.3f  (constant velocity: "
-            "ADE %.3f  FDE %.3f  MR %.3f)",
-            split,
-            a["n"],
-            excluded[split]["blocks"],
-            a["ade"],
-            a["fde"],
-            a.get("fde_lo", float("nan")),
-            a.get("fde_hi", float("nan")),
-            a["mr"],
-            b["ade"],
-            b["fde"],
-            b["mr"],
-        )
+        log.info("%s: %s", split, got.describe())
     hours = float(meta["hours"])
     achieved = ladder.summary.get("hours", {}).get(meta["dataset"])
     doc = {
@@ -184,13 +149,11 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
         "rung_hours": achieved,
         "miss_threshold_m": float(e.miss_threshold_m),
         "interval": {
-            "level": float(iv.level),
-            "replicates": int(iv.replicates),
-            "block_s": float(iv.block_s),
-            "seed": int(iv.seed),
-            "unit": "contiguous blocks of block_s of one session, drawn with replacement"
-            if float(iv.block_s) > 0
-            else "single samples, drawn with replacement",
+            "level": spec.level,
+            "replicates": spec.replicates,
+            "block_s": spec.block_s,
+            "seed": spec.seed,
+            "unit": spec.unit,
         },
         "train_artifact": str(trained),
         "splits": results,
@@ -215,16 +178,8 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, trained: Path) -> Buil
     )
     summary = {
         **meta,
-        **{f"{sp}_{k}": round(v["all"][k], 5) for sp, v in results.items() for k in ("ade", "fde", "mr")},
-        **{
-            f"{sp}_{k}_{end}": round(v["all"].get(f"{k}_{end}", float("nan")), 5)
-            for sp, v in results.items()
-            for k in ("ade", "fde", "mr")
-            for end in ("lo", "hi")
-        },
-        "interval_level": float(iv.level),
+        **assess.headline(results, baseline, spec.level),
         **({"frames": frames_info} if frames_info else {}),
-        **{f"{sp}_cv_{k}": round(v["all"][k], 5) for sp, v in baseline.items() for k in ("ade", "fde", "mr")},
     }
     return BuildResult(counts={f"{sp}_samples": v["samples"] for sp, v in excluded.items()}, summary=summary)
 
