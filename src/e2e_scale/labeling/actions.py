@@ -232,21 +232,29 @@ def label_session(
     covered = _covered(s_lo[~failed], s_hi[~failed], f_lo, f_hi)
     scores = np.where(failed, np.nan, snaps.score)
     margins_all = np.where(failed, np.nan, snaps.margin)
-    for k in np.nonzero(status == "labelled")[0]:
-        i0, i1 = int(first[k]), int(last[k])
-        if not covered[k]:
-            bad = i0 + int(np.argmax(failed[i0 : i1 + 1])) if i1 >= i0 else -1
-            if bad < 0 or not failed[bad]:
-                status[k], reason[k] = "unlabelled", reasons.text(reasons.NO_SNAPSHOT)
-                category[k] = reasons.NO_SNAPSHOT
-            else:
-                status[k], category[k], value[k] = "unlabelled", snaps.reason[bad], snaps.value[bad]
-                reason[k] = reasons.text(snaps.reason[bad])
-            continue
-        lo, hi = f_lo[k], f_hi[k]
-        overlap = np.minimum(s_hi[i0 : i1 + 1], hi) - np.maximum(s_lo[i0 : i1 + 1], lo)
-        overlap[failed[i0 : i1 + 1]] = -np.inf
-        seq_out[k] = _frame_sequence(graph, snaps, i0 + int(np.argmax(overlap)), lo, hi)
+    todo = np.flatnonzero(status == "labelled")
+    held = covered[todo]
+    gone = todo[~held]
+    if len(gone):
+        # an uncovered frame takes the reason of the first failed snapshot over it (none: no snapshot)
+        at, spans = _spans(first[gone], last[gone], len(failed))
+        bad = at[np.arange(len(gone)), np.argmax(failed[at], axis=1)] if at.size else np.zeros(0, int)
+        has_bad = spans & (failed[bad] if at.size else np.zeros(len(gone), bool))
+        status[gone] = "unlabelled"
+        plain = gone[~has_bad]
+        reason[plain], category[plain] = reasons.text(reasons.NO_SNAPSHOT), reasons.NO_SNAPSHOT
+        why = gone[has_bad]
+        category[why], value[why] = snaps.reason[bad[has_bad]], snaps.value[bad[has_bad]]
+        reason[why] = [reasons.text(c) for c in snaps.reason[bad[has_bad]]]
+    kept = todo[held]
+    if len(kept):
+        # the frame's lanes: those of the matched snapshot whose core overlaps its future path most
+        at, _ = _spans(first[kept], last[kept], len(failed))
+        lo, hi = f_lo[kept, None], f_hi[kept, None]
+        overlap = np.minimum(s_hi[at], hi) - np.maximum(s_lo[at], lo)
+        overlap[failed[at]] = -np.inf
+        best = at[np.arange(len(kept)), np.argmax(overlap, axis=1)]
+        seq_out[kept] = frame_sequences(graph, snaps, best, f_lo[kept], f_hi[kept])
     # each labelled frame's confidence: the lowest score and margin of the matched snapshots covering it
     done = status == "labelled"
     if done.any():
@@ -350,24 +358,73 @@ def next_actions(voted: list[dict], lo: np.ndarray, hi: np.ndarray) -> tuple[np.
     return kinds[j], dist, angles[j]
 
 
-def _frame_sequence(graph: LaneGraph, snaps: Snapshots, k: int, lo: float, hi: float) -> str:
-    """Snapshot ``k``'s matched lanes over a frame's future [lo, hi] (ids with their separators)."""
+def _spans(i0: np.ndarray, i1: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's snapshots i0..i1 as a (rows, widest) index matrix, the last one repeated to fill the row
+    (a row's first maximum is then its first maximum over i0..i1), and whether the row has any (i1 >= i0;
+    rows without hold index 0)."""
+    spans = i1 >= i0
+    if m == 0 or not spans.any():
+        return np.zeros((len(i0), 0), int), spans
+    lo, hi = np.where(spans, i0, 0), np.where(spans, i1, 0)
+    return np.minimum(lo[:, None] + np.arange(int((hi - lo).max()) + 1), hi[:, None]), spans
+
+
+def frame_sequences(
+    graph: LaneGraph, snaps: Snapshots, best: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """Per frame, snapshot ``best``'s matched lanes over the frame's future [lo, hi] (ids with their
+    separators); the frames of one snapshot at once, each distinct string built once."""
+    out = np.empty(len(best), dtype=object)
+    order = np.argsort(best, kind="stable")
+    cuts = np.flatnonzero(np.diff(best[order])) + 1
+    for sel in np.split(order, cuts):
+        if len(sel):
+            out[sel] = _snapshot_sequences(graph, snaps, int(best[sel[0]]), lo[sel], hi[sel])
+    return out
+
+
+def _held(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per frame [lo, hi], the first and last of the pieces [a, b] (NaN: none) it meets, and whether any."""
+    meets = (a[None, :] >= lo[:, None]) & (b[None, :] <= hi[:, None])
+    some = meets.any(axis=1)
+    h0 = np.argmax(meets, axis=1)
+    h1 = meets.shape[1] - 1 - np.argmax(meets[:, ::-1], axis=1)
+    return h0, h1, some
+
+
+def _snapshot_sequences(graph: LaneGraph, snaps: Snapshots, k: int, lo: np.ndarray, hi: np.ndarray) -> list:
+    """:func:`frame_sequences` of the frames of one snapshot ``k``."""
     if snaps.stretch[k] < 0:
         snap = snaps.own.get(k, Snapshot())
-        seq = [lid for lid, a, b in (snap.pieces or []) if b >= lo and a <= hi]
-        return _trim(snap.sequence, seq) if seq else snap.sequence
+        pieces = snap.pieces or []
+        if not pieces:
+            return [snap.sequence] * len(lo)
+        ends = np.array([(a, b) for _lid, a, b in pieces], float)
+        h0, h1, some = _held(ends[:, 1], ends[:, 0], lo, hi)
+        memo = {}
+        for pair in set(zip(h0[some].tolist(), h1[some].tolist(), strict=True)):
+            memo[pair] = _trim(snap.sequence, [pieces[pair[0]][0], pieces[pair[1]][0]])
+        return [memo[(a, b)] if s else snap.sequence for a, b, s in zip(h0, h1, some, strict=True)]
     lp, e = snaps.stretches[snaps.stretch[k]]
     i0, i1 = snaps.span[k]
     j0, j1 = int(lp.entry[i0]), int(lp.entry[i1])
-    held = [
-        j
-        for j in range(j0, j1 + 1)
-        if lp.first[j] >= 0 and e[min(lp.last[j], i1)] >= lo and e[max(lp.first[j], i0)] <= hi
-    ]
-    if not held:
-        held = [j0]
-    parts = [graph.ids[lp.lanes[held[0]]]]
-    parts += [SEPARATOR[lp.kinds[j]] + graph.ids[lp.lanes[j]] for j in range(held[0] + 1, held[-1] + 1)]
+    if j1 < j0:
+        return [_sequence_string(graph, lp, j0, j0)] * len(lo)
+    first, last = np.asarray(lp.first[j0 : j1 + 1]), np.asarray(lp.last[j0 : j1 + 1])
+    a = np.where(first >= 0, e[np.minimum(last, i1)], -np.inf)  # a point-less lane is never held
+    b = np.where(first >= 0, e[np.maximum(first, i0)], np.inf)
+    h0, h1, some = _held(a, b, lo, hi)
+    h0, h1 = np.where(some, h0 + j0, j0), np.where(some, h1 + j0, j0)
+    memo = {
+        pair: _sequence_string(graph, lp, *pair) for pair in set(zip(h0.tolist(), h1.tolist(), strict=True))
+    }
+    return [memo[pair] for pair in zip(h0.tolist(), h1.tolist(), strict=True)]
+
+
+def _sequence_string(graph: LaneGraph, lp, j0: int, j1: int) -> str:
+    """Entries j0..j1 of a stretch's lane sequence as ids with their separators."""
+    parts = [graph.ids[lp.lanes[j0]]]
+    parts += [SEPARATOR[lp.kinds[j]] + graph.ids[lp.lanes[j]] for j in range(j0 + 1, j1 + 1)]
     return "".join(parts)
 
 
