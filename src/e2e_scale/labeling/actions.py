@@ -35,7 +35,6 @@ import pandas as pd
 from e2e_scale.labeling import reasons, topology
 from e2e_scale.labeling.detect import (
     ENTRY_M,
-    SEPARATOR,
     Snapshot,
     Snapshots,
     dmap_snapshot,
@@ -44,6 +43,7 @@ from e2e_scale.labeling.detect import (
 from e2e_scale.labeling.geometry import driven_distance, lane_change_position
 from e2e_scale.labeling.graph import LaneGraph, wrap
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, UNDECIDED, LabelParams
+from e2e_scale.labeling.sequences import frame_sequences
 from e2e_scale.labeling.voting import VOTE_COLUMNS, vote
 
 __all__ = ["ACTIONS", "LANE_KEEP", "LEFT", "RIGHT", "TURN", "LabelParams", "label_session", "next_actions"]
@@ -367,72 +367,3 @@ def _spans(i0: np.ndarray, i1: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarr
         return np.zeros((len(i0), 0), int), spans
     lo, hi = np.where(spans, i0, 0), np.where(spans, i1, 0)
     return np.minimum(lo[:, None] + np.arange(int((hi - lo).max()) + 1), hi[:, None]), spans
-
-
-def frame_sequences(
-    graph: LaneGraph, snaps: Snapshots, best: np.ndarray, lo: np.ndarray, hi: np.ndarray
-) -> np.ndarray:
-    """Per frame, snapshot ``best``'s matched lanes over the frame's future [lo, hi] (ids with their
-    separators); the frames of one snapshot at once, each distinct string built once."""
-    out = np.empty(len(best), dtype=object)
-    order = np.argsort(best, kind="stable")
-    cuts = np.flatnonzero(np.diff(best[order])) + 1
-    for sel in np.split(order, cuts):
-        if len(sel):
-            out[sel] = _snapshot_sequences(graph, snaps, int(best[sel[0]]), lo[sel], hi[sel])
-    return out
-
-
-def _held(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Per frame [lo, hi], the first and last of the pieces [a, b] (NaN: none) it meets, and whether any."""
-    meets = (a[None, :] >= lo[:, None]) & (b[None, :] <= hi[:, None])
-    some = meets.any(axis=1)
-    h0 = np.argmax(meets, axis=1)
-    h1 = meets.shape[1] - 1 - np.argmax(meets[:, ::-1], axis=1)
-    return h0, h1, some
-
-
-def _snapshot_sequences(graph: LaneGraph, snaps: Snapshots, k: int, lo: np.ndarray, hi: np.ndarray) -> list:
-    """:func:`frame_sequences` of the frames of one snapshot ``k``."""
-    if snaps.stretch[k] < 0:
-        snap = snaps.own.get(k, Snapshot())
-        pieces = snap.pieces or []
-        if not pieces:
-            return [snap.sequence] * len(lo)
-        ends = np.array([(a, b) for _lid, a, b in pieces], float)
-        h0, h1, some = _held(ends[:, 1], ends[:, 0], lo, hi)
-        memo = {}
-        for pair in set(zip(h0[some].tolist(), h1[some].tolist(), strict=True)):
-            memo[pair] = _trim(snap.sequence, [pieces[pair[0]][0], pieces[pair[1]][0]])
-        return [memo[(a, b)] if s else snap.sequence for a, b, s in zip(h0, h1, some, strict=True)]
-    lp, e = snaps.stretches[snaps.stretch[k]]
-    i0, i1 = snaps.span[k]
-    j0, j1 = int(lp.entry[i0]), int(lp.entry[i1])
-    if j1 < j0:
-        return [_sequence_string(graph, lp, j0, j0)] * len(lo)
-    first, last = np.asarray(lp.first[j0 : j1 + 1]), np.asarray(lp.last[j0 : j1 + 1])
-    a = np.where(first >= 0, e[np.minimum(last, i1)], -np.inf)  # a point-less lane is never held
-    b = np.where(first >= 0, e[np.maximum(first, i0)], np.inf)
-    h0, h1, some = _held(a, b, lo, hi)
-    h0, h1 = np.where(some, h0 + j0, j0), np.where(some, h1 + j0, j0)
-    memo = {
-        pair: _sequence_string(graph, lp, *pair) for pair in set(zip(h0.tolist(), h1.tolist(), strict=True))
-    }
-    return [memo[pair] for pair in zip(h0.tolist(), h1.tolist(), strict=True)]
-
-
-def _sequence_string(graph: LaneGraph, lp, j0: int, j1: int) -> str:
-    """Entries j0..j1 of a stretch's lane sequence as ids with their separators."""
-    parts = [graph.ids[lp.lanes[j0]]]
-    parts += [SEPARATOR[lp.kinds[j]] + graph.ids[lp.lanes[j]] for j in range(j0 + 1, j1 + 1)]
-    return "".join(parts)
-
-
-def _trim(sequence: str, lanes: list[str]) -> str:
-    """The part of a snapshot's sequence string from the first to the last of ``lanes``."""
-    i = sequence.find(lanes[0])
-    j = sequence.rfind(lanes[-1])
-    if i < 0 or j < 0:
-        return sequence
-    start = max(i - 1, 0) if i > 0 else 0
-    return sequence[start : j + len(lanes[-1])].lstrip("/<>")
