@@ -31,6 +31,7 @@ import itertools
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from e2e_scale.labeling import reasons, topology
 from e2e_scale.labeling.detect import (
@@ -110,9 +111,9 @@ def label_session(
         value[sel] = np.broadcast_to(figure, sel.shape)[sel]
 
     def result(voted: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-        table = pd.DataFrame(
+        table = text_frame(
             {
-                "state": frames,
+                "state": frames.copy(),  # the caller's array, maybe
                 "status": status,
                 "reason": reason,
                 "reason_category": category,
@@ -129,7 +130,7 @@ def label_session(
             }
         )
         cols = {c: np.array([r[c] for r in voted], dtype=t) for c, t in VOTE_COLUMNS.items()}
-        return table, pd.DataFrame(cols, copy=False), counts
+        return table, text_frame(cols), counts
 
     if n == 0 or nf == 0:
         return result([])
@@ -277,6 +278,25 @@ def label_session(
     any_kind = np.where(any_kind == DISAGREES, TURN, any_kind)
     action_any[done] = np.where(any_kind == UNDECIDED, LANE_KEEP, any_kind)[done]
     return result(voted)
+
+
+#: the dtype pandas infers for a column of Python strings
+TEXT = pd.StringDtype("pyarrow", na_value=np.nan)
+
+
+def text_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:
+    """``pd.DataFrame(columns)`` with its non-empty object columns (Python strings) made ``str`` arrays
+    first: the same frame, without pandas' per-column inference, which cost a short session more than
+    labelling it. The columns are not copied: the caller hands over arrays of its own."""
+    return pd.DataFrame(
+        {
+            name: pd.arrays.ArrowStringArray(pa.array(v, type=pa.large_string()), dtype=TEXT)
+            if v.dtype == object and len(v)
+            else v
+            for name, v in columns.items()
+        },
+        copy=False,
+    )
 
 
 def _covered(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
