@@ -359,12 +359,27 @@ def stretch_snapshots(
             bad[f : last + 1] = 1
         pending_bad = False
 
-    def window_sum(v: np.ndarray) -> np.ndarray:
-        c = np.concatenate([[0.0], np.cumsum(v)])
-        return c[i1 + 1] - c[i0]
-
     i0 = np.minimum(np.searchsorted(e, d[a_idx]), n - 1)
     i1 = np.maximum(np.searchsorted(e, d[b_idx], side="right") - 1, i0)
+    # each window's sums of the per-point terms, all terms in one pass
+    terms = np.vstack(
+        [
+            lp.broken,
+            lateral,
+            w,
+            w * inter,
+            w * union,
+            w * (lp.excess <= 0),
+            w * alt_inter,
+            w * alt_union,
+            w * (lp.alt_excess <= 0),
+            bad,
+        ]
+    )
+    c = np.concatenate([np.zeros((len(terms), 1)), np.cumsum(terms, axis=1)], axis=1)
+    broken_n, lateral_n, w_n, inter_n, union_n, inside_n, alt_inter_n, alt_union_n, alt_inside_n, bad_n = (
+        c[:, i1 + 1] - c[:, i0]
+    )
     # the sequence's heading change over a window must agree with the driven one, or the window decides
     # between its anchor paths on its own (a wide turn nearer the straight way through, say)
     step = np.gradient(pts, axis=0)
@@ -377,19 +392,19 @@ def stretch_snapshots(
     still = (i1 - i0 < 1) | (e[i1] - e[i0] < 0.5)
     clean = (
         ~still
-        & (window_sum(lp.broken) == 0)
+        & (broken_n == 0)
         & (lp.delta[i0] - (corr - graph.half_width)[np.maximum(lp.lane[i0], 0)] <= p.start_radius_m)
-        & (window_sum(lateral) - lateral[i0] <= p.max_lane_changes)
+        & (lateral_n - lateral[i0] <= p.max_lane_changes)
         & (turned <= p.heading_tolerance_deg / 3)
     )
-    total = np.maximum(window_sum(w), 1e-9)
-    iou = window_sum(w * inter) / np.maximum(window_sum(w * union), 1e-9)
-    li = window_sum(w * (lp.excess <= 0)) / total
+    total = np.maximum(w_n, 1e-9)
+    iou = inter_n / np.maximum(union_n, 1e-9)
+    li = inside_n / total
     score = p.alpha * iou + (1 - p.alpha) * li
     # the runner-up: every point on its nearest other lane (an upper bound of any other path's score)
-    alt_iou = window_sum(w * alt_inter) / np.maximum(window_sum(w * alt_union), 1e-9)
-    alt = p.alpha * alt_iou + (1 - p.alpha) * window_sum(w * (lp.alt_excess <= 0)) / total
-    has_bad = window_sum(bad) > 0
+    alt_iou = alt_inter_n / np.maximum(alt_union_n, 1e-9)
+    alt = p.alpha * alt_iou + (1 - p.alpha) * alt_inside_n / total
+    has_bad = bad_n > 0
     standing = still & (d[b_idx] - d[a_idx] < 0.5)  # standing still: nothing to match, no action
     for r in np.flatnonzero(standing):
         snaps.own[int(ks[r])] = Snapshot(pieces=[])
