@@ -166,14 +166,12 @@ def heading_change(graph: LaneGraph, path: AnchorPath, assign: np.ndarray, ego: 
         if not len(on) and j == 0:  # a start lane the ego has left already: only where it ends counts
             prev_out = h[-1]
             continue
-        if (j > 0 and path.kinds[j] == NEXT) or not len(on):
-            a_in = 0.0
-        else:
-            a_in = float(shapely.line_locate_point(graph.lines[lane], shapely.Point(ego[on[0]])))
-        if (j < used and path.kinds[j + 1] == NEXT) or not len(on):
-            a_out = arc[-1]
-        else:
-            a_out = float(shapely.line_locate_point(graph.lines[lane], shapely.Point(ego[on[-1]])))
+        from_start = (j > 0 and path.kinds[j] == NEXT) or not len(on)
+        to_end = (j < used and path.kinds[j + 1] == NEXT) or not len(on)
+        if not (from_start and to_end):  # where the ego enters and leaves the lane along it, one call
+            at = shapely.line_locate_point(graph.lines[lane], shapely.points(ego[[on[0], on[-1]]]))
+        a_in = 0.0 if from_start else float(at[0])
+        a_out = arc[-1] if to_end else float(at[1])
         h_in = h[min(int(np.searchsorted(arc, a_in)), len(c) - 1)]
         h_out = h[min(int(np.searchsorted(arc, a_out)), len(c) - 1)]
         if prev_out is not None:
@@ -214,8 +212,11 @@ def match(
         return None
     corr = graph.half_width if corridor is None else corridor
     lanes = sorted({lane for p in paths for lane in p.lanes})
-    pts = shapely.points(ego)
-    dist = {lane: shapely.distance(graph.lines[lane], pts) for lane in lanes}
+    # every lane's centre-line distance of every ego point, one (lanes, N) call
+    table = shapely.distance(
+        np.array([graph.lines[lane] for lane in lanes], dtype=object)[:, None], shapely.points(ego)
+    )
+    dist = dict(zip(lanes, table, strict=True))
     seg = np.linalg.norm(np.diff(ego, axis=0), axis=1)
     w = np.concatenate([[0.0], seg]) + np.concatenate([seg, [0.0]])  # each point's share of the path
     scored = []
