@@ -216,14 +216,15 @@ def match(
     table = shapely.distance(
         np.array([graph.lines[lane] for lane in lanes], dtype=object)[:, None], shapely.points(ego)
     )
-    dist = dict(zip(lanes, table, strict=True))
+    row = {lane: i for i, lane in enumerate(lanes)}
     seg = np.linalg.norm(np.diff(ego, axis=0), axis=1)
     w = np.concatenate([[0.0], seg]) + np.concatenate([seg, [0.0]])  # each point's share of the path
     scored = []
     seen: set[AnchorPath] = set()
     cols = np.arange(len(ego))
+    total_w = max(w.sum(), 1e-9)
     for p in paths:
-        d = np.stack([dist[lane] for lane in p.lanes])
+        d = table[[row[lane] for lane in p.lanes]]
         assign = _align(d, p.kinds)
         if assign is None:
             continue
@@ -233,12 +234,13 @@ def match(
             continue
         seen.add(p)
         d = d[:used]
-        excess = np.maximum(d[assign, cols] - corr[np.asarray(p.lanes)[assign]], 0.0)
-        inter, union = strip_terms(d[assign, cols])
+        near = d[assign, cols]  # each ego point's distance to its lane's centre line
+        excess = np.maximum(near - corr[np.asarray(p.lanes)[assign]], 0.0)
+        inter, union = strip_terms(near)
         iou = float((w * inter).sum() / max((w * union).sum(), 1e-9))
-        li = float((w * (excess <= 0)).sum() / max(w.sum(), 1e-9))
+        li = float((w * (excess <= 0)).sum() / total_w)
         score = alpha * iou + (1 - alpha) * li
-        cost = float(d[assign, cols].mean())
+        cost = float(near.mean())
         scored.append((-score, len(p.lanes), cost, p, d, assign, iou, li))
     if not scored:
         return None
