@@ -31,11 +31,11 @@ import itertools
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from e2e_scale.labeling import reasons, topology
 from e2e_scale.labeling.detect import (
     ENTRY_M,
-    SEPARATOR,
     Snapshot,
     Snapshots,
     dmap_snapshot,
@@ -44,6 +44,7 @@ from e2e_scale.labeling.detect import (
 from e2e_scale.labeling.geometry import driven_distance, lane_change_position
 from e2e_scale.labeling.graph import LaneGraph, wrap
 from e2e_scale.labeling.params import ACTIONS, LANE_KEEP, LEFT, RIGHT, TURN, UNDECIDED, LabelParams
+from e2e_scale.labeling.sequences import frame_sequences
 from e2e_scale.labeling.voting import VOTE_COLUMNS, vote
 
 __all__ = ["ACTIONS", "LANE_KEEP", "LEFT", "RIGHT", "TURN", "LabelParams", "label_session", "next_actions"]
@@ -110,9 +111,9 @@ def label_session(
         value[sel] = np.broadcast_to(figure, sel.shape)[sel]
 
     def result(voted: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-        table = pd.DataFrame(
+        table = text_frame(
             {
-                "state": frames,
+                "state": frames.copy(),  # the caller's array, maybe
                 "status": status,
                 "reason": reason,
                 "reason_category": category,
@@ -129,7 +130,7 @@ def label_session(
             }
         )
         cols = {c: np.array([r[c] for r in voted], dtype=t) for c, t in VOTE_COLUMNS.items()}
-        return table, pd.DataFrame(cols, copy=False), counts
+        return table, text_frame(cols), counts
 
     if n == 0 or nf == 0:
         return result([])
@@ -232,21 +233,29 @@ def label_session(
     covered = _covered(s_lo[~failed], s_hi[~failed], f_lo, f_hi)
     scores = np.where(failed, np.nan, snaps.score)
     margins_all = np.where(failed, np.nan, snaps.margin)
-    for k in np.nonzero(status == "labelled")[0]:
-        i0, i1 = int(first[k]), int(last[k])
-        if not covered[k]:
-            bad = i0 + int(np.argmax(failed[i0 : i1 + 1])) if i1 >= i0 else -1
-            if bad < 0 or not failed[bad]:
-                status[k], reason[k] = "unlabelled", reasons.text(reasons.NO_SNAPSHOT)
-                category[k] = reasons.NO_SNAPSHOT
-            else:
-                status[k], category[k], value[k] = "unlabelled", snaps.reason[bad], snaps.value[bad]
-                reason[k] = reasons.text(snaps.reason[bad])
-            continue
-        lo, hi = f_lo[k], f_hi[k]
-        overlap = np.minimum(s_hi[i0 : i1 + 1], hi) - np.maximum(s_lo[i0 : i1 + 1], lo)
-        overlap[failed[i0 : i1 + 1]] = -np.inf
-        seq_out[k] = _frame_sequence(graph, snaps, i0 + int(np.argmax(overlap)), lo, hi)
+    todo = np.flatnonzero(status == "labelled")
+    held = covered[todo]
+    gone = todo[~held]
+    if len(gone):
+        # an uncovered frame takes the reason of the first failed snapshot over it (none: no snapshot)
+        at, spans = _spans(first[gone], last[gone], len(failed))
+        bad = at[np.arange(len(gone)), np.argmax(failed[at], axis=1)] if at.size else np.zeros(0, int)
+        has_bad = spans & (failed[bad] if at.size else np.zeros(len(gone), bool))
+        status[gone] = "unlabelled"
+        plain = gone[~has_bad]
+        reason[plain], category[plain] = reasons.text(reasons.NO_SNAPSHOT), reasons.NO_SNAPSHOT
+        why = gone[has_bad]
+        category[why], value[why] = snaps.reason[bad[has_bad]], snaps.value[bad[has_bad]]
+        reason[why] = [reasons.text(c) for c in snaps.reason[bad[has_bad]]]
+    kept = todo[held]
+    if len(kept):
+        # the frame's lanes: those of the matched snapshot whose core overlaps its future path most
+        at, _ = _spans(first[kept], last[kept], len(failed))
+        lo, hi = f_lo[kept, None], f_hi[kept, None]
+        overlap = np.minimum(s_hi[at], hi) - np.maximum(s_lo[at], lo)
+        overlap[failed[at]] = -np.inf
+        best = at[np.arange(len(kept)), np.argmax(overlap, axis=1)]
+        seq_out[kept] = frame_sequences(graph, snaps, best, f_lo[kept], f_hi[kept])
     # each labelled frame's confidence: the lowest score and margin of the matched snapshots covering it
     done = status == "labelled"
     if done.any():
@@ -269,6 +278,25 @@ def label_session(
     any_kind = np.where(any_kind == DISAGREES, TURN, any_kind)
     action_any[done] = np.where(any_kind == UNDECIDED, LANE_KEEP, any_kind)[done]
     return result(voted)
+
+
+#: the dtype pandas infers for a column of Python strings
+TEXT = pd.StringDtype("pyarrow", na_value=np.nan)
+
+
+def text_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:
+    """``pd.DataFrame(columns)`` with its non-empty object columns (Python strings) made ``str`` arrays
+    first: the same frame, without pandas' per-column inference, which cost a short session more than
+    labelling it. The columns are not copied: the caller hands over arrays of its own."""
+    return pd.DataFrame(
+        {
+            name: pd.arrays.ArrowStringArray(pa.array(v, type=pa.large_string()), dtype=TEXT)
+            if v.dtype == object and len(v)
+            else v
+            for name, v in columns.items()
+        },
+        copy=False,
+    )
 
 
 def _covered(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -350,32 +378,12 @@ def next_actions(voted: list[dict], lo: np.ndarray, hi: np.ndarray) -> tuple[np.
     return kinds[j], dist, angles[j]
 
 
-def _frame_sequence(graph: LaneGraph, snaps: Snapshots, k: int, lo: float, hi: float) -> str:
-    """Snapshot ``k``'s matched lanes over a frame's future [lo, hi] (ids with their separators)."""
-    if snaps.stretch[k] < 0:
-        snap = snaps.own.get(k, Snapshot())
-        seq = [lid for lid, a, b in (snap.pieces or []) if b >= lo and a <= hi]
-        return _trim(snap.sequence, seq) if seq else snap.sequence
-    lp, e = snaps.stretches[snaps.stretch[k]]
-    i0, i1 = snaps.span[k]
-    j0, j1 = int(lp.entry[i0]), int(lp.entry[i1])
-    held = [
-        j
-        for j in range(j0, j1 + 1)
-        if lp.first[j] >= 0 and e[min(lp.last[j], i1)] >= lo and e[max(lp.first[j], i0)] <= hi
-    ]
-    if not held:
-        held = [j0]
-    parts = [graph.ids[lp.lanes[held[0]]]]
-    parts += [SEPARATOR[lp.kinds[j]] + graph.ids[lp.lanes[j]] for j in range(held[0] + 1, held[-1] + 1)]
-    return "".join(parts)
-
-
-def _trim(sequence: str, lanes: list[str]) -> str:
-    """The part of a snapshot's sequence string from the first to the last of ``lanes``."""
-    i = sequence.find(lanes[0])
-    j = sequence.rfind(lanes[-1])
-    if i < 0 or j < 0:
-        return sequence
-    start = max(i - 1, 0) if i > 0 else 0
-    return sequence[start : j + len(lanes[-1])].lstrip("/<>")
+def _spans(i0: np.ndarray, i1: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's snapshots i0..i1 as a (rows, widest) index matrix, the last one repeated to fill the row
+    (a row's first maximum is then its first maximum over i0..i1), and whether the row has any (i1 >= i0;
+    rows without hold index 0)."""
+    spans = i1 >= i0
+    if m == 0 or not spans.any():
+        return np.zeros((len(i0), 0), int), spans
+    lo, hi = np.where(spans, i0, 0), np.where(spans, i1, 0)
+    return np.minimum(lo[:, None] + np.arange(int((hi - lo).max()) + 1), hi[:, None]), spans

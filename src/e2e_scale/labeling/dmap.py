@@ -166,14 +166,12 @@ def heading_change(graph: LaneGraph, path: AnchorPath, assign: np.ndarray, ego: 
         if not len(on) and j == 0:  # a start lane the ego has left already: only where it ends counts
             prev_out = h[-1]
             continue
-        if (j > 0 and path.kinds[j] == NEXT) or not len(on):
-            a_in = 0.0
-        else:
-            a_in = float(shapely.line_locate_point(graph.lines[lane], shapely.Point(ego[on[0]])))
-        if (j < used and path.kinds[j + 1] == NEXT) or not len(on):
-            a_out = arc[-1]
-        else:
-            a_out = float(shapely.line_locate_point(graph.lines[lane], shapely.Point(ego[on[-1]])))
+        from_start = (j > 0 and path.kinds[j] == NEXT) or not len(on)
+        to_end = (j < used and path.kinds[j + 1] == NEXT) or not len(on)
+        if not (from_start and to_end):  # where the ego enters and leaves the lane along it, one call
+            at = shapely.line_locate_point(graph.lines[lane], shapely.points(ego[[on[0], on[-1]]]))
+        a_in = 0.0 if from_start else float(at[0])
+        a_out = arc[-1] if to_end else float(at[1])
         h_in = h[min(int(np.searchsorted(arc, a_in)), len(c) - 1)]
         h_out = h[min(int(np.searchsorted(arc, a_out)), len(c) - 1)]
         if prev_out is not None:
@@ -214,15 +212,19 @@ def match(
         return None
     corr = graph.half_width if corridor is None else corridor
     lanes = sorted({lane for p in paths for lane in p.lanes})
-    pts = shapely.points(ego)
-    dist = {lane: shapely.distance(graph.lines[lane], pts) for lane in lanes}
+    # every lane's centre-line distance of every ego point, one (lanes, N) call
+    table = shapely.distance(
+        np.array([graph.lines[lane] for lane in lanes], dtype=object)[:, None], shapely.points(ego)
+    )
+    row = {lane: i for i, lane in enumerate(lanes)}
     seg = np.linalg.norm(np.diff(ego, axis=0), axis=1)
     w = np.concatenate([[0.0], seg]) + np.concatenate([seg, [0.0]])  # each point's share of the path
     scored = []
     seen: set[AnchorPath] = set()
     cols = np.arange(len(ego))
+    total_w = max(w.sum(), 1e-9)
     for p in paths:
-        d = np.stack([dist[lane] for lane in p.lanes])
+        d = table[[row[lane] for lane in p.lanes]]
         assign = _align(d, p.kinds)
         if assign is None:
             continue
@@ -232,12 +234,13 @@ def match(
             continue
         seen.add(p)
         d = d[:used]
-        excess = np.maximum(d[assign, cols] - corr[np.asarray(p.lanes)[assign]], 0.0)
-        inter, union = strip_terms(d[assign, cols])
+        near = d[assign, cols]  # each ego point's distance to its lane's centre line
+        excess = np.maximum(near - corr[np.asarray(p.lanes)[assign]], 0.0)
+        inter, union = strip_terms(near)
         iou = float((w * inter).sum() / max((w * union).sum(), 1e-9))
-        li = float((w * (excess <= 0)).sum() / max(w.sum(), 1e-9))
+        li = float((w * (excess <= 0)).sum() / total_w)
         score = alpha * iou + (1 - alpha) * li
-        cost = float(d[assign, cols].mean())
+        cost = float(near.mean())
         scored.append((-score, len(p.lanes), cost, p, d, assign, iou, li))
     if not scored:
         return None
