@@ -9,6 +9,7 @@ resampled to 10 Hz in the tangent plane at each session's first fix; there is no
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +40,8 @@ SUFFIXES = (".csv", ".parquet")
 UNIX_2000_S = 946_684_800.0
 #: numeric times above this (the year 2920 in seconds) are milliseconds or finer: refused, not guessed
 TOO_LARGE_S = 3e10
+log = logging.getLogger(__name__)
+
 #: a trace losing more than this share of its fixes to ``max_gap_s`` (isolated fixes) is warned about
 MAX_DROPPED = 0.10
 
@@ -83,6 +86,54 @@ class GnssFormat(Format):
         return "plain traces (no version)"
 
     def convert(self, source: Path, unit: Unit) -> Converted:
+        """A trace streamed in chunks of ``gnss_stream.READ_ROWS`` rows (memory bounded whatever its size);
+        one whose fixes are out of time order is read whole (:meth:`convert_whole`, the same output)."""
+        from e2e_scale.importers import gnss_stream
+
+        path = source / unit.path
+        if path.stat().st_size == 0:
+            raise UnitError(f"import format=gnss: {path} is empty (0 bytes)", "empty")
+        found = gnss_stream.scan(path, self, gnss_stream.READ_ROWS)
+        if found is None:
+            log.info("import format=gnss: %s: fixes out of time order, read whole to sort them", path)
+            return self.convert_whole(source, unit)
+        scan, cols = found
+        conv = Converted()
+        conv.count("csv_last_lines_without_newline_dropped", scan.lines_dropped)
+        if not scan.rows:  # a header and no fix: nothing to convert, nothing wrong
+            conv.count("traces_without_fixes")
+            return conv
+        conv.count("fixes_without_position", scan.without_position)
+        conv.count("fixes_repeated_or_untimed", scan.untimed - scan.without_position)
+        runs = scan.runs
+        if len(runs) > 1:
+            conv.count("gaps_split", len(runs) - 1)
+        fixes = gnss_stream.Fixes(path, self, cols, gnss_stream.READ_ROWS, scan.cached)
+        kept = 0
+        for k, run in enumerate(runs):
+            if run.fixes < 2:
+                conv.count("fixes_isolated_by_gaps", run.fixes)
+                continue
+            kept += run.fixes
+            conv.count("states_on_chords_between_far_fixes", run.chords)
+            conv.sessions.append(
+                Session(
+                    session_id=unit.id if len(runs) == 1 else f"{unit.id}-{k}",
+                    track=None,
+                    lat=None,
+                    lon=None,
+                    region=self.region,
+                    country=self.country,
+                    start_time_utc=_utc(run.t0) if scan.absolute else None,
+                    road_surface=self.road_surface,
+                    lazy=LazyStates(run.n(self.rate_hz), _streamed(fixes, run, self)),
+                )
+            )
+        conv.sampling = {"fixes": scan.rows, "fixes_kept": kept, "median_interval_s": scan.median_interval()}
+        return conv
+
+    def convert_whole(self, source: Path, unit: Unit) -> Converted:
+        """The trace read whole and sorted by time: the reference the streamed path equals."""
         path = source / unit.path
         conv = Converted()
         df = read_trace(path, conv)
@@ -199,6 +250,13 @@ class GnssFormat(Format):
         return summary, [line]
 
 
+def _streamed(fixes, run, fmt: GnssFormat):
+    """A run's states made from the second pass as they are written (``LazyStates.chunks``)."""
+    from e2e_scale.importers import gnss_stream
+
+    return lambda chunk_states: gnss_stream.states(fixes, run, fmt, chunk_states)
+
+
 def sampling(t: np.ndarray, fixes: int, kept: int) -> dict[str, float]:
     """A trace's sampling: fixes read and kept in sessions, and the median interval of its timed fixes [s]
     (NaN with fewer than two)."""
@@ -238,8 +296,9 @@ def read_trace(path: Path, conv: Converted | None = None):
     return df
 
 
-def numbers(column, path: Path, name: str) -> np.ndarray:
-    """A column as float64 (empty cells NaN); a UnitError naming the first value that is not a number."""
+def numbers(column, path: Path, name: str, offset: int = 0) -> np.ndarray:
+    """A column as float64 (empty cells NaN); a UnitError naming the first value that is not a number
+    (``offset``: rows of the file before the column's first, where it is a chunk)."""
     import pandas as pd
 
     if pd.api.types.is_numeric_dtype(column):
@@ -249,8 +308,8 @@ def numbers(column, path: Path, name: str) -> np.ndarray:
     if bad.any():
         row = int(np.flatnonzero(bad.to_numpy())[0])
         raise UnitError(
-            f"import format=gnss: {path}: column {name} holds {column.iloc[row]!r} (row {row + 1}), not a "
-            f"number ({int(bad.sum())} such values)",
+            f"import format=gnss: {path}: column {name} holds {column.iloc[row]!r} (row "
+            f"{offset + row + 1}), not a number ({int(bad.sum())} such values)",
             "bad_values",
         )
     return values.to_numpy(dtype=float)
