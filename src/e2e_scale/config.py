@@ -140,6 +140,8 @@ class SplitConfig:
     map_stride: int = 20
     share_tolerance: float = 0.5
     allow_degenerate: bool = False
+    cut_giant: bool = False
+    cut_max_loss: float = 0.25
 
 
 @dataclass

@@ -35,6 +35,7 @@ EXCLUDED = "excluded.parquet"
 CELLS = "cells.parquet"
 ODD_REPORT = "odd_report.parquet"
 REPORT = "report.md"
+DROPPED = "dropped_states.parquet"  # split.cut_giant: states inside the dropped cells, in no split
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -52,6 +53,8 @@ def check_config(cfg: DictConfig) -> None:
         raise UserError(f"split.resolution={s.resolution}: H3 resolutions are 0..15")
     if s.max_gap_m <= 0 or s.buffer_rings < 0 or s.restarts < 1 or not 0 < s.pool_share <= 1:
         raise UserError("split: need max_gap_m > 0, buffer_rings >= 0, restarts >= 1 and 0 < pool_share <= 1")
+    if not 0 < s.cut_max_loss < 1:
+        raise UserError(f"split.cut_max_loss={s.cut_max_loss}: need a fraction of the hours in (0, 1)")
 
 
 def degenerate_line(
@@ -77,6 +80,85 @@ def degenerate_line(
         f"(now {s.buffer_rings}) to part clusters that only touch, other split.ratios, or "
         "split.allow_degenerate=true to publish it anyway"
     )
+
+
+def _cut_giant(source, sessions, code, per, inc, cell_code, uniques, links, s):
+    """``split.cut_giant``: drop the busiest cells of the largest cluster (``geo.cut``), take the states
+    inside them out of the sessions' hours and ODD hours (``per``, in place) and the incidences; the
+    incidences kept, the summary and the dropped states (session_id, start, end, hours)."""
+    from dataclasses import replace
+
+    from e2e_scale.geo import cut, odd
+
+    found = cut.cut_giant(
+        inc.session,
+        cell_code,
+        per.hours,
+        len(uniques),
+        float(s.ratios["train"]),
+        links,
+        float(s.cut_max_loss),
+    )
+    dropped_ids = uniques[found.dropped]
+    n = len(sessions)
+    loss = cut.Loss(np.zeros(n), np.zeros_like(per.odd))
+    for ego in io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code):
+        ego = ego.assign(code=code.get_indexer(ego["session_id"]))
+        ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
+        loss.add_chunk(ego, sessions, n, dropped_ids, int(s.resolution), int(s.workers))
+    total = float(per.hours.sum())
+    per.hours = np.clip(per.hours - loss.hours, 0.0, None)
+    per.odd = np.clip(per.odd - loss.odd, 0.0, None)
+    keep = ~np.isin(inc.cell, dropped_ids)
+    runs = np.concatenate(loss.runs) if loss.runs else np.zeros((0, 3), np.int64)
+    dropped = pd.DataFrame(
+        {
+            "session_id": sessions["session_id"].to_numpy()[runs[:, 0]],
+            "start": runs[:, 1],
+            "end": runs[:, 2],
+        }
+    )
+    lost = float(loss.hours.sum())
+    summary = {
+        "cells_dropped": len(dropped_ids),
+        "hours_lost": round(lost, 4),
+        "share_lost": round(lost / total, 4) if total else 0.0,
+        "sessions_touched": int((loss.hours > 0).sum()),
+        "rounds": found.rounds,
+        "fits": found.fits,
+        "largest_share_before": round(found.largest_share_before, 4),
+        "largest_share_after_estimated": round(found.largest_share_after, 4),
+        "max_loss": float(s.cut_max_loss),
+    }
+    line = (
+        f"split.cut_giant: dropped the states inside {len(dropped_ids)} cell(s) of the largest cluster "
+        f"({found.rounds} round(s)): {lost:.4g} h lost ({summary['share_lost']:.2%} of {total:.4g} h, "
+        f"{summary['sessions_touched']} session(s)); largest cluster {found.largest_share_before:.2%} -> "
+        f"{found.largest_share_after:.2%} of the hours kept"
+    )
+    if found.fits:
+        log.info("%s", line)
+    else:
+        log.warning(
+            "%s; it still outgrows the train share within split.cut_max_loss=%g", line, s.cut_max_loss
+        )
+    return replace(inc, session=inc.session[keep], cell=inc.cell[keep]), summary, dropped
+
+
+def _cut_lines(cut: dict | None) -> list[str]:
+    """The report's lines on ``split.cut_giant``."""
+    if not cut:
+        return []
+    return [
+        f"**Giant cluster cut (split.cut_giant=true):** the states inside the {cut['cells_dropped']} busiest "
+        f"cell(s) of the largest cluster are in no split ({cut['rounds']} round(s)): **{cut['hours_lost']} h "
+        f"lost** ({cut['share_lost']:.2%} of the hours, {cut['sessions_touched']} session(s) touched); the "
+        f"largest cluster went from {cut['largest_share_before']:.2%} to "
+        f"{cut['largest_share_after_estimated']:.2%} of the hours kept"
+        + ("" if cut["fits"] else f", still above the train share within cut_max_loss={cut['max_loss']}")
+        + ". The dropped states are listed in `dropped_states.parquet`; the audit checks the cells kept.",
+        "",
+    ]
 
 
 def _markdown(df: pd.DataFrame) -> list[str]:
@@ -109,6 +191,15 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
     # geofence clusters
     cell_code, uniques = clusters.relabel(inc.cell)
     links = clusters.ring_links(uniques, int(s.buffer_rings))
+    ratios = np.array([float(s.ratios[k]) for k in SPLITS])
+    cut_summary, dropped_runs = None, None
+    if s.cut_giant:
+        inc, cut_summary, dropped_runs = _cut_giant(
+            source, sessions, code, per, inc, cell_code, uniques, links, s
+        )
+        session_hours, session_odd = per.hours, per.odd
+        cell_code, uniques = clusters.relabel(inc.cell)
+        links = clusters.ring_links(uniques, int(s.buffer_rings))
     label = clusters.session_clusters(inc.session, cell_code, len(sessions), len(uniques), links)
     n_clusters = int(label.max()) + 1
     cluster_hours = np.bincount(label, weights=session_hours, minlength=n_clusters)
@@ -116,7 +207,6 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
     np.add.at(cluster_odd, label, session_odd)
 
     # allocation
-    ratios = np.array([float(s.ratios[k]) for k in SPLITS])
     targets = odd.resolve_targets(to_container(s.odd_targets), session_odd.sum(axis=0))  # speed: the pool's
     target = odd.LAYOUT.target_vector(targets)
     result = allocation.allocate(
@@ -264,6 +354,9 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
     }
     if degenerate:  # published under split.allow_degenerate=true: the report says so
         summary["degenerate"] = degenerate
+    if cut_summary is not None:
+        summary["cut_giant"] = cut_summary
+        dropped_runs.to_parquet(out / DROPPED, index=False)
     (out / REPORT).write_text(render_report(summary, cluster_table, excluded, nan_fixes, sessions, cfg))
     counts = {
         "sessions": len(sessions),
@@ -310,6 +403,7 @@ def render_report(
             if summary.get("degenerate")
             else []
         ),
+        *_cut_lines(summary.get("cut_giant")),
         f"**Leakage audit: {'passed' if audit_['passed'] else 'FAILED'}** — {audit_['cells_checked']} cells "
         f"checked, {audit_['shared_cells']} shared by two splits, "
         f"{audit_['adjacent_pairs']} neighbouring pairs "
@@ -402,6 +496,14 @@ class SplitReader(Reader):
     def odd_report(self) -> pd.DataFrame:
         return pd.read_parquet(self.path / ODD_REPORT)
 
+    def dropped_states(self) -> pd.DataFrame:
+        """States in no split (``split.cut_giant``): session_id, start, end (one past the last state
+        index); empty without a cut. A stage that reads a session's states leaves these out."""
+        path = self.path / DROPPED
+        if not path.exists():
+            return pd.DataFrame({"session_id": [], "start": [], "end": []})
+        return pd.read_parquet(path)
+
 
 class Split(Stage):
     name = "split"
@@ -414,6 +516,8 @@ class Split(Stage):
         # workers and the map figure's sampling do not change the tables; whether a degenerate split may be
         # published does not either (run() refuses one built with allow_degenerate when it is off)
         exclude = ("workers", "map_stride", "share_tolerance", "allow_degenerate")
+        if not cfg.split.cut_giant:  # off, the cut's keys change nothing: the key stays as it was
+            exclude += ("cut_giant", "cut_max_loss")
         return cfg.run_name, section(cfg.split, exclude=exclude)
 
     def check(self, cfg: DictConfig) -> None:

@@ -35,3 +35,5 @@ split:
   map_stride: 20               # plot every n-th fix on the map figure [states]
   share_tolerance: 0.5         # a split short of its target share by more than this of it stops the split (unless allow_degenerate) [fraction]
   allow_degenerate: false      # publish a split whose largest cluster outgrows the train share or whose splits miss their targets, with a WARNING [bool]
+  cut_giant: false             # a cluster above the train share (one city's fleet): drop the states inside its busiest cells until it fits; they join no split, the hours lost are stated (docs/importers.md) [bool]
+  cut_max_loss: 0.25           # cut_giant gives up before dropping more than this share of the hours [fraction]
