@@ -173,3 +173,18 @@ def test_streamed_trace_cut_mid_record_is_detected(tmp_path: Path, monkeypatch) 
     (tmp_path / "a.csv").write_bytes(data.rstrip()[:-2])  # the last field shortened: that line dropped
     got = GnssFormat(max_gap_s=10.0).convert(tmp_path, Unit(id="a", path="a.csv", weight=1.0, key="gnss"))
     assert got.stats["csv_last_lines_without_newline_dropped"] == 1 and got.sampling["fixes"] == 399
+
+
+def test_streamed_trace_names_a_bad_value_by_its_row_in_the_file(tmp_path: Path, monkeypatch) -> None:
+    from e2e_scale.importers import gnss_stream
+    from e2e_scale.importers.base import Unit, UnitError
+
+    _awkward_trace(tmp_path / "a.csv")
+    df = pd.read_csv(tmp_path / "a.csv")
+    df["lat"] = df["lat"].astype(object)
+    df.loc[29, "lat"] = "52.5x"
+    df.to_csv(tmp_path / "a.csv", index=False)
+    monkeypatch.setattr(gnss_stream, "READ_ROWS", 8)
+    with pytest.raises(UnitError, match=r"column lat holds '52.5x' \(row 30\)") as err:
+        GnssFormat().convert(tmp_path, Unit(id="a", path="a.csv", weight=1.0, key="gnss"))
+    assert err.value.reason == "bad_values"
