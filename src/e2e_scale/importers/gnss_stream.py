@@ -71,6 +71,7 @@ class Scan:
     values: np.ndarray = field(default_factory=lambda: np.empty(0))  # distinct fix intervals [s]
     counts: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     cached: list[dict[str, np.ndarray]] | None = None  # the cleaned fixes of a file read in one chunk
+    columns: dict[str, str] = field(default_factory=dict)  # the trace's column for each field
 
     def median_interval(self) -> float:
         """``np.median`` of every interval between consecutive cleaned fixes, from their distinct values."""
@@ -98,10 +99,13 @@ def columns(path: Path, resolve) -> dict[str, str]:
     return resolve(names, path)
 
 
-def frames(path: Path, cols: dict[str, str], rows: int, scan: Scan | None = None) -> Iterator[pd.DataFrame]:
-    """The trace's needed columns ``rows`` rows at a time, as ``pandas.read_csv``/``read_parquet`` read
-    the whole file (a CSV's last line without its newline dropped, counted in ``scan``)."""
-    needed = list(dict.fromkeys(cols.values()))
+def frames(
+    path: Path, cols: dict[str, str] | None, rows: int, scan: Scan | None = None
+) -> Iterator[pd.DataFrame]:
+    """The trace's needed columns (every one with ``cols`` None) ``rows`` rows at a time, as
+    ``pandas.read_csv``/``read_parquet`` read the whole file (a CSV's last line without its newline
+    dropped, counted in ``scan``)."""
+    needed = None if cols is None else list(dict.fromkeys(cols.values()))
     try:
         if path.suffix.lower() == ".parquet":
             import pyarrow.parquet as pq
@@ -126,10 +130,13 @@ def frames(path: Path, cols: dict[str, str], rows: int, scan: Scan | None = None
         raise UnitError(f"import format=gnss: cannot read {path}: {text}", "corrupt") from None
 
 
-def cleaned(path: Path, fmt, cols: dict[str, str], rows: int, scan: Scan) -> Iterator[dict[str, np.ndarray]]:
+def cleaned(
+    path: Path, fmt, cols: dict[str, str] | None, rows: int, scan: Scan
+) -> Iterator[dict[str, np.ndarray]]:
     """The trace's fixes a chunk at a time as the whole-file path keeps them: a position in range, a
     finite time, later than the fix before (a repeat dropped); counts go to ``scan``. Stops early, with
-    ``scan.runs`` set to None, at a fix earlier than the one before: such a trace is read whole."""
+    ``scan.runs`` set to None, at a fix earlier than the one before: such a trace is read whole.
+    ``cols`` None: the columns are found from the first chunk's header (``scan.columns``)."""
     from e2e_scale.importers import gnss
 
     prev: float | None = None
@@ -137,6 +144,8 @@ def cleaned(path: Path, fmt, cols: dict[str, str], rows: int, scan: Scan) -> Ite
     any_time = False
     offset = 0
     for df in frames(path, cols, rows, scan):
+        if cols is None:  # a CSV's header, from its first chunk (no read of its own)
+            cols = scan.columns = gnss.resolve_columns(list(df.columns), path)
         m = len(df)
         lat = gnss.numbers(df[cols["lat"]], path, cols["lat"], offset)
         lon = gnss.numbers(df[cols["lon"]], path, cols["lon"], offset)
@@ -218,8 +227,9 @@ def scan(path: Path, fmt, rows: int = READ_ROWS) -> tuple[Scan, dict[str, str]] 
     """The first pass over a trace (module docstring); None where its fixes are not in time order."""
     from e2e_scale.importers.gnss import resolve_columns
 
-    cols = columns(path, resolve_columns)
-    out = Scan()
+    parquet = path.suffix.lower() == ".parquet"
+    cols = columns(path, resolve_columns) if parquet else None  # a CSV's from its first chunk
+    out = Scan(columns=cols or {})
     kept: list[dict[str, np.ndarray]] | None = []  # the first chunk's fixes, while it is the only one
     prev_t: float | None = None
     run: Run | None = None
@@ -263,7 +273,7 @@ def scan(path: Path, fmt, rows: int = READ_ROWS) -> tuple[Scan, dict[str, str]] 
         _close(run, rate, beyond)
     out.values, out.counts = _merge([(out.values, out.counts), *intervals])
     out.cached = kept
-    return out, cols
+    return out, out.columns
 
 
 def _merge(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
