@@ -254,6 +254,15 @@ class SplitConfig:
         "publish a split whose largest cluster outgrows the train share or whose splits miss their "
         "targets, with a WARNING",
     )
+    cut_giant: bool = setting(
+        False,
+        "bool",
+        "a cluster above the train share (one city's fleet): drop the states inside its busiest cells "
+        "until it fits; they join no split, the hours lost are stated (docs/importers.md)",
+    )
+    cut_max_loss: float = setting(
+        0.25, "fraction", "split.cut_giant gives up where the dropped cells would hold more than this share of all hours"
+    )
 
 
 @dataclass
