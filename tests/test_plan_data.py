@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from omegaconf import OmegaConf
 
 from e2e_scale.cli import main
 from e2e_scale.errors import UserError
@@ -350,3 +351,137 @@ def test_clusters_are_described_by_their_mix_and_road_type():
         0: "10% turning, 90% lane_keeping; mostly urban",
         1: "50% turning, 50% lane_keeping; mostly motorway",
     }
+
+
+# ------------------------------------------------------------- the held-out test of the plan's assumption
+
+
+def test_curated_segments_are_whole_train_sessions_of_the_turn_richest_clusters():
+    from e2e_scale.geo.ladder import Rung, Units
+    from e2e_scale.laws.curate import curated_segments
+
+    # the split's train sessions (session code = row); val/test sessions are not in the train pool at all
+    train = pd.DataFrame(
+        {"session_id": ["a", "b", "c", "d"], "cluster": [0, 0, 1, 1], "split": "train", "hours": 1.0}
+    )
+    code = pd.Index(train["session_id"])
+    # one unit per session: 10 states each, global positions 0-39, state_index 100 + position
+    whole = Units(np.arange(4), np.arange(4) * 10, np.arange(1, 5) * 10, np.ones(4), np.zeros((4, 1)))
+    state_index = np.arange(40, dtype=np.int32) + 100
+    labels = pd.DataFrame(
+        {
+            "session_id": ["a", "b", "c", "d", "d", "held"],
+            "status": "labelled",
+            "action": ["lane_keep", "lane_keep", "turn", "turn", "lane_keep", "turn"],
+        }
+    )
+    table = pd.DataFrame({"unit": [0, 1], "session": [0, 1], "start": [0, 10], "end": [10, 20], "hours": 1.0})
+    natural = Rung("2h", 2.0, 2.0, table, np.zeros(1))
+    seg, info = curated_segments(train, code, labels, whole, state_index, natural, "2h", "turning")
+    assert list(seg["session_id"]) == ["c", "d"] and set(seg["cluster"]) == {1}  # cluster 1: 75 % turns
+    assert list(seg["start_state"]) == [120, 130] and list(seg["end_state"]) == [130, 140]  # whole sessions
+    assert info["name"] == "2h-turning" and info["hours"] == pytest.approx(2.0)
+    assert info["action_hours"] == pytest.approx(1.5) and info["natural_action_hours"] == pytest.approx(0.0)
+    assert info["pool_action_share"] == pytest.approx(1.5 / 4)
+    assert "held" not in set(seg["session_id"])
+
+
+def test_curated_rung_names_parse_and_train_with_their_rungs_schedule():
+    from e2e_scale.laws.curate import base_rung, curated_name, parse_curated
+
+    assert curated_name("4h", "turning") == "4h-turning"
+    assert parse_curated("4h-turning") == ("4h", "turning")
+    assert parse_curated("0.0625h-lane_change") == ("0.0625h", "lane_change")
+    assert parse_curated("4h") is None and parse_curated("my-data") is None and parse_curated(None) is None
+    assert base_rung("4h-turning") == "4h" and base_rung("16h") == "16h"
+
+
+def test_curated_rungs_enter_make_splits_key_only_when_asked_for(tmp_path):
+    from e2e_scale.stages import registry
+    from e2e_scale.stages.make_splits import check_config
+    from e2e_scale.stages.train import epochs
+    from e2e_scale.study import compose
+
+    stage = registry.get("make-splits")
+    plain = compose(["profile=demo", f"paths.root={tmp_path}"], "make-splits")
+
+    def with_(**keys: object):
+        cfg = plain.copy()
+        for key, value in keys.items():
+            OmegaConf.update(cfg, key.replace("__", "."), value)
+        return cfg
+
+    _, subset = stage.identity(plain)
+    assert "curated" not in subset["ladder"]  # the ladder's key as it was before curated rungs
+    assert stage.upstream(plain) == ["split"]
+    named = with_(dataset__name="4h-turning")
+    assert stage.identity(named)[1]["ladder"]["curated"] == [["4h", "turning"]]
+    assert "label" in stage.upstream(named)
+    listed = with_(ladder__curated=[{"scenario": "turning", "rung": "2h"}])
+    assert stage.identity(listed)[1]["ladder"]["curated"] == [["2h", "turning"]]
+    with pytest.raises(UserError, match="3h-turning matches no rung"):
+        check_config(with_(dataset__name="3h-turning"))
+    with pytest.raises(UserError, match="unknown action type 'flying'"):
+        check_config(with_(dataset__name="4h-flying"))
+    # the curated rung trains with the schedule of the natural rung of its hours
+    sizes = check_config(named)
+    assert (
+        epochs(named, sizes)
+        == epochs(with_(dataset__name="4h"), sizes)
+        < epochs(with_(dataset__name="1h"), sizes)
+    )
+
+
+def test_verdict_follows_own_hours_total_hours_or_falls_back():
+    from e2e_scale.laws.curate import Measured, verdict
+
+    nan = np.full(2, np.nan)
+    pred = {"own_hours": 1.50, "total_hours": 1.80}
+    held = verdict(
+        "turning", "4h", pred, Measured(np.array([1.45, 1.55]), np.array([1.3, 1.4]), np.array([1.6, 1.7]))
+    )
+    assert held.follows == "own_hours" and held.within and held.holds
+    assert held.prediction_error == pytest.approx(0.0) and "The assumption held" in held.line
+    # closer to own hours but outside the interval (seeds' range where no seed has one): the miss, fallback
+    missed = verdict("turning", "4h", pred, Measured(np.array([1.60, 1.62]), nan, nan))
+    assert missed.follows == "own_hours" and not missed.within and not missed.holds
+    assert "missed" in missed.line and "falls back to the natural mix" in missed.line
+    failed = verdict(
+        "turning", "4h", pred, Measured(np.array([1.78, 1.84]), np.array([1.4, 1.5]), np.array([2.0, 2.1]))
+    )
+    assert (
+        failed.follows == "total_hours" and failed.within and not failed.holds
+    )  # inside, yet total is closer
+    assert "failed" in failed.line and "4h-turning" in failed.line and "falls back" in failed.line
+    same = verdict(
+        "turning", "4h", {"own_hours": 1.7, "total_hours": 1.7}, Measured(np.array([1.7]), nan[:1], nan[:1])
+    )
+    assert same.follows == "undecided" and not same.holds
+
+
+def test_plan_check_switch_adds_the_curated_runs_before_plan_data(tmp_path):
+    from e2e_scale.stages import pipeline
+    from e2e_scale.stages.dag import study_steps
+    from e2e_scale.study import compose
+
+    args = [
+        "profile=test",
+        f"paths.root={tmp_path}",
+        "pipeline.plan_data=true",
+        "pipeline.plan_check=true",
+        "fit_laws.seeds=[0,1]",
+    ]
+    cfg = compose(args, "pipeline")
+    steps = pipeline.plan_check_steps(cfg, study_steps(cfg, args))
+    labels = [s.label for s in steps]
+    at = [s.stage for s in steps].index("plan-data")
+    check = [s for s in steps if "(plan check)" in s.label]
+    assert {s.cfg.dataset.name for s in check} == {f"{cfg.ladder.max_hours / 2:g}h-turning"}
+    assert len(check) == 4 and all(labels.index(s.label) < at for s in check)  # 2 seeds x train, evaluate
+    assert {int(s.cfg.train.seed) for s in check} == {0, 1}
+    # the budget: the curated runs fit where the sized study leaves room for them
+    sizing = {"predicted_s": {"train": 400.0, "evaluate": 80.0}, "after_s": 800.0}
+    fits, extra = pipeline.plan_check_fits(cfg, sizing, 900.0, cfg.ladder.max_hours / 2)
+    assert extra > 0 and fits == (800.0 + extra <= 900.0)
+    assert not pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2)[0]
+    assert compose(["profile=demo"], "pipeline").pipeline.plan_check

@@ -143,6 +143,12 @@ class SplitConfig:
 
 
 @dataclass
+class CuratedRungConfig:
+    scenario: str = "turning"
+    rung: str = "4h"
+
+
+@dataclass
 class LadderConfig:
     min_hours: float = 16.0
     max_hours: float = 8192.0
@@ -152,6 +158,7 @@ class LadderConfig:
     restarts: int = 20
     seed: int = 0
     tolerance: float = 0.01
+    curated: list[CuratedRungConfig] = field(default_factory=list)
 
 
 @dataclass
@@ -320,6 +327,12 @@ class ClosedLoopConfig:
 
 
 @dataclass
+class PlanCheckConfig:
+    scenario: str = "turning"
+    rung: str | None = None
+
+
+@dataclass
 class PlanDataConfig:
     targets: dict[str, Any] = field(
         default_factory=lambda: {
@@ -337,6 +350,7 @@ class PlanDataConfig:
     laws_csv: str | None = None
     clusters_csv: str | None = None
     figure: bool = True
+    check: PlanCheckConfig = field(default_factory=lambda: PlanCheckConfig())
 
 
 @dataclass
@@ -344,6 +358,7 @@ class PipelineConfig:
     plan: bool = True
     closed_loop: bool = True
     plan_data: bool = False
+    plan_check: bool = False
     report: bool = True
     budget_s: float | None = None
     budget_seeds: int = 1

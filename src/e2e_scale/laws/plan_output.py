@@ -18,7 +18,7 @@ from e2e_scale.markdown import markdown_table
 #: what the plan says of its own model until the held-out experiment has measured it
 UNTESTED = (
     "The curated plan assumes that an action type's error follows that action's own hours, not the total. "
-    "That assumption is untested on this study (scripts/plan_data_check.py runs the held-out experiment: "
+    "That assumption is untested on this study (pipeline.plan_check runs the held-out experiment: "
     "a curated rung against a natural-mix rung of equal hours); until it is measured, the natural-mix "
     "hours are the plan to rely on."
 )
@@ -150,7 +150,13 @@ def _pct_ci(v: float, lo: float, hi: float) -> str:
 
 
 def plan_markdown(
-    result: PlanResult, group: str, x0: float, n_replicates: int, level: float, curated: bool
+    result: PlanResult,
+    group: str,
+    x0: float,
+    n_replicates: int,
+    level: float,
+    curated: bool,
+    assumption: str = UNTESTED,
 ) -> str:
     """plan.md: a plain-language line per target, the combined plan, the expected gains, the assumption."""
     lines = [
@@ -193,5 +199,5 @@ def plan_markdown(
             markdown_table(view),
             "",
         ]
-    lines += ["## What the plan assumes", "", UNTESTED, ""]
+    lines += ["## What the plan assumes", "", assumption, ""]
     return "\n".join(lines)

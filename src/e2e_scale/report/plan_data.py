@@ -35,5 +35,39 @@ def plan_data_section(w: Writer, s: Study) -> None:
         d.p("Expected change of every action type's FDE with all targets planned at once:")
         d.table(view)
     w.copy_figure(art, "figures/plan.png", "plan-data: extra hours against the error reduction aimed at")
+    check_section(w, reader)
+
+
+def check_section(w: Writer, reader) -> None:
+    """The plan's assumption: untested, or the held-out test's verdict with each seed's measurement."""
+    d, sm = w.doc, reader.summary
     if sm.get("assumption_text"):
-        d.p(str(sm["assumption_text"]))
+        d.p(f"**Assumption ({sm.get('assumption', 'untested')}).** {sm['assumption_text']}")
+    check = reader.check()
+    if check.empty:
+        return
+    view = check.assign(
+        seed=check["seed"].astype(int),
+        **{c: check[c].map(lambda v: f"{v:.3g}") for c in ("value", "lo", "hi", "own_hours", "total_hours")},
+    )[["rung", "kind", "seed", "value", "lo", "hi", "own_hours", "total_hours"]]
+    view.columns = [
+        "rung",
+        "",
+        "seed",
+        "measured [m]",
+        "lo",
+        "hi",
+        "own-hours model [m]",
+        "total-hours model [m]",
+    ]
+    c = sm.get("check", {})
+    info = c.get("rung_info", {})
+    d.p(
+        f"The held-out test (`pipeline.plan_check`, `check.csv`): {c.get('scenario')} "
+        f"{c.get('split', 'test')} FDE of the curated rung {c.get('curated_rung')} "
+        f"({info.get('hours', 0):.3g} h, {info.get('action_share', 0):.1%} {c.get('scenario')}) against "
+        f"the natural rung {c.get('rung')} ({info.get('natural_hours', 0):.3g} h, "
+        f"{info.get('natural_action_share', 0):.1%}); the pool holds {info.get('pool_action_share', 0):.1%}. "
+        + ("The plan is the natural mix alone (the fallback)." if sm.get("fallback") else "")
+    )
+    d.table(view)

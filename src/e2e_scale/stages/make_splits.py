@@ -7,6 +7,11 @@ row per rung (``nominal_hours`` beside the achieved ``hours``, ``within_toleranc
 plots the mix against size. Val and test are the split's,
 shared by every rung: ``val.parquet`` and ``test.parquet`` list their sessions. Later stages pick a rung
 with ``dataset=<name>`` and read it with :func:`e2e_scale.geo.ladder.load_rung`.
+
+Curated rungs (``ladder.curated``, and the one ``dataset.name=<rung>-<scenario>`` names) are published
+beside them, ``rungs/4h-turning.parquet`` and ``.json``: whole train sessions of the clusters richest in
+the action, as many hours as the natural rung (:func:`e2e_scale.laws.curate.curated_rung`); they train with
+that rung's schedule. Without any, the artifact and its key are the ladder's alone.
 """
 
 from __future__ import annotations
@@ -36,6 +41,22 @@ from e2e_scale.store import Artifact, BuildResult
 log = logging.getLogger(__name__)
 
 
+def curated_entries(cfg: DictConfig) -> list[tuple[str, str]]:
+    """(natural rung, scenario) of every curated rung to publish: ``ladder.curated`` and the one
+    ``dataset.name`` names, in that order, each once."""
+    from e2e_scale.laws.curate import parse_curated
+
+    out = [(str(e.rung), str(e.scenario)) for e in cfg.ladder.get("curated") or []]
+    named = parse_curated(cfg.dataset.name)
+    if named and named not in out:
+        out.append(named)
+    return out
+
+
+def _has_curated(cfg: DictConfig) -> bool:
+    return bool(curated_entries(cfg))
+
+
 def check_config(cfg: DictConfig) -> list[float]:
     """Start-up checks of the ladder section and of ``dataset=``; the rung sizes [h] (the split's own
     settings are the split stage's check, run by the CLI before this stage's)."""
@@ -51,14 +72,30 @@ def check_config(cfg: DictConfig) -> list[float]:
     if lad.candidates < 1 or not 0 < lad.tolerance < 1:
         raise UserError("ladder: need candidates >= 1 and 0 < tolerance < 1")
     sizes = ladder.ladder_sizes(float(lad.min_hours), float(lad.max_hours))
-    ladder.check_dataset(cfg.dataset.name, sizes)
+    from e2e_scale.laws.curate import base_rung, check_scenario
+
+    names = [ladder.rung_name(s) for s in sizes]
+    for rung, scenario in curated_entries(cfg):
+        if rung not in names:
+            raise UserError(
+                f"ladder.curated / dataset.name: curated rung {rung}-{scenario} matches no rung of this "
+                f"ladder; sizes: {', '.join(names)}"
+            )
+        check_scenario(scenario, f"ladder.curated / dataset.name ({rung}-{scenario})")
+    ladder.check_dataset(base_rung(cfg.dataset.name), sizes)
     return sizes
 
 
 def build(
-    cfg: DictConfig, artifact: Artifact, out: Path, split: Reader, sizes: Sequence[float]
+    cfg: DictConfig,
+    artifact: Artifact,
+    out: Path,
+    split: Reader,
+    sizes: Sequence[float],
+    label: Reader | None = None,
 ) -> BuildResult:
-    """The ladder from the train sessions of ``split`` (the split's reader)."""
+    """The ladder from the train sessions of ``split`` (the split's reader); the curated rungs from the
+    action labels of ``label`` (label's reader; needed only with curated rungs)."""
     from e2e_scale.geo import allocation, figures, ladder, odd
 
     lad = cfg.ladder
@@ -178,6 +215,23 @@ def build(
     nested = all(_contains(rungs[i + 1], rungs[i]) for i in range(len(rungs) - 1))
     if not nested:
         raise UserError("internal error: a rung is not contained in the next; nothing was written")
+    entries = curated_entries(cfg)
+    curated: dict[str, dict] = {}
+    if entries:
+        if label is None:
+            raise UserError("internal error: make-splits needs the label artifact for curated rungs")
+        from e2e_scale.laws import curate
+
+        whole = st.units if st.units is not None else ladder.make_units(st.sess, st.weights, st.codes, None)
+        by_name = {r.name: r for r in rungs}
+        labels = label.labels(train["session_id"].tolist())
+        for rung, scenario in entries:
+            seg, info = curate.curated_segments(
+                train, code, labels, whole, state_index, by_name[rung], rung, scenario
+            )
+            seg.to_parquet(rung_dir / f"{info['name']}.parquet", index=False)
+            (rung_dir / f"{info['name']}.json").write_text(json.dumps(info, indent=2))
+            curated[info["name"]] = info
     summary_out = {
         "source": str(source),
         "granularity": lad.granularity,
@@ -186,7 +240,8 @@ def build(
         "train_clusters": int(train["cluster"].nunique()),
         "rungs": [r.name for r in rungs],
         "nominal_hours": {r.name: r.nominal_hours for r in rungs},
-        "hours": {r.name: round(r.hours, 5) for r in rungs},
+        "hours": {r.name: round(r.hours, 5) for r in rungs}
+        | {name: round(c["hours"], 5) for name, c in curated.items()},
         "outside_tolerance": [row["name"] for row in rows if not row["within_tolerance"]],
         "odd_targets": targets,
         "tv": {row["name"]: {d: round(row[f"tv_{d}"], 4) for d in odd.LAYOUT.dims} for row in rows},
@@ -198,6 +253,9 @@ def build(
         "val_hours": round(float(table.loc[table["split"] == "val", "hours"].sum()), 4),
         "test_hours": round(float(table.loc[table["split"] == "test", "hours"].sum()), 4),
     }
+    if curated:
+        summary_out["curated_rungs"] = list(curated)
+        summary_out["curated"] = curated
     return BuildResult(
         counts={"rungs": len(rungs), "units": len(units.hours), "train_sessions": len(train)},
         summary=summary_out,
@@ -336,6 +394,10 @@ class LadderReader(Reader):
 
         return ladder.load_rung(self.path, name)
 
+    def curated(self) -> dict[str, dict]:
+        """The curated rungs by name: natural rung, scenario, hours and the action's hours (see build)."""
+        return dict(self.summary.get("curated", {}))
+
     def held_out(self, split: str) -> pd.DataFrame:
         """The sessions of ``val`` or ``test`` (session_id, cluster, hours)."""
         if split not in ("val", "test"):
@@ -352,11 +414,16 @@ class MakeSplits(Stage):
     name = "make-splits"
     help = "cumulative, nested training splits in powers of two"
     schema_version = 3  # 2: cluster ladder, nominal/achieved hours (#13.2, #13.7); 3: unknown ODD share (#14)
-    inputs = (Input("split"),)
+    inputs = (Input("split"), Input("label", when=_has_curated))
     reader = LadderReader
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
-        return cfg.run_name, {"ladder": to_container(cfg.ladder)}
+        subset = to_container(cfg.ladder)
+        subset.pop("curated", None)  # without curated rungs: the key the ladder alone always had
+        entries = curated_entries(cfg)
+        if entries:
+            subset["curated"] = [list(e) for e in entries]
+        return cfg.run_name, {"ladder": subset}
 
     def check(self, cfg: DictConfig) -> None:
         check_config(cfg)
@@ -365,10 +432,13 @@ class MakeSplits(Stage):
         sizes = check_config(cfg)
         overrides = task_overrides()
         split = registry.read("split", cfg, overrides)
-        built = run_and_read(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes))
+        label = registry.read("label", cfg, overrides) if _has_curated(cfg) else None
+        built = run_and_read(cfg, "make-splits", lambda c, art, tmp: build(c, art, tmp, split, sizes, label))
         out, summary = built.path, built.summary
         for name in summary["rungs"]:
             log.info("rung %-7s %9.4f h  TV %s", name, summary["hours"][name], summary["tv"][name])
+        for name in summary.get("curated_rungs", []):
+            log.info("curated rung %s %9.4f h", name, summary["hours"][name])
         log.info(
             "make-splits: %d nested rungs from a %.3f h train pool; val %.3f h, test %.3f h -> %s",
             len(summary["rungs"]),

@@ -4,7 +4,9 @@ The steps come from the stages' declared inputs (``stages.dag.study_steps``): ge
 names real logs) -> validate -> split -> label -> make-splits -> plan -> train + evaluate for every rung x
 backbone x camera set x seed of the grid (``fit_laws.backbones``, ``fit_laws.camera_sets``, ``seeds``) ->
 fit-laws -> closed-loop for every run -> report, and any stage registered beside them where its inputs put
-it. Every step is the stage's own build, keyed and published by the store, so a finished step is
+it. With ``pipeline.plan_check`` the curated rung of plan-data's held-out test is trained and evaluated
+with the study's seeds just before plan-data (:func:`plan_check_steps`), where the budget holds it.
+Every step is the stage's own build, keyed and published by the store, so a finished step is
 skipped, an interrupted one (even SIGKILLed) starts again where its last checkpoint left it, and a second
 run does nothing. A step that fails stops the pipeline with that stage's one-line error and the
 command that resumes it.
@@ -13,6 +15,7 @@ command that resumes it.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 
@@ -24,7 +27,7 @@ from e2e_scale.markdown import markdown_table
 from e2e_scale.stages import registry
 from e2e_scale.stages._runner import cpu_seconds, task_overrides
 from e2e_scale.stages.contract import Stage
-from e2e_scale.stages.dag import study_steps
+from e2e_scale.stages.dag import Step, study_steps
 from e2e_scale.stages.registry import build_command
 
 log = logging.getLogger(__name__)
@@ -85,13 +88,81 @@ def size_to_budget(cfg: DictConfig, budget_s: float, overrides: list[str]) -> li
     return [f"{k}={v}" for k, v in sizing.overrides.items()]
 
 
+def check_share(rung_hours: float, min_hours: float, max_hours: float) -> float:
+    """The share of one seed's training time a rung of ``rung_hours`` takes on the ladder: steps follow
+    hours x epochs, and the schedule's epochs ``1 + log2(max / h)``."""
+    sizes = [min_hours * 2**i for i in range(round(math.log2(max_hours / min_hours)) + 1)]
+    cost = lambda h: h * (1.0 + math.log2(max_hours / h))  # noqa: E731
+    return cost(rung_hours) / sum(cost(h) for h in sizes)
+
+
+def plan_check_fits(cfg: DictConfig, sizing: dict, budget_s: float, rung_hours: float) -> tuple[bool, float]:
+    """Whether the held-out test's curated runs (a train and an evaluate a seed, on a rung of
+    ``rung_hours``) fit the budget after the study as sized (``<root>/.sizing/pipeline.json``); their
+    predicted seconds."""
+    predicted = sizing.get("predicted_s", {})
+    seeds = [int(x) for x in cfg.fit_laws.seeds] if cfg.fit_laws.seeds else [int(cfg.train.seed)]
+    per_seed = max(int(sizing.get("predicted_seeds") or 0), int(cfg.pipeline.budget_seeds), len(seeds), 1)
+    lo, hi = float(cfg.ladder.min_hours), float(cfg.ladder.max_hours)
+    n_rungs = round(math.log2(hi / lo)) + 1
+    train = predicted.get("train", 0.0) / per_seed * check_share(rung_hours, lo, hi)
+    evaluate = predicted.get("evaluate", 0.0) / per_seed / n_rungs
+    extra = len(seeds) * (train + evaluate)
+    after = float(sizing.get("after_s", sum(predicted.values())))
+    return after + extra <= budget_s, extra
+
+
+def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
+    """``steps`` with the held-out test's train and evaluate runs before plan-data (before the report
+    where plan-data is off): those of the curated rung, and of its natural rung where the grid lacks them."""
+    have = {(s.stage, s.artifact().key) for s in steps if s.stage in ("train", "evaluate")}
+    extra = []
+    for r in registry.get("plan-data").check_runs(cfg, task_overrides()):  # type: ignore[attr-defined]
+        for stage in ("train", "evaluate"):
+            step = Step(
+                stage,
+                f"{stage} {r.rung} {r.backbone} {r.cameras} s{r.seed} (plan check)",
+                r.cfg,
+                list(r.overrides),
+            )
+            if (stage, step.artifact().key) not in have:
+                extra.append(step)
+    names = [s.stage for s in steps]
+    at = (
+        names.index("plan-data")
+        if "plan-data" in names
+        else names.index("report")
+        if "report" in names
+        else len(steps)
+    )
+    return steps[:at] + extra + steps[at:]
+
+
 def run(cfg: DictConfig) -> list[dict]:
     """Run every step that is not finished; one row per step (stage, what, status, seconds, path)."""
     overrides = task_overrides()
     if cfg.pipeline.budget_s is not None:
         overrides = overrides + size_to_budget(cfg, float(cfg.pipeline.budget_s), overrides)
+        if cfg.pipeline.plan_check:
+            import json
+            from pathlib import Path
+
+            sizing = json.loads((Path(str(cfg.paths.root)) / ".sizing" / "pipeline.json").read_text())
+            hours = registry.get("plan-data").check_runs(cfg, overrides)[0].hours  # type: ignore[attr-defined]
+            fits, extra = plan_check_fits(cfg, sizing, float(cfg.pipeline.budget_s), hours)
+            if not fits:
+                cfg.pipeline.plan_check = False
+                overrides = [*overrides, "pipeline.plan_check=false"]
+            log.info(
+                "budget %.0f s: plan-data's held-out test (%.0f s predicted) %s",
+                float(cfg.pipeline.budget_s),
+                extra,
+                "runs" if fits else "left out: over the budget (pipeline.plan_check=false)",
+            )
     resume = build_command("pipeline", overrides)
     steps = study_steps(cfg, overrides)
+    if cfg.pipeline.plan_check:
+        steps = plan_check_steps(cfg, steps)
     rows, started = [], time.time()
     for i, step in enumerate(steps, 1):
         try:

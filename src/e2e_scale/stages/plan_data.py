@@ -8,14 +8,22 @@ hours of each action type). Targets: ``plan_data.targets.turning=-0.05`` (or ``-
 Output: ``plan.csv`` (one row per target: hours at the natural mix and curated, with intervals),
 ``gains.csv`` (every action's expected change under the combined plans), ``laws.csv``, ``plan.md`` (a
 plain-language line per target) and ``figures/plan.png``. The algorithm is :mod:`e2e_scale.laws.plan`.
+
+With ``pipeline.plan_check`` the plan's assumption is tested on the study: the curated rung
+``plan_data.check`` (``4h-turning``: the train clusters richest in turns, the 4h rung's hours) and its
+natural rung, trained and evaluated with the study's seeds (the pipeline runs them before this stage), are
+read through evaluate's reader; ``check.csv`` holds each seed's test metric, the summary and plan.md the
+verdict (:func:`e2e_scale.laws.curate.verdict`). Where the assumption does not hold, the plan is the
+natural mix alone.
 """
 
 from __future__ import annotations
 
 import hashlib
 import logging
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 from omegaconf import DictConfig
@@ -26,15 +34,64 @@ from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
 from e2e_scale.store import Artifact, BuildResult
 
+if TYPE_CHECKING:
+    from e2e_scale.laws.curate import Verdict
+    from e2e_scale.laws.plan import Law
+    from e2e_scale.stages.grid import RunSpec
+
 log = logging.getLogger(__name__)
 
-PLAN_CSV, GAINS_CSV, LAWS_CSV, PLAN_MD, FIGURE = (
+PLAN_CSV, GAINS_CSV, LAWS_CSV, PLAN_MD, FIGURE, CHECK_CSV = (
     "plan.csv",
     "gains.csv",
     "laws.csv",
     "plan.md",
     "figures/plan.png",
+    "check.csv",
 )
+
+
+def check_rung(cfg: DictConfig) -> tuple[str, str]:
+    """(natural rung, scenario) of the held-out test: ``plan_data.check``; no rung: the second-largest."""
+    from e2e_scale.geo.ladder import ladder_sizes, rung_name
+    from e2e_scale.laws.curate import check_scenario
+
+    c = cfg.plan_data.check
+    check_scenario(str(c.scenario), "plan_data.check.scenario")
+    sizes = ladder_sizes(float(cfg.ladder.min_hours), float(cfg.ladder.max_hours))
+    names = [rung_name(s) for s in sizes]
+    rung = str(c.rung) if c.rung else names[max(len(names) - 2, 0)]
+    if rung not in names:
+        raise UserError(
+            f"plan_data.check.rung={rung} is not a rung of this ladder; sizes: {', '.join(names)}"
+        )
+    return rung, str(c.scenario)
+
+
+def check_runs(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[RunSpec]:
+    """The held-out test's runs: the curated rung then its natural rung, each with the study's seeds, on
+    this config's backbone and camera set (the grid's own runs for the natural rung)."""
+    from e2e_scale.geo.ladder import rung_name
+    from e2e_scale.laws.curate import curated_name
+    from e2e_scale.stages.grid import RUN_OVERRIDE_PREFIXES, RunSpec, run_config
+
+    rung, scenario = check_rung(cfg)
+    hours = float(rung.removesuffix("h"))
+    seeds = [int(x) for x in cfg.fit_laws.seeds] if cfg.fit_laws.seeds else [int(cfg.train.seed)]
+    kept = [o for o in overrides if not o.startswith(RUN_OVERRIDE_PREFIXES)]
+    backbone, cameras = str(cfg.backbone.name), str(cfg.cameras.name)
+    out = []
+    for name in (curated_name(rung, scenario), rung_name(hours)):
+        for seed in seeds:
+            extra = (
+                f"dataset.name={name}",
+                f"backbone={backbone}",
+                f"cameras={cameras}",
+                f"train.seed={seed}",
+            )
+            run = run_config(cfg, name, hours, backbone, cameras, seed)
+            out.append(RunSpec(name, hours, backbone, cameras, seed, run, (*kept, *extra)))
+    return out
 
 
 def _study_laws(cfg: DictConfig) -> bool:
@@ -110,7 +167,7 @@ def _json_hours(v: object) -> float | str | None:
 def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     from e2e_scale.config import to_container
     from e2e_scale.laws.plan import laws_table, parse_target, plan
-    from e2e_scale.laws.plan_output import UNTESTED, current_hours, plan_figure, plan_markdown
+    from e2e_scale.laws.plan_output import current_hours, plan_figure, plan_markdown
     from e2e_scale.laws.tables import csv_ready
 
     p = cfg.plan_data
@@ -133,12 +190,17 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
     mix, describe = _mix(cfg, [s for s in laws if s != "all"])
     level = float(cfg.fit_laws.bootstrap.level)
     capacity = None if p.capacity is None else float(p.capacity)
+    check, verdict, assumption = _plan_check(cfg, laws, out)
+    if verdict is not None and not verdict.holds and mix is not None:
+        log.warning("plan-data: %s", verdict.line)
+        mix = None  # the fallback: the natural-mix plan alone
     result = plan(laws, targets, mix, x0, capacity, level, str(p.on_unreachable), "m", describe)
     result.targets.assign(group=group, current_hours=x0).pipe(csv_ready).to_csv(out / PLAN_CSV, index=False)
     csv_ready(result.gains).to_csv(out / GAINS_CSV, index=False)
     laws_table(laws, group).assign(current_hours=x0).to_csv(out / LAWS_CSV, index=False)
     n_rep = min((law.replicates.shape[0] for law in laws.values()), default=0)
-    (out / PLAN_MD).write_text(plan_markdown(result, group, x0, n_rep, level, mix is not None))
+    md = plan_markdown(result, group, x0, n_rep, level, mix is not None, assumption)
+    (out / PLAN_MD).write_text(md)
     figure = plan_figure(laws, result, mix, x0, capacity, out / FIGURE) if p.figure else None
     for line in result.lines:
         log.info("plan-data: %s", line)
@@ -150,11 +212,106 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path) -> BuildResult:
         "natural_hours": _json_hours(c.get("natural_hours")),
         "curated_hours": _json_hours(c.get("curated_hours")),
         "lines": result.lines,
-        "assumption": "untested",
-        "assumption_text": UNTESTED,
+        "assumption": "untested" if verdict is None else _state(verdict),
+        "assumption_text": assumption,
+        "fallback": verdict is not None and not verdict.holds,
         "figure": None if figure is None else FIGURE,
+        **({"check": check} if check else {}),
     }
     return BuildResult(counts={"targets": len(targets), "replicates": n_rep}, summary=summary)
+
+
+def _state(v: Verdict) -> str:
+    return "held" if v.holds else {"own_hours": "missed", "total_hours": "failed"}.get(v.follows, "undecided")
+
+
+def _plan_check(cfg: DictConfig, laws: dict[str, Law], out: Path) -> tuple[dict, Verdict | None, str]:
+    """The held-out test's measurements, its verdict (None: not measured) and the assumption's text."""
+    from e2e_scale.laws.curate import Measured, curated_name, rung_predictions, verdict
+    from e2e_scale.laws.plan_output import UNTESTED
+
+    if not cfg.pipeline.plan_check:
+        return {}, None, UNTESTED
+    rung, scenario = check_rung(cfg)
+    name = curated_name(rung, scenario)
+    overrides = task_overrides()
+    runs = check_runs(cfg, overrides)
+    if scenario not in laws:
+        return {}, None, f"{UNTESTED} (plan_data.check: no law of {scenario} was fitted to test it.)"
+    info = registry.read("make-splits", runs[0].cfg, runs[0].overrides).curated()[name]
+    split, metric = str(cfg.fit_laws.split), str(cfg.fit_laws.metric)
+    rows, missing = [], []
+    for r in runs:
+        art = registry.artifact_for("evaluate", r.cfg, r.overrides)
+        if not art.complete:
+            missing.append(art.build_command)
+            continue
+        m = registry.reader_of(art).metrics()
+        row = m[(m["split"] == split) & (m["metric"] == metric) & (m["scenario"] == scenario)]
+        if row.empty:
+            missing.append(f"{r.rung} s{r.seed}: no {split} {metric} of {scenario}")
+            continue
+        first = row.iloc[0]
+        kind = "curated" if r.rung == name else "natural"
+        rows.append(
+            {
+                "rung": r.rung,
+                "kind": kind,
+                "seed": r.seed,
+                "value": first["value"],
+                "lo": first.get("lo"),
+                "hi": first.get("hi"),
+                "n": first.get("n"),
+            }
+        )
+    table = pd.DataFrame(rows, columns=["rung", "kind", "seed", "value", "lo", "hi", "n"])
+    law, share = laws[scenario], float(info["pool_action_share"])
+    predicted = {
+        "curated": rung_predictions(law, info["hours"], info["action_hours"], share),
+        "natural": rung_predictions(law, info["natural_hours"], info["natural_action_hours"], share),
+    }
+    table.assign(
+        own_hours=table["kind"].map(lambda k: predicted[k]["own_hours"]),
+        total_hours=table["kind"].map(lambda k: predicted[k]["total_hours"]),
+    ).to_csv(out / CHECK_CSV, index=False)
+    check: dict[str, Any] = {
+        "rung": rung,
+        "scenario": scenario,
+        "curated_rung": name,
+        "rung_info": info,
+        "predicted": predicted,
+        "missing": missing,
+    }
+    cur = table[table["kind"] == "curated"]
+    if cur.empty:
+        text = (
+            f"{UNTESTED} (pipeline.plan_check: the curated rung {name} is not evaluated yet: "
+            f"{missing[0] if missing else 'no evaluation'})"
+        )
+        return check, None, text
+    measured = {}
+    for kind, part in table.groupby("kind"):
+        mm = Measured(*(part[c].to_numpy(float) for c in ("value", "lo", "hi")))
+        measured[kind] = {
+            "seeds": part["seed"].tolist(),
+            "values": part["value"].round(4).tolist(),
+            "mean": round(mm.mean, 4),
+            "interval": [round(x, 4) for x in mm.interval()],
+        }
+    v = verdict(
+        scenario,
+        rung,
+        predicted["curated"],
+        Measured(*(cur[c].to_numpy(float) for c in ("value", "lo", "hi"))),
+    )
+    check.update(
+        measured=measured,
+        follows=v.follows,
+        within=v.within,
+        holds=v.holds,
+        prediction_error=round(v.prediction_error, 4),
+    )
+    return check, v, v.line
 
 
 class PlanDataReader(Reader):
@@ -176,6 +333,12 @@ class PlanDataReader(Reader):
     def markdown(self) -> str:
         return (self.path / PLAN_MD).read_text()
 
+    def check(self) -> pd.DataFrame:
+        """The held-out test's measurements (rung, kind, seed, value, lo, hi, n, both models' predictions);
+        empty where pipeline.plan_check was off."""
+        path = self.path / CHECK_CSV
+        return pd.read_csv(path) if path.is_file() else pd.DataFrame()
+
     def figure(self) -> Path | None:
         path = self.path / FIGURE
         return path if path.is_file() else None
@@ -195,6 +358,14 @@ class PlanData(Stage):
 
     def identity(self, cfg: DictConfig) -> tuple[str, Any]:
         subset = section(cfg.plan_data)
+        subset.pop("check", None)  # without the check: the key the plan alone always had
+        if cfg.pipeline.plan_check:  # the test's settings and which of its evaluations exist
+            runs = check_runs(cfg, task_overrides())
+            arts = [registry.artifact_for("evaluate", r.cfg, r.overrides) for r in runs]
+            subset["check"] = {
+                **section(cfg.plan_data.check),
+                "evaluations": [a.key for a in arts if a.complete],
+            }
         for key in ("laws_csv", "clusters_csv"):
             if subset.get(key):
                 subset[key] = _sha1(subset[key])
@@ -204,6 +375,10 @@ class PlanData(Stage):
 
     def enabled(self, cfg: DictConfig) -> bool:
         return bool(cfg.pipeline.plan_data)
+
+    def check_runs(self, cfg: DictConfig, overrides: Sequence[str] = ()) -> list[RunSpec]:
+        """The runs ``pipeline.plan_check`` trains and evaluates before this stage (:func:`check_runs`)."""
+        return check_runs(cfg, overrides)
 
     def run(self, cfg: DictConfig) -> Path:
         path = run_stage(cfg, self.name, build)

@@ -42,9 +42,13 @@ log = logging.getLogger(__name__)
 
 
 def rung_hours(cfg: DictConfig, sizes: Sequence[float]) -> float:
+    """The rung's nominal hours; a curated rung (``4h-turning``) has those of the rung it matches, so it
+    trains with the same schedule."""
     from e2e_scale.geo import ladder
+    from e2e_scale.laws.curate import base_rung
 
-    return float(next(s for s in sizes if ladder.rung_name(s) == str(cfg.dataset.name)))
+    name = base_rung(str(cfg.dataset.name))
+    return float(next(s for s in sizes if ladder.rung_name(s) == name))
 
 
 def epochs(cfg: DictConfig, sizes: Sequence[float]) -> float:

@@ -108,5 +108,7 @@ def check_train_config(cfg: DictConfig) -> list[float]:
             "train needs a rung of the ladder: add dataset=<name>, e.g. dataset=16h; sizes: "
             + ", ".join(ladder.rung_name(s) for s in sizes)
         )
-    ladder.check_dataset(cfg.dataset.name, sizes)
+    from e2e_scale.laws.curate import base_rung
+
+    ladder.check_dataset(base_rung(cfg.dataset.name), sizes)  # a curated rung: the rung it matches
     return sizes

@@ -36,6 +36,7 @@ fit_laws:
     replicates: 300            # bootstrap replicates per fit [count]: enough for 95 % intervals, in less time than the default 1000
 pipeline:
   plan_data: true              # the data-collection plan after the laws: it refits Table 2's bootstrap once, no training [bool]
+  plan_check: true             # test the plan's assumption: the 4h-turning rung trained and evaluated with the study's seeds, only where budget_s holds it after the study [bool]
   budget_s: 900                # size the study to 15 min from a few-second probe of this machine: nothing shrinks where it fits; a slower one drives fewer closed-loop km, then trains fewer steps (decision in the report) [s]
   budget_seeds: 2              # two seeds a rung where both fit the budget, so the report can tell a rung's data from its draw; one where they do not (said in the report) [count]
 plan_data:

@@ -9,3 +9,4 @@ ladder:
   restarts: 20                 # cluster: randomised growth passes; the best sum of rung fits wins [count]
   seed: 0                      # random seed of the selection order / growth passes
   tolerance: 0.01              # relative gap between a rung's hours and its size [fraction]: segment/session fail beyond it; cluster holds it where clusters allow and states the achieved size otherwise
+  curated: []                  # extra rungs of whole train clusters richest in an action, each [{scenario: turning, rung: 4h}]: publishes rung 4h-turning of the 4h rung's hours (plan-data's held-out test; dataset.name=4h-turning adds its own) [list]

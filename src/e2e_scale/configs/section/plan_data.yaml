@@ -14,3 +14,6 @@ plan_data:
   laws_csv: null               # a laws table instead of the study's fit-laws (group,scenario,estimator,normaliser,<parameters>[,replicate,current_hours]; e.g. a plan-data laws.csv) [path]
   clusters_csv: null           # cluster compositions instead of the study's split and labels (cluster,hours,<action type hours>...); null with laws_csv: natural mix only [path]
   figure: true                 # write figures/plan.png [bool]
+  check:                       # the held-out test of the plan's assumption (pipeline.plan_check)
+    scenario: turning          # action type the curated rung is rich in [name]
+    rung: null                 # natural rung the curated one matches in hours, e.g. 4h; null: the ladder's second-largest [name]
