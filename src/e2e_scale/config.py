@@ -330,6 +330,7 @@ class ClosedLoopConfig:
 class PlanCheckConfig:
     scenario: str = "turning"
     rung: str | None = None
+    seeds: list[int] | None = None
 
 
 @dataclass

@@ -101,13 +101,16 @@ def plan_check_fits(cfg: DictConfig, sizing: dict, budget_s: float, rung_hours: 
     ``rung_hours``) fit the budget after the study as sized (``<root>/.sizing/pipeline.json``); their
     predicted seconds."""
     predicted = sizing.get("predicted_s", {})
-    seeds = [int(x) for x in cfg.fit_laws.seeds] if cfg.fit_laws.seeds else [int(cfg.train.seed)]
+    seeds = cfg.fit_laws.seeds or [cfg.train.seed]
+    check_seeds = cfg.plan_data.check.seeds or seeds
     per_seed = max(int(sizing.get("predicted_seeds") or 0), int(cfg.pipeline.budget_seeds), len(seeds), 1)
     lo, hi = float(cfg.ladder.min_hours), float(cfg.ladder.max_hours)
     n_rungs = round(math.log2(hi / lo)) + 1
     train = predicted.get("train", 0.0) / per_seed * check_share(rung_hours, lo, hi)
     evaluate = predicted.get("evaluate", 0.0) / per_seed / n_rungs
-    extra = len(seeds) * (train + evaluate)
+    # the curated rung's runs, and the natural rung's of seeds the grid does not train
+    runs = len(check_seeds) + len(set(map(int, check_seeds)) - set(map(int, seeds)))
+    extra = runs * (train + evaluate)
     after = float(sizing.get("after_s", sum(predicted.values())))
     return after + extra <= budget_s, extra
 

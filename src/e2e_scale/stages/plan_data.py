@@ -69,7 +69,7 @@ def check_rung(cfg: DictConfig) -> tuple[str, str]:
 
 
 def check_runs(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[RunSpec]:
-    """The held-out test's runs: the curated rung then its natural rung, each with the study's seeds, on
+    """The held-out test's runs: the curated rung then its natural rung, each with the test's seeds, on
     this config's backbone and camera set (the grid's own runs for the natural rung)."""
     from e2e_scale.geo.ladder import rung_name
     from e2e_scale.laws.curate import curated_name
@@ -77,7 +77,8 @@ def check_runs(cfg: DictConfig, overrides: Sequence[str] = ()) -> list[RunSpec]:
 
     rung, scenario = check_rung(cfg)
     hours = float(rung.removesuffix("h"))
-    seeds = [int(x) for x in cfg.fit_laws.seeds] if cfg.fit_laws.seeds else [int(cfg.train.seed)]
+    seeds = cfg.plan_data.check.seeds or cfg.fit_laws.seeds or [cfg.train.seed]
+    seeds = [int(x) for x in seeds]
     kept = [o for o in overrides if not o.startswith(RUN_OVERRIDE_PREFIXES)]
     backbone, cameras = str(cfg.backbone.name), str(cfg.cameras.name)
     out = []

@@ -17,3 +17,4 @@ plan_data:
   check:                       # the held-out test of the plan's assumption (pipeline.plan_check)
     scenario: turning          # action type the curated rung is rich in [name]
     rung: null                 # natural rung the curated one matches in hours, e.g. 4h; null: the ladder's second-largest [name]
+    seeds: null                # training seeds of both rungs' runs [ints]; null: the study's (fit_laws.seeds, else train.seed)
