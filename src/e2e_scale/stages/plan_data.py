@@ -239,7 +239,10 @@ def _plan_check(cfg: DictConfig, laws: dict[str, Law], out: Path) -> tuple[dict,
     runs = check_runs(cfg, overrides)
     if scenario not in laws:
         return {}, None, f"{UNTESTED} (plan_data.check: no law of {scenario} was fitted to test it.)"
-    info = registry.read("make-splits", runs[0].cfg, runs[0].overrides).curated()[name]
+    ladder = registry.artifact_for("make-splits", runs[0].cfg, runs[0].overrides)
+    if not ladder.complete:
+        return {}, None, f"{UNTESTED} (pipeline.plan_check: the curated rung {name} is not built yet)"
+    info = registry.reader_of(ladder).curated()[name]
     split, metric = str(cfg.fit_laws.split), str(cfg.fit_laws.metric)
     rows, missing = [], []
     for r in runs:
@@ -279,6 +282,8 @@ def _plan_check(cfg: DictConfig, laws: dict[str, Law], out: Path) -> tuple[dict,
         "rung": rung,
         "scenario": scenario,
         "curated_rung": name,
+        "split": split,
+        "metric": metric,
         "rung_info": info,
         "predicted": predicted,
         "missing": missing,
@@ -305,6 +310,22 @@ def _plan_check(cfg: DictConfig, laws: dict[str, Law], out: Path) -> tuple[dict,
         predicted["curated"],
         Measured(*(cur[c].to_numpy(float) for c in ("value", "lo", "hi"))),
     )
+    line = v.line
+    if "natural" in measured:  # the law's own error on the natural rung, and the contrast of the two rungs
+        nat = measured["natural"]["mean"]
+        law_nat = predicted["natural"]["own_hours"]
+        check["ratio"] = {
+            "measured": round(float(cur["value"].mean()) / nat, 4),
+            "own_hours": round(predicted["curated"]["own_hours"] / predicted["natural"]["own_hours"], 4),
+            "total_hours": round(
+                predicted["curated"]["total_hours"] / predicted["natural"]["total_hours"], 4
+            ),
+        }
+        line += (
+            f" On the natural rung {rung} it measured {nat:.3g} m, the law {law_nat:.3g} m; "
+            f"curated / natural: measured {check['ratio']['measured']:.3f}, own hours "
+            f"{check['ratio']['own_hours']:.3f}, total hours {check['ratio']['total_hours']:.3f}."
+        )
     check.update(
         measured=measured,
         follows=v.follows,
@@ -312,7 +333,7 @@ def _plan_check(cfg: DictConfig, laws: dict[str, Law], out: Path) -> tuple[dict,
         holds=v.holds,
         prediction_error=round(v.prediction_error, 4),
     )
-    return check, v, v.line
+    return check, v, line
 
 
 class PlanDataReader(Reader):
