@@ -3,6 +3,7 @@ curated programme, unreachable targets, the CSV input and the stage on a fit-law
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -485,3 +486,69 @@ def test_plan_check_switch_adds_the_curated_runs_before_plan_data(tmp_path):
     assert extra > 0 and fits == (800.0 + extra <= 900.0)
     assert not pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2)[0]
     assert compose(["profile=demo"], "pipeline").pipeline.plan_check
+
+
+@pytest.mark.slow  # two plan-data runs (the figure each time)
+def test_plan_data_reads_the_check_runs_and_falls_back_where_the_assumption_fails(tmp_path):
+    from e2e_scale.stages import registry
+    from e2e_scale.stages.plan_data import check_runs
+    from e2e_scale.store import COMPLETE_MARKER, MANIFEST
+    from e2e_scale.study import compose
+
+    laws_csv, clusters_csv = tmp_path / "laws.csv", tmp_path / "clusters.csv"
+    laws_table(LAWS, "team").to_csv(laws_csv, index=False)
+    MIX.to_csv(clusters_csv, index=False)
+    args = [
+        "profile=test",
+        f"paths.root={tmp_path / 'out'}",
+        f"plan_data.laws_csv={laws_csv}",
+        f"plan_data.clusters_csv={clusters_csv}",
+        "plan_data.current_hours=20",
+        "plan_data.targets.lane_change=null",
+        "pipeline.plan_check=true",
+        "plan_data.check.seeds=[0,1]",
+    ]
+    cfg = compose(args, "plan-data")
+    runs = check_runs(cfg, args)
+    name = runs[0].rung
+    assert [r.rung for r in runs] == [name, name, name.split("-")[0], name.split("-")[0]]
+    # the curated rung: 2 h holding 1 h of turns; the natural one 0.6 h; the pool 30 %. Turning is
+    # M1 2 x^-0.5: own hours predict 2 (1 / 0.3)^-0.5 = 1.095 m on the curated rung, the total 2 * 2^-0.5
+    info = {"hours": 2.0, "action_hours": 1.0, "natural_hours": 2.0, "natural_action_hours": 0.6}
+    info |= {"pool_action_share": 0.3, "action_share": 0.5, "natural_action_share": 0.3}
+
+    def finished(art, summary: dict, metrics: pd.DataFrame | None = None) -> None:
+        """A finished artifact in the store's layout (manifest, COMPLETE), its upstream left unbuilt."""
+        art.path.mkdir(parents=True, exist_ok=True)
+        (art.path / MANIFEST).write_text(json.dumps({"stage": art.stage, "summary": summary}))
+        if metrics is not None:
+            metrics.to_csv(art.path / "metrics.csv", index=False)
+        (art.path / COMPLETE_MARKER).write_text("now\n")
+
+    finished(registry.artifact_for("make-splits", runs[0].cfg, runs[0].overrides), {"curated": {name: info}})
+
+    def evaluations(curated: list[float], natural: list[float]) -> None:
+        for r, v in zip(runs, [*curated, *natural], strict=True):
+            row = {"split": "test", "metric": "fde", "scenario": "turning", "value": v, "n": 100}
+            frame = pd.DataFrame([{**row, "lo": v - 0.05, "hi": v + 0.05}])
+            finished(registry.artifact_for("evaluate", r.cfg, r.overrides), {}, frame)
+
+    evaluations([1.40, 1.43], [1.42, 1.44])  # curated no better than natural: the total hours
+    assert main(["plan-data", *args]) == 0
+    (art,) = (tmp_path / "out" / "plan-data").glob("laws-*")
+    md = (art / "plan.md").read_text()
+    assert "The assumption failed" in md and "falls back to the natural mix" in md and name in md
+    assert "curated_hours" not in pd.read_csv(art / "plan.csv")  # the natural mix alone
+    check = pd.read_csv(art / "check.csv")
+    assert list(check["kind"]) == ["curated"] * 2 + ["natural"] * 2
+    assert check.loc[0, "own_hours"] == pytest.approx(2.0 * (1.0 / 0.3) ** -0.5)
+    assert check.loc[0, "total_hours"] == pytest.approx(2.0 * 2.0**-0.5)
+    evaluations([1.08, 1.12], [1.42, 1.44])  # curated as good as its turn hours say
+    assert main(["plan-data", *args, "force=true"]) == 0
+    (art,) = (tmp_path / "out" / "plan-data").glob("laws-*")
+    md = (art / "plan.md").read_text()
+    assert "The assumption held" in md and "-0.3%" not in md
+    assert pd.read_csv(art / "plan.csv")["curated_hours"].notna().all()
+    summary = registry.reader_of(registry.artifact_for("plan-data", cfg)).summary
+    assert summary["assumption"] == "held" and not summary["fallback"]
+    assert summary["check"]["ratio"]["measured"] == pytest.approx(1.10 / 1.43, abs=1e-3)
