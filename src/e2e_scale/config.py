@@ -266,6 +266,12 @@ class SplitConfig:
 
 
 @dataclass
+class CuratedRungConfig:
+    scenario: str = setting("turning", "name", "action type the rung's clusters are richest in")
+    rung: str = setting("4h", "name", "natural rung whose hours the curated rung matches")
+
+
+@dataclass
 class LadderConfig:
     min_hours: float = setting(16.0, "h", "smallest training split")
     max_hours: float = setting(8192.0, "h", "largest training split; max/min must be a power of two")
@@ -288,6 +294,13 @@ class LadderConfig:
         "fraction",
         "relative gap between a rung's hours and its size: segment/session fail beyond it; cluster "
         "holds it where clusters allow and states the achieved size otherwise",
+    )
+    curated: list[CuratedRungConfig] = setting(
+        [],
+        "list",
+        "extra rungs of whole train clusters richest in an action, each [{scenario: turning, rung: 4h}]: "
+        "publishes rung 4h-turning of the 4h rung's hours (plan-data's held-out test; dataset.name=4h-turning "
+        "adds its own)",
     )
 
 
@@ -597,6 +610,17 @@ class ClosedLoopConfig:
 
 
 @dataclass
+class PlanCheckConfig:
+    scenario: str = setting("turning", "name", "action type the curated rung is rich in")
+    rung: str | None = setting(
+        None, "name", "natural rung the curated one matches in hours, e.g. 4h; null: the ladder's second-largest"
+    )
+    seeds: list[int] | None = setting(
+        None, "ints", "training seeds of both rungs' runs; null: the study's (fit_laws.seeds, else train.seed)"
+    )
+
+
+@dataclass
 class PlanDataConfig:
     targets: dict[str, Any] = setting(
         {
@@ -652,6 +676,9 @@ class PlanDataConfig:
         "hours>...); null with laws_csv: natural mix only",
     )
     figure: bool = setting(True, "bool", "write figures/plan.png")
+    check: PlanCheckConfig = setting(
+        PlanCheckConfig, "", "the held-out test of the plan's assumption (pipeline.plan_check)"
+    )
 
 
 @dataclass
@@ -660,6 +687,12 @@ class PipelineConfig:
     closed_loop: bool = setting(True, "bool", "drive every trained run in the closed loop for MDBF")
     plan_data: bool = setting(
         False, "bool", "write the data-collection plan after fit-laws (plan_data.targets; docs/plan-data.md)"
+    )
+    plan_check: bool = setting(
+        False,
+        "bool",
+        "test plan-data's assumption: train and evaluate the curated rung plan_data.check with the study's "
+        "seeds before plan-data (off where pipeline.budget_s cannot hold it)",
     )
     report: bool = setting(True, "bool", "write <root>/report/report.md and report.html at the end")
     budget_s: float | None = setting(
