@@ -92,4 +92,3 @@ def write_interaction(folder: Path, cases: dict[str, int] | None = None) -> Path
 
 ARGS = ["format=trajdata", "format.dataset=interaction_multi"]
 GEO = [f"format.origin_lat={ORIGIN[0]}", f"format.origin_lon={ORIGIN[1]}"]
-

@@ -237,21 +237,21 @@ def test_reusing_the_lane_sequence_labels_as_matching_each_snapshot(world):
     assert own == 0  # the synthetic lanes chain everywhere
 
 
-def test_strip_iou_matches_the_shapely_polygons():
-    """The per-metre IoU of the 1 m buffers equals shapely's polygon IoU on a lane change and a curve."""
+def test_strip_iou_scores_the_ego_buffer_against_the_lane_corridor():
+    """A path inside its lane's corridor (1.5 m off the centre line of a 3.5 m lane) scores IoU 1; one
+    0.5 m outside it scores the 1 m buffers' IoU at 0.5 m apart, shapely's polygon IoU of the ego's buffer
+    and the corridor's edge buffered alike."""
     g = _two_lane_road()
     xs = np.linspace(20, 100, 81)
-    w = np.clip((xs - 40) / 40, 0, 1)
-    ego = np.column_stack([xs, 3.5 * w * w * (3 - 2 * w) + 0.3 * np.sin(xs / 9)])
-    best = dmap.match(g, ego, dmap.enumerate_paths(g, [(0, 20.0)], 80.0, 1, 64), 0.5)
-    assert [g.ids[i] for i in best.path.lanes] == ["r", "l"]
-    pts = shapely.points(ego)
-    proj = [shapely.line_locate_point(g.lines[lane], pts) for lane in best.path.lanes]
-    anchor = dmap._pieces(g, best.path, best.assign, proj)
-    ego_buf = shapely.LineString(ego).buffer(dmap.BUFFER_M)
-    a_buf = shapely.LineString(anchor).buffer(dmap.BUFFER_M)
-    inter = shapely.intersection(ego_buf, a_buf).area
-    assert abs(inter / (ego_buf.area + a_buf.area - inter) - best.iou) < 0.03
+    paths = dmap.enumerate_paths(g, [(0, 20.0)], 80.0, 1, 64)
+    inside = dmap.match(g, np.column_stack([xs, np.full_like(xs, -1.5)]), paths, 0.5)
+    assert [g.ids[i] for i in inside.path.lanes] == ["r"] and inside.iou == pytest.approx(1.0)
+    outside = dmap.match(g, np.column_stack([xs, np.full_like(xs, -2.25)]), paths, 0.5)
+    assert [g.ids[i] for i in outside.path.lanes] == ["r"] and outside.inside == 0.0
+    ego_buf = shapely.LineString(np.column_stack([xs, np.full_like(xs, -2.25)])).buffer(dmap.BUFFER_M)
+    edge_buf = shapely.LineString(np.column_stack([xs, np.full_like(xs, -1.75)])).buffer(dmap.BUFFER_M)
+    inter = shapely.intersection(ego_buf, edge_buf).area
+    assert abs(inter / (ego_buf.area + edge_buf.area - inter) - outside.iou) < 0.03
 
 
 # ------------------------------------------------------------------------ one lane sequence per stretch

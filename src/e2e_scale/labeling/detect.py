@@ -343,8 +343,8 @@ def stretch_snapshots(
     )
     n = len(e)
     w = np.gradient(e)
-    inter, union = dmap.strip_terms(lp.delta)
-    alt_inter, alt_union = dmap.strip_terms(lp.alt_delta)
+    inter, union = dmap.strip_terms(lp.excess)  # against the lanes' corridors, as dmap.match scores
+    alt_inter, alt_union = dmap.strip_terms(lp.alt_excess)
     lateral = np.zeros(n)
     bad = np.zeros(n)
     pending_bad = False

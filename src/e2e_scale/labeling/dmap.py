@@ -203,9 +203,10 @@ def match(
 ) -> Match | None:
     """Score the anchor paths against the ego path (N, 2); the best one, or None without paths.
 
-    Each ego point is aligned with one lane of a path (:func:`_align`); its distance to that lane's centre
-    line gives the paths' buffered IoU per metre (:func:`strip_terms`), and it is inside the path where it
-    lies within the lane's ``corridor`` (default: the half-width). The others, best first, are the best
+    Each ego point is aligned with one lane of a path (:func:`_align`); how far it lies outside that lane's
+    ``corridor`` (default: the half-width) gives the buffered IoU per metre (:func:`strip_terms`; a point
+    inside the corridor scores 1, so a turn metres off the centre line still matches its lane), and it
+    is inside the path where that excess is 0. The others, best first, are the best
     match's ``alternatives`` (the caller decides between them).
     """
     if not paths or len(ego) < 2:
@@ -236,7 +237,7 @@ def match(
         d = d[:used]
         near = d[assign, cols]  # each ego point's distance to its lane's centre line
         excess = np.maximum(near - corr[np.asarray(p.lanes)[assign]], 0.0)
-        inter, union = strip_terms(near)
+        inter, union = strip_terms(excess)  # the ego's 1 m buffer against the lane's corridor
         iou = float((w * inter).sum() / max((w * union).sum(), 1e-9))
         li = float((w * (excess <= 0)).sum() / total_w)
         score = alpha * iou + (1 - alpha) * li

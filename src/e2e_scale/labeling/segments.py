@@ -16,7 +16,7 @@ best anchor path is that sequence's piece under its window. So the sequence is f
 
 Each point is its own nearest lane's, so no anchor path of a window aligns better than the sequence's
 piece: it is the window's best-aligned anchor path, and its score (the buffered IoU per metre of path, see
-:func:`strip_iou_terms`, and the share of points inside its lanes) is the best.
+:func:`e2e_scale.labeling.dmap.strip_terms`, and the share of points inside its lanes) is the best.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from e2e_scale.labeling import topology
-from e2e_scale.labeling.dmap import BUFFER_M, LEFT, NEXT, RIGHT, START
+from e2e_scale.labeling.dmap import LEFT, NEXT, RIGHT, START
 from e2e_scale.labeling.graph import LaneGraph
 
 CANDIDATE_VERTICES = 12  # nearest centre-line vertices looked at per point (several lanes overlap at forks)
@@ -237,18 +237,6 @@ def _pop(lanes: list, kinds: list, first: list, last: list) -> None:
     while first and first[-1] < 0:  # a point-less lane in between goes with the detour
         for seq in (lanes, kinds, first, last):
             seq.pop()
-
-
-def strip_iou_terms(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per metre of path, the intersection and union widths of the ego and anchor paths buffered by 1 m.
-
-    Two parallel lines ``delta`` apart, each buffered by r, overlap over ``2r - delta`` and cover
-    ``2r + delta`` (from ``delta`` = 2r on they are disjoint): summed along the path, the buffered IoU
-    without the round end caps. It matches shapely's polygon IoU within a few hundredths (tested).
-    """
-    r2 = 2.0 * BUFFER_M
-    d = np.minimum(np.abs(delta), r2)
-    return r2 - d, r2 + d
 
 
 LATERAL = (LEFT, RIGHT)
