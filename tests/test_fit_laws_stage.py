@@ -130,7 +130,8 @@ def test_minimal_csv_runs_with_skips(tmp_path):
     pd.DataFrame({"hours": [16, 32, 64, 128, 256], "value": [1.6, 1.4, 1.25, 1.15, 1.08]}).to_csv(
         csv, index=False
     )
-    proc = _run([f"input={csv}", "fit_laws.bootstrap.replicates=20", "fit_laws.figures=false"], tmp_path)
+    args = [f"input={csv}", "fit_laws.bootstrap.replicates=20", "fit_laws.figures=false"]
+    proc = _run([*args, "fit_laws.short_ladder=fallback"], tmp_path)  # the demo profile's is shrink
     assert proc.returncode == 0, proc.stderr
     (path,) = (tmp_path / "fit-laws").glob("mine-*")
     report = (path / "report.md").read_text()

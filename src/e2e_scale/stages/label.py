@@ -304,8 +304,8 @@ class Label(Stage):
     # 4: ego states labelled at state_rate_hz (a `frame` column) by corridor matching, decided by margin and
     # driven heading; every fork a turn (beside min_turn_deg's mix), junction and pocket turns, imputed
     # lateral links; labels.parquet with match_margin, reason_category and reason_value; the map-topology
-    # and heading-check tables
-    schema_version = 4
+    # and heading-check tables; 5: the strip IoU scores the ego against the lane corridor, not its centre line
+    schema_version = 5
     inputs = (Input("validate"),)
     reader = LabelReader
 

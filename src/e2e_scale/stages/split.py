@@ -21,7 +21,7 @@ from e2e_scale.errors import UserError
 from e2e_scale.geo.sessions import fix_stats, screen_by_stats, session_pass
 from e2e_scale.logs import io
 from e2e_scale.markdown import markdown_table
-from e2e_scale.stages import registry
+from e2e_scale.stages import _split_cut, registry
 from e2e_scale.stages._runner import run_stage, task_overrides
 from e2e_scale.stages.contract import Input, Reader, Stage, section
 from e2e_scale.store import Artifact, BuildResult
@@ -82,85 +82,6 @@ def degenerate_line(
     )
 
 
-def _cut_giant(source, sessions, code, per, inc, cell_code, uniques, links, s):
-    """``split.cut_giant``: drop the busiest cells of the largest cluster (``geo.cut``), take the states
-    inside them out of the sessions' hours and ODD hours (``per``, in place) and the incidences; the
-    incidences kept, the summary and the dropped states (session_id, start, end, hours)."""
-    from dataclasses import replace
-
-    from e2e_scale.geo import cut, odd
-
-    found = cut.cut_giant(
-        inc.session,
-        cell_code,
-        per.hours,
-        len(uniques),
-        float(s.ratios["train"]),
-        links,
-        float(s.cut_max_loss),
-    )
-    dropped_ids = uniques[found.dropped]
-    n = len(sessions)
-    loss = cut.Loss(np.zeros(n), np.zeros_like(per.odd))
-    for ego in io.session_chunks(source, "ego_states.parquet", odd.EGO_COLUMNS, sessions=code):
-        ego = ego.assign(code=code.get_indexer(ego["session_id"]))
-        ego = ego.sort_values(["code", "state_index"], kind="stable").reset_index(drop=True)
-        loss.add_chunk(ego, sessions, n, dropped_ids, int(s.resolution), int(s.workers))
-    total = float(per.hours.sum())
-    per.hours = np.clip(per.hours - loss.hours, 0.0, None)
-    per.odd = np.clip(per.odd - loss.odd, 0.0, None)
-    keep = ~np.isin(inc.cell, dropped_ids)
-    runs = np.concatenate(loss.runs) if loss.runs else np.zeros((0, 3), np.int64)
-    dropped = pd.DataFrame(
-        {
-            "session_id": sessions["session_id"].to_numpy()[runs[:, 0]],
-            "start": runs[:, 1],
-            "end": runs[:, 2],
-        }
-    )
-    lost = float(loss.hours.sum())
-    summary = {
-        "cells_dropped": len(dropped_ids),
-        "hours_lost": round(lost, 4),
-        "share_lost": round(lost / total, 4) if total else 0.0,
-        "sessions_touched": int((loss.hours > 0).sum()),
-        "rounds": found.rounds,
-        "fits": found.fits,
-        "largest_share_before": round(found.largest_share_before, 4),
-        "largest_share_after_estimated": round(found.largest_share_after, 4),
-        "max_loss": float(s.cut_max_loss),
-    }
-    line = (
-        f"split.cut_giant: dropped the states inside {len(dropped_ids)} cell(s) of the largest cluster "
-        f"({found.rounds} round(s)): {lost:.4g} h lost ({summary['share_lost']:.2%} of {total:.4g} h, "
-        f"{summary['sessions_touched']} session(s)); largest cluster {found.largest_share_before:.2%} -> "
-        f"{found.largest_share_after:.2%} of the hours kept"
-    )
-    if found.fits:
-        log.info("%s", line)
-    else:
-        log.warning(
-            "%s; it still outgrows the train share within split.cut_max_loss=%g", line, s.cut_max_loss
-        )
-    return replace(inc, session=inc.session[keep], cell=inc.cell[keep]), summary, dropped
-
-
-def _cut_lines(cut: dict | None) -> list[str]:
-    """The report's lines on ``split.cut_giant``."""
-    if not cut:
-        return []
-    return [
-        f"**Giant cluster cut (split.cut_giant=true):** the states inside the {cut['cells_dropped']} busiest "
-        f"cell(s) of the largest cluster are in no split ({cut['rounds']} round(s)): **{cut['hours_lost']} h "
-        f"lost** ({cut['share_lost']:.2%} of the hours, {cut['sessions_touched']} session(s) touched); the "
-        f"largest cluster went from {cut['largest_share_before']:.2%} to "
-        f"{cut['largest_share_after_estimated']:.2%} of the hours kept"
-        + ("" if cut["fits"] else f", still above the train share within cut_max_loss={cut['max_loss']}")
-        + ". The dropped states are listed in `dropped_states.parquet`; the audit checks the cells kept.",
-        "",
-    ]
-
-
 def _markdown(df: pd.DataFrame) -> list[str]:
     return markdown_table(df, float_format="{:.4f}").splitlines()
 
@@ -194,7 +115,7 @@ def build(cfg: DictConfig, artifact: Artifact, out: Path, validated: Reader, sou
     ratios = np.array([float(s.ratios[k]) for k in SPLITS])
     cut_summary, dropped_runs = None, None
     if s.cut_giant:
-        inc, cut_summary, dropped_runs = _cut_giant(
+        inc, cut_summary, dropped_runs = _split_cut.cut_giant_pool(
             source, sessions, code, per, inc, cell_code, uniques, links, s
         )
         session_hours, session_odd = per.hours, per.odd
@@ -403,7 +324,7 @@ def render_report(
             if summary.get("degenerate")
             else []
         ),
-        *_cut_lines(summary.get("cut_giant")),
+        *_split_cut.report_lines(summary.get("cut_giant")),
         f"**Leakage audit: {'passed' if audit_['passed'] else 'FAILED'}** — {audit_['cells_checked']} cells "
         f"checked, {audit_['shared_cells']} shared by two splits, "
         f"{audit_['adjacent_pairs']} neighbouring pairs "
