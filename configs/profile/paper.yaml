@@ -31,6 +31,7 @@ report:
     source: "the paper's data is internal; the synthetic world stands in (source= runs real logs)"
     train.batch_size: "the paper prints the learning rate at batch 1024 and its linear rule, not the batch it trained with; 1024 is the batch the rate is given at"
     fusion of image, action and kinematic features: "the paper's equation shows the cross-attention alone; ours is the transformer's residual block around it (LayerNorm of the sum), kept in every profile so all curves share one network"
+    label.alpha: "App. A takes the best-scoring DMAP path without printing α or a floor; ours scores the lane corridor (real drivers turn metres off the centre line) and abstains below a score or margin instead of guessing"
     training loss: "the paper names no loss; L1 on the waypoints in metres is what FDE and ADE measure"
     initialisation: "the paper names no pretrained weights; random initialisation keeps the data the only source of what the model knows"
     model.planner_width: "§6.3 names planner head dimensions of 256, 512 and 1024, not the layout that makes 7.2 M; at width 1024 (token 512, 2 layers) ours counts 4.5 % fewer"

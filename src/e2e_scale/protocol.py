@@ -28,6 +28,7 @@ from e2e_scale.laws.settings import ProtocolSettings, selection_rungs
 from e2e_scale.protocol_choices import (
     NOT_STATED,
     PAPER_PREDICTION_PARAMS,
+    anchor_score,
     grid_runs,
     never,
     objective,
@@ -243,6 +244,14 @@ PAPER: tuple[Setting, ...] = (
         "every fork, and only forks",
         "§3.3 (Action Labeling): turning is 'all cases with multiple outgoing longitudinal edges'",
         value=turn_rule,
+    ),
+    Setting(
+        "anchor-path score",
+        ("label.alpha", "label.min_score", "label.min_margin"),
+        "α·IoU(ego ⊕ 1 m, anchor path ⊕ 1 m) + (1−α)·share inside the lanelets; no floor printed",
+        "App. A (Data Curation Procedure): the DMAP score; its α is not printed",
+        value=anchor_score,
+        equal=never,
     ),
     Setting(
         "camera image [px]",

@@ -29,6 +29,16 @@ def turn_rule(cfg: DictConfig) -> str:
     return f"forks turning more than {deg:g}°, plus junction lanes and turn pockets turning that much"
 
 
+def anchor_score(cfg: DictConfig) -> str:
+    """The anchor-path match: the ego's 1 m buffer against the lanes' corridor, with a floor and a margin."""
+    lab = cfg.label
+    return (
+        f"{lab.alpha:g}·IoU(ego ⊕ 1 m, lane corridor ⊕ 1 m) + {1 - lab.alpha:g}·share inside the corridor; "
+        f"best path if ≥ {lab.min_score:g}, ahead by ≥ {lab.min_margin:g} and heading-consistent, "
+        "else unlabelled"
+    )
+
+
 def objective(cfg: DictConfig) -> str:
     if str(cfg.fit_laws.objective) == "reference":
         return "log residual of each law's left-hand side; ε∞ ≤ min y − 0.001, ε0 ≥ max y + 0.001"
