@@ -48,11 +48,13 @@ def run_python(env: dict[str, str], *args: str) -> subprocess.CompletedProcess:
 
 
 def test_the_toys_are_listed_in_the_help(toys):
-    stages, formats, sims = toys["help"].split("\n\n")[1:4]
+    sections = {part.split("\n", 1)[0]: part for part in toys["help"].split("\n\n")}
+    stages = sections["stages:"]
+    formats = sections["import formats (format=<name>):"]
+    sims = sections["closed-loop simulators (closed_loop/sim=<name>):"]
     assert "  import-hours  " in stages and "a toy stage: the hours" in stages
     assert "format=gnss|commonroad|av2|nuscenes|trajdata|toy source=<dir>" in stages  # import's own line
-    assert formats.startswith("import formats (format=<name>):") and "\n  toy " in formats
-    assert sims.startswith("closed-loop simulators (closed_loop/sim=<name>):") and "\n  toy " in sims
+    assert "\n  toy " in formats and "\n  toy " in sims
 
 
 SCRIPT = textwrap.dedent(

@@ -23,6 +23,7 @@ import pandas as pd
 from e2e_scale.errors import UserError
 from e2e_scale.geo.frames import local_to_wgs84, wgs84_to_local
 from e2e_scale.importers.base import UnitError
+from e2e_scale.importers.gnss_columns import TOO_LARGE_S, UNIX_2000_S, numbers, parse_times, resolve_columns
 from e2e_scale.importers.records import last_record_complete
 from e2e_scale.importers.tracks import Resampler, unwrap_next
 
@@ -85,7 +86,7 @@ class Scan:
 
 
 def columns(path: Path, resolve) -> dict[str, str]:
-    """The trace's columns for each field (``resolve``: gnss.resolve_columns), from its header alone."""
+    """The trace's columns for each field (``resolve``: resolve_columns), from its header alone."""
     try:
         if path.suffix.lower() == ".parquet":
             import pyarrow.parquet as pq
@@ -137,18 +138,16 @@ def cleaned(
     finite time, later than the fix before (a repeat dropped); counts go to ``scan``. Stops early, with
     ``scan.runs`` set to None, at a fix earlier than the one before: such a trace is read whole.
     ``cols`` None: the columns are found from the first chunk's header (``scan.columns``)."""
-    from e2e_scale.importers import gnss
-
     prev: float | None = None
     low = np.inf
     any_time = False
     offset = 0
     for df in frames(path, cols, rows, scan):
         if cols is None:  # a CSV's header, from its first chunk (no read of its own)
-            cols = scan.columns = gnss.resolve_columns(list(df.columns), path)
+            cols = scan.columns = resolve_columns(list(df.columns), path)
         m = len(df)
-        lat = gnss.numbers(df[cols["lat"]], path, cols["lat"], offset)
-        lon = gnss.numbers(df[cols["lon"]], path, cols["lon"], offset)
+        lat = numbers(df[cols["lat"]], path, cols["lat"], offset)
+        lon = numbers(df[cols["lon"]], path, cols["lon"], offset)
         column = df[cols["time_s"]]
         if pd.api.types.is_numeric_dtype(column):
             t = column.to_numpy(dtype=float)
@@ -156,20 +155,20 @@ def cleaned(
             if finite.size:
                 any_time = True
                 low = min(low, float(finite.min()))
-                if finite.max() > gnss.TOO_LARGE_S:
+                if finite.max() > TOO_LARGE_S:
                     raise UnitError(
                         f"import format=gnss: {path}: times up to {finite.max():.3g} look like milli- or "
                         "microseconds; write seconds in the time column",
                         "bad_values",
                     )
         elif m:
-            t, absolute = gnss.parse_times(column, fmt.time_base, path)
+            t, absolute = parse_times(column, fmt.time_base, path)
             any_time = True
             low = min(low, -np.inf if absolute else np.inf)
         else:
             t = np.empty(0)
         optional = {
-            k: gnss.numbers(df[cols[k]], path, cols[k], offset) for k in ("speed_mps", "heading") if k in cols
+            k: numbers(df[cols[k]], path, cols[k], offset) for k in ("speed_mps", "heading") if k in cols
         }
         scan.rows += m
         offset += m
@@ -199,7 +198,7 @@ def cleaned(
         }
     if scan.rows and not any_time:
         raise UnitError(f"import format=gnss: {path}: the time column holds no number", "bad_values")
-    scan.absolute = fmt.time_base == "unix" or (fmt.time_base == "auto" and low > gnss.UNIX_2000_S)
+    scan.absolute = fmt.time_base == "unix" or (fmt.time_base == "auto" and low > UNIX_2000_S)
     if low == -np.inf:  # date-times
         scan.absolute = True
 
@@ -225,8 +224,6 @@ def _chord_states(r: np.ndarray, x: np.ndarray, y: np.ndarray, rate_hz: float, b
 
 def scan(path: Path, fmt, rows: int = READ_ROWS) -> tuple[Scan, dict[str, str]] | None:
     """The first pass over a trace (module docstring); None where its fixes are not in time order."""
-    from e2e_scale.importers.gnss import resolve_columns
-
     parquet = path.suffix.lower() == ".parquet"
     cols = columns(path, resolve_columns) if parquet else None  # a CSV's from its first chunk
     out = Scan(columns=cols or {})

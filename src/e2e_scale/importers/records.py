@@ -51,12 +51,17 @@ def last_record_complete(path: Path, what: str, sep: bytes | None = b",") -> boo
 
 
 def complete_text_table(path: Path, what: str) -> None:
-    """One line for a raw trajectory file (``.csv``, or whitespace-separated ``.txt``) that is empty or
-    cut off mid-record: a dataset's reader that takes the whole folder at once (trajdata's) takes either
+    """One line for a raw trajectory file (``.csv``, or whitespace-separated ``.txt``) that is empty, cut off
+    mid-record or ends without a newline: a dataset's reader that takes the whole folder at once (trajdata's) takes either
     without a word, and one file stops the import."""
     if path.stat().st_size == 0:
         raise UserError(f"{what}: {path} is empty (0 bytes); restore it or remove it from the folder")
     try:
-        last_record_complete(path, what, b"," if path.suffix == ".csv" else None)
+        complete = last_record_complete(path, what, b"," if path.suffix == ".csv" else None)
     except UserError as err:
         raise UserError(f"{err}; restore the file or remove it from the folder") from None
+    if not complete:  # every field there, but the last may be cut short: the reader would take it as a value
+        raise UserError(
+            f"{what}: {path} ends without a newline, so its last record may be cut off; restore the file, "
+            "or end it with a newline if it is complete"
+        )
