@@ -52,8 +52,8 @@ def last_record_complete(path: Path, what: str, sep: bytes | None = b",") -> boo
 
 def complete_text_table(path: Path, what: str) -> None:
     """One line for a raw trajectory file (``.csv``, or whitespace-separated ``.txt``) that is empty, cut off
-    mid-record or ends without a newline: a dataset's reader that takes the whole folder at once (trajdata's) takes either
-    without a word, and one file stops the import."""
+    mid-record or ends without a newline: a dataset's reader that takes the whole folder at once (trajdata's)
+    takes each without a word, and one file stops the import."""
     if path.stat().st_size == 0:
         raise UserError(f"{what}: {path} is empty (0 bytes); restore it or remove it from the folder")
     try:
