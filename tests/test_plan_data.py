@@ -485,6 +485,9 @@ def test_plan_check_switch_adds_the_curated_runs_before_plan_data(tmp_path):
     fits, extra = pipeline.plan_check_fits(cfg, sizing, 900.0, cfg.ladder.max_hours / 2)
     assert extra > 0 and fits == (800.0 + extra <= 900.0)
     assert not pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2)[0]
+    # decided on the time the study took, where it has run: a study faster than predicted leaves room
+    assert pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2, elapsed_s=800.0 - extra)[0]
+    assert not pipeline.plan_check_fits(cfg, sizing, 900.0, cfg.ladder.max_hours / 2, elapsed_s=900.0)[0]
     assert compose(["profile=demo"], "pipeline").pipeline.plan_check
 
 

@@ -28,7 +28,7 @@ from e2e_scale.importers.records import last_record_complete
 from e2e_scale.importers.tracks import Resampler, unwrap_next
 
 #: rows of a trace read at a time [rows]
-READ_ROWS = 1_000_000
+READ_ROWS = 100_000
 #: a probe's state chunk while it looks for a run's first movement [states]
 PROBE_STATES = 4096
 

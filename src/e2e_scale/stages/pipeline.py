@@ -5,7 +5,8 @@ names real logs) -> validate -> split -> label -> make-splits -> plan -> train +
 backbone x camera set x seed of the grid (``fit_laws.backbones``, ``fit_laws.camera_sets``, ``seeds``) ->
 fit-laws -> closed-loop for every run -> report, and any stage registered beside them where its inputs put
 it. With ``pipeline.plan_check`` the curated rung of plan-data's held-out test is trained and evaluated
-with the study's seeds just before plan-data (:func:`plan_check_steps`), where the budget holds it.
+with the study's seeds just before plan-data (:func:`plan_check_steps`), where the budget still holds it
+once the study's steps are done.
 Every step is the stage's own build, keyed and published by the store, so a finished step is
 skipped, an interrupted one (even SIGKILLed) starts again where its last checkpoint left it, and a second
 run does nothing. A step that fails stops the pipeline with that stage's one-line error and the
@@ -96,10 +97,12 @@ def check_share(rung_hours: float, min_hours: float, max_hours: float) -> float:
     return cost(rung_hours) / sum(cost(h) for h in sizes)
 
 
-def plan_check_fits(cfg: DictConfig, sizing: dict, budget_s: float, rung_hours: float) -> tuple[bool, float]:
+def plan_check_fits(
+    cfg: DictConfig, sizing: dict, budget_s: float, rung_hours: float, elapsed_s: float | None = None
+) -> tuple[bool, float]:
     """Whether the held-out test's curated runs (a train and an evaluate a seed, on a rung of
-    ``rung_hours``) fit the budget after the study as sized (``<root>/.sizing/pipeline.json``); their
-    predicted seconds."""
+    ``rung_hours``) fit the budget after the study: after ``elapsed_s`` where the study has run, else
+    after its predicted time (``<root>/.sizing/pipeline.json``); their predicted seconds."""
     predicted = sizing.get("predicted_s", {})
     seeds = cfg.fit_laws.seeds or [cfg.train.seed]
     check_seeds = cfg.plan_data.check.seeds or seeds
@@ -111,8 +114,12 @@ def plan_check_fits(cfg: DictConfig, sizing: dict, budget_s: float, rung_hours: 
     # the curated rung's runs, and the natural rung's of seeds the grid does not train
     runs = len(check_seeds) + len(set(map(int, check_seeds)) - set(map(int, seeds)))
     extra = runs * (train + evaluate)
-    after = float(sizing.get("after_s", sum(predicted.values())))
+    after = float(sizing.get("after_s", sum(predicted.values()))) if elapsed_s is None else elapsed_s
     return after + extra <= budget_s, extra
+
+
+#: the label's end of a held-out test's step (:func:`plan_check_steps`)
+PLAN_CHECK = " (plan check)"
 
 
 def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
@@ -124,7 +131,7 @@ def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
         for stage in ("train", "evaluate"):
             step = Step(
                 stage,
-                f"{stage} {r.rung} {r.backbone} {r.cameras} s{r.seed} (plan check)",
+                f"{stage} {r.rung} {r.backbone} {r.cameras} s{r.seed}{PLAN_CHECK}",
                 r.cfg,
                 list(r.overrides),
             )
@@ -141,33 +148,60 @@ def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
     return steps[:at] + extra + steps[at:]
 
 
+def _plan_check_fits_now(cfg: DictConfig, overrides: list[str], elapsed_s: float) -> bool:
+    """Whether plan-data's held-out test fits ``pipeline.budget_s`` after the ``elapsed_s`` the study took
+    (decided when the study's steps are done, so a machine faster or slower than its probe counts as it
+    ran). The decision is kept with the root's sizing, so a repeated pipeline finds what it built."""
+    import json
+    from pathlib import Path
+
+    path = Path(str(cfg.paths.root)) / ".sizing" / "pipeline.json"
+    sizing = json.loads(path.read_text())
+    budget_s = float(cfg.pipeline.budget_s)
+    if "plan_check" in sizing:
+        fits, extra, spent = bool(sizing["plan_check"]), sizing["plan_check_s"], sizing["study_s"]
+    else:
+        hours = registry.get("plan-data").check_runs(cfg, overrides)[0].hours  # type: ignore[attr-defined]
+        fits, extra = plan_check_fits(cfg, sizing, budget_s, hours, elapsed_s)
+        spent = elapsed_s
+        doc = {**sizing, "plan_check": fits, "plan_check_s": extra, "study_s": round(elapsed_s, 1)}
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        tmp.write_text(json.dumps(doc, indent=2, default=str))
+        os.replace(tmp, path)
+    log.info(
+        "budget %.0f s: the study took %.0f s; plan-data's held-out test (%.0f s predicted) %s",
+        budget_s,
+        spent,
+        extra,
+        "runs" if fits else "left out: over the budget (pipeline.plan_check=false)",
+    )
+    return fits
+
+
 def run(cfg: DictConfig) -> list[dict]:
     """Run every step that is not finished; one row per step (stage, what, status, seconds, path)."""
+    began = time.time()
     overrides = task_overrides()
     if cfg.pipeline.budget_s is not None:
         overrides = overrides + size_to_budget(cfg, float(cfg.pipeline.budget_s), overrides)
-        if cfg.pipeline.plan_check:
-            import json
-            from pathlib import Path
-
-            sizing = json.loads((Path(str(cfg.paths.root)) / ".sizing" / "pipeline.json").read_text())
-            hours = registry.get("plan-data").check_runs(cfg, overrides)[0].hours  # type: ignore[attr-defined]
-            fits, extra = plan_check_fits(cfg, sizing, float(cfg.pipeline.budget_s), hours)
-            if not fits:
-                cfg.pipeline.plan_check = False
-                overrides = [*overrides, "pipeline.plan_check=false"]
-            log.info(
-                "budget %.0f s: plan-data's held-out test (%.0f s predicted) %s",
-                float(cfg.pipeline.budget_s),
-                extra,
-                "runs" if fits else "left out: over the budget (pipeline.plan_check=false)",
-            )
     resume = build_command("pipeline", overrides)
     steps = study_steps(cfg, overrides)
     if cfg.pipeline.plan_check:
         steps = plan_check_steps(cfg, steps)
     rows, started = [], time.time()
-    for i, step in enumerate(steps, 1):
+    decided = cfg.pipeline.budget_s is None or not cfg.pipeline.plan_check
+    i = 0
+    while i < len(steps):
+        step = steps[i]
+        i += 1
+        if not decided and step.label.endswith(PLAN_CHECK):
+            decided = True
+            if not _plan_check_fits_now(cfg, overrides, time.time() - began):
+                # the rest without the test: plan-data and the report keyed as a study without it
+                cfg.pipeline.plan_check = False
+                overrides = [*overrides, "pipeline.plan_check=false"]
+                steps = steps[: i - 1] + study_steps(cfg, overrides)[i - 1 :]
+                step = steps[i - 1]
         try:
             if not cfg.force and step.artifact().complete:
                 rows.append(
