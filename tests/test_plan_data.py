@@ -476,9 +476,13 @@ def test_plan_check_switch_adds_the_curated_runs_before_plan_data(tmp_path):
     steps = pipeline.plan_check_steps(cfg, study_steps(cfg, args))
     labels = [s.label for s in steps]
     at = [s.stage for s in steps].index("plan-data")
-    check = [s for s in steps if "(plan check)" in s.label]
+    check = [s for s in steps if "(plan check)" in s.label and s.stage in ("train", "evaluate")]
     assert {s.cfg.dataset.name for s in check} == {f"{cfg.ladder.max_hours / 2:g}h-turning"}
     assert len(check) == 4 and all(labels.index(s.label) < at for s in check)  # 2 seeds x train, evaluate
+    # the curated rung's own make-splits (its key names the rung) comes before its first train
+    ladders = [i for i, s in enumerate(steps) if s.stage == "make-splits"]
+    assert len(ladders) == 2 and ladders[1] < labels.index(check[0].label)
+    assert steps[ladders[1]].artifact().key != steps[ladders[0]].artifact().key
     assert {int(s.cfg.train.seed) for s in check} == {0, 1}
     # the budget: the curated runs fit where the sized study leaves room for them
     sizing = {"predicted_s": {"train": 400.0, "evaluate": 80.0}, "after_s": 800.0}

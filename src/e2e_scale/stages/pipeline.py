@@ -123,11 +123,20 @@ PLAN_CHECK = " (plan check)"
 
 
 def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
-    """``steps`` with the held-out test's train and evaluate runs before plan-data (before the report
-    where plan-data is off): those of the curated rung, and of its natural rung where the grid lacks them."""
-    have = {(s.stage, s.artifact().key) for s in steps if s.stage in ("train", "evaluate")}
+    """``steps`` with the held-out test's runs before plan-data (before the report where plan-data is off):
+    the curated rung's train and evaluate runs, and its natural rung's where the grid lacks them, after
+    the study-scope steps they read that the study does not build (the curated rung's make-splits)."""
+    names = [s.stage for s in steps]
+    first_train = names.index("train") if "train" in names else len(steps)
+    upstream = [s.stage for s in steps[:first_train]]  # the study-scope steps a run reads
+    have = {(s.stage, s.artifact().key) for s in steps if s.stage in ("train", "evaluate", *upstream)}
     extra = []
     for r in registry.get("plan-data").check_runs(cfg, task_overrides()):  # type: ignore[attr-defined]
+        for stage in upstream:  # the curated rung's own make-splits (its key names the rung)
+            step = Step(stage, f"{stage}{PLAN_CHECK}", r.cfg, list(r.overrides))
+            if (stage, step.artifact().key) not in have:
+                have.add((stage, step.artifact().key))
+                extra.append(step)
         for stage in ("train", "evaluate"):
             step = Step(
                 stage,
@@ -137,7 +146,6 @@ def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
             )
             if (stage, step.artifact().key) not in have:
                 extra.append(step)
-    names = [s.stage for s in steps]
     at = (
         names.index("plan-data")
         if "plan-data" in names
