@@ -448,12 +448,16 @@ def test_verdict_follows_own_hours_total_hours_or_falls_back():
     assert missed.follows == "own_hours" and not missed.within and not missed.holds
     assert "missed" in missed.line and "falls back to the natural mix" in missed.line
     failed = verdict(
+        "turning", "4h", pred, Measured(np.array([1.78, 1.84]), np.array([1.6, 1.7]), np.array([2.0, 2.1]))
+    )
+    assert failed.follows == "total_hours" and not failed.within and not failed.holds  # own excluded
+    assert "failed" in failed.line and "4h-turning" in failed.line and "falls back" in failed.line
+    # both predictions inside a wide interval: the measurement cannot tell them apart, never a verdict
+    wide = verdict(
         "turning", "4h", pred, Measured(np.array([1.78, 1.84]), np.array([1.4, 1.5]), np.array([2.0, 2.1]))
     )
-    assert (
-        failed.follows == "total_hours" and failed.within and not failed.holds
-    )  # inside, yet total is closer
-    assert "failed" in failed.line and "4h-turning" in failed.line and "falls back" in failed.line
+    assert wide.follows == "undecided" and wide.within and not wide.holds
+    assert "could not decide" in wide.line and "falls back" in wide.line
     same = verdict(
         "turning", "4h", {"own_hours": 1.7, "total_hours": 1.7}, Measured(np.array([1.7]), nan[:1], nan[:1])
     )

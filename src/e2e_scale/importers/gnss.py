@@ -109,19 +109,8 @@ class GnssFormat(Format):
                 continue
             kept += run.fixes
             conv.count("states_on_chords_between_far_fixes", run.chords)
-            conv.sessions.append(
-                Session(
-                    session_id=unit.id if len(runs) == 1 else f"{unit.id}-{k}",
-                    track=None,
-                    lat=None,
-                    lon=None,
-                    region=self.region,
-                    country=self.country,
-                    start_time_utc=_utc(run.t0) if scan.absolute else None,
-                    road_surface=self.road_surface,
-                    lazy=LazyStates(run.n(self.rate_hz), _streamed(fixes, run, self)),
-                )
-            )
+            lazy = LazyStates(run.n(self.rate_hz), _streamed(fixes, run, self))
+            conv.sessions.append(self._session(unit, k, len(runs), run.t0 if scan.absolute else None, lazy))
         conv.sampling = {"fixes": scan.rows, "fixes_kept": kept, "median_interval_s": scan.median_interval()}
         return conv
 
@@ -166,21 +155,24 @@ class GnssFormat(Format):
             rspeed = None if speed is None else speed[run]
             n = state_count(rt, self.rate_hz)
             conv.count("states_on_chords_between_far_fixes", self._on_chords(rt, rlat, rlon, n))
-            conv.sessions.append(
-                Session(
-                    session_id=unit.id if len(runs) == 1 else f"{unit.id}-{k}",
-                    track=None,
-                    lat=None,
-                    lon=None,
-                    region=self.region,
-                    country=self.country,
-                    start_time_utc=_utc(rt[0]) if absolute else None,
-                    road_surface=self.road_surface,
-                    lazy=LazyStates(n, self._states(rt, rlat, rlon, rcourse, rspeed)),
-                )
-            )
+            lazy = LazyStates(n, self._states(rt, rlat, rlon, rcourse, rspeed))
+            conv.sessions.append(self._session(unit, k, len(runs), rt[0] if absolute else None, lazy))
         conv.sampling = sampling(t, fixes, kept)
         return conv
+
+    def _session(self, unit: Unit, k: int, runs: int, start_unix_s: float | None, lazy: LazyStates):
+        """The ``k``-th of a trace's ``runs`` sessions (``<file>-<k>`` where a dropout split it)."""
+        return Session(
+            session_id=unit.id if runs == 1 else f"{unit.id}-{k}",
+            track=None,
+            lat=None,
+            lon=None,
+            region=self.region,
+            country=self.country,
+            start_time_utc=None if start_unix_s is None else _utc(start_unix_s),
+            road_surface=self.road_surface,
+            lazy=lazy,
+        )
 
     def _states(self, t, lat, lon, course, speed):
         """A run of fixes' states, made chunk by chunk when written (a trace of millions of states)."""

@@ -210,17 +210,21 @@ def verdict(
 ) -> Verdict:
     """Whether ``scenario``'s error on the curated rung follows its own hours or the total hours.
 
-    ``predicted``: the curated rung's ``own_hours`` and ``total_hours`` predictions [m]. The assumption
-    holds where the own-hours prediction is the closer one to the seeds' mean and lies within the measured
-    interval; otherwise the plan falls back to the natural mix."""
+    ``predicted``: the curated rung's ``own_hours`` and ``total_hours`` predictions [m]. A model the
+    measured interval excludes is rejected: the error follows the one model left inside the interval;
+    where both lie inside, the measurement cannot tell them apart (undecided), and where neither does, it
+    follows the closer one, outside its interval (a miss). The curated plan holds only where the
+    own-hours model is the one inside; otherwise the plan falls back to the natural mix."""
     own, total, m = float(predicted["own_hours"]), float(predicted["total_hours"]), curated.mean
     lo, hi = curated.interval()
-    d_own, d_total = abs(own - m), abs(total - m)
-    if abs(own - total) <= tolerance * max(abs(own), 1.0):
+    own_in, total_in = bool(lo <= own <= hi), bool(lo <= total <= hi)
+    if abs(own - total) <= tolerance * max(abs(own), 1.0) or (own_in and total_in):
         follows = "undecided"
+    elif own_in or total_in:
+        follows = "own_hours" if own_in else "total_hours"
     else:
-        follows = "own_hours" if d_own < d_total else "total_hours"
-    within = bool(lo <= own <= hi)
+        follows = "own_hours" if abs(own - m) < abs(total - m) else "total_hours"
+    within = own_in
     holds = follows == "own_hours" and within
     err = own / m - 1.0 if m else math.nan
     seeds = len(curated.values)
@@ -237,13 +241,15 @@ def verdict(
             "The plan falls back to the natural mix."
         )
     elif follows == "total_hours":
+        inside = "inside" if total_in else "closer, though outside"
         line = (
-            f"The assumption failed: {measured}; the error followed the total hours. "
-            "The plan falls back to the natural mix."
+            f"The assumption failed: {measured}; the error followed the total hours ({inside} the measured "
+            "interval). The plan falls back to the natural mix."
         )
     else:
         line = (
-            f"The test could not decide: {measured}; the curated rung holds the pool's share of "
-            f"{scenario}, so both models agree. The plan falls back to the natural mix."
+            f"The test could not decide: {measured}; both predictions lie within the measured interval "
+            f"(or agree), so the measurement cannot tell the models apart. The plan falls back to the "
+            "natural mix."
         )
     return Verdict(follows, within, holds, float(err), line)

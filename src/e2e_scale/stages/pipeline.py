@@ -15,10 +15,12 @@ command that resumes it.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 import time
+from pathlib import Path
 
 import pandas as pd
 from omegaconf import DictConfig
@@ -34,15 +36,21 @@ from e2e_scale.stages.registry import build_command
 log = logging.getLogger(__name__)
 
 
+def _write_json(path: Path, doc: dict) -> None:
+    """``doc`` as ``path`` in one rename (a reader sees the old file or the new one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(doc, indent=2, default=str))
+    os.replace(tmp, path)
+
+
 def size_to_budget(cfg: DictConfig, budget_s: float, overrides: list[str]) -> list[str]:
     """Probe this machine, shrink ``cfg`` in place where the study would run over ``budget_s``
     (training/budget.py), record the decision under ``<paths.root>/.sizing/``; the overrides applied.
 
     A root that was sized for the same budget and command keeps its decision: a resumed or repeated
     pipeline finds the artifacts it built, whatever the machine's load is this time."""
-    import json
     from dataclasses import asdict
-    from pathlib import Path
 
     from omegaconf import OmegaConf
 
@@ -73,10 +81,7 @@ def size_to_budget(cfg: DictConfig, budget_s: float, overrides: list[str]) -> li
         "load": list(os.getloadavg()),
         "sized_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(doc, indent=2, default=str))
-    os.replace(tmp, path)
+    _write_json(path, doc)
     log.info(
         "budget %.0f s: predicted %.0f s on this machine (%s); %s; after: %.0f s%s",
         budget_s,
@@ -160,9 +165,6 @@ def _plan_check_fits_now(cfg: DictConfig, overrides: list[str], elapsed_s: float
     """Whether plan-data's held-out test fits ``pipeline.budget_s`` after the ``elapsed_s`` the study took
     (decided when the study's steps are done, so a machine faster or slower than its probe counts as it
     ran). The decision is kept with the root's sizing, so a repeated pipeline finds what it built."""
-    import json
-    from pathlib import Path
-
     path = Path(str(cfg.paths.root)) / ".sizing" / "pipeline.json"
     sizing = json.loads(path.read_text())
     budget_s = float(cfg.pipeline.budget_s)
@@ -172,10 +174,8 @@ def _plan_check_fits_now(cfg: DictConfig, overrides: list[str], elapsed_s: float
         hours = registry.get("plan-data").check_runs(cfg, overrides)[0].hours  # type: ignore[attr-defined]
         fits, extra = plan_check_fits(cfg, sizing, budget_s, hours, elapsed_s)
         spent = elapsed_s
-        doc = {**sizing, "plan_check": fits, "plan_check_s": extra, "study_s": round(elapsed_s, 1)}
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(doc, indent=2, default=str))
-        os.replace(tmp, path)
+        decision = {"plan_check": fits, "plan_check_s": extra, "study_s": round(elapsed_s, 1)}
+        _write_json(path, {**sizing, **decision})
     log.info(
         "budget %.0f s: the study took %.0f s; plan-data's held-out test (%.0f s predicted) %s",
         budget_s,

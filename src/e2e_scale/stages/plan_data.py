@@ -374,6 +374,7 @@ class PlanData(Stage):
         Input("split", when=_study_mix),
         Input("label", when=_study_mix),
     )
+    schema_version = 2  # 2: the held-out test's verdict from which model the measured interval holds
     volatile = True  # keyed by fit-laws, which is keyed by which evaluate runs exist
     optional = True
     reader = PlanDataReader
