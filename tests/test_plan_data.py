@@ -496,6 +496,11 @@ def test_plan_check_switch_adds_the_curated_runs_before_plan_data(tmp_path):
     # decided on the time the study took, where it has run: a study faster than predicted leaves room
     assert pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2, elapsed_s=800.0 - extra)[0]
     assert not pipeline.plan_check_fits(cfg, sizing, 900.0, cfg.ladder.max_hours / 2, elapsed_s=900.0)[0]
+    # ... plus the predicted time of the steps still to run after it (a figure may cover several stages)
+    sizing["predicted_s"]["closed-loop+report"] = 200.0
+    spent = 800.0 - extra - 100.0
+    assert pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2, spent)[0]
+    assert not pipeline.plan_check_fits(cfg, sizing, 800.0, cfg.ladder.max_hours / 2, spent, ["report"])[0]
     assert compose(["profile=demo"], "pipeline").pipeline.plan_check
 
 

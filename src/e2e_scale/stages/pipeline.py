@@ -20,6 +20,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
@@ -103,11 +104,17 @@ def check_share(rung_hours: float, min_hours: float, max_hours: float) -> float:
 
 
 def plan_check_fits(
-    cfg: DictConfig, sizing: dict, budget_s: float, rung_hours: float, elapsed_s: float | None = None
+    cfg: DictConfig,
+    sizing: dict,
+    budget_s: float,
+    rung_hours: float,
+    elapsed_s: float | None = None,
+    stages_left: Sequence[str] = (),
 ) -> tuple[bool, float]:
     """Whether the held-out test's curated runs (a train and an evaluate a seed, on a rung of
-    ``rung_hours``) fit the budget after the study: after ``elapsed_s`` where the study has run, else
-    after its predicted time (``<root>/.sizing/pipeline.json``); their predicted seconds."""
+    ``rung_hours``) fit the budget beside the study: after its predicted time
+    (``<root>/.sizing/pipeline.json``), or where it is under way after the ``elapsed_s`` it took plus the
+    predicted time of the ``stages_left`` to run after the test; their predicted seconds."""
     predicted = sizing.get("predicted_s", {})
     seeds = cfg.fit_laws.seeds or [cfg.train.seed]
     check_seeds = cfg.plan_data.check.seeds or seeds
@@ -119,7 +126,10 @@ def plan_check_fits(
     # the curated rung's runs, and the natural rung's of seeds the grid does not train
     runs = len(check_seeds) + len(set(map(int, check_seeds)) - set(map(int, seeds)))
     extra = runs * (train + evaluate)
-    after = float(sizing.get("after_s", sum(predicted.values()))) if elapsed_s is None else elapsed_s
+    if elapsed_s is None:
+        after = float(sizing.get("after_s", sum(predicted.values())))
+    else:  # a predicted figure may cover several stages ("split+make-splits+...+report")
+        after = elapsed_s + sum(v for k, v in predicted.items() if set(k.split("+")) & set(stages_left))
     return after + extra <= budget_s, extra
 
 
@@ -161,26 +171,30 @@ def plan_check_steps(cfg: DictConfig, steps: list[Step]) -> list[Step]:
     return steps[:at] + extra + steps[at:]
 
 
-def _plan_check_fits_now(cfg: DictConfig, overrides: list[str], elapsed_s: float) -> bool:
+def _plan_check_fits_now(
+    cfg: DictConfig, overrides: list[str], elapsed_s: float, stages_left: Sequence[str]
+) -> bool:
     """Whether plan-data's held-out test fits ``pipeline.budget_s`` after the ``elapsed_s`` the study took
-    (decided when the study's steps are done, so a machine faster or slower than its probe counts as it
-    ran). The decision is kept with the root's sizing, so a repeated pipeline finds what it built."""
+    so far and the predicted time of its ``stages_left`` (decided where the test's steps begin, so a
+    machine faster or slower than its probe counts as it ran). The decision is kept with the root's
+    sizing, so a repeated pipeline finds what it built."""
     path = Path(str(cfg.paths.root)) / ".sizing" / "pipeline.json"
     sizing = json.loads(path.read_text())
     budget_s = float(cfg.pipeline.budget_s)
     if "plan_check" in sizing:
-        fits, extra, spent = bool(sizing["plan_check"]), sizing["plan_check_s"], sizing["study_s"]
+        fits, extra, spent = bool(sizing["plan_check"]), sizing["plan_check_s"], sizing["spent_before_check_s"]
     else:
         hours = registry.get("plan-data").check_runs(cfg, overrides)[0].hours  # type: ignore[attr-defined]
-        fits, extra = plan_check_fits(cfg, sizing, budget_s, hours, elapsed_s)
+        fits, extra = plan_check_fits(cfg, sizing, budget_s, hours, elapsed_s, stages_left)
         spent = elapsed_s
-        decision = {"plan_check": fits, "plan_check_s": extra, "study_s": round(elapsed_s, 1)}
+        decision = {"plan_check": fits, "plan_check_s": extra, "spent_before_check_s": round(elapsed_s, 1)}
         _write_json(path, {**sizing, **decision})
     log.info(
-        "budget %.0f s: the study took %.0f s; plan-data's held-out test (%.0f s predicted) %s",
+        "budget %.0f s: %.0f s spent before plan-data's held-out test (%.0f s predicted; then %s); %s",
         budget_s,
         spent,
         extra,
+        ", ".join(dict.fromkeys(stages_left)) or "nothing",
         "runs" if fits else "left out: over the budget (pipeline.plan_check=false)",
     )
     return fits
@@ -204,7 +218,8 @@ def run(cfg: DictConfig) -> list[dict]:
         i += 1
         if not decided and step.label.endswith(PLAN_CHECK):
             decided = True
-            if not _plan_check_fits_now(cfg, overrides, time.time() - began):
+            left = [s.stage for s in steps[i:] if not s.label.endswith(PLAN_CHECK)]
+            if not _plan_check_fits_now(cfg, overrides, time.time() - began, left):
                 # the rest without the test: plan-data and the report keyed as a study without it
                 cfg.pipeline.plan_check = False
                 overrides = [*overrides, "pipeline.plan_check=false"]
