@@ -182,7 +182,8 @@ def _plan_check_fits_now(
     sizing = json.loads(path.read_text())
     budget_s = float(cfg.pipeline.budget_s)
     if "plan_check" in sizing:
-        fits, extra, spent = bool(sizing["plan_check"]), sizing["plan_check_s"], sizing["spent_before_check_s"]
+        fits, extra = bool(sizing["plan_check"]), sizing["plan_check_s"]
+        spent = sizing["spent_before_check_s"]
     else:
         hours = registry.get("plan-data").check_runs(cfg, overrides)[0].hours  # type: ignore[attr-defined]
         fits, extra = plan_check_fits(cfg, sizing, budget_s, hours, elapsed_s, stages_left)
