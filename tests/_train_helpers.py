@@ -72,20 +72,35 @@ class RecordingSGD(torch.optim.SGD):
     orders round differently becomes a full-size update of either sign; SGD keeps an update proportional to
     its gradient, so two paths that compute the same gradients stay close however the rounding falls."""
 
-    def __init__(self, params, lr: float) -> None:
+    def __init__(self, params, lr: float, replay: list[list[torch.Tensor]] | None = None) -> None:
         super().__init__(params, lr=lr)
         self.grads: list[list[torch.Tensor]] = []
+        self.weights: list[list[torch.Tensor]] = []  # the weights each gradient was taken at
+        self.replay = replay
+
+    def params(self) -> list[torch.Tensor]:
+        return [p for g in self.param_groups for p in g["params"]]
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """The loop calls this first in every step: with ``replay``, the step starts from the replayed
+        run's weights of that step, so the two runs' gradients are compared at the same weights."""
+        if self.replay is not None and len(self.grads) < len(self.replay):
+            with torch.no_grad():
+                for p, w in zip(self.params(), self.replay[len(self.grads)], strict=True):
+                    p.copy_(w)
+        super().zero_grad(set_to_none=set_to_none)
 
     def step(self, closure=None):
-        self.grads.append([p.grad.detach().clone() for g in self.param_groups for p in g["params"]])
+        self.weights.append([p.detach().clone() for p in self.params()])
+        self.grads.append([p.grad.detach().clone() for p in self.params()])
         return super().step(closure)
 
 
-def with_sgd(lr: float):
+def with_sgd(lr: float, replay: list[list[torch.Tensor]] | None = None):
     """A ``loop.make_optimizer`` stand-in: RecordingSGD under the loop's own cosine schedule."""
 
     def make(model, _lr, total_steps, warmup_steps=0):
-        opt = RecordingSGD(model.parameters(), lr)
+        opt = RecordingSGD(model.parameters(), lr, replay)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt, lambda s: loop.cosine_factor(s, total_steps, warmup_steps)
         )
@@ -104,11 +119,13 @@ def run_fit(
     lr: float = 1e-3,
     sgd: bool = False,
     size: tuple[int, int] = (32, 16),
+    replay: Path | None = None,
 ) -> TrajectoryModel:
     """Seeded tiny model + data, one thread: the same numbers in every process.
 
-    ``sgd``: the loop as it is but with plain SGD (``with_sgd``); every step's reduced gradients are saved
-    to ``work/grads.pt`` (rank 0)."""
+    ``sgd``: the loop as it is but with plain SGD (``with_sgd``); every step's reduced gradients and the
+    weights they were taken at are saved to ``work/grads.pt`` and ``work/weights.pt`` (rank 0).
+    ``replay``: another run's ``weights.pt``, each step started from its weights of that step."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
     model = TrajectoryModel(TINY)
@@ -125,15 +142,17 @@ def run_fit(
     if not sgd:
         loop.fit(model, tiny_dataset(size=size), settings, work)
         return model
-    original, loop.make_optimizer = loop.make_optimizer, with_sgd(lr)
+    names = [name for name, _ in model.named_parameters()]
+    reference = None if replay is None else [[w[n] for n in names] for w in torch.load(replay)]
+    original, loop.make_optimizer = loop.make_optimizer, with_sgd(lr, reference)
     try:
         loop.fit(model, tiny_dataset(size=size), settings, work)
-        grads = loop.make_optimizer.opt.grads
+        opt = loop.make_optimizer.opt
     finally:
         loop.make_optimizer = original
-    names = [name for name, _ in model.named_parameters()]
     if int(os.environ.get("RANK", "0")) == 0:
-        torch.save([dict(zip(names, g, strict=True)) for g in grads], work / "grads.pt")
+        torch.save([dict(zip(names, g, strict=True)) for g in opt.grads], work / "grads.pt")
+        torch.save([dict(zip(names, w, strict=True)) for w in opt.weights], work / "weights.pt")
     return model
 
 

@@ -165,11 +165,12 @@ def test_nan_loss_stops_with_step_and_sample_ids(tmp_path):
 @pytest.mark.slow  # ~15 s: torchrun start-up of two gloo processes
 def test_two_process_ddp_matches_one_process(tmp_path):
     """DDP over 2 processes (batch 2 each) against one process with micro-batches of 2 (the same batch-norm
-    statistics per chunk): the same reduced gradients at every step, and the same weights after 4 steps of
-    the whole loop (sampler, no_sync, all-reduce, schedule). Plain SGD, not Adam: Adam turns a near-zero
-    gradient that the two summation orders round differently into a full-size update of either sign, so its
-    weights differ by rounding on some CPUs and not on others; SGD's updates stay proportional to the
-    gradients, so a difference here is a difference in what the two paths compute."""
+    statistics per chunk) through the whole loop (sampler, no_sync, all-reduce, schedule), with plain SGD:
+    at every step, from the same weights, the same reduced gradients, and the same last update. Each step
+    of the one process starts from the DDP run's weights of that step: the tiny network's training is
+    chaotic (a 1e-6 rounding difference between the two summation orders grew to 1e-2 of a gradient within
+    three steps on one CPU and not on another), so comparing two free-running trajectories tests the CPU's
+    rounding, not the loop; from the same weights a difference is one in what the two paths compute."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
     steps = 4
     ddp = [
@@ -185,26 +186,35 @@ def test_two_process_ddp_matches_one_process(tmp_path):
     ]
     done = subprocess.run(ddp, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, f"torchrun exited {done.returncode}:\n{done.stderr[-4000:]}"
-    torch.manual_seed(0)
-    initial = {name: p.detach().clone() for name, p in TrajectoryModel(TINY).named_parameters()}
-    single = run_fit(tmp_path / "one", steps, micro=2, lr=SGD_LR, sgd=True, size=SGD_SIZE)
+    weights = torch.load(tmp_path / "ddp" / "weights.pt")
+    single = run_fit(
+        tmp_path / "one",
+        steps,
+        micro=2,
+        lr=SGD_LR,
+        sgd=True,
+        size=SGD_SIZE,
+        replay=tmp_path / "ddp" / "weights.pt",
+    )
     two = torch.load(tmp_path / "ddp" / "final-2.pt")
     grads_two = torch.load(tmp_path / "ddp" / "grads.pt")
     grads_one = torch.load(tmp_path / "one" / "grads.pt")
-    assert len(grads_one) == len(grads_two) == steps
+    assert len(grads_one) == len(grads_two) == len(weights) == steps
     for step, (one_step, two_step) in enumerate(zip(grads_one, grads_two, strict=True)):
         for name, g in one_step.items():
             scale = float(g.abs().max())
+            assert scale > 0, f"step {step}: {name} has no gradient"
             torch.testing.assert_close(
                 two_step[name], g, rtol=1e-4, atol=1e-4 * scale + 1e-12, msg=f"step {step}: {name}"
             )
     for name, p in single.named_parameters():
-        # the updates themselves, each against its own size (weights far larger than 4 steps' change would
-        # hide a wrong update in any tolerance on the weights), plus the float32 resolution of the weights
-        update_one, update_two = p.detach() - initial[name], two[name] - initial[name]
+        # the last update from the same weights, against its own size (the weights are far larger than one
+        # step's change), plus the float32 resolution of the weights
+        last = weights[-1][name]
+        update_one, update_two = p.detach() - last, two[name] - last
         scale = float(update_one.abs().max())
         assert scale > 0, f"{name} did not move"
-        resolution = 4 * torch.finfo(torch.float32).eps * float(initial[name].abs().max())
+        resolution = 4 * torch.finfo(torch.float32).eps * float(last.abs().max())
         torch.testing.assert_close(
             update_two, update_one, rtol=1e-3, atol=1e-3 * scale + resolution, msg=name
         )
