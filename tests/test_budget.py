@@ -134,14 +134,3 @@ def test_the_budgets_seeds_reach_every_run_of_the_grid(tmp_path, monkeypatch):
     assert trained == {0, 1}
     fit = [s for s in study_steps(cfg, applied) if s.stage == "fit-laws"]
     assert fit and list(fit[0].cfg.fit_laws.seeds) == [0, 1]
-
-
-def test_the_epoch_floor_scales_the_predicted_training_by_its_steps():
-    """The demo's ladder (1/8 h to 8 h, m = 2: 8 h 2 epochs, 4 h 4, 2 h 6, ...): a floor of 8 epochs trains
-    8 h x 8 + 4 h x 8 + 2 h x 8 + 1 h x 8 + 0.5 h x 10 + 0.25 h x 12 + 0.125 h x 14 = 129.75 rung-hour-epochs
-    against 77.75 at the floor of 4; a floor at or under every rung's epochs is the paper's schedule."""
-    factor = budget.epoch_floor_factor(2.0, 8.0, 0.125, 8.0, reference=4.0)
-    assert factor == pytest.approx(129.75 / 77.75)
-    assert budget.epoch_floor_factor(2.0, 4.0, 0.125, 8.0, reference=4.0) == pytest.approx(1.0)
-    paper = budget.epoch_floor_factor(2.0, 0.0, 0.125, 8.0, 4.0)
-    assert budget.epoch_floor_factor(2.0, 2.0, 0.125, 8.0, 4.0) == paper < 1.0

@@ -16,7 +16,6 @@ artifacts' keys and configs like any other; what was decided and why is logged a
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -43,8 +42,6 @@ class Reference:
     stage_s: dict[str, float]  # wall seconds of each stage of the demo there [s]
 
 
-#: the epoch floor the reference's train time was measured with (:func:`epoch_floor_factor` scales from it)
-REFERENCE_MIN_EPOCHS = 4.0
 #: the demo (train.min_epochs=4, the encoder contiguous, fp32 chosen) on the reference machine, a 2-core
 #: "Intel(R) Xeon(R) Processor" with AMX: each stage's wall time on a quiet machine (docs/benchmarks.md)
 REFERENCE = Reference(
@@ -113,20 +110,6 @@ def predict(ref: Reference, train_samples_per_s: float, scalar_cpu_s: float) -> 
         factor = model if stage in MODEL_STAGES else (model + scalar) / 2 if stage in MIXED_STAGES else scalar
         out[stage] = seconds * factor
     return out
-
-
-def epoch_floor_factor(
-    base_epochs: float, min_epochs: float, min_hours: float, max_hours: float, reference: float
-) -> float:
-    """Train's steps with the epoch floor ``min_epochs`` over its steps with the ``reference`` floor, on the
-    ladder from ``min_hours`` to ``max_hours``: a rung's steps follow its hours x its epochs, the paper's
-    ``m (1 + log2(max / h))`` lifted to the floor (the small rungs' step floor left out: they are cheap)."""
-    rungs = [min_hours * 2**i for i in range(round(math.log2(max_hours / min_hours)) + 1)]
-
-    def steps(floor: float) -> float:
-        return sum(h * max(floor, base_epochs * (1 + math.log2(max_hours / h))) for h in rungs)
-
-    return steps(min_epochs) / steps(reference)
 
 
 def with_seeds(predicted: dict[str, float], seeds: int) -> dict[str, float]:
@@ -208,16 +191,8 @@ def size_for(cfg, budget_s: float) -> Sizing:
     if rate is None:  # an explicit precision (or CUDA): the same few-second probe, uncached
         rate = precision.run_probe(precision.probe_setup(cfg))["samples_per_s"][resolved]
     scalar = scalar_probe()
-    predicted = predict(REFERENCE, float(rate), scalar)
-    predicted["train"] *= epoch_floor_factor(
-        float(cfg.train.base_epochs),
-        float(cfg.train.min_epochs),
-        float(cfg.ladder.min_hours),
-        float(cfg.ladder.max_hours),
-        REFERENCE_MIN_EPOCHS,
-    )
     sizing = shrink(
-        predicted,
+        predict(REFERENCE, float(rate), scalar),
         budget_s,
         {
             "closed_loop.length_km": float(cfg.closed_loop.length_km),
