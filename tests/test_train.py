@@ -168,9 +168,9 @@ def test_two_process_ddp_matches_one_process(tmp_path):
     statistics per chunk) through the whole loop (sampler, no_sync, all-reduce, schedule), with plain SGD:
     at every step, from the same weights, the same reduced gradients, and the same last update. Each step
     of the one process starts from the DDP run's weights of that step: the tiny network's training is
-    chaotic (a 1e-6 rounding difference between the two summation orders grew to 1e-2 of a gradient within
-    three steps on one CPU and not on another), so comparing two free-running trajectories tests the CPU's
-    rounding, not the loop; from the same weights a difference is one in what the two paths compute."""
+    chaotic (the two summation orders' rounding grows from step to step), so two free-running trajectories
+    would test the CPU's rounding, not the loop; from the same weights a difference is one in what the two
+    paths compute."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
     steps = 4
     ddp = [

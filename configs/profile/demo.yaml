@@ -29,7 +29,7 @@ train:
   base_batch: 64               # batch base_lr refers to [samples]: lr 2.5e-4 at batch 16
   base_epochs: 2.0             # m of the schedule m*(1+l-k): the 8 h rung sees its data twice; one pass leaves the ladder under-trained [epochs]
   min_steps: 200               # every rung gets at least this many steps [steps]: below it the curve measures optimisation, not data
-  min_epochs: 6.0              # epoch floor after the schedule: the 8 h and 4 h rungs move (2 -> 6, 4 -> 6 epochs); at 4 the 8 h rung ended under-trained on a straight-path plateau (docs/study.md) [epochs]
+  min_epochs: 6.0              # epoch floor after the schedule: the 8 h and 4 h rungs move (2 -> 6, 4 -> 6 epochs), so the top rungs leave the straight-path plateau (docs/study.md) [epochs]
   checkpoint_every: 500        # checkpoint interval [steps]: at most what a resumed run repeats; each checkpoint writes the model and Adam (0.2 GB)
 fit_laws:
   short_ladder: shrink         # 7 rungs, fewer than the selection's 6 + 2: fit the first 5, score the last 2 [fallback|shrink]
@@ -50,4 +50,4 @@ report:
     ladder.min_hours: "a 1/16 h rung holds ~40 frames, too few to train a model that beats constant velocity; the ladder starts at the smallest rung that does (docs/study.md)"
     fit_laws.selection_fit_rungs: "a ladder of 7 rungs: the selection fits the first 5 and scores the last 2, the paper's 2 scored rungs (fit_laws.short_ladder)"
     train.min_steps: "the 3 smallest rungs would train 48-168 steps: the curve would measure optimisation, not data"
-    train.min_epochs: "at the paper's 2 epochs (and at 4) the 8 h rung ends under-trained, on a straight-path plateau that drives worse than the 2 h rung; 6 epochs for the upper rungs train it out (docs/study.md)"
+    train.min_epochs: "at the paper's 2 epochs the 8 h rung stays under-trained on a straight-path plateau and drives worse than smaller rungs; 6 epochs for the upper rungs train it out (docs/study.md)"
